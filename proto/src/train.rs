@@ -1,0 +1,52 @@
+//! The summary of a training run, as `territory train` writes `summary.json` and the job API
+//! returns it.
+
+use serde::{Deserialize, Serialize};
+
+use crate::scenario::ScenarioSpec;
+
+/// Everything a training run reports besides its per-epoch curve.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainSummary {
+    /// The scenario exactly as trained (overrides applied).
+    pub scenario: ScenarioSpec,
+    /// Controller of each slot: `facl` (learning), `facl (frozen)`, `apollonius`, `straight`.
+    pub controllers: Vec<String>,
+    pub trials: usize,
+    pub epochs: usize,
+    pub seed: u64,
+    /// Epochs averaged for the final payoff (the last `final_window`).
+    pub final_window: usize,
+    /// Mean over trials of each trial's mean test payoff over the last `final_window` epochs.
+    pub final_mean_payoff: f64,
+    /// Standard error of `final_mean_payoff` over the trials.
+    pub final_stderr: f64,
+    /// Each trial's mean test payoff over the last `final_window` epochs.
+    pub trial_finals: Vec<f64>,
+    /// The payoff when every slot plays the Apollonius policy from the test starts.
+    pub optimal_payoff: f64,
+    /// `captured`, `reached`, `mixed` or `timeout` for that optimal episode.
+    pub optimal_outcome: String,
+    /// How the last epoch's test episodes ended, counted over trials.
+    pub final_outcomes: OutcomeCounts,
+    /// How the test episodes of the last `final_window` epochs ended, counted over trials.
+    pub window_outcomes: OutcomeCounts,
+    /// Fraction of the last test episodes' steps (over FACL slots) at which the linear average of
+    /// the firing actor consequents pointed more than a quarter turn from their circular mean.
+    pub wrap_disagreement: f64,
+    /// Game steps simulated, training and test episodes of every trial plus the optimal episode.
+    pub total_steps: u64,
+    /// Wall time of the run, in seconds (measured by the caller, 0 when not measured).
+    pub wall_seconds: f64,
+    /// Worker threads the trials ran on.
+    pub threads: usize,
+}
+
+/// How many episodes ended each way.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct OutcomeCounts {
+    pub captured: usize,
+    pub reached: usize,
+    pub mixed: usize,
+    pub timeout: usize,
+}

@@ -1,0 +1,327 @@
+//! The Apollonius-circle optimal strategy (section 4), generalised to any number of guards.
+//!
+//! With lambda = V_G / V_I, a guard captures the invader at a point P when it can get within R_C
+//! of P no later than the invader gets there: |GP| - R_C <= lambda |IP|. The boundary
+//! |GP| - R_C = lambda |IP| is a Cartesian oval; with R_C = 0 it is the Apollonius circle of
+//! eqs. (29)-(30) (the perpendicular bisector when lambda = 1). The invader's dominance region is
+//! where no guard captures it. The optimal point is the point of that region closest to the
+//! territory, among the points the invader reaches along a straight path that stays in the
+//! region (a point behind a guard, reachable only by crossing its capture region, does not count);
+//! every player playing optimally heads straight at it, recomputed every step. With two guards
+//! against the paper's faster invader it is the paper's point O_6.
+//!
+//! The straight-path condition makes the reachable set star-shaped around the invader, so it is
+//! described by one number per direction u: the distance s_max(u) at which the ray first leaves
+//! the dominance region (or the arena). Along one ray the point closest to the territory centre is
+//! the clamped projection; the optimal point is the best of these over all directions, found by
+//! a scan of the circle of directions refined by golden-section search.
+//!
+//! Pure code: no I/O.
+
+use std::f64::consts::{PI, TAU};
+
+use proto::{ApolloniusBoundary, ArenaSpec, Role};
+
+use crate::game::{Game, Vec2, wrap_angle};
+
+/// Directions scanned before refinement. 2 degrees apart; the refinement brackets one interval
+/// either side of the best direction.
+const SCAN: usize = 180;
+/// Golden-section iterations: the bracket of 4 degrees shrinks to 4 * 0.618^40 degrees ~ 1e-8.
+const REFINE: usize = 40;
+
+/// The fixed geometry of a scenario that the optimal point depends on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Geometry {
+    pub centre: Vec2,
+    pub radius: f64,
+    pub capture_radius: f64,
+    pub arena: ArenaSpec,
+    pub boundary: ApolloniusBoundary,
+}
+
+impl Geometry {
+    pub fn of(game: &Game) -> Self {
+        let s = game.scenario().spec();
+        Self {
+            centre: Vec2::new(s.territory.center[0], s.territory.center[1]),
+            radius: s.territory.radius,
+            capture_radius: s.capture_radius,
+            arena: s.arena,
+            boundary: s.apollonius.boundary,
+        }
+    }
+
+    fn effective_capture_radius(&self) -> f64 {
+        match self.boundary {
+            ApolloniusBoundary::Oval => self.capture_radius,
+            ApolloniusBoundary::Circle => 0.0,
+        }
+    }
+}
+
+/// A guard as the optimal policy sees it: position and speed ratio lambda = V_G / V_I.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pursuer {
+    pub pos: Vec2,
+    pub lambda: f64,
+}
+
+/// The optimal point for one invader.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Optimum {
+    /// Where every player heads.
+    pub point: Vec2,
+    /// The payoff if play ends there: max(0, |O C_T| - R_T).
+    pub payoff: f64,
+}
+
+/// The distance along the unit direction `u` from the invader at `i` to the first point where
+/// `guard` captures, or infinity. Solves (1 - l^2) s^2 - 2 (u.w + R l) s + (|w|^2 - R^2) = 0 with
+/// w = G - I, taking the smallest non-negative root in the numerically stable form c / (b + sqrt).
+#[inline]
+fn first_capture(i: Vec2, u: Vec2, g: &Pursuer, rc: f64) -> f64 {
+    let w = g.pos - i;
+    let l = g.lambda;
+    let c = w.norm_squared() - rc * rc;
+    if c <= 0.0 {
+        return 0.0;
+    }
+    let a = 1.0 - l * l;
+    let b = u.dot(&w) + rc * l;
+    let disc = b * b - a * c;
+    if disc < 0.0 {
+        return f64::INFINITY;
+    }
+    let q = b + disc.sqrt();
+    if q <= 0.0 { f64::INFINITY } else { c / q }
+}
+
+/// The distance along `u` from `i` to the arena's edge.
+#[inline]
+fn arena_exit(i: Vec2, u: Vec2, a: &ArenaSpec) -> f64 {
+    let sx = if u.x > 0.0 {
+        (a.x_max - i.x) / u.x
+    } else if u.x < 0.0 {
+        (a.x_min - i.x) / u.x
+    } else {
+        f64::INFINITY
+    };
+    let sy = if u.y > 0.0 {
+        (a.y_max - i.y) / u.y
+    } else if u.y < 0.0 {
+        (a.y_min - i.y) / u.y
+    } else {
+        f64::INFINITY
+    };
+    sx.min(sy).max(0.0)
+}
+
+/// The point reached along direction `phi` that is closest to the territory centre, and its
+/// distance to the centre.
+#[inline]
+fn best_on_ray(i: Vec2, phi: f64, guards: &[Pursuer], geo: &Geometry) -> (Vec2, f64) {
+    let (sn, cs) = phi.sin_cos();
+    let u = Vec2::new(cs, sn);
+    let rc = geo.effective_capture_radius();
+    let mut s_max = arena_exit(i, u, &geo.arena);
+    for g in guards {
+        s_max = s_max.min(first_capture(i, u, g, rc));
+    }
+    let s = u.dot(&(geo.centre - i)).clamp(0.0, s_max);
+    let p = i + s * u;
+    (p, (p - geo.centre).norm())
+}
+
+/// The optimal point of the invader at `i` against `guards`.
+pub fn optimal_point(i: Vec2, guards: &[Pursuer], geo: &Geometry) -> Optimum {
+    let to_c = geo.centre - i;
+    let phi_c = to_c.y.atan2(to_c.x);
+    let (p, d) = best_on_ray(i, phi_c, guards, geo);
+    if d <= geo.radius {
+        // The straight path into the territory is free: head for its centre.
+        return Optimum {
+            point: geo.centre,
+            payoff: 0.0,
+        };
+    }
+    let mut best = (phi_c, p, d);
+    for k in 0..SCAN {
+        let phi = -PI + TAU * k as f64 / SCAN as f64;
+        let (p, d) = best_on_ray(i, phi, guards, geo);
+        if d < best.2 {
+            best = (phi, p, d);
+        }
+    }
+    // Golden-section search for the minimum of the distance on the bracket around the best scan.
+    let h = TAU / SCAN as f64;
+    let (mut lo, mut hi) = (best.0 - h, best.0 + h);
+    let r = 0.5 * (5f64.sqrt() - 1.0);
+    let mut x1 = hi - r * (hi - lo);
+    let mut x2 = lo + r * (hi - lo);
+    let mut f1 = best_on_ray(i, x1, guards, geo);
+    let mut f2 = best_on_ray(i, x2, guards, geo);
+    for _ in 0..REFINE {
+        if f1.1 < f2.1 {
+            hi = x2;
+            x2 = x1;
+            f2 = f1;
+            x1 = hi - r * (hi - lo);
+            f1 = best_on_ray(i, x1, guards, geo);
+        } else {
+            lo = x1;
+            x1 = x2;
+            f1 = f2;
+            x2 = lo + r * (hi - lo);
+            f2 = best_on_ray(i, x2, guards, geo);
+        }
+    }
+    for cand in [f1, f2] {
+        if cand.1 < best.2 {
+            best = (0.0, cand.0, cand.1);
+        }
+    }
+    Optimum {
+        point: best.1,
+        payoff: (best.2 - geo.radius).max(0.0),
+    }
+}
+
+/// A guard's Apollonius boundary for drawing: a circle, or the perpendicular bisector when the
+/// speeds are equal.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Boundary {
+    /// Centre and radius of eqs. (29)-(30).
+    Circle { centre: Vec2, radius: f64 },
+    /// The bisector through `point` with normal `normal` (pointing from the invader to the guard).
+    Line { point: Vec2, normal: Vec2 },
+}
+
+/// The Apollonius circle of a guard at `g` and an invader at `i` with lambda = V_G / V_I
+/// (eqs. 29-30).
+pub fn apollonius_circle(g: Vec2, i: Vec2, lambda: f64) -> Boundary {
+    let denom = 1.0 - lambda * lambda;
+    if denom.abs() < 1e-12 {
+        return Boundary::Line {
+            point: 0.5 * (g + i),
+            normal: g - i,
+        };
+    }
+    Boundary::Circle {
+        centre: (g - lambda * lambda * i) / denom,
+        radius: lambda * (g - i).norm() / denom.abs(),
+    }
+}
+
+/// The optimal policy for every slot of a game, with buffers reused across steps.
+#[derive(Debug, Clone, Default)]
+pub struct Planner {
+    guards: Vec<Pursuer>,
+    /// Per slot: the optimal point of an invader, or of a guard's nearest active invader.
+    targets: Vec<Option<Optimum>>,
+}
+
+impl Planner {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The optimal point of the invader in `slot` in the game's current state.
+    pub fn invader_optimum(&mut self, game: &Game, slot: usize) -> Optimum {
+        let geo = Geometry::of(game);
+        self.fill_guards(game, slot);
+        optimal_point(game.player(slot).pos, &self.guards, &geo)
+    }
+
+    fn fill_guards(&mut self, game: &Game, invader: usize) {
+        let spec = game.scenario().spec();
+        let vi = spec.players[invader].speed;
+        self.guards.clear();
+        self.guards
+            .extend(game.scenario().guards().iter().map(|&g| Pursuer {
+                pos: game.player(g).pos,
+                lambda: spec.players[g].speed / vi,
+            }));
+    }
+
+    /// Computes the optimal point of every active invader, and assigns each guard its nearest
+    /// active invader's point. Call once per step, then read [`Planner::heading`].
+    pub fn plan(&mut self, game: &Game) {
+        let n = game.players().len();
+        self.targets.clear();
+        self.targets.resize(n, None);
+        let geo = Geometry::of(game);
+        for &i in game.scenario().invaders() {
+            if game.player(i).active {
+                self.fill_guards(game, i);
+                self.targets[i] = Some(optimal_point(game.player(i).pos, &self.guards, &geo));
+            }
+        }
+        for &g in game.scenario().guards() {
+            let me = game.player(g).pos;
+            let nearest = game
+                .scenario()
+                .invaders()
+                .iter()
+                .filter(|&&i| game.player(i).active)
+                .min_by(|&&a, &&b| {
+                    let da = (game.player(a).pos - me).norm_squared();
+                    let db = (game.player(b).pos - me).norm_squared();
+                    da.total_cmp(&db)
+                });
+            self.targets[g] = nearest.and_then(|&i| self.targets[i]);
+        }
+    }
+
+    /// The optimal point assigned to `slot` by the last [`Planner::plan`].
+    pub fn target(&self, slot: usize) -> Option<Optimum> {
+        self.targets.get(slot).copied().flatten()
+    }
+
+    /// The heading toward the slot's optimal point (the current heading when it has none or is
+    /// already there).
+    pub fn heading(&self, game: &Game, slot: usize) -> f64 {
+        let p = game.player(slot);
+        match self.target(slot) {
+            Some(o) => {
+                let d = o.point - p.pos;
+                if d.norm_squared() < 1e-18 {
+                    p.heading
+                } else {
+                    d.y.atan2(d.x)
+                }
+            }
+            None => p.heading,
+        }
+    }
+}
+
+/// The naive baseline: an invader heads straight for the territory centre, a guard straight for
+/// its nearest active invader.
+pub fn straight_heading(game: &Game, slot: usize) -> f64 {
+    let spec = game.scenario().spec();
+    let me = game.player(slot).pos;
+    let target = match spec.players[slot].role {
+        Role::Invader => Some(Vec2::new(
+            spec.territory.center[0],
+            spec.territory.center[1],
+        )),
+        Role::Guard => game
+            .scenario()
+            .invaders()
+            .iter()
+            .filter(|&&i| game.player(i).active)
+            .map(|&i| game.player(i).pos)
+            .min_by(|a, b| (a - me).norm_squared().total_cmp(&(b - me).norm_squared())),
+    };
+    match target {
+        Some(t) if (t - me).norm_squared() > 1e-18 => {
+            let d = t - me;
+            d.y.atan2(d.x)
+        }
+        _ => wrap_angle(game.player(slot).heading),
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,99 @@
+//! What the CLI writes: trajectory CSV, policy files, JSON results.
+
+use std::io::Write;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use proto::{PolicyFile, PolicyOrigin};
+use serde::Serialize;
+
+use crate::facl::FaclPolicy;
+use crate::game::{Game, InvaderFate, Scenario};
+use crate::policies::Trajectory;
+
+/// Writes a trajectory as tidy CSV: one row per step and slot.
+pub fn write_trajectory_csv(path: &Path, scenario: &Scenario, t: &Trajectory) -> Result<()> {
+    let file =
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut w = std::io::BufWriter::new(file);
+    writeln!(w, "step,t,slot,role,x,y,heading,active")?;
+    for f in 0..t.frames() {
+        for (slot, p) in scenario.players().iter().enumerate() {
+            let (x, y, h, a) = t.at(f, slot);
+            writeln!(
+                w,
+                "{f},{:.4},{slot},{},{x:.6},{y:.6},{h:.6},{}",
+                f as f64 * t.dt,
+                p.role.as_str(),
+                a as u8
+            )?;
+        }
+    }
+    w.flush()?;
+    Ok(())
+}
+
+/// A policy file holding the learned policies of one trial.
+pub fn policy_file(
+    scenario: &Scenario,
+    policies: &[(usize, FaclPolicy)],
+    origin: Option<PolicyOrigin>,
+) -> PolicyFile {
+    PolicyFile {
+        format: proto::policy::POLICY_FORMAT.to_owned(),
+        version: proto::policy::POLICY_VERSION,
+        scenario: scenario.name().to_owned(),
+        origin,
+        players: policies.iter().map(|(slot, p)| p.to_proto(*slot)).collect(),
+    }
+}
+
+/// Writes `value` as pretty JSON.
+pub fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(value)?;
+    std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))
+}
+
+/// One player's final state, for results.
+#[derive(Debug, Serialize)]
+pub struct FinalPlayer {
+    pub slot: usize,
+    pub role: &'static str,
+    pub controller: String,
+    pub x: f64,
+    pub y: f64,
+    pub heading: f64,
+    pub active: bool,
+    /// For invaders: `reached`, `captured` (with `captured_by`) or `active`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fate: Option<&'static str>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub captured_by: Option<usize>,
+}
+
+pub fn final_players(game: &Game, labels: &[String]) -> Vec<FinalPlayer> {
+    game.players()
+        .iter()
+        .enumerate()
+        .map(|(slot, p)| {
+            let role = game.role(slot);
+            let (fate, by) = match (role, game.fate(slot)) {
+                (proto::Role::Guard, _) => (None, None),
+                (_, InvaderFate::Active) => (Some("active"), None),
+                (_, InvaderFate::Reached { .. }) => (Some("reached"), None),
+                (_, InvaderFate::Captured { by, .. }) => (Some("captured"), Some(by)),
+            };
+            FinalPlayer {
+                slot,
+                role: role.as_str(),
+                controller: labels[slot].clone(),
+                x: p.pos.x,
+                y: p.pos.y,
+                heading: p.heading,
+                active: p.active,
+                fate,
+                captured_by: by,
+            }
+        })
+        .collect()
+}

@@ -1,0 +1,216 @@
+//! `territory train`: Algorithm 2 with every FACL slot learning at once.
+
+use std::path::PathBuf;
+use std::sync::Mutex;
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use proto::PolicyOrigin;
+
+use super::ScenarioArgs;
+use super::controllers::{ControllerArg, PolicyLoader, SlotArg, resolve};
+use super::output::{policy_file, write_json, write_trajectory_csv};
+use crate::plots::{CurvePlot, TrajectoryPlot, payoff_curve, trajectories};
+use crate::train::{Progress, SlotSetup, TrainConfig, summarize};
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Independent learning trials (run in parallel).
+    #[arg(long, default_value_t = 10)]
+    pub trials: usize,
+    /// Epochs per trial: each a training episode and a test episode.
+    #[arg(long, default_value_t = 500)]
+    pub epochs: usize,
+    /// Seed of the run; trial p uses stream p of it.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Output directory (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Controller of every invader: facl (learns), facl:FILE (learns on from FILE),
+    /// frozen:FILE, apollonius, straight.
+    #[arg(long, visible_alias = "invaders", default_value = "facl")]
+    pub invader: ControllerArg,
+    /// Controller of every guard, as for --invader.
+    #[arg(long, visible_alias = "guard", default_value = "facl")]
+    pub guards: ControllerArg,
+    /// Controller of one slot, overriding its role's: `--player 1=apollonius`.
+    #[arg(long, value_name = "SLOT=CONTROLLER")]
+    pub player: Vec<SlotArg>,
+    /// Epochs averaged for the final payoff.
+    #[arg(long, default_value_t = 100)]
+    pub window: usize,
+    /// Worker threads (default: all cores). Results do not depend on it.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Print the summary as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(args: TrainArgs) -> Result<()> {
+    anyhow::ensure!(
+        args.trials > 0 && args.epochs > 0,
+        "--trials and --epochs must be at least 1"
+    );
+    let scenario = args.scenario.load()?;
+    let choice = resolve(&scenario, &args.guards, &args.invader, &args.player)?;
+    let mut loader = PolicyLoader::default();
+    let mut slots = Vec::with_capacity(choice.len());
+    for (slot, c) in choice.iter().enumerate() {
+        slots.push(match c {
+            ControllerArg::Facl => SlotSetup::Learn { init: None },
+            ControllerArg::FaclFile(p) => SlotSetup::Learn {
+                init: Some(loader.policy_for(&scenario, slot, p)?),
+            },
+            ControllerArg::Frozen(p) => SlotSetup::Frozen(loader.policy_for(&scenario, slot, p)?),
+            ControllerArg::Apollonius => SlotSetup::Apollonius,
+            ControllerArg::Straight => SlotSetup::Straight,
+        });
+    }
+    let cfg = TrainConfig {
+        scenario: scenario.clone(),
+        slots,
+        trials: args.trials,
+        epochs: args.epochs,
+        seed: args.seed,
+    };
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()?;
+    std::fs::create_dir_all(args.out.join("policies"))
+        .with_context(|| format!("creating {}", args.out.display()))?;
+
+    let bar = ProgressBar::new((args.trials * args.epochs) as u64);
+    bar.set_style(ProgressStyle::with_template(
+        "{bar:40} {pos}/{len} epochs {elapsed_precise} eta {eta} {msg}",
+    )?);
+    bar.enable_steady_tick(Duration::from_millis(200));
+    let last = Mutex::new(vec![f64::NAN; args.trials]);
+    let on_progress = |p: Progress| {
+        bar.inc(1);
+        let mut last = last.lock().unwrap_or_else(|e| e.into_inner());
+        last[p.trial] = p.payoff;
+        let seen: Vec<f64> = last.iter().copied().filter(|v| v.is_finite()).collect();
+        if !seen.is_empty() {
+            bar.set_message(format!(
+                "mean test payoff {:.2}",
+                seen.iter().sum::<f64>() / seen.len() as f64
+            ));
+        }
+    };
+    let start = Instant::now();
+    let cancel = AtomicBool::new(false);
+    let result = pool.install(|| crate::train::run(&cfg, &on_progress, &cancel))?;
+    let wall = start.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+
+    let summary = summarize(&cfg, &result, args.window, wall, threads);
+    let mean = result.mean_curve();
+    let stderr = result.stderr_curve();
+    let mut csv = String::from("epoch,mean_payoff,stderr,optimal_payoff");
+    for t in 0..args.trials {
+        csv.push_str(&format!(",trial_{t}"));
+    }
+    csv.push('\n');
+    for e in 0..args.epochs {
+        csv.push_str(&format!(
+            "{},{:.6},{:.6},{:.6}",
+            e + 1,
+            mean[e],
+            stderr[e],
+            result.optimal.payoff
+        ));
+        for t in &result.trials {
+            csv.push_str(&format!(",{:.6}", t.payoffs[e]));
+        }
+        csv.push('\n');
+    }
+    std::fs::write(args.out.join("curve.csv"), csv)?;
+    write_json(&args.out.join("summary.json"), &summary)?;
+    write_json(&args.out.join("scenario.json"), scenario.spec())?;
+    for t in &result.trials {
+        let origin = PolicyOrigin {
+            job: None,
+            trial: t.trial,
+            seed: args.seed,
+            epochs: args.epochs,
+            final_payoff: *t.payoffs.last().unwrap_or(&f64::NAN),
+        };
+        let file = policy_file(&scenario, &t.policies, Some(origin));
+        write_json(
+            &args
+                .out
+                .join("policies")
+                .join(format!("trial-{:02}.json", t.trial)),
+            &file,
+        )?;
+    }
+    let title = format!(
+        "{}: mean test payoff over {} trials",
+        scenario.name(),
+        args.trials
+    );
+    payoff_curve(
+        &args.out.join("payoff.png"),
+        &CurvePlot {
+            title: &title,
+            mean: &mean,
+            stderr: &stderr,
+            optimal: Some(result.optimal.payoff),
+        },
+    )?;
+    let first = &result.trials[0];
+    let title = format!(
+        "{}: trial 0, final epoch, {} at {:.2} (dashed: optimal)",
+        scenario.name(),
+        first.outcomes.last().map_or("?", |o| o.as_str()),
+        first.payoffs.last().copied().unwrap_or(f64::NAN)
+    );
+    trajectories(
+        &args.out.join("trajectories.png"),
+        &TrajectoryPlot {
+            title: &title,
+            scenario: scenario.spec(),
+            trajectory: &first.final_trajectory,
+            optimal: Some(&result.optimal_trajectory),
+        },
+    )?;
+    write_trajectory_csv(
+        &args.out.join("final-trajectory.csv"),
+        &scenario,
+        &first.final_trajectory,
+    )?;
+
+    if args.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        println!(
+            "{}: {} trials x {} epochs in {:.2} s on {} threads ({} steps, {:.2} M steps/s)",
+            scenario.name(),
+            args.trials,
+            args.epochs,
+            wall,
+            threads,
+            summary.total_steps,
+            summary.total_steps as f64 / wall / 1e6
+        );
+        println!(
+            "final mean payoff (last {} epochs): {:.3} +- {:.3} (standard error); optimal: {:.3}",
+            summary.final_window,
+            summary.final_mean_payoff,
+            summary.final_stderr,
+            summary.optimal_payoff
+        );
+        println!("wrote {}", args.out.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,292 @@
+//! Validation of a [`ScenarioSpec`] into a [`Scenario`] the simulation can trust.
+//!
+//! Every check names the JSON field it refuses (`players[1].speed`), so a user editing a copy of
+//! `territory scenario show` output can find the mistake. Nothing here touches I/O.
+
+use proto::{ArenaSpec, PlayerSpec, Role, ScenarioSpec};
+
+/// At most this many players in one game: enough for any experiment the rule bases can afford,
+/// small enough that a hostile scenario cannot ask the server for unbounded work per step.
+pub const MAX_PLAYERS: usize = 64;
+/// At most this many steps in one episode (time_limit / dt), so an episode is bounded.
+pub const MAX_STEPS: u64 = 10_000_000;
+/// An invader may observe at most this many guards: its rule base grows as 49^K.
+pub const MAX_OBSERVED_GUARDS: usize = 3;
+/// The largest rule base a scenario may ask for (two f64 vectors of this length per player).
+pub const MAX_RULES: usize = 1 << 24;
+
+/// A scenario that was refused, with the field at fault.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{field}: {reason}")]
+pub struct InvalidScenario {
+    /// JSON path of the offending field, e.g. `players[1].start.x`.
+    pub field: String,
+    /// What is wrong with it and what would be accepted.
+    pub reason: String,
+}
+
+fn bad(field: impl Into<String>, reason: impl Into<String>) -> InvalidScenario {
+    InvalidScenario {
+        field: field.into(),
+        reason: reason.into(),
+    }
+}
+
+/// A validated scenario: the spec plus the slot lists the simulation uses every step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scenario {
+    spec: ScenarioSpec,
+    guards: Vec<usize>,
+    invaders: Vec<usize>,
+    max_steps: u64,
+}
+
+impl Scenario {
+    /// Checks every field of `spec` and refuses the first impossible one.
+    pub fn new(spec: ScenarioSpec) -> Result<Self, InvalidScenario> {
+        validate(&spec)?;
+        let guards = slots(&spec, Role::Guard);
+        let invaders = slots(&spec, Role::Invader);
+        let max_steps = (spec.time_limit / spec.dt).round() as u64;
+        Ok(Self {
+            spec,
+            guards,
+            invaders,
+            max_steps,
+        })
+    }
+
+    pub fn spec(&self) -> &ScenarioSpec {
+        &self.spec
+    }
+
+    pub fn name(&self) -> &str {
+        &self.spec.name
+    }
+
+    /// Slots of the guards, in slot order.
+    pub fn guards(&self) -> &[usize] {
+        &self.guards
+    }
+
+    /// Slots of the invaders, in slot order.
+    pub fn invaders(&self) -> &[usize] {
+        &self.invaders
+    }
+
+    pub fn players(&self) -> &[PlayerSpec] {
+        &self.spec.players
+    }
+
+    /// The number of steps after which an episode is truncated.
+    pub fn max_steps(&self) -> u64 {
+        self.max_steps
+    }
+
+    /// How many guards an invader observes in this scenario (K, capped by the guards present).
+    pub fn observed_guards(&self) -> usize {
+        self.spec
+            .facl
+            .invader_observed_guards
+            .min(self.guards.len())
+    }
+
+    /// The scenario with one player slot removed (for example the paper's "guard 2 absent").
+    pub fn without_player(&self, slot: usize) -> Result<Self, InvalidScenario> {
+        let mut spec = self.spec.clone();
+        if slot >= spec.players.len() {
+            return Err(bad("players", format!("there is no player slot {slot}")));
+        }
+        spec.players.remove(slot);
+        Self::new(spec)
+    }
+}
+
+fn slots(spec: &ScenarioSpec, role: Role) -> Vec<usize> {
+    spec.players
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| p.role == role)
+        .map(|(i, _)| i)
+        .collect()
+}
+
+fn finite(field: &str, v: f64) -> Result<f64, InvalidScenario> {
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(bad(field, format!("must be a finite number, got {v}")))
+    }
+}
+
+fn positive(field: &str, v: f64) -> Result<f64, InvalidScenario> {
+    finite(field, v)?;
+    if v > 0.0 {
+        Ok(v)
+    } else {
+        Err(bad(field, format!("must be positive, got {v}")))
+    }
+}
+
+fn non_negative(field: &str, v: f64) -> Result<f64, InvalidScenario> {
+    finite(field, v)?;
+    if v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(bad(field, format!("must not be negative, got {v}")))
+    }
+}
+
+fn unit_interval(field: &str, v: f64) -> Result<f64, InvalidScenario> {
+    finite(field, v)?;
+    if (0.0..=1.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(bad(field, format!("must lie in [0, 1], got {v}")))
+    }
+}
+
+fn inside(arena: &ArenaSpec, x: f64, y: f64) -> bool {
+    (arena.x_min..=arena.x_max).contains(&x) && (arena.y_min..=arena.y_max).contains(&y)
+}
+
+fn validate(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
+    let a = &s.arena;
+    for (f, v) in [("arena.x_min", a.x_min), ("arena.x_max", a.x_max)] {
+        finite(f, v)?;
+    }
+    for (f, v) in [("arena.y_min", a.y_min), ("arena.y_max", a.y_max)] {
+        finite(f, v)?;
+    }
+    if a.x_min >= a.x_max {
+        return Err(bad(
+            "arena.x_max",
+            format!("must exceed arena.x_min ({})", a.x_min),
+        ));
+    }
+    if a.y_min >= a.y_max {
+        return Err(bad(
+            "arena.y_max",
+            format!("must exceed arena.y_min ({})", a.y_min),
+        ));
+    }
+    let t = &s.territory;
+    finite("territory.center[0]", t.center[0])?;
+    finite("territory.center[1]", t.center[1])?;
+    if !inside(a, t.center[0], t.center[1]) {
+        return Err(bad("territory.center", "must lie inside the arena"));
+    }
+    positive("territory.radius", t.radius)?;
+    non_negative("capture_radius", s.capture_radius)?;
+    positive("dt", s.dt)?;
+    positive("time_limit", s.time_limit)?;
+    if s.dt > s.time_limit {
+        return Err(bad("dt", "must not exceed time_limit"));
+    }
+    let steps = s.time_limit / s.dt;
+    if steps > MAX_STEPS as f64 {
+        return Err(bad(
+            "time_limit",
+            format!("asks for {steps:.0} steps of dt; at most {MAX_STEPS} are allowed"),
+        ));
+    }
+    positive("steering_gain", s.steering_gain)?;
+    if s.steering_gain * s.dt > 1.0 {
+        return Err(bad(
+            "steering_gain",
+            format!(
+                "steering_gain * dt must be at most 1 for the heading loop to settle, got {}",
+                s.steering_gain * s.dt
+            ),
+        ));
+    }
+    if s.players.len() > MAX_PLAYERS {
+        return Err(bad(
+            "players",
+            format!("at most {MAX_PLAYERS} players, got {}", s.players.len()),
+        ));
+    }
+    if !s.players.iter().any(|p| p.role == Role::Invader) {
+        return Err(bad(
+            "players",
+            "needs at least one player with role \"invader\"",
+        ));
+    }
+    for (i, p) in s.players.iter().enumerate() {
+        validate_player(s, i, p)?;
+    }
+    let r = &s.rewards;
+    finite("rewards.invader_territory", r.invader_territory)?;
+    finite("rewards.invader_guard", r.invader_guard)?;
+    finite("rewards.guard_invader", r.guard_invader)?;
+    finite("rewards.guard_territory", r.guard_territory)?;
+    let f = &s.facl;
+    unit_interval("facl.gamma", f.gamma)?;
+    unit_interval("facl.alpha0", f.alpha0)?;
+    unit_interval("facl.beta0", f.beta0)?;
+    non_negative("facl.sigma0_sq", f.sigma0_sq)?;
+    unit_interval("facl.alpha_decay", f.alpha_decay)?;
+    unit_interval("facl.beta_decay", f.beta_decay)?;
+    unit_interval("facl.sigma_decay", f.sigma_decay)?;
+    if !(3..=64).contains(&f.angle_sets) {
+        return Err(bad(
+            "facl.angle_sets",
+            format!("must be 3 to 64, got {}", f.angle_sets),
+        ));
+    }
+    if !(2..=64).contains(&f.offset_sets) {
+        return Err(bad(
+            "facl.offset_sets",
+            format!("must be 2 to 64, got {}", f.offset_sets),
+        ));
+    }
+    positive("facl.offset_range", f.offset_range)?;
+    if f.invader_observed_guards > MAX_OBSERVED_GUARDS {
+        return Err(bad(
+            "facl.invader_observed_guards",
+            format!(
+                "at most {MAX_OBSERVED_GUARDS}, got {}",
+                f.invader_observed_guards
+            ),
+        ));
+    }
+    let guards = s.players.iter().filter(|p| p.role == Role::Guard).count();
+    let k = f.invader_observed_guards.min(guards);
+    let rules = (f.offset_sets as f64).powi(2 * k as i32) * f.angle_sets as f64;
+    if rules > MAX_RULES as f64 {
+        return Err(bad(
+            "facl",
+            format!("the invader's rule base would have {rules:.0} rules; at most {MAX_RULES}"),
+        ));
+    }
+    Ok(())
+}
+
+fn validate_player(s: &ScenarioSpec, i: usize, p: &PlayerSpec) -> Result<(), InvalidScenario> {
+    let at = |f: &str| format!("players[{i}].{f}");
+    positive(&at("speed"), p.speed)?;
+    finite(&at("start.x"), p.start.x)?;
+    finite(&at("start.y"), p.start.y)?;
+    finite(&at("start.heading"), p.start.heading)?;
+    if !inside(&s.arena, p.start.x, p.start.y) {
+        return Err(bad(
+            at("start"),
+            format!("({}, {}) lies outside the arena", p.start.x, p.start.y),
+        ));
+    }
+    let r = &p.training_region;
+    for (name, [lo, hi]) in [("x", r.x), ("y", r.y), ("heading", r.heading)] {
+        finite(&at(&format!("training_region.{name}[0]")), lo)?;
+        finite(&at(&format!("training_region.{name}[1]")), hi)?;
+        if lo > hi {
+            return Err(bad(
+                at(&format!("training_region.{name}")),
+                "must be [min, max] with min <= max",
+            ));
+        }
+    }
+    if !inside(&s.arena, r.x[0], r.y[0]) || !inside(&s.arena, r.x[1], r.y[1]) {
+        return Err(bad(at("training_region"), "must lie inside the arena"));
+    }
+    Ok(())
+}

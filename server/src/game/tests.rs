@@ -1,0 +1,318 @@
+use std::f64::consts::{FRAC_PI_2, PI};
+
+use proto::{ArenaRule, Pose, ScenarioSpec};
+
+use super::*;
+
+fn spec(name: &str) -> ScenarioSpec {
+    builtin(name).unwrap()
+}
+
+fn game_with(mut spec: ScenarioSpec, starts: &[(f64, f64, f64)]) -> Game {
+    for (p, &(x, y, heading)) in spec.players.iter_mut().zip(starts) {
+        p.start = Pose { x, y, heading };
+    }
+    Game::new(Scenario::new(spec).unwrap())
+}
+
+/// One guard far away in a corner, one invader; the territory far from both.
+fn lone_invader(rule: ArenaRule) -> ScenarioSpec {
+    let mut s = spec("paper-one-guard");
+    s.arena_rule = rule;
+    s.territory.center = [25.0, 25.0];
+    s.territory.radius = 1.0;
+    s
+}
+
+#[test]
+fn wrap_angle_maps_to_half_open_interval() {
+    for &(a, want) in &[
+        (0.0, 0.0),
+        (PI, -PI),
+        (-PI, -PI),
+        (3.0 * PI, -PI),
+        (7.0, 7.0 - 2.0 * PI),
+    ] {
+        assert!((wrap_angle(a) - want).abs() < 1e-12, "{a}");
+    }
+    for i in -1000..1000 {
+        let a = i as f64 * 0.0137;
+        let w = wrap_angle(a);
+        assert!((-PI..PI).contains(&w));
+        assert!(
+            ((a - w) / (2.0 * PI)).fract().abs() < 1e-9
+                || ((a - w) / (2.0 * PI)).fract().abs() > 1.0 - 1e-9
+        );
+    }
+}
+
+#[test]
+fn straight_line_motion_matches_the_closed_form() {
+    // U = theta: omega = 0 and the unicycle moves at V along its heading, exactly.
+    let heading: f64 = 0.3;
+    let mut g = game_with(
+        lone_invader(ArenaRule::Stay),
+        &[(1.0, 29.0, 0.0), (3.0, 3.0, heading)],
+    );
+    let v = g.scenario().players()[1].speed;
+    for _ in 0..500 {
+        g.step(&[0.0, heading]);
+    }
+    let t = 5.0;
+    let p = g.player(1).pos;
+    // Each step adds dt*V*cos exactly; 500 additions of O(1e-2) lose at most ~500 ulps of 10.
+    assert!((p.x - (3.0 + v * t * heading.cos())).abs() < 1e-12);
+    assert!((p.y - (3.0 + v * t * heading.sin())).abs() < 1e-12);
+    assert!((g.player(1).heading - heading).abs() < 1e-15);
+}
+
+#[test]
+fn turning_matches_the_closed_form_to_second_order() {
+    // theta' = K (U - theta) with |U - theta| < pi has theta(t) = U + (theta0 - U) e^{-Kt}; the
+    // position is the integral of V (cos, sin)(theta(t)), computed here by Simpson's rule with
+    // 20000 panels (error ~1e-14). Midpoint RK2 has global error O(dt^2): with dt = 0.01, K = 1
+    // and V = 1.3 over 5 s the bound C*dt^2 with C of order K^2 V t = 6.5 gives 6.5e-4; we allow
+    // 1e-3 for the position and 1e-4 for the heading (whose constant is K^2/6 * t ~ 1).
+    let (theta0, u) = (0.0, 2.5);
+    let mut g = game_with(
+        lone_invader(ArenaRule::Stay),
+        &[(1.0, 29.0, 0.0), (10.0, 10.0, theta0)],
+    );
+    let v = g.scenario().players()[1].speed;
+    for _ in 0..500 {
+        g.step(&[0.0, u]);
+    }
+    let t = 5.0;
+    let theta = |s: f64| u + (theta0 - u) * (-s).exp();
+    let n = 20_000;
+    let h = t / n as f64;
+    let (mut ix, mut iy) = (0.0, 0.0);
+    for i in 0..=n {
+        let w = if i == 0 || i == n {
+            1.0
+        } else if i % 2 == 1 {
+            4.0
+        } else {
+            2.0
+        };
+        ix += w * theta(i as f64 * h).cos();
+        iy += w * theta(i as f64 * h).sin();
+    }
+    let (x, y) = (10.0 + v * ix * h / 3.0, 10.0 + v * iy * h / 3.0);
+    let p = g.player(1);
+    assert!(
+        (p.heading - theta(t)).abs() < 1e-4,
+        "heading {} vs {}",
+        p.heading,
+        theta(t)
+    );
+    assert!(
+        (p.pos.x - x).abs() < 1e-3 && (p.pos.y - y).abs() < 1e-3,
+        "{:?} vs ({x}, {y})",
+        p.pos
+    );
+}
+
+#[test]
+fn heading_error_is_wrapped_so_players_turn_the_short_way() {
+    // From heading 0.9*pi to U = -0.9*pi the short way is +0.2*pi (counter-clockwise, through pi).
+    let mut g = game_with(
+        lone_invader(ArenaRule::Stay),
+        &[(1.0, 29.0, 0.0), (10.0, 10.0, 0.9 * PI)],
+    );
+    g.step(&[0.0, -0.9 * PI]);
+    let h = g.player(1).heading;
+    assert!(
+        !(-0.9 * PI..=0.9 * PI).contains(&h),
+        "turned the long way: {h}"
+    );
+}
+
+#[test]
+fn stay_rule_refuses_a_step_out_of_the_arena_but_still_turns() {
+    let mut g = game_with(
+        lone_invader(ArenaRule::Stay),
+        &[(1.0, 29.0, 0.0), (29.995, 10.0, 0.0)],
+    );
+    g.step(&[0.0, FRAC_PI_2]);
+    let p = g.player(1);
+    assert_eq!(p.pos, Vec2::new(29.995, 10.0));
+    assert!(p.heading > 0.0);
+}
+
+#[test]
+fn slide_rule_clamps_each_axis() {
+    let mut g = game_with(
+        lone_invader(ArenaRule::Slide),
+        &[(1.0, 29.0, 0.0), (29.995, 10.0, 0.5)],
+    );
+    g.step(&[0.0, 0.5]);
+    let p = g.player(1);
+    assert_eq!(p.pos.x, 30.0);
+    assert!(p.pos.y > 10.0);
+}
+
+#[test]
+fn invader_reaching_the_territory_terminates_with_zero_payoff() {
+    let s = spec("paper-one-guard");
+    // Invader 0.5 units from the territory's edge, heading straight at its centre (22, 8).
+    let mut g = game_with(s, &[(1.0, 29.0, 0.0), (22.0, 11.5, -FRAC_PI_2)]);
+    let mut r = StepResult::default();
+    for _ in 0..100 {
+        r = g.step(&[0.0, -FRAC_PI_2]);
+        if r.done() {
+            break;
+        }
+    }
+    assert!(r.terminated && !r.truncated);
+    assert_eq!(g.outcome(), Some(Outcome::Reached));
+    assert_eq!(g.payoff(), 0.0);
+    // 0.5 units at 1.3 units/s is 0.385 s: the 39th step crosses the edge.
+    assert_eq!(g.fate(1), InvaderFate::Reached { step: 39 });
+}
+
+#[test]
+fn capture_within_the_capture_radius_terminates_with_the_distance_payoff() {
+    let s = spec("paper-one-guard");
+    // Guard at (10, 20) heading +x, invader at (13, 20) heading straight at it.
+    let mut g = game_with(s, &[(10.0, 20.0, 0.0), (13.0, 20.0, PI)]);
+    let mut r = StepResult::default();
+    for _ in 0..100 {
+        r = g.step(&[0.0, PI]);
+        if r.done() {
+            break;
+        }
+    }
+    assert!(r.terminated);
+    assert_eq!(g.outcome(), Some(Outcome::Captured));
+    // The gap of 3 closes at 2.3 units/s; it is 2 after 1/2.3 = 0.435 s, at step 44.
+    assert!(matches!(
+        g.fate(1),
+        InvaderFate::Captured { step: 44, by: 0 }
+    ));
+    let inv = g.player(1).pos;
+    let want = ((inv - Vec2::new(22.0, 8.0)).norm() - 3.0).max(0.0);
+    assert!((g.payoff() - want).abs() < 1e-12);
+}
+
+#[test]
+fn time_limit_truncates() {
+    let mut s = lone_invader(ArenaRule::Stay);
+    s.time_limit = 1.0;
+    let mut g = game_with(s, &[(1.0, 1.0, 0.0), (15.0, 5.0, PI)]);
+    let mut n = 0;
+    loop {
+        n += 1;
+        let r = g.step(&[PI, PI]);
+        if r.done() {
+            assert!(r.truncated && !r.terminated);
+            break;
+        }
+    }
+    assert_eq!(n, 100);
+    assert_eq!(g.outcome(), Some(Outcome::Timeout));
+    assert!((g.time() - 1.0).abs() < 1e-12);
+}
+
+#[test]
+fn observations_follow_eqs_4_to_6() {
+    let g = Game::new(Scenario::new(spec("paper-two-guards")).unwrap());
+    // Guard 1 at (5, 5), invader at (5, 25), territory centre (22, 8).
+    let o = g.observation(0);
+    assert_eq!(o.len(), 3);
+    assert!((o[0] - (3.0f64).atan2(17.0)).abs() < 1e-12);
+    assert_eq!((o[1], o[2]), (0.0, 20.0));
+    // The invader sees both guards, guard 1 first.
+    let o = g.observation(2);
+    assert_eq!(o.len(), 5);
+    assert!((o[0] - (-17.0f64).atan2(17.0)).abs() < 1e-12);
+    assert_eq!(&o[1..], &[0.0, -20.0, 20.0, 0.0]);
+}
+
+#[test]
+fn rewards_follow_eqs_23_and_26() {
+    let mut g = Game::new(Scenario::new(spec("paper-two-guards")).unwrap());
+    let before: Vec<Vec2> = g.players().iter().map(|p| p.pos).collect();
+    g.step(&[0.0, -FRAC_PI_2, 0.0]);
+    let after: Vec<Vec2> = g.players().iter().map(|p| p.pos).collect();
+    let c = Vec2::new(22.0, 8.0);
+    let d = |a: Vec2, b: Vec2| (a - b).norm();
+    let g1 = 1.1 * (d(before[0], before[2]) - d(after[0], after[2]))
+        + 1.0 * (d(before[0], c) - d(after[0], c));
+    assert!((g.reward(0) - g1).abs() < 1e-12);
+    let inv = 3.0 * (d(before[2], c) - d(after[2], c))
+        + (d(after[2], after[0]) - d(before[2], before[0]))
+        + (d(after[2], after[1]) - d(before[2], before[1]));
+    assert!((g.reward(2) - inv).abs() < 1e-12);
+}
+
+#[test]
+fn an_invader_observes_its_nearest_guards_in_slot_order() {
+    let mut s = spec("four-guards-two-invaders");
+    s.players.truncate(5);
+    // Guards at (5,5), (25,25), (25,5), (15,15); invader at (21, 20): the nearest two are slot 1
+    // (squared distance 41) and slot 3 (61); slot 2 (241) and slot 0 (481) are left out.
+    s.players[4].start = Pose {
+        x: 21.0,
+        y: 20.0,
+        heading: 0.0,
+    };
+    let g = Game::new(Scenario::new(s).unwrap());
+    let o = g.observation(4);
+    assert_eq!(o.len(), 5);
+    // Slot 1 first, then slot 3.
+    assert_eq!(&o[1..], &[4.0, 5.0, -6.0, -5.0]);
+}
+
+#[test]
+fn scenario_validation_names_the_field() {
+    let mut s = spec("paper-two-guards");
+    s.players[1].speed = -1.0;
+    assert_eq!(Scenario::new(s).unwrap_err().field, "players[1].speed");
+    let mut s = spec("paper-two-guards");
+    s.players.retain(|p| p.role == Role::Guard);
+    assert_eq!(Scenario::new(s).unwrap_err().field, "players");
+    let mut s = spec("paper-two-guards");
+    s.players[2].start.x = 31.0;
+    assert_eq!(Scenario::new(s).unwrap_err().field, "players[2].start");
+    let mut s = spec("paper-two-guards");
+    s.players[0].start.heading = f64::NAN;
+    assert_eq!(
+        Scenario::new(s).unwrap_err().field,
+        "players[0].start.heading"
+    );
+    let mut s = spec("paper-two-guards");
+    s.dt = 0.0;
+    assert_eq!(Scenario::new(s).unwrap_err().field, "dt");
+    let mut s = spec("paper-two-guards");
+    s.facl.gamma = 1.5;
+    assert_eq!(Scenario::new(s).unwrap_err().field, "facl.gamma");
+}
+
+#[test]
+fn several_invaders_end_one_by_one() {
+    let s = spec("four-guards-two-invaders");
+    let mut g = game_with(
+        s,
+        &[
+            (1.0, 1.0, 0.0),
+            (29.0, 1.0, 0.0),
+            (1.0, 29.0, 0.0),
+            (10.0, 20.0, 0.0),
+            (22.0, 11.5, -FRAC_PI_2),
+            (13.0, 20.0, PI),
+        ],
+    );
+    let mut r = StepResult::default();
+    for _ in 0..200 {
+        r = g.step(&[0.0, 0.0, 0.0, 0.0, -FRAC_PI_2, PI]);
+        if r.done() {
+            break;
+        }
+    }
+    assert!(r.terminated);
+    assert_eq!(g.outcome(), Some(Outcome::Mixed));
+    assert!(matches!(g.fate(4), InvaderFate::Reached { .. }));
+    assert!(matches!(g.fate(5), InvaderFate::Captured { by: 3, .. }));
+    assert!((g.payoff() - 0.5 * g.invader_payoff(5)).abs() < 1e-12);
+}

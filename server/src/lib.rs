@@ -1,0 +1,16 @@
+//! Territory: the guarding-a-territory game, fuzzy actor-critic learners, the Apollonius optimal
+//! policy, and the server and CLI around them.
+//!
+//! The core folders (`game`, `fuzzy`, `facl`, `apollonius`, `policies`, `train`) are pure: they
+//! take time steps and random generators as arguments and never touch tokio, axum, storage, the
+//! clock or the terminal. The shell folders (`cli`, `plots`) do the I/O. See ARCHITECTURE.md.
+
+pub mod apollonius;
+pub mod facl;
+pub mod fuzzy;
+pub mod game;
+pub mod policies;
+pub mod train;
+
+pub mod cli;
+pub mod plots;

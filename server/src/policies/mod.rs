@@ -1,0 +1,311 @@
+//! Who steers each slot, and a [`Match`] that runs a game with one controller per slot.
+//!
+//! The same `Match` serves a training epoch, a test epoch, a CLI evaluation and a live session
+//! tick: ask every controller for its desired heading, step the game, let learning slots learn.
+//! Pure code: a human's heading arrives as [`Controller::External`], set by the shell; no I/O.
+
+use proto::Pose;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::apollonius::{Planner, straight_heading};
+use crate::facl::{FaclAgent, Rates, StepEnd};
+use crate::fuzzy::Activation;
+use crate::game::{Game, Outcome, StepResult, wrap_angle};
+
+/// What drives one player slot.
+#[derive(Debug, Clone)]
+pub enum Controller {
+    /// A fuzzy actor-critic controller; it learns (online FACL, exploring) when `learn` is set.
+    Facl { agent: Box<FaclAgent>, learn: bool },
+    /// The Apollonius-circle optimal policy.
+    Apollonius,
+    /// The naive baseline: straight for the territory (invader) or the nearest invader (guard).
+    Straight,
+    /// A heading set from outside, for example by a person; it holds until changed.
+    External { heading: f64 },
+}
+
+impl Controller {
+    pub fn facl(agent: FaclAgent, learn: bool) -> Self {
+        Controller::Facl {
+            agent: Box::new(agent),
+            learn,
+        }
+    }
+
+    /// A short label for reports: `facl`, `facl-learning`, `apollonius`, `straight`, `external`.
+    pub fn label(&self) -> &'static str {
+        match self {
+            Controller::Facl { learn: true, .. } => "facl-learning",
+            Controller::Facl { learn: false, .. } => "facl",
+            Controller::Apollonius => "apollonius",
+            Controller::Straight => "straight",
+            Controller::External { .. } => "external",
+        }
+    }
+}
+
+/// The result of one finished episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodeSummary {
+    pub outcome: Outcome,
+    pub payoff: f64,
+    pub steps: u64,
+    pub time: f64,
+}
+
+/// A recorded episode: one frame per step (the reset state first), `x, y, heading, active` per
+/// slot, stored flat so recording allocates only when the buffer grows.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Trajectory {
+    pub dt: f64,
+    pub players: usize,
+    /// Row-major frames: `[x, y, heading, active]` for each slot.
+    pub data: Vec<f64>,
+}
+
+impl Trajectory {
+    pub fn new(game: &Game) -> Self {
+        let mut t = Self {
+            dt: game.scenario().spec().dt,
+            players: game.players().len(),
+            data: Vec::new(),
+        };
+        t.push(game);
+        t
+    }
+
+    pub fn push(&mut self, game: &Game) {
+        for p in game.players() {
+            self.data.extend_from_slice(&[
+                p.pos.x,
+                p.pos.y,
+                p.heading,
+                if p.active { 1.0 } else { 0.0 },
+            ]);
+        }
+    }
+
+    pub fn frames(&self) -> usize {
+        if self.players == 0 {
+            0
+        } else {
+            self.data.len() / (4 * self.players)
+        }
+    }
+
+    /// `(x, y, heading, active)` of `slot` at frame `f`.
+    pub fn at(&self, f: usize, slot: usize) -> (f64, f64, f64, bool) {
+        let k = 4 * (f * self.players + slot);
+        let d = &self.data[k..k + 4];
+        (d[0], d[1], d[2], d[3] != 0.0)
+    }
+}
+
+/// A game plus one controller per slot.
+#[derive(Debug, Clone)]
+pub struct Match {
+    game: Game,
+    controllers: Vec<Controller>,
+    planner: Planner,
+    uses_planner: bool,
+    headings: Vec<f64>,
+    was_active: Vec<bool>,
+    scratch: Activation,
+}
+
+impl Match {
+    /// # Panics
+    /// If there is not exactly one controller per slot.
+    pub fn new(game: Game, controllers: Vec<Controller>) -> Self {
+        assert_eq!(
+            controllers.len(),
+            game.players().len(),
+            "one controller per slot"
+        );
+        let n = controllers.len();
+        let uses_planner = controllers
+            .iter()
+            .any(|c| matches!(c, Controller::Apollonius));
+        let mut m = Self {
+            game,
+            controllers,
+            planner: Planner::new(),
+            uses_planner,
+            headings: vec![0.0; n],
+            was_active: vec![true; n],
+            scratch: Activation::default(),
+        };
+        m.begin_agents();
+        m
+    }
+
+    pub fn game(&self) -> &Game {
+        &self.game
+    }
+
+    pub fn controllers(&self) -> &[Controller] {
+        &self.controllers
+    }
+
+    pub fn controller_mut(&mut self, slot: usize) -> &mut Controller {
+        &mut self.controllers[slot]
+    }
+
+    /// Takes the controllers back (for example to keep the learned policies).
+    pub fn into_controllers(self) -> Vec<Controller> {
+        self.controllers
+    }
+
+    /// Restarts from the given starts.
+    pub fn reset(&mut self, starts: &[Pose]) {
+        self.game.reset(starts);
+        self.begin_agents();
+    }
+
+    /// Restarts from the scenario's test starts.
+    pub fn reset_to_test_starts(&mut self) {
+        self.game.reset_to_test_starts();
+        self.begin_agents();
+    }
+
+    fn begin_agents(&mut self) {
+        for (slot, c) in self.controllers.iter_mut().enumerate() {
+            if let Controller::Facl { agent, .. } = c {
+                agent.begin(self.game.observation(slot));
+            }
+        }
+    }
+
+    /// The heading each slot asked for at the last step.
+    pub fn last_headings(&self) -> &[f64] {
+        &self.headings
+    }
+
+    /// One step: every controller chooses, the game moves, and the FACL slots whose `learn` flag
+    /// is set learn with `rates` (exploring with `rates.sigma`) when `learning` is true. Test
+    /// episodes pass `learning = false`: every FACL slot then plays its greedy heading.
+    pub fn step(&mut self, rates: &Rates, learning: bool, rng: &mut impl Rng) -> StepResult {
+        if self.uses_planner {
+            self.planner.plan(&self.game);
+        }
+        for slot in 0..self.controllers.len() {
+            let p = self.game.player(slot);
+            self.was_active[slot] = p.active;
+            if !p.active {
+                self.headings[slot] = p.heading;
+                continue;
+            }
+            self.headings[slot] = match &mut self.controllers[slot] {
+                Controller::Facl { agent, learn } => {
+                    let sigma = if learning && *learn { rates.sigma } else { 0.0 };
+                    agent.act(sigma, rng)
+                }
+                Controller::Apollonius => self.planner.heading(&self.game, slot),
+                Controller::Straight => straight_heading(&self.game, slot),
+                Controller::External { heading } => *heading,
+            };
+        }
+        let r = self.game.step(&self.headings);
+        for slot in 0..self.controllers.len() {
+            if !self.was_active[slot] {
+                continue;
+            }
+            if let Controller::Facl { agent, learn } = &mut self.controllers[slot] {
+                let obs = self.game.observation(slot);
+                if learning && *learn {
+                    let end = if !self.game.player(slot).active || r.terminated {
+                        StepEnd::Terminal
+                    } else if r.truncated {
+                        StepEnd::Truncated
+                    } else {
+                        StepEnd::Continue
+                    };
+                    agent.learn(rates, self.game.reward(slot), obs, end);
+                } else {
+                    agent.observe(obs);
+                }
+            }
+        }
+        r
+    }
+
+    /// Plays the episode from the current state to its end.
+    pub fn run(
+        &mut self,
+        rates: &Rates,
+        learning: bool,
+        rng: &mut impl Rng,
+        mut trace: Option<&mut Trajectory>,
+    ) -> EpisodeSummary {
+        while !self.game.is_over() {
+            self.step(rates, learning, rng);
+            if let Some(t) = trace.as_deref_mut() {
+                t.push(&self.game);
+            }
+        }
+        self.summary().expect("the episode is over")
+    }
+
+    /// The summary once the game is over.
+    pub fn summary(&self) -> Option<EpisodeSummary> {
+        let outcome = self.game.outcome()?;
+        Some(EpisodeSummary {
+            outcome,
+            payoff: self.game.payoff(),
+            steps: self.game.steps(),
+            time: self.game.time(),
+        })
+    }
+
+    /// For each FACL slot, whether the linear average of its firing consequents points more than
+    /// a quarter turn away from their circular mean (the wrap trap of DESIGN.md section 2).
+    pub fn wrap_disagreements(&mut self, out: &mut [bool]) {
+        for (slot, c) in self.controllers.iter().enumerate() {
+            out[slot] = false;
+            if let Controller::Facl { agent, .. } = c {
+                let policy = agent.policy();
+                policy
+                    .rule_base()
+                    .activate(self.game.observation(slot), &mut self.scratch);
+                let linear = self.scratch.dot_pair(policy.params()).0;
+                let (mut s, mut co) = (0.0, 0.0);
+                for (r, w) in self.scratch.iter() {
+                    let (a, b) = policy.actor(r).sin_cos();
+                    s += w * a;
+                    co += w * b;
+                }
+                if s.hypot(co) > 1e-9 {
+                    out[slot] =
+                        wrap_angle(linear - s.atan2(co)).abs() > std::f64::consts::FRAC_PI_2;
+                }
+            }
+        }
+    }
+}
+
+/// The payoff of optimal play: every slot plays the Apollonius policy from `starts`.
+pub fn optimal_episode(
+    game: &Game,
+    starts: &[Pose],
+    trace: Option<&mut Trajectory>,
+) -> EpisodeSummary {
+    let mut g = game.clone();
+    g.reset(starts);
+    let controllers = vec![Controller::Apollonius; g.players().len()];
+    let mut m = Match::new(g, controllers);
+    let rates = Rates {
+        alpha: 0.0,
+        beta: 0.0,
+        sigma: 0.0,
+        gamma: 0.0,
+        terminal: Default::default(),
+    };
+    // The Apollonius policy draws no random numbers; any generator will do.
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    m.run(&rates, false, &mut rng, trace)
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,401 @@
+//! The Train-Test algorithm (Algorithm 2, section 5).
+//!
+//! A trial starts every learning slot from W = 0, zeta = 0 and runs `epochs` epochs; an epoch is
+//! a training episode from random starts drawn uniformly in each player's training region (learning
+//! and exploring, with the rates of that epoch), then a test episode from the fixed test starts
+//! with learning and exploration off, whose payoff is recorded. Trials are independent and run in
+//! parallel on rayon's pool; trial p draws from ChaCha8 seeded with the run's seed on stream p, so
+//! the numbers do not depend on the number of threads or the order trials finish in.
+//!
+//! Pure code: progress goes out through a callback and cancellation comes in through a flag,
+//! checked between epochs; no I/O, no clock.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use proto::{OutcomeCounts, Pose, TrainSummary};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use crate::facl::{FaclAgent, FaclPolicy, Rates};
+use crate::game::{Game, Outcome, Scenario};
+use crate::policies::{Controller, EpisodeSummary, Match, Trajectory, optimal_episode};
+
+/// How one slot plays during training.
+#[derive(Debug, Clone)]
+pub enum SlotSetup {
+    /// Learns with FACL, from zeros or from a given policy.
+    Learn { init: Option<FaclPolicy> },
+    /// Plays a fixed FACL policy without learning.
+    Frozen(FaclPolicy),
+    /// Plays the Apollonius optimal policy.
+    Apollonius,
+    /// Plays the straight-line baseline.
+    Straight,
+}
+
+impl SlotSetup {
+    pub fn label(&self) -> &'static str {
+        match self {
+            SlotSetup::Learn { init: None } => "facl",
+            SlotSetup::Learn { init: Some(_) } => "facl (continued)",
+            SlotSetup::Frozen(_) => "facl (frozen)",
+            SlotSetup::Apollonius => "apollonius",
+            SlotSetup::Straight => "straight",
+        }
+    }
+}
+
+/// A training run.
+#[derive(Debug, Clone)]
+pub struct TrainConfig {
+    pub scenario: Scenario,
+    /// One setup per slot.
+    pub slots: Vec<SlotSetup>,
+    pub trials: usize,
+    pub epochs: usize,
+    pub seed: u64,
+}
+
+/// A run that was cancelled before it finished.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("the training run was cancelled")]
+pub struct Cancelled;
+
+/// Progress of one trial: `epoch` epochs done, the last test payoff.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Progress {
+    pub trial: usize,
+    pub epoch: usize,
+    pub payoff: f64,
+    /// Game steps this trial has simulated so far.
+    pub steps: u64,
+}
+
+/// One trial's results.
+#[derive(Debug, Clone)]
+pub struct TrialResult {
+    pub trial: usize,
+    /// Test payoff per epoch.
+    pub payoffs: Vec<f64>,
+    /// Test outcome per epoch.
+    pub outcomes: Vec<Outcome>,
+    /// The learned policies, by slot.
+    pub policies: Vec<(usize, FaclPolicy)>,
+    /// Game steps simulated, training and test.
+    pub steps: u64,
+    /// The test episode of the last epoch.
+    pub final_trajectory: Trajectory,
+    /// Fraction of the last test episode's steps, over FACL slots, where the linear average of
+    /// the firing consequents pointed more than a quarter turn from their circular mean.
+    pub wrap_disagreement: f64,
+}
+
+/// A whole run's results.
+#[derive(Debug, Clone)]
+pub struct TrainResult {
+    pub trials: Vec<TrialResult>,
+    /// Every slot optimal (Apollonius) from the test starts.
+    pub optimal: EpisodeSummary,
+    pub optimal_trajectory: Trajectory,
+}
+
+impl TrainResult {
+    /// Game steps simulated by all trials, plus the optimal episode.
+    pub fn steps(&self) -> u64 {
+        self.trials.iter().map(|t| t.steps).sum::<u64>() + self.optimal.steps
+    }
+
+    /// The mean test payoff per epoch over the trials.
+    pub fn mean_curve(&self) -> Vec<f64> {
+        let n = self.trials.len() as f64;
+        let epochs = self.trials.first().map_or(0, |t| t.payoffs.len());
+        (0..epochs)
+            .map(|e| self.trials.iter().map(|t| t.payoffs[e]).sum::<f64>() / n)
+            .collect()
+    }
+
+    /// The standard error of the mean test payoff per epoch (0 with one trial).
+    pub fn stderr_curve(&self) -> Vec<f64> {
+        let epochs = self.trials.first().map_or(0, |t| t.payoffs.len());
+        (0..epochs)
+            .map(|e| mean_stderr(&self.trials.iter().map(|t| t.payoffs[e]).collect::<Vec<_>>()).1)
+            .collect()
+    }
+
+    /// Each trial's mean test payoff over its last `window` epochs.
+    pub fn trial_finals(&self, window: usize) -> Vec<f64> {
+        self.trials
+            .iter()
+            .map(|t| {
+                let w = window.min(t.payoffs.len()).max(1);
+                t.payoffs[t.payoffs.len().saturating_sub(w)..]
+                    .iter()
+                    .sum::<f64>()
+                    / w as f64
+            })
+            .collect()
+    }
+
+    /// The mean over trials of [`TrainResult::trial_finals`], with its standard error.
+    pub fn final_payoff(&self, window: usize) -> (f64, f64) {
+        mean_stderr(&self.trial_finals(window))
+    }
+}
+
+/// Mean and standard error of the mean (sample standard deviation / sqrt(n); 0 for n < 2).
+pub fn mean_stderr(xs: &[f64]) -> (f64, f64) {
+    let n = xs.len() as f64;
+    if xs.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let mean = xs.iter().sum::<f64>() / n;
+    if xs.len() < 2 {
+        return (mean, 0.0);
+    }
+    let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, (var / n).sqrt())
+}
+
+/// The generator of trial `trial` of a run seeded with `seed`.
+pub fn trial_rng(seed: u64, trial: usize) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(trial as u64);
+    rng
+}
+
+/// Runs every trial (in parallel on the current rayon pool) and the optimal episode.
+pub fn run(
+    cfg: &TrainConfig,
+    progress: &(dyn Fn(Progress) + Sync),
+    cancel: &AtomicBool,
+) -> Result<TrainResult, Cancelled> {
+    let trials: Result<Vec<TrialResult>, Cancelled> = (0..cfg.trials)
+        .into_par_iter()
+        .map(|p| run_trial(cfg, p, progress, cancel))
+        .collect();
+    let game = Game::new(cfg.scenario.clone());
+    let starts = test_starts(&cfg.scenario);
+    let mut optimal_trajectory = Trajectory::new(&game);
+    let optimal = optimal_episode(&game, &starts, Some(&mut optimal_trajectory));
+    Ok(TrainResult {
+        trials: trials?,
+        optimal,
+        optimal_trajectory,
+    })
+}
+
+/// The scenario's test starts.
+pub fn test_starts(s: &Scenario) -> Vec<Pose> {
+    s.players().iter().map(|p| p.start).collect()
+}
+
+/// Draws a start in every slot's training region; redraws (up to 1000 times) a draw in which an
+/// invader would end at once, inside the territory or within capture range.
+fn random_starts(game: &mut Game, rng: &mut ChaCha8Rng, out: &mut Vec<Pose>) {
+    for _ in 0..1000 {
+        out.clear();
+        for p in game.scenario().players() {
+            let r = p.training_region;
+            out.push(Pose {
+                x: uniform(rng, r.x),
+                y: uniform(rng, r.y),
+                heading: uniform(rng, r.heading),
+            });
+        }
+        game.reset(out);
+        if !game.is_over() {
+            return;
+        }
+    }
+}
+
+fn uniform(rng: &mut ChaCha8Rng, [lo, hi]: [f64; 2]) -> f64 {
+    if hi > lo {
+        rng.random_range(lo..hi)
+    } else {
+        lo
+    }
+}
+
+fn controllers(cfg: &TrainConfig) -> Vec<Controller> {
+    cfg.slots
+        .iter()
+        .enumerate()
+        .map(|(slot, s)| match s {
+            SlotSetup::Learn { init } => {
+                let policy = init
+                    .clone()
+                    .unwrap_or_else(|| FaclPolicy::zeros(&cfg.scenario, slot));
+                Controller::facl(FaclAgent::new(policy), true)
+            }
+            SlotSetup::Frozen(p) => Controller::facl(FaclAgent::new(p.clone()), false),
+            SlotSetup::Apollonius => Controller::Apollonius,
+            SlotSetup::Straight => Controller::Straight,
+        })
+        .collect()
+}
+
+/// Runs trial `trial` of `cfg`.
+pub fn run_trial(
+    cfg: &TrainConfig,
+    trial: usize,
+    progress: &(dyn Fn(Progress) + Sync),
+    cancel: &AtomicBool,
+) -> Result<TrialResult, Cancelled> {
+    assert_eq!(
+        cfg.slots.len(),
+        cfg.scenario.players().len(),
+        "one setup per slot"
+    );
+    let mut rng = trial_rng(cfg.seed, trial);
+    let mut m = Match::new(Game::new(cfg.scenario.clone()), controllers(cfg));
+    let test = test_starts(&cfg.scenario);
+    let mut starts = Vec::with_capacity(test.len());
+    let mut payoffs = Vec::with_capacity(cfg.epochs);
+    let mut outcomes = Vec::with_capacity(cfg.epochs);
+    let mut steps = 0u64;
+    let mut final_trajectory = Trajectory::default();
+    let mut wrap_disagreement = 0.0;
+    for epoch in 0..cfg.epochs {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(Cancelled);
+        }
+        let rates = Rates::for_epoch(&cfg.scenario, epoch);
+        // Training episode.
+        let mut game = m.game().clone();
+        random_starts(&mut game, &mut rng, &mut starts);
+        m.reset(&starts);
+        steps += m.run(&rates, true, &mut rng, None).steps;
+        // Test episode.
+        m.reset(&test);
+        let last = epoch + 1 == cfg.epochs;
+        let summary = if last {
+            final_trajectory = Trajectory::new(m.game());
+            let (s, w) = run_measured(&mut m, &rates, &mut rng, &mut final_trajectory);
+            wrap_disagreement = w;
+            s
+        } else {
+            m.run(&rates, false, &mut rng, None)
+        };
+        steps += summary.steps;
+        payoffs.push(summary.payoff);
+        outcomes.push(summary.outcome);
+        progress(Progress {
+            trial,
+            epoch: epoch + 1,
+            payoff: summary.payoff,
+            steps,
+        });
+    }
+    let policies = m
+        .into_controllers()
+        .into_iter()
+        .enumerate()
+        .filter_map(|(slot, c)| match (c, &cfg.slots[slot]) {
+            (Controller::Facl { agent, .. }, SlotSetup::Learn { .. }) => {
+                Some((slot, agent.into_policy()))
+            }
+            _ => None,
+        })
+        .collect();
+    Ok(TrialResult {
+        trial,
+        payoffs,
+        outcomes,
+        policies,
+        steps,
+        final_trajectory,
+        wrap_disagreement,
+    })
+}
+
+/// A test episode that records its trajectory and how often the wrap trap shows.
+fn run_measured(
+    m: &mut Match,
+    rates: &Rates,
+    rng: &mut ChaCha8Rng,
+    trace: &mut Trajectory,
+) -> (EpisodeSummary, f64) {
+    let n = m.controllers().len();
+    let facl = m
+        .controllers()
+        .iter()
+        .filter(|c| matches!(c, Controller::Facl { .. }))
+        .count();
+    let mut flags = vec![false; n];
+    let (mut flips, mut samples) = (0usize, 0usize);
+    while !m.game().is_over() {
+        m.wrap_disagreements(&mut flags);
+        flips += flags.iter().filter(|&&f| f).count();
+        samples += facl;
+        m.step(rates, false, rng);
+        trace.push(m.game());
+    }
+    let frac = if samples == 0 {
+        0.0
+    } else {
+        flips as f64 / samples as f64
+    };
+    (m.summary().expect("the episode is over"), frac)
+}
+
+/// The run's summary. `wall_seconds` and `threads` come from the caller, which owns the clock.
+pub fn summarize(
+    cfg: &TrainConfig,
+    result: &TrainResult,
+    window: usize,
+    wall_seconds: f64,
+    threads: usize,
+) -> TrainSummary {
+    let (final_mean_payoff, final_stderr) = result.final_payoff(window);
+    let mut final_outcomes = OutcomeCounts::default();
+    let mut window_outcomes = OutcomeCounts::default();
+    for t in &result.trials {
+        t.outcomes
+            .last()
+            .into_iter()
+            .for_each(|&o| count(&mut final_outcomes, o));
+        let w = window.min(t.outcomes.len());
+        t.outcomes[t.outcomes.len() - w..]
+            .iter()
+            .for_each(|&o| count(&mut window_outcomes, o));
+    }
+    let n = result.trials.len().max(1) as f64;
+    TrainSummary {
+        scenario: cfg.scenario.spec().clone(),
+        controllers: cfg.slots.iter().map(|s| s.label().to_owned()).collect(),
+        trials: cfg.trials,
+        epochs: cfg.epochs,
+        seed: cfg.seed,
+        final_window: window.min(cfg.epochs),
+        final_mean_payoff,
+        final_stderr,
+        trial_finals: result.trial_finals(window),
+        optimal_payoff: result.optimal.payoff,
+        optimal_outcome: result.optimal.outcome.as_str().to_owned(),
+        final_outcomes,
+        window_outcomes,
+        wrap_disagreement: result
+            .trials
+            .iter()
+            .map(|t| t.wrap_disagreement)
+            .sum::<f64>()
+            / n,
+        total_steps: result.steps(),
+        wall_seconds,
+        threads,
+    }
+}
+
+fn count(c: &mut OutcomeCounts, o: Outcome) {
+    match o {
+        Outcome::Captured => c.captured += 1,
+        Outcome::Reached => c.reached += 1,
+        Outcome::Mixed => c.mixed += 1,
+        Outcome::Timeout => c.timeout += 1,
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,145 @@
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+use super::*;
+use crate::game::builtin;
+
+fn config(name: &str, trials: usize, epochs: usize, seed: u64) -> TrainConfig {
+    let scenario = Scenario::new(builtin(name).unwrap()).unwrap();
+    let slots = vec![SlotSetup::Learn { init: None }; scenario.players().len()];
+    TrainConfig {
+        scenario,
+        slots,
+        trials,
+        epochs,
+        seed,
+    }
+}
+
+fn run_on(threads: usize, cfg: &TrainConfig) -> TrainResult {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| run(cfg, &|_| {}, &AtomicBool::new(false)))
+        .unwrap()
+}
+
+#[test]
+fn same_seed_same_payoffs_and_weights_whatever_the_threads() {
+    let cfg = config("paper-two-guards", 4, 15, 42);
+    let a = run_on(1, &cfg);
+    let b = run_on(2, &cfg);
+    let c = run_on(2, &cfg);
+    for ((x, y), z) in a.trials.iter().zip(&b.trials).zip(&c.trials) {
+        assert_eq!(x.payoffs, y.payoffs);
+        assert_eq!(y.payoffs, z.payoffs);
+        assert_eq!(x.final_trajectory, y.final_trajectory);
+        for ((sx, px), (sy, py)) in x.policies.iter().zip(&y.policies) {
+            assert_eq!(sx, sy);
+            assert_eq!(px, py, "weights of slot {sx} differ");
+        }
+    }
+    assert_eq!(a.steps(), b.steps());
+    // A different seed is a different run.
+    let d = run_on(2, &config("paper-two-guards", 4, 15, 43));
+    assert_ne!(a.trials[0].payoffs, d.trials[0].payoffs);
+}
+
+#[test]
+fn trials_draw_from_distinct_streams() {
+    use rand::RngExt;
+    let mut a = trial_rng(1, 0);
+    let mut b = trial_rng(1, 1);
+    let xa: Vec<u64> = (0..4).map(|_| a.random()).collect();
+    let xb: Vec<u64> = (0..4).map(|_| b.random()).collect();
+    assert_ne!(xa, xb);
+}
+
+#[test]
+fn cancel_stops_between_epochs() {
+    let cfg = config("paper-two-guards", 2, 1000, 1);
+    let cancel = AtomicBool::new(false);
+    let seen = AtomicUsize::new(0);
+    let progress = |_: Progress| {
+        if seen.fetch_add(1, Ordering::SeqCst) == 5 {
+            cancel.store(true, Ordering::SeqCst);
+        }
+    };
+    assert_eq!(run(&cfg, &progress, &cancel).unwrap_err(), Cancelled);
+    // Each trial stops at the next epoch boundary: at most one more epoch per trial.
+    assert!(seen.load(Ordering::SeqCst) <= 6 + cfg.trials);
+}
+
+#[test]
+fn progress_reports_every_epoch_of_every_trial() {
+    let cfg = config("paper-one-guard", 3, 7, 5);
+    let seen = AtomicUsize::new(0);
+    let r = run(
+        &cfg,
+        &|_| {
+            seen.fetch_add(1, Ordering::SeqCst);
+        },
+        &AtomicBool::new(false),
+    )
+    .unwrap();
+    assert_eq!(seen.load(Ordering::SeqCst), 21);
+    assert_eq!(r.mean_curve().len(), 7);
+    assert!(r.trials.iter().all(|t| t.policies.len() == 2));
+}
+
+#[test]
+fn fixed_players_do_not_learn() {
+    let mut cfg = config("paper-two-guards", 1, 5, 3);
+    cfg.slots[0] = SlotSetup::Apollonius;
+    cfg.slots[1] = SlotSetup::Straight;
+    let r = run_on(1, &cfg);
+    let slots: Vec<usize> = r.trials[0].policies.iter().map(|(s, _)| *s).collect();
+    assert_eq!(slots, vec![2], "only the learning invader returns a policy");
+}
+
+// Learning tests. Each runs the paper's full 10 x 500 (about 3 s per scenario in release) with
+// a fixed seed, so they are deterministic; their bounds come from the spread of the same
+// statistic over 12 seeds, measured with `territory train --seed 1..12` and reported in
+// docs/reproduction.md.
+
+#[test]
+fn with_one_guard_the_invader_learns_to_reach_the_territory() {
+    let cfg = config("paper-one-guard", 10, 500, 1);
+    let r = run_on(2, &cfg);
+    let curve = r.mean_curve();
+    let start: f64 = curve[..10].iter().sum::<f64>() / 10.0;
+    let (end, _) = r.final_payoff(100);
+    // Reaching the territory is a payoff of exactly 0. Over seeds 1 to 12 the invader reaches it
+    // in 25% to 70% of the last 100 test epochs (seed 1: 45%); 20% is below all of them.
+    let reached = r
+        .trials
+        .iter()
+        .flat_map(|t| &t.payoffs[t.payoffs.len() - 100..])
+        .filter(|&&p| p == 0.0)
+        .count();
+    assert!(
+        reached as f64 >= 0.2 * 1000.0,
+        "reached in {reached} of 1000 final test epochs"
+    );
+    // When it is captured it is captured closer: the final mean payoff is 0.07 to 0.51 times the
+    // mean of the first ten epochs over the 12 seeds (seed 1: 0.51); 0.75 leaves room above the
+    // worst and still fails a learner that does not improve.
+    assert!(end < 0.75 * start, "final {end} vs first epochs {start}");
+}
+
+#[test]
+fn with_two_guards_the_learned_payoff_ends_near_the_optimal_payoff() {
+    let cfg = config("paper-two-guards", 10, 500, 1);
+    let r = run_on(2, &cfg);
+    let (end, se) = r.final_payoff(100);
+    let optimal = r.optimal.payoff;
+    // Over seeds 1 to 12 the 10-trial final mean lies 0.14 to 1.15 from the optimal payoff 5.17
+    // (mean 4.57, standard deviation 0.43 across seeds; docs/reproduction.md); a learner that
+    // does not learn stays near the untrained 12 to 15.
+    assert!(
+        (end - optimal).abs() < 1.5,
+        "final {end} +- {se}, optimal {optimal}"
+    );
+    // The standard error over the 10 trials was 0.43 to 1.0 over the 12 seeds.
+    assert!(se < 1.5, "standard error {se}");
+}
