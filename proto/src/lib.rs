@@ -4,11 +4,13 @@
 //! between these types and its core types in one place per module (`game::scenario` for
 //! scenarios, `policies` for policy files).
 
+pub mod api;
 pub mod json;
 pub mod overrides;
 pub mod policy;
 pub mod scenario;
 pub mod train;
+pub mod ws;
 
 pub use policy::{InputPartition, PlayerPolicy, PolicyFile, PolicyOrigin};
 pub use scenario::{

@@ -6,9 +6,10 @@
 //! validates it and refuses impossible values with a message that names the field.
 
 use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
 
 /// A complete game setup: arena, territory, rules, players, rewards and learning settings.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ScenarioSpec {
     /// Short identifier, for listings and file names.
@@ -68,7 +69,7 @@ fn default_steering_gain() -> f64 {
 }
 
 /// An axis-aligned rectangle.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ArenaSpec {
     pub x_min: f64,
@@ -89,7 +90,7 @@ impl Default for ArenaSpec {
 }
 
 /// The arena rule.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ArenaRule {
     /// The paper's rule: a step that would leave the arena leaves the position unchanged (the
@@ -101,7 +102,7 @@ pub enum ArenaRule {
 }
 
 /// The circular territory.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct TerritorySpec {
     pub center: [f64; 2],
@@ -118,7 +119,7 @@ impl Default for TerritorySpec {
 }
 
 /// Whether a player defends or attacks the territory.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Role {
     Guard,
@@ -135,7 +136,7 @@ impl Role {
 }
 
 /// A position and heading (radians from the global x axis).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Pose {
     pub x: f64,
@@ -144,7 +145,7 @@ pub struct Pose {
 }
 
 /// One player slot.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PlayerSpec {
     pub role: Role,
@@ -157,7 +158,7 @@ pub struct PlayerSpec {
 }
 
 /// A rectangle of start positions and an interval of start headings.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RegionSpec {
     pub x: [f64; 2],
@@ -172,7 +173,7 @@ fn default_heading_range() -> [f64; 2] {
 }
 
 /// Reward weights.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RewardSpec {
     /// D of eq. (23): weight of the invader's progress toward the territory.
@@ -214,7 +215,7 @@ impl Default for RewardSpec {
 }
 
 /// How the angle input's fuzzy sets are laid out on [-pi, pi].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum AnglePartition {
     /// The sets are spread evenly around the circle; the set next to -pi is the one next to +pi.
@@ -225,7 +226,7 @@ pub enum AnglePartition {
 }
 
 /// What the TD target uses for the value of the next state when a step ends the episode.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum TerminalValue {
     /// V(x_{t+1}) = 0 at capture or arrival (the state after the end is worth nothing); the time
@@ -237,7 +238,7 @@ pub enum TerminalValue {
 }
 
 /// Fuzzy controller and actor-critic settings.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct FaclSpec {
     /// Discount factor gamma.
@@ -336,7 +337,7 @@ impl Default for FaclSpec {
 }
 
 /// The boundary of a guard's capture region used by the optimal policy.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ApolloniusBoundary {
     /// The guard captures at P when |GP| - R_C <= lambda |IP| (a Cartesian oval): the capture
@@ -348,7 +349,7 @@ pub enum ApolloniusBoundary {
 }
 
 /// Optimal-policy settings.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ApolloniusSpec {
     #[serde(default)]

@@ -3,7 +3,8 @@
 //!
 //! The core folders (`game`, `fuzzy`, `facl`, `apollonius`, `policies`, `train`) are pure: they
 //! take time steps and random generators as arguments and never touch tokio, axum, storage, the
-//! clock or the terminal. The shell folders (`cli`, `plots`) do the I/O. See ARCHITECTURE.md.
+//! clock or the terminal. The shell (`cli`, `plots`, `storage`, `sessions`, `jobs`, `http`, `serve`) does
+//! the I/O. See ARCHITECTURE.md.
 
 pub mod apollonius;
 pub mod facl;
@@ -13,4 +14,10 @@ pub mod policies;
 pub mod train;
 
 pub mod cli;
+pub mod http;
+pub mod ids;
+pub mod jobs;
 pub mod plots;
+pub mod serve;
+pub mod sessions;
+pub mod storage;

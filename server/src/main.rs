@@ -2,15 +2,15 @@
 
 use std::process::ExitCode;
 
-use clap::{CommandFactory, Parser};
-use territory::cli::{Cli, run};
+use clap::Parser;
+use territory::cli::{Cli, Command, run};
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result = match cli.command {
-        Some(command) => run(command),
-        None => Cli::command().print_help().map_err(Into::into),
-    };
+    // With no subcommand, serve with the defaults (and their environment fallbacks).
+    let result = run(cli
+        .command
+        .unwrap_or_else(|| Command::Serve(Cli::serve_defaults())));
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -43,3 +43,52 @@ pub fn territory_ok(args: &[&str]) -> String {
     );
     String::from_utf8(out.stdout).expect("utf-8 output")
 }
+
+/// A server started in this process on `127.0.0.1:0`, as mini-redis's tests do.
+pub struct TestServer {
+    pub addr: std::net::SocketAddr,
+    pub server: territory::serve::Server,
+}
+
+impl TestServer {
+    /// Starts a server on `data` with the default guards' bootstrap off (tests that need
+    /// policies train their own), tuned for tests: sessions idle out after 60 s.
+    pub async fn start(data: &std::path::Path) -> Self {
+        Self::start_with(data, |_| {}).await
+    }
+
+    /// As [`TestServer::start`], after `tune` has adjusted the configuration.
+    pub async fn start_with(
+        data: &std::path::Path,
+        tune: impl FnOnce(&mut territory::serve::ServerConfig),
+    ) -> Self {
+        let mut cfg = territory::serve::ServerConfig::new(data.to_owned());
+        cfg.bootstrap = false;
+        cfg.jobs.threads = 1;
+        cfg.sessions.idle_timeout = std::time::Duration::from_secs(60);
+        tune(&mut cfg);
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("bind 127.0.0.1:0");
+        let server = territory::serve::Server::start(cfg, listener, std::future::pending())
+            .await
+            .expect("server starts");
+        Self {
+            addr: server.addr,
+            server,
+        }
+    }
+
+    pub fn url(&self, path: &str) -> String {
+        format!("http://{}{path}", self.addr)
+    }
+
+    pub fn ws_url(&self, path: &str) -> String {
+        format!("ws://{}{path}", self.addr)
+    }
+
+    /// Stops the server as SIGTERM would, and waits for it.
+    pub async fn stop(self) {
+        self.server.stop().await;
+    }
+}

@@ -5,6 +5,7 @@ mod bench;
 mod controllers;
 mod eval;
 mod output;
+pub mod serve;
 mod train;
 
 use std::path::PathBuf;
@@ -25,8 +26,24 @@ pub struct Cli {
     pub command: Option<Command>,
 }
 
+impl Cli {
+    /// `serve`'s arguments as if given with no flags (environment variables still apply).
+    pub fn serve_defaults() -> serve::ServeArgs {
+        #[derive(Parser)]
+        struct Only {
+            #[command(flatten)]
+            serve: serve::ServeArgs,
+        }
+        Only::parse_from(["territory"]).serve
+    }
+}
+
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Run the game server and the browser client (the default).
+    Serve(serve::ServeArgs),
+    /// Exit 0 if a running server answers its health endpoint (for Docker's HEALTHCHECK).
+    Healthcheck(serve::HealthcheckArgs),
     /// List or print the built-in scenarios.
     #[command(subcommand)]
     Scenario(ScenarioCommand),
@@ -96,7 +113,7 @@ pub fn load_spec(name_or_path: &str) -> Result<ScenarioSpec> {
         .with_context(|| format!("{} is not a scenario", path.display()))
 }
 
-/// Runs a parsed command line (everything but `serve`, which the binary handles).
+/// Runs a parsed command line.
 pub fn run(command: Command) -> Result<()> {
     match command {
         Command::Scenario(ScenarioCommand::List { json }) => {
@@ -124,5 +141,7 @@ pub fn run(command: Command) -> Result<()> {
         Command::Eval(args) => eval::run(args),
         Command::Train(args) => train::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Serve(args) => serve::serve(args),
+        Command::Healthcheck(args) => serve::healthcheck(args),
     }
 }

@@ -1,0 +1,369 @@
+//! REST bodies of the server's API (`/api/...`), documented in the served OpenAPI document.
+
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use crate::scenario::{Role, ScenarioSpec};
+use crate::train::TrainSummary;
+
+/// Every error of the API: a machine-readable code and a message a person can act on.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct ErrorBody {
+    /// Stable identifier, e.g. `not_found`, `invalid_scenario`, `bad_request`, `queue_full`.
+    pub code: String,
+    /// What went wrong and what to do about it.
+    pub message: String,
+}
+
+/// A scenario: a built-in name, or a full scenario document.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(untagged)]
+pub enum ScenarioRef {
+    /// The name of a built-in scenario, e.g. `paper-two-guards`.
+    Name(String),
+    /// A complete scenario, in the format of `GET /api/scenarios/{name}`.
+    Spec(Box<ScenarioSpec>),
+}
+
+/// One entry of `GET /api/scenarios`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ScenarioSummary {
+    pub name: String,
+    pub description: String,
+    pub guards: usize,
+    pub invaders: usize,
+}
+
+/// Who drives a player slot of a live session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum SlotController {
+    /// A WebSocket client holding the slot's token steers it.
+    Human,
+    /// The Apollonius optimal policy.
+    Apollonius,
+    /// Straight for the territory (invader) or the nearest invader (guard).
+    Straight,
+    /// A stored FACL policy; with `learn` it keeps learning (online FACL, exploring) while it
+    /// plays.
+    Facl {
+        policy: String,
+        #[serde(default)]
+        learn: bool,
+    },
+}
+
+/// `POST /api/sessions`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CreateSession {
+    pub scenario: ScenarioRef,
+    /// One controller per player slot, in slot order. Missing: every guard `apollonius`, every
+    /// invader `human`.
+    #[serde(default)]
+    pub slots: Option<Vec<SlotController>>,
+    /// Game seconds per real second; above 1 only for sessions without a human slot. Default 1.
+    #[serde(default)]
+    pub speed: Option<f64>,
+    /// Seconds of countdown once every human slot is connected, before the game starts.
+    /// Default 3 with a human slot, 0 without.
+    #[serde(default)]
+    pub countdown: Option<f64>,
+}
+
+/// A slot of a session as reported by the API.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SlotInfo {
+    pub slot: usize,
+    pub role: Role,
+    /// `human`, `apollonius`, `straight`, `facl` or `facl-learning`.
+    pub controller: String,
+    /// For `facl` slots, the policy it started from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub policy: Option<String>,
+    /// For human slots: whether a client controls it now.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub connected: Option<bool>,
+}
+
+/// A human slot's secret: present it as `?token=` on the WebSocket to steer that slot.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct SlotToken {
+    pub slot: usize,
+    /// 128 random bits, hex.
+    pub token: String,
+}
+
+/// `POST /api/sessions` answer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SessionCreated {
+    pub session: SessionInfo,
+    /// One token per human slot; shown only here.
+    pub tokens: Vec<SlotToken>,
+    /// The WebSocket path, relative to the server (`/api/sessions/{id}/ws`).
+    pub ws_path: String,
+}
+
+/// A session's lifecycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum SessionStatus {
+    /// Waiting for every human slot to connect.
+    Waiting,
+    /// Every human slot is connected; the game starts when the countdown ends.
+    Countdown,
+    Running,
+    /// The game is over; a rematch starts it again.
+    Ended,
+}
+
+/// `GET /api/sessions/{id}` and the entries of `GET /api/sessions`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SessionInfo {
+    pub id: String,
+    pub scenario: String,
+    pub status: SessionStatus,
+    pub tick: u64,
+    pub time: f64,
+    pub speed: f64,
+    pub slots: Vec<SlotInfo>,
+    pub spectators: usize,
+    /// Games finished in this session (rematches count).
+    pub games: usize,
+    /// Unix milliseconds.
+    pub created_ms: i64,
+}
+
+/// `POST /api/sessions/{id}/slots/{slot}/policy` answer: the slot's current policy, stored.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SavedPolicy {
+    pub policy: PolicyInfo,
+}
+
+/// `POST /api/jobs`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CreateJob {
+    pub scenario: ScenarioRef,
+    #[serde(default = "default_trials")]
+    pub trials: usize,
+    #[serde(default = "default_epochs")]
+    pub epochs: usize,
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Scenario field overrides, `path=value` as for `territory train --set`, e.g.
+    /// `facl.beta0=0.1`.
+    #[serde(default)]
+    pub overrides: Vec<String>,
+    /// Controller of every guard during training: `facl` (learns, default), `apollonius`,
+    /// `straight`, or `policy:ID` (a stored policy, frozen).
+    #[serde(default)]
+    pub guards: Option<String>,
+    /// Controller of every invader, as for `guards`.
+    #[serde(default)]
+    pub invader: Option<String>,
+    /// A name for listings.
+    #[serde(default)]
+    pub label: Option<String>,
+}
+
+fn default_trials() -> usize {
+    10
+}
+fn default_epochs() -> usize {
+    500
+}
+fn default_seed() -> u64 {
+    1
+}
+
+/// A training job's lifecycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum JobStatus {
+    Queued,
+    Running,
+    Succeeded,
+    Failed,
+    Cancelled,
+    /// The server stopped while the job ran.
+    Interrupted,
+}
+
+impl JobStatus {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobStatus::Queued => "queued",
+            JobStatus::Running => "running",
+            JobStatus::Succeeded => "succeeded",
+            JobStatus::Failed => "failed",
+            JobStatus::Cancelled => "cancelled",
+            JobStatus::Interrupted => "interrupted",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Self> {
+        Some(match s {
+            "queued" => JobStatus::Queued,
+            "running" => JobStatus::Running,
+            "succeeded" => JobStatus::Succeeded,
+            "failed" => JobStatus::Failed,
+            "cancelled" => JobStatus::Cancelled,
+            "interrupted" => JobStatus::Interrupted,
+            _ => return None,
+        })
+    }
+
+    /// Whether the job will change no more.
+    pub fn is_final(self) -> bool {
+        !matches!(self, JobStatus::Queued | JobStatus::Running)
+    }
+}
+
+/// How far a job has come.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct JobProgress {
+    /// Epochs finished, summed over trials.
+    pub epochs_done: usize,
+    /// trials x epochs.
+    pub epochs_total: usize,
+    /// Mean test payoff of the trials' latest epochs (absent before the first epoch).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mean_payoff: Option<f64>,
+}
+
+/// `GET /api/jobs/{id}` and the entries of `GET /api/jobs`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct JobInfo {
+    pub id: String,
+    pub label: Option<String>,
+    pub status: JobStatus,
+    pub scenario: String,
+    pub trials: usize,
+    pub epochs: usize,
+    pub seed: u64,
+    pub overrides: Vec<String>,
+    pub progress: JobProgress,
+    /// Why it failed, was cancelled or interrupted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    /// Unix milliseconds.
+    pub created_ms: i64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub started_ms: Option<i64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub finished_ms: Option<i64>,
+    /// Present once the job succeeded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub summary: Option<TrainSummary>,
+    /// Ids of the policies the job stored.
+    pub policies: Vec<String>,
+}
+
+/// `GET /api/jobs/{id}/curve`: the mean test payoff per epoch so far.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct JobCurve {
+    /// Mean over trials of the test payoff of epoch k (k = 1..), for the epochs every trial has
+    /// finished.
+    pub mean: Vec<f64>,
+    /// Standard error over trials, per epoch.
+    pub stderr: Vec<f64>,
+    /// The optimal payoff from the test starts, once known.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub optimal: Option<f64>,
+}
+
+/// A stored policy (one player's controller).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct PolicyInfo {
+    pub id: String,
+    pub role: Role,
+    /// The slot it played in the scenario it was learned in.
+    pub slot: usize,
+    pub scenario: String,
+    /// The training job, when it came from one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub job: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trial: Option<usize>,
+    /// The test payoff it reached (its trial's mean over the final epochs), when known.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub payoff: Option<f64>,
+    /// `job`, `upload`, `session` or `bootstrap`.
+    pub source: String,
+    /// The policy it was learned from, for one saved from a learning session slot.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub parent: Option<String>,
+    pub rules: usize,
+    pub created_ms: i64,
+}
+
+/// `POST /api/policies` answer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct PoliciesCreated {
+    pub policies: Vec<PolicyInfo>,
+}
+
+/// `GET /api/policies/default`: the learned guard pair a new player meets.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct DefaultGuards {
+    pub scenario: String,
+    /// Guard policy ids, in guard slot order; empty while the bootstrap job is still training.
+    pub policies: Vec<String>,
+    /// The job that trained them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub job: Option<String>,
+}
+
+/// One player of a finished game.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct GamePlayer {
+    pub slot: usize,
+    pub role: Role,
+    pub controller: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub policy: Option<String>,
+}
+
+/// A finished game, as listed by `GET /api/games`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct GameInfo {
+    pub id: String,
+    pub session: String,
+    pub scenario: String,
+    pub players: Vec<GamePlayer>,
+    /// `captured`, `reached`, `mixed` or `timeout`.
+    pub outcome: String,
+    pub payoff: f64,
+    /// The payoff of optimal play from the same start.
+    pub optimal_payoff: f64,
+    pub time: f64,
+    pub steps: u64,
+    pub finished_ms: i64,
+}
+
+/// `GET /api/games/{id}`: a finished game with everything needed to replay it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct GameRecord {
+    pub info: GameInfo,
+    pub scenario: ScenarioSpec,
+    pub trajectory: TrajectoryData,
+}
+
+/// A recorded trajectory: `frames[k][slot] = [x, y, heading, active]` at time k * dt.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct TrajectoryData {
+    pub dt: f64,
+    pub frames: Vec<Vec<[f64; 4]>>,
+}
+
+/// `GET /health`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Health {
+    /// `ok`.
+    pub status: String,
+    pub version: String,
+    pub sessions: usize,
+    pub jobs_running: usize,
+    pub jobs_queued: usize,
+}

@@ -1,0 +1,151 @@
+//! The WebSocket protocol of a live session (`/api/sessions/{id}/ws[?token=...]`), JSON text
+//! frames, one message per frame, tagged by `type`. See docs/protocol.md.
+
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use crate::api::{SessionStatus, SlotInfo};
+use crate::scenario::{Role, ScenarioSpec};
+
+/// The protocol version this build speaks. The server says it in `welcome`; a client that sends
+/// `hello` with another version gets an `error` with code `protocol_version` and is closed.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Messages a client sends.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ClientMessage {
+    /// Optional first message: the protocol version the client speaks.
+    Hello { protocol: u32 },
+    /// The desired heading U of the client's slot, radians from the x axis (any finite value;
+    /// only U - theta wrapped to [-pi, pi) matters). Holds until the next `input`.
+    Input { heading: f64 },
+    /// Ask for (or stop) the Apollonius overlay in this connection's `state` messages.
+    Overlay { enabled: bool },
+    /// After `ended`: start the game again from the test starts (players only).
+    Rematch {},
+}
+
+/// Messages the server sends.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ServerMessage {
+    /// First message on every connection.
+    Welcome(Box<Welcome>),
+    /// Sent when the lifecycle changes.
+    Status(StatusMessage),
+    /// One per tick (100 per second of game time at speed 1).
+    State(StateMessage),
+    /// The game is over.
+    Ended(EndedMessage),
+    /// A request was refused or malformed; see docs/protocol.md for which close the connection.
+    Error(ErrorMessage),
+}
+
+/// Who the connection is.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Identity {
+    /// Controls `slot`.
+    Player { slot: usize, role: Role },
+    /// Watches; cannot steer.
+    Spectator,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Welcome {
+    pub protocol: u32,
+    pub session: String,
+    pub you: Identity,
+    pub status: SessionStatus,
+    pub scenario: ScenarioSpec,
+    pub slots: Vec<SlotInfo>,
+    /// Seconds of game time per tick.
+    pub dt: f64,
+    /// Game seconds per real second.
+    pub speed: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct StatusMessage {
+    pub status: SessionStatus,
+    /// Seconds left of the countdown, while counting down.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub countdown: Option<f64>,
+}
+
+/// One player in a `state`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct PlayerState {
+    pub slot: usize,
+    pub role: Role,
+    pub x: f64,
+    pub y: f64,
+    pub heading: f64,
+    pub active: bool,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct StateMessage {
+    /// Steps since the game started.
+    pub tick: u64,
+    /// Game seconds since the game started.
+    pub time: f64,
+    pub status: SessionStatus,
+    pub players: Vec<PlayerState>,
+    /// Present when this connection asked for it with `overlay`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub overlay: Option<Overlay>,
+}
+
+/// The Apollonius construction at this tick, for drawing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Overlay {
+    /// One per (guard, active invader) pair: eqs. (29)-(30).
+    pub circles: Vec<OverlayCircle>,
+    /// One per active invader: the optimal point every player heads for.
+    pub optimal: Vec<OverlayPoint>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct OverlayCircle {
+    pub guard: usize,
+    pub invader: usize,
+    /// `circle` (centre and radius) or `line` (the perpendicular bisector at equal speeds:
+    /// through `centre`, normal `normal`).
+    pub kind: String,
+    pub centre: [f64; 2],
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub radius: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub normal: Option<[f64; 2]>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct OverlayPoint {
+    pub invader: usize,
+    pub point: [f64; 2],
+    /// The payoff if play ended there.
+    pub payoff: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct EndedMessage {
+    /// `captured`, `reached`, `mixed` or `timeout`.
+    pub outcome: String,
+    pub payoff: f64,
+    /// The payoff optimal play reaches from the same start.
+    pub optimal_payoff: f64,
+    pub time: f64,
+    /// The stored game, for replay (`GET /api/games/{id}`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub game: Option<String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ErrorMessage {
+    /// `malformed`, `unknown_type`, `protocol_version`, `not_a_player`, `non_finite`,
+    /// `not_ended`, `rate_limited`, `too_large`.
+    pub code: String,
+    pub message: String,
+}

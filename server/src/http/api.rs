@@ -1,0 +1,572 @@
+//! REST handlers. Each converts between `proto` bodies and the shell's services; blocking
+//! storage calls run on `spawn_blocking`.
+
+use std::convert::Infallible;
+use std::time::Duration;
+
+use axum::Json;
+use axum::extract::{Path, Query, State};
+use axum::http::{StatusCode, header};
+use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::response::{IntoResponse, Response};
+use futures_util::stream::Stream;
+use proto::api::{
+    CreateJob, CreateSession, DefaultGuards, GameInfo, GameRecord, Health, JobCurve, JobInfo,
+    PoliciesCreated, PolicyInfo, SavedPolicy, ScenarioRef, ScenarioSummary, SessionCreated,
+    SessionInfo, SlotController, SlotToken,
+};
+use proto::{PolicyFile, Role, ScenarioSpec};
+use serde::Deserialize;
+
+use super::AppState;
+use super::error::{ApiError, ApiJson};
+use crate::facl::FaclPolicy;
+use crate::game::{BUILTIN, Scenario, builtin};
+use crate::ids::{new_id, now_ms};
+use crate::sessions::NewSession;
+
+async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
+) -> Result<T, ApiError> {
+    tokio::task::spawn_blocking(f).await?
+}
+
+fn resolve_scenario(r: &ScenarioRef) -> Result<Scenario, ApiError> {
+    let spec = match r {
+        ScenarioRef::Name(n) => builtin(n).ok_or_else(|| {
+            let names: Vec<&str> = BUILTIN.iter().map(|(n, _)| *n).collect();
+            ApiError::not_found(format!(
+                "no built-in scenario {n:?}; there are {}",
+                names.join(", ")
+            ))
+        })?,
+        ScenarioRef::Spec(s) => (**s).clone(),
+    };
+    Scenario::new(spec)
+        .map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, "invalid_scenario", e.to_string()))
+}
+
+/// Liveness and load.
+#[utoipa::path(get, path = "/health", responses((status = 200, body = Health)))]
+pub async fn health(State(s): State<AppState>) -> Json<Health> {
+    Json(Health {
+        status: "ok".into(),
+        version: env!("CARGO_PKG_VERSION").into(),
+        sessions: s.sessions.len(),
+        jobs_running: s.jobs.running(),
+        jobs_queued: s.jobs.queued(),
+    })
+}
+
+/// The built-in scenarios.
+#[utoipa::path(get, path = "/api/scenarios", tag = "scenarios", responses((status = 200, body = Vec<ScenarioSummary>)))]
+pub async fn list_scenarios() -> Json<Vec<ScenarioSummary>> {
+    Json(
+        BUILTIN
+            .iter()
+            .filter_map(|(name, description)| {
+                let s = builtin(name)?;
+                Some(ScenarioSummary {
+                    name: (*name).to_owned(),
+                    description: (*description).to_owned(),
+                    guards: s.players.iter().filter(|p| p.role == Role::Guard).count(),
+                    invaders: s.players.iter().filter(|p| p.role == Role::Invader).count(),
+                })
+            })
+            .collect(),
+    )
+}
+
+/// A built-in scenario, in the format sessions and jobs accept.
+#[utoipa::path(get, path = "/api/scenarios/{name}", tag = "scenarios", params(("name" = String, Path)),
+    responses((status = 200, body = ScenarioSpec), (status = 404, body = proto::api::ErrorBody)))]
+pub async fn get_scenario(Path(name): Path<String>) -> Result<Json<ScenarioSpec>, ApiError> {
+    Ok(Json(
+        resolve_scenario(&ScenarioRef::Name(name))?.spec().clone(),
+    ))
+}
+
+/// Live sessions.
+#[utoipa::path(get, path = "/api/sessions", tag = "sessions", responses((status = 200, body = Vec<SessionInfo>)))]
+pub async fn list_sessions(State(s): State<AppState>) -> Json<Vec<SessionInfo>> {
+    Json(s.sessions.list())
+}
+
+/// Creates a live session; returns one token per human slot.
+#[utoipa::path(post, path = "/api/sessions", tag = "sessions", request_body = CreateSession,
+    responses((status = 201, body = SessionCreated), (status = 400, body = proto::api::ErrorBody), (status = 404, body = proto::api::ErrorBody),
+              (status = 422, body = proto::api::ErrorBody), (status = 503, body = proto::api::ErrorBody)))]
+pub async fn create_session(
+    State(s): State<AppState>,
+    ApiJson(req): ApiJson<CreateSession>,
+) -> Result<(StatusCode, Json<SessionCreated>), ApiError> {
+    let scenario = resolve_scenario(&req.scenario)?;
+    let slots = req.slots.clone().unwrap_or_else(|| {
+        scenario
+            .players()
+            .iter()
+            .map(|p| match p.role {
+                Role::Guard => SlotController::Apollonius,
+                Role::Invader => SlotController::Human,
+            })
+            .collect()
+    });
+    let new = NewSession {
+        scenario,
+        slots,
+        speed: req.speed.unwrap_or(1.0),
+        countdown: req.countdown,
+    };
+    let sessions = s.sessions.clone();
+    let (handle, tokens) = blocking(move || sessions.create(new).map_err(ApiError::from)).await?;
+    let ws_path = format!("/api/sessions/{}/ws", handle.id);
+    Ok((
+        StatusCode::CREATED,
+        Json(SessionCreated {
+            session: handle.info(),
+            tokens: tokens
+                .into_iter()
+                .map(|(slot, token)| SlotToken { slot, token })
+                .collect(),
+            ws_path,
+        }),
+    ))
+}
+
+/// One live session.
+#[utoipa::path(get, path = "/api/sessions/{id}", tag = "sessions", params(("id" = String, Path)),
+    responses((status = 200, body = SessionInfo), (status = 404, body = proto::api::ErrorBody)))]
+pub async fn get_session(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<SessionInfo>, ApiError> {
+    s.sessions
+        .get(&id)
+        .map(|h| Json(h.info()))
+        .ok_or_else(|| ApiError::not_found(format!("no live session {id}")))
+}
+
+/// Ends a session and closes its sockets.
+#[utoipa::path(delete, path = "/api/sessions/{id}", tag = "sessions", params(("id" = String, Path)),
+    responses((status = 204), (status = 404, body = proto::api::ErrorBody)))]
+pub async fn delete_session(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<StatusCode, ApiError> {
+    if s.sessions.remove(&id) {
+        Ok(StatusCode::NO_CONTENT)
+    } else {
+        Err(ApiError::not_found(format!("no live session {id}")))
+    }
+}
+
+/// Starts an ended game again from the test starts.
+#[utoipa::path(post, path = "/api/sessions/{id}/rematch", tag = "sessions", params(("id" = String, Path)),
+    responses((status = 200, body = SessionInfo), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody)))]
+pub async fn rematch(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<SessionInfo>, ApiError> {
+    let h = s
+        .sessions
+        .get(&id)
+        .ok_or_else(|| ApiError::not_found(format!("no live session {id}")))?;
+    h.rematch()
+        .await
+        .map_err(|e| ApiError::new(StatusCode::CONFLICT, "not_ended", e.to_string()))?;
+    Ok(Json(h.info()))
+}
+
+/// Stores the current policy of a `facl` slot (with what it learned while playing).
+#[utoipa::path(post, path = "/api/sessions/{id}/slots/{slot}/policy", tag = "sessions", params(("id" = String, Path), ("slot" = usize, Path)),
+    responses((status = 201, body = SavedPolicy), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody)))]
+pub async fn save_slot_policy(
+    State(s): State<AppState>,
+    Path((id, slot)): Path<(String, usize)>,
+) -> Result<(StatusCode, Json<SavedPolicy>), ApiError> {
+    let h = s
+        .sessions
+        .get(&id)
+        .ok_or_else(|| ApiError::not_found(format!("no live session {id}")))?;
+    let policy = h.save_policy(slot).await?;
+    Ok((StatusCode::CREATED, Json(SavedPolicy { policy })))
+}
+
+/// Training jobs, newest first.
+#[utoipa::path(get, path = "/api/jobs", tag = "jobs", responses((status = 200, body = Vec<JobInfo>)))]
+pub async fn list_jobs(State(s): State<AppState>) -> Result<Json<Vec<JobInfo>>, ApiError> {
+    let jobs = s.jobs.clone();
+    Ok(Json(
+        blocking(move || jobs.list().map_err(ApiError::from)).await?,
+    ))
+}
+
+/// Queues a training job.
+#[utoipa::path(post, path = "/api/jobs", tag = "jobs", request_body = CreateJob,
+    responses((status = 201, body = JobInfo), (status = 400, body = proto::api::ErrorBody), (status = 422, body = proto::api::ErrorBody),
+              (status = 429, body = proto::api::ErrorBody)))]
+pub async fn create_job(
+    State(s): State<AppState>,
+    ApiJson(req): ApiJson<CreateJob>,
+) -> Result<(StatusCode, Json<JobInfo>), ApiError> {
+    let jobs = s.jobs.clone();
+    let info = blocking(move || jobs.submit(&req).map_err(ApiError::from)).await?;
+    Ok((StatusCode::CREATED, Json(info)))
+}
+
+/// One job, with its progress.
+#[utoipa::path(get, path = "/api/jobs/{id}", tag = "jobs", params(("id" = String, Path)),
+    responses((status = 200, body = JobInfo), (status = 404, body = proto::api::ErrorBody)))]
+pub async fn get_job(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<JobInfo>, ApiError> {
+    let jobs = s.jobs.clone();
+    let i = id.clone();
+    blocking(move || jobs.get(&i).map_err(ApiError::from))
+        .await?
+        .map(Json)
+        .ok_or_else(|| ApiError::not_found(format!("no job {id}")))
+}
+
+/// Cancels a queued or running job.
+#[utoipa::path(post, path = "/api/jobs/{id}/cancel", tag = "jobs", params(("id" = String, Path)),
+    responses((status = 200, body = JobInfo), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody)))]
+pub async fn cancel_job(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<JobInfo>, ApiError> {
+    let jobs = s.jobs.clone();
+    Ok(Json(
+        blocking(move || jobs.cancel(&id).map_err(ApiError::from)).await?,
+    ))
+}
+
+/// Queues a new job with the same request as a finished, failed, cancelled or interrupted one.
+#[utoipa::path(post, path = "/api/jobs/{id}/restart", tag = "jobs", params(("id" = String, Path)),
+    responses((status = 201, body = JobInfo), (status = 404, body = proto::api::ErrorBody), (status = 429, body = proto::api::ErrorBody)))]
+pub async fn restart_job(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<(StatusCode, Json<JobInfo>), ApiError> {
+    let (jobs, storage) = (s.jobs.clone(), s.storage.clone());
+    let info = blocking(move || {
+        let row = storage
+            .job(&id)?
+            .ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
+        if !row.info.status.is_final() {
+            return Err(ApiError::new(
+                StatusCode::CONFLICT,
+                "job_running",
+                format!("job {id} is {}", row.info.status.as_str()),
+            ));
+        }
+        jobs.submit(&row.request).map_err(ApiError::from)
+    })
+    .await?;
+    Ok((StatusCode::CREATED, Json(info)))
+}
+
+/// The mean test payoff per epoch so far.
+#[utoipa::path(get, path = "/api/jobs/{id}/curve", tag = "jobs", params(("id" = String, Path)),
+    responses((status = 200, body = JobCurve), (status = 404, body = proto::api::ErrorBody)))]
+pub async fn job_curve(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<JobCurve>, ApiError> {
+    let jobs = s.jobs.clone();
+    let i = id.clone();
+    blocking(move || jobs.curve(&i).map_err(ApiError::from))
+        .await?
+        .map(Json)
+        .ok_or_else(|| {
+            ApiError::not_found(format!("job {id} has no curve (unknown, or it never ran)"))
+        })
+}
+
+/// Server-sent events: `job` (a JobInfo) and `curve` (a JobCurve) on every change, at most five
+/// per second; the stream ends after the job's final state.
+#[utoipa::path(get, path = "/api/jobs/{id}/events", tag = "jobs", params(("id" = String, Path)),
+    responses((status = 200, description = "text/event-stream of `job` and `curve` events"), (status = 404, body = proto::api::ErrorBody)))]
+pub async fn job_events(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
+    let jobs = s.jobs.clone();
+    let i = id.clone();
+    let stored = blocking(move || jobs.get(&i).map_err(ApiError::from))
+        .await?
+        .ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
+    let live = s.jobs.live(&id);
+    let curve = {
+        let jobs = s.jobs.clone();
+        let i = id.clone();
+        blocking(move || jobs.curve(&i).map_err(ApiError::from)).await?
+    };
+    let shutdown = s.shutdown.clone();
+    let events = |info: &JobInfo, curve: Option<&JobCurve>| {
+        let mut v = vec![
+            Event::default()
+                .event("job")
+                .json_data(info)
+                .unwrap_or_default(),
+        ];
+        if let Some(c) = curve {
+            v.push(
+                Event::default()
+                    .event("curve")
+                    .json_data(c)
+                    .unwrap_or_default(),
+            );
+        }
+        v
+    };
+    let first = events(&stored, curve.as_ref());
+    let stream = async_stream(first, live, shutdown, stored.status.is_final(), events);
+    Ok(Sse::new(stream).keep_alive(KeepAlive::new().interval(Duration::from_secs(10))))
+}
+
+fn async_stream(
+    first: Vec<Event>,
+    live: Option<std::sync::Arc<crate::jobs::LiveJob>>,
+    shutdown: tokio_util::sync::CancellationToken,
+    done: bool,
+    events: impl Fn(&JobInfo, Option<&JobCurve>) -> Vec<Event> + Send + 'static,
+) -> impl Stream<Item = Result<Event, Infallible>> {
+    use futures_util::StreamExt;
+    struct St {
+        live: Option<std::sync::Arc<crate::jobs::LiveJob>>,
+        rx: Option<tokio::sync::watch::Receiver<u64>>,
+        done: bool,
+    }
+    let rx = live.as_ref().map(|l| l.changed.subscribe());
+    let head = futures_util::stream::iter(first.into_iter().map(Ok));
+    let events = std::sync::Arc::new(events);
+    let tail = futures_util::stream::unfold(St { live, rx, done }, move |mut st| {
+        let shutdown = shutdown.clone();
+        let events = events.clone();
+        async move {
+            if st.done {
+                return None;
+            }
+            let (live, rx) = (st.live.clone()?, st.rx.as_mut()?);
+            tokio::select! {
+                _ = shutdown.cancelled() => return None,
+                r = rx.changed() => r.ok()?,
+            }
+            // At most five updates a second: coalesce what arrives meanwhile.
+            tokio::time::sleep(Duration::from_millis(200)).await;
+            rx.borrow_and_update();
+            let info = live.snapshot();
+            st.done = info.status.is_final();
+            let curve = live.curve();
+            Some((events(&info, Some(&curve)), st))
+        }
+    });
+    head.chain(tail.flat_map(|v| futures_util::stream::iter(v.into_iter().map(Ok))))
+}
+
+/// A finished job's figure: `payoff.png` or `trajectories.png`.
+#[utoipa::path(get, path = "/api/jobs/{id}/plots/{name}", tag = "jobs", params(("id" = String, Path), ("name" = String, Path)),
+    responses((status = 200, content_type = "image/png", description = "PNG"), (status = 404, body = proto::api::ErrorBody)))]
+pub async fn job_plot(
+    State(s): State<AppState>,
+    Path((id, name)): Path<(String, String)>,
+) -> Result<Response, ApiError> {
+    let storage = s.storage.clone();
+    let (i, n) = (id.clone(), name.clone());
+    let png = blocking(move || storage.job_plot(&i, &n).map_err(ApiError::from))
+        .await?
+        .ok_or_else(|| ApiError::not_found(format!("job {id} has no plot {name:?} (plots exist once a job succeeded: payoff.png, trajectories.png)")))?;
+    Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
+}
+
+/// Stored policies, newest first.
+#[utoipa::path(get, path = "/api/policies", tag = "policies", responses((status = 200, body = Vec<PolicyInfo>)))]
+pub async fn list_policies(State(s): State<AppState>) -> Result<Json<Vec<PolicyInfo>>, ApiError> {
+    let storage = s.storage.clone();
+    Ok(Json(
+        blocking(move || storage.policies().map_err(ApiError::from)).await?,
+    ))
+}
+
+/// The learned guard pair a new player meets (trained on first start).
+#[utoipa::path(get, path = "/api/policies/default", tag = "policies", responses((status = 200, body = DefaultGuards)))]
+pub async fn default_policies(State(s): State<AppState>) -> Result<Json<DefaultGuards>, ApiError> {
+    let storage = s.storage.clone();
+    let d = blocking(move || storage.default_guards().map_err(ApiError::from)).await?;
+    Ok(Json(d.unwrap_or(DefaultGuards {
+        scenario: "paper-two-guards".into(),
+        policies: vec![],
+        job: None,
+    })))
+}
+
+/// Downloads a policy in the file format `territory eval --guards facl:FILE` reads.
+#[utoipa::path(get, path = "/api/policies/{id}", tag = "policies", params(("id" = String, Path)),
+    responses((status = 200, body = PolicyFile), (status = 404, body = proto::api::ErrorBody)))]
+pub async fn get_policy(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let storage = s.storage.clone();
+    let i = id.clone();
+    let (info, body) = blocking(move || storage.policy(&i).map_err(ApiError::from))
+        .await?
+        .ok_or_else(|| ApiError::not_found(format!("no policy {id}")))?;
+    let file = PolicyFile {
+        format: proto::policy::POLICY_FORMAT.into(),
+        version: proto::policy::POLICY_VERSION,
+        scenario: info.scenario.clone(),
+        origin: None,
+        players: vec![body],
+    };
+    let disposition = format!("attachment; filename=\"{id}.json\"");
+    Ok(([(header::CONTENT_DISPOSITION, disposition)], Json(file)).into_response())
+}
+
+/// Uploads a policy file; each player in it becomes a stored policy. The file is checked against
+/// its scenario (a built-in name) when it names one.
+#[utoipa::path(post, path = "/api/policies", tag = "policies", request_body = PolicyFile,
+    responses((status = 201, body = PoliciesCreated), (status = 400, body = proto::api::ErrorBody), (status = 413, body = proto::api::ErrorBody),
+              (status = 422, body = proto::api::ErrorBody)))]
+pub async fn upload_policy(
+    State(s): State<AppState>,
+    ApiJson(file): ApiJson<PolicyFile>,
+) -> Result<(StatusCode, Json<PoliciesCreated>), ApiError> {
+    if file.format != proto::policy::POLICY_FORMAT || file.version != proto::policy::POLICY_VERSION
+    {
+        return Err(ApiError::bad_request(format!(
+            "format {:?} version {} is not {:?} version {}",
+            file.format,
+            file.version,
+            proto::policy::POLICY_FORMAT,
+            proto::policy::POLICY_VERSION
+        )));
+    }
+    if file.players.is_empty() {
+        return Err(ApiError::bad_request("the file holds no player policy"));
+    }
+    let scenario = builtin(&file.scenario).and_then(|s| Scenario::new(s).ok());
+    let now = now_ms();
+    let mut items = Vec::new();
+    for (k, p) in file.players.iter().enumerate() {
+        if let Some(sc) = &scenario {
+            if p.slot >= sc.players().len() {
+                return Err(ApiError::bad_request(format!(
+                    "players[{k}].slot {} is not a slot of {}",
+                    p.slot,
+                    sc.name()
+                )));
+            }
+            FaclPolicy::from_proto(sc, p.slot, p)
+                .map_err(|e| ApiError::bad_request(format!("players[{k}]: {e}")))?;
+        } else {
+            if p.actor.len() != p.critic.len()
+                || p.actor.is_empty()
+                || p.actor.len() > crate::game::MAX_RULES
+            {
+                return Err(ApiError::bad_request(format!(
+                    "players[{k}]: actor and critic must have the same length, 1 to {}",
+                    crate::game::MAX_RULES
+                )));
+            }
+            if !p.actor.iter().chain(&p.critic).all(|w| w.is_finite()) {
+                return Err(ApiError::bad_request(format!(
+                    "players[{k}]: the policy has a non-finite weight"
+                )));
+            }
+            let expected: usize = p
+                .inputs
+                .iter()
+                .map(|i| match i {
+                    proto::InputPartition::Angle { sets, .. }
+                    | proto::InputPartition::Offset { sets, .. } => *sets,
+                })
+                .product();
+            if expected != p.actor.len() {
+                return Err(ApiError::bad_request(format!(
+                    "players[{k}]: its inputs define {expected} rules but it has {} weights",
+                    p.actor.len()
+                )));
+            }
+        }
+        items.push((
+            PolicyInfo {
+                id: new_id("p"),
+                role: p.role,
+                slot: p.slot,
+                scenario: file.scenario.clone(),
+                job: file.origin.as_ref().and_then(|o| o.job.clone()),
+                trial: file.origin.as_ref().map(|o| o.trial),
+                payoff: file
+                    .origin
+                    .as_ref()
+                    .map(|o| o.final_payoff)
+                    .filter(|p| p.is_finite()),
+                source: "upload".into(),
+                parent: None,
+                rules: p.actor.len(),
+                created_ms: now,
+            },
+            p.clone(),
+        ));
+    }
+    let storage = s.storage.clone();
+    let infos: Vec<PolicyInfo> = items.iter().map(|(i, _)| i.clone()).collect();
+    blocking(move || storage.put_policies(&items).map_err(ApiError::from)).await?;
+    Ok((
+        StatusCode::CREATED,
+        Json(PoliciesCreated { policies: infos }),
+    ))
+}
+
+/// Deletes a policy.
+#[utoipa::path(delete, path = "/api/policies/{id}", tag = "policies", params(("id" = String, Path)),
+    responses((status = 204), (status = 404, body = proto::api::ErrorBody)))]
+pub async fn delete_policy(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<StatusCode, ApiError> {
+    let storage = s.storage.clone();
+    let i = id.clone();
+    if blocking(move || storage.delete_policy(&i).map_err(ApiError::from)).await? {
+        Ok(StatusCode::NO_CONTENT)
+    } else {
+        Err(ApiError::not_found(format!("no policy {id}")))
+    }
+}
+
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+pub struct GamesQuery {
+    /// How many, newest first (default 50, at most 1000).
+    limit: Option<usize>,
+}
+
+/// Finished games, newest first.
+#[utoipa::path(get, path = "/api/games", tag = "games", params(GamesQuery), responses((status = 200, body = Vec<GameInfo>)))]
+pub async fn list_games(
+    State(s): State<AppState>,
+    Query(q): Query<GamesQuery>,
+) -> Result<Json<Vec<GameInfo>>, ApiError> {
+    let storage = s.storage.clone();
+    let limit = q.limit.unwrap_or(50).clamp(1, 1000);
+    Ok(Json(
+        blocking(move || storage.games(limit).map_err(ApiError::from)).await?,
+    ))
+}
+
+/// A finished game with its trajectory, for replay.
+#[utoipa::path(get, path = "/api/games/{id}", tag = "games", params(("id" = String, Path)),
+    responses((status = 200, body = GameRecord), (status = 404, body = proto::api::ErrorBody)))]
+pub async fn get_game(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<GameRecord>, ApiError> {
+    let storage = s.storage.clone();
+    let i = id.clone();
+    blocking(move || storage.game(&i).map_err(ApiError::from))
+        .await?
+        .map(Json)
+        .ok_or_else(|| ApiError::not_found(format!("no game {id}")))
+}

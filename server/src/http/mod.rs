@@ -1,0 +1,171 @@
+//! HTTP: the REST API under `/api`, the session WebSocket, the OpenAPI document, `/health`
+//! and the browser client's static files, in one axum [`Router`] built by [`app`].
+
+mod api;
+mod error;
+mod ws;
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::Router;
+use axum::extract::DefaultBodyLimit;
+use tower_http::services::{ServeDir, ServeFile};
+
+use utoipa::OpenApi;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+pub use error::ApiError;
+
+use crate::jobs::Jobs;
+use crate::sessions::Sessions;
+use crate::storage::Storage;
+
+/// Limits the HTTP layer enforces.
+#[derive(Debug, Clone)]
+pub struct HttpConfig {
+    /// Largest request body, except policy uploads.
+    pub max_body: usize,
+    /// Largest policy upload.
+    pub max_policy_body: usize,
+    /// Largest WebSocket message or frame.
+    pub max_ws_message: usize,
+    /// Messages per second a WebSocket client may send (token bucket, with as large a burst).
+    pub ws_rate: f64,
+    /// Ping interval, and how long a silent peer is kept.
+    pub ws_ping: Duration,
+    pub ws_timeout: Duration,
+    /// A client whose socket accepts nothing for this long is disconnected.
+    pub ws_stall: Duration,
+    /// Origins allowed to open WebSockets (`*` for any). A request without Origin (a bot, not a
+    /// browser) is always allowed; a browser page served by this server always is.
+    pub allowed_origins: Vec<String>,
+    /// The browser client's files.
+    pub web_dir: Option<PathBuf>,
+}
+
+impl Default for HttpConfig {
+    fn default() -> Self {
+        Self {
+            max_body: 256 * 1024,
+            max_policy_body: 16 * 1024 * 1024,
+            max_ws_message: 4096,
+            ws_rate: 120.0,
+            ws_ping: Duration::from_secs(5),
+            ws_timeout: Duration::from_secs(15),
+            ws_stall: Duration::from_secs(5),
+            allowed_origins: vec![],
+            web_dir: None,
+        }
+    }
+}
+
+/// What every handler can reach.
+#[derive(Clone)]
+pub struct AppState {
+    pub storage: Arc<Storage>,
+    pub sessions: Arc<Sessions>,
+    pub jobs: Arc<Jobs>,
+    pub cfg: Arc<HttpConfig>,
+    pub shutdown: tokio_util::sync::CancellationToken,
+}
+
+#[derive(OpenApi)]
+#[openapi(
+    info(title = "Territory", description = "Guarding a territory: live sessions, training jobs, policies, games."),
+    tags(
+        (name = "sessions", description = "Live game sessions (the WebSocket protocol is in docs/protocol.md)"),
+        (name = "jobs", description = "Training jobs (Algorithm 2)"),
+        (name = "policies", description = "Learned FACL policies"),
+        (name = "games", description = "Finished games, for replay"),
+        (name = "scenarios", description = "Built-in scenarios"),
+    )
+)]
+struct ApiDoc;
+
+/// The OpenAPI document of the API.
+pub fn openapi() -> utoipa::openapi::OpenApi {
+    api_router().split_for_parts().1
+}
+
+fn api_router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::with_openapi(ApiDoc::openapi())
+        .routes(routes!(api::health))
+        .routes(routes!(api::list_scenarios))
+        .routes(routes!(api::get_scenario))
+        .routes(routes!(api::list_sessions, api::create_session))
+        .routes(routes!(api::get_session, api::delete_session))
+        .routes(routes!(api::rematch))
+        .routes(routes!(api::save_slot_policy))
+        .routes(routes!(ws::session_ws))
+        .routes(routes!(api::list_jobs, api::create_job))
+        .routes(routes!(api::get_job))
+        .routes(routes!(api::cancel_job))
+        .routes(routes!(api::restart_job))
+        .routes(routes!(api::job_curve))
+        .routes(routes!(api::job_events))
+        .routes(routes!(api::job_plot))
+        .routes(routes!(api::list_policies))
+        .routes(routes!(api::default_policies))
+        .routes(routes!(api::get_policy, api::delete_policy))
+        .routes(routes!(api::list_games))
+        .routes(routes!(api::get_game))
+}
+
+/// Unknown API paths get a JSON 404; every other path is a file of the browser client (its
+/// `index.html` for paths it does not have, so client-side routes load the page).
+async fn fallback(
+    axum::extract::State(state): axum::extract::State<AppState>,
+    req: axum::extract::Request,
+) -> axum::response::Response {
+    use axum::response::IntoResponse;
+    use tower::ServiceExt;
+    let path = req.uri().path();
+    if path.starts_with("/api") || path == "/health" {
+        return ApiError::not_found(format!(
+            "no API endpoint {} {path}; see /api/openapi.json",
+            req.method()
+        ))
+        .into_response();
+    }
+    match &state.cfg.web_dir {
+        Some(dir) => {
+            let files = ServeDir::new(dir)
+                .append_index_html_on_directories(true)
+                .not_found_service(ServeFile::new(dir.join("index.html")));
+            match files.oneshot(req).await {
+                Ok(r) => r.into_response(),
+                Err(e) => ApiError::internal(e.to_string()).into_response(),
+            }
+        }
+        None => ApiError::not_found("this server has no browser client (start it with --web DIR)")
+            .into_response(),
+    }
+}
+
+/// The whole application.
+pub fn app(state: AppState) -> Router {
+    let (router, doc) = api_router().split_for_parts();
+    let doc = Arc::new(doc);
+    let uploads = OpenApiRouter::new()
+        .routes(routes!(api::upload_policy))
+        .layer(DefaultBodyLimit::max(state.cfg.max_policy_body))
+        .split_for_parts()
+        .0;
+    let router = router
+        .layer(DefaultBodyLimit::max(state.cfg.max_body))
+        .merge(uploads)
+        .route(
+            "/api/openapi.json",
+            axum::routing::get(move || {
+                let doc = doc.clone();
+                async move { axum::Json(doc.as_ref().clone()) }
+            }),
+        )
+        .fallback(fallback);
+    router
+        .layer(tower_http::trace::TraceLayer::new_for_http())
+        .with_state(state)
+}

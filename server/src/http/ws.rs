@@ -1,0 +1,404 @@
+//! The session WebSocket: a reader and a writer per connection (docs/protocol.md).
+//!
+//! The writer sends `welcome`, then every event and tick state of the session; when the client
+//! reads slowly it skips to the newest state (the state channel keeps a few), and a socket that
+//! accepts nothing for `ws_stall` is dropped. Several queued messages go out with one flush. The
+//! reader parses client messages, applies inputs to the connection's slot, and enforces the size
+//! and rate limits. When either half ends the other is stopped and the slot is released.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
+use axum::extract::{Path, Query, State};
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::Response;
+use futures_util::{SinkExt, StreamExt};
+use proto::ws::{ClientMessage, ErrorMessage, Identity, PROTOCOL_VERSION, ServerMessage, Welcome};
+use serde::Deserialize;
+use tokio::sync::{broadcast, mpsc};
+use tokio_util::sync::CancellationToken;
+
+use super::AppState;
+use super::error::ApiError;
+use crate::sessions::{SessionHandle, SlotClaim};
+
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+pub struct WsQuery {
+    /// A human slot's token (from `POST /api/sessions`); absent for a spectator.
+    token: Option<String>,
+}
+
+/// Opens the session's WebSocket: with `?token=` to steer that slot, without to watch.
+#[utoipa::path(get, path = "/api/sessions/{id}/ws", tag = "sessions", params(("id" = String, Path), WsQuery),
+    responses((status = 101, description = "WebSocket; see docs/protocol.md"), (status = 403, body = proto::api::ErrorBody),
+              (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody)))]
+pub async fn session_ws(
+    State(app): State<AppState>,
+    Path(id): Path<String>,
+    Query(q): Query<WsQuery>,
+    headers: HeaderMap,
+    ws: WebSocketUpgrade,
+) -> Result<Response, ApiError> {
+    check_origin(&app, &headers)?;
+    let session = app
+        .sessions
+        .get(&id)
+        .ok_or_else(|| ApiError::not_found(format!("no live session {id}")))?;
+    let claim = match q.token.as_deref() {
+        None | Some("") => None,
+        Some(t) => {
+            let slot = session.slot_for_token(t).ok_or_else(|| {
+                ApiError::new(
+                    StatusCode::FORBIDDEN,
+                    "bad_token",
+                    "this token controls no slot of this session",
+                )
+            })?;
+            Some(session.claim(slot).ok_or_else(|| {
+                ApiError::new(StatusCode::CONFLICT, "slot_taken", format!("slot {slot} is controlled by another connection; it is free again when that one closes"))
+            })?)
+        }
+    };
+    let cfg = app.cfg.clone();
+    let shutdown = app.shutdown.clone();
+    Ok(ws
+        .max_message_size(cfg.max_ws_message)
+        .max_frame_size(cfg.max_ws_message)
+        .on_upgrade(move |socket| connection(socket, session, claim, cfg, shutdown)))
+}
+
+fn check_origin(app: &AppState, headers: &HeaderMap) -> Result<(), ApiError> {
+    let Some(origin) = headers.get(header::ORIGIN).and_then(|o| o.to_str().ok()) else {
+        return Ok(());
+    };
+    let allowed = &app.cfg.allowed_origins;
+    if allowed
+        .iter()
+        .any(|a| a == "*" || a.eq_ignore_ascii_case(origin))
+    {
+        return Ok(());
+    }
+    // A page served by this very server is always allowed.
+    let host = headers
+        .get(header::HOST)
+        .and_then(|h| h.to_str().ok())
+        .unwrap_or("");
+    let same = origin
+        .strip_prefix("http://")
+        .or_else(|| origin.strip_prefix("https://"))
+        .is_some_and(|o| o.eq_ignore_ascii_case(host));
+    if same {
+        return Ok(());
+    }
+    Err(ApiError::new(
+        StatusCode::FORBIDDEN,
+        "origin_not_allowed",
+        format!("WebSocket connections from {origin} are not allowed"),
+    ))
+}
+
+fn text(msg: &ServerMessage) -> Message {
+    Message::Text(Utf8Bytes::from(
+        serde_json::to_string(msg).unwrap_or_default(),
+    ))
+}
+
+fn error(code: &str, message: impl Into<String>) -> Message {
+    text(&ServerMessage::Error(ErrorMessage {
+        code: code.into(),
+        message: message.into(),
+    }))
+}
+
+fn close(code: u16, reason: &str) -> Message {
+    Message::Close(Some(CloseFrame {
+        code,
+        reason: Utf8Bytes::from(reason.to_owned()),
+    }))
+}
+
+/// The error for a client message that did not parse.
+fn classify(text: &str, e: &proto::json::JsonError) -> Message {
+    let value = match serde_json::from_str::<serde_json::Value>(text) {
+        Ok(v) => v,
+        // serde_json refuses numbers beyond f64 (1e999): the only way JSON can say "infinity".
+        Err(j) if j.to_string().contains("number out of range") => {
+            return error("non_finite", "numbers must be finite; headings are radians");
+        }
+        Err(j) => return error("malformed", format!("not JSON: {j}")),
+    };
+    match value.get("type").and_then(|t| t.as_str()) {
+        None => error(
+            "malformed",
+            "a message is a JSON object with a string \"type\"; see docs/protocol.md",
+        ),
+        Some("input") if value.get("heading").is_some_and(|h| !h.is_number()) => {
+            error("non_finite", "heading must be a finite number of radians")
+        }
+        Some(t @ ("hello" | "input" | "overlay" | "rematch")) => {
+            error("malformed", format!("bad {t:?} message: {e}"))
+        }
+        Some(t) => error(
+            "unknown_type",
+            format!("unknown message type {t:?}; see docs/protocol.md"),
+        ),
+    }
+}
+
+type Sink = futures_util::stream::SplitSink<WebSocket, Message>;
+
+/// Queues `m` without flushing; fails when the socket is closed or accepts nothing for `stall`.
+async fn feed(sink: &mut Sink, m: Message, stall: std::time::Duration) -> Result<(), ()> {
+    match tokio::time::timeout(stall, sink.feed(m)).await {
+        Ok(Ok(())) => Ok(()),
+        _ => Err(()),
+    }
+}
+
+async fn connection(
+    socket: WebSocket,
+    session: Arc<SessionHandle>,
+    claim: Option<SlotClaim>,
+    cfg: Arc<super::HttpConfig>,
+    shutdown: CancellationToken,
+) {
+    let _count = session.connect(claim.is_none());
+    let (mut sink, mut stream) = socket.split();
+    let stop = CancellationToken::new();
+    let (direct_tx, mut direct_rx) = mpsc::channel::<Message>(16);
+    let overlay = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let you = match &claim {
+        Some(c) => Identity::Player {
+            slot: c.slot(),
+            role: session.slots[c.slot()].role,
+        },
+        None => Identity::Spectator,
+    };
+    let welcome = ServerMessage::Welcome(Box::new(Welcome {
+        protocol: PROTOCOL_VERSION,
+        session: session.id.clone(),
+        you,
+        status: session.status(),
+        scenario: session.scenario.spec().clone(),
+        slots: session.slot_infos(),
+        dt: session.scenario.spec().dt,
+        speed: session.speed,
+    }));
+    let (mut states, mut events) = session.subscribe();
+    let first_state = session.last_state();
+
+    let writer = {
+        let stop = stop.clone();
+        let overlay = overlay.clone();
+        let session = session.clone();
+        let cfg = cfg.clone();
+        let shutdown = shutdown.clone();
+        async move {
+            let stall = cfg.ws_stall;
+            let state_of = |f: &crate::sessions::TickFrame, overlay: bool| {
+                Message::Text(if overlay {
+                    f.overlay.clone().unwrap_or_else(|| f.plain.clone())
+                } else {
+                    f.plain.clone()
+                })
+            };
+            if feed(&mut sink, text(&welcome), stall).await.is_err() {
+                return;
+            }
+            if let Some(f) = first_state {
+                let _ = feed(&mut sink, state_of(&f, false), stall).await;
+            }
+            if tokio::time::timeout(stall, sink.flush())
+                .await
+                .map(|r| r.is_err())
+                .unwrap_or(true)
+            {
+                return;
+            }
+            let mut ping = tokio::time::interval(cfg.ws_ping);
+            ping.reset();
+            loop {
+                let msg = tokio::select! {
+                    _ = stop.cancelled() => break,
+                    _ = shutdown.cancelled() => {
+                        let _ = feed(&mut sink, close(1001, "server shutting down"), stall).await;
+                        let _ = tokio::time::timeout(stall, sink.flush()).await;
+                        break;
+                    }
+                    _ = session.closed.cancelled() => {
+                        let _ = feed(&mut sink, close(1001, "session ended"), stall).await;
+                        let _ = tokio::time::timeout(stall, sink.flush()).await;
+                        break;
+                    }
+                    m = direct_rx.recv() => match m { Some(m) => m, None => break },
+                    e = events.recv() => match e {
+                        Ok(e) => Message::Text(e),
+                        Err(broadcast::error::RecvError::Lagged(_)) => continue,
+                        Err(broadcast::error::RecvError::Closed) => break,
+                    },
+                    s = states.recv() => match s {
+                        Ok(f) => state_of(&f, overlay.load(std::sync::atomic::Ordering::Relaxed)),
+                        // A slow reader skips to the newest state.
+                        Err(broadcast::error::RecvError::Lagged(_)) => continue,
+                        Err(broadcast::error::RecvError::Closed) => break,
+                    },
+                    _ = ping.tick() => Message::Ping(Default::default()),
+                };
+                let closing = matches!(msg, Message::Close(_));
+                if feed(&mut sink, msg, stall).await.is_err() {
+                    break;
+                }
+                // Whatever else is already waiting goes out with the same flush.
+                while let Ok(m) = direct_rx.try_recv() {
+                    if feed(&mut sink, m, stall).await.is_err() {
+                        break;
+                    }
+                }
+                if tokio::time::timeout(stall, sink.flush())
+                    .await
+                    .map(|r| r.is_err())
+                    .unwrap_or(true)
+                    || closing
+                {
+                    break;
+                }
+            }
+            stop.cancel();
+        }
+    };
+    let writer = tokio::spawn(writer);
+
+    // The reader: runs here.
+    let mut tokens = cfg.ws_rate;
+    let mut last_refill = Instant::now();
+    let mut last_heard = Instant::now();
+    let mut check = tokio::time::interval(std::time::Duration::from_secs(1));
+    let mut overlay_on = false;
+    loop {
+        let frame = tokio::select! {
+            _ = stop.cancelled() => break,
+            _ = check.tick() => {
+                if last_heard.elapsed() > cfg.ws_timeout {
+                    let _ = direct_tx.send(close(1001, "no message or pong for too long")).await;
+                    break;
+                }
+                continue;
+            }
+            f = stream.next() => f,
+        };
+        let msg = match frame {
+            None => break,
+            Some(Err(e)) => {
+                // Oversized frames and messages surface here as capacity errors.
+                let too_large = e.to_string().to_ascii_lowercase().contains("too long")
+                    || e.to_string().to_ascii_lowercase().contains("capacity");
+                if too_large {
+                    let _ = direct_tx
+                        .send(error(
+                            "too_large",
+                            format!(
+                                "frames and messages are limited to {} bytes",
+                                cfg.max_ws_message
+                            ),
+                        ))
+                        .await;
+                    let _ = direct_tx.send(close(1009, "message too large")).await;
+                }
+                break;
+            }
+            Some(Ok(m)) => m,
+        };
+        last_heard = Instant::now();
+        // Token bucket: `ws_rate` per second, with a burst of as many.
+        let now = Instant::now();
+        tokens =
+            (tokens + now.duration_since(last_refill).as_secs_f64() * cfg.ws_rate).min(cfg.ws_rate);
+        last_refill = now;
+        if tokens < 1.0 {
+            let _ = direct_tx
+                .send(error(
+                    "rate_limited",
+                    format!("more than {} messages per second", cfg.ws_rate),
+                ))
+                .await;
+            let _ = direct_tx.send(close(1008, "rate limit exceeded")).await;
+            break;
+        }
+        tokens -= 1.0;
+        let text = match msg {
+            Message::Text(t) => t,
+            Message::Binary(_) => {
+                let _ = direct_tx.try_send(error("malformed", "send JSON text frames, not binary"));
+                continue;
+            }
+            Message::Close(_) => break,
+            Message::Ping(_) | Message::Pong(_) => continue,
+        };
+        let parsed: Result<ClientMessage, _> = proto::json::from_json_str(text.as_str());
+        let reply = match parsed {
+            Err(e) => Some(classify(text.as_str(), &e)),
+            Ok(ClientMessage::Hello { protocol }) => {
+                if protocol != PROTOCOL_VERSION {
+                    let _ = direct_tx
+                        .send(error(
+                            "protocol_version",
+                            format!(
+                                "this server speaks protocol {PROTOCOL_VERSION}, not {protocol}"
+                            ),
+                        ))
+                        .await;
+                    let _ = direct_tx.send(close(1002, "protocol version")).await;
+                    break;
+                }
+                None
+            }
+            Ok(ClientMessage::Input { heading }) => match &claim {
+                None => Some(error("not_a_player", "spectators cannot steer")),
+                Some(_) if !heading.is_finite() => Some(error(
+                    "non_finite",
+                    "heading must be a finite number of radians",
+                )),
+                Some(c) => {
+                    session.set_input(c, heading);
+                    None
+                }
+            },
+            Ok(ClientMessage::Overlay { enabled }) => {
+                if enabled != overlay_on {
+                    overlay_on = enabled;
+                    overlay.store(enabled, std::sync::atomic::Ordering::Relaxed);
+                    session.want_overlay(enabled);
+                }
+                None
+            }
+            Ok(ClientMessage::Rematch {}) => match &claim {
+                None => Some(error("not_a_player", "spectators cannot ask for a rematch")),
+                Some(_) => match session.rematch().await {
+                    Ok(()) => None,
+                    Err(e) => Some(error("not_ended", e.to_string())),
+                },
+            },
+        };
+        if let Some(r) = reply {
+            // A client that floods us with bad messages and does not read is cut by the rate
+            // limit; a full queue just drops the error.
+            let _ = direct_tx.try_send(r);
+        }
+    }
+    if overlay_on {
+        session.want_overlay(false);
+    }
+    // Closing our sender ends the writer once it has sent what is queued (a close frame);
+    // a writer stuck on a stalled socket is stopped after a second.
+    drop(direct_tx);
+    let mut writer = writer;
+    if tokio::time::timeout(std::time::Duration::from_secs(1), &mut writer)
+        .await
+        .is_err()
+    {
+        stop.cancel();
+        let _ = writer.await;
+    }
+    drop(claim);
+}

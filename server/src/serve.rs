@@ -1,0 +1,304 @@
+//! The composition root of the server: storage, jobs, sessions and HTTP wired together, started
+//! on a listener, stopped by an injected shutdown future (mini-redis's `server::run`).
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use proto::api::{CreateJob, DefaultGuards, JobStatus, ScenarioRef};
+use tokio::net::TcpListener;
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+use crate::http::{AppState, HttpConfig, app};
+use crate::ids::now_ms;
+use crate::jobs::{JobConfig, Jobs};
+use crate::sessions::{SessionConfig, Sessions};
+use crate::storage::Storage;
+
+/// Everything the server is configured with.
+#[derive(Debug, Clone)]
+pub struct ServerConfig {
+    pub data_dir: PathBuf,
+    pub http: HttpConfig,
+    pub sessions: SessionConfig,
+    pub jobs: JobConfig,
+    /// Train the default guard pair on a first start.
+    pub bootstrap: bool,
+    /// How long shutdown waits for sessions and jobs to finish.
+    pub grace: Duration,
+}
+
+impl ServerConfig {
+    pub fn new(data_dir: PathBuf) -> Self {
+        Self {
+            data_dir,
+            http: HttpConfig::default(),
+            sessions: SessionConfig::default(),
+            jobs: JobConfig::default(),
+            bootstrap: true,
+            grace: Duration::from_secs(8),
+        }
+    }
+}
+
+/// The label of the job that trains the default guards.
+pub const BOOTSTRAP_LABEL: &str = "default guards";
+
+/// The bootstrap job: the paper's two-guard game, a fixed seed, small enough to finish in a few
+/// seconds on one core.
+pub fn bootstrap_request() -> CreateJob {
+    CreateJob {
+        scenario: ScenarioRef::Name("paper-two-guards".into()),
+        trials: 4,
+        epochs: 400,
+        seed: 2017,
+        overrides: vec![],
+        guards: None,
+        invader: None,
+        label: Some(BOOTSTRAP_LABEL.into()),
+    }
+}
+
+/// A running server.
+pub struct Server {
+    pub addr: SocketAddr,
+    pub state: AppState,
+    shutdown: CancellationToken,
+    tracker: TaskTracker,
+    serving: tokio::task::JoinHandle<std::io::Result<()>>,
+    grace: Duration,
+}
+
+impl Server {
+    /// Opens storage, marks jobs that an earlier run left unfinished as interrupted, and serves
+    /// on `listener` until [`Server::stop`] (or `shutdown`) fires.
+    pub async fn start(
+        cfg: ServerConfig,
+        listener: TcpListener,
+        shutdown: impl Future<Output = ()> + Send + 'static,
+    ) -> anyhow::Result<Self> {
+        let addr = listener.local_addr()?;
+        let data = cfg.data_dir.clone();
+        let storage = Arc::new(tokio::task::spawn_blocking(move || Storage::open(&data)).await??);
+        let first_start = {
+            let s = storage.clone();
+            tokio::task::spawn_blocking(move || -> anyhow::Result<bool> {
+                let empty = s.is_empty()?;
+                let n = s.interrupt_unfinished(
+                    "the server stopped while the job was queued or running",
+                    now_ms(),
+                )?;
+                if n > 0 {
+                    tracing::warn!(
+                        jobs = n,
+                        "jobs left unfinished by an earlier run are marked interrupted"
+                    );
+                }
+                Ok(empty)
+            })
+            .await??
+        };
+        let token = CancellationToken::new();
+        let tracker = TaskTracker::new();
+        let jobs = Jobs::start(storage.clone(), cfg.jobs.clone(), token.clone(), &tracker);
+        let sessions = Sessions::new(
+            storage.clone(),
+            cfg.sessions.clone(),
+            token.clone(),
+            tracker.clone(),
+        );
+        let state = AppState {
+            storage: storage.clone(),
+            sessions,
+            jobs: jobs.clone(),
+            cfg: Arc::new(cfg.http.clone()),
+            shutdown: token.clone(),
+        };
+        if cfg.bootstrap {
+            tracker.spawn(ensure_default_guards(
+                storage.clone(),
+                jobs,
+                first_start,
+                token.clone(),
+            ));
+        }
+        let router = app(state.clone());
+        let stop = token.clone();
+        tokio::spawn({
+            let stop = stop.clone();
+            async move {
+                shutdown.await;
+                stop.cancel();
+            }
+        });
+        // Every accepted socket gets TCP_NODELAY: a state message must not wait for Nagle.
+        let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
+            let _ = tcp.set_nodelay(true);
+        });
+        let serving = tokio::spawn(async move {
+            axum::serve(
+                listener,
+                router.into_make_service_with_connect_info::<SocketAddr>(),
+            )
+            .with_graceful_shutdown(async move { stop.cancelled().await })
+            .await
+        });
+        Ok(Self {
+            addr,
+            state,
+            shutdown: token,
+            tracker,
+            serving,
+            grace: cfg.grace,
+        })
+    }
+
+    /// Stops accepting, closes every socket (code 1001), records running jobs as interrupted,
+    /// and waits (up to the grace period) for it all.
+    pub async fn stop(self) {
+        self.shutdown.cancel();
+        self.wait().await;
+    }
+
+    /// Waits until the server has stopped (after the shutdown future fired).
+    pub async fn wait(self) {
+        self.shutdown.cancelled().await;
+        self.tracker.close();
+        let grace = self.grace;
+        let _ = tokio::time::timeout(grace, async {
+            let _ = self.serving.await;
+            self.tracker.wait().await;
+        })
+        .await;
+        // Jobs that could not record themselves in time are marked interrupted at the next start.
+    }
+}
+
+/// Makes sure `GET /api/policies/default` has a learned guard pair: reuse a finished bootstrap
+/// job, else (on a first start, or after one was interrupted) train one.
+async fn ensure_default_guards(
+    storage: Arc<Storage>,
+    jobs: Arc<Jobs>,
+    first_start: bool,
+    shutdown: CancellationToken,
+) {
+    let s = storage.clone();
+    let existing = tokio::task::spawn_blocking(move || -> anyhow::Result<Option<String>> {
+        if s.default_guards()?.is_some_and(|d| !d.policies.is_empty()) {
+            return Ok(None);
+        }
+        let done = s.jobs()?.into_iter().find(|j| {
+            j.label.as_deref() == Some(BOOTSTRAP_LABEL) && j.status == JobStatus::Succeeded
+        });
+        Ok(Some(done.map(|j| j.id).unwrap_or_default()))
+    })
+    .await;
+    let job_id = match existing {
+        Ok(Ok(None)) => return,
+        Ok(Ok(Some(id))) if !id.is_empty() => id,
+        Ok(Ok(Some(_))) => {
+            if !first_start {
+                tracing::info!("no default guards yet: training them");
+            }
+            let j = jobs.clone();
+            match tokio::task::spawn_blocking(move || j.submit(&bootstrap_request())).await {
+                Ok(Ok(info)) => info.id,
+                Ok(Err(e)) => {
+                    return tracing::error!(error = %e, "could not queue the default guards' training");
+                }
+                Err(e) => {
+                    return tracing::error!(error = %e, "could not queue the default guards' training");
+                }
+            }
+        }
+        Ok(Err(e)) => {
+            return tracing::error!(error = %e, "reading storage for the default guards failed");
+        }
+        Err(e) => {
+            return tracing::error!(error = %e, "reading storage for the default guards failed");
+        }
+    };
+    // Wait for the job to end.
+    if let Some(live) = jobs.live(&job_id) {
+        let mut rx = live.changed.subscribe();
+        while !live.snapshot().status.is_final() {
+            tokio::select! {
+                _ = shutdown.cancelled() => return,
+                r = rx.changed() => if r.is_err() { return },
+            }
+        }
+    }
+    let s = storage.clone();
+    let r = tokio::task::spawn_blocking(move || -> anyhow::Result<()> {
+        let Some(row) = s.job(&job_id)? else {
+            return Ok(());
+        };
+        if row.info.status != JobStatus::Succeeded {
+            anyhow::bail!(
+                "the default guards' training ended {}: {:?}",
+                row.info.status.as_str(),
+                row.info.error
+            );
+        }
+        // The trial whose guards did best: the highest final test payoff.
+        let policies: Vec<_> = s
+            .policies()?
+            .into_iter()
+            .filter(|p| p.job.as_deref() == Some(job_id.as_str()))
+            .collect();
+        let best = policies
+            .iter()
+            .filter(|p| p.role == proto::Role::Guard)
+            .max_by(|a, b| {
+                a.payoff
+                    .unwrap_or(f64::MIN)
+                    .total_cmp(&b.payoff.unwrap_or(f64::MIN))
+            })
+            .and_then(|p| p.trial);
+        let mut guards: Vec<_> = policies
+            .into_iter()
+            .filter(|p| p.role == proto::Role::Guard && p.trial == best)
+            .collect();
+        guards.sort_by_key(|p| p.slot);
+        let d = DefaultGuards {
+            scenario: row.info.scenario,
+            policies: guards.into_iter().map(|p| p.id).collect(),
+            job: Some(job_id),
+        };
+        s.set_default_guards(&d)?;
+        tracing::info!(policies = ?d.policies, "default guards ready");
+        Ok(())
+    })
+    .await;
+    match r {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => tracing::error!(error = %e, "no default guards"),
+        Err(e) => tracing::error!(error = %e, "no default guards"),
+    }
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = term => {},
+    }
+    tracing::info!("shutting down");
+}

@@ -1,0 +1,937 @@
+//! Live game sessions: one actor task per session ticks its [`Match`] at 100 Hz and publishes
+//! each tick's state, serialized once, to every subscriber.
+//!
+//! A [`SessionHandle`] is what the HTTP layer holds: the session's fixed facts (scenario, slots,
+//! tokens), the latest human inputs (one atomic per slot, read at each tick), who controls which
+//! slot, and the channels to the actor. The actor owns the game; nothing else touches it.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, RwLock};
+use std::time::{Duration, Instant};
+
+use axum::extract::ws::Utf8Bytes;
+use proto::Role;
+use proto::api::{
+    GameInfo, GamePlayer, GameRecord, PolicyInfo, SessionInfo, SessionStatus, SlotController,
+    SlotInfo, TrajectoryData,
+};
+use proto::ws::{
+    EndedMessage, Overlay, OverlayCircle, OverlayPoint, PlayerState, ServerMessage, StateMessage,
+    StatusMessage,
+};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tokio::sync::{broadcast, mpsc, oneshot};
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+use crate::apollonius::{Boundary, Planner, apollonius_circle};
+use crate::facl::{FaclAgent, FaclPolicy, Rates};
+use crate::game::{Game, Scenario};
+use crate::ids::{new_id, new_token, now_ms, random_seed, secrets_equal};
+use crate::policies::{Controller, Match, optimal_episode};
+use crate::storage::Storage;
+use crate::train::test_starts;
+
+/// Limits and timings of live sessions.
+#[derive(Debug, Clone)]
+pub struct SessionConfig {
+    /// At most this many live sessions.
+    pub max_sessions: usize,
+    /// A session with no connection that is not running is removed after this long.
+    pub idle_timeout: Duration,
+    /// Real time per tick at speed 1 (the scenario's dt; 10 ms for the paper).
+    pub tick: Duration,
+    /// The fastest a machine-only session may run.
+    pub max_speed: f64,
+}
+
+impl Default for SessionConfig {
+    fn default() -> Self {
+        Self {
+            max_sessions: 2000,
+            idle_timeout: Duration::from_secs(300),
+            tick: Duration::from_millis(10),
+            max_speed: 100.0,
+        }
+    }
+}
+
+/// Why a session could not be created or a request to it failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    /// The slot list does not fit the scenario.
+    #[error("{0}")]
+    InvalidSlots(String),
+    /// A policy id is unknown.
+    #[error("no policy {0}")]
+    UnknownPolicy(String),
+    /// A stored policy does not fit its slot.
+    #[error("policy {id} does not fit slot {slot}: {reason}")]
+    PolicyMismatch {
+        id: String,
+        slot: usize,
+        reason: String,
+    },
+    /// The server already hosts its maximum number of sessions.
+    #[error("the server already hosts {0} sessions; try again later")]
+    Full(usize),
+    /// The session ended (or is ending).
+    #[error("the session is gone")]
+    Gone,
+    /// The slot is not a FACL slot.
+    #[error("slot {0} is not a facl slot")]
+    NotFacl(usize),
+    #[error("no slot {0}")]
+    NoSlot(usize),
+    /// Storage failed.
+    #[error(transparent)]
+    Storage(#[from] crate::storage::StorageError),
+}
+
+/// A slot as created.
+#[derive(Debug, Clone)]
+pub struct SlotMeta {
+    pub role: Role,
+    pub controller: SlotController,
+}
+
+impl SlotMeta {
+    fn label(&self) -> &'static str {
+        match &self.controller {
+            SlotController::Human => "human",
+            SlotController::Apollonius => "apollonius",
+            SlotController::Straight => "straight",
+            SlotController::Facl { learn: true, .. } => "facl-learning",
+            SlotController::Facl { learn: false, .. } => "facl",
+        }
+    }
+
+    fn policy(&self) -> Option<String> {
+        match &self.controller {
+            SlotController::Facl { policy, .. } => Some(policy.clone()),
+            _ => None,
+        }
+    }
+}
+
+/// The per-tick payload: the state serialized once, with and without the overlay.
+#[derive(Debug)]
+pub struct TickFrame {
+    pub plain: Utf8Bytes,
+    pub overlay: Option<Utf8Bytes>,
+}
+
+/// What the actor reports about itself for listings.
+#[derive(Debug, Clone, Copy)]
+struct Live {
+    status: SessionStatus,
+    tick: u64,
+    time: f64,
+    games: usize,
+}
+
+/// Requests to a session's actor.
+enum Command {
+    /// A human slot's controller connected or left: re-check whether to start.
+    SlotsChanged,
+    Rematch(oneshot::Sender<Result<(), &'static str>>),
+    SavePolicy(usize, oneshot::Sender<Result<PolicyInfo, SessionError>>),
+}
+
+/// A claim on a human slot; releases the slot when dropped.
+pub struct SlotClaim {
+    session: Arc<SessionHandle>,
+    slot: usize,
+}
+
+impl SlotClaim {
+    pub fn slot(&self) -> usize {
+        self.slot
+    }
+}
+
+impl Drop for SlotClaim {
+    fn drop(&mut self) {
+        let mut owners = self
+            .session
+            .owners
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        owners[self.slot] = false;
+        drop(owners);
+        let _ = self.session.cmd.try_send(Command::SlotsChanged);
+    }
+}
+
+/// Counts a connection while alive.
+pub struct ConnectionGuard {
+    session: Arc<SessionHandle>,
+    spectator: bool,
+}
+
+impl Drop for ConnectionGuard {
+    fn drop(&mut self) {
+        self.session.connections.fetch_sub(1, Ordering::SeqCst);
+        if self.spectator {
+            self.session.spectators.fetch_sub(1, Ordering::SeqCst);
+        }
+    }
+}
+
+/// The shared face of a live session.
+pub struct SessionHandle {
+    pub id: String,
+    pub scenario: Scenario,
+    pub slots: Vec<SlotMeta>,
+    pub speed: f64,
+    pub created_ms: i64,
+    tokens: Vec<Option<String>>,
+    owners: Mutex<Vec<bool>>,
+    inputs: Vec<AtomicU64>,
+    overlay_wanted: AtomicUsize,
+    connections: AtomicUsize,
+    spectators: AtomicUsize,
+    live: Mutex<Live>,
+    last_state: Mutex<Option<Arc<TickFrame>>>,
+    cmd: mpsc::Sender<Command>,
+    states: broadcast::Sender<Arc<TickFrame>>,
+    events: broadcast::Sender<Utf8Bytes>,
+    /// Cancelled when the session ends; connections close when it fires.
+    pub closed: CancellationToken,
+}
+
+impl SessionHandle {
+    /// The human slot whose token this is.
+    pub fn slot_for_token(&self, token: &str) -> Option<usize> {
+        self.tokens
+            .iter()
+            .position(|t| t.as_deref().is_some_and(|t| secrets_equal(t, token)))
+    }
+
+    /// Takes control of a human slot, or `None` when a connection already controls it.
+    pub fn claim(self: &Arc<Self>, slot: usize) -> Option<SlotClaim> {
+        let mut owners = self.owners.lock().unwrap_or_else(|e| e.into_inner());
+        if owners[slot] {
+            return None;
+        }
+        owners[slot] = true;
+        drop(owners);
+        let _ = self.cmd.try_send(Command::SlotsChanged);
+        Some(SlotClaim {
+            session: self.clone(),
+            slot,
+        })
+    }
+
+    /// Counts a new connection (player or spectator) until the guard drops.
+    pub fn connect(self: &Arc<Self>, spectator: bool) -> ConnectionGuard {
+        self.connections.fetch_add(1, Ordering::SeqCst);
+        if spectator {
+            self.spectators.fetch_add(1, Ordering::SeqCst);
+        }
+        ConnectionGuard {
+            session: self.clone(),
+            spectator,
+        }
+    }
+
+    /// Sets the desired heading of a human slot (the claim proves the caller controls it).
+    pub fn set_input(&self, claim: &SlotClaim, heading: f64) {
+        self.inputs[claim.slot].store(heading.to_bits(), Ordering::Relaxed);
+    }
+
+    /// One more (or one fewer) connection wants the overlay.
+    pub fn want_overlay(&self, on: bool) {
+        if on {
+            self.overlay_wanted.fetch_add(1, Ordering::SeqCst);
+        } else {
+            self.overlay_wanted.fetch_sub(1, Ordering::SeqCst);
+        }
+    }
+
+    pub fn subscribe(
+        &self,
+    ) -> (
+        broadcast::Receiver<Arc<TickFrame>>,
+        broadcast::Receiver<Utf8Bytes>,
+    ) {
+        (self.states.subscribe(), self.events.subscribe())
+    }
+
+    /// The latest state, for a connection that just joined.
+    pub fn last_state(&self) -> Option<Arc<TickFrame>> {
+        self.last_state
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
+    }
+
+    pub fn status(&self) -> SessionStatus {
+        self.live.lock().unwrap_or_else(|e| e.into_inner()).status
+    }
+
+    pub fn slot_infos(&self) -> Vec<SlotInfo> {
+        let owners = self
+            .owners
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone();
+        self.slots
+            .iter()
+            .enumerate()
+            .map(|(i, s)| SlotInfo {
+                slot: i,
+                role: s.role,
+                controller: s.label().to_owned(),
+                policy: s.policy(),
+                connected: matches!(s.controller, SlotController::Human).then_some(owners[i]),
+            })
+            .collect()
+    }
+
+    pub fn info(&self) -> SessionInfo {
+        let live = *self.live.lock().unwrap_or_else(|e| e.into_inner());
+        SessionInfo {
+            id: self.id.clone(),
+            scenario: self.scenario.name().to_owned(),
+            status: live.status,
+            tick: live.tick,
+            time: live.time,
+            speed: self.speed,
+            slots: self.slot_infos(),
+            spectators: self.spectators.load(Ordering::SeqCst),
+            games: live.games,
+            created_ms: self.created_ms,
+        }
+    }
+
+    /// Asks for a rematch; fails unless the game has ended.
+    pub async fn rematch(&self) -> Result<(), SessionError> {
+        let (tx, rx) = oneshot::channel();
+        self.cmd
+            .send(Command::Rematch(tx))
+            .await
+            .map_err(|_| SessionError::Gone)?;
+        rx.await
+            .map_err(|_| SessionError::Gone)?
+            .map_err(|e| SessionError::InvalidSlots(e.to_owned()))
+    }
+
+    /// Stores the current policy of a FACL slot as a new policy.
+    pub async fn save_policy(&self, slot: usize) -> Result<PolicyInfo, SessionError> {
+        let (tx, rx) = oneshot::channel();
+        self.cmd
+            .send(Command::SavePolicy(slot, tx))
+            .await
+            .map_err(|_| SessionError::Gone)?;
+        rx.await.map_err(|_| SessionError::Gone)?
+    }
+}
+
+/// A session to create: validated scenario, one controller per slot, the policies they load.
+pub struct NewSession {
+    pub scenario: Scenario,
+    pub slots: Vec<SlotController>,
+    pub speed: f64,
+    pub countdown: Option<f64>,
+}
+
+/// `(slot, token)` for each human slot.
+pub type Tokens = Vec<(usize, String)>;
+
+/// All live sessions.
+pub struct Sessions {
+    map: RwLock<HashMap<String, Arc<SessionHandle>>>,
+    storage: Arc<Storage>,
+    cfg: SessionConfig,
+    shutdown: CancellationToken,
+    tracker: TaskTracker,
+}
+
+impl Sessions {
+    pub fn new(
+        storage: Arc<Storage>,
+        cfg: SessionConfig,
+        shutdown: CancellationToken,
+        tracker: TaskTracker,
+    ) -> Arc<Self> {
+        Arc::new(Self {
+            map: RwLock::new(HashMap::new()),
+            storage,
+            cfg,
+            shutdown,
+            tracker,
+        })
+    }
+
+    pub fn config(&self) -> &SessionConfig {
+        &self.cfg
+    }
+
+    pub fn get(&self, id: &str) -> Option<Arc<SessionHandle>> {
+        self.map
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(id)
+            .cloned()
+    }
+
+    pub fn list(&self) -> Vec<SessionInfo> {
+        let mut v: Vec<SessionInfo> = self
+            .map
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .values()
+            .map(|s| s.info())
+            .collect();
+        v.sort_by(|a, b| b.created_ms.cmp(&a.created_ms).then(a.id.cmp(&b.id)));
+        v
+    }
+
+    pub fn len(&self) -> usize {
+        self.map.read().unwrap_or_else(|e| e.into_inner()).len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Ends a session and closes its connections.
+    pub fn remove(&self, id: &str) -> bool {
+        let s = self
+            .map
+            .write()
+            .unwrap_or_else(|e| e.into_inner())
+            .remove(id);
+        if let Some(s) = &s {
+            s.closed.cancel();
+        }
+        s.is_some()
+    }
+
+    /// Creates a session and starts its actor. Returns the handle and one token per human slot.
+    /// Policies are read from storage: call from a blocking context or accept a short block.
+    pub fn create(
+        self: &Arc<Self>,
+        new: NewSession,
+    ) -> Result<(Arc<SessionHandle>, Tokens), SessionError> {
+        let n = new.scenario.players().len();
+        if new.slots.len() != n {
+            return Err(SessionError::InvalidSlots(format!(
+                "the scenario has {n} player slots but {} controllers were given",
+                new.slots.len()
+            )));
+        }
+        let humans = new
+            .slots
+            .iter()
+            .filter(|s| matches!(s, SlotController::Human))
+            .count();
+        if !new.speed.is_finite() || new.speed <= 0.0 || new.speed > self.cfg.max_speed {
+            return Err(SessionError::InvalidSlots(format!(
+                "speed must be in (0, {}], got {}",
+                self.cfg.max_speed, new.speed
+            )));
+        }
+        if humans > 0 && new.speed != 1.0 {
+            return Err(SessionError::InvalidSlots(
+                "a session with a human slot runs at speed 1".into(),
+            ));
+        }
+        let countdown = new.countdown.unwrap_or(if humans > 0 { 3.0 } else { 0.0 });
+        if !countdown.is_finite() || !(0.0..=30.0).contains(&countdown) {
+            return Err(SessionError::InvalidSlots(format!(
+                "countdown must be 0 to 30 seconds, got {countdown}"
+            )));
+        }
+        let mut controllers = Vec::with_capacity(n);
+        for (slot, c) in new.slots.iter().enumerate() {
+            controllers.push(match c {
+                SlotController::Human => Controller::External {
+                    heading: new.scenario.players()[slot].start.heading,
+                },
+                SlotController::Apollonius => Controller::Apollonius,
+                SlotController::Straight => Controller::Straight,
+                SlotController::Facl { policy, learn } => {
+                    let (_, body) = self
+                        .storage
+                        .policy(policy)?
+                        .ok_or_else(|| SessionError::UnknownPolicy(policy.clone()))?;
+                    let p = FaclPolicy::from_proto(&new.scenario, slot, &body).map_err(|e| {
+                        SessionError::PolicyMismatch {
+                            id: policy.clone(),
+                            slot,
+                            reason: e.to_string(),
+                        }
+                    })?;
+                    Controller::facl(FaclAgent::new(p), *learn)
+                }
+            });
+        }
+        let mut map = self.map.write().unwrap_or_else(|e| e.into_inner());
+        if map.len() >= self.cfg.max_sessions {
+            return Err(SessionError::Full(self.cfg.max_sessions));
+        }
+        let id = new_id("s");
+        let tokens: Vec<Option<String>> = new
+            .slots
+            .iter()
+            .map(|s| matches!(s, SlotController::Human).then(new_token))
+            .collect();
+        let (cmd, cmd_rx) = mpsc::channel(64);
+        let (states, _) = broadcast::channel(8);
+        let (events, _) = broadcast::channel(64);
+        let status = if humans > 0 {
+            SessionStatus::Waiting
+        } else if countdown > 0.0 {
+            SessionStatus::Countdown
+        } else {
+            SessionStatus::Running
+        };
+        let handle = Arc::new(SessionHandle {
+            id: id.clone(),
+            slots: new
+                .scenario
+                .players()
+                .iter()
+                .zip(&new.slots)
+                .map(|(p, c)| SlotMeta {
+                    role: p.role,
+                    controller: c.clone(),
+                })
+                .collect(),
+            inputs: new
+                .scenario
+                .players()
+                .iter()
+                .map(|p| AtomicU64::new(p.start.heading.to_bits()))
+                .collect(),
+            scenario: new.scenario.clone(),
+            speed: new.speed,
+            created_ms: now_ms(),
+            tokens: tokens.clone(),
+            owners: Mutex::new(vec![false; n]),
+            overlay_wanted: AtomicUsize::new(0),
+            connections: AtomicUsize::new(0),
+            spectators: AtomicUsize::new(0),
+            live: Mutex::new(Live {
+                status,
+                tick: 0,
+                time: 0.0,
+                games: 0,
+            }),
+            last_state: Mutex::new(None),
+            cmd,
+            states,
+            events,
+            closed: self.shutdown.child_token(),
+        });
+        map.insert(id, handle.clone());
+        drop(map);
+        let game = Game::new(new.scenario.clone());
+        let optimal = optimal_episode(&game, &test_starts(&new.scenario), None).payoff;
+        let actor = Actor {
+            handle: handle.clone(),
+            sessions: Arc::downgrade(self),
+            storage: self.storage.clone(),
+            m: Match::new(game, controllers),
+            rng: ChaCha8Rng::seed_from_u64(random_seed()),
+            status,
+            countdown_ticks: (countdown / new.scenario.spec().dt).round() as u64,
+            countdown_left: (countdown / new.scenario.spec().dt).round() as u64,
+            optimal,
+            games: 0,
+            trajectory: Vec::new(),
+            planner: Planner::new(),
+            carry: 0.0,
+            idle_since: Instant::now(),
+            idle_timeout: self.cfg.idle_timeout,
+        };
+        self.tracker.spawn(actor.run(cmd_rx, self.cfg.tick));
+        let tokens = tokens
+            .into_iter()
+            .enumerate()
+            .filter_map(|(i, t)| t.map(|t| (i, t)))
+            .collect();
+        Ok((handle, tokens))
+    }
+}
+
+struct Actor {
+    handle: Arc<SessionHandle>,
+    sessions: std::sync::Weak<Sessions>,
+    storage: Arc<Storage>,
+    m: Match,
+    rng: ChaCha8Rng,
+    status: SessionStatus,
+    countdown_ticks: u64,
+    countdown_left: u64,
+    optimal: f64,
+    games: usize,
+    /// The game so far, frame by frame: `[x, y, heading, active]` per slot.
+    trajectory: Vec<Vec<[f64; 4]>>,
+    planner: Planner,
+    /// Fractional steps owed at speeds that are not whole numbers.
+    carry: f64,
+    idle_since: Instant,
+    idle_timeout: Duration,
+}
+
+fn json(msg: &ServerMessage) -> Utf8Bytes {
+    // Every ServerMessage is plain data with finite numbers replaced below; serialization cannot
+    // fail for these types.
+    Utf8Bytes::from(serde_json::to_string(msg).unwrap_or_else(|_| {
+        String::from("{\"type\":\"error\",\"code\":\"internal\",\"message\":\"serialization\"}")
+    }))
+}
+
+impl Actor {
+    async fn run(mut self, mut cmd_rx: mpsc::Receiver<Command>, tick: Duration) {
+        // Burst: a tick that comes late is made up at once, so game time keeps pace with real
+        // time; after a stall of more than ten ticks the session resumes instead of racing.
+        let mut interval = tokio::time::interval(tick);
+        interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+        self.record_frame();
+        self.publish_state();
+        loop {
+            tokio::select! {
+                _ = self.handle.closed.cancelled() => break,
+                cmd = cmd_rx.recv() => match cmd {
+                    Some(c) => self.command(c).await,
+                    None => break,
+                },
+                due = interval.tick() => {
+                    if due.elapsed() > tick * 10 {
+                        interval.reset();
+                    }
+                    if !self.tick().await {
+                        break;
+                    }
+                }
+            }
+        }
+        if let Some(s) = self.sessions.upgrade() {
+            s.remove(&self.handle.id);
+        }
+        self.handle.closed.cancel();
+    }
+
+    fn humans_ready(&self) -> bool {
+        let owners = self.handle.owners.lock().unwrap_or_else(|e| e.into_inner());
+        self.handle
+            .slots
+            .iter()
+            .enumerate()
+            .all(|(i, s)| !matches!(s.controller, SlotController::Human) || owners[i])
+    }
+
+    fn set_status(&mut self, status: SessionStatus) {
+        self.status = status;
+        self.update_live();
+        let countdown = (status == SessionStatus::Countdown)
+            .then(|| self.countdown_left as f64 * self.m.game().scenario().spec().dt);
+        let _ = self
+            .handle
+            .events
+            .send(json(&ServerMessage::Status(StatusMessage {
+                status,
+                countdown,
+            })));
+    }
+
+    fn update_live(&self) {
+        let g = self.m.game();
+        *self.handle.live.lock().unwrap_or_else(|e| e.into_inner()) = Live {
+            status: self.status,
+            tick: g.steps(),
+            time: g.time(),
+            games: self.games,
+        };
+    }
+
+    async fn command(&mut self, c: Command) {
+        match c {
+            Command::SlotsChanged => {}
+            Command::Rematch(reply) => {
+                if self.status != SessionStatus::Ended {
+                    let _ = reply.send(Err("the game has not ended"));
+                    return;
+                }
+                self.m.reset_to_test_starts();
+                for (slot, p) in self.m.game().scenario().players().iter().enumerate() {
+                    self.handle.inputs[slot].store(p.start.heading.to_bits(), Ordering::Relaxed);
+                }
+                self.trajectory.clear();
+                self.record_frame();
+                self.countdown_left = self.countdown_ticks;
+                let next = if !self.humans_ready() {
+                    SessionStatus::Waiting
+                } else if self.countdown_ticks > 0 {
+                    SessionStatus::Countdown
+                } else {
+                    SessionStatus::Running
+                };
+                self.set_status(next);
+                self.publish_state();
+                let _ = reply.send(Ok(()));
+            }
+            Command::SavePolicy(slot, reply) => {
+                let _ = reply.send(self.save_policy(slot).await);
+            }
+        }
+    }
+
+    async fn save_policy(&self, slot: usize) -> Result<PolicyInfo, SessionError> {
+        let Some(meta) = self.handle.slots.get(slot) else {
+            return Err(SessionError::NoSlot(slot));
+        };
+        let Controller::Facl { agent, .. } = &self.m.controllers()[slot] else {
+            return Err(SessionError::NotFacl(slot));
+        };
+        let body = agent.policy().to_proto(slot);
+        let info = PolicyInfo {
+            id: new_id("p"),
+            role: meta.role,
+            slot,
+            scenario: self.handle.scenario.name().to_owned(),
+            job: None,
+            trial: None,
+            payoff: None,
+            source: "session".into(),
+            parent: meta.policy(),
+            rules: body.actor.len(),
+            created_ms: now_ms(),
+        };
+        let storage = self.storage.clone();
+        let stored = info.clone();
+        tokio::task::spawn_blocking(move || storage.put_policy(&stored, &body))
+            .await
+            .map_err(|_| SessionError::Gone)??;
+        Ok(info)
+    }
+
+    /// One tick; false when the session should end (idle).
+    async fn tick(&mut self) -> bool {
+        let connected = self.handle.connections.load(Ordering::SeqCst) > 0;
+        if connected
+            || self.status == SessionStatus::Running
+            || self.status == SessionStatus::Countdown
+        {
+            self.idle_since = Instant::now();
+        } else if self.idle_since.elapsed() >= self.idle_timeout {
+            return false;
+        }
+        match self.status {
+            SessionStatus::Waiting => {
+                if self.humans_ready() {
+                    if self.countdown_ticks > 0 {
+                        self.countdown_left = self.countdown_ticks;
+                        self.set_status(SessionStatus::Countdown);
+                    } else {
+                        self.set_status(SessionStatus::Running);
+                    }
+                }
+            }
+            SessionStatus::Countdown => {
+                self.countdown_left = self.countdown_left.saturating_sub(1);
+                // Announce each whole second so clients can show 3, 2, 1 without their own clock.
+                let per_second = (1.0 / self.m.game().scenario().spec().dt).round().max(1.0) as u64;
+                if self.countdown_left == 0 {
+                    self.set_status(SessionStatus::Running);
+                } else if self.countdown_left.is_multiple_of(per_second) {
+                    self.set_status(SessionStatus::Countdown);
+                }
+            }
+            SessionStatus::Running => {
+                self.carry += self.handle.speed;
+                while self.carry >= 1.0 && self.status == SessionStatus::Running {
+                    self.carry -= 1.0;
+                    self.step();
+                    if self.m.game().is_over() {
+                        self.publish_state();
+                        self.finish().await;
+                    }
+                }
+                if self.status == SessionStatus::Running {
+                    self.publish_state();
+                }
+            }
+            SessionStatus::Ended => {}
+        }
+        true
+    }
+
+    fn step(&mut self) {
+        for (slot, meta) in self.handle.slots.iter().enumerate() {
+            if matches!(meta.controller, SlotController::Human) {
+                let heading = f64::from_bits(self.handle.inputs[slot].load(Ordering::Relaxed));
+                *self.m.controller_mut(slot) = Controller::External { heading };
+            }
+        }
+        let rates = Rates::for_epoch(self.m.game().scenario(), self.games);
+        self.m.step(&rates, true, &mut self.rng);
+        self.record_frame();
+    }
+
+    fn record_frame(&mut self) {
+        let frame = self
+            .m
+            .game()
+            .players()
+            .iter()
+            .map(|p| {
+                [
+                    p.pos.x,
+                    p.pos.y,
+                    p.heading,
+                    if p.active { 1.0 } else { 0.0 },
+                ]
+            })
+            .collect();
+        self.trajectory.push(frame);
+    }
+
+    fn state_message(&self, overlay: Option<Overlay>) -> ServerMessage {
+        let g = self.m.game();
+        ServerMessage::State(StateMessage {
+            tick: g.steps(),
+            time: g.time(),
+            status: self.status,
+            players: g
+                .players()
+                .iter()
+                .enumerate()
+                .map(|(slot, p)| PlayerState {
+                    slot,
+                    role: g.role(slot),
+                    x: p.pos.x,
+                    y: p.pos.y,
+                    heading: p.heading,
+                    active: p.active,
+                })
+                .collect(),
+            overlay,
+        })
+    }
+
+    fn publish_state(&mut self) {
+        let plain = json(&self.state_message(None));
+        let overlay = (self.handle.overlay_wanted.load(Ordering::Relaxed) > 0).then(|| {
+            let o = self.overlay();
+            json(&self.state_message(Some(o)))
+        });
+        let frame = Arc::new(TickFrame { plain, overlay });
+        *self
+            .handle
+            .last_state
+            .lock()
+            .unwrap_or_else(|e| e.into_inner()) = Some(frame.clone());
+        let _ = self.handle.states.send(frame);
+        self.update_live();
+    }
+
+    fn overlay(&mut self) -> Overlay {
+        let g = self.m.game();
+        self.planner.plan(g);
+        let spec = g.scenario().spec();
+        let mut circles = Vec::new();
+        let mut optimal = Vec::new();
+        for &i in g.scenario().invaders() {
+            if !g.player(i).active {
+                continue;
+            }
+            if let Some(o) = self.planner.target(i) {
+                optimal.push(OverlayPoint {
+                    invader: i,
+                    point: [o.point.x, o.point.y],
+                    payoff: o.payoff,
+                });
+            }
+            for &gd in g.scenario().guards() {
+                let lambda = spec.players[gd].speed / spec.players[i].speed;
+                circles.push(
+                    match apollonius_circle(g.player(gd).pos, g.player(i).pos, lambda) {
+                        Boundary::Circle { centre, radius } => OverlayCircle {
+                            guard: gd,
+                            invader: i,
+                            kind: "circle".into(),
+                            centre: [centre.x, centre.y],
+                            radius: Some(radius),
+                            normal: None,
+                        },
+                        Boundary::Line { point, normal } => OverlayCircle {
+                            guard: gd,
+                            invader: i,
+                            kind: "line".into(),
+                            centre: [point.x, point.y],
+                            radius: None,
+                            normal: Some([normal.x, normal.y]),
+                        },
+                    },
+                );
+            }
+        }
+        Overlay { circles, optimal }
+    }
+
+    /// The game is over: store it, tell everyone.
+    async fn finish(&mut self) {
+        let summary = self.m.summary().expect("the game is over");
+        self.games += 1;
+        let info = GameInfo {
+            id: new_id("g"),
+            session: self.handle.id.clone(),
+            scenario: self.handle.scenario.name().to_owned(),
+            players: self
+                .handle
+                .slots
+                .iter()
+                .enumerate()
+                .map(|(slot, s)| GamePlayer {
+                    slot,
+                    role: s.role,
+                    controller: s.label().to_owned(),
+                    policy: s.policy(),
+                })
+                .collect(),
+            outcome: summary.outcome.as_str().to_owned(),
+            payoff: summary.payoff,
+            optimal_payoff: self.optimal,
+            time: summary.time,
+            steps: summary.steps,
+            finished_ms: now_ms(),
+        };
+        let record = GameRecord {
+            info: info.clone(),
+            scenario: self.handle.scenario.spec().clone(),
+            trajectory: TrajectoryData {
+                dt: self.handle.scenario.spec().dt,
+                frames: std::mem::take(&mut self.trajectory),
+            },
+        };
+        let storage = self.storage.clone();
+        let stored = tokio::task::spawn_blocking(move || storage.put_game(&record)).await;
+        let game = match stored {
+            Ok(Ok(())) => Some(info.id.clone()),
+            Ok(Err(e)) => {
+                tracing::error!(session = %self.handle.id, error = %e, "storing a finished game failed");
+                None
+            }
+            Err(e) => {
+                tracing::error!(session = %self.handle.id, error = %e, "storing a finished game panicked");
+                None
+            }
+        };
+        self.set_status(SessionStatus::Ended);
+        let ended = EndedMessage {
+            outcome: info.outcome,
+            payoff: info.payoff,
+            optimal_payoff: self.optimal,
+            time: info.time,
+            game,
+        };
+        let _ = self.handle.events.send(json(&ServerMessage::Ended(ended)));
+    }
+}

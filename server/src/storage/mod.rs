@@ -1,0 +1,491 @@
+//! SQLite storage (rusqlite, WAL) for jobs, policies, games and job plots, in one file under the
+//! data directory.
+//!
+//! Every write is one transaction with `synchronous = FULL`, so what a call returned `Ok` for is
+//! on disk before the API reports it: a `kill -9` loses nothing that was reported stored. The
+//! rows keep their API shape as JSON (`proto` types) beside the columns that queries need. The
+//! calls are blocking; async callers run them on `spawn_blocking`.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, MutexGuard};
+
+use proto::api::{DefaultGuards, GameInfo, GameRecord, JobCurve, JobInfo, JobStatus, PolicyInfo};
+use proto::{PlayerPolicy, ScenarioSpec};
+use rusqlite::{Connection, OptionalExtension, params};
+
+/// A storage failure.
+#[derive(Debug, thiserror::Error)]
+pub enum StorageError {
+    /// SQLite refused an operation.
+    #[error("database error: {0}")]
+    Sqlite(#[from] rusqlite::Error),
+    /// A stored document no longer parses (a corrupted or foreign database).
+    #[error("stored data is corrupt: {0}")]
+    Corrupt(#[from] serde_json::Error),
+    /// The data directory could not be created.
+    #[error("cannot use data directory {path}: {source}")]
+    Dir {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+pub type Result<T> = std::result::Result<T, StorageError>;
+
+/// The database.
+pub struct Storage {
+    conn: Mutex<Connection>,
+    path: PathBuf,
+}
+
+const SCHEMA: &str = "
+CREATE TABLE IF NOT EXISTS jobs (
+    id TEXT PRIMARY KEY,
+    status TEXT NOT NULL,
+    created_ms INTEGER NOT NULL,
+    info TEXT NOT NULL,
+    request TEXT NOT NULL,
+    scenario TEXT NOT NULL,
+    curve TEXT
+);
+CREATE INDEX IF NOT EXISTS jobs_status ON jobs(status);
+CREATE TABLE IF NOT EXISTS job_plots (
+    job TEXT NOT NULL,
+    name TEXT NOT NULL,
+    png BLOB NOT NULL,
+    PRIMARY KEY (job, name)
+);
+CREATE TABLE IF NOT EXISTS policies (
+    id TEXT PRIMARY KEY,
+    created_ms INTEGER NOT NULL,
+    info TEXT NOT NULL,
+    body TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS games (
+    id TEXT PRIMARY KEY,
+    finished_ms INTEGER NOT NULL,
+    info TEXT NOT NULL,
+    record TEXT NOT NULL
+);
+CREATE INDEX IF NOT EXISTS games_finished ON games(finished_ms);
+CREATE TABLE IF NOT EXISTS meta (
+    key TEXT PRIMARY KEY,
+    value TEXT NOT NULL
+);
+";
+
+/// A job row: its API view, the request that made it (to run or restart it) and its scenario.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JobRow {
+    pub info: JobInfo,
+    pub request: proto::api::CreateJob,
+    pub scenario: ScenarioSpec,
+}
+
+impl Storage {
+    /// Opens (creating if needed) `territory.db` in `dir`.
+    pub fn open(dir: &Path) -> Result<Self> {
+        std::fs::create_dir_all(dir).map_err(|source| StorageError::Dir {
+            path: dir.to_owned(),
+            source,
+        })?;
+        let path = dir.join("territory.db");
+        let conn = Connection::open(&path)?;
+        conn.pragma_update(None, "journal_mode", "WAL")?;
+        conn.pragma_update(None, "synchronous", "FULL")?;
+        conn.pragma_update(None, "foreign_keys", "ON")?;
+        conn.busy_timeout(std::time::Duration::from_secs(5))?;
+        conn.execute_batch(SCHEMA)?;
+        Ok(Self {
+            conn: Mutex::new(conn),
+            path,
+        })
+    }
+
+    /// The database file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    fn conn(&self) -> MutexGuard<'_, Connection> {
+        // A panic while holding the lock cannot leave SQLite inconsistent (every write is one
+        // statement or one transaction), so a poisoned lock is still usable.
+        self.conn.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// `PRAGMA integrity_check`: `ok` for a sound database.
+    pub fn integrity_check(&self) -> Result<String> {
+        Ok(self
+            .conn()
+            .query_row("PRAGMA integrity_check", [], |r| r.get(0))?)
+    }
+
+    /// Whether nothing has ever been stored (a first start).
+    pub fn is_empty(&self) -> Result<bool> {
+        let c = self.conn();
+        let n: i64 = c.query_row(
+            "SELECT (SELECT COUNT(*) FROM jobs) + (SELECT COUNT(*) FROM policies) + (SELECT COUNT(*) FROM games) + (SELECT COUNT(*) FROM meta)",
+            [],
+            |r| r.get(0),
+        )?;
+        Ok(n == 0)
+    }
+
+    // ---- jobs ----
+
+    /// Inserts or replaces a job.
+    pub fn put_job(&self, row: &JobRow) -> Result<()> {
+        self.conn().execute(
+            "INSERT INTO jobs (id, status, created_ms, info, request, scenario) VALUES (?1, ?2, ?3, ?4, ?5, ?6)
+             ON CONFLICT(id) DO UPDATE SET status = excluded.status, info = excluded.info",
+            params![
+                row.info.id,
+                row.info.status.as_str(),
+                row.info.created_ms,
+                serde_json::to_string(&row.info)?,
+                serde_json::to_string(&row.request)?,
+                serde_json::to_string(&row.scenario)?
+            ],
+        )?;
+        Ok(())
+    }
+
+    /// Updates a job's API view (status, progress, summary).
+    pub fn update_job(&self, info: &JobInfo) -> Result<()> {
+        self.conn().execute(
+            "UPDATE jobs SET status = ?2, info = ?3 WHERE id = ?1",
+            params![info.id, info.status.as_str(), serde_json::to_string(info)?],
+        )?;
+        Ok(())
+    }
+
+    /// Stores a finished job's results in one transaction: its final view, curve, plots and the
+    /// policies it learned.
+    pub fn finish_job(
+        &self,
+        info: &JobInfo,
+        curve: &JobCurve,
+        plots: &[(&str, Vec<u8>)],
+        policies: &[(PolicyInfo, PlayerPolicy)],
+    ) -> Result<()> {
+        let mut c = self.conn();
+        let tx = c.transaction()?;
+        for (p, body) in policies {
+            tx.execute(
+                "INSERT INTO policies (id, created_ms, info, body) VALUES (?1, ?2, ?3, ?4)",
+                params![
+                    p.id,
+                    p.created_ms,
+                    serde_json::to_string(p)?,
+                    serde_json::to_string(body)?
+                ],
+            )?;
+        }
+        for (name, png) in plots {
+            tx.execute(
+                "INSERT OR REPLACE INTO job_plots (job, name, png) VALUES (?1, ?2, ?3)",
+                params![info.id, name, png],
+            )?;
+        }
+        tx.execute(
+            "UPDATE jobs SET status = ?2, info = ?3, curve = ?4 WHERE id = ?1",
+            params![
+                info.id,
+                info.status.as_str(),
+                serde_json::to_string(info)?,
+                serde_json::to_string(curve)?
+            ],
+        )?;
+        tx.commit()?;
+        Ok(())
+    }
+
+    pub fn job(&self, id: &str) -> Result<Option<JobRow>> {
+        let c = self.conn();
+        let row = c
+            .query_row(
+                "SELECT info, request, scenario FROM jobs WHERE id = ?1",
+                [id],
+                |r| {
+                    Ok((
+                        r.get::<_, String>(0)?,
+                        r.get::<_, String>(1)?,
+                        r.get::<_, String>(2)?,
+                    ))
+                },
+            )
+            .optional()?;
+        row.map(|(i, q, s)| {
+            Ok(JobRow {
+                info: serde_json::from_str(&i)?,
+                request: serde_json::from_str(&q)?,
+                scenario: serde_json::from_str(&s)?,
+            })
+        })
+        .transpose()
+    }
+
+    /// Every job, newest first.
+    pub fn jobs(&self) -> Result<Vec<JobInfo>> {
+        let c = self.conn();
+        let mut st = c.prepare("SELECT info FROM jobs ORDER BY created_ms DESC, id")?;
+        let rows = st.query_map([], |r| r.get::<_, String>(0))?;
+        rows.map(|r| Ok(serde_json::from_str(&r?)?)).collect()
+    }
+
+    /// The stored curve of a finished job.
+    pub fn job_curve(&self, id: &str) -> Result<Option<JobCurve>> {
+        let c = self.conn();
+        let s: Option<Option<String>> = c
+            .query_row("SELECT curve FROM jobs WHERE id = ?1", [id], |r| r.get(0))
+            .optional()?;
+        s.flatten()
+            .map(|s| Ok(serde_json::from_str(&s)?))
+            .transpose()
+    }
+
+    pub fn job_plot(&self, id: &str, name: &str) -> Result<Option<Vec<u8>>> {
+        Ok(self
+            .conn()
+            .query_row(
+                "SELECT png FROM job_plots WHERE job = ?1 AND name = ?2",
+                [id, name],
+                |r| r.get(0),
+            )
+            .optional()?)
+    }
+
+    /// Marks every job that was queued or running as interrupted (at start-up, after a stop or
+    /// crash); returns how many.
+    pub fn interrupt_unfinished(&self, reason: &str, now_ms: i64) -> Result<usize> {
+        let mut c = self.conn();
+        let tx = c.transaction()?;
+        let rows: Vec<String> = {
+            let mut st =
+                tx.prepare("SELECT info FROM jobs WHERE status IN ('queued', 'running')")?;
+            st.query_map([], |r| r.get::<_, String>(0))?
+                .collect::<std::result::Result<_, _>>()?
+        };
+        for text in &rows {
+            let mut info: JobInfo = serde_json::from_str(text)?;
+            info.status = JobStatus::Interrupted;
+            info.error = Some(reason.to_owned());
+            info.finished_ms = Some(now_ms);
+            tx.execute(
+                "UPDATE jobs SET status = ?2, info = ?3 WHERE id = ?1",
+                params![info.id, info.status.as_str(), serde_json::to_string(&info)?],
+            )?;
+        }
+        tx.commit()?;
+        Ok(rows.len())
+    }
+
+    // ---- policies ----
+
+    pub fn put_policy(&self, info: &PolicyInfo, body: &PlayerPolicy) -> Result<()> {
+        self.conn().execute(
+            "INSERT INTO policies (id, created_ms, info, body) VALUES (?1, ?2, ?3, ?4)",
+            params![
+                info.id,
+                info.created_ms,
+                serde_json::to_string(info)?,
+                serde_json::to_string(body)?
+            ],
+        )?;
+        Ok(())
+    }
+
+    /// Several policies in one transaction.
+    pub fn put_policies(&self, items: &[(PolicyInfo, PlayerPolicy)]) -> Result<()> {
+        let mut c = self.conn();
+        let tx = c.transaction()?;
+        for (info, body) in items {
+            tx.execute(
+                "INSERT INTO policies (id, created_ms, info, body) VALUES (?1, ?2, ?3, ?4)",
+                params![
+                    info.id,
+                    info.created_ms,
+                    serde_json::to_string(info)?,
+                    serde_json::to_string(body)?
+                ],
+            )?;
+        }
+        tx.commit()?;
+        Ok(())
+    }
+
+    pub fn policy(&self, id: &str) -> Result<Option<(PolicyInfo, PlayerPolicy)>> {
+        let c = self.conn();
+        let row = c
+            .query_row("SELECT info, body FROM policies WHERE id = ?1", [id], |r| {
+                Ok((r.get::<_, String>(0)?, r.get::<_, String>(1)?))
+            })
+            .optional()?;
+        row.map(|(i, b)| Ok((serde_json::from_str(&i)?, serde_json::from_str(&b)?)))
+            .transpose()
+    }
+
+    /// Every policy, newest first.
+    pub fn policies(&self) -> Result<Vec<PolicyInfo>> {
+        let c = self.conn();
+        let mut st = c.prepare("SELECT info FROM policies ORDER BY created_ms DESC, id")?;
+        let rows = st.query_map([], |r| r.get::<_, String>(0))?;
+        rows.map(|r| Ok(serde_json::from_str(&r?)?)).collect()
+    }
+
+    /// Deletes a policy; false if there was none.
+    pub fn delete_policy(&self, id: &str) -> Result<bool> {
+        Ok(self
+            .conn()
+            .execute("DELETE FROM policies WHERE id = ?1", [id])?
+            > 0)
+    }
+
+    // ---- games ----
+
+    pub fn put_game(&self, record: &GameRecord) -> Result<()> {
+        self.conn().execute(
+            "INSERT INTO games (id, finished_ms, info, record) VALUES (?1, ?2, ?3, ?4)",
+            params![
+                record.info.id,
+                record.info.finished_ms,
+                serde_json::to_string(&record.info)?,
+                serde_json::to_string(record)?
+            ],
+        )?;
+        Ok(())
+    }
+
+    pub fn game(&self, id: &str) -> Result<Option<GameRecord>> {
+        let c = self.conn();
+        let s: Option<String> = c
+            .query_row("SELECT record FROM games WHERE id = ?1", [id], |r| r.get(0))
+            .optional()?;
+        s.map(|s| Ok(serde_json::from_str(&s)?)).transpose()
+    }
+
+    /// The newest `limit` games, newest first.
+    pub fn games(&self, limit: usize) -> Result<Vec<GameInfo>> {
+        let c = self.conn();
+        let mut st = c.prepare("SELECT info FROM games ORDER BY finished_ms DESC, id LIMIT ?1")?;
+        let rows = st.query_map([limit as i64], |r| r.get::<_, String>(0))?;
+        rows.map(|r| Ok(serde_json::from_str(&r?)?)).collect()
+    }
+
+    // ---- meta ----
+
+    pub fn default_guards(&self) -> Result<Option<DefaultGuards>> {
+        let c = self.conn();
+        let s: Option<String> = c
+            .query_row(
+                "SELECT value FROM meta WHERE key = 'default_guards'",
+                [],
+                |r| r.get(0),
+            )
+            .optional()?;
+        s.map(|s| Ok(serde_json::from_str(&s)?)).transpose()
+    }
+
+    pub fn set_default_guards(&self, d: &DefaultGuards) -> Result<()> {
+        self.conn().execute(
+            "INSERT INTO meta (key, value) VALUES ('default_guards', ?1) ON CONFLICT(key) DO UPDATE SET value = excluded.value",
+            [serde_json::to_string(d)?],
+        )?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use proto::Role;
+    use proto::api::{CreateJob, JobProgress, ScenarioRef};
+
+    use super::*;
+
+    fn job(id: &str, status: JobStatus) -> JobRow {
+        JobRow {
+            info: JobInfo {
+                id: id.into(),
+                label: None,
+                status,
+                scenario: "paper-two-guards".into(),
+                trials: 1,
+                epochs: 2,
+                seed: 3,
+                overrides: vec![],
+                progress: JobProgress {
+                    epochs_done: 0,
+                    epochs_total: 2,
+                    mean_payoff: None,
+                },
+                error: None,
+                created_ms: 1,
+                started_ms: None,
+                finished_ms: None,
+                summary: None,
+                policies: vec![],
+            },
+            request: CreateJob {
+                scenario: ScenarioRef::Name("paper-two-guards".into()),
+                trials: 1,
+                epochs: 2,
+                seed: 3,
+                overrides: vec![],
+                guards: None,
+                invader: None,
+                label: None,
+            },
+            scenario: crate::game::builtin("paper-two-guards").unwrap(),
+        }
+    }
+
+    #[test]
+    fn rows_survive_reopening_and_unfinished_jobs_become_interrupted() {
+        let dir = tempfile::tempdir().unwrap();
+        {
+            let s = Storage::open(dir.path()).unwrap();
+            assert!(s.is_empty().unwrap());
+            s.put_job(&job("j-1", JobStatus::Running)).unwrap();
+            s.put_job(&job("j-2", JobStatus::Succeeded)).unwrap();
+            let info = PolicyInfo {
+                id: "p-1".into(),
+                role: Role::Guard,
+                slot: 0,
+                scenario: "paper-two-guards".into(),
+                job: None,
+                trial: None,
+                payoff: None,
+                source: "upload".into(),
+                parent: None,
+                rules: 2,
+                created_ms: 5,
+            };
+            let body = PlayerPolicy {
+                slot: 0,
+                role: Role::Guard,
+                inputs: vec![],
+                actor: vec![1.0, 2.0],
+                critic: vec![0.0, 0.0],
+            };
+            s.put_policy(&info, &body).unwrap();
+        }
+        let s = Storage::open(dir.path()).unwrap();
+        assert_eq!(s.integrity_check().unwrap(), "ok");
+        assert!(!s.is_empty().unwrap());
+        assert_eq!(s.interrupt_unfinished("stopped", 9).unwrap(), 1);
+        let j = s.job("j-1").unwrap().unwrap();
+        assert_eq!(j.info.status, JobStatus::Interrupted);
+        assert_eq!(j.info.error.as_deref(), Some("stopped"));
+        assert_eq!(
+            s.job("j-2").unwrap().unwrap().info.status,
+            JobStatus::Succeeded
+        );
+        assert_eq!(s.jobs().unwrap().len(), 2);
+        let (p, b) = s.policy("p-1").unwrap().unwrap();
+        assert_eq!(p.source, "upload");
+        assert_eq!(b.actor, vec![1.0, 2.0]);
+        assert!(s.delete_policy("p-1").unwrap());
+        assert!(!s.delete_policy("p-1").unwrap());
+        assert!(s.policy("p-1").unwrap().is_none());
+    }
+}

@@ -1,0 +1,601 @@
+//! The server end to end: REST with reqwest, the session WebSocket with tokio-tungstenite,
+//! against a server on 127.0.0.1:0 in this process.
+
+use std::time::{Duration, Instant};
+
+use futures_util::{SinkExt, StreamExt};
+use proto::api::{
+    ErrorBody, GameInfo, GameRecord, JobInfo, JobStatus, PolicyInfo, SessionCreated, SessionInfo,
+};
+use proto::ws::ServerMessage;
+use serde_json::{Value, json};
+use territory_tests::TestServer;
+use tokio_tungstenite::tungstenite::Message;
+
+type Ws =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+async fn post(s: &TestServer, path: &str, body: Value) -> reqwest::Response {
+    reqwest::Client::new()
+        .post(s.url(path))
+        .json(&body)
+        .send()
+        .await
+        .unwrap()
+}
+
+async fn get_json<T: serde::de::DeserializeOwned>(s: &TestServer, path: &str) -> T {
+    let r = reqwest::get(s.url(path)).await.unwrap();
+    assert!(r.status().is_success(), "GET {path}: {}", r.status());
+    r.json().await.unwrap()
+}
+
+async fn error_of(r: reqwest::Response) -> (u16, ErrorBody) {
+    let status = r.status().as_u16();
+    (status, r.json().await.expect("errors have a JSON body"))
+}
+
+async fn connect(s: &TestServer, path: &str) -> Ws {
+    tokio_tungstenite::connect_async(s.ws_url(path))
+        .await
+        .expect("websocket connects")
+        .0
+}
+
+/// The next server message, skipping pings; `None` when the socket closed.
+async fn next(ws: &mut Ws) -> Option<ServerMessage> {
+    loop {
+        match tokio::time::timeout(Duration::from_secs(30), ws.next())
+            .await
+            .expect("a message within 30 s")?
+        {
+            Ok(Message::Text(t)) => {
+                return Some(serde_json::from_str(t.as_str()).expect("server messages parse"));
+            }
+            Ok(Message::Close(_)) | Err(_) => return None,
+            Ok(_) => continue,
+        }
+    }
+}
+
+async fn send(ws: &mut Ws, v: Value) {
+    ws.send(Message::Text(v.to_string().into())).await.unwrap();
+}
+
+async fn human_session(s: &TestServer, countdown: f64) -> SessionCreated {
+    let r = post(
+        s,
+        "/api/sessions",
+        json!({"scenario": "paper-two-guards", "countdown": countdown}),
+    )
+    .await;
+    assert_eq!(r.status(), 201);
+    r.json().await.unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_human_steering_at_the_territory_is_captured_by_optimal_guards() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    let created = human_session(&s, 0.5).await;
+    let token = &created.tokens[0];
+    assert_eq!(token.slot, 2);
+    assert_eq!(token.token.len(), 32, "128 bits in hex");
+    let mut ws = connect(&s, &format!("{}?token={}", created.ws_path, token.token)).await;
+    send(&mut ws, json!({"type": "hello", "protocol": 1})).await;
+    let Some(ServerMessage::Welcome(w)) = next(&mut ws).await else {
+        panic!("welcome first")
+    };
+    assert_eq!(w.protocol, 1);
+    assert!(matches!(w.you, proto::ws::Identity::Player { slot: 2, .. }));
+    let mut saw_countdown = false;
+    let ended = loop {
+        match next(&mut ws).await.expect("the session runs to its end") {
+            ServerMessage::State(st) => {
+                let me = st.players[2];
+                let heading = (8.0 - me.y).atan2(22.0 - me.x);
+                send(&mut ws, json!({"type": "input", "heading": heading})).await;
+            }
+            ServerMessage::Status(st) => {
+                saw_countdown |= st.status == proto::api::SessionStatus::Countdown
+            }
+            ServerMessage::Ended(e) => break e,
+            other => panic!("unexpected {other:?}"),
+        }
+    };
+    assert!(saw_countdown);
+    // Straight at the territory against optimal guards is a capture (territory eval --invader
+    // straight: 5.674 after 11.98 s); the bot steers from states up to a tick old, so allow 0.3.
+    assert_eq!(ended.outcome, "captured");
+    assert!((ended.payoff - 5.674).abs() < 0.3, "{ended:?}");
+    assert!((ended.optimal_payoff - 5.173).abs() < 1e-3);
+    let game = ended.game.expect("the game is stored");
+    let rec: GameRecord = get_json(&s, &format!("/api/games/{game}")).await;
+    assert_eq!(rec.info.outcome, "captured");
+    assert_eq!(rec.trajectory.frames.len() as u64, rec.info.steps + 1);
+    let games: Vec<GameInfo> = get_json(&s, "/api/games").await;
+    assert!(games.iter().any(|g| g.id == game));
+    // A rematch starts again from the test starts.
+    send(&mut ws, json!({"type": "rematch"})).await;
+    loop {
+        if let Some(ServerMessage::State(st)) = next(&mut ws).await
+            && st.tick == 0
+        {
+            assert_eq!((st.players[2].x, st.players[2].y), (5.0, 25.0));
+            break;
+        }
+    }
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_spectator_gets_100_states_per_second_and_cannot_steer() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    // A machine-only session runs at once, in real time.
+    let r = post(&s, "/api/sessions", json!({"scenario": "paper-two-guards", "slots": [{"kind": "apollonius"}, {"kind": "apollonius"}, {"kind": "straight"}]})).await;
+    let created: SessionCreated = r.json().await.unwrap();
+    assert!(created.tokens.is_empty());
+    let mut ws = connect(&s, &created.ws_path).await;
+    let Some(ServerMessage::Welcome(w)) = next(&mut ws).await else {
+        panic!("welcome first")
+    };
+    assert_eq!(w.you, proto::ws::Identity::Spectator);
+    send(&mut ws, json!({"type": "input", "heading": 1.0})).await;
+    let start = Instant::now();
+    let (mut states, mut refused) = (0, false);
+    while start.elapsed() < Duration::from_secs(2) {
+        match tokio::time::timeout(Duration::from_millis(100), ws.next()).await {
+            Ok(Some(Ok(Message::Text(t)))) => {
+                match serde_json::from_str::<ServerMessage>(t.as_str()).unwrap() {
+                    ServerMessage::State(_) => states += 1,
+                    ServerMessage::Error(e) => refused |= e.code == "not_a_player",
+                    _ => {}
+                }
+            }
+            Ok(Some(Ok(_))) | Err(_) => {}
+            Ok(_) => panic!("socket closed"),
+        }
+    }
+    assert!(states >= 190, "{states} states in 2 s");
+    assert!(refused, "a spectator's input is refused");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tokens_control_exactly_one_slot() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    let created = human_session(&s, 3.0).await;
+    let path = &created.ws_path;
+    let err = tokio_tungstenite::connect_async(
+        s.ws_url(&format!("{path}?token=00112233445566778899aabbccddeeff")),
+    )
+    .await
+    .unwrap_err();
+    assert!(err.to_string().contains("403"), "{err}");
+    let good = format!("{path}?token={}", created.tokens[0].token);
+    let mut first = connect(&s, &good).await;
+    assert!(matches!(
+        next(&mut first).await,
+        Some(ServerMessage::Welcome(_))
+    ));
+    let err = tokio_tungstenite::connect_async(s.ws_url(&good))
+        .await
+        .unwrap_err();
+    assert!(
+        err.to_string().contains("409"),
+        "a second connection for the slot is refused: {err}"
+    );
+    let info: SessionInfo = get_json(&s, &format!("/api/sessions/{}", created.session.id)).await;
+    assert_eq!(info.slots[2].connected, Some(true));
+    // A lost connection frees the slot and the token reclaims it.
+    drop(first);
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let mut again = loop {
+        match tokio_tungstenite::connect_async(s.ws_url(&good)).await {
+            Ok((ws, _)) => break ws,
+            Err(_) if Instant::now() < deadline => {
+                tokio::time::sleep(Duration::from_millis(50)).await
+            }
+            Err(e) => panic!("the token did not reclaim its slot: {e}"),
+        }
+    };
+    assert!(matches!(
+        next(&mut again).await,
+        Some(ServerMessage::Welcome(_))
+    ));
+    // Another session's token is no good here.
+    let other = human_session(&s, 3.0).await;
+    let err = tokio_tungstenite::connect_async(
+        s.ws_url(&format!("{path}?token={}", other.tokens[0].token)),
+    )
+    .await
+    .unwrap_err();
+    assert!(err.to_string().contains("403"));
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_websocket_messages_get_errors_and_the_session_carries_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    let created = human_session(&s, 0.0).await;
+    let mut ws = connect(
+        &s,
+        &format!("{}?token={}", created.ws_path, created.tokens[0].token),
+    )
+    .await;
+    assert!(matches!(
+        next(&mut ws).await,
+        Some(ServerMessage::Welcome(_))
+    ));
+    let cases = [
+        ("{not json", "malformed"),
+        (r#"{"type":"teleport","x":1}"#, "unknown_type"),
+        (r#"{"type":"input","heading":"NaN"}"#, "non_finite"),
+        (r#"{"type":"input","heading":1e999}"#, "non_finite"),
+        (r#"{"type":"rematch"}"#, "not_ended"),
+    ];
+    for (text, code) in cases {
+        ws.send(Message::Text(text.into())).await.unwrap();
+        let got = loop {
+            match next(&mut ws).await.expect("the connection stays open") {
+                ServerMessage::Error(e) => break e,
+                _ => continue,
+            }
+        };
+        assert_eq!(got.code, code, "{text}: {}", got.message);
+    }
+    // Still steering and receiving states after all that.
+    send(&mut ws, json!({"type": "input", "heading": -1.0})).await;
+    let mut turned = false;
+    for _ in 0..200 {
+        if let Some(ServerMessage::State(st)) = next(&mut ws).await
+            && st.players[2].heading < -0.05
+        {
+            turned = true;
+            break;
+        }
+    }
+    assert!(turned, "the input was applied");
+    // A client speaking another protocol version is closed.
+    send(&mut ws, json!({"type": "hello", "protocol": 99})).await;
+    let mut closed = false;
+    for _ in 0..400 {
+        match next(&mut ws).await {
+            Some(ServerMessage::Error(e)) => assert_eq!(e.code, "protocol_version"),
+            Some(_) => continue,
+            None => {
+                closed = true;
+                break;
+            }
+        }
+    }
+    assert!(closed);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn rest_errors_are_precise() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    let c = reqwest::Client::new();
+    let r = c
+        .post(s.url("/api/sessions"))
+        .header("content-type", "application/json")
+        .body("{\"scenario\":")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(error_of(r).await.1.code, "malformed_json");
+    let r = c
+        .post(s.url("/api/sessions"))
+        .body("scenario=paper")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(
+        error_of(r).await,
+        (
+            415,
+            error_of(c.post(s.url("/api/jobs")).body("x").send().await.unwrap())
+                .await
+                .1
+        )
+    );
+    let (status, e) = error_of(
+        post(
+            &s,
+            "/api/sessions",
+            json!({"scenario": "paper-two-guards", "slots": "all"}),
+        )
+        .await,
+    )
+    .await;
+    assert_eq!((status, e.code.as_str()), (422, "invalid_body"));
+    assert!(e.message.contains("slots"), "{}", e.message);
+    let mut spec: Value = get_json(&s, "/api/scenarios/paper-two-guards").await;
+    spec["players"][1]["speed"] = json!(-1.0);
+    let (status, e) = error_of(post(&s, "/api/sessions", json!({"scenario": spec})).await).await;
+    assert_eq!((status, e.code.as_str()), (400, "invalid_scenario"));
+    assert!(e.message.contains("players[1].speed"), "{}", e.message);
+    let (status, e) =
+        error_of(post(&s, "/api/sessions", json!({"scenario": "nowhere"})).await).await;
+    assert_eq!(status, 404);
+    assert!(e.message.contains("paper-two-guards"));
+    let (status, _) = error_of(
+        post(
+            &s,
+            "/api/sessions",
+            json!({"scenario": "paper-two-guards", "slots": [{"kind": "human"}]}),
+        )
+        .await,
+    )
+    .await;
+    assert_eq!(status, 400);
+    let (status, e) = error_of(post(&s, "/api/sessions", json!({"scenario": "paper-two-guards",
+        "slots": [{"kind": "facl", "policy": "p-missing"}, {"kind": "apollonius"}, {"kind": "human"}]})).await).await;
+    assert_eq!((status, e.code.as_str()), (404, "not_found"));
+    for path in [
+        "/api/sessions/s-nope",
+        "/api/jobs/j-nope",
+        "/api/policies/p-nope",
+        "/api/games/g-nope",
+        "/api/nothing-here",
+    ] {
+        let (status, e) = error_of(reqwest::get(s.url(path)).await.unwrap()).await;
+        assert_eq!((status, e.code.as_str()), (404, "not_found"), "{path}");
+    }
+    let (status, _) = error_of(post(&s, "/api/jobs/j-nope/cancel", json!({})).await).await;
+    assert_eq!(status, 404);
+    let (status, e) = error_of(
+        post(
+            &s,
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "overrides": ["facl.gamma=7"]}),
+        )
+        .await,
+    )
+    .await;
+    assert_eq!((status, e.code.as_str()), (400, "invalid_scenario"));
+    assert!(e.message.contains("facl.gamma"));
+    let err = tokio_tungstenite::connect_async(s.ws_url("/api/sessions/s-nope/ws"))
+        .await
+        .unwrap_err();
+    assert!(err.to_string().contains("404"));
+    // An oversized body is refused before it is parsed.
+    let big = "x".repeat(300 * 1024);
+    let r = c
+        .post(s.url("/api/sessions"))
+        .header("content-type", "application/json")
+        .body(format!("\"{big}\""))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(error_of(r).await.0, 413);
+    // The server is fine afterwards.
+    let h: Value = get_json(&s, "/health").await;
+    assert_eq!(h["status"], "ok");
+    let doc: Value = get_json(&s, "/api/openapi.json").await;
+    assert!(doc["paths"]["/api/sessions"]["post"].is_object());
+    assert!(doc["components"]["schemas"]["ScenarioSpec"].is_object());
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    // Progress is streamed while the job runs.
+    let r = post(
+        &s,
+        "/api/jobs",
+        json!({"scenario": "paper-two-guards", "trials": 2, "epochs": 60, "seed": 5}),
+    )
+    .await;
+    let job: JobInfo = r.json().await.unwrap();
+    let events = reqwest::get(s.url(&format!("/api/jobs/{}/events", job.id)))
+        .await
+        .unwrap();
+    assert_eq!(events.headers()["content-type"], "text/event-stream");
+    let body = tokio::time::timeout(Duration::from_secs(60), events.text())
+        .await
+        .expect("the stream ends with the job")
+        .unwrap();
+    assert!(
+        body.contains("event: job") && body.contains("event: curve"),
+        "{body}"
+    );
+    assert!(body.contains("\"status\":\"succeeded\""));
+    let job: JobInfo = get_json(&s, &format!("/api/jobs/{}", job.id)).await;
+    assert_eq!(job.status, JobStatus::Succeeded);
+    assert_eq!(job.progress.epochs_done, 120);
+    assert_eq!(job.policies.len(), 6, "3 players x 2 trials");
+    let summary = job.summary.clone().unwrap();
+    assert!((summary.optimal_payoff - 5.173).abs() < 1e-3);
+    let curve: Value = get_json(&s, &format!("/api/jobs/{}/curve", job.id)).await;
+    assert_eq!(curve["mean"].as_array().unwrap().len(), 60);
+    let png = reqwest::get(s.url(&format!("/api/jobs/{}/plots/payoff.png", job.id)))
+        .await
+        .unwrap()
+        .bytes()
+        .await
+        .unwrap();
+    assert!(png.starts_with(b"\x89PNG"));
+    let policies: Vec<PolicyInfo> = get_json(&s, "/api/policies").await;
+    let guards: Vec<&PolicyInfo> = policies
+        .iter()
+        .filter(|p| {
+            p.job.as_deref() == Some(job.id.as_str())
+                && p.trial == Some(0)
+                && p.role == proto::Role::Guard
+        })
+        .collect();
+    assert_eq!(guards.len(), 2);
+    // The download is a policy file the CLI reads; uploading it makes a new policy.
+    let file: proto::PolicyFile = get_json(&s, &format!("/api/policies/{}", guards[0].id)).await;
+    assert_eq!(file.players[0].actor.len(), 490);
+    let up = post(&s, "/api/policies", serde_json::to_value(&file).unwrap()).await;
+    assert_eq!(up.status(), 201);
+    let up: proto::api::PoliciesCreated = up.json().await.unwrap();
+    let r = reqwest::Client::new()
+        .delete(s.url(&format!("/api/policies/{}", up.policies[0].id)))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 204);
+    // Learned guards against an optimal invader, faster than real time.
+    let r = post(&s, "/api/sessions", json!({"scenario": "paper-two-guards", "speed": 20.0, "slots": [
+        {"kind": "facl", "policy": guards[0].id}, {"kind": "facl", "policy": guards[1].id, "learn": true}, {"kind": "apollonius"}]})).await;
+    assert_eq!(r.status(), 201);
+    let created: SessionCreated = r.json().await.unwrap();
+    let mut ws = connect(&s, &created.ws_path).await;
+    let ended = loop {
+        match next(&mut ws).await.expect("runs to the end") {
+            ServerMessage::Ended(e) => break e,
+            _ => continue,
+        }
+    };
+    let game = ended.game.unwrap();
+    // The learning slot's policy can be kept.
+    let r = post(
+        &s,
+        &format!("/api/sessions/{}/slots/1/policy", created.session.id),
+        json!({}),
+    )
+    .await;
+    assert_eq!(r.status(), 201);
+    let saved: proto::api::SavedPolicy = r.json().await.unwrap();
+    assert_eq!(saved.policy.parent.as_deref(), Some(guards[1].id.as_str()));
+    let r = post(
+        &s,
+        &format!("/api/sessions/{}/slots/2/policy", created.session.id),
+        json!({}),
+    )
+    .await;
+    assert_eq!(error_of(r).await.1.code, "not_facl");
+    // Cancel a long job.
+    let r = post(
+        &s,
+        "/api/jobs",
+        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000, "seed": 1}),
+    )
+    .await;
+    let long: JobInfo = r.json().await.unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while get_json::<JobInfo>(&s, &format!("/api/jobs/{}", long.id))
+        .await
+        .status
+        != JobStatus::Running
+    {
+        assert!(Instant::now() < deadline);
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let r = post(&s, &format!("/api/jobs/{}/cancel", long.id), json!({})).await;
+    assert_eq!(r.status(), 200);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let j: JobInfo = get_json(&s, &format!("/api/jobs/{}", long.id)).await;
+        if j.status == JobStatus::Cancelled {
+            break;
+        }
+        assert!(Instant::now() < deadline, "{j:?}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    // A running job at shutdown is recorded as interrupted.
+    let r = post(
+        &s,
+        "/api/jobs",
+        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000, "seed": 2}),
+    )
+    .await;
+    let running: JobInfo = r.json().await.unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while get_json::<JobInfo>(&s, &format!("/api/jobs/{}", running.id))
+        .await
+        .status
+        != JobStatus::Running
+    {
+        assert!(Instant::now() < deadline);
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    s.stop().await;
+
+    let s = TestServer::start(dir.path()).await;
+    let jobs: Vec<JobInfo> = get_json(&s, "/api/jobs").await;
+    let status = |id: &str| jobs.iter().find(|j| j.id == id).map(|j| j.status);
+    assert_eq!(status(&job.id), Some(JobStatus::Succeeded));
+    assert_eq!(status(&long.id), Some(JobStatus::Cancelled));
+    assert_eq!(status(&running.id), Some(JobStatus::Interrupted));
+    let policies: Vec<PolicyInfo> = get_json(&s, "/api/policies").await;
+    assert!(policies.iter().any(|p| p.id == guards[0].id));
+    assert!(policies.iter().any(|p| p.id == saved.policy.id));
+    let rec: GameRecord = get_json(&s, &format!("/api/games/{game}")).await;
+    assert_eq!(
+        rec.info.players[0].policy.as_deref(),
+        Some(guards[0].id.as_str())
+    );
+    let png = reqwest::get(s.url(&format!("/api/jobs/{}/plots/trajectories.png", job.id)))
+        .await
+        .unwrap();
+    assert_eq!(png.status(), 200);
+    // An interrupted job can be restarted.
+    let r = post(&s, &format!("/api/jobs/{}/restart", running.id), json!({})).await;
+    assert_eq!(r.status(), 201);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_first_start_trains_the_default_guards() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| c.bootstrap = true).await;
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let d = loop {
+        let d: proto::api::DefaultGuards = get_json(&s, "/api/policies/default").await;
+        if !d.policies.is_empty() {
+            break d;
+        }
+        assert!(Instant::now() < deadline, "no default guards after 60 s");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    assert_eq!(d.policies.len(), 2);
+    let r = post(&s, "/api/sessions", json!({"scenario": "paper-two-guards", "slots": [
+        {"kind": "facl", "policy": d.policies[0]}, {"kind": "facl", "policy": d.policies[1]}, {"kind": "human"}]})).await;
+    assert_eq!(r.status(), 201);
+    s.stop().await;
+    // A second start on the same data trains nothing new.
+    let s = TestServer::start_with(dir.path(), |c| c.bootstrap = true).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let jobs: Vec<JobInfo> = get_json(&s, "/api/jobs").await;
+    assert_eq!(jobs.len(), 1);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_closes_sockets_with_1001() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    let created = human_session(&s, 3.0).await;
+    let mut ws = connect(&s, &created.ws_path).await;
+    assert!(matches!(
+        next(&mut ws).await,
+        Some(ServerMessage::Welcome(_))
+    ));
+    let stop = tokio::spawn(s.stop());
+    let started = Instant::now();
+    let code = loop {
+        match tokio::time::timeout(Duration::from_secs(5), ws.next())
+            .await
+            .expect("closed within 5 s")
+        {
+            Some(Ok(Message::Close(Some(f)))) => break u16::from(f.code),
+            Some(Ok(_)) => continue,
+            other => panic!("expected a close frame, got {other:?}"),
+        }
+    };
+    assert_eq!(code, 1001);
+    assert!(started.elapsed() < Duration::from_secs(1));
+    stop.await.unwrap();
+    let _ = ws.close(None).await;
+}
