@@ -263,12 +263,13 @@ pub struct JobInfo {
 /// `GET /api/jobs/{id}/curve`: the mean test payoff per epoch so far.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct JobCurve {
-    /// Mean over trials of the test payoff of epoch k (k = 1..), for the epochs every trial has
-    /// finished.
+    /// Mean over trials of the test payoff of epoch k (k = 1..). While the job runs, epoch k
+    /// averages the trials that have finished it (trials may run one after another); once it has
+    /// ended, every trial.
     pub mean: Vec<f64>,
     /// Standard error over trials, per epoch.
     pub stderr: Vec<f64>,
-    /// The optimal payoff from the test starts, once known.
+    /// The optimal payoff from the test starts (known from the job's start).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub optimal: Option<f64>,
 }

@@ -10,12 +10,16 @@ pub fn territory_bin() -> PathBuf {
     if let Some(p) = std::env::var_os("TERRITORY_BIN") {
         return PathBuf::from(p);
     }
+    // Test executables live in target/<profile>/deps, binaries of this crate in target/<profile>.
     let exe = std::env::current_exe().expect("the test executable has a path");
-    let profile_dir = exe
-        .parent()
-        .and_then(|deps| deps.parent())
-        .expect("target/<profile>/deps/<test>");
-    let bin = profile_dir.join(format!("territory{}", std::env::consts::EXE_SUFFIX));
+    let name = format!("territory{}", std::env::consts::EXE_SUFFIX);
+    let dir = exe.parent().expect("an executable has a directory");
+    let candidates = [Some(dir.join(&name)), dir.parent().map(|p| p.join(&name))];
+    let bin = candidates
+        .into_iter()
+        .flatten()
+        .find(|p| p.is_file())
+        .unwrap_or_else(|| dir.join(&name));
     assert!(
         bin.exists(),
         "{} is missing: build it first (cargo build --release --locked, as tests/run does) or set TERRITORY_BIN",

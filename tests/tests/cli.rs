@@ -265,3 +265,48 @@ fn bench_prints_its_figures() {
     assert!(v["single_core_steps_per_second"].as_f64().unwrap() > 0.0);
     assert_eq!(v["scaling"].as_array().unwrap().len(), 11);
 }
+
+/// What the Docker image runs: `territory` (serve) with the image's environment, and its
+/// HEALTHCHECK, `territory healthcheck`. The image binds 0.0.0.0:8080; tests stay on loopback.
+#[test]
+fn the_image_entrypoint_serves_and_its_healthcheck_passes() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let dir = tempfile::tempdir().unwrap();
+    let web = concat!(env!("CARGO_MANIFEST_DIR"), "/../web");
+    let mut child = Command::new(territory_tests::territory_bin())
+        .env("TERRITORY_BIND", "127.0.0.1:0")
+        .env("TERRITORY_DATA", dir.path())
+        .env("TERRITORY_WEB", web)
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let url = line
+        .trim()
+        .strip_prefix("territory listening on ")
+        .expect("the ready line")
+        .to_owned();
+    let health = territory_ok(&["healthcheck", "--url", &format!("{url}/health")]);
+    assert_eq!(health.trim(), "ok");
+    assert!(
+        dir.path().join("territory.db").exists(),
+        "the data directory holds the database"
+    );
+    // A server that is not there fails the check.
+    let _ = child.kill();
+    let _ = child.wait();
+    let out = territory(&[
+        "healthcheck",
+        "--url",
+        &format!("{url}/health"),
+        "--timeout",
+        "1",
+    ]);
+    assert!(!out.status.success());
+}

@@ -229,7 +229,9 @@ pub async fn get_job(
         .ok_or_else(|| ApiError::not_found(format!("no job {id}")))
 }
 
-/// Cancels a queued or running job.
+/// Cancels a queued or running job. A queued job is cancelled at once; a running one stops at the
+/// end of its current epoch, so the answer may still say `running`: watch the job (or its event
+/// stream) for `cancelled`.
 #[utoipa::path(post, path = "/api/jobs/{id}/cancel", tag = "jobs", params(("id" = String, Path)),
     responses((status = 200, body = JobInfo), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody)))]
 pub async fn cancel_job(
@@ -540,7 +542,7 @@ pub async fn delete_policy(
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 pub struct GamesQuery {
     /// How many, newest first (default 50, at most 1000).
-    limit: Option<usize>,
+    limit: Option<String>,
 }
 
 /// Finished games, newest first.
@@ -550,7 +552,13 @@ pub async fn list_games(
     Query(q): Query<GamesQuery>,
 ) -> Result<Json<Vec<GameInfo>>, ApiError> {
     let storage = s.storage.clone();
-    let limit = q.limit.unwrap_or(50).clamp(1, 1000);
+    let limit = match q.limit.as_deref() {
+        None => 50,
+        Some(l) => l
+            .parse::<usize>()
+            .map_err(|_| ApiError::bad_request(format!("limit {l:?} is not a whole number")))?
+            .clamp(1, 1000),
+    };
     Ok(Json(
         blocking(move || storage.games(limit).map_err(ApiError::from)).await?,
     ))

@@ -187,6 +187,7 @@ async fn connection(
     }));
     let (mut states, mut events) = session.subscribe();
     let first_state = session.last_state();
+    let ended = session.last_ended();
 
     let writer = {
         let stop = stop.clone();
@@ -208,6 +209,9 @@ async fn connection(
             }
             if let Some(f) = first_state {
                 let _ = feed(&mut sink, state_of(&f, false), stall).await;
+            }
+            if let Some(e) = ended {
+                let _ = feed(&mut sink, Message::Text(e), stall).await;
             }
             if tokio::time::timeout(stall, sink.flush())
                 .await

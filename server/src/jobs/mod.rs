@@ -78,7 +78,7 @@ impl LiveJob {
         self.info.lock().unwrap_or_else(|e| e.into_inner()).clone()
     }
 
-    /// The curve over the epochs every trial has finished.
+    /// The curve so far: epoch k averages the trials that have finished it.
     pub fn curve(&self) -> JobCurve {
         let payoffs = self.payoffs.lock().unwrap_or_else(|e| e.into_inner());
         curve_of(
@@ -93,10 +93,13 @@ impl LiveJob {
 }
 
 fn curve_of(payoffs: &[Vec<f64>], optimal: Option<f64>) -> JobCurve {
-    let done = payoffs.iter().map(Vec::len).min().unwrap_or(0);
+    // Trials may run one after another (one job thread): averaging the trials that reached each
+    // epoch lets the curve grow from the first trial on; once the job ends every point averages
+    // every trial.
+    let done = payoffs.iter().map(Vec::len).max().unwrap_or(0);
     let (mut mean, mut stderr) = (Vec::with_capacity(done), Vec::with_capacity(done));
     for e in 0..done {
-        let xs: Vec<f64> = payoffs.iter().map(|t| t[e]).collect();
+        let xs: Vec<f64> = payoffs.iter().filter_map(|t| t.get(e).copied()).collect();
         let (m, s) = mean_stderr(&xs);
         mean.push(m);
         stderr.push(s);

@@ -195,6 +195,8 @@ pub struct SessionHandle {
     spectators: AtomicUsize,
     live: Mutex<Live>,
     last_state: Mutex<Option<Arc<TickFrame>>>,
+    /// The `ended` message of the last game while the session is ended, for late joiners.
+    last_ended: Mutex<Option<Utf8Bytes>>,
     cmd: mpsc::Sender<Command>,
     states: broadcast::Sender<Arc<TickFrame>>,
     events: broadcast::Sender<Utf8Bytes>,
@@ -263,6 +265,14 @@ impl SessionHandle {
     /// The latest state, for a connection that just joined.
     pub fn last_state(&self) -> Option<Arc<TickFrame>> {
         self.last_state
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
+    }
+
+    /// The last game's `ended` message, while the session is ended.
+    pub fn last_ended(&self) -> Option<Utf8Bytes> {
+        self.last_ended
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .clone()
@@ -523,6 +533,7 @@ impl Sessions {
                 games: 0,
             }),
             last_state: Mutex::new(None),
+            last_ended: Mutex::new(None),
             cmd,
             states,
             events,
@@ -664,6 +675,11 @@ impl Actor {
                     self.handle.inputs[slot].store(p.start.heading.to_bits(), Ordering::Relaxed);
                 }
                 self.trajectory.clear();
+                *self
+                    .handle
+                    .last_ended
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner()) = None;
                 self.record_frame();
                 self.countdown_left = self.countdown_ticks;
                 let next = if !self.humans_ready() {
@@ -932,6 +948,12 @@ impl Actor {
             time: info.time,
             game,
         };
-        let _ = self.handle.events.send(json(&ServerMessage::Ended(ended)));
+        let msg = json(&ServerMessage::Ended(ended));
+        *self
+            .handle
+            .last_ended
+            .lock()
+            .unwrap_or_else(|e| e.into_inner()) = Some(msg.clone());
+        let _ = self.handle.events.send(msg);
     }
 }

@@ -1,0 +1,256 @@
+// The lobby, a live game against the learned guards (steering, the end, play again), a
+// spectator of the same session, and the replay of the finished game, in Debian's Chromium.
+import { describe, test, before, after } from 'node:test';
+import assert from 'node:assert/strict';
+import { startServer, launchBrowser, openPage, screenshot, until, canvasData, sleep, worldToPage } from './lib.mjs';
+import { apolloniusCircle, headingToward } from '../../web/js/state.js';
+
+describe('playing the invader', { timeout: 120000 }, () => {
+  let server;
+  let browser;
+  let player;
+  let spectator;
+  let sessionId;
+  let slot;
+
+  before(async () => {
+    server = await startServer('game');
+    browser = await launchBrowser();
+  });
+
+  after(async () => {
+    await browser?.close();
+    await server?.stop();
+  });
+
+  test('the lobby loads without console errors and offers the learned guards', async () => {
+    player = await openPage(browser, `${server.base}/`);
+    await player.waitForSelector('#play-invader');
+    // The server trains the default guards on a first start; the button waits for them.
+    await until(player, () => !document.querySelector('#play-invader').disabled, null, { timeout: 30000, what: 'the learned guards' });
+    const defaults = await player.evaluate(() => window.__territory.defaultGuards);
+    assert.equal(defaults.scenario, 'paper-two-guards');
+    assert.equal(defaults.policies.length, 2);
+    // The scenario list and the sessions table are there too.
+    await until(player, () => document.querySelectorAll('#custom-scenario option').length >= 2, null, { what: 'the scenarios' });
+    await until(player, () => document.querySelectorAll('#custom-slots select').length === 3, null, { what: 'the slot controllers' });
+    await screenshot(player, 'lobby');
+    assert.deepEqual(player.errors, []);
+  });
+
+  test('"Play the invader" starts a game that moves on the canvas', async () => {
+    await player.click('#play-invader');
+    await player.waitForURL(/#\/game\//);
+    const welcome = await until(player, () => window.__territory.welcome, null, { what: 'the welcome message' });
+    assert.equal(welcome.you.kind, 'player');
+    assert.equal(welcome.you.role, 'invader');
+    sessionId = welcome.session;
+    slot = welcome.you.slot;
+    const slots = welcome.slots.map((s) => s.controller);
+    assert.deepEqual(slots, ['facl', 'facl', 'human']);
+    // A 3 s countdown, then the game runs.
+    await until(player, () => window.__territory.status === 'running', null, { timeout: 10000, what: 'the game to run' });
+    const a = await canvasData(player);
+    await sleep(250);
+    const b = await canvasData(player);
+    assert.notEqual(a, b, 'the picture changes from frame to frame');
+    const t1 = await player.evaluate(() => window.__territory.state.time);
+    await sleep(300);
+    const t2 = await player.evaluate(() => window.__territory.state.time);
+    // 100 ticks a second at speed 1: 0.3 s of waiting is 0.3 s of game time, give or take the
+    // scheduling of a 2-core machine.
+    assert.ok(t2 - t1 > 0.15 && t2 - t1 < 0.6, `game time advanced ${t2 - t1} s in 0.3 s`);
+    const clock = await player.textContent('#clock');
+    assert.match(clock, /^\d+\.\d s of 60 s$/);
+    const distance = Number(await player.textContent('#distance'));
+    assert.ok(distance > 0 && distance < 22, `distance ${distance}`);
+    await screenshot(player, 'game-running');
+    assert.deepEqual(player.errors, []);
+  });
+
+  test('the arrow keys steer: the server reports the new heading', async () => {
+    // Down is -y: heading -pi/2. With steering gain 1 the heading closes on it exponentially,
+    // so after a second it has turned about 63% of the way (from about 0 toward -1.57).
+    await player.keyboard.down('ArrowDown');
+    const sent = await until(player, () => window.__territory.sentHeading, null, { what: 'an input to be sent' });
+    assert.ok(Math.abs(sent + Math.PI / 2) < 1e-9, `sent ${sent}`);
+    const heading = await until(
+      player,
+      (s) => {
+        const h = window.__territory.state?.players[s].heading;
+        return h < -0.8 && h > -Math.PI / 2 - 0.05 ? h : false;
+      },
+      slot,
+      { timeout: 5000, what: 'the server to report a heading near -pi/2' },
+    );
+    await player.keyboard.up('ArrowDown');
+    assert.ok(heading < -0.8, `heading ${heading}`);
+    // Left, held: heading pi. The server's heading moves away from -pi/2 toward -pi (the short way).
+    await player.keyboard.down('ArrowLeft');
+    await until(player, () => Math.abs(window.__territory.sentHeading - Math.PI) < 1e-9, null, { what: 'heading pi to be sent' });
+    await player.keyboard.up('ArrowLeft');
+    assert.deepEqual(player.errors, []);
+  });
+
+  test('the mouse steers toward the pointer', async () => {
+    // Point at the territory's centre: the heading sent is the direction from the invader's
+    // drawn position to it. The drawn position lags the newest state by the interpolation
+    // delay (about 0.1 unit at speed 1.3), which turns the direction by well under 0.05 rad
+    // at a distance of more than 10 units.
+    const [x, y] = await worldToPage(player, 22, 8);
+    await player.mouse.move(x, y);
+    await until(player, () => Math.abs(window.__territory.sentHeading - Math.PI) > 0.01, null, { what: 'a pointer heading to be sent' });
+    await sleep(100);
+    const [sent, me] = await player.evaluate((s) => [window.__territory.sentHeading, window.__territory.state.players[s]], slot);
+    const want = headingToward(me, { x: 22, y: 8 });
+    assert.ok(Math.abs(sent - want) < 0.05, `sent ${sent}, toward the territory ${want}`);
+    assert.deepEqual(player.errors, []);
+  });
+
+  test('a dropped connection is shown and comes back on the same slot', async () => {
+    await player.evaluate(() => window.__territory.connectionObject.ws.close());
+    await until(player, () => window.__territory.connection === 'reconnecting', null, { what: 'the page to notice' });
+    assert.match(await player.textContent('.banner'), /reconnecting/i);
+    await until(player, () => window.__territory.connection === 'open', null, { timeout: 10000, what: 'the reconnect' });
+    const welcome = await player.evaluate(() => window.__territory.welcome);
+    assert.equal(welcome.you.kind, 'player');
+    assert.equal(welcome.you.slot, slot);
+    assert.equal(await player.isHidden('.banner'), true);
+    assert.deepEqual(player.errors, []);
+  });
+
+  test('a spectator on a phone sees the same session, and the overlay', async () => {
+    spectator = await openPage(browser, `${server.base}/#/watch/${sessionId}`, { viewport: { width: 390, height: 844 }, isMobile: true, hasTouch: true, deviceScaleFactor: 2 });
+    const welcome = await until(spectator, () => window.__territory.welcome, null, { what: 'the spectator welcome' });
+    assert.equal(welcome.you.kind, 'spectator');
+    assert.equal(welcome.session, sessionId);
+    await until(spectator, () => window.__territory.state?.status === 'running', null, { what: 'running states' });
+    const [p, s] = await Promise.all([
+      player.evaluate(() => window.__territory.state),
+      spectator.evaluate(() => window.__territory.state),
+    ]);
+    // The two pages read the same game at nearly the same moment: no player is further apart
+    // than its speed (1.3 at most) times the difference of their game times, plus rounding.
+    const dt = Math.abs(p.time - s.time);
+    assert.ok(dt < 0.5, `game times ${p.time} and ${s.time}`);
+    for (let k = 0; k < p.players.length; k++) {
+      const d = Math.hypot(p.players[k].x - s.players[k].x, p.players[k].y - s.players[k].y);
+      assert.ok(d <= 1.3 * dt + 1e-6, `slot ${k}: ${d} apart after ${dt} s`);
+    }
+    assert.equal(await spectator.$('#controls-help'), null, 'a spectator gets no steering help');
+    // The canvas fits the phone's width and the page does not scroll sideways.
+    const [canvasWidth, scrollWidth] = await spectator.evaluate(() => [document.querySelector('#arena').getBoundingClientRect().width, document.documentElement.scrollWidth]);
+    assert.ok(canvasWidth > 300 && canvasWidth <= 390, `canvas ${canvasWidth} px wide`);
+    assert.ok(scrollWidth <= 390, `page ${scrollWidth} px wide`);
+    // O asks for the overlay: one Apollonius circle per guard and the optimal point. Each circle
+    // is eqs. (29)-(30) for the positions of the same state, lambda = 1 / 1.3.
+    await spectator.keyboard.press('o');
+    const withOverlay = await until(spectator, () => (window.__territory.state?.overlay ? window.__territory.state : false), null, { what: 'an overlay' });
+    assert.equal(withOverlay.overlay.circles.length, 2);
+    assert.equal(withOverlay.overlay.optimal.length, 1);
+    for (const c of withOverlay.overlay.circles) {
+      const g = withOverlay.players[c.guard];
+      const i = withOverlay.players[c.invader];
+      const mine = apolloniusCircle([g.x, g.y], [i.x, i.y], 1 / 1.3);
+      assert.equal(c.kind, 'circle');
+      assert.ok(Math.hypot(mine.centre[0] - c.centre[0], mine.centre[1] - c.centre[1]) < 1e-6, `centre ${c.centre} vs ${mine.centre}`);
+      assert.ok(Math.abs(mine.radius - c.radius) < 1e-6, `radius ${c.radius} vs ${mine.radius}`);
+    }
+    assert.equal(await spectator.getAttribute('#overlay-toggle', 'aria-pressed'), 'true');
+    await sleep(100);
+    await screenshot(spectator, 'spectator-phone-overlay');
+    assert.deepEqual(spectator.errors, []);
+  });
+
+  test('holding a course for the territory ends the game with an outcome', async () => {
+    // Down and right together: heading -pi/4, straight from the invader's start at (5, 25)
+    // to the territory's centre (22, 8).
+    await player.keyboard.down('ArrowDown');
+    await player.keyboard.down('ArrowRight');
+    await player.waitForSelector('#outcome', { timeout: 45000 });
+    await player.keyboard.up('ArrowDown');
+    await player.keyboard.up('ArrowRight');
+    const ended = await player.evaluate(() => window.__territory.ended);
+    assert.ok(['captured', 'reached'].includes(ended.outcome), ended.outcome);
+    const text = await player.textContent('#outcome');
+    assert.match(text, new RegExp(`you reached ${ended.payoff.toFixed(2)}; optimal play reaches ${ended.optimal_payoff.toFixed(2)}`));
+    assert.equal(await player.textContent('#payoff'), ended.payoff.toFixed(2));
+    assert.ok(ended.optimal_payoff > 4 && ended.optimal_payoff < 6.5, `optimal ${ended.optimal_payoff}`);
+    await player.waitForSelector('#play-again');
+    await screenshot(player, 'game-ended');
+    // The spectator saw the same end.
+    const seen = await until(spectator, () => window.__territory.ended, null, { what: 'the spectator to see the end' });
+    assert.equal(seen.game, ended.game);
+    assert.equal(await spectator.$('#play-again'), null, 'spectators cannot ask for a rematch');
+    assert.deepEqual(player.errors, []);
+    assert.deepEqual(spectator.errors, []);
+  });
+
+  test('a replay of the finished game plays', async () => {
+    const ended = await player.evaluate(() => window.__territory.ended);
+    const page = await openPage(browser, `${server.base}/#/replays`);
+    await page.waitForSelector(`tr[data-game="${ended.game}"] a`);
+    await page.click(`tr[data-game="${ended.game}"] a`);
+    await page.waitForURL(new RegExp(`#/replay/${ended.game}$`));
+    await until(page, () => window.__territory.replay?.playing, null, { what: 'the replay to play' });
+    const duration = await page.evaluate(() => window.__territory.replay.duration);
+    assert.ok(Math.abs(duration - ended.time) < 0.02, `replay ${duration} s, game ${ended.time} s`);
+    await page.selectOption('#replay-speed', '4');
+    const a = await canvasData(page);
+    const t1 = await page.evaluate(() => window.__territory.replay.t);
+    await sleep(300);
+    const b = await canvasData(page);
+    const t2 = await page.evaluate(() => window.__territory.replay.t);
+    assert.notEqual(a, b, 'the replay moves');
+    assert.ok(t2 > t1, `position ${t1} -> ${t2}`);
+    await page.click('#replay-play');
+    assert.equal(await page.evaluate(() => window.__territory.replay.playing), false, 'paused');
+    // The slider seeks.
+    await page.$eval('#replay-position', (el, v) => {
+      el.value = String(v);
+      el.dispatchEvent(new Event('input', { bubbles: true }));
+    }, duration / 2);
+    const t3 = await page.evaluate(() => window.__territory.replay.t);
+    assert.ok(Math.abs(t3 - duration / 2) < 0.02, `seeked to ${t3}`);
+    await screenshot(page, 'replay');
+    assert.deepEqual(page.errors, []);
+  });
+
+  test('a shared link with a token plays the slot by touch', async () => {
+    const res = await fetch(`${server.base}/api/sessions`, {
+      method: 'POST',
+      headers: { 'Content-Type': 'application/json' },
+      body: JSON.stringify({ scenario: 'paper-one-guard', slots: [{ kind: 'apollonius' }, { kind: 'human' }], countdown: 0 }),
+    });
+    assert.equal(res.status, 201);
+    const created = await res.json();
+    const { slot: s, token } = created.tokens[0];
+    const phone = await openPage(browser, `${server.base}/#/game/${created.session.id}?token=${token}`, { viewport: { width: 412, height: 915 }, isMobile: true, hasTouch: true });
+    const welcome = await until(phone, () => window.__territory.welcome, null, { what: 'the welcome' });
+    assert.deepEqual(welcome.you, { kind: 'player', slot: s, role: 'invader' });
+    // The token left the address bar and waits in this tab's sessionStorage.
+    assert.ok(!phone.url().includes(token), phone.url());
+    await until(phone, () => window.__territory.status === 'running' && window.__territory.view, null, { what: 'the game to run' });
+    // A finger on the point (5, 5), below the invader's start at (5, 25): the heading sent is
+    // the direction from the invader's drawn position to it, about -pi/2, and follows the
+    // invader as it moves (the tolerance as for the mouse).
+    const [x, y] = await worldToPage(phone, 5, 5);
+    await phone.touchscreen.tap(x, y);
+    await until(phone, () => window.__territory.sentHeading, null, { what: 'a touch heading' });
+    await sleep(100);
+    const [sent, me] = await phone.evaluate((k) => [window.__territory.sentHeading, window.__territory.state.players[k]], s);
+    const want = headingToward(me, { x: 5, y: 5 });
+    assert.ok(Math.abs(sent - want) < 0.05, `sent ${sent}, toward (5, 5) ${want}`);
+    assert.ok(Math.abs(sent + Math.PI / 2) < 0.3, `sent ${sent}`);
+    await screenshot(phone, 'phone-touch');
+    assert.deepEqual(phone.errors, []);
+    await phone.context().close();
+  });
+
+  test('"Play again" starts a rematch', async () => {
+    await player.click('#play-again');
+    await until(player, () => ['countdown', 'running'].includes(window.__territory.status) && !window.__territory.ended, null, { what: 'the rematch' });
+    assert.equal(await player.isHidden('#end'), true);
+    assert.deepEqual(player.errors, []);
+  });
+});

@@ -1,0 +1,118 @@
+// Training from the page: a job's live progress and curve, Cancel, a small job that completes
+// with its plots, and playing against the guards it learned, in Debian's Chromium.
+import { describe, test, before, after } from 'node:test';
+import assert from 'node:assert/strict';
+import { startServer, launchBrowser, openPage, screenshot, until } from './lib.mjs';
+
+async function startJob(page, { trials, epochs, seed, label }) {
+  await page.goto(page.url().replace(/#.*$/, '') + '#/training');
+  await until(page, () => document.querySelectorAll('#job-scenario option').length > 0, null, { what: 'the scenario list' });
+  await page.selectOption('#job-scenario', 'paper-two-guards');
+  await page.fill('#job-trials', String(trials));
+  await page.fill('#job-epochs', String(epochs));
+  await page.fill('#job-seed', String(seed));
+  if (label) await page.fill('#job-label', label);
+  await page.click('#job-start');
+  await page.waitForURL(/#\/job\//);
+  return until(page, () => window.__territory.job, null, { what: 'the job' });
+}
+
+describe('training from the browser', { timeout: 120000 }, () => {
+  let server;
+  let browser;
+  let page;
+
+  before(async () => {
+    // No default guards: this file trains its own, and the bootstrap job would only compete
+    // for the two cores.
+    server = await startServer('training', ['--no-bootstrap']);
+    browser = await launchBrowser();
+    page = await openPage(browser, `${server.base}/#/training`);
+  });
+
+  after(async () => {
+    await browser?.close();
+    await server?.stop();
+  });
+
+  test('without learned guards the lobby says so, and a refused job shows why', async () => {
+    const lobby = await openPage(browser, `${server.base}/#/lobby`);
+    await until(lobby, () => /no learned guards/.test(document.querySelector('#play-status').textContent), null, { what: 'the lobby to explain' });
+    assert.equal(await lobby.isDisabled('#play-invader'), true);
+    assert.deepEqual(lobby.errors, []);
+    await lobby.context().close();
+    await until(page, () => document.querySelectorAll('#job-scenario option').length > 0, null, { what: 'the scenario list' });
+    await page.fill('#job-trials', '2');
+    await page.fill('#job-epochs', '150000');
+    await page.click('#job-start');
+    // The server allows trials x epochs up to 200000 and says so; the page shows its message.
+    await page.waitForSelector('#job-form .error');
+    assert.match(await page.textContent('#job-form .error'), /200000/);
+    assert.match(page.url(), /#\/training$/);
+    // Chromium logs the refused request itself; that line is expected here and nothing else.
+    assert.equal(page.errors.length, 1, page.errors.join('\n'));
+    assert.match(page.errors[0], /status of 400/);
+    page.errors.length = 0;
+  });
+
+  test('a running job shows its progress and curve growing, and Cancel stops it', async () => {
+    // One trial, so the mean curve (over epochs every trial has finished) grows from the start.
+    const job = await startJob(page, { trials: 1, epochs: 100000, seed: 5, label: 'long' });
+    assert.equal(job.epochs, 100000);
+    await until(page, () => window.__territory.job?.status === 'running', null, { what: 'the job to run' });
+    const first = await until(page, () => (window.__territory.curve?.mean.length > 0 ? { done: window.__territory.job.progress.epochs_done, points: window.__territory.curve.mean.length } : false), null, { timeout: 15000, what: 'a first curve point' });
+    const later = await until(
+      page,
+      (f) => {
+        const t = window.__territory;
+        return t.job.progress.epochs_done > f.done && t.curve.mean.length > f.points ? { done: t.job.progress.epochs_done, points: t.curve.mean.length } : false;
+      },
+      first,
+      { timeout: 15000, what: 'the progress and the curve to grow' },
+    );
+    assert.ok(later.done > first.done && later.points > first.points);
+    const bar = await page.$eval('#job-progress-bar', (el) => [Number(el.value), Number(el.max)]);
+    assert.equal(bar[1], 100000);
+    assert.ok(bar[0] > 0);
+    await screenshot(page, 'training-running');
+    await page.click('#job-cancel');
+    await until(page, () => window.__territory.job?.status === 'cancelled', null, { timeout: 15000, what: 'the job to be cancelled' });
+    assert.match(await page.textContent('#job-status'), /^cancelled/);
+    assert.equal(await page.isHidden('#job-cancel'), true);
+    assert.deepEqual(page.errors, []);
+  });
+
+  test('a small job completes with its curve and plots, and its guards can be played', async () => {
+    const job = await startJob(page, { trials: 2, epochs: 20, seed: 3 });
+    assert.equal(job.trials, 2);
+    await until(page, () => window.__territory.job?.status === 'succeeded', null, { timeout: 60000, what: 'the job to succeed' });
+    assert.match(await page.textContent('#job-progress'), /40 of 40 epochs \(100%\)/);
+    const curve = await until(page, () => (window.__territory.curve?.mean.length === 20 ? window.__territory.curve : false), null, { what: 'the final curve' });
+    assert.ok(Number.isFinite(curve.optimal) && curve.optimal > 4 && curve.optimal < 6.5, `optimal ${curve.optimal}`);
+    assert.equal(await page.textContent('#job-optimal'), curve.optimal.toFixed(2));
+    // Both plots load (a broken image has naturalWidth 0).
+    for (const id of ['#plot-payoff', '#plot-trajectories']) {
+      await page.$eval(id, (img) => img.scrollIntoView());
+      await until(page, (sel) => document.querySelector(sel).complete && document.querySelector(sel).naturalWidth > 0, id, { what: `${id} to load` });
+    }
+    await page.waitForSelector('#job-play-card button[data-trial="0"]');
+    await screenshot(page, 'training-done');
+    // The jobs list shows both jobs with their final statuses.
+    await page.goto(`${server.base}/#/training`);
+    await until(page, () => document.querySelectorAll('#jobs tbody tr').length === 2, null, { what: 'two jobs listed' });
+    const statuses = await page.$$eval('#jobs tbody tr td:nth-child(3)', (tds) => tds.map((td) => td.textContent).sort());
+    assert.deepEqual(statuses, ['cancelled', 'succeeded']);
+    await until(page, () => document.querySelectorAll('#policies tbody tr').length >= 2, null, { what: 'the stored policies' });
+    // Play against trial 1's guards from the job page.
+    await page.goto(`${server.base}/#/job/${job.id}`);
+    await page.click('#job-play-card button[data-trial="1"]');
+    await page.waitForURL(/#\/game\//);
+    const welcome = await until(page, () => window.__territory.welcome, null, { what: 'the game' });
+    assert.equal(welcome.you.role, 'invader');
+    const policies = await (await fetch(`${server.base}/api/policies`)).json();
+    const trial1 = policies.filter((p) => p.job === job.id && p.trial === 1 && p.role === 'guard').sort((a, b) => a.slot - b.slot);
+    assert.equal(trial1.length, 2);
+    assert.deepEqual(welcome.slots.map((s) => s.policy ?? null), [trial1[0].id, trial1[1].id, null]);
+    assert.deepEqual(page.errors, []);
+  });
+});

@@ -1,0 +1,421 @@
+//! Load benchmark for `territory serve`, loopback only, bounded in count and time.
+//!
+//! Starts the server binary as a child process on 127.0.0.1:0 with a fresh data directory,
+//! opens N sessions with one WebSocket client each (the client holds the session's human slot),
+//! and measures for D seconds: delivered state messages per second, the gap between consecutive
+//! states per client (p50/p99/max), the time from an input to the first state that reflects it,
+//! and the CPU and memory of the server and of this load generator (from /proc).
+//!
+//! The sessions play a scenario that lasts: the paper's arena and territory, a time limit of an
+//! hour, and guards (`--guards`) that never end the game within the run unless asked to:
+//! `still` guards are `straight` guards of speed 1e-6; `apollonius`, `straight` or `facl` guards
+//! move at the paper's speeds and the time limit is what keeps a game from ending early only if
+//! they do not capture (a capture ends the game and its states stop: use these for short runs).
+
+use std::path::PathBuf;
+use std::process::Stdio;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use futures_util::{SinkExt, StreamExt};
+use serde_json::{Value, json};
+use tokio::io::AsyncBufReadExt;
+use tokio_tungstenite::tungstenite::Message;
+
+struct Args {
+    sessions: usize,
+    seconds: f64,
+    guards: String,
+    guard_count: usize,
+    learning: bool,
+    probes: usize,
+    binary: PathBuf,
+}
+
+fn usage() -> ! {
+    eprintln!(
+        "usage: territory-load [--sessions N (1000)] [--seconds S (20)] [--guards still|straight|apollonius|facl (still)]\n\
+         \x20                     [--guard-count G (2)] [--learning] [--probes P (100)] [--binary PATH]"
+    );
+    std::process::exit(2)
+}
+
+fn parse_args() -> Args {
+    let mut a = Args {
+        sessions: 1000,
+        seconds: 20.0,
+        guards: "still".into(),
+        guard_count: 2,
+        learning: false,
+        probes: 100,
+        binary: territory_tests::territory_bin(),
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(k) = it.next() {
+        let mut v = || it.next().unwrap_or_else(|| usage());
+        match k.as_str() {
+            "--sessions" => a.sessions = v().parse().unwrap_or_else(|_| usage()),
+            "--seconds" => a.seconds = v().parse().unwrap_or_else(|_| usage()),
+            "--guards" => a.guards = v(),
+            "--guard-count" => a.guard_count = v().parse().unwrap_or_else(|_| usage()),
+            "--learning" => a.learning = true,
+            "--probes" => a.probes = v().parse().unwrap_or_else(|_| usage()),
+            "--binary" => a.binary = v().into(),
+            _ => usage(),
+        }
+    }
+    if a.sessions == 0
+        || a.sessions > 5000
+        || !(1.0..=3600.0).contains(&a.seconds)
+        || !(1..=8).contains(&a.guard_count)
+    {
+        eprintln!("bounds: 1 to 5000 sessions, 1 to 3600 seconds, 1 to 8 guards");
+        std::process::exit(2);
+    }
+    a
+}
+
+/// utime + stime of a process, in seconds.
+fn cpu_seconds(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let after = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let ticks = |i: usize| f.get(i).and_then(|s| s.parse::<f64>().ok()).unwrap_or(0.0);
+    // Fields 14 and 15 of /proc/PID/stat, counted after the ")" as 12 and 13 (0-based 11, 12).
+    (ticks(11) + ticks(12)) / 100.0
+}
+
+fn rss_mib(pid: u32) -> f64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|kb| kb.parse::<f64>().ok())
+        .map_or(0.0, |kb| kb / 1024.0)
+}
+
+fn fds(pid: u32) -> usize {
+    std::fs::read_dir(format!("/proc/{pid}/fd")).map_or(0, |d| d.count())
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+#[derive(Default)]
+struct ClientStats {
+    gaps_ms: Vec<f64>,
+    latencies_ms: Vec<f64>,
+    states: u64,
+}
+
+fn scenario(args: &Args) -> Value {
+    let mut players = Vec::new();
+    for k in 0..args.guard_count {
+        let a = std::f64::consts::TAU * k as f64 / args.guard_count as f64;
+        let (x, y) = (15.0 + 9.0 * a.cos(), 14.0 + 9.0 * a.sin());
+        let speed = if args.guards == "still" { 1e-6 } else { 1.0 };
+        players.push(
+            json!({"role": "guard", "speed": speed, "start": {"x": x, "y": y, "heading": 0.0},
+            "training_region": {"x": [x - 2.0, x + 2.0], "y": [y - 2.0, y + 2.0]}}),
+        );
+    }
+    // The invader starts at the top edge heading along it: the load generator's inputs turn it
+    // in place against the wall (the paper's arena rule keeps it there), so it never arrives.
+    players.push(json!({"role": "invader", "speed": 1.3, "start": {"x": 15.0, "y": 30.0, "heading": std::f64::consts::FRAC_PI_2},
+        "training_region": {"x": [10.0, 20.0], "y": [25.0, 30.0]}}));
+    json!({"name": "load", "time_limit": 3600.0, "players": players})
+}
+
+async fn start_server(
+    args: &Args,
+    data: &std::path::Path,
+) -> Result<(tokio::process::Child, String)> {
+    let mut child = tokio::process::Command::new(&args.binary)
+        .args([
+            "serve",
+            "--bind",
+            "127.0.0.1:0",
+            "--no-bootstrap",
+            "--max-sessions",
+            &(args.sessions + 16).to_string(),
+        ])
+        .arg("--data")
+        .arg(data)
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .kill_on_drop(true)
+        .spawn()
+        .with_context(|| format!("starting {}", args.binary.display()))?;
+    let mut lines = tokio::io::BufReader::new(child.stdout.take().context("stdout")?).lines();
+    let line = tokio::time::timeout(Duration::from_secs(20), lines.next_line())
+        .await
+        .context("server start timed out")??
+        .context("server exited")?;
+    let base = line
+        .strip_prefix("territory listening on ")
+        .context("unexpected first line")?
+        .to_owned();
+    Ok((child, base))
+}
+
+async fn guard_slots(args: &Args, http: &reqwest::Client, base: &str) -> Result<Vec<Value>> {
+    Ok(match args.guards.as_str() {
+        "still" | "straight" => vec![json!({"kind": "straight"}); args.guard_count],
+        "apollonius" => vec![json!({"kind": "apollonius"}); args.guard_count],
+        "facl" => {
+            // Train a guard for this scenario's layout (3 inputs, like any guard) and use it in
+            // every guard slot.
+            let job: Value = http
+                .post(format!("{base}/api/jobs"))
+                .json(
+                    &json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 50, "seed": 3}),
+                )
+                .send()
+                .await?
+                .json()
+                .await?;
+            let id = job["id"].as_str().context("job id")?.to_owned();
+            loop {
+                let j: Value = http
+                    .get(format!("{base}/api/jobs/{id}"))
+                    .send()
+                    .await?
+                    .json()
+                    .await?;
+                match j["status"].as_str() {
+                    Some("succeeded") => break,
+                    Some("queued" | "running") => {
+                        tokio::time::sleep(Duration::from_millis(100)).await
+                    }
+                    other => bail!("training the guard failed: {other:?}"),
+                }
+            }
+            let policies: Vec<Value> = http
+                .get(format!("{base}/api/policies"))
+                .send()
+                .await?
+                .json()
+                .await?;
+            let guard = policies
+                .iter()
+                .find(|p| p["job"] == id.as_str() && p["role"] == "guard")
+                .context("a guard policy")?;
+            vec![
+                json!({"kind": "facl", "policy": guard["id"], "learn": args.learning});
+                args.guard_count
+            ]
+        }
+        other => bail!("unknown --guards {other}"),
+    })
+}
+
+#[tokio::main(flavor = "multi_thread", worker_threads = 1)]
+async fn main() -> Result<()> {
+    let args = parse_args();
+    let data = tempfile::tempdir()?;
+    let (mut child, base) = start_server(&args, data.path()).await?;
+    let pid = child.id().context("server pid")?;
+    let http = reqwest::Client::new();
+    let mut slots = guard_slots(&args, &http, &base).await?;
+    slots.push(json!({"kind": "human"}));
+    let body = json!({"scenario": scenario(&args), "slots": slots, "countdown": 0.0});
+    let ws_base = base.replacen("http://", "ws://", 1);
+
+    println!(
+        "territory-load: {} sessions ({} {} guards{}), one WebSocket client each, {:.0} s, server pid {pid}",
+        args.sessions,
+        args.guard_count,
+        args.guards,
+        if args.learning { ", learning" } else { "" },
+        args.seconds
+    );
+    let measuring = Arc::new(AtomicBool::new(false));
+    let stop = Arc::new(AtomicBool::new(false));
+    let connected = Arc::new(AtomicU64::new(0));
+    let mut tasks = Vec::with_capacity(args.sessions);
+    let setup_start = Instant::now();
+    for k in 0..args.sessions {
+        let created: Value = http
+            .post(format!("{base}/api/sessions"))
+            .json(&body)
+            .send()
+            .await?
+            .json()
+            .await?;
+        let url = format!(
+            "{ws_base}{}?token={}",
+            created["ws_path"].as_str().context("ws_path")?,
+            created["tokens"][0]["token"].as_str().context("token")?
+        );
+        let (ws, _) = tokio_tungstenite::connect_async(url)
+            .await
+            .context("websocket")?;
+        connected.fetch_add(1, Ordering::Relaxed);
+        let probe = k < args.probes;
+        let (measuring, stop) = (measuring.clone(), stop.clone());
+        tasks.push(tokio::spawn(client(ws, probe, measuring, stop)));
+    }
+    println!(
+        "  setup: {} sessions connected in {:.1} s",
+        connected.load(Ordering::Relaxed),
+        setup_start.elapsed().as_secs_f64()
+    );
+    // Let every session settle, then measure.
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let (cpu0, self0, t0) = (
+        cpu_seconds(pid),
+        cpu_seconds(std::process::id()),
+        Instant::now(),
+    );
+    let (rss0, fd0) = (rss_mib(pid), fds(pid));
+    measuring.store(true, Ordering::SeqCst);
+    tokio::time::sleep(Duration::from_secs_f64(args.seconds)).await;
+    measuring.store(false, Ordering::SeqCst);
+    let wall = t0.elapsed().as_secs_f64();
+    let (cpu1, self1) = (cpu_seconds(pid), cpu_seconds(std::process::id()));
+    let (rss1, fd1) = (rss_mib(pid), fds(pid));
+    stop.store(true, Ordering::SeqCst);
+    let mut all_gaps = Vec::new();
+    let mut all_lat = Vec::new();
+    let mut worst_p99: f64 = 0.0;
+    let mut states = 0u64;
+    for t in tasks {
+        let s = t.await?;
+        states += s.states;
+        let mut g = s.gaps_ms.clone();
+        g.sort_by(f64::total_cmp);
+        if !g.is_empty() {
+            worst_p99 = worst_p99.max(percentile(&g, 0.99));
+        }
+        all_gaps.extend(s.gaps_ms);
+        all_lat.extend(s.latencies_ms);
+    }
+    all_gaps.sort_by(f64::total_cmp);
+    all_lat.sort_by(f64::total_cmp);
+    let server_cpu = (cpu1 - cpu0) / wall * 100.0;
+    let self_cpu = (self1 - self0) / wall * 100.0;
+    println!(
+        "  delivered: {states} states in {wall:.1} s = {:.0} states/s (target {} x 100 = {})",
+        states as f64 / wall,
+        args.sessions,
+        args.sessions * 100
+    );
+    println!(
+        "  gap between states per client: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms (worst client's p99 {:.2} ms) over {} gaps",
+        percentile(&all_gaps, 0.5),
+        percentile(&all_gaps, 0.99),
+        all_gaps.last().copied().unwrap_or(f64::NAN),
+        worst_p99,
+        all_gaps.len()
+    );
+    println!(
+        "  input to first state reflecting it: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms over {} probes",
+        percentile(&all_lat, 0.5),
+        percentile(&all_lat, 0.99),
+        all_lat.last().copied().unwrap_or(f64::NAN),
+        all_lat.len()
+    );
+    println!(
+        "  CPU: server {server_cpu:.0}% ({:.1} us per session-tick), load generator {self_cpu:.0}%, of {} cores",
+        (cpu1 - cpu0) * 1e6 / (args.sessions as f64 * 100.0 * wall),
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    );
+    println!(
+        "  server memory: RSS {rss0:.0} -> {rss1:.0} MiB ({:.0} KiB per session), open files {fd0} -> {fd1}",
+        rss1 * 1024.0 / args.sessions as f64
+    );
+    let _ = child.start_kill();
+    let _ = child.wait().await;
+    Ok(())
+}
+
+/// One client: reads every message, records gaps while measuring; a probe client also turns its
+/// invader every 250 ms and times the first state whose heading moves the new way.
+async fn client(
+    ws: tokio_tungstenite::WebSocketStream<
+        tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>,
+    >,
+    probe: bool,
+    measuring: Arc<AtomicBool>,
+    stop: Arc<AtomicBool>,
+) -> ClientStats {
+    let (mut tx, mut rx) = ws.split();
+    let mut stats = ClientStats::default();
+    let mut last: Option<Instant> = None;
+    let mut last_heading: Option<f64> = None;
+    let mut pending: Option<(Instant, f64)> = None;
+    let mut sign = 1.0;
+    let mut next_probe = Instant::now() + Duration::from_millis(300);
+    while !stop.load(Ordering::Relaxed) {
+        let msg = match tokio::time::timeout(Duration::from_millis(200), rx.next()).await {
+            Ok(Some(Ok(m))) => m,
+            Ok(_) => break,
+            Err(_) => continue,
+        };
+        let Message::Text(t) = msg else { continue };
+        let now = Instant::now();
+        // Cheap type check: only states matter here.
+        if !t.as_str().starts_with("{\"type\":\"state\"") {
+            continue;
+        }
+        let on = measuring.load(Ordering::Relaxed);
+        if on {
+            stats.states += 1;
+            if let Some(l) = last {
+                stats
+                    .gaps_ms
+                    .push(now.duration_since(l).as_secs_f64() * 1e3);
+            }
+        }
+        last = Some(now);
+        if !probe {
+            continue;
+        }
+        let v: Value = match serde_json::from_str(t.as_str()) {
+            Ok(v) => v,
+            Err(_) => continue,
+        };
+        let heading = v["players"]
+            .as_array()
+            .and_then(|p| p.last())
+            .and_then(|p| p["heading"].as_f64())
+            .unwrap_or(0.0);
+        if let (Some((sent, s)), Some(prev)) = (pending, last_heading) {
+            let d = heading - prev;
+            if d * s > 1e-9 {
+                if on {
+                    stats
+                        .latencies_ms
+                        .push(now.duration_since(sent).as_secs_f64() * 1e3);
+                }
+                pending = None;
+            }
+        }
+        last_heading = Some(heading);
+        if pending.is_none() && now >= next_probe {
+            sign = -sign;
+            let u = heading + sign * 0.5;
+            if tx
+                .send(Message::Text(
+                    json!({"type": "input", "heading": u}).to_string().into(),
+                ))
+                .await
+                .is_err()
+            {
+                break;
+            }
+            pending = Some((Instant::now(), sign));
+            next_probe = now + Duration::from_millis(250);
+        }
+    }
+    let _ = tx.close().await;
+    stats
+}
