@@ -351,11 +351,12 @@ pub struct GameRecord {
     pub trajectory: TrajectoryData,
 }
 
-/// A recorded trajectory: `frames[k][slot] = [x, y, heading, active]` at time k * dt.
+/// A recorded trajectory: `frames[k][slot] = [x, y, heading, active]` at time k * dt, single
+/// precision (about 1e-6 of the arena: plenty for a replay).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct TrajectoryData {
     pub dt: f64,
-    pub frames: Vec<Vec<[f64; 4]>>,
+    pub frames: Vec<Vec<[f32; 4]>>,
 }
 
 /// `GET /health`.

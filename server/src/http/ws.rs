@@ -21,7 +21,7 @@ use tokio_util::sync::CancellationToken;
 
 use super::AppState;
 use super::error::ApiError;
-use crate::sessions::{SessionHandle, SlotClaim};
+use crate::sessions::{Frame, SessionHandle, SlotClaim};
 
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 pub struct WsQuery {
@@ -185,7 +185,7 @@ async fn connection(
         dt: session.scenario.spec().dt,
         speed: session.speed,
     }));
-    let (mut states, mut events) = session.subscribe();
+    let mut feed_rx = session.subscribe();
     let first_state = session.last_state();
     let ended = session.last_ended();
 
@@ -220,35 +220,53 @@ async fn connection(
             {
                 return;
             }
-            let mut ping = tokio::time::interval(cfg.ws_ping);
-            ping.reset();
+            // The cancellation futures and the ping timer are made once: making them anew for
+            // every message would register with shared state each time, for every connection
+            // and tick.
+            let mut stopped = std::pin::pin!(stop.cancelled());
+            let mut shutting_down = std::pin::pin!(shutdown.cancelled());
+            let mut session_closed = std::pin::pin!(session.closed.cancelled());
+            let ping = tokio::time::sleep(cfg.ws_ping);
+            let mut ping = std::pin::pin!(ping);
+            let mut resync: Vec<Utf8Bytes> = Vec::new();
             loop {
                 let msg = tokio::select! {
-                    _ = stop.cancelled() => break,
-                    _ = shutdown.cancelled() => {
+                    _ = &mut stopped => break,
+                    _ = &mut shutting_down => {
                         let _ = feed(&mut sink, close(1001, "server shutting down"), stall).await;
                         let _ = tokio::time::timeout(stall, sink.flush()).await;
                         break;
                     }
-                    _ = session.closed.cancelled() => {
+                    _ = &mut session_closed => {
                         let _ = feed(&mut sink, close(1001, "session ended"), stall).await;
                         let _ = tokio::time::timeout(stall, sink.flush()).await;
                         break;
                     }
                     m = direct_rx.recv() => match m { Some(m) => m, None => break },
-                    e = events.recv() => match e {
-                        Ok(e) => Message::Text(e),
-                        Err(broadcast::error::RecvError::Lagged(_)) => continue,
+                    f = feed_rx.recv() => match f {
+                        Ok(Frame::State(f)) => state_of(&f, overlay.load(std::sync::atomic::Ordering::Relaxed)),
+                        Ok(Frame::Event(e)) => Message::Text(e),
+                        // A slow reader skips to the newest state, and gets the status (and the
+                        // end of the game) it may have missed.
+                        Err(broadcast::error::RecvError::Lagged(_)) => {
+                            resync = session.resync();
+                            match resync.pop() {
+                                Some(m) => Message::Text(m),
+                                None => continue,
+                            }
+                        }
                         Err(broadcast::error::RecvError::Closed) => break,
                     },
-                    s = states.recv() => match s {
-                        Ok(f) => state_of(&f, overlay.load(std::sync::atomic::Ordering::Relaxed)),
-                        // A slow reader skips to the newest state.
-                        Err(broadcast::error::RecvError::Lagged(_)) => continue,
-                        Err(broadcast::error::RecvError::Closed) => break,
-                    },
-                    _ = ping.tick() => Message::Ping(Default::default()),
+                    _ = &mut ping => {
+                        ping.as_mut().reset(tokio::time::Instant::now() + cfg.ws_ping);
+                        Message::Ping(Default::default())
+                    }
                 };
+                for m in resync.drain(..) {
+                    if feed(&mut sink, Message::Text(m), stall).await.is_err() {
+                        break;
+                    }
+                }
                 let closing = matches!(msg, Message::Close(_));
                 if feed(&mut sink, msg, stall).await.is_err() {
                     break;
@@ -279,9 +297,10 @@ async fn connection(
     let mut last_heard = Instant::now();
     let mut check = tokio::time::interval(std::time::Duration::from_secs(1));
     let mut overlay_on = false;
+    let mut stopped = std::pin::pin!(stop.cancelled());
     loop {
         let frame = tokio::select! {
-            _ = stop.cancelled() => break,
+            _ = &mut stopped => break,
             _ = check.tick() => {
                 if last_heard.elapsed() > cfg.ws_timeout {
                     let _ = direct_tx.send(close(1001, "no message or pong for too long")).await;

@@ -123,6 +123,14 @@ pub struct TickFrame {
     pub overlay: Option<Utf8Bytes>,
 }
 
+/// What a subscriber receives: each tick's state, and the rarer lifecycle events, in one channel
+/// so a connection waits on one receiver.
+#[derive(Debug, Clone)]
+pub enum Frame {
+    State(Arc<TickFrame>),
+    Event(Utf8Bytes),
+}
+
 /// What the actor reports about itself for listings.
 #[derive(Debug, Clone, Copy)]
 struct Live {
@@ -198,8 +206,11 @@ pub struct SessionHandle {
     /// The `ended` message of the last game while the session is ended, for late joiners.
     last_ended: Mutex<Option<Utf8Bytes>>,
     cmd: mpsc::Sender<Command>,
-    states: broadcast::Sender<Arc<TickFrame>>,
-    events: broadcast::Sender<Utf8Bytes>,
+    /// Per-tick states and events. A subscriber that falls more than its capacity behind skips
+    /// to the newest and is resynchronised with [`SessionHandle::resync`].
+    feed: broadcast::Sender<Frame>,
+    /// The last `status` message, for resynchronising a subscriber that lagged.
+    last_status: Mutex<Option<Utf8Bytes>>,
     /// Cancelled when the session ends; connections close when it fires.
     pub closed: CancellationToken,
 }
@@ -253,13 +264,19 @@ impl SessionHandle {
         }
     }
 
-    pub fn subscribe(
-        &self,
-    ) -> (
-        broadcast::Receiver<Arc<TickFrame>>,
-        broadcast::Receiver<Utf8Bytes>,
-    ) {
-        (self.states.subscribe(), self.events.subscribe())
+    pub fn subscribe(&self) -> broadcast::Receiver<Frame> {
+        self.feed.subscribe()
+    }
+
+    /// The events a subscriber that skipped messages may have missed: the current status and,
+    /// while ended, the `ended` message (in the order to send them, last first).
+    pub fn resync(&self) -> Vec<Utf8Bytes> {
+        let status = self
+            .last_status
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone();
+        self.last_ended().into_iter().chain(status).collect()
     }
 
     /// The latest state, for a connection that just joined.
@@ -491,8 +508,7 @@ impl Sessions {
             .map(|s| matches!(s, SlotController::Human).then(new_token))
             .collect();
         let (cmd, cmd_rx) = mpsc::channel(64);
-        let (states, _) = broadcast::channel(8);
-        let (events, _) = broadcast::channel(64);
+        let (feed, _) = broadcast::channel(16);
         let status = if humans > 0 {
             SessionStatus::Waiting
         } else if countdown > 0.0 {
@@ -535,8 +551,8 @@ impl Sessions {
             last_state: Mutex::new(None),
             last_ended: Mutex::new(None),
             cmd,
-            states,
-            events,
+            feed,
+            last_status: Mutex::new(None),
             closed: self.shutdown.child_token(),
         });
         map.insert(id, handle.clone());
@@ -581,8 +597,9 @@ struct Actor {
     countdown_left: u64,
     optimal: f64,
     games: usize,
-    /// The game so far, frame by frame: `[x, y, heading, active]` per slot.
-    trajectory: Vec<Vec<[f64; 4]>>,
+    /// The game so far, frame by frame: `[x, y, heading, active]` per slot, in f32 (enough for a
+    /// replay, half the memory of a long game).
+    trajectory: Vec<Vec<[f32; 4]>>,
     planner: Planner,
     /// Fractional steps owed at speeds that are not whole numbers.
     carry: f64,
@@ -606,9 +623,11 @@ impl Actor {
         interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
         self.record_frame();
         self.publish_state();
+        let closed = self.handle.closed.clone();
+        let mut closed = std::pin::pin!(closed.cancelled_owned());
         loop {
             tokio::select! {
-                _ = self.handle.closed.cancelled() => break,
+                _ = &mut closed => break,
                 cmd = cmd_rx.recv() => match cmd {
                     Some(c) => self.command(c).await,
                     None => break,
@@ -643,13 +662,13 @@ impl Actor {
         self.update_live();
         let countdown = (status == SessionStatus::Countdown)
             .then(|| self.countdown_left as f64 * self.m.game().scenario().spec().dt);
-        let _ = self
+        let msg = json(&ServerMessage::Status(StatusMessage { status, countdown }));
+        *self
             .handle
-            .events
-            .send(json(&ServerMessage::Status(StatusMessage {
-                status,
-                countdown,
-            })));
+            .last_status
+            .lock()
+            .unwrap_or_else(|e| e.into_inner()) = Some(msg.clone());
+        let _ = self.handle.feed.send(Frame::Event(msg));
     }
 
     fn update_live(&self) {
@@ -799,9 +818,9 @@ impl Actor {
             .iter()
             .map(|p| {
                 [
-                    p.pos.x,
-                    p.pos.y,
-                    p.heading,
+                    p.pos.x as f32,
+                    p.pos.y as f32,
+                    p.heading as f32,
                     if p.active { 1.0 } else { 0.0 },
                 ]
             })
@@ -844,7 +863,7 @@ impl Actor {
             .last_state
             .lock()
             .unwrap_or_else(|e| e.into_inner()) = Some(frame.clone());
-        let _ = self.handle.states.send(frame);
+        let _ = self.handle.feed.send(Frame::State(frame));
         self.update_live();
     }
 
@@ -954,6 +973,6 @@ impl Actor {
             .last_ended
             .lock()
             .unwrap_or_else(|e| e.into_inner()) = Some(msg.clone());
-        let _ = self.handle.events.send(msg);
+        let _ = self.handle.feed.send(Frame::Event(msg));
     }
 }

@@ -32,12 +32,13 @@ struct Args {
     learning: bool,
     probes: usize,
     binary: PathBuf,
+    time_limit: f64,
 }
 
 fn usage() -> ! {
     eprintln!(
         "usage: territory-load [--sessions N (1000)] [--seconds S (20)] [--guards still|straight|apollonius|facl (still)]\n\
-         \x20                     [--guard-count G (2)] [--learning] [--probes P (100)] [--binary PATH]"
+         \x20                     [--guard-count G (2)] [--learning] [--probes P (100)] [--time-limit S (60)] [--binary PATH]"
     );
     std::process::exit(2)
 }
@@ -51,6 +52,7 @@ fn parse_args() -> Args {
         learning: false,
         probes: 100,
         binary: territory_tests::territory_bin(),
+        time_limit: 60.0,
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -63,6 +65,7 @@ fn parse_args() -> Args {
             "--learning" => a.learning = true,
             "--probes" => a.probes = v().parse().unwrap_or_else(|_| usage()),
             "--binary" => a.binary = v().into(),
+            "--time-limit" => a.time_limit = v().parse().unwrap_or_else(|_| usage()),
             _ => usage(),
         }
     }
@@ -110,6 +113,7 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 
 #[derive(Default)]
 struct ClientStats {
+    games: u64,
     gaps_ms: Vec<f64>,
     latencies_ms: Vec<f64>,
     states: u64,
@@ -130,7 +134,7 @@ fn scenario(args: &Args) -> Value {
     // in place against the wall (the paper's arena rule keeps it there), so it never arrives.
     players.push(json!({"role": "invader", "speed": 1.3, "start": {"x": 15.0, "y": 30.0, "heading": std::f64::consts::FRAC_PI_2},
         "training_region": {"x": [10.0, 20.0], "y": [25.0, 30.0]}}));
-    json!({"name": "load", "time_limit": 3600.0, "players": players})
+    json!({"name": "load", "time_limit": args.time_limit, "players": players})
 }
 
 async fn start_server(
@@ -217,7 +221,7 @@ async fn guard_slots(args: &Args, http: &reqwest::Client, base: &str) -> Result<
     })
 }
 
-#[tokio::main(flavor = "multi_thread", worker_threads = 1)]
+#[tokio::main(flavor = "current_thread")]
 async fn main() -> Result<()> {
     let args = parse_args();
     let data = tempfile::tempdir()?;
@@ -287,9 +291,11 @@ async fn main() -> Result<()> {
     let mut all_lat = Vec::new();
     let mut worst_p99: f64 = 0.0;
     let mut states = 0u64;
+    let mut games = 0u64;
     for t in tasks {
         let s = t.await?;
         states += s.states;
+        games += s.games;
         let mut g = s.gaps_ms.clone();
         g.sort_by(f64::total_cmp);
         if !g.is_empty() {
@@ -303,7 +309,7 @@ async fn main() -> Result<()> {
     let server_cpu = (cpu1 - cpu0) / wall * 100.0;
     let self_cpu = (self1 - self0) / wall * 100.0;
     println!(
-        "  delivered: {states} states in {wall:.1} s = {:.0} states/s (target {} x 100 = {})",
+        "  delivered: {states} states in {wall:.1} s = {:.0} states/s (target {} x 100 = {}); {games} games ended, were stored and rematched",
         states as f64 / wall,
         args.sessions,
         args.sessions * 100
@@ -362,8 +368,14 @@ async fn client(
         };
         let Message::Text(t) = msg else { continue };
         let now = Instant::now();
-        // Cheap type check: only states matter here.
+        // Cheap type check: only states matter here; a game that ended is started again.
         if !t.as_str().starts_with("{\"type\":\"state\"") {
+            if t.as_str().starts_with("{\"type\":\"ended\"") {
+                stats.games += 1;
+                let _ = tx
+                    .send(Message::Text(json!({"type": "rematch"}).to_string().into()))
+                    .await;
+            }
             continue;
         }
         let on = measuring.load(Ordering::Relaxed);
