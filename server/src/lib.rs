@@ -13,6 +13,9 @@ pub mod game;
 pub mod policies;
 pub mod train;
 
+#[cfg(test)]
+mod fuzz_tests;
+
 pub mod cli;
 pub mod http;
 pub mod ids;

@@ -3,7 +3,7 @@
 
 mod api;
 mod error;
-mod ws;
+pub(crate) mod ws;
 
 use std::path::PathBuf;
 use std::sync::Arc;

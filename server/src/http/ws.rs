@@ -119,7 +119,7 @@ fn close(code: u16, reason: &str) -> Message {
 }
 
 /// The error for a client message that did not parse.
-fn classify(text: &str, e: &proto::json::JsonError) -> Message {
+pub(crate) fn classify(text: &str, e: &proto::json::JsonError) -> Message {
     let value = match serde_json::from_str::<serde_json::Value>(text) {
         Ok(v) => v,
         // serde_json refuses numbers beyond f64 (1e999): the only way JSON can say "infinity".

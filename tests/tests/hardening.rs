@@ -1,0 +1,437 @@
+//! Hostile and broken clients, faults: each behaviour of docs/protocol.md's error table and the
+//! server's limits, proven against a server on 127.0.0.1:0.
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use futures_util::{SinkExt, StreamExt};
+use proto::api::{JobInfo, JobStatus, SessionCreated};
+use serde_json::{Value, json};
+use territory_tests::TestServer;
+use tokio_tungstenite::tungstenite::Message;
+
+type Ws =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+async fn post(s: &TestServer, path: &str, body: Value) -> reqwest::Response {
+    reqwest::Client::new()
+        .post(s.url(path))
+        .json(&body)
+        .send()
+        .await
+        .unwrap()
+}
+
+async fn machine_session(s: &TestServer) -> SessionCreated {
+    let r = post(s, "/api/sessions", json!({"scenario": "paper-two-guards", "slots": [{"kind": "straight"}, {"kind": "straight"}, {"kind": "straight"}]})).await;
+    assert_eq!(r.status(), 201);
+    r.json().await.unwrap()
+}
+
+async fn human_session(s: &TestServer) -> SessionCreated {
+    let r = post(
+        s,
+        "/api/sessions",
+        json!({"scenario": "paper-two-guards", "countdown": 0.0}),
+    )
+    .await;
+    r.json().await.unwrap()
+}
+
+/// Reads until the server closes; the close code and how long it took.
+async fn close_code(ws: &mut Ws) -> Option<u16> {
+    loop {
+        match tokio::time::timeout(Duration::from_secs(5), ws.next())
+            .await
+            .ok()?
+        {
+            Some(Ok(Message::Close(Some(f)))) => return Some(u16::from(f.code)),
+            Some(Ok(Message::Close(None))) | None | Some(Err(_)) => return None,
+            Some(Ok(_)) => continue,
+        }
+    }
+}
+
+/// States a spectator receives in `d`.
+async fn states_in(ws: &mut Ws, d: Duration) -> usize {
+    let end = Instant::now() + d;
+    let mut n = 0;
+    while let Some(left) = end.checked_duration_since(Instant::now()) {
+        if let Ok(Some(Ok(Message::Text(t)))) = tokio::time::timeout(left, ws.next()).await
+            && t.as_str().starts_with("{\"type\":\"state\"")
+        {
+            n += 1;
+        }
+    }
+    n
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_oversized_frame_closes_that_connection_only_within_a_second() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    let other = machine_session(&s).await;
+    let mut watcher = tokio_tungstenite::connect_async(s.ws_url(&other.ws_path))
+        .await
+        .unwrap()
+        .0;
+    let created = human_session(&s).await;
+    let (mut ws, _) = tokio_tungstenite::connect_async(s.ws_url(&format!(
+        "{}?token={}",
+        created.ws_path, created.tokens[0].token
+    )))
+    .await
+    .unwrap();
+    let big = format!(
+        "{{\"type\":\"input\",\"heading\":1.0,\"pad\":\"{}\"}}",
+        "x".repeat(5000)
+    );
+    let start = Instant::now();
+    ws.send(Message::Text(big.into())).await.unwrap();
+    let code = close_code(&mut ws).await;
+    assert!(
+        start.elapsed() < Duration::from_secs(1),
+        "closed after {:?}",
+        start.elapsed()
+    );
+    assert_eq!(code, Some(1009));
+    // The other session kept ticking: a spectator there still gets ~100 states a second.
+    let n = states_in(&mut watcher, Duration::from_secs(1)).await;
+    assert!(
+        n >= 90,
+        "{n} states in a second after the other connection was closed"
+    );
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn more_than_120_messages_a_second_closes_with_1008() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    let created = human_session(&s).await;
+    let (mut ws, _) = tokio_tungstenite::connect_async(s.ws_url(&format!(
+        "{}?token={}",
+        created.ws_path, created.tokens[0].token
+    )))
+    .await
+    .unwrap();
+    // 120 in a burst are within the bucket; 200 at once are not.
+    for k in 0..200 {
+        if ws
+            .send(Message::Text(
+                json!({"type": "input", "heading": k as f64 * 0.01})
+                    .to_string()
+                    .into(),
+            ))
+            .await
+            .is_err()
+        {
+            break;
+        }
+    }
+    let mut rate_limited = false;
+    let code = loop {
+        match tokio::time::timeout(Duration::from_secs(5), ws.next())
+            .await
+            .expect("closed within 5 s")
+        {
+            Some(Ok(Message::Text(t))) => rate_limited |= t.as_str().contains("rate_limited"),
+            Some(Ok(Message::Close(f))) => break f.map(|f| u16::from(f.code)),
+            Some(Ok(_)) => {}
+            _ => break None,
+        }
+    };
+    assert_eq!(code, Some(1008));
+    assert!(rate_limited, "the client is told why");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn websocket_origins_outside_the_allow_list_get_403() {
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.http.allowed_origins = vec!["http://friends.example".into()]
+    })
+    .await;
+    let created = machine_session(&s).await;
+    let connect = |origin: &str| {
+        let mut req = s.ws_url(&created.ws_path).into_client_request().unwrap();
+        req.headers_mut().insert("origin", origin.parse().unwrap());
+        tokio_tungstenite::connect_async(req)
+    };
+    let err = connect("http://evil.example").await.unwrap_err();
+    assert!(err.to_string().contains("403"), "{err}");
+    assert!(connect("http://friends.example").await.is_ok());
+    // The server's own pages (same host) are always allowed, and so is a client without Origin.
+    assert!(connect(&format!("http://{}", s.addr)).await.is_ok());
+    assert!(
+        tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
+            .await
+            .is_ok()
+    );
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_job_queue_answers_429() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| c.jobs.queue = 1).await;
+    let long = json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000});
+    let first: JobInfo = post(&s, "/api/jobs", long.clone())
+        .await
+        .json()
+        .await
+        .unwrap();
+    // Wait until the first runs, so the second occupies the one queue place.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let j: JobInfo = reqwest::get(s.url(&format!("/api/jobs/{}", first.id)))
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        if j.status == JobStatus::Running {
+            break;
+        }
+        assert!(Instant::now() < deadline);
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert_eq!(post(&s, "/api/jobs", long.clone()).await.status(), 201);
+    let r = post(&s, "/api/jobs", long).await;
+    assert_eq!(r.status(), 429);
+    let e: proto::api::ErrorBody = r.json().await.unwrap();
+    assert_eq!(e.code, "queue_full");
+    assert!(e.message.contains("try again"));
+    let jobs: Vec<JobInfo> = reqwest::get(s.url("/api/jobs"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(jobs.len(), 2, "a refused job is not stored");
+    s.stop().await;
+}
+
+fn spawn_server(data: &std::path::Path) -> (std::process::Child, String) {
+    use std::io::{BufRead, BufReader};
+    let mut child = Command::new(territory_tests::territory_bin())
+        .args([
+            "serve",
+            "--bind",
+            "127.0.0.1:0",
+            "--no-bootstrap",
+            "--job-threads",
+            "1",
+        ])
+        .arg("--data")
+        .arg(data)
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    (
+        child,
+        line.trim()
+            .strip_prefix("territory listening on ")
+            .expect("ready line")
+            .to_owned(),
+    )
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn kill_9_loses_nothing_reported_stored() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut child, base) = spawn_server(dir.path());
+    let http = reqwest::Client::new();
+    // A finished job (its policies), finished games, and a job running at the kill.
+    let job: JobInfo = http
+        .post(format!("{base}/api/jobs"))
+        .json(&json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 20}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let done = loop {
+        let j: JobInfo = http
+            .get(format!("{base}/api/jobs/{}", job.id))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        if j.status.is_final() {
+            break j;
+        }
+        assert!(Instant::now() < deadline);
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    assert_eq!(done.status, JobStatus::Succeeded);
+    let mut games = Vec::new();
+    for _ in 0..3 {
+        let c: SessionCreated = http
+            .post(format!("{base}/api/sessions"))
+            .json(&json!({"scenario": "paper-two-guards", "speed": 50.0, "slots": [{"kind": "apollonius"}, {"kind": "apollonius"}, {"kind": "apollonius"}]}))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        let (mut ws, _) = tokio_tungstenite::connect_async(format!(
+            "{}{}",
+            base.replacen("http", "ws", 1),
+            c.ws_path
+        ))
+        .await
+        .unwrap();
+        let game = loop {
+            match tokio::time::timeout(Duration::from_secs(10), ws.next())
+                .await
+                .unwrap()
+            {
+                Some(Ok(Message::Text(t))) if t.as_str().starts_with("{\"type\":\"ended\"") => {
+                    let v: Value = serde_json::from_str(t.as_str()).unwrap();
+                    break v["game"].as_str().unwrap().to_owned();
+                }
+                Some(Ok(_)) => continue,
+                other => panic!("{other:?}"),
+            }
+        };
+        games.push(game);
+    }
+    let running: JobInfo = http
+        .post(format!("{base}/api/jobs"))
+        .json(&json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+
+    let storage = territory::storage::Storage::open(dir.path()).unwrap();
+    assert_eq!(storage.integrity_check().unwrap(), "ok");
+    drop(storage);
+    let (mut child, base) = spawn_server(dir.path());
+    for id in &done.policies {
+        assert_eq!(
+            http.get(format!("{base}/api/policies/{id}"))
+                .send()
+                .await
+                .unwrap()
+                .status(),
+            200,
+            "policy {id}"
+        );
+    }
+    for g in &games {
+        assert_eq!(
+            http.get(format!("{base}/api/games/{g}"))
+                .send()
+                .await
+                .unwrap()
+                .status(),
+            200,
+            "game {g}"
+        );
+    }
+    let j: JobInfo = http
+        .get(format!("{base}/api/jobs/{}", running.id))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(j.status, JobStatus::Interrupted);
+    let r = http
+        .post(format!("{base}/api/jobs/{}/restart", running.id))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201, "an interrupted job can be restarted");
+    child.kill().unwrap();
+    child.wait().unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigterm_closes_sockets_with_1001_and_exits() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut child, base) = spawn_server(dir.path());
+    let http = reqwest::Client::new();
+    let running: JobInfo = http
+        .post(format!("{base}/api/jobs"))
+        .json(&json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let c: SessionCreated = http
+        .post(format!("{base}/api/sessions"))
+        .json(&json!({"scenario": "paper-two-guards"}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let (mut ws, _) = tokio_tungstenite::connect_async(format!(
+        "{}{}",
+        base.replacen("http", "ws", 1),
+        c.ws_path
+    ))
+    .await
+    .unwrap();
+    let _ = ws.next().await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let start = Instant::now();
+    assert!(
+        Command::new("kill")
+            .args(["-TERM", &child.id().to_string()])
+            .status()
+            .unwrap()
+            .success()
+    );
+    let code = close_code(&mut ws).await;
+    assert_eq!(code, Some(1001));
+    assert!(
+        start.elapsed() < Duration::from_secs(1),
+        "closed after {:?}",
+        start.elapsed()
+    );
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let status = loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            break st;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "still running 10 s after SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(status.success(), "{status}");
+    let storage = territory::storage::Storage::open(dir.path()).unwrap();
+    let j = storage.job(&running.id).unwrap().unwrap();
+    assert_eq!(
+        j.info.status,
+        JobStatus::Interrupted,
+        "the running job was recorded"
+    );
+}
