@@ -116,6 +116,7 @@ impl Server {
             jobs: jobs.clone(),
             cfg: Arc::new(cfg.http.clone()),
             shutdown: token.clone(),
+            connections: Default::default(),
         };
         if cfg.bootstrap {
             tracker.spawn(ensure_default_guards(
@@ -134,14 +135,12 @@ impl Server {
                 stop.cancel();
             }
         });
-        // Every accepted socket gets TCP_NODELAY: a state message must not wait for Nagle.
-        let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
-            let _ = tcp.set_nodelay(true);
-        });
+        // Every accepted socket gets TCP_NODELAY and a deadline for its request head.
+        let listener = crate::http::listener::TimedListener::new(listener, cfg.http.head_timeout);
         let serving = tokio::spawn(async move {
             axum::serve(
                 listener,
-                router.into_make_service_with_connect_info::<SocketAddr>(),
+                router.into_make_service_with_connect_info::<crate::http::listener::Peer>(),
             )
             .with_graceful_shutdown(async move { stop.cancelled().await })
             .await

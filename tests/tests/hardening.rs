@@ -435,3 +435,164 @@ async fn sigterm_closes_sockets_with_1001_and_exits() {
         "the running job was recorded"
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn connection_caps_refuse_with_a_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.http.max_connections_per_address = 2;
+    })
+    .await;
+    let created = machine_session(&s).await;
+    let a = tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
+        .await
+        .unwrap();
+    let b = tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
+        .await
+        .unwrap();
+    let err = tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
+        .await
+        .unwrap_err();
+    assert!(err.to_string().contains("429"), "{err}");
+    // A place frees when a connection closes.
+    drop(a);
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
+        .await
+        .is_err()
+    {
+        assert!(Instant::now() < deadline, "the freed place was not reused");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    drop(b);
+    s.stop().await;
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| c.http.max_connections = 1).await;
+    let created = machine_session(&s).await;
+    let _a = tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
+        .await
+        .unwrap();
+    let err = tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
+        .await
+        .unwrap_err();
+    assert!(err.to_string().contains("503"), "{err}");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stalled_handshake_is_dropped_after_5_s() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    // Half a request head, then silence.
+    let mut tcp = tokio::net::TcpStream::connect(s.addr).await.unwrap();
+    tcp.write_all(b"GET /api/sessions HTTP/1.1\r\nHost: x\r\n")
+        .await
+        .unwrap();
+    let start = Instant::now();
+    let mut buf = [0u8; 256];
+    let n = tokio::time::timeout(Duration::from_secs(10), tcp.read(&mut buf))
+        .await
+        .expect("dropped within 10 s");
+    let waited = start.elapsed();
+    assert!(
+        matches!(n, Ok(0) | Err(_)),
+        "the server closes the connection instead of answering"
+    );
+    assert!(
+        waited >= Duration::from_millis(4500) && waited < Duration::from_millis(6500),
+        "dropped after {waited:?}"
+    );
+    // A complete request on another connection is served as usual.
+    let h: Value = reqwest::get(s.url("/health"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(h["status"], "ok");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_that_fails_is_reported_failed_and_the_server_carries_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    // Upload a guard policy, queue a job behind a long one that uses it, then delete it: when the
+    // job starts its policy is gone.
+    let file: Value = {
+        let spec =
+            territory::game::Scenario::new(territory::game::builtin("paper-two-guards").unwrap())
+                .unwrap();
+        let p = territory::facl::FaclPolicy::zeros(&spec, 0).to_proto(0);
+        json!({"format": "territory-policy", "version": 1, "scenario": "paper-two-guards", "players": [p]})
+    };
+    let up: proto::api::PoliciesCreated =
+        post(&s, "/api/policies", file).await.json().await.unwrap();
+    let id = &up.policies[0].id;
+    let long: JobInfo = post(
+        &s,
+        "/api/jobs",
+        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000}),
+    )
+    .await
+    .json()
+    .await
+    .unwrap();
+    let doomed: JobInfo = post(&s, "/api/jobs", json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 10, "guards": format!("policy:{id}")})).await.json().await.unwrap();
+    assert_eq!(
+        reqwest::Client::new()
+            .delete(s.url(&format!("/api/policies/{id}")))
+            .send()
+            .await
+            .unwrap()
+            .status(),
+        204
+    );
+    post(&s, &format!("/api/jobs/{}/cancel", long.id), json!({})).await;
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let j = loop {
+        let j: JobInfo = reqwest::get(s.url(&format!("/api/jobs/{}", doomed.id)))
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        if j.status.is_final() {
+            break j;
+        }
+        assert!(Instant::now() < deadline);
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    assert_eq!(j.status, JobStatus::Failed);
+    assert!(
+        j.error.as_deref().unwrap_or("").contains(id.as_str()),
+        "{:?}",
+        j.error
+    );
+    // The next job runs.
+    let ok: JobInfo = post(
+        &s,
+        "/api/jobs",
+        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 5}),
+    )
+    .await
+    .json()
+    .await
+    .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let j: JobInfo = reqwest::get(s.url(&format!("/api/jobs/{}", ok.id)))
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        if j.status == JobStatus::Succeeded {
+            break;
+        }
+        assert!(!j.status.is_final() && Instant::now() < deadline, "{j:?}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    s.stop().await;
+}

@@ -42,6 +42,16 @@ pub struct ServeArgs {
         value_delimiter = ','
     )]
     pub allowed_origins: Vec<String>,
+    /// WebSocket connections, at most (more are refused with 503).
+    #[arg(long, env = "TERRITORY_MAX_CONNECTIONS", default_value_t = 10_000)]
+    pub max_connections: usize,
+    /// WebSocket connections from one IP address, at most (more are refused with 429).
+    #[arg(
+        long,
+        env = "TERRITORY_MAX_CONNECTIONS_PER_ADDRESS",
+        default_value_t = 256
+    )]
+    pub max_connections_per_address: usize,
     /// Do not train the default guard pair on a first start.
     #[arg(long)]
     pub no_bootstrap: bool,
@@ -58,6 +68,8 @@ impl Default for ServeArgs {
             job_queue: 16,
             job_threads: None,
             allowed_origins: vec![],
+            max_connections: 10_000,
+            max_connections_per_address: 256,
             no_bootstrap: false,
         }
     }
@@ -87,6 +99,8 @@ impl ServeArgs {
             .filter(|s| !s.is_empty())
             .collect();
         cfg.sessions.max_sessions = self.max_sessions;
+        cfg.http.max_connections = self.max_connections;
+        cfg.http.max_connections_per_address = self.max_connections_per_address;
         cfg.sessions.idle_timeout = Duration::from_secs(self.session_idle);
         cfg.jobs.queue = self.job_queue;
         if let Some(t) = self.job_threads {

@@ -3,6 +3,7 @@
 
 mod api;
 mod error;
+pub mod listener;
 pub(crate) mod ws;
 
 use std::path::PathBuf;
@@ -44,6 +45,12 @@ pub struct HttpConfig {
     pub allowed_origins: Vec<String>,
     /// The browser client's files.
     pub web_dir: Option<PathBuf>,
+    /// WebSocket connections, at most (more are refused with 503).
+    pub max_connections: usize,
+    /// WebSocket connections from one address, at most (more are refused with 429).
+    pub max_connections_per_address: usize,
+    /// A connection must send its request head within this long.
+    pub head_timeout: Duration,
 }
 
 impl Default for HttpConfig {
@@ -58,6 +65,9 @@ impl Default for HttpConfig {
             ws_stall: Duration::from_secs(5),
             allowed_origins: vec![],
             web_dir: None,
+            max_connections: 10_000,
+            max_connections_per_address: 256,
+            head_timeout: Duration::from_secs(5),
         }
     }
 }
@@ -70,6 +80,7 @@ pub struct AppState {
     pub jobs: Arc<Jobs>,
     pub cfg: Arc<HttpConfig>,
     pub shutdown: tokio_util::sync::CancellationToken,
+    pub connections: Arc<ws::Connections>,
 }
 
 #[derive(OpenApi)]

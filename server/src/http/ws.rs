@@ -10,7 +10,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
-use axum::extract::{Path, Query, State};
+use axum::extract::{ConnectInfo, Path, Query, State};
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::Response;
 use futures_util::{SinkExt, StreamExt};
@@ -21,6 +21,7 @@ use tokio_util::sync::CancellationToken;
 
 use super::AppState;
 use super::error::ApiError;
+use super::listener::Peer;
 use crate::sessions::{Frame, SessionHandle, SlotClaim};
 
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
@@ -37,10 +38,12 @@ pub async fn session_ws(
     State(app): State<AppState>,
     Path(id): Path<String>,
     Query(q): Query<WsQuery>,
+    ConnectInfo(peer): ConnectInfo<Peer>,
     headers: HeaderMap,
     ws: WebSocketUpgrade,
 ) -> Result<Response, ApiError> {
     check_origin(&app, &headers)?;
+    let slot_in_caps = app.connections.admit(peer.0.ip(), &app.cfg)?;
     let session = app
         .sessions
         .get(&id)
@@ -65,7 +68,77 @@ pub async fn session_ws(
     Ok(ws
         .max_message_size(cfg.max_ws_message)
         .max_frame_size(cfg.max_ws_message)
-        .on_upgrade(move |socket| connection(socket, session, claim, cfg, shutdown)))
+        .on_upgrade(move |socket| async move {
+            let _counted = slot_in_caps;
+            connection(socket, session, claim, cfg, shutdown).await
+        }))
+}
+
+/// Open WebSocket connections, in all and per address.
+#[derive(Default)]
+pub struct Connections {
+    total: std::sync::atomic::AtomicUsize,
+    per_address: std::sync::Mutex<std::collections::HashMap<std::net::IpAddr, usize>>,
+}
+
+/// One admitted connection; frees its place when dropped.
+pub struct Admitted {
+    conns: Arc<Connections>,
+    ip: std::net::IpAddr,
+}
+
+impl Drop for Admitted {
+    fn drop(&mut self) {
+        self.conns
+            .total
+            .fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
+        let mut map = self
+            .conns
+            .per_address
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        if let Some(n) = map.get_mut(&self.ip) {
+            *n -= 1;
+            if *n == 0 {
+                map.remove(&self.ip);
+            }
+        }
+    }
+}
+
+impl Connections {
+    /// Admits one more connection from `ip`, or refuses it with the cap it would exceed.
+    pub fn admit(
+        self: &Arc<Self>,
+        ip: std::net::IpAddr,
+        cfg: &super::HttpConfig,
+    ) -> Result<Admitted, ApiError> {
+        let mut map = self.per_address.lock().unwrap_or_else(|e| e.into_inner());
+        let here = map.get(&ip).copied().unwrap_or(0);
+        if here >= cfg.max_connections_per_address {
+            return Err(ApiError::new(
+                StatusCode::TOO_MANY_REQUESTS,
+                "too_many_connections_from_address",
+                format!(
+                    "{ip} already has {here} WebSocket connections, the most one address may open"
+                ),
+            ));
+        }
+        let total = self.total.load(std::sync::atomic::Ordering::SeqCst);
+        if total >= cfg.max_connections {
+            return Err(ApiError::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "too_many_connections",
+                format!("the server already holds {total} WebSocket connections; try again later"),
+            ));
+        }
+        *map.entry(ip).or_insert(0) += 1;
+        self.total.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        Ok(Admitted {
+            conns: self.clone(),
+            ip,
+        })
+    }
 }
 
 fn check_origin(app: &AppState, headers: &HeaderMap) -> Result<(), ApiError> {

@@ -597,9 +597,9 @@ struct Actor {
     countdown_left: u64,
     optimal: f64,
     games: usize,
-    /// The game so far, frame by frame: `[x, y, heading, active]` per slot, in f32 (enough for a
-    /// replay, half the memory of a long game).
-    trajectory: Vec<Vec<[f32; 4]>>,
+    /// The game so far: `[x, y, heading, active]` per slot and frame, flat and in f32 (enough for
+    /// a replay; a 60 s game of three players is 290 KB).
+    trajectory: Vec<[f32; 4]>,
     planner: Planner,
     /// Fractional steps owed at speeds that are not whole numbers.
     carry: f64,
@@ -811,21 +811,15 @@ impl Actor {
     }
 
     fn record_frame(&mut self) {
-        let frame = self
-            .m
-            .game()
-            .players()
-            .iter()
-            .map(|p| {
-                [
-                    p.pos.x as f32,
-                    p.pos.y as f32,
-                    p.heading as f32,
-                    if p.active { 1.0 } else { 0.0 },
-                ]
-            })
-            .collect();
-        self.trajectory.push(frame);
+        let players = self.m.game().players();
+        self.trajectory.extend(players.iter().map(|p| {
+            [
+                p.pos.x as f32,
+                p.pos.y as f32,
+                p.heading as f32,
+                if p.active { 1.0 } else { 0.0 },
+            ]
+        }));
     }
 
     fn state_message(&self, overlay: Option<Overlay>) -> ServerMessage {
@@ -943,9 +937,15 @@ impl Actor {
             scenario: self.handle.scenario.spec().clone(),
             trajectory: TrajectoryData {
                 dt: self.handle.scenario.spec().dt,
-                frames: std::mem::take(&mut self.trajectory),
+                frames: self
+                    .trajectory
+                    .chunks(self.handle.slots.len())
+                    .map(<[[f32; 4]]>::to_vec)
+                    .collect(),
             },
         };
+        // The record has its own copy; the recording restarts with the rematch.
+        self.trajectory = Vec::new();
         let storage = self.storage.clone();
         let stored = tokio::task::spawn_blocking(move || storage.put_game(&record)).await;
         let game = match stored {

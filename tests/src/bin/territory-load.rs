@@ -33,12 +33,14 @@ struct Args {
     probes: usize,
     binary: PathBuf,
     time_limit: f64,
+    train: bool,
+    sample: f64,
 }
 
 fn usage() -> ! {
     eprintln!(
         "usage: territory-load [--sessions N (1000)] [--seconds S (20)] [--guards still|straight|apollonius|facl (still)]\n\
-         \x20                     [--guard-count G (2)] [--learning] [--probes P (100)] [--time-limit S (60)] [--binary PATH]"
+         \x20                     [--guard-count G (2)] [--learning] [--probes P (100)] [--time-limit S (60)] [--train] [--sample S] [--binary PATH]"
     );
     std::process::exit(2)
 }
@@ -51,8 +53,10 @@ fn parse_args() -> Args {
         guard_count: 2,
         learning: false,
         probes: 100,
-        binary: territory_tests::territory_bin(),
+        binary: PathBuf::new(),
         time_limit: 60.0,
+        train: false,
+        sample: f64::INFINITY,
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -66,8 +70,13 @@ fn parse_args() -> Args {
             "--probes" => a.probes = v().parse().unwrap_or_else(|_| usage()),
             "--binary" => a.binary = v().into(),
             "--time-limit" => a.time_limit = v().parse().unwrap_or_else(|_| usage()),
+            "--train" => a.train = true,
+            "--sample" => a.sample = v().parse().unwrap_or_else(|_| usage()),
             _ => usage(),
         }
+    }
+    if a.binary.as_os_str().is_empty() {
+        a.binary = territory_tests::territory_bin();
     }
     if a.sessions == 0
         || a.sessions > 5000
@@ -281,7 +290,32 @@ async fn main() -> Result<()> {
     );
     let (rss0, fd0) = (rss_mib(pid), fds(pid));
     measuring.store(true, Ordering::SeqCst);
-    tokio::time::sleep(Duration::from_secs_f64(args.seconds)).await;
+    if args.train {
+        // A training job runs through the measurement, on the server's job threads.
+        let r = http
+            .post(format!("{base}/api/jobs"))
+            .json(
+                &json!({"scenario": "paper-two-guards", "trials": 10, "epochs": 100000, "seed": 9}),
+            )
+            .send()
+            .await?;
+        println!("  training job queued: {}", r.status());
+    }
+    // Memory and open files every `sample` seconds (a soak shows whether they grow).
+    let end = t0 + Duration::from_secs_f64(args.seconds);
+    while Instant::now() < end {
+        let left = end.saturating_duration_since(Instant::now());
+        tokio::time::sleep(left.min(Duration::from_secs_f64(args.sample))).await;
+        if args.sample < args.seconds {
+            println!(
+                "  t = {:5.0} s: server RSS {:.1} MiB, open files {}, CPU so far {:.0}%",
+                t0.elapsed().as_secs_f64(),
+                rss_mib(pid),
+                fds(pid),
+                (cpu_seconds(pid) - cpu0) / t0.elapsed().as_secs_f64() * 100.0
+            );
+        }
+    }
     measuring.store(false, Ordering::SeqCst);
     let wall = t0.elapsed().as_secs_f64();
     let (cpu1, self1) = (cpu_seconds(pid), cpu_seconds(std::process::id()));
