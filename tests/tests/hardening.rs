@@ -596,3 +596,41 @@ async fn a_job_that_fails_is_reported_failed_and_the_server_carries_on() {
     }
     s.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_silent_peer_is_closed_after_15_s() {
+    use tokio::io::AsyncReadExt;
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    let created = machine_session(&s).await;
+    let (ws, _) = tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
+        .await
+        .unwrap();
+    // Keep draining the socket below the WebSocket layer, so nothing (no pong) is ever sent.
+    let tokio_tungstenite::MaybeTlsStream::Plain(mut tcp) = ws.into_inner() else {
+        panic!("plain TCP")
+    };
+    let start = Instant::now();
+    let mut buf = vec![0u8; 1 << 16];
+    let mut pings = 0;
+    loop {
+        match tokio::time::timeout(Duration::from_secs(25), tcp.read(&mut buf))
+            .await
+            .expect("closed within 25 s")
+        {
+            Ok(0) | Err(_) => break,
+            // An unmasked ping frame from the server starts with 0x89.
+            Ok(n) => pings += buf[..n].windows(2).filter(|w| w == &[0x89, 0x00]).count(),
+        }
+    }
+    let waited = start.elapsed();
+    assert!(
+        waited >= Duration::from_secs(14) && waited < Duration::from_secs(18),
+        "closed after {waited:?}"
+    );
+    assert!(
+        pings >= 2,
+        "the server pinged every 5 s ({pings} pings seen)"
+    );
+    s.stop().await;
+}

@@ -13,6 +13,9 @@ use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
 use tokio::time::Sleep;
 
+/// SO_SNDBUF of every accepted socket.
+pub const SEND_BUFFER: usize = 64 * 1024;
+
 /// A TCP listener whose connections must send a complete request head within `head_timeout`.
 pub struct TimedListener {
     inner: TcpListener,
@@ -38,6 +41,11 @@ impl axum::serve::Listener for TimedListener {
                 Ok((stream, addr)) => {
                     // A state message must not wait for Nagle's algorithm.
                     let _ = stream.set_nodelay(true);
+                    // A bounded kernel send buffer: a client that stops reading backs up into it
+                    // within seconds (at 100 states a second) instead of into megabytes, and is
+                    // then cut off by the writer's stall timeout. 64 KiB holds two seconds of
+                    // states and does not slow larger answers on a healthy link.
+                    let _ = socket2::SockRef::from(&stream).set_send_buffer_size(SEND_BUFFER);
                     return (HeadDeadline::new(stream, self.head_timeout), addr);
                 }
                 Err(e) => {

@@ -158,6 +158,9 @@ async fn start_server(
             "--no-bootstrap",
             "--max-sessions",
             &(args.sessions + 16).to_string(),
+            // Every client comes from 127.0.0.1.
+            "--max-connections-per-address",
+            &(args.sessions + 16).to_string(),
         ])
         .arg("--data")
         .arg(data)
@@ -305,7 +308,7 @@ async fn main() -> Result<()> {
     let end = t0 + Duration::from_secs_f64(args.seconds);
     while Instant::now() < end {
         let left = end.saturating_duration_since(Instant::now());
-        tokio::time::sleep(left.min(Duration::from_secs_f64(args.sample))).await;
+        tokio::time::sleep(left.min(Duration::from_secs_f64(args.sample.min(3600.0)))).await;
         if args.sample < args.seconds {
             println!(
                 "  t = {:5.0} s: server RSS {:.1} MiB, open files {}, CPU so far {:.0}%",
