@@ -298,7 +298,7 @@ async fn main() -> Result<()> {
         let r = http
             .post(format!("{base}/api/jobs"))
             .json(
-                &json!({"scenario": "paper-two-guards", "trials": 10, "epochs": 100000, "seed": 9}),
+                &json!({"scenario": "paper-two-guards", "trials": 10, "epochs": 20000, "seed": 9}),
             )
             .send()
             .await?;
