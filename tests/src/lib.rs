@@ -96,3 +96,40 @@ impl TestServer {
         self.server.stop().await;
     }
 }
+
+/// Polls `GET {base}/api/jobs/{id}` until `done` holds for the job, and returns it; panics after
+/// `secs` seconds, or when the job reaches a final status that `done` does not accept.
+pub async fn wait_for_job(
+    base: &str,
+    id: &str,
+    secs: u64,
+    done: impl Fn(&proto::api::JobInfo) -> bool,
+) -> proto::api::JobInfo {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(secs);
+    let http = reqwest::Client::new();
+    loop {
+        let j: proto::api::JobInfo = http
+            .get(format!("{base}/api/jobs/{id}"))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        if done(&j) {
+            return j;
+        }
+        assert!(
+            !j.status.is_final(),
+            "job {id} ended {:?} ({:?})",
+            j.status,
+            j.error
+        );
+        assert!(
+            std::time::Instant::now() < deadline,
+            "job {id} still {:?} after {secs} s",
+            j.status
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+}

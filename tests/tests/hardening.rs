@@ -184,20 +184,8 @@ async fn a_full_job_queue_answers_429() {
         .await
         .unwrap();
     // Wait until the first runs, so the second occupies the one queue place.
-    let deadline = Instant::now() + Duration::from_secs(20);
-    loop {
-        let j: JobInfo = reqwest::get(s.url(&format!("/api/jobs/{}", first.id)))
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
-        if j.status == JobStatus::Running {
-            break;
-        }
-        assert!(Instant::now() < deadline);
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    let base = s.url("");
+    territory_tests::wait_for_job(&base, &first.id, 20, |j| j.status == JobStatus::Running).await;
     assert_eq!(post(&s, "/api/jobs", long.clone()).await.status(), 201);
     let r = post(&s, "/api/jobs", long).await;
     assert_eq!(r.status(), 429);
@@ -260,22 +248,7 @@ async fn kill_9_loses_nothing_reported_stored() {
         .json()
         .await
         .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let done = loop {
-        let j: JobInfo = http
-            .get(format!("{base}/api/jobs/{}", job.id))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
-        if j.status.is_final() {
-            break j;
-        }
-        assert!(Instant::now() < deadline);
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    };
+    let done = territory_tests::wait_for_job(&base, &job.id, 30, |j| j.status.is_final()).await;
     assert_eq!(done.status, JobStatus::Succeeded);
     let mut games = Vec::new();
     for _ in 0..3 {
@@ -550,20 +523,9 @@ async fn a_job_that_fails_is_reported_failed_and_the_server_carries_on() {
         204
     );
     post(&s, &format!("/api/jobs/{}/cancel", long.id), json!({})).await;
-    let deadline = Instant::now() + Duration::from_secs(20);
-    let j = loop {
-        let j: JobInfo = reqwest::get(s.url(&format!("/api/jobs/{}", doomed.id)))
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
-        if j.status.is_final() {
-            break j;
-        }
-        assert!(Instant::now() < deadline);
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    };
+    let base = s.url("");
+    let j = territory_tests::wait_for_job(&base, &doomed.id, 20, |j| j.status == JobStatus::Failed)
+        .await;
     assert_eq!(j.status, JobStatus::Failed);
     assert!(
         j.error.as_deref().unwrap_or("").contains(id.as_str()),
@@ -580,20 +542,7 @@ async fn a_job_that_fails_is_reported_failed_and_the_server_carries_on() {
     .json()
     .await
     .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(20);
-    loop {
-        let j: JobInfo = reqwest::get(s.url(&format!("/api/jobs/{}", ok.id)))
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
-        if j.status == JobStatus::Succeeded {
-            break;
-        }
-        assert!(!j.status.is_final() && Instant::now() < deadline, "{j:?}");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    territory_tests::wait_for_job(&base, &ok.id, 20, |j| j.status == JobStatus::Succeeded).await;
     s.stop().await;
 }
 

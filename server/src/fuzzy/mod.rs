@@ -137,6 +137,30 @@ impl Activation {
         acc
     }
 
+    /// One rule of strength 1 and no input yet.
+    #[inline(always)]
+    fn start(&mut self) {
+        self.len = 1;
+        self.rules[0] = 0;
+        self.strengths[0] = 1.0;
+    }
+
+    /// Takes one more input into account: each of the first `n` rules splits into the two sets
+    /// the input belongs to, `(lower offset, mu, upper offset, mu)`. Returns the new count, 2n.
+    /// (`n` is passed, not read from `self.len`, so that with a known input count the loops
+    /// unroll completely.)
+    #[inline(always)]
+    fn split(&mut self, n: usize, (a, mu_lo, b, mu_hi): (u32, f64, u32, f64)) -> usize {
+        for j in 0..n {
+            let (r, s) = (self.rules[j], self.strengths[j]);
+            self.rules[j] = r + a;
+            self.strengths[j] = s * mu_lo;
+            self.rules[n + j] = r + b;
+            self.strengths[n + j] = s * mu_hi;
+        }
+        2 * n
+    }
+
     /// (sum_l phi^l a^l, sum_l phi^l b^l) over interleaved pairs `[a^l, b^l]`: the actor and
     /// the critic in one pass.
     #[inline]
@@ -285,39 +309,21 @@ impl RuleBase {
 
     #[inline(always)]
     fn activate_n<const N: usize>(&self, inputs: &[f64], out: &mut Activation) {
-        out.rules[0] = 0;
-        out.strengths[0] = 1.0;
+        out.start();
         let mut n = 1;
         for (f, &x) in self.fast[..N].iter().zip(&inputs[..N]) {
-            let (a, mu_lo, b, mu_hi) = f.fuzzify(x);
-            for j in 0..n {
-                let (r, s) = (out.rules[j], out.strengths[j]);
-                out.rules[j] = r + a;
-                out.strengths[j] = s * mu_lo;
-                out.rules[n + j] = r + b;
-                out.strengths[n + j] = s * mu_hi;
-            }
-            n *= 2;
+            n = out.split(n, f.fuzzify(x));
         }
         out.len = n;
     }
 
     fn activate_dyn(&self, inputs: &[f64], out: &mut Activation) {
-        out.len = 1;
-        out.rules[0] = 0;
-        out.strengths[0] = 1.0;
+        out.start();
+        let mut n = 1;
         for (f, &x) in self.fast.iter().zip(inputs) {
-            let (a, mu_lo, b, mu_hi) = f.fuzzify(x);
-            let n = out.len;
-            for j in 0..n {
-                let (r, s) = (out.rules[j], out.strengths[j]);
-                out.rules[j] = r + a;
-                out.strengths[j] = s * mu_lo;
-                out.rules[n + j] = r + b;
-                out.strengths[n + j] = s * mu_hi;
-            }
-            out.len = 2 * n;
+            n = out.split(n, f.fuzzify(x));
         }
+        out.len = n;
     }
 
     /// The normalised strength of every rule, by the definition of eqs. (9) and (11): a pass over

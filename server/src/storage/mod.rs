@@ -283,16 +283,7 @@ impl Storage {
     // ---- policies ----
 
     pub fn put_policy(&self, info: &PolicyInfo, body: &PlayerPolicy) -> Result<()> {
-        self.conn().execute(
-            "INSERT INTO policies (id, created_ms, info, body) VALUES (?1, ?2, ?3, ?4)",
-            params![
-                info.id,
-                info.created_ms,
-                serde_json::to_string(info)?,
-                serde_json::to_string(body)?
-            ],
-        )?;
-        Ok(())
+        self.put_policies(std::slice::from_ref(&(info.clone(), body.clone())))
     }
 
     /// Several policies in one transaction.
