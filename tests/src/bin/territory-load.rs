@@ -324,6 +324,9 @@ async fn main() -> Result<()> {
     let (cpu1, self1) = (cpu_seconds(pid), cpu_seconds(std::process::id()));
     let (rss1, fd1) = (rss_mib(pid), fds(pid));
     stop.store(true, Ordering::SeqCst);
+    // Stopping the server closes every stream, which ends the clients.
+    let _ = child.start_kill();
+    let _ = child.wait().await;
     let mut all_gaps = Vec::new();
     let mut all_lat = Vec::new();
     let mut worst_p99: f64 = 0.0;
@@ -375,8 +378,6 @@ async fn main() -> Result<()> {
         "  server memory: RSS {rss0:.0} -> {rss1:.0} MiB ({:.0} KiB per session), open files {fd0} -> {fd1}",
         rss1 * 1024.0 / args.sessions as f64
     );
-    let _ = child.start_kill();
-    let _ = child.wait().await;
     Ok(())
 }
 
@@ -397,11 +398,12 @@ async fn client(
     let mut pending: Option<(Instant, f64)> = None;
     let mut sign = 1.0;
     let mut next_probe = Instant::now() + Duration::from_millis(300);
+    // No timer per message (it would cost a timer-wheel entry 100 times a second per client):
+    // the run ends when the server is stopped and the stream closes.
     while !stop.load(Ordering::Relaxed) {
-        let msg = match tokio::time::timeout(Duration::from_millis(200), rx.next()).await {
-            Ok(Some(Ok(m))) => m,
-            Ok(_) => break,
-            Err(_) => continue,
+        let msg = match rx.next().await {
+            Some(Ok(m)) => m,
+            _ => break,
         };
         let Message::Text(t) = msg else { continue };
         let now = Instant::now();
