@@ -133,3 +133,52 @@ pub async fn wait_for_job(
         tokio::time::sleep(std::time::Duration::from_millis(20)).await;
     }
 }
+
+impl TestServer {
+    /// `POST path` with a JSON body.
+    pub async fn post(&self, path: &str, body: serde_json::Value) -> reqwest::Response {
+        post_to(&self.url(""), path, body).await
+    }
+}
+
+/// `POST {base}{path}` with a JSON body.
+pub async fn post_to(base: &str, path: &str, body: serde_json::Value) -> reqwest::Response {
+    reqwest::Client::new()
+        .post(format!("{base}{path}"))
+        .json(&body)
+        .send()
+        .await
+        .expect("the server answers")
+}
+
+/// `POST {base}{path}` with a JSON body, asserting success, and reads the answer as a `T`.
+pub async fn post_ok<T: serde::de::DeserializeOwned>(
+    base: &str,
+    path: &str,
+    body: serde_json::Value,
+) -> T {
+    let r = post_to(base, path, body).await;
+    assert!(r.status().is_success(), "POST {path}: {}", r.status());
+    r.json().await.expect("a JSON answer")
+}
+
+/// Spawns a `territory` command that serves (stdout piped) and waits for its ready line; returns
+/// the child and the base URL it printed.
+pub fn spawn_serving(mut cmd: Command) -> (std::process::Child, String) {
+    use std::io::{BufRead, BufReader};
+    let mut child = cmd
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("territory starts");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().expect("piped stdout"))
+        .read_line(&mut line)
+        .expect("a ready line");
+    let base = line
+        .trim()
+        .strip_prefix("territory listening on ")
+        .expect("the ready line")
+        .to_owned();
+    (child, base)
+}

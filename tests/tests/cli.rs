@@ -270,28 +270,15 @@ fn bench_prints_its_figures() {
 /// HEALTHCHECK, `territory healthcheck`. The image binds 0.0.0.0:8080; tests stay on loopback.
 #[test]
 fn the_image_entrypoint_serves_and_its_healthcheck_passes() {
-    use std::io::{BufRead, BufReader};
-    use std::process::{Command, Stdio};
+    use std::process::Command;
     let dir = tempfile::tempdir().unwrap();
     let web = concat!(env!("CARGO_MANIFEST_DIR"), "/../web");
-    let mut child = Command::new(territory_tests::territory_bin())
-        .env("TERRITORY_BIND", "127.0.0.1:0")
+    let mut cmd = Command::new(territory_tests::territory_bin());
+    cmd.env("TERRITORY_BIND", "127.0.0.1:0")
         .env("TERRITORY_DATA", dir.path())
         .env("TERRITORY_WEB", web)
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let url = line
-        .trim()
-        .strip_prefix("territory listening on ")
-        .expect("the ready line")
-        .to_owned();
+        .env("RUST_LOG", "warn");
+    let (mut child, url) = territory_tests::spawn_serving(cmd);
     let health = territory_ok(&["healthcheck", "--url", &format!("{url}/health")]);
     assert_eq!(health.trim(), "ok");
     assert!(

@@ -1,7 +1,7 @@
 //! Hostile and broken clients, faults: each behaviour of docs/protocol.md's error table and the
 //! server's limits, proven against a server on 127.0.0.1:0.
 
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use futures_util::{SinkExt, StreamExt};
@@ -13,28 +13,19 @@ use tokio_tungstenite::tungstenite::Message;
 type Ws =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
-async fn post(s: &TestServer, path: &str, body: Value) -> reqwest::Response {
-    reqwest::Client::new()
-        .post(s.url(path))
-        .json(&body)
-        .send()
-        .await
-        .unwrap()
-}
-
 async fn machine_session(s: &TestServer) -> SessionCreated {
-    let r = post(s, "/api/sessions", json!({"scenario": "paper-two-guards", "slots": [{"kind": "straight"}, {"kind": "straight"}, {"kind": "straight"}]})).await;
+    let r = s.post("/api/sessions", json!({"scenario": "paper-two-guards", "slots": [{"kind": "straight"}, {"kind": "straight"}, {"kind": "straight"}]})).await;
     assert_eq!(r.status(), 201);
     r.json().await.unwrap()
 }
 
 async fn human_session(s: &TestServer) -> SessionCreated {
-    let r = post(
-        s,
-        "/api/sessions",
-        json!({"scenario": "paper-two-guards", "countdown": 0.0}),
-    )
-    .await;
+    let r = s
+        .post(
+            "/api/sessions",
+            json!({"scenario": "paper-two-guards", "countdown": 0.0}),
+        )
+        .await;
     r.json().await.unwrap()
 }
 
@@ -178,7 +169,8 @@ async fn a_full_job_queue_answers_429() {
     let dir = tempfile::tempdir().unwrap();
     let s = TestServer::start_with(dir.path(), |c| c.jobs.queue = 1).await;
     let long = json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000});
-    let first: JobInfo = post(&s, "/api/jobs", long.clone())
+    let first: JobInfo = s
+        .post("/api/jobs", long.clone())
         .await
         .json()
         .await
@@ -186,8 +178,8 @@ async fn a_full_job_queue_answers_429() {
     // Wait until the first runs, so the second occupies the one queue place.
     let base = s.url("");
     territory_tests::wait_for_job(&base, &first.id, 20, |j| j.status == JobStatus::Running).await;
-    assert_eq!(post(&s, "/api/jobs", long.clone()).await.status(), 201);
-    let r = post(&s, "/api/jobs", long).await;
+    assert_eq!(s.post("/api/jobs", long.clone()).await.status(), 201);
+    let r = s.post("/api/jobs", long).await;
     assert_eq!(r.status(), 429);
     let e: proto::api::ErrorBody = r.json().await.unwrap();
     assert_eq!(e.code, "queue_full");
@@ -203,34 +195,19 @@ async fn a_full_job_queue_answers_429() {
 }
 
 fn spawn_server(data: &std::path::Path) -> (std::process::Child, String) {
-    use std::io::{BufRead, BufReader};
-    let mut child = Command::new(territory_tests::territory_bin())
-        .args([
-            "serve",
-            "--bind",
-            "127.0.0.1:0",
-            "--no-bootstrap",
-            "--job-threads",
-            "1",
-        ])
-        .arg("--data")
-        .arg(data)
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    (
-        child,
-        line.trim()
-            .strip_prefix("territory listening on ")
-            .expect("ready line")
-            .to_owned(),
-    )
+    let mut cmd = Command::new(territory_tests::territory_bin());
+    cmd.args([
+        "serve",
+        "--bind",
+        "127.0.0.1:0",
+        "--no-bootstrap",
+        "--job-threads",
+        "1",
+    ])
+    .arg("--data")
+    .arg(data)
+    .env("RUST_LOG", "warn");
+    territory_tests::spawn_serving(cmd)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -239,28 +216,17 @@ async fn kill_9_loses_nothing_reported_stored() {
     let (mut child, base) = spawn_server(dir.path());
     let http = reqwest::Client::new();
     // A finished job (its policies), finished games, and a job running at the kill.
-    let job: JobInfo = http
-        .post(format!("{base}/api/jobs"))
-        .json(&json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 20}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let job: JobInfo = territory_tests::post_ok(
+        &base,
+        "/api/jobs",
+        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 20}),
+    )
+    .await;
     let done = territory_tests::wait_for_job(&base, &job.id, 30, |j| j.status.is_final()).await;
     assert_eq!(done.status, JobStatus::Succeeded);
     let mut games = Vec::new();
     for _ in 0..3 {
-        let c: SessionCreated = http
-            .post(format!("{base}/api/sessions"))
-            .json(&json!({"scenario": "paper-two-guards", "speed": 50.0, "slots": [{"kind": "apollonius"}, {"kind": "apollonius"}, {"kind": "apollonius"}]}))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let c: SessionCreated = territory_tests::post_ok(&base, "/api/sessions", json!({"scenario": "paper-two-guards", "speed": 50.0, "slots": [{"kind": "apollonius"}, {"kind": "apollonius"}, {"kind": "apollonius"}]})).await;
         let (mut ws, _) = tokio_tungstenite::connect_async(format!(
             "{}{}",
             base.replacen("http", "ws", 1),
@@ -283,15 +249,12 @@ async fn kill_9_loses_nothing_reported_stored() {
         };
         games.push(game);
     }
-    let running: JobInfo = http
-        .post(format!("{base}/api/jobs"))
-        .json(&json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let running: JobInfo = territory_tests::post_ok(
+        &base,
+        "/api/jobs",
+        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000}),
+    )
+    .await;
     tokio::time::sleep(Duration::from_millis(300)).await;
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
@@ -345,25 +308,18 @@ async fn kill_9_loses_nothing_reported_stored() {
 async fn sigterm_closes_sockets_with_1001_and_exits() {
     let dir = tempfile::tempdir().unwrap();
     let (mut child, base) = spawn_server(dir.path());
-    let http = reqwest::Client::new();
-    let running: JobInfo = http
-        .post(format!("{base}/api/jobs"))
-        .json(&json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    let c: SessionCreated = http
-        .post(format!("{base}/api/sessions"))
-        .json(&json!({"scenario": "paper-two-guards"}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let running: JobInfo = territory_tests::post_ok(
+        &base,
+        "/api/jobs",
+        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000}),
+    )
+    .await;
+    let c: SessionCreated = territory_tests::post_ok(
+        &base,
+        "/api/sessions",
+        json!({"scenario": "paper-two-guards"}),
+    )
+    .await;
     let (mut ws, _) = tokio_tungstenite::connect_async(format!(
         "{}{}",
         base.replacen("http", "ws", 1),
@@ -500,19 +456,18 @@ async fn a_job_that_fails_is_reported_failed_and_the_server_carries_on() {
         let p = territory::facl::FaclPolicy::zeros(&spec, 0).to_proto(0);
         json!({"format": "territory-policy", "version": 1, "scenario": "paper-two-guards", "players": [p]})
     };
-    let up: proto::api::PoliciesCreated =
-        post(&s, "/api/policies", file).await.json().await.unwrap();
+    let up: proto::api::PoliciesCreated = s.post("/api/policies", file).await.json().await.unwrap();
     let id = &up.policies[0].id;
-    let long: JobInfo = post(
-        &s,
-        "/api/jobs",
-        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000}),
-    )
-    .await
-    .json()
-    .await
-    .unwrap();
-    let doomed: JobInfo = post(&s, "/api/jobs", json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 10, "guards": format!("policy:{id}")})).await.json().await.unwrap();
+    let long: JobInfo = s
+        .post(
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000}),
+        )
+        .await
+        .json()
+        .await
+        .unwrap();
+    let doomed: JobInfo = s.post("/api/jobs", json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 10, "guards": format!("policy:{id}")})).await.json().await.unwrap();
     assert_eq!(
         reqwest::Client::new()
             .delete(s.url(&format!("/api/policies/{id}")))
@@ -522,7 +477,8 @@ async fn a_job_that_fails_is_reported_failed_and_the_server_carries_on() {
             .status(),
         204
     );
-    post(&s, &format!("/api/jobs/{}/cancel", long.id), json!({})).await;
+    s.post(&format!("/api/jobs/{}/cancel", long.id), json!({}))
+        .await;
     let base = s.url("");
     let j = territory_tests::wait_for_job(&base, &doomed.id, 20, |j| j.status == JobStatus::Failed)
         .await;
@@ -533,15 +489,15 @@ async fn a_job_that_fails_is_reported_failed_and_the_server_carries_on() {
         j.error
     );
     // The next job runs.
-    let ok: JobInfo = post(
-        &s,
-        "/api/jobs",
-        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 5}),
-    )
-    .await
-    .json()
-    .await
-    .unwrap();
+    let ok: JobInfo = s
+        .post(
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 5}),
+        )
+        .await
+        .json()
+        .await
+        .unwrap();
     territory_tests::wait_for_job(&base, &ok.id, 20, |j| j.status == JobStatus::Succeeded).await;
     s.stop().await;
 }

@@ -15,15 +15,6 @@ use tokio_tungstenite::tungstenite::Message;
 type Ws =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
-async fn post(s: &TestServer, path: &str, body: Value) -> reqwest::Response {
-    reqwest::Client::new()
-        .post(s.url(path))
-        .json(&body)
-        .send()
-        .await
-        .unwrap()
-}
-
 async fn get_json<T: serde::de::DeserializeOwned>(s: &TestServer, path: &str) -> T {
     let r = reqwest::get(s.url(path)).await.unwrap();
     assert!(r.status().is_success(), "GET {path}: {}", r.status());
@@ -63,12 +54,12 @@ async fn send(ws: &mut Ws, v: Value) {
 }
 
 async fn human_session(s: &TestServer, countdown: f64) -> SessionCreated {
-    let r = post(
-        s,
-        "/api/sessions",
-        json!({"scenario": "paper-two-guards", "countdown": countdown}),
-    )
-    .await;
+    let r = s
+        .post(
+            "/api/sessions",
+            json!({"scenario": "paper-two-guards", "countdown": countdown}),
+        )
+        .await;
     assert_eq!(r.status(), 201);
     r.json().await.unwrap()
 }
@@ -133,7 +124,7 @@ async fn a_spectator_gets_100_states_per_second_and_cannot_steer() {
     let dir = tempfile::tempdir().unwrap();
     let s = TestServer::start(dir.path()).await;
     // A machine-only session runs at once, in real time.
-    let r = post(&s, "/api/sessions", json!({"scenario": "paper-two-guards", "slots": [{"kind": "apollonius"}, {"kind": "apollonius"}, {"kind": "straight"}]})).await;
+    let r = s.post("/api/sessions", json!({"scenario": "paper-two-guards", "slots": [{"kind": "apollonius"}, {"kind": "apollonius"}, {"kind": "straight"}]})).await;
     let created: SessionCreated = r.json().await.unwrap();
     assert!(created.tokens.is_empty());
     let mut ws = connect(&s, &created.ws_path).await;
@@ -305,8 +296,7 @@ async fn rest_errors_are_precise() {
         )
     );
     let (status, e) = error_of(
-        post(
-            &s,
+        s.post(
             "/api/sessions",
             json!({"scenario": "paper-two-guards", "slots": "all"}),
         )
@@ -317,16 +307,18 @@ async fn rest_errors_are_precise() {
     assert!(e.message.contains("slots"), "{}", e.message);
     let mut spec: Value = get_json(&s, "/api/scenarios/paper-two-guards").await;
     spec["players"][1]["speed"] = json!(-1.0);
-    let (status, e) = error_of(post(&s, "/api/sessions", json!({"scenario": spec})).await).await;
+    let (status, e) = error_of(s.post("/api/sessions", json!({"scenario": spec})).await).await;
     assert_eq!((status, e.code.as_str()), (400, "invalid_scenario"));
     assert!(e.message.contains("players[1].speed"), "{}", e.message);
-    let (status, e) =
-        error_of(post(&s, "/api/sessions", json!({"scenario": "nowhere"})).await).await;
+    let (status, e) = error_of(
+        s.post("/api/sessions", json!({"scenario": "nowhere"}))
+            .await,
+    )
+    .await;
     assert_eq!(status, 404);
     assert!(e.message.contains("paper-two-guards"));
     let (status, _) = error_of(
-        post(
-            &s,
+        s.post(
             "/api/sessions",
             json!({"scenario": "paper-two-guards", "slots": [{"kind": "human"}]}),
         )
@@ -334,7 +326,7 @@ async fn rest_errors_are_precise() {
     )
     .await;
     assert_eq!(status, 400);
-    let (status, e) = error_of(post(&s, "/api/sessions", json!({"scenario": "paper-two-guards",
+    let (status, e) = error_of(s.post("/api/sessions", json!({"scenario": "paper-two-guards",
         "slots": [{"kind": "facl", "policy": "p-missing"}, {"kind": "apollonius"}, {"kind": "human"}]})).await).await;
     assert_eq!((status, e.code.as_str()), (404, "not_found"));
     for path in [
@@ -347,11 +339,10 @@ async fn rest_errors_are_precise() {
         let (status, e) = error_of(reqwest::get(s.url(path)).await.unwrap()).await;
         assert_eq!((status, e.code.as_str()), (404, "not_found"), "{path}");
     }
-    let (status, _) = error_of(post(&s, "/api/jobs/j-nope/cancel", json!({})).await).await;
+    let (status, _) = error_of(s.post("/api/jobs/j-nope/cancel", json!({})).await).await;
     assert_eq!(status, 404);
     let (status, e) = error_of(
-        post(
-            &s,
+        s.post(
             "/api/jobs",
             json!({"scenario": "paper-two-guards", "overrides": ["facl.gamma=7"]}),
         )
@@ -388,12 +379,12 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
     let dir = tempfile::tempdir().unwrap();
     let s = TestServer::start(dir.path()).await;
     // Progress is streamed while the job runs.
-    let r = post(
-        &s,
-        "/api/jobs",
-        json!({"scenario": "paper-two-guards", "trials": 2, "epochs": 60, "seed": 5}),
-    )
-    .await;
+    let r = s
+        .post(
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "trials": 2, "epochs": 60, "seed": 5}),
+        )
+        .await;
     let job: JobInfo = r.json().await.unwrap();
     let events = reqwest::get(s.url(&format!("/api/jobs/{}/events", job.id)))
         .await
@@ -436,7 +427,9 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
     // The download is a policy file the CLI reads; uploading it makes a new policy.
     let file: proto::PolicyFile = get_json(&s, &format!("/api/policies/{}", guards[0].id)).await;
     assert_eq!(file.players[0].actor.len(), 490);
-    let up = post(&s, "/api/policies", serde_json::to_value(&file).unwrap()).await;
+    let up = s
+        .post("/api/policies", serde_json::to_value(&file).unwrap())
+        .await;
     assert_eq!(up.status(), 201);
     let up: proto::api::PoliciesCreated = up.json().await.unwrap();
     let r = reqwest::Client::new()
@@ -446,7 +439,7 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
         .unwrap();
     assert_eq!(r.status(), 204);
     // Learned guards against an optimal invader, faster than real time.
-    let r = post(&s, "/api/sessions", json!({"scenario": "paper-two-guards", "speed": 20.0, "slots": [
+    let r = s.post("/api/sessions", json!({"scenario": "paper-two-guards", "speed": 20.0, "slots": [
         {"kind": "facl", "policy": guards[0].id}, {"kind": "facl", "policy": guards[1].id, "learn": true}, {"kind": "apollonius"}]})).await;
     assert_eq!(r.status(), 201);
     let created: SessionCreated = r.json().await.unwrap();
@@ -459,29 +452,29 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
     };
     let game = ended.game.unwrap();
     // The learning slot's policy can be kept.
-    let r = post(
-        &s,
-        &format!("/api/sessions/{}/slots/1/policy", created.session.id),
-        json!({}),
-    )
-    .await;
+    let r = s
+        .post(
+            &format!("/api/sessions/{}/slots/1/policy", created.session.id),
+            json!({}),
+        )
+        .await;
     assert_eq!(r.status(), 201);
     let saved: proto::api::SavedPolicy = r.json().await.unwrap();
     assert_eq!(saved.policy.parent.as_deref(), Some(guards[1].id.as_str()));
-    let r = post(
-        &s,
-        &format!("/api/sessions/{}/slots/2/policy", created.session.id),
-        json!({}),
-    )
-    .await;
+    let r = s
+        .post(
+            &format!("/api/sessions/{}/slots/2/policy", created.session.id),
+            json!({}),
+        )
+        .await;
     assert_eq!(error_of(r).await.1.code, "not_facl");
     // Cancel a long job.
-    let r = post(
-        &s,
-        "/api/jobs",
-        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000, "seed": 1}),
-    )
-    .await;
+    let r = s
+        .post(
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000, "seed": 1}),
+        )
+        .await;
     let long: JobInfo = r.json().await.unwrap();
     let deadline = Instant::now() + Duration::from_secs(20);
     while get_json::<JobInfo>(&s, &format!("/api/jobs/{}", long.id))
@@ -492,7 +485,9 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
         assert!(Instant::now() < deadline);
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    let r = post(&s, &format!("/api/jobs/{}/cancel", long.id), json!({})).await;
+    let r = s
+        .post(&format!("/api/jobs/{}/cancel", long.id), json!({}))
+        .await;
     assert_eq!(r.status(), 200);
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
@@ -504,12 +499,12 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     // A running job at shutdown is recorded as interrupted.
-    let r = post(
-        &s,
-        "/api/jobs",
-        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000, "seed": 2}),
-    )
-    .await;
+    let r = s
+        .post(
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000, "seed": 2}),
+        )
+        .await;
     let running: JobInfo = r.json().await.unwrap();
     let deadline = Instant::now() + Duration::from_secs(20);
     while get_json::<JobInfo>(&s, &format!("/api/jobs/{}", running.id))
@@ -541,7 +536,9 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
         .unwrap();
     assert_eq!(png.status(), 200);
     // An interrupted job can be restarted.
-    let r = post(&s, &format!("/api/jobs/{}/restart", running.id), json!({})).await;
+    let r = s
+        .post(&format!("/api/jobs/{}/restart", running.id), json!({}))
+        .await;
     assert_eq!(r.status(), 201);
     s.stop().await;
 }
@@ -560,7 +557,7 @@ async fn a_first_start_trains_the_default_guards() {
         tokio::time::sleep(Duration::from_millis(100)).await;
     };
     assert_eq!(d.policies.len(), 2);
-    let r = post(&s, "/api/sessions", json!({"scenario": "paper-two-guards", "slots": [
+    let r = s.post("/api/sessions", json!({"scenario": "paper-two-guards", "slots": [
         {"kind": "facl", "policy": d.policies[0]}, {"kind": "facl", "policy": d.policies[1]}, {"kind": "human"}]})).await;
     assert_eq!(r.status(), 201);
     s.stop().await;
