@@ -618,7 +618,7 @@ fn json(msg: &ServerMessage) -> Utf8Bytes {
 impl Actor {
     async fn run(mut self, mut cmd_rx: mpsc::Receiver<Command>, tick: Duration) {
         // Burst: a tick that comes late is made up at once, so game time keeps pace with real
-        // time; after a stall of more than ten ticks the session resumes instead of racing.
+        // time; after a stall of more than a second the session resumes instead of racing.
         let mut interval = tokio::time::interval(tick);
         interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
         self.record_frame();
@@ -633,11 +633,17 @@ impl Actor {
                     None => break,
                 },
                 due = interval.tick() => {
-                    if due.elapsed() > tick * 10 {
+                    let late = due.elapsed();
+                    if late > tick * 100 {
                         interval.reset();
                     }
                     if !self.tick().await {
                         break;
+                    }
+                    // Making up missed ticks: let the subscribers' writers run between them, or
+                    // a burst would outrun the feed's capacity and they would skip states.
+                    if late > tick {
+                        tokio::task::yield_now().await;
                     }
                 }
             }
