@@ -64,6 +64,10 @@ pub struct Welcome {
     pub dt: f64,
     /// Game seconds per real second.
     pub speed: f64,
+    /// For a player: the token that reclaims this slot after this connection closes (the one
+    /// presented is used up).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reconnect: Option<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]

@@ -245,6 +245,12 @@ describe('playing the invader', { timeout: 120000 }, () => {
     await screenshot(phone, 'phone-touch');
     assert.deepEqual(phone.errors, []);
     await phone.context().close();
+    // The link's token was used up by the phone: opened again it steers nothing, and says so.
+    const late = await openPage(browser, `${server.base}/#/game/${created.session.id}?token=${token}&slot=${s}`);
+    await until(late, () => window.__territory.connection === 'closed', null, { timeout: 10000, what: 'the refusal' });
+    assert.match(await late.textContent('.banner'), /no longer opens slot/);
+    assert.equal(await late.evaluate(() => window.__territory.welcome), null);
+    await late.context().close();
   });
 
   test('"Play again" starts a rematch', async () => {

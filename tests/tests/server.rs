@@ -153,57 +153,136 @@ async fn a_spectator_gets_100_states_per_second_and_cannot_steer() {
     s.stop().await;
 }
 
+/// The status and error code of a refused WebSocket upgrade.
+async fn refused(s: &TestServer, path: &str) -> (u16, String) {
+    match tokio_tungstenite::connect_async(s.ws_url(path)).await {
+        Ok(_) => panic!("{path} was accepted"),
+        Err(tokio_tungstenite::tungstenite::Error::Http(r)) => {
+            let body: ErrorBody = serde_json::from_slice(r.body().as_deref().unwrap_or_default())
+                .expect("a refusal has a JSON error body");
+            assert!(!body.message.is_empty());
+            (r.status().as_u16(), body.code)
+        }
+        Err(e) => panic!("{path}: not an HTTP refusal: {e}"),
+    }
+}
+
+/// Connects with a slot token and returns the socket and the `reconnect` token of its welcome.
+async fn take_slot(s: &TestServer, ws_path: &str, token: &str) -> (Ws, String) {
+    welcomed(connect(s, &format!("{ws_path}?token={token}")).await).await
+}
+
+/// Reads a player's welcome and returns the socket and the welcome's `reconnect` token.
+async fn welcomed(mut ws: Ws) -> (Ws, String) {
+    match next(&mut ws).await {
+        Some(ServerMessage::Welcome(w)) => {
+            let next = w
+                .reconnect
+                .expect("a player's welcome carries a reconnect token");
+            assert_eq!(next.len(), 32, "128 bits in hex");
+            (ws, next)
+        }
+        other => panic!("expected welcome, got {other:?}"),
+    }
+}
+
+/// Connects with `token` once the server has noticed that the slot's last connection closed.
+async fn retake_slot(s: &TestServer, ws_path: &str, token: &str) -> (Ws, String) {
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let url = format!("{ws_path}?token={token}");
+    loop {
+        match tokio_tungstenite::connect_async(s.ws_url(&url)).await {
+            Ok((ws, _)) => return welcomed(ws).await,
+            Err(tokio_tungstenite::tungstenite::Error::Http(r))
+                if r.status() == 409 && Instant::now() < deadline =>
+            {
+                tokio::time::sleep(Duration::from_millis(50)).await
+            }
+            Err(e) => panic!("the token did not reclaim its slot: {e}"),
+        }
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn tokens_control_exactly_one_slot() {
     let dir = tempfile::tempdir().unwrap();
     let s = TestServer::start(dir.path()).await;
     let created = human_session(&s, 3.0).await;
     let path = &created.ws_path;
-    let err = tokio_tungstenite::connect_async(
-        s.ws_url(&format!("{path}?token=00112233445566778899aabbccddeeff")),
-    )
-    .await
-    .unwrap_err();
-    assert!(err.to_string().contains("403"), "{err}");
-    let good = format!("{path}?token={}", created.tokens[0].token);
-    let mut first = connect(&s, &good).await;
-    assert!(matches!(
-        next(&mut first).await,
-        Some(ServerMessage::Welcome(_))
-    ));
-    let err = tokio_tungstenite::connect_async(s.ws_url(&good))
-        .await
-        .unwrap_err();
-    assert!(
-        err.to_string().contains("409"),
-        "a second connection for the slot is refused: {err}"
+    let t0 = &created.tokens[0].token;
+    assert_eq!(
+        refused(
+            &s,
+            &format!("{path}?token=00112233445566778899aabbccddeeff")
+        )
+        .await,
+        (403, "bad_token".into())
+    );
+    let (first, t1) = take_slot(&s, path, t0).await;
+    assert_ne!(&t1, t0);
+    // A second connection for the slot is refused, whichever token it brings.
+    assert_eq!(
+        refused(&s, &format!("{path}?token={t1}")).await,
+        (409, "slot_taken".into())
+    );
+    assert_eq!(
+        refused(&s, &format!("{path}?token={t0}")).await,
+        (403, "token_used".into())
     );
     let info: SessionInfo = get_json(&s, &format!("/api/sessions/{}", created.session.id)).await;
     assert_eq!(info.slots[2].connected, Some(true));
-    // A lost connection frees the slot and the token reclaims it.
+    // A lost connection frees the slot; the token of its welcome reclaims it, once.
     drop(first);
-    let deadline = Instant::now() + Duration::from_secs(5);
-    let mut again = loop {
-        match tokio_tungstenite::connect_async(s.ws_url(&good)).await {
-            Ok((ws, _)) => break ws,
-            Err(_) if Instant::now() < deadline => {
-                tokio::time::sleep(Duration::from_millis(50)).await
-            }
-            Err(e) => panic!("the token did not reclaim its slot: {e}"),
-        }
-    };
-    assert!(matches!(
-        next(&mut again).await,
-        Some(ServerMessage::Welcome(_))
-    ));
+    let (again, t2) = retake_slot(&s, path, &t1).await;
+    assert_ne!(t2, t1);
+    drop(again);
+    assert_eq!(
+        refused(&s, &format!("{path}?token={t1}")).await,
+        (403, "token_used".into())
+    );
+    let (_third, _t3) = retake_slot(&s, path, &t2).await;
     // Another session's token is no good here.
     let other = human_session(&s, 3.0).await;
-    let err = tokio_tungstenite::connect_async(
-        s.ws_url(&format!("{path}?token={}", other.tokens[0].token)),
-    )
-    .await
-    .unwrap_err();
-    assert!(err.to_string().contains("403"));
+    assert_eq!(
+        refused(&s, &format!("{path}?token={}", other.tokens[0].token)).await,
+        (403, "bad_token".into())
+    );
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_slot_left_longer_than_the_reclaim_window_is_given_up() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.sessions.reclaim = Duration::from_millis(500)
+    })
+    .await;
+    let created = human_session(&s, 3.0).await;
+    let path = &created.ws_path;
+    let (first, t1) = take_slot(&s, path, &created.tokens[0].token).await;
+    drop(first);
+    // Within the window the token reclaims the slot (the close takes a moment to be noticed).
+    let (again, t2) = retake_slot(&s, path, &t1).await;
+    drop(again);
+    // Once the server has seen the close, the window runs out and the token is refused.
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let info: SessionInfo =
+            get_json(&s, &format!("/api/sessions/{}", created.session.id)).await;
+        if info.slots[2].connected == Some(false) {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the close was not noticed in 5 s"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    assert_eq!(
+        refused(&s, &format!("{path}?token={t2}")).await,
+        (410, "token_expired".into())
+    );
     s.stop().await;
 }
 

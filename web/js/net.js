@@ -62,7 +62,8 @@ export function backoffDelay(n) {
  * A live session's WebSocket that comes back by itself. `onMessage(msg)` gets every server
  * message; `onConnection(state, detail)` hears `connecting`, `open`, `reconnecting` (detail:
  * seconds until the next try and, when known, why), and `closed` (given up: detail says why).
- * The token is kept, so a reconnect reclaims the same slot.
+ * A player's token is used up by the connection it opens; the `reconnect` token of each
+ * `welcome` replaces it, so a reconnect reclaims the same slot.
  */
 export class LiveConnection {
   constructor({ sessionId, wsPath, token, slot, onMessage, onConnection }) {
@@ -104,6 +105,7 @@ export class LiveConnection {
       }
       if (msg.type === 'welcome') {
         this.attempt = 0;
+        if (msg.reconnect) this.token = msg.reconnect;
         this.onConnection('open', {});
       }
       this.onMessage(msg);
@@ -141,6 +143,11 @@ export class LiveConnection {
       if (!opened && this.token && this.slot !== undefined) {
         const s = info.slots?.find((x) => x.slot === this.slot);
         if (s?.connected) return { fatal: false, reason: 'another window controls this slot' };
+        // Refused while nobody holds the slot: the token was used up elsewhere, or the slot
+        // was left for longer than the server keeps it (403 token_used, 410 token_expired).
+        if (s?.connected === false) {
+          return { fatal: true, reason: `This tab's token no longer opens slot ${this.slot}: it was used by another window, or the slot was left for too long.` };
+        }
       }
       return { fatal: false, reason: '' };
     } catch (e) {

@@ -28,6 +28,9 @@ pub struct ServeArgs {
     /// Seconds after which a session nobody is connected to (and that is not running) is removed.
     #[arg(long, env = "TERRITORY_SESSION_IDLE", default_value_t = 300)]
     pub session_idle: u64,
+    /// Seconds for which a human slot's last token reclaims it after its connection closed.
+    #[arg(long, env = "TERRITORY_RECLAIM", default_value_t = 60)]
+    pub reclaim_secs: u64,
     /// Training jobs waiting to run, at most (more are refused with 429).
     #[arg(long, env = "TERRITORY_JOB_QUEUE", default_value_t = 16)]
     pub job_queue: usize,
@@ -65,6 +68,7 @@ impl Default for ServeArgs {
             web: None,
             max_sessions: 2000,
             session_idle: 300,
+            reclaim_secs: 60,
             job_queue: 16,
             job_threads: None,
             allowed_origins: vec![],
@@ -102,6 +106,7 @@ impl ServeArgs {
         cfg.http.max_connections = self.max_connections;
         cfg.http.max_connections_per_address = self.max_connections_per_address;
         cfg.sessions.idle_timeout = Duration::from_secs(self.session_idle);
+        cfg.sessions.reclaim = Duration::from_secs(self.reclaim_secs);
         cfg.jobs.queue = self.job_queue;
         if let Some(t) = self.job_threads {
             cfg.jobs.threads = t.max(1);

@@ -22,7 +22,7 @@ use tokio_util::sync::CancellationToken;
 use super::AppState;
 use super::error::ApiError;
 use super::listener::Peer;
-use crate::sessions::{Frame, SessionHandle, SlotClaim};
+use crate::sessions::{ClaimError, Frame, SessionHandle, SlotClaim};
 
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 pub struct WsQuery {
@@ -33,7 +33,7 @@ pub struct WsQuery {
 /// Opens the session's WebSocket: with `?token=` to steer that slot, without to watch.
 #[utoipa::path(get, path = "/api/sessions/{id}/ws", tag = "sessions", params(("id" = String, Path), WsQuery),
     responses((status = 101, description = "WebSocket; see docs/protocol.md"), (status = 403, body = proto::api::ErrorBody),
-              (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody)))]
+              (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody), (status = 410, body = proto::api::ErrorBody)))]
 pub async fn session_ws(
     State(app): State<AppState>,
     Path(id): Path<String>,
@@ -50,18 +50,7 @@ pub async fn session_ws(
         .ok_or_else(|| ApiError::not_found(format!("no live session {id}")))?;
     let claim = match q.token.as_deref() {
         None | Some("") => None,
-        Some(t) => {
-            let slot = session.slot_for_token(t).ok_or_else(|| {
-                ApiError::new(
-                    StatusCode::FORBIDDEN,
-                    "bad_token",
-                    "this token controls no slot of this session",
-                )
-            })?;
-            Some(session.claim(slot).ok_or_else(|| {
-                ApiError::new(StatusCode::CONFLICT, "slot_taken", format!("slot {slot} is controlled by another connection; it is free again when that one closes"))
-            })?)
-        }
+        Some(t) => Some(session.claim(t).map_err(refusal)?),
     };
     let cfg = app.cfg.clone();
     let shutdown = app.shutdown.clone();
@@ -72,6 +61,39 @@ pub async fn session_ws(
             let _counted = slot_in_caps;
             connection(socket, session, claim, cfg, shutdown).await
         }))
+}
+
+/// The HTTP answer to a token that opens no slot (docs/protocol.md, section 2).
+fn refusal(e: ClaimError) -> ApiError {
+    match e {
+        ClaimError::Unknown => ApiError::new(
+            StatusCode::FORBIDDEN,
+            "bad_token",
+            "this token controls no slot of this session",
+        ),
+        ClaimError::Used { slot } => ApiError::new(
+            StatusCode::FORBIDDEN,
+            "token_used",
+            format!(
+                "this token opened slot {slot} once already; reconnect with the `reconnect` token of your latest `welcome`"
+            ),
+        ),
+        ClaimError::Expired { slot, window } => ApiError::new(
+            StatusCode::GONE,
+            "token_expired",
+            format!(
+                "slot {slot} was given up: its connection closed more than {} s ago",
+                window.as_secs()
+            ),
+        ),
+        ClaimError::Taken { slot } => ApiError::new(
+            StatusCode::CONFLICT,
+            "slot_taken",
+            format!(
+                "slot {slot} is controlled by another connection; it is free again when that one closes"
+            ),
+        ),
+    }
 }
 
 /// Open WebSocket connections, in all and per address.
@@ -232,10 +254,11 @@ async fn feed(sink: &mut Sink, m: Message, stall: std::time::Duration) -> Result
 async fn connection(
     socket: WebSocket,
     session: Arc<SessionHandle>,
-    claim: Option<SlotClaim>,
+    claim: Option<(SlotClaim, String)>,
     cfg: Arc<super::HttpConfig>,
     shutdown: CancellationToken,
 ) {
+    let (claim, reconnect) = claim.unzip();
     let _count = session.connect(claim.is_none());
     let (mut sink, mut stream) = socket.split();
     let stop = CancellationToken::new();
@@ -257,6 +280,7 @@ async fn connection(
         slots: session.slot_infos(),
         dt: session.scenario.spec().dt,
         speed: session.speed,
+        reconnect,
     }));
     let mut feed_rx = session.subscribe();
     let first_state = session.last_state();

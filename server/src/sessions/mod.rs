@@ -1,9 +1,12 @@
 //! Live game sessions: one actor task per session ticks its [`Match`] at 100 Hz and publishes
 //! each tick's state, serialized once, to every subscriber.
 //!
-//! A [`SessionHandle`] is what the HTTP layer holds: the session's fixed facts (scenario, slots,
-//! tokens), the latest human inputs (one atomic per slot, read at each tick), who controls which
-//! slot, and the channels to the actor. The actor owns the game; nothing else touches it.
+//! A [`SessionHandle`] is what the HTTP layer holds: the session's fixed facts (scenario, slots),
+//! the slots' keys ([`keys`]: who controls which slot), the latest human inputs (one atomic per
+//! slot, read at each tick), and the channels to the actor. The actor owns the game; nothing
+//! else touches it.
+
+mod keys;
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
@@ -29,10 +32,13 @@ use tokio_util::task::TaskTracker;
 use crate::apollonius::{Boundary, Planner, apollonius_circle};
 use crate::facl::{FaclAgent, FaclPolicy, Rates};
 use crate::game::{Game, Scenario};
-use crate::ids::{new_id, new_token, now_ms, random_seed, secrets_equal};
+use crate::ids::{new_id, now_ms, random_seed};
 use crate::policies::{Controller, Match, optimal_episode};
 use crate::storage::Storage;
 use crate::train::test_starts;
+
+pub use keys::ClaimError;
+use keys::SlotKeys;
 
 /// Limits and timings of live sessions.
 #[derive(Debug, Clone)]
@@ -45,6 +51,8 @@ pub struct SessionConfig {
     pub tick: Duration,
     /// The fastest a machine-only session may run.
     pub max_speed: f64,
+    /// How long a human slot's last token reclaims it after its connection closed.
+    pub reclaim: Duration,
 }
 
 impl Default for SessionConfig {
@@ -54,6 +62,7 @@ impl Default for SessionConfig {
             idle_timeout: Duration::from_secs(300),
             tick: Duration::from_millis(10),
             max_speed: 100.0,
+            reclaim: Duration::from_secs(60),
         }
     }
 }
@@ -162,13 +171,7 @@ impl SlotClaim {
 
 impl Drop for SlotClaim {
     fn drop(&mut self) {
-        let mut owners = self
-            .session
-            .owners
-            .lock()
-            .unwrap_or_else(|e| e.into_inner());
-        owners[self.slot] = false;
-        drop(owners);
+        self.session.keys().release(self.slot, Instant::now());
         let _ = self.session.cmd.try_send(Command::SlotsChanged);
     }
 }
@@ -195,8 +198,7 @@ pub struct SessionHandle {
     pub slots: Vec<SlotMeta>,
     pub speed: f64,
     pub created_ms: i64,
-    tokens: Vec<Option<String>>,
-    owners: Mutex<Vec<bool>>,
+    keys: Mutex<SlotKeys>,
     inputs: Vec<AtomicU64>,
     overlay_wanted: AtomicUsize,
     connections: AtomicUsize,
@@ -216,26 +218,22 @@ pub struct SessionHandle {
 }
 
 impl SessionHandle {
-    /// The human slot whose token this is.
-    pub fn slot_for_token(&self, token: &str) -> Option<usize> {
-        self.tokens
-            .iter()
-            .position(|t| t.as_deref().is_some_and(|t| secrets_equal(t, token)))
+    fn keys(&self) -> std::sync::MutexGuard<'_, SlotKeys> {
+        self.keys.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// Takes control of a human slot, or `None` when a connection already controls it.
-    pub fn claim(self: &Arc<Self>, slot: usize) -> Option<SlotClaim> {
-        let mut owners = self.owners.lock().unwrap_or_else(|e| e.into_inner());
-        if owners[slot] {
-            return None;
-        }
-        owners[slot] = true;
-        drop(owners);
+    /// Takes control of the human slot `token` opens. Returns the claim (which releases the
+    /// slot when dropped) and the token that replaces the one presented.
+    pub fn claim(self: &Arc<Self>, token: &str) -> Result<(SlotClaim, String), ClaimError> {
+        let (slot, next) = self.keys().claim(token, Instant::now())?;
         let _ = self.cmd.try_send(Command::SlotsChanged);
-        Some(SlotClaim {
-            session: self.clone(),
-            slot,
-        })
+        Ok((
+            SlotClaim {
+                session: self.clone(),
+                slot,
+            },
+            next,
+        ))
     }
 
     /// Counts a new connection (player or spectator) until the guard drops.
@@ -300,11 +298,7 @@ impl SessionHandle {
     }
 
     pub fn slot_infos(&self) -> Vec<SlotInfo> {
-        let owners = self
-            .owners
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .clone();
+        let keys = self.keys();
         self.slots
             .iter()
             .enumerate()
@@ -313,7 +307,7 @@ impl SessionHandle {
                 role: s.role,
                 controller: s.label().to_owned(),
                 policy: s.policy(),
-                connected: matches!(s.controller, SlotController::Human).then_some(owners[i]),
+                connected: keys.held(i),
             })
             .collect()
     }
@@ -502,11 +496,12 @@ impl Sessions {
             return Err(SessionError::Full(self.cfg.max_sessions));
         }
         let id = new_id("s");
-        let tokens: Vec<Option<String>> = new
+        let human: Vec<bool> = new
             .slots
             .iter()
-            .map(|s| matches!(s, SlotController::Human).then(new_token))
+            .map(|s| matches!(s, SlotController::Human))
             .collect();
+        let (keys, tokens) = SlotKeys::new(&human, self.cfg.reclaim);
         let (cmd, cmd_rx) = mpsc::channel(64);
         let (feed, _) = broadcast::channel(16);
         let status = if humans > 0 {
@@ -537,8 +532,7 @@ impl Sessions {
             scenario: new.scenario.clone(),
             speed: new.speed,
             created_ms: now_ms(),
-            tokens: tokens.clone(),
-            owners: Mutex::new(vec![false; n]),
+            keys: Mutex::new(keys),
             overlay_wanted: AtomicUsize::new(0),
             connections: AtomicUsize::new(0),
             spectators: AtomicUsize::new(0),
@@ -577,11 +571,6 @@ impl Sessions {
             idle_timeout: self.cfg.idle_timeout,
         };
         self.tracker.spawn(actor.run(cmd_rx, self.cfg.tick));
-        let tokens = tokens
-            .into_iter()
-            .enumerate()
-            .filter_map(|(i, t)| t.map(|t| (i, t)))
-            .collect();
         Ok((handle, tokens))
     }
 }
@@ -655,12 +644,7 @@ impl Actor {
     }
 
     fn humans_ready(&self) -> bool {
-        let owners = self.handle.owners.lock().unwrap_or_else(|e| e.into_inner());
-        self.handle
-            .slots
-            .iter()
-            .enumerate()
-            .all(|(i, s)| !matches!(s.controller, SlotController::Human) || owners[i])
+        self.handle.keys().all_held()
     }
 
     fn set_status(&mut self, status: SessionStatus) {

@@ -138,7 +138,7 @@ export function mount(root, route, app) {
             {},
             h('a', { href: `${href('game', id)}?slot=${s}` }, `Play slot ${s} here`),
             ' · ',
-            h('a', { href: `${location.origin}${location.pathname}${href('game', id)}?token=${encodeURIComponent(all[s])}` }, `invitation link for slot ${s}`),
+            h('a', { href: `${location.origin}${location.pathname}${href('game', id)}?token=${encodeURIComponent(all[s])}&slot=${s}` }, `invitation link for slot ${s}`),
           ),
         ),
       ),
@@ -167,6 +167,7 @@ export function mount(root, route, app) {
       } else if (state === 'closed') {
         banner.hidden = false;
         replace(banner, detail.reason || 'The connection is closed.', ' ', h('a', { href: href('lobby') }, 'Back to the lobby'));
+        if (held) banner.append(' · ', h('a', { href: href('watch', id) }, 'Watch instead'));
       }
     },
   });
@@ -185,6 +186,8 @@ export function mount(root, route, app) {
         setStatus(msg.status);
         debug.welcome = msg;
         if (you.kind === 'player') {
+          // The token this connection presented is used up; the welcome's replaces it.
+          held.token = conn.token;
           tokens.save(id, you.slot, held.token);
           held.slot = you.slot;
           conn.slot = you.slot;
