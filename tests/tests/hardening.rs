@@ -503,6 +503,77 @@ async fn a_job_that_fails_is_reported_failed_and_the_server_carries_on() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_panic_inside_a_job_fails_it_and_the_server_carries_on() {
+    let dir = tempfile::tempdir().unwrap();
+    // A bug inside the training, in its worker threads: jobs with seed 666 panic at epoch 7.
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.jobs.fault = Some(territory::jobs::Fault(std::sync::Arc::new(|job, done| {
+            if job.seed == 666 && done == 7 {
+                panic!("injected fault at epoch {done}");
+            }
+        })))
+    })
+    .await;
+    let doomed: JobInfo = s
+        .post(
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "trials": 2, "epochs": 50, "seed": 666}),
+        )
+        .await
+        .json()
+        .await
+        .unwrap();
+    let base = s.url("");
+    let j = territory_tests::wait_for_job(&base, &doomed.id, 20, |j| j.status == JobStatus::Failed)
+        .await;
+    assert_eq!(
+        j.error.as_deref(),
+        Some("the training panicked: injected fault at epoch 7")
+    );
+    // The test server trains on one thread, so trial 1 comes after trial 0: it stopped at
+    // once instead of running its 50 epochs.
+    assert!(j.progress.epochs_done < 50, "{:?}", j.progress);
+    // Nothing of the failed job is stored as a policy.
+    let policies: Vec<proto::api::PolicyInfo> = reqwest::get(s.url("/api/policies"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert!(
+        policies
+            .iter()
+            .all(|p| p.job.as_deref() != Some(doomed.id.as_str()))
+    );
+    // The server still hosts sessions, and the next job runs to the end.
+    let created = machine_session(&s).await;
+    let (mut spectator, _) = tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
+        .await
+        .unwrap();
+    let mut states = 0;
+    while states < 2 {
+        match tokio::time::timeout(Duration::from_secs(1), spectator.next()).await {
+            Ok(Some(Ok(Message::Text(t)))) => states += t.contains(r#""type":"state""#) as usize,
+            other => panic!("the session does not stream: {other:?}"),
+        }
+    }
+    let ok: JobInfo = s
+        .post(
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "trials": 2, "epochs": 20, "seed": 1}),
+        )
+        .await
+        .json()
+        .await
+        .unwrap();
+    let done =
+        territory_tests::wait_for_job(&base, &ok.id, 20, |j| j.status == JobStatus::Succeeded)
+            .await;
+    assert_eq!(done.progress.epochs_done, 40);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_silent_peer_is_closed_after_15_s() {
     use tokio::io::AsyncReadExt;
     let dir = tempfile::tempdir().unwrap();

@@ -29,6 +29,20 @@ pub struct JobConfig {
     pub threads: usize,
     /// trials x epochs of one job, at most.
     pub max_epochs_total: usize,
+    /// A fault to inject, for tests; `None` in service.
+    pub fault: Option<Fault>,
+}
+
+/// Called inside a running job's training threads after every epoch, with the job and the
+/// epochs done so far: a panic there is what a bug inside the training looks like to the job
+/// system.
+#[derive(Clone)]
+pub struct Fault(pub Arc<dyn Fn(&JobInfo, usize) + Send + Sync>);
+
+impl std::fmt::Debug for Fault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Fault(..)")
+    }
 }
 
 impl Default for JobConfig {
@@ -39,6 +53,7 @@ impl Default for JobConfig {
             queue: 16,
             threads: cores.saturating_sub(1).max(1),
             max_epochs_total: 200_000,
+            fault: None,
         }
     }
 }
@@ -482,6 +497,9 @@ impl Jobs {
             let done: usize = payoffs.iter().map(Vec::len).sum();
             let latest: Vec<f64> = payoffs.iter().filter_map(|t| t.last().copied()).collect();
             drop(payoffs);
+            if let Some(Fault(fault)) = &self.cfg.fault {
+                fault(&row.info, done);
+            }
             let mut info = live.info.lock().unwrap_or_else(|e| e.into_inner());
             info.progress = JobProgress {
                 epochs_done: done,

@@ -172,7 +172,17 @@ pub fn run(
 ) -> Result<TrainResult, Cancelled> {
     let trials: Result<Vec<TrialResult>, Cancelled> = (0..cfg.trials)
         .into_par_iter()
-        .map(|p| run_trial(cfg, p, progress, cancel))
+        .map(|p| {
+            // A panicking trial stops the others at their next epoch (rayon would otherwise
+            // finish them all before passing the panic on).
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                run_trial(cfg, p, progress, cancel)
+            }))
+            .unwrap_or_else(|panic| {
+                cancel.store(true, Ordering::Relaxed);
+                std::panic::resume_unwind(panic)
+            })
+        })
         .collect();
     let game = Game::new(cfg.scenario.clone());
     let starts = test_starts(&cfg.scenario);

@@ -71,6 +71,32 @@ fn cancel_stops_between_epochs() {
 }
 
 #[test]
+fn a_panicking_trial_stops_the_others_and_the_panic_passes_on() {
+    let cfg = config("paper-two-guards", 2, 1000, 1);
+    let cancel = AtomicBool::new(false);
+    let seen = AtomicUsize::new(0);
+    let progress = |p: Progress| {
+        seen.fetch_add(1, Ordering::SeqCst);
+        if p.trial == 0 && p.epoch == 5 {
+            panic!("a bug in trial 0");
+        }
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let panic = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        pool.install(|| run(&cfg, &progress, &cancel))
+    }))
+    .unwrap_err();
+    assert_eq!(panic.downcast_ref::<&str>(), Some(&"a bug in trial 0"));
+    // Left to itself trial 1 would run all its 1000 epochs (1006 calls in all); it stopped at
+    // the epoch after the panic reached `run` (unwinding takes a moment, so not at once).
+    let n = seen.load(Ordering::SeqCst);
+    assert!(n < 1000, "{n} epochs ran");
+}
+
+#[test]
 fn progress_reports_every_epoch_of_every_trial() {
     let cfg = config("paper-one-guard", 3, 7, 5);
     let seen = AtomicUsize::new(0);
