@@ -503,6 +503,42 @@ async fn a_job_that_fails_is_reported_failed_and_the_server_carries_on() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn request_bodies_are_bounded_uploads_at_16_mib() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    let c = reqwest::Client::new();
+    let post = |path: &str, body: String| {
+        c.post(s.url(path))
+            .header("content-type", "application/json")
+            .body(body)
+            .send()
+    };
+    // A policy file padded with JSON whitespace to exactly 16 MiB is taken; one byte more is not.
+    let spec =
+        territory::game::Scenario::new(territory::game::builtin("paper-two-guards").unwrap())
+            .unwrap();
+    let p = territory::facl::FaclPolicy::zeros(&spec, 0).to_proto(0);
+    let file = json!({"format": "territory-policy", "version": 1, "scenario": "paper-two-guards", "players": [p]})
+        .to_string();
+    const LIMIT: usize = 16 * 1024 * 1024;
+    let padded = |n: usize| format!("{file}{}", " ".repeat(n - file.len()));
+    let r = post("/api/policies", padded(LIMIT)).await.unwrap();
+    assert_eq!(r.status(), 201);
+    let r = post("/api/policies", padded(LIMIT + 1)).await.unwrap();
+    assert_eq!(r.status(), 413);
+    let e: Value = r.json().await.unwrap();
+    assert_eq!(e["code"], "too_large", "{e}");
+    // Every other body is small: 256 KiB.
+    for path in ["/api/sessions", "/api/jobs"] {
+        let small = json!({"scenario": "paper-two-guards"}).to_string();
+        let body = format!("{small}{}", " ".repeat(256 * 1024 + 1 - small.len()));
+        let r = post(path, body).await.unwrap();
+        assert_eq!(r.status(), 413, "{path}");
+    }
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_panic_inside_a_job_fails_it_and_the_server_carries_on() {
     let dir = tempfile::tempdir().unwrap();
     // A bug inside the training, in its worker threads: jobs with seed 666 panic at epoch 7.

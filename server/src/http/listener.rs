@@ -165,3 +165,61 @@ impl AsyncWrite for HeadDeadline {
         Pin::new(&mut self.inner).poll_shutdown(cx)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use axum::serve::Listener;
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+    use super::*;
+
+    async fn accepted(head_timeout: Duration) -> (HeadDeadline, TcpStream) {
+        let inner = TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = inner.local_addr().unwrap();
+        let mut listener = TimedListener::new(inner, head_timeout);
+        let client = TcpStream::connect(addr).await.unwrap();
+        let (io, peer) = listener.accept().await;
+        assert_eq!(peer, client.local_addr().unwrap());
+        (io, client)
+    }
+
+    #[tokio::test]
+    async fn every_accepted_socket_has_nodelay_and_a_bounded_send_buffer() {
+        let (io, _client) = accepted(Duration::from_secs(5)).await;
+        assert!(io.inner.nodelay().unwrap(), "TCP_NODELAY is set");
+        // Linux reports twice the size asked for (it counts its bookkeeping).
+        let sndbuf = socket2::SockRef::from(&io.inner)
+            .send_buffer_size()
+            .unwrap();
+        assert!(
+            (SEND_BUFFER..=2 * SEND_BUFFER).contains(&sndbuf),
+            "SO_SNDBUF {sndbuf}"
+        );
+    }
+
+    #[tokio::test]
+    async fn a_request_head_that_does_not_arrive_in_time_fails_the_read() {
+        let (mut io, mut client) = accepted(Duration::from_millis(200)).await;
+        let partial = b"GET / HTTP/1.1\r\nHost: x\r\n";
+        client.write_all(partial).await.unwrap();
+        let mut buf = [0u8; 64];
+        io.read_exact(&mut buf[..partial.len()]).await.unwrap();
+        let e = io.read(&mut buf).await.unwrap_err();
+        assert_eq!(e.kind(), io::ErrorKind::TimedOut);
+    }
+
+    #[tokio::test]
+    async fn after_a_complete_head_the_deadline_is_gone() {
+        let (mut io, mut client) = accepted(Duration::from_millis(100)).await;
+        // The blank line split across writes, and a lone '\r' before it, still end the head.
+        let (a, b) = (b"GET / HTTP/1.1\r\nA: \r", b"\r\n\r\n");
+        client.write_all(a).await.unwrap();
+        let mut buf = [0u8; 64];
+        io.read_exact(&mut buf[..a.len()]).await.unwrap();
+        client.write_all(b).await.unwrap();
+        io.read_exact(&mut buf[..b.len()]).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        client.write_all(b"body").await.unwrap();
+        assert_eq!(io.read(&mut buf).await.unwrap(), 4);
+    }
+}

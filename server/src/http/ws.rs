@@ -241,14 +241,56 @@ pub(crate) fn classify(text: &str, e: &proto::json::JsonError) -> Message {
     }
 }
 
-type Sink = futures_util::stream::SplitSink<WebSocket, Message>;
-
 /// Queues `m` without flushing; fails when the socket is closed or accepts nothing for `stall`.
-async fn feed(sink: &mut Sink, m: Message, stall: std::time::Duration) -> Result<(), ()> {
+async fn feed<S: futures_util::Sink<Message> + Unpin>(
+    sink: &mut S,
+    m: Message,
+    stall: std::time::Duration,
+) -> Result<(), ()> {
     match tokio::time::timeout(stall, sink.feed(m)).await {
         Ok(Ok(())) => Ok(()),
         _ => Err(()),
     }
+}
+
+/// Flushes what was fed; fails as [`feed`] does.
+async fn flush<S: futures_util::Sink<Message> + Unpin>(
+    sink: &mut S,
+    stall: std::time::Duration,
+) -> Result<(), ()> {
+    match tokio::time::timeout(stall, sink.flush()).await {
+        Ok(Ok(())) => Ok(()),
+        _ => Err(()),
+    }
+}
+
+/// At most this many messages go out with one flush (a writer that keeps finding more must
+/// still flush now and then).
+const MAX_BATCH: usize = 64;
+
+/// Sends `first` and whatever `ready` has without waiting (up to [`MAX_BATCH`] in all, stopping
+/// after a close), then flushes once: one write to the socket per wake-up of the writer, however
+/// many messages were waiting. Returns whether a close frame went out.
+async fn send_batch<S: futures_util::Sink<Message> + Unpin>(
+    sink: &mut S,
+    first: Message,
+    mut ready: impl FnMut() -> Option<Message>,
+    stall: std::time::Duration,
+) -> Result<bool, ()> {
+    let mut next = Some(first);
+    let mut sent = 0;
+    let mut closing = false;
+    while let Some(m) = next {
+        closing = matches!(m, Message::Close(_));
+        feed(sink, m, stall).await?;
+        sent += 1;
+        if closing || sent == MAX_BATCH {
+            break;
+        }
+        next = ready();
+    }
+    flush(sink, stall).await?;
+    Ok(closing)
 }
 
 async fn connection(
@@ -310,11 +352,7 @@ async fn connection(
             if let Some(e) = ended {
                 let _ = feed(&mut sink, Message::Text(e), stall).await;
             }
-            if tokio::time::timeout(stall, sink.flush())
-                .await
-                .map(|r| r.is_err())
-                .unwrap_or(true)
-            {
+            if flush(&mut sink, stall).await.is_err() {
                 return;
             }
             // The cancellation futures and the ping timer are made once: making them anew for
@@ -325,23 +363,17 @@ async fn connection(
             let mut session_closed = std::pin::pin!(session.closed.cancelled());
             let ping = tokio::time::sleep(cfg.ws_ping);
             let mut ping = std::pin::pin!(ping);
+            // Events a lagging subscriber may have missed, to send before anything else.
             let mut resync: Vec<Utf8Bytes> = Vec::new();
+            let overlay_on = || overlay.load(std::sync::atomic::Ordering::Relaxed);
             loop {
-                let msg = tokio::select! {
+                let first = tokio::select! {
                     _ = &mut stopped => break,
-                    _ = &mut shutting_down => {
-                        let _ = feed(&mut sink, close(1001, "server shutting down"), stall).await;
-                        let _ = tokio::time::timeout(stall, sink.flush()).await;
-                        break;
-                    }
-                    _ = &mut session_closed => {
-                        let _ = feed(&mut sink, close(1001, "session ended"), stall).await;
-                        let _ = tokio::time::timeout(stall, sink.flush()).await;
-                        break;
-                    }
+                    _ = &mut shutting_down => close(1001, "server shutting down"),
+                    _ = &mut session_closed => close(1001, "session ended"),
                     m = direct_rx.recv() => match m { Some(m) => m, None => break },
                     f = feed_rx.recv() => match f {
-                        Ok(Frame::State(f)) => state_of(&f, overlay.load(std::sync::atomic::Ordering::Relaxed)),
+                        Ok(Frame::State(f)) => state_of(&f, overlay_on()),
                         Ok(Frame::Event(e)) => Message::Text(e),
                         // A slow reader skips to the newest state, and gets the status (and the
                         // end of the game) it may have missed.
@@ -359,28 +391,32 @@ async fn connection(
                         Message::Ping(Default::default())
                     }
                 };
-                for m in resync.drain(..) {
-                    if feed(&mut sink, Message::Text(m), stall).await.is_err() {
-                        break;
+                // Everything else already waiting goes out with the same flush.
+                let ready = || {
+                    if let Some(m) = resync.pop() {
+                        return Some(Message::Text(m));
                     }
-                }
-                let closing = matches!(msg, Message::Close(_));
-                if feed(&mut sink, msg, stall).await.is_err() {
-                    break;
-                }
-                // Whatever else is already waiting goes out with the same flush.
-                while let Ok(m) = direct_rx.try_recv() {
-                    if feed(&mut sink, m, stall).await.is_err() {
-                        break;
+                    if let Ok(m) = direct_rx.try_recv() {
+                        return Some(m);
                     }
-                }
-                if tokio::time::timeout(stall, sink.flush())
-                    .await
-                    .map(|r| r.is_err())
-                    .unwrap_or(true)
-                    || closing
-                {
-                    break;
+                    loop {
+                        return match feed_rx.try_recv() {
+                            Ok(Frame::State(f)) => Some(state_of(&f, overlay_on())),
+                            Ok(Frame::Event(e)) => Some(Message::Text(e)),
+                            Err(broadcast::error::TryRecvError::Lagged(_)) => {
+                                resync = session.resync();
+                                match resync.pop() {
+                                    Some(m) => Some(Message::Text(m)),
+                                    None => continue,
+                                }
+                            }
+                            Err(_) => None,
+                        };
+                    }
+                };
+                match send_batch(&mut sink, first, ready, stall).await {
+                    Ok(false) => {}
+                    Ok(true) | Err(()) => break,
                 }
             }
             stop.cancel();
@@ -521,4 +557,93 @@ async fn connection(
         let _ = writer.await;
     }
     drop(claim);
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::VecDeque;
+    use std::pin::Pin;
+    use std::task::{Context, Poll};
+    use std::time::Duration;
+
+    use super::*;
+
+    /// A sink that records what it is fed and counts its flushes (each flush of the real sink is
+    /// one write to the socket).
+    #[derive(Default)]
+    struct Counting {
+        fed: Vec<Message>,
+        flushes: usize,
+    }
+
+    impl futures_util::Sink<Message> for Counting {
+        type Error = std::convert::Infallible;
+        fn poll_ready(self: Pin<&mut Self>, _: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+            Poll::Ready(Ok(()))
+        }
+        fn start_send(mut self: Pin<&mut Self>, m: Message) -> Result<(), Self::Error> {
+            self.fed.push(m);
+            Ok(())
+        }
+        fn poll_flush(
+            mut self: Pin<&mut Self>,
+            _: &mut Context<'_>,
+        ) -> Poll<Result<(), Self::Error>> {
+            self.flushes += 1;
+            Poll::Ready(Ok(()))
+        }
+        fn poll_close(self: Pin<&mut Self>, _: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+            Poll::Ready(Ok(()))
+        }
+    }
+
+    fn texts(n: usize) -> VecDeque<Message> {
+        (0..n)
+            .map(|i| Message::Text(i.to_string().into()))
+            .collect()
+    }
+
+    const STALL: Duration = Duration::from_secs(1);
+
+    #[tokio::test]
+    async fn the_messages_waiting_go_out_with_one_flush() {
+        let mut sink = Counting::default();
+        let mut waiting = texts(4);
+        let closing = send_batch(&mut sink, text_of("state"), || waiting.pop_front(), STALL)
+            .await
+            .unwrap();
+        assert!(!closing);
+        assert_eq!(sink.fed.len(), 5);
+        assert_eq!(sink.flushes, 1);
+        // A wake-up with nothing else waiting is one message and one flush.
+        send_batch(&mut sink, text_of("next"), || None, STALL)
+            .await
+            .unwrap();
+        assert_eq!((sink.fed.len(), sink.flushes), (6, 2));
+    }
+
+    #[tokio::test]
+    async fn a_batch_is_bounded_and_ends_at_a_close() {
+        let mut sink = Counting::default();
+        let mut waiting = texts(200);
+        send_batch(&mut sink, text_of("first"), || waiting.pop_front(), STALL)
+            .await
+            .unwrap();
+        assert_eq!((sink.fed.len(), sink.flushes), (MAX_BATCH, 1));
+        assert_eq!(waiting.len(), 200 - (MAX_BATCH - 1));
+
+        let mut sink = Counting::default();
+        let mut waiting: VecDeque<Message> =
+            [text_of("a"), close(1001, "bye"), text_of("after")].into();
+        let closing = send_batch(&mut sink, text_of("first"), || waiting.pop_front(), STALL)
+            .await
+            .unwrap();
+        assert!(closing);
+        assert_eq!((sink.fed.len(), sink.flushes), (3, 1));
+        assert_eq!(waiting.len(), 1, "nothing is sent after a close");
+    }
+
+    fn text_of(s: &str) -> Message {
+        Message::Text(s.to_owned().into())
+    }
 }

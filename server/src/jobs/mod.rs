@@ -37,7 +37,9 @@ pub struct JobConfig {
 /// epochs done so far: a panic there is what a bug inside the training looks like to the job
 /// system.
 #[derive(Clone)]
-pub struct Fault(pub Arc<dyn Fn(&JobInfo, usize) + Send + Sync>);
+pub struct Fault(pub Arc<FaultFn>);
+
+pub type FaultFn = dyn Fn(&JobInfo, usize) + Send + Sync;
 
 impl std::fmt::Debug for Fault {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
