@@ -128,6 +128,11 @@ async fn a_client_that_stops_reading_is_cut_off_without_slowing_the_others() {
         let (again, _) = gaps(healthy, Duration::from_secs(2)).await;
         p_after = p_after.min(p99(&again));
     }
+    eprintln!(
+        "p99 gap of 50 healthy clients: {:.1} and {:.1} ms alone, {p_after:.1} ms beside a stalled client",
+        p99(&before1),
+        p99(&before2)
+    );
     assert!(
         p_after < baseline + 10.0,
         "p99 gap {baseline:.1} ms alone, {p_after:.1} ms with a stalled client"

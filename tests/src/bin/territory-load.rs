@@ -6,6 +6,10 @@
 //! states per client (p50/p99/max), the time from an input to the first state that reflects it,
 //! and the CPU and memory of the server and of this load generator (from /proc).
 //!
+//! Beside the clients a lone thread sleeps to 10 ms deadlines through the same window and
+//! reports its own gaps: the machine's floor, what no server can beat on it (`--floor-only` runs
+//! just that).
+//!
 //! The sessions play a scenario that lasts: the paper's arena and territory, a time limit of an
 //! hour, and guards (`--guards`) that never end the game within the run unless asked to:
 //! `still` guards are `straight` guards of speed 1e-6; `apollonius`, `straight` or `facl` guards
@@ -35,12 +39,14 @@ struct Args {
     time_limit: f64,
     train: bool,
     sample: f64,
+    floor_only: bool,
 }
 
 fn usage() -> ! {
     eprintln!(
         "usage: territory-load [--sessions N (1000)] [--seconds S (20)] [--guards still|straight|apollonius|facl (still)]\n\
-         \x20                     [--guard-count G (2)] [--learning] [--probes P (100)] [--time-limit S (60)] [--train] [--sample S] [--binary PATH]"
+         \x20                     [--guard-count G (2)] [--learning] [--probes P (100)] [--time-limit S (60)] [--train] [--sample S] [--binary PATH]\n\
+         \x20      territory-load --floor-only [--seconds S]"
     );
     std::process::exit(2)
 }
@@ -57,6 +63,7 @@ fn parse_args() -> Args {
         time_limit: 60.0,
         train: false,
         sample: f64::INFINITY,
+        floor_only: false,
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -72,6 +79,7 @@ fn parse_args() -> Args {
             "--time-limit" => a.time_limit = v().parse().unwrap_or_else(|_| usage()),
             "--train" => a.train = true,
             "--sample" => a.sample = v().parse().unwrap_or_else(|_| usage()),
+            "--floor-only" => a.floor_only = true,
             _ => usage(),
         }
     }
@@ -118,6 +126,42 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
         return f64::NAN;
     }
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+/// The machine's floor: a thread that does nothing but sleep to deadlines 10 ms apart, until
+/// `stop`; returns its gaps in ms (what a server's 100 Hz tick gets at best here).
+fn timer_floor(stop: Arc<AtomicBool>) -> std::thread::JoinHandle<Vec<f64>> {
+    std::thread::spawn(move || {
+        let tick = Duration::from_millis(10);
+        let mut gaps = Vec::new();
+        let mut last = Instant::now();
+        let mut next = last;
+        while !stop.load(Ordering::Relaxed) {
+            next += tick;
+            let now = Instant::now();
+            if next > now {
+                std::thread::sleep(next - now);
+            } else {
+                // Behind by more than a tick: start again from now, as a tokio interval does.
+                next = now;
+            }
+            let now = Instant::now();
+            gaps.push(now.duration_since(last).as_secs_f64() * 1e3);
+            last = now;
+        }
+        gaps.sort_by(f64::total_cmp);
+        gaps
+    })
+}
+
+fn print_floor(gaps: &[f64]) {
+    println!(
+        "  machine floor (a lone thread sleeping to 10 ms deadlines): gap p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms over {} gaps",
+        percentile(gaps, 0.5),
+        percentile(gaps, 0.99),
+        gaps.last().copied().unwrap_or(f64::NAN),
+        gaps.len()
+    );
 }
 
 #[derive(Default)]
@@ -236,6 +280,15 @@ async fn guard_slots(args: &Args, http: &reqwest::Client, base: &str) -> Result<
 #[tokio::main(flavor = "current_thread")]
 async fn main() -> Result<()> {
     let args = parse_args();
+    if args.floor_only {
+        println!("territory-load: the machine's floor, {:.0} s", args.seconds);
+        let stop = Arc::new(AtomicBool::new(false));
+        let floor = timer_floor(stop.clone());
+        tokio::time::sleep(Duration::from_secs_f64(args.seconds)).await;
+        stop.store(true, Ordering::SeqCst);
+        print_floor(&floor.join().expect("the floor thread ends"));
+        return Ok(());
+    }
     let data = tempfile::tempdir()?;
     let (mut child, base) = start_server(&args, data.path()).await?;
     let pid = child.id().context("server pid")?;
@@ -293,6 +346,8 @@ async fn main() -> Result<()> {
     );
     let (rss0, fd0) = (rss_mib(pid), fds(pid));
     measuring.store(true, Ordering::SeqCst);
+    let floor_stop = Arc::new(AtomicBool::new(false));
+    let floor = timer_floor(floor_stop.clone());
     if args.train {
         // A training job runs through the measurement, on the server's job threads.
         let r = http
@@ -320,6 +375,7 @@ async fn main() -> Result<()> {
         }
     }
     measuring.store(false, Ordering::SeqCst);
+    floor_stop.store(true, Ordering::SeqCst);
     let wall = t0.elapsed().as_secs_f64();
     let (cpu1, self1) = (cpu_seconds(pid), cpu_seconds(std::process::id()));
     let (rss1, fd1) = (rss_mib(pid), fds(pid));
@@ -362,6 +418,7 @@ async fn main() -> Result<()> {
         worst_p99,
         all_gaps.len()
     );
+    print_floor(&floor.join().expect("the floor thread ends"));
     println!(
         "  input to first state reflecting it: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms over {} probes",
         percentile(&all_lat, 0.5),
