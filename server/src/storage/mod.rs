@@ -2,10 +2,14 @@
 //! data directory.
 //!
 //! Every write is one transaction with `synchronous = FULL`, so what a call returned `Ok` for is
-//! on disk before the API reports it: a `kill -9` loses nothing that was reported stored. The
+//! on disk before the API reports it: a `kill -9` loses nothing that was reported stored. Games,
+//! which end many at a time, are committed in groups: a caller that gets the connection writes
+//! every game queued by then in one transaction (one sync to disk), and each caller returns once
+//! its own game is in a committed group. The
 //! rows keep their API shape as JSON (`proto` types) beside the columns that queries need. The
 //! calls are blocking; async callers run them on `spawn_blocking`.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, MutexGuard};
 
@@ -22,6 +26,9 @@ pub enum StorageError {
     /// A stored document no longer parses (a corrupted or foreign database).
     #[error("stored data is corrupt: {0}")]
     Corrupt(#[from] serde_json::Error),
+    /// Writing a game in a group commit failed (the message is SQLite's).
+    #[error("database error: {0}")]
+    Grouped(String),
     /// The data directory could not be created.
     #[error("cannot use data directory {path}: {source}")]
     Dir {
@@ -36,6 +43,23 @@ pub type Result<T> = std::result::Result<T, StorageError>;
 pub struct Storage {
     conn: Mutex<Connection>,
     path: PathBuf,
+    games: Mutex<GameQueue>,
+}
+
+/// Games waiting for a group commit, and the outcomes of those written by another caller.
+#[derive(Default)]
+struct GameQueue {
+    next: u64,
+    pending: Vec<(u64, GameRow)>,
+    done: HashMap<u64, std::result::Result<(), String>>,
+}
+
+/// A game's columns, serialized before any lock is taken.
+struct GameRow {
+    id: String,
+    finished_ms: i64,
+    info: String,
+    record: String,
 }
 
 const SCHEMA: &str = "
@@ -99,6 +123,7 @@ impl Storage {
         Ok(Self {
             conn: Mutex::new(conn),
             path,
+            games: Mutex::new(GameQueue::default()),
         })
     }
 
@@ -334,17 +359,46 @@ impl Storage {
 
     // ---- games ----
 
+    /// Stores a finished game; returns once it is on disk (in a group commit, see above).
     pub fn put_game(&self, record: &GameRecord) -> Result<()> {
-        self.conn().execute(
-            "INSERT INTO games (id, finished_ms, info, record) VALUES (?1, ?2, ?3, ?4)",
-            params![
-                record.info.id,
-                record.info.finished_ms,
-                serde_json::to_string(&record.info)?,
-                serde_json::to_string(record)?
-            ],
-        )?;
-        Ok(())
+        let row = GameRow {
+            id: record.info.id.clone(),
+            finished_ms: record.info.finished_ms,
+            info: serde_json::to_string(&record.info)?,
+            record: serde_json::to_string(record)?,
+        };
+        let ticket = {
+            let mut q = self.game_queue();
+            let t = q.next;
+            q.next += 1;
+            q.pending.push((t, row));
+            t
+        };
+        // Whoever holds the connection while games are queued writes them all: when this caller
+        // gets it, its game is either written (the outcome waits in `done`) or still queued.
+        let mut conn = self.conn();
+        let batch = {
+            let mut q = self.game_queue();
+            if let Some(outcome) = q.done.remove(&ticket) {
+                return outcome.map_err(StorageError::Grouped);
+            }
+            std::mem::take(&mut q.pending)
+        };
+        let outcomes = write_games(&mut conn, &batch);
+        let mut mine = Ok(());
+        let mut q = self.game_queue();
+        for ((t, _), outcome) in batch.iter().zip(outcomes) {
+            if *t == ticket {
+                mine = outcome;
+            } else {
+                q.done.insert(*t, outcome);
+            }
+        }
+        mine.map_err(StorageError::Grouped)
+    }
+
+    fn game_queue(&self) -> MutexGuard<'_, GameQueue> {
+        self.games.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     pub fn game(&self, id: &str) -> Result<Option<GameRecord>> {
@@ -383,6 +437,34 @@ impl Storage {
             [serde_json::to_string(d)?],
         )?;
         Ok(())
+    }
+}
+
+/// Writes `batch` in one transaction; a row that fails (its statement is undone, the others
+/// stay) gets its own error; a failed commit fails them all.
+fn write_games(
+    conn: &mut Connection,
+    batch: &[(u64, GameRow)],
+) -> Vec<std::result::Result<(), String>> {
+    let all = |e: rusqlite::Error| vec![Err(e.to_string()); batch.len()];
+    let tx = match conn.transaction() {
+        Ok(tx) => tx,
+        Err(e) => return all(e),
+    };
+    let outcomes: Vec<_> = batch
+        .iter()
+        .map(|(_, g)| {
+            tx.execute(
+                "INSERT INTO games (id, finished_ms, info, record) VALUES (?1, ?2, ?3, ?4)",
+                params![g.id, g.finished_ms, g.info, g.record],
+            )
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+        })
+        .collect();
+    match tx.commit() {
+        Ok(()) => outcomes,
+        Err(e) => all(e),
     }
 }
 
@@ -478,5 +560,68 @@ mod tests {
         assert!(s.delete_policy("p-1").unwrap());
         assert!(!s.delete_policy("p-1").unwrap());
         assert!(s.policy("p-1").unwrap().is_none());
+    }
+
+    fn game(id: &str, finished_ms: i64) -> GameRecord {
+        GameRecord {
+            info: GameInfo {
+                id: id.into(),
+                session: "s-1".into(),
+                scenario: "paper-two-guards".into(),
+                players: vec![],
+                outcome: "captured".into(),
+                payoff: 4.5,
+                optimal_payoff: 5.17,
+                time: 1.0,
+                steps: 2,
+                finished_ms,
+            },
+            scenario: crate::game::builtin("paper-two-guards").unwrap(),
+            trajectory: proto::api::TrajectoryData {
+                dt: 0.01,
+                frames: vec![vec![[1.0, 2.0, 0.5, 1.0]; 3]; 2],
+            },
+        }
+    }
+
+    #[test]
+    fn games_stored_at_once_from_many_threads_are_all_there_and_fail_one_by_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = Storage::open(dir.path()).unwrap();
+        s.put_game(&game("g-dup", 0)).unwrap();
+        let outcomes: Vec<(String, bool)> = std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..16)
+                .map(|t| {
+                    let s = &s;
+                    scope.spawn(move || {
+                        (0..10)
+                            .map(|k| {
+                                // Thread 7 tries an id that is taken once: only that row fails.
+                                let id = if t == 7 && k == 5 {
+                                    "g-dup".to_owned()
+                                } else {
+                                    format!("g-{t}-{k}")
+                                };
+                                let ok = s.put_game(&game(&id, t * 10 + k)).is_ok();
+                                (id, ok)
+                            })
+                            .collect::<Vec<_>>()
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .flat_map(|h| h.join().unwrap())
+                .collect()
+        });
+        for (id, ok) in &outcomes {
+            assert_eq!(*ok, id != "g-dup", "{id}");
+        }
+        assert_eq!(s.games(1000).unwrap().len(), 1 + 159);
+        let g = s.game("g-3-4").unwrap().unwrap();
+        assert_eq!(g, game("g-3-4", 34));
+        // Nothing is left waiting.
+        let q = s.game_queue();
+        assert!(q.pending.is_empty() && q.done.is_empty());
     }
 }
