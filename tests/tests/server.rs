@@ -675,3 +675,55 @@ async fn shutdown_closes_sockets_with_1001() {
     stop.await.unwrap();
     let _ = ws.close(None).await;
 }
+
+/// The close frame a socket gets within `within`, skipping other messages.
+async fn close_frame(ws: &mut Ws, within: Duration) -> (u16, String) {
+    let end = Instant::now() + within;
+    loop {
+        let left = end.saturating_duration_since(Instant::now());
+        match tokio::time::timeout(left, ws.next()).await {
+            Ok(Some(Ok(Message::Close(Some(f))))) => {
+                break (u16::from(f.code), f.reason.to_string());
+            }
+            Ok(Some(Ok(_))) => continue,
+            other => panic!("expected a close frame within {within:?}, got {other:?}"),
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn deleting_a_session_closes_its_sockets_with_1001_only() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    let doomed = human_session(&s, 3.0).await;
+    let other = human_session(&s, 3.0).await;
+    let (mut player, _) = take_slot(&s, &doomed.ws_path, &doomed.tokens[0].token).await;
+    let mut watcher = connect(&s, &doomed.ws_path).await;
+    let mut bystander = connect(&s, &other.ws_path).await;
+    for ws in [&mut watcher, &mut bystander] {
+        assert!(matches!(next(ws).await, Some(ServerMessage::Welcome(_))));
+    }
+    let r = reqwest::Client::new()
+        .delete(s.url(&format!("/api/sessions/{}", doomed.session.id)))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 204);
+    for ws in [&mut player, &mut watcher] {
+        assert_eq!(
+            close_frame(ws, Duration::from_secs(1)).await,
+            (1001, "session ended".to_owned())
+        );
+    }
+    // The other session's socket is untouched: it still answers a ping.
+    bystander.send(Message::Ping(vec![7].into())).await.unwrap();
+    let pong = loop {
+        match tokio::time::timeout(Duration::from_secs(2), bystander.next()).await {
+            Ok(Some(Ok(Message::Pong(p)))) => break p,
+            Ok(Some(Ok(_))) => continue,
+            other => panic!("the other session's socket: {other:?}"),
+        }
+    };
+    assert_eq!(&pong[..], &[7]);
+    s.stop().await;
+}

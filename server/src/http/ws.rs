@@ -303,7 +303,9 @@ async fn connection(
     let (claim, reconnect) = claim.unzip();
     let _count = session.connect(claim.is_none());
     let (mut sink, mut stream) = socket.split();
-    let stop = CancellationToken::new();
+    // Cancelled by either half when it ends, and with the session (which is cancelled with the
+    // server): one future for the writer to poll.
+    let stop = session.closed.child_token();
     let (direct_tx, mut direct_rx) = mpsc::channel::<Message>(16);
     let overlay = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let you = match &claim {
@@ -355,23 +357,20 @@ async fn connection(
             if flush(&mut sink, stall).await.is_err() {
                 return;
             }
-            // The cancellation futures and the ping timer are made once: making them anew for
+            // The cancellation future and the ping timer are made once: making them anew for
             // every message would register with shared state each time, for every connection
             // and tick.
             let mut stopped = std::pin::pin!(stop.cancelled());
-            let mut shutting_down = std::pin::pin!(shutdown.cancelled());
-            let mut session_closed = std::pin::pin!(session.closed.cancelled());
             let ping = tokio::time::sleep(cfg.ws_ping);
             let mut ping = std::pin::pin!(ping);
             // Events a lagging subscriber may have missed, to send before anything else.
             let mut resync: Vec<Utf8Bytes> = Vec::new();
             let overlay_on = || overlay.load(std::sync::atomic::Ordering::Relaxed);
             loop {
+                // In this order, and no further than the first that is ready: a wake-up for a
+                // state polls the feed alone.
                 let first = tokio::select! {
-                    _ = &mut stopped => break,
-                    _ = &mut shutting_down => close(1001, "server shutting down"),
-                    _ = &mut session_closed => close(1001, "session ended"),
-                    m = direct_rx.recv() => match m { Some(m) => m, None => break },
+                    biased;
                     f = feed_rx.recv() => match f {
                         Ok(Frame::State(f)) => state_of(&f, overlay_on()),
                         Ok(Frame::Event(e)) => Message::Text(e),
@@ -386,6 +385,18 @@ async fn connection(
                         }
                         Err(broadcast::error::RecvError::Closed) => break,
                     },
+                    // Before the direct queue: a reader that ends with the session closes that
+                    // queue, and the close frame must still go out.
+                    _ = &mut stopped => {
+                        if shutdown.is_cancelled() {
+                            close(1001, "server shutting down")
+                        } else if session.closed.is_cancelled() {
+                            close(1001, "session ended")
+                        } else {
+                            break;
+                        }
+                    }
+                    m = direct_rx.recv() => match m { Some(m) => m, None => break },
                     _ = &mut ping => {
                         ping.as_mut().reset(tokio::time::Instant::now() + cfg.ws_ping);
                         Message::Ping(Default::default())
