@@ -57,6 +57,10 @@ pub async fn session_ws(
     Ok(ws
         .max_message_size(cfg.max_ws_message)
         .max_frame_size(cfg.max_ws_message)
+        // Every read zero-fills the read buffer up to this size (tungstenite's default is
+        // 128 KiB): client messages are at most 4 KiB, so twice that is plenty, and it saves a
+        // 128 KiB memset per message received and that much resident memory per connection.
+        .read_buffer_size(READ_BUFFER)
         .on_upgrade(move |socket| async move {
             let _counted = slot_in_caps;
             connection(socket, session, claim, cfg, shutdown).await
@@ -263,6 +267,9 @@ async fn flush<S: futures_util::Sink<Message> + Unpin>(
         _ => Err(()),
     }
 }
+
+/// The WebSocket read buffer of a connection (see `session_ws`).
+pub const READ_BUFFER: usize = 8 * 1024;
 
 /// At most this many messages go out with one flush (a writer that keeps finding more must
 /// still flush now and then).

@@ -324,7 +324,11 @@ async fn main() -> Result<()> {
             created["ws_path"].as_str().context("ws_path")?,
             created["tokens"][0]["token"].as_str().context("token")?
         );
-        let (ws, _) = tokio_tungstenite::connect_async(url)
+        // tungstenite zero-fills its read buffer on every read (128 KiB by default); states are
+        // under 1 KiB, so a small buffer saves most of this generator's CPU.
+        let config = tokio_tungstenite::tungstenite::protocol::WebSocketConfig::default()
+            .read_buffer_size(8 * 1024);
+        let (ws, _) = tokio_tungstenite::connect_async_with_config(url, Some(config), false)
             .await
             .context("websocket")?;
         connected.fetch_add(1, Ordering::Relaxed);
