@@ -82,10 +82,19 @@ async fn a_client_that_stops_reading_is_cut_off_without_slowing_the_others() {
     for _ in 0..50 {
         let c = machine_session(&s).await;
         healthy.push(
-            tokio_tungstenite::connect_async(s.ws_url(&c.ws_path))
-                .await
-                .unwrap()
-                .0,
+            // Small read buffers, as the server's: tungstenite zero-fills its 128 KiB default
+            // before every read, which would load the machine this test measures.
+            tokio_tungstenite::connect_async_with_config(
+                s.ws_url(&c.ws_path),
+                Some(
+                    tokio_tungstenite::tungstenite::protocol::WebSocketConfig::default()
+                        .read_buffer_size(8 * 1024),
+                ),
+                false,
+            )
+            .await
+            .unwrap()
+            .0,
         );
     }
     let rss = |pid: u32| -> f64 {
@@ -103,36 +112,38 @@ async fn a_client_that_stops_reading_is_cut_off_without_slowing_the_others() {
     tokio::time::sleep(Duration::from_millis(500)).await;
     // The 50 healthy clients alone, twice (the spread between two such windows is this VM's
     // noise), then with a client that stops reading.
-    let (before1, healthy) = gaps(healthy, Duration::from_secs(2)).await;
-    let (before2, healthy) = gaps(healthy, Duration::from_secs(2)).await;
+    let (before1, healthy) = gaps(healthy, Duration::from_secs(3)).await;
+    let (before2, healthy) = gaps(healthy, Duration::from_secs(3)).await;
     let stalled_session = machine_session(&s).await;
     let mut stalled = small_buffer_client(&s, &stalled_session.ws_path).await;
     let _ = stalled.next().await;
     let rss0 = rss(std::process::id());
     let start = Instant::now();
-    let (after, healthy) = gaps(healthy, Duration::from_secs(4)).await;
+    // The whole time the stalled client fills its buffers (the check below waits for it anyway).
+    let (after, healthy) = gaps(healthy, Duration::from_secs(8)).await;
     assert!(
-        after.len() > 50 * 350,
-        "{} states in 4 s to 50 clients",
+        after.len() > 50 * 750,
+        "{} states in 8 s to 50 clients",
         after.len()
     );
-    // On this project's shared 2-core VM the p99 gap of 50 healthy clients is 20 to 60 ms on its
-    // own (timer and scheduling jitter; see docs/operations.md), above the 20 ms the issue asks
-    // for; what the stalled client must not do is make it worse. The bound is the worse of the two
-    // baseline windows plus one tick (10 ms). A slowdown caused by the stalled client lasts as long
-    // as it is stalled, so a second window with it must fail too; a burst of machine noise does
-    // not last, so one window that fails is measured again once.
+    // On this project's 2-core VM the p99 gap of 50 healthy clients is 12 to 41 ms on its own
+    // (the machine's timer and scheduling jitter; see docs/operations.md), around the 20 ms the
+    // issue asks for; what the stalled client must not do is make it worse. The bound is the
+    // worse of the two baseline windows plus one tick (10 ms). A slowdown caused by the stalled
+    // client lasts as long as it is stalled, so a second window with it must fail too; a burst
+    // of machine noise does not last, so a window that fails is measured again once.
     let baseline = p99(&before1).max(p99(&before2));
     let mut p_after = p99(&after);
-    if p_after >= baseline + 10.0 {
-        let (again, _) = gaps(healthy, Duration::from_secs(2)).await;
-        p_after = p_after.min(p99(&again));
-    }
     eprintln!(
-        "p99 gap of 50 healthy clients: {:.1} and {:.1} ms alone, {p_after:.1} ms beside a stalled client",
+        "p99 gap of 50 healthy clients: {:.1} and {:.1} ms alone (3 s each), {p_after:.1} ms beside a stalled client (8 s)",
         p99(&before1),
         p99(&before2)
     );
+    if p_after >= baseline + 10.0 {
+        let (again, _) = gaps(healthy, Duration::from_secs(4)).await;
+        eprintln!("measured again: {:.1} ms (4 s)", p99(&again));
+        p_after = p_after.min(p99(&again));
+    }
     assert!(
         p_after < baseline + 10.0,
         "p99 gap {baseline:.1} ms alone, {p_after:.1} ms with a stalled client"
