@@ -28,6 +28,25 @@ pub fn territory_bin() -> PathBuf {
     bin
 }
 
+/// The status and error code of a WebSocket upgrade the server refuses; panics if it accepts,
+/// or if the refusal has no JSON error body with a message.
+pub async fn ws_refusal<R>(request: R) -> (u16, String)
+where
+    R: tokio_tungstenite::tungstenite::client::IntoClientRequest + Unpin,
+{
+    match tokio_tungstenite::connect_async(request).await {
+        Ok(_) => panic!("the upgrade was accepted"),
+        Err(tokio_tungstenite::tungstenite::Error::Http(r)) => {
+            let body: proto::api::ErrorBody =
+                serde_json::from_slice(r.body().as_deref().unwrap_or_default())
+                    .expect("a refusal has a JSON error body");
+            assert!(!body.message.is_empty());
+            (r.status().as_u16(), body.code)
+        }
+        Err(e) => panic!("not an HTTP refusal: {e}"),
+    }
+}
+
 /// Runs `territory ARGS...` and returns its output.
 pub fn territory(args: &[&str]) -> Output {
     Command::new(territory_bin())

@@ -146,13 +146,14 @@ async fn websocket_origins_outside_the_allow_list_get_403() {
     })
     .await;
     let created = machine_session(&s).await;
-    let connect = |origin: &str| {
+    let request = |origin: &str| {
         let mut req = s.ws_url(&created.ws_path).into_client_request().unwrap();
         req.headers_mut().insert("origin", origin.parse().unwrap());
-        tokio_tungstenite::connect_async(req)
+        req
     };
-    let err = connect("http://evil.example").await.unwrap_err();
-    assert!(err.to_string().contains("403"), "{err}");
+    let connect = |origin: &str| tokio_tungstenite::connect_async(request(origin));
+    let (status, code) = territory_tests::ws_refusal(request("http://evil.example")).await;
+    assert_eq!(status, 403, "{code}");
     assert!(connect("http://friends.example").await.is_ok());
     // The server's own pages (same host) are always allowed, and so is a client without Origin.
     assert!(connect(&format!("http://{}", s.addr)).await.is_ok());
@@ -379,10 +380,8 @@ async fn connection_caps_refuse_with_a_reason() {
     let b = tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
         .await
         .unwrap();
-    let err = tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
-        .await
-        .unwrap_err();
-    assert!(err.to_string().contains("429"), "{err}");
+    let (status, _) = territory_tests::ws_refusal(s.ws_url(&created.ws_path)).await;
+    assert_eq!(status, 429);
     // A place frees when a connection closes.
     drop(a);
     let deadline = Instant::now() + Duration::from_secs(5);
@@ -401,10 +400,8 @@ async fn connection_caps_refuse_with_a_reason() {
     let _a = tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
         .await
         .unwrap();
-    let err = tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
-        .await
-        .unwrap_err();
-    assert!(err.to_string().contains("503"), "{err}");
+    let (status, _) = territory_tests::ws_refusal(s.ws_url(&created.ws_path)).await;
+    assert_eq!(status, 503);
     s.stop().await;
 }
 

@@ -79,7 +79,8 @@ async fn a_human_steering_at_the_territory_is_captured_by_optimal_guards() {
     };
     assert_eq!(w.protocol, 1);
     assert!(matches!(w.you, proto::ws::Identity::Player { slot: 2, .. }));
-    let mut saw_countdown = false;
+    // The countdown starts when this connection takes the slot: the welcome may already say so.
+    let mut saw_countdown = w.status == proto::api::SessionStatus::Countdown;
     let ended = loop {
         match next(&mut ws).await.expect("the session runs to its end") {
             ServerMessage::State(st) => {
@@ -153,18 +154,9 @@ async fn a_spectator_gets_100_states_per_second_and_cannot_steer() {
     s.stop().await;
 }
 
-/// The status and error code of a refused WebSocket upgrade.
+/// The status and error code of a refused WebSocket upgrade of `path`.
 async fn refused(s: &TestServer, path: &str) -> (u16, String) {
-    match tokio_tungstenite::connect_async(s.ws_url(path)).await {
-        Ok(_) => panic!("{path} was accepted"),
-        Err(tokio_tungstenite::tungstenite::Error::Http(r)) => {
-            let body: ErrorBody = serde_json::from_slice(r.body().as_deref().unwrap_or_default())
-                .expect("a refusal has a JSON error body");
-            assert!(!body.message.is_empty());
-            (r.status().as_u16(), body.code)
-        }
-        Err(e) => panic!("{path}: not an HTTP refusal: {e}"),
-    }
+    territory_tests::ws_refusal(s.ws_url(path)).await
 }
 
 /// Connects with a slot token and returns the socket and the `reconnect` token of its welcome.
@@ -430,10 +422,10 @@ async fn rest_errors_are_precise() {
     .await;
     assert_eq!((status, e.code.as_str()), (400, "invalid_scenario"));
     assert!(e.message.contains("facl.gamma"));
-    let err = tokio_tungstenite::connect_async(s.ws_url("/api/sessions/s-nope/ws"))
-        .await
-        .unwrap_err();
-    assert!(err.to_string().contains("404"));
+    assert_eq!(
+        refused(&s, "/api/sessions/s-nope/ws").await,
+        (404, "not_found".into())
+    );
     // An oversized body is refused before it is parsed.
     let big = "x".repeat(300 * 1024);
     let r = c

@@ -322,6 +322,9 @@ async fn connection(
         },
         None => Identity::Spectator,
     };
+    // Subscribed before the welcome reads the status: a change in between then arrives as an
+    // event too (at worst twice), instead of being lost.
+    let mut feed_rx = session.subscribe();
     let welcome = ServerMessage::Welcome(Box::new(Welcome {
         protocol: PROTOCOL_VERSION,
         session: session.id.clone(),
@@ -333,7 +336,6 @@ async fn connection(
         speed: session.speed,
         reconnect,
     }));
-    let mut feed_rx = session.subscribe();
     let first_state = session.last_state();
     let ended = session.last_ended();
 
