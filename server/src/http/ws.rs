@@ -268,6 +268,15 @@ async fn flush<S: futures_util::Sink<Message> + Unpin>(
     }
 }
 
+/// The message for a feed frame: a state with or without the overlay, or an event.
+fn frame_message(f: Frame, overlay: bool) -> Message {
+    Message::Text(match f {
+        Frame::State(t) if overlay => t.overlay.clone().unwrap_or_else(|| t.plain.clone()),
+        Frame::State(t) => t.plain.clone(),
+        Frame::Event(e) => e,
+    })
+}
+
 /// The WebSocket read buffer of a connection (see `session_ws`).
 pub const READ_BUFFER: usize = 8 * 1024;
 
@@ -347,18 +356,11 @@ async fn connection(
         let shutdown = shutdown.clone();
         async move {
             let stall = cfg.ws_stall;
-            let state_of = |f: &crate::sessions::TickFrame, overlay: bool| {
-                Message::Text(if overlay {
-                    f.overlay.clone().unwrap_or_else(|| f.plain.clone())
-                } else {
-                    f.plain.clone()
-                })
-            };
             if feed(&mut sink, text(&welcome), stall).await.is_err() {
                 return;
             }
             if let Some(f) = first_state {
-                let _ = feed(&mut sink, state_of(&f, false), stall).await;
+                let _ = feed(&mut sink, frame_message(Frame::State(f), false), stall).await;
             }
             if let Some(e) = ended {
                 let _ = feed(&mut sink, Message::Text(e), stall).await;
@@ -381,8 +383,7 @@ async fn connection(
                 let first = tokio::select! {
                     biased;
                     f = feed_rx.recv() => match f {
-                        Ok(Frame::State(f)) => state_of(&f, overlay_on()),
-                        Ok(Frame::Event(e)) => Message::Text(e),
+                        Ok(f) => frame_message(f, overlay_on()),
                         // A slow reader skips to the newest state, and gets the status (and the
                         // end of the game) it may have missed.
                         Err(broadcast::error::RecvError::Lagged(_)) => {
@@ -412,27 +413,21 @@ async fn connection(
                     }
                 };
                 // Everything else already waiting goes out with the same flush.
-                let ready = || {
+                let ready = || loop {
                     if let Some(m) = resync.pop() {
                         return Some(Message::Text(m));
                     }
                     if let Ok(m) = direct_rx.try_recv() {
                         return Some(m);
                     }
-                    loop {
-                        return match feed_rx.try_recv() {
-                            Ok(Frame::State(f)) => Some(state_of(&f, overlay_on())),
-                            Ok(Frame::Event(e)) => Some(Message::Text(e)),
-                            Err(broadcast::error::TryRecvError::Lagged(_)) => {
-                                resync = session.resync();
-                                match resync.pop() {
-                                    Some(m) => Some(Message::Text(m)),
-                                    None => continue,
-                                }
-                            }
-                            Err(_) => None,
-                        };
-                    }
+                    return match feed_rx.try_recv() {
+                        Ok(f) => Some(frame_message(f, overlay_on())),
+                        Err(broadcast::error::TryRecvError::Lagged(_)) => {
+                            resync = session.resync();
+                            continue;
+                        }
+                        Err(_) => None,
+                    };
                 };
                 match send_batch(&mut sink, first, ready, stall).await {
                     Ok(false) => {}
