@@ -8,8 +8,18 @@ use proto::{ArenaSpec, PlayerSpec, Role, ScenarioSpec};
 /// At most this many players in one game: enough for any experiment the rule bases can afford,
 /// small enough that a hostile scenario cannot ask the server for unbounded work per step.
 pub const MAX_PLAYERS: usize = 64;
-/// At most this many steps in one episode (time_limit / dt), so an episode is bounded.
+/// At most this many steps in one episode (time_limit / dt), so an episode is bounded. This is
+/// the ceiling for the CLI; a server applies its own, smaller budget with
+/// [`Scenario::check_episode_steps`].
 pub const MAX_STEPS: u64 = 10_000_000;
+/// Arena coordinates lie in [-MAX_COORD, MAX_COORD]: far beyond any experiment, small enough that
+/// distances and squared distances stay exact to many digits in f64.
+pub const MAX_COORD: f64 = 1e6;
+/// The fastest a player may move, in units per second.
+pub const MAX_SPEED: f64 = 1e3;
+/// One step may carry a player at most this fraction of the arena's smaller side: faster, and
+/// the arena rule refuses nearly every step, so the player sits still.
+pub const MAX_STEP_FRACTION: f64 = 0.1;
 /// An invader may observe at most this many guards: its rule base grows as 49^K.
 pub const MAX_OBSERVED_GUARDS: usize = 3;
 /// The largest rule base a scenario may ask for (two f64 vectors of this length per player).
@@ -83,6 +93,36 @@ impl Scenario {
         self.max_steps
     }
 
+    /// Refuses the scenario when one episode may take more than `budget` steps (a server's bound
+    /// on the work one request can ask for), naming `time_limit`.
+    pub fn check_episode_steps(&self, budget: u64) -> Result<(), InvalidScenario> {
+        if self.max_steps > budget {
+            return Err(bad(
+                "time_limit",
+                format!(
+                    "time_limit / dt = {} steps per episode; this server allows at most {budget}",
+                    self.max_steps
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Refuses the scenario when it has more than `max` players (a server's bound), naming
+    /// `players`.
+    pub fn check_players(&self, max: usize) -> Result<(), InvalidScenario> {
+        if self.spec.players.len() > max {
+            return Err(bad(
+                "players",
+                format!(
+                    "{} players; this server allows at most {max}",
+                    self.spec.players.len()
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// How many guards an invader observes in this scenario (K, capped by the guards present).
     pub fn observed_guards(&self) -> usize {
         self.spec
@@ -150,13 +190,27 @@ fn inside(arena: &ArenaSpec, x: f64, y: f64) -> bool {
     (arena.x_min..=arena.x_max).contains(&x) && (arena.y_min..=arena.y_max).contains(&y)
 }
 
+fn coordinate(field: &str, v: f64) -> Result<f64, InvalidScenario> {
+    finite(field, v)?;
+    if v.abs() <= MAX_COORD {
+        Ok(v)
+    } else {
+        Err(bad(
+            field,
+            format!("must lie in [-{MAX_COORD:e}, {MAX_COORD:e}], got {v}"),
+        ))
+    }
+}
+
 fn validate(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
     let a = &s.arena;
-    for (f, v) in [("arena.x_min", a.x_min), ("arena.x_max", a.x_max)] {
-        finite(f, v)?;
-    }
-    for (f, v) in [("arena.y_min", a.y_min), ("arena.y_max", a.y_max)] {
-        finite(f, v)?;
+    for (f, v) in [
+        ("arena.x_min", a.x_min),
+        ("arena.x_max", a.x_max),
+        ("arena.y_min", a.y_min),
+        ("arena.y_max", a.y_max),
+    ] {
+        coordinate(f, v)?;
     }
     if a.x_min >= a.x_max {
         return Err(bad(
@@ -177,7 +231,30 @@ fn validate(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
         return Err(bad("territory.center", "must lie inside the arena"));
     }
     positive("territory.radius", t.radius)?;
+    // Radii are bounded by the arena: a territory wider than half the arena, or a capture
+    // radius that spans it, decides every game at its first step.
+    let side = (a.x_max - a.x_min).min(a.y_max - a.y_min);
+    if t.radius > side / 2.0 {
+        return Err(bad(
+            "territory.radius",
+            format!(
+                "must be at most half the arena's smaller side ({}), got {}",
+                side / 2.0,
+                t.radius
+            ),
+        ));
+    }
     non_negative("capture_radius", s.capture_radius)?;
+    if s.capture_radius > side / 2.0 {
+        return Err(bad(
+            "capture_radius",
+            format!(
+                "must be at most half the arena's smaller side ({}), got {}",
+                side / 2.0,
+                s.capture_radius
+            ),
+        ));
+    }
     positive("dt", s.dt)?;
     positive("time_limit", s.time_limit)?;
     if s.dt > s.time_limit {
@@ -241,6 +318,16 @@ fn validate(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
         ));
     }
     positive("facl.offset_range", f.offset_range)?;
+    if f.offset_range > 2.0 * MAX_COORD {
+        return Err(bad(
+            "facl.offset_range",
+            format!(
+                "must be at most {:e}, got {}",
+                2.0 * MAX_COORD,
+                f.offset_range
+            ),
+        ));
+    }
     if f.invader_observed_guards > MAX_OBSERVED_GUARDS {
         return Err(bad(
             "facl.invader_observed_guards",
@@ -265,6 +352,26 @@ fn validate(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
 fn validate_player(s: &ScenarioSpec, i: usize, p: &PlayerSpec) -> Result<(), InvalidScenario> {
     let at = |f: &str| format!("players[{i}].{f}");
     positive(&at("speed"), p.speed)?;
+    if p.speed > MAX_SPEED {
+        return Err(bad(
+            at("speed"),
+            format!(
+                "must be at most {MAX_SPEED} units per second, got {}",
+                p.speed
+            ),
+        ));
+    }
+    let side = (s.arena.x_max - s.arena.x_min).min(s.arena.y_max - s.arena.y_min);
+    if p.speed * s.dt > MAX_STEP_FRACTION * side {
+        return Err(bad(
+            at("speed"),
+            format!(
+                "speed * dt = {} per step; at most {MAX_STEP_FRACTION} of the arena's smaller side ({})",
+                p.speed * s.dt,
+                MAX_STEP_FRACTION * side
+            ),
+        ));
+    }
     finite(&at("start.x"), p.start.x)?;
     finite(&at("start.y"), p.start.y)?;
     finite(&at("start.heading"), p.start.heading)?;

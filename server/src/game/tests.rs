@@ -316,3 +316,47 @@ fn several_invaders_end_one_by_one() {
     assert!(matches!(g.fate(5), InvaderFate::Captured { by: 3, .. }));
     assert!((g.payoff() - 0.5 * g.invader_payoff(5)).abs() < 1e-12);
 }
+
+#[test]
+fn physical_ranges_are_bounded_and_named() {
+    // Extreme but finite numbers used to pass and decide nothing: a capture radius that spans
+    // the arena ends every game at step 0, a speed of 1e308 is refused at every step by the arena
+    // rule and sits still. Each bound names its field.
+    let refused = |edit: &dyn Fn(&mut proto::ScenarioSpec), field: &str| {
+        let mut s = spec("paper-two-guards");
+        edit(&mut s);
+        let e = Scenario::new(s).unwrap_err();
+        assert_eq!(e.field, field, "{e}");
+    };
+    refused(&|s| s.capture_radius = 1e300, "capture_radius");
+    refused(&|s| s.capture_radius = 15.5, "capture_radius");
+    refused(&|s| s.territory.radius = 16.0, "territory.radius");
+    refused(&|s| s.arena.x_max = 1e308, "arena.x_max");
+    refused(&|s| s.arena.y_min = -2e6, "arena.y_min");
+    refused(&|s| s.players[0].speed = 1e308, "players[0].speed");
+    refused(&|s| s.players[2].speed = 1001.0, "players[2].speed");
+    // 301 units/s moves 3.01 per 10 ms step: over a tenth of the 30-unit arena.
+    refused(&|s| s.players[1].speed = 301.0, "players[1].speed");
+    refused(&|s| s.facl.offset_range = 1e300, "facl.offset_range");
+    // The edges of each range are accepted.
+    let mut s = spec("paper-two-guards");
+    s.capture_radius = 15.0;
+    s.territory.radius = 3.0;
+    s.players[1].speed = 300.0;
+    assert!(Scenario::new(s).is_ok());
+}
+
+#[test]
+fn a_server_bounds_the_steps_of_an_episode_and_the_players_naming_the_field() {
+    let mut s = spec("paper-two-guards");
+    s.time_limit = 1e4;
+    let sc = Scenario::new(s).unwrap();
+    assert_eq!(sc.max_steps(), 1_000_000);
+    let e = sc.check_episode_steps(100_000).unwrap_err();
+    assert_eq!(e.field, "time_limit");
+    assert!(e.reason.contains("100000"), "{e}");
+    assert!(sc.check_episode_steps(1_000_000).is_ok());
+    let sc = Scenario::new(spec("paper-two-guards")).unwrap();
+    assert!(sc.check_players(3).is_ok());
+    assert_eq!(sc.check_players(2).unwrap_err().field, "players");
+}

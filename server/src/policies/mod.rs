@@ -4,6 +4,8 @@
 //! tick: ask every controller for its desired heading, step the game, let learning slots learn.
 //! Pure code: a human's heading arrives as [`Controller::External`], set by the shell; no I/O.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use proto::Pose;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -45,6 +47,16 @@ impl Controller {
         }
     }
 }
+
+/// Work that was cancelled before it finished.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("the run was cancelled")]
+pub struct Cancelled;
+
+/// An episode in progress checks its cancellation flag every this many steps: often enough
+/// that cancelling costs at most this many steps of work (a few milliseconds for the paper's
+/// players, about 0.4 s for 64 Apollonius players), rarely enough that the check costs nothing.
+pub const CANCEL_CHECK_STEPS: u64 = 1024;
 
 /// The result of one finished episode.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -237,15 +249,37 @@ impl Match {
         rates: &Rates,
         learning: bool,
         rng: &mut impl Rng,
-        mut trace: Option<&mut Trajectory>,
+        trace: Option<&mut Trajectory>,
     ) -> EpisodeSummary {
+        let never = AtomicBool::new(false);
+        match self.run_cancellable(rates, learning, rng, trace, &never) {
+            Ok(s) => s,
+            Err(Cancelled) => unreachable!("nothing sets the flag"),
+        }
+    }
+
+    /// As [`Match::run`], checking `cancel` every [`CANCEL_CHECK_STEPS`] steps (and before the
+    /// first): an episode of any length stops soon after the flag is set.
+    pub fn run_cancellable(
+        &mut self,
+        rates: &Rates,
+        learning: bool,
+        rng: &mut impl Rng,
+        mut trace: Option<&mut Trajectory>,
+        cancel: &AtomicBool,
+    ) -> Result<EpisodeSummary, Cancelled> {
+        let mut n = 0u64;
         while !self.game.is_over() {
+            if n.is_multiple_of(CANCEL_CHECK_STEPS) && cancel.load(Ordering::Relaxed) {
+                return Err(Cancelled);
+            }
+            n += 1;
             self.step(rates, learning, rng);
             if let Some(t) = trace.as_deref_mut() {
                 t.push(&self.game);
             }
         }
-        self.summary().expect("the episode is over")
+        Ok(self.summary().expect("the episode is over"))
     }
 
     /// The summary once the game is over.
@@ -291,6 +325,20 @@ pub fn optimal_episode(
     starts: &[Pose],
     trace: Option<&mut Trajectory>,
 ) -> EpisodeSummary {
+    let never = AtomicBool::new(false);
+    match optimal_episode_cancellable(game, starts, trace, &never) {
+        Ok(s) => s,
+        Err(Cancelled) => unreachable!("nothing sets the flag"),
+    }
+}
+
+/// As [`optimal_episode`], stopping early once `cancel` is set.
+pub fn optimal_episode_cancellable(
+    game: &Game,
+    starts: &[Pose],
+    trace: Option<&mut Trajectory>,
+    cancel: &AtomicBool,
+) -> Result<EpisodeSummary, Cancelled> {
     let mut g = game.clone();
     g.reset(starts);
     let controllers = vec![Controller::Apollonius; g.players().len()];
@@ -304,7 +352,7 @@ pub fn optimal_episode(
     };
     // The Apollonius policy draws no random numbers; any generator will do.
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    m.run(&rates, false, &mut rng, trace)
+    m.run_cancellable(&rates, false, &mut rng, trace, cancel)
 }
 
 #[cfg(test)]

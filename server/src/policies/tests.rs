@@ -84,3 +84,27 @@ fn a_trajectory_records_every_frame() {
         "the captured invader is inactive in the last frame"
     );
 }
+
+#[test]
+fn a_cancelled_episode_stops_within_the_check_interval() {
+    // Everybody nearly still and no capture possible: the episode would run its whole
+    // 10^6-step time limit. With the flag set it stops at the first check, before any step.
+    let mut s = builtin("paper-two-guards").unwrap();
+    s.time_limit = 1e4;
+    s.capture_radius = 0.0;
+    for p in &mut s.players {
+        p.speed = 1e-6;
+    }
+    let g = Game::new(Scenario::new(s).unwrap());
+    let cancel = AtomicBool::new(true);
+    let r = optimal_episode_cancellable(&g, &test_starts(g.scenario()), None, &cancel);
+    assert_eq!(r, Err(Cancelled));
+    // Unset, the same call plays to the end (checked on a short limit to keep the test fast).
+    let mut s = g.scenario().spec().clone();
+    s.time_limit = 30.0;
+    let g = Game::new(Scenario::new(s).unwrap());
+    cancel.store(false, Ordering::Relaxed);
+    let r = optimal_episode_cancellable(&g, &test_starts(g.scenario()), None, &cancel).unwrap();
+    assert_eq!(r.outcome, Outcome::Timeout);
+    assert_eq!(r.steps, 3000);
+}

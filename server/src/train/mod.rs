@@ -8,7 +8,8 @@
 //! the numbers do not depend on the number of threads or the order trials finish in.
 //!
 //! Pure code: progress goes out through a callback and cancellation comes in through a flag,
-//! checked between epochs; no I/O, no clock.
+//! checked between epochs and every [`crate::policies::CANCEL_CHECK_STEPS`] steps inside an
+//! episode, so a cancelled run stops promptly however long its episodes are; no I/O, no clock.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -19,7 +20,9 @@ use rayon::prelude::*;
 
 use crate::facl::{FaclAgent, FaclPolicy, Rates};
 use crate::game::{Game, Outcome, Scenario};
-use crate::policies::{Controller, EpisodeSummary, Match, Trajectory, optimal_episode};
+use crate::policies::{
+    CANCEL_CHECK_STEPS, Controller, EpisodeSummary, Match, Trajectory, optimal_episode_cancellable,
+};
 
 /// How one slot plays during training.
 #[derive(Debug, Clone)]
@@ -57,10 +60,7 @@ pub struct TrainConfig {
     pub seed: u64,
 }
 
-/// A run that was cancelled before it finished.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
-#[error("the training run was cancelled")]
-pub struct Cancelled;
+pub use crate::policies::Cancelled;
 
 /// Progress of one trial: `epoch` epochs done, the last test payoff.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -187,7 +187,8 @@ pub fn run(
     let game = Game::new(cfg.scenario.clone());
     let starts = test_starts(&cfg.scenario);
     let mut optimal_trajectory = Trajectory::new(&game);
-    let optimal = optimal_episode(&game, &starts, Some(&mut optimal_trajectory));
+    let optimal =
+        optimal_episode_cancellable(&game, &starts, Some(&mut optimal_trajectory), cancel)?;
     Ok(TrainResult {
         trials: trials?,
         optimal,
@@ -276,17 +277,19 @@ pub fn run_trial(
         let mut game = m.game().clone();
         random_starts(&mut game, &mut rng, &mut starts);
         m.reset(&starts);
-        steps += m.run(&rates, true, &mut rng, None).steps;
+        steps += m
+            .run_cancellable(&rates, true, &mut rng, None, cancel)?
+            .steps;
         // Test episode.
         m.reset(&test);
         let last = epoch + 1 == cfg.epochs;
         let summary = if last {
             final_trajectory = Trajectory::new(m.game());
-            let (s, w) = run_measured(&mut m, &rates, &mut rng, &mut final_trajectory);
+            let (s, w) = run_measured(&mut m, &rates, &mut rng, &mut final_trajectory, cancel)?;
             wrap_disagreement = w;
             s
         } else {
-            m.run(&rates, false, &mut rng, None)
+            m.run_cancellable(&rates, false, &mut rng, None, cancel)?
         };
         steps += summary.steps;
         payoffs.push(summary.payoff);
@@ -326,7 +329,8 @@ fn run_measured(
     rates: &Rates,
     rng: &mut ChaCha8Rng,
     trace: &mut Trajectory,
-) -> (EpisodeSummary, f64) {
+    cancel: &AtomicBool,
+) -> Result<(EpisodeSummary, f64), Cancelled> {
     let n = m.controllers().len();
     let facl = m
         .controllers()
@@ -336,6 +340,9 @@ fn run_measured(
     let mut flags = vec![false; n];
     let (mut flips, mut samples) = (0usize, 0usize);
     while !m.game().is_over() {
+        if m.game().steps().is_multiple_of(CANCEL_CHECK_STEPS) && cancel.load(Ordering::Relaxed) {
+            return Err(Cancelled);
+        }
         m.wrap_disagreements(&mut flags);
         flips += flags.iter().filter(|&&f| f).count();
         samples += facl;
@@ -347,7 +354,7 @@ fn run_measured(
     } else {
         flips as f64 / samples as f64
     };
-    (m.summary().expect("the episode is over"), frac)
+    Ok((m.summary().expect("the episode is over"), frac))
 }
 
 /// The run's summary. `wall_seconds` and `threads` come from the caller, which owns the clock.

@@ -169,3 +169,32 @@ fn with_two_guards_the_learned_payoff_ends_near_the_optimal_payoff() {
     // The standard error over the 10 trials was 0.43 to 1.0 over the 12 seeds.
     assert!(se < 1.5, "standard error {se}");
 }
+
+#[test]
+fn cancel_stops_inside_an_epoch() {
+    // One epoch of this run is two episodes of 10^6 steps (nobody can catch anybody): minutes of
+    // work. A flag set while the first training episode runs stops it at the next check, so
+    // no epoch ever completes.
+    let mut cfg = config("paper-two-guards", 1, 3, 1);
+    let mut s = cfg.scenario.spec().clone();
+    s.time_limit = 1e4;
+    s.capture_radius = 0.0;
+    for p in &mut s.players {
+        p.speed = 1e-6;
+    }
+    cfg.scenario = Scenario::new(s).unwrap();
+    let cancel = AtomicBool::new(false);
+    let seen = AtomicUsize::new(0);
+    let progress = |_: Progress| {
+        seen.fetch_add(1, Ordering::SeqCst);
+    };
+    let r = std::thread::scope(|scope| {
+        scope.spawn(|| {
+            std::thread::sleep(std::time::Duration::from_millis(50));
+            cancel.store(true, Ordering::SeqCst);
+        });
+        run(&cfg, &progress, &cancel)
+    });
+    assert_eq!(r.unwrap_err(), Cancelled);
+    assert_eq!(seen.load(Ordering::SeqCst), 0, "no epoch finished");
+}
