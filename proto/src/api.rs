@@ -368,4 +368,62 @@ pub struct Health {
     pub sessions: usize,
     pub jobs_running: usize,
     pub jobs_queued: usize,
+    /// Rows stored now.
+    pub stored: StoredTotals,
+    /// Free bytes in the data directory (client writes are refused under `limits.min_free_bytes`).
+    pub free_bytes: u64,
+    /// Every budget this server enforces (docs/operations.md lists what a refusal looks like).
+    pub limits: Limits,
+}
+
+/// Rows stored, by kind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+pub struct StoredTotals {
+    pub jobs: u64,
+    pub policies: u64,
+    pub games: u64,
+}
+
+/// The budgets of a server, as configured.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ToSchema)]
+pub struct Limits {
+    /// `time_limit / dt` of a session's or a job's scenario, at most.
+    pub max_episode_steps: u64,
+    /// Players in a scenario, at most.
+    pub max_players: usize,
+    /// A job's worst case in player-steps (trials x epochs x 2 x steps x players), at most.
+    pub max_job_player_steps: u64,
+    /// Live sessions, at most.
+    pub max_sessions: usize,
+    /// Rematches one session may have a second, and the burst allowed.
+    pub rematches_per_second: f64,
+    pub rematch_burst: f64,
+    /// Games a session without a human slot stores a minute.
+    pub machine_games_per_minute: usize,
+    /// Finished games kept: the newest this many, none older than this many days.
+    pub games_kept: u64,
+    pub games_max_age_days: f64,
+    /// Player policies in one uploaded file, and policies one address may store an hour.
+    pub max_policy_players: usize,
+    pub policies_per_hour: u32,
+    /// Free bytes the data directory keeps in reserve.
+    pub min_free_bytes: u64,
+    /// API requests one address may send a second (0: no limit), and the burst allowed.
+    pub rest_rate: f64,
+    pub rest_burst: u32,
+    /// Largest request body, and largest policy upload, in bytes.
+    pub max_body_bytes: usize,
+    pub max_policy_body_bytes: usize,
+    /// TCP connections, in all and per address.
+    pub max_http_connections: usize,
+    pub max_http_connections_per_address: usize,
+    /// WebSocket connections, in all and per address.
+    pub max_ws_connections: usize,
+    pub max_ws_connections_per_address: usize,
+    /// Seconds for the first request head, between requests, and for a whole request.
+    pub head_timeout_secs: f64,
+    pub keepalive_timeout_secs: f64,
+    pub request_timeout_secs: f64,
+    /// Jobs waiting to run, at most.
+    pub job_queue: usize,
 }

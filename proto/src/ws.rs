@@ -144,6 +144,10 @@ pub struct EndedMessage {
     /// The stored game, for replay (`GET /api/games/{id}`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub game: Option<String>,
+    /// Why the game was not stored, when it was not: a machine-only session over its budget of
+    /// stored games, a data directory low on space, or a storage failure.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub not_stored: Option<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]

@@ -16,6 +16,7 @@ pub mod train;
 #[cfg(test)]
 mod fuzz_tests;
 
+pub mod budget;
 pub mod cli;
 pub mod http;
 pub mod ids;

@@ -16,7 +16,7 @@ use crate::http::{AppState, HttpConfig, app};
 use crate::ids::now_ms;
 use crate::jobs::{JobConfig, Jobs};
 use crate::sessions::{SessionConfig, Sessions};
-use crate::storage::Storage;
+use crate::storage::{Retention, Storage};
 
 /// Everything the server is configured with.
 #[derive(Debug, Clone)]
@@ -29,6 +29,11 @@ pub struct ServerConfig {
     pub bootstrap: bool,
     /// How long shutdown waits for sessions and jobs to finish.
     pub grace: Duration,
+    /// Which finished games are kept, and how often the others are deleted.
+    pub retention: Retention,
+    pub prune_every: Duration,
+    /// Free bytes the data directory keeps in reserve: client writes are refused (507) below.
+    pub min_free: u64,
 }
 
 impl ServerConfig {
@@ -40,6 +45,45 @@ impl ServerConfig {
             jobs: JobConfig::default(),
             bootstrap: true,
             grace: Duration::from_secs(8),
+            retention: Retention {
+                keep: 10_000,
+                max_age_ms: 30 * 24 * 3600 * 1000,
+            },
+            prune_every: Duration::from_secs(60),
+            min_free: crate::storage::DEFAULT_MIN_FREE,
+        }
+    }
+}
+
+impl ServerConfig {
+    /// Every budget, as `/health` reports it.
+    pub fn limits(&self) -> proto::api::Limits {
+        let (h, s, j) = (&self.http, &self.sessions, &self.jobs);
+        proto::api::Limits {
+            max_episode_steps: s.budget.max_episode_steps,
+            max_players: s.budget.max_players,
+            max_job_player_steps: j.max_player_steps,
+            max_sessions: s.max_sessions,
+            rematches_per_second: s.rematch_rate,
+            rematch_burst: s.rematch_burst,
+            machine_games_per_minute: s.machine_games_per_minute,
+            games_kept: self.retention.keep,
+            games_max_age_days: self.retention.max_age_ms as f64 / 86_400_000.0,
+            max_policy_players: h.max_policy_players,
+            policies_per_hour: h.policies_per_hour,
+            min_free_bytes: self.min_free,
+            rest_rate: h.rest_rate,
+            rest_burst: h.rest_burst,
+            max_body_bytes: h.max_body,
+            max_policy_body_bytes: h.max_policy_body,
+            max_http_connections: h.max_http_connections,
+            max_http_connections_per_address: h.max_http_connections_per_address,
+            max_ws_connections: h.max_connections,
+            max_ws_connections_per_address: h.max_connections_per_address,
+            head_timeout_secs: h.head_timeout.as_secs_f64(),
+            keepalive_timeout_secs: h.keepalive_timeout.as_secs_f64(),
+            request_timeout_secs: h.request_timeout.as_secs_f64(),
+            job_queue: j.queue,
         }
     }
 }
@@ -68,7 +112,7 @@ pub struct Server {
     pub state: AppState,
     shutdown: CancellationToken,
     tracker: TaskTracker,
-    serving: tokio::task::JoinHandle<std::io::Result<()>>,
+    serving: tokio::task::JoinHandle<()>,
     grace: Duration,
 }
 
@@ -83,6 +127,7 @@ impl Server {
         let addr = listener.local_addr()?;
         let data = cfg.data_dir.clone();
         let storage = Arc::new(tokio::task::spawn_blocking(move || Storage::open(&data)).await??);
+        storage.set_min_free(cfg.min_free);
         let first_start = {
             let s = storage.clone();
             tokio::task::spawn_blocking(move || -> anyhow::Result<bool> {
@@ -117,7 +162,15 @@ impl Server {
             cfg: Arc::new(cfg.http.clone()),
             shutdown: token.clone(),
             connections: Default::default(),
+            policy_quota: Arc::new(std::sync::Mutex::new(AppState::policy_quota(&cfg.http))),
+            limits: Arc::new(cfg.limits()),
         };
+        tracker.spawn(prune_games(
+            storage.clone(),
+            cfg.retention,
+            cfg.prune_every,
+            token.clone(),
+        ));
         if cfg.bootstrap {
             tracker.spawn(ensure_default_guards(
                 storage.clone(),
@@ -135,16 +188,15 @@ impl Server {
                 stop.cancel();
             }
         });
-        // Every accepted socket gets TCP_NODELAY and a deadline for its request head.
-        let listener = crate::http::listener::TimedListener::new(listener, cfg.http.head_timeout);
-        let serving = tokio::spawn(async move {
-            axum::serve(
-                listener,
-                router.into_make_service_with_connect_info::<crate::http::listener::Peer>(),
-            )
-            .with_graceful_shutdown(async move { stop.cancelled().await })
-            .await
-        });
+        // Every accepted socket is counted against the connection caps and gets TCP_NODELAY and
+        // deadlines for its request heads.
+        let serving = tokio::spawn(crate::http::listener::serve(
+            listener,
+            router,
+            cfg.http.connection_limits(),
+            Default::default(),
+            stop,
+        ));
         Ok(Self {
             addr,
             state,
@@ -276,6 +328,29 @@ async fn ensure_default_guards(
         Ok(Ok(())) => {}
         Ok(Err(e)) => tracing::error!(error = %e, "no default guards"),
         Err(e) => tracing::error!(error = %e, "no default guards"),
+    }
+}
+
+/// Deletes the finished games that `rule` no longer keeps, now and every `every`.
+async fn prune_games(
+    storage: Arc<Storage>,
+    rule: Retention,
+    every: Duration,
+    shutdown: CancellationToken,
+) {
+    let mut tick = tokio::time::interval(every);
+    loop {
+        tokio::select! {
+            _ = shutdown.cancelled() => return,
+            _ = tick.tick() => {}
+        }
+        let s = storage.clone();
+        match tokio::task::spawn_blocking(move || s.prune_games(rule, now_ms())).await {
+            Ok(Ok(0)) => {}
+            Ok(Ok(n)) => tracing::info!(games = n, "old games deleted (retention)"),
+            Ok(Err(e)) => tracing::warn!(error = %e, "deleting old games failed"),
+            Err(e) => tracing::warn!(error = %e, "deleting old games failed"),
+        }
     }
 }
 

@@ -169,7 +169,7 @@ async fn websocket_origins_outside_the_allow_list_get_403() {
 async fn a_full_job_queue_answers_429() {
     let dir = tempfile::tempdir().unwrap();
     let s = TestServer::start_with(dir.path(), |c| c.jobs.queue = 1).await;
-    let long = json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000});
+    let long = json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 20000});
     let first: JobInfo = s
         .post("/api/jobs", long.clone())
         .await
@@ -253,7 +253,7 @@ async fn kill_9_loses_nothing_reported_stored() {
     let running: JobInfo = territory_tests::post_ok(
         &base,
         "/api/jobs",
-        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000}),
+        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 20000}),
     )
     .await;
     tokio::time::sleep(Duration::from_millis(300)).await;
@@ -312,7 +312,7 @@ async fn sigterm_closes_sockets_with_1001_and_exits() {
     let running: JobInfo = territory_tests::post_ok(
         &base,
         "/api/jobs",
-        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000}),
+        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 20000}),
     )
     .await;
     let c: SessionCreated = territory_tests::post_ok(
@@ -458,7 +458,7 @@ async fn a_job_that_fails_is_reported_failed_and_the_server_carries_on() {
     let long: JobInfo = s
         .post(
             "/api/jobs",
-            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000}),
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 20000}),
         )
         .await
         .json()

@@ -543,7 +543,7 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
     let r = s
         .post(
             "/api/jobs",
-            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000, "seed": 1}),
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 20000, "seed": 1}),
         )
         .await;
     let long: JobInfo = r.json().await.unwrap();
@@ -573,7 +573,7 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
     let r = s
         .post(
             "/api/jobs",
-            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 100000, "seed": 2}),
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 20000, "seed": 2}),
         )
         .await;
     let running: JobInfo = r.json().await.unwrap();

@@ -58,24 +58,78 @@ pub struct ServeArgs {
     /// Do not train the default guard pair on a first start.
     #[arg(long)]
     pub no_bootstrap: bool,
+    /// Steps one episode of a session's or a job's scenario may take (time_limit / dt), at most.
+    #[arg(long, env = "TERRITORY_MAX_EPISODE_STEPS", default_value_t = 100_000)]
+    pub max_episode_steps: u64,
+    /// Players in a session's or a job's scenario, at most.
+    #[arg(long, env = "TERRITORY_MAX_PLAYERS", default_value_t = 16)]
+    pub max_players: usize,
+    /// A job's worst case in player-steps (trials x epochs x 2 x steps x players), at most.
+    #[arg(
+        long,
+        env = "TERRITORY_MAX_JOB_PLAYER_STEPS",
+        default_value_t = 1_000_000_000
+    )]
+    pub max_job_player_steps: u64,
+    /// Finished games kept: the newest this many.
+    #[arg(long, env = "TERRITORY_GAMES_KEEP", default_value_t = 10_000)]
+    pub games_keep: u64,
+    /// Finished games kept: none older than this many days.
+    #[arg(long, env = "TERRITORY_GAMES_MAX_AGE_DAYS", default_value_t = 30.0)]
+    pub games_max_age_days: f64,
+    /// Seconds between two passes that delete the games no longer kept.
+    #[arg(long, env = "TERRITORY_GAMES_PRUNE_SECS", default_value_t = 60.0)]
+    pub games_prune_secs: f64,
+    /// Games a session without a human slot stores a minute, at most.
+    #[arg(long, env = "TERRITORY_MACHINE_GAMES_PER_MINUTE", default_value_t = 6)]
+    pub machine_games_per_minute: usize,
+    /// Rematches one session may have a second (refused with 429 beyond), and the burst.
+    #[arg(long, env = "TERRITORY_REMATCH_RATE", default_value_t = 1.0)]
+    pub rematch_rate: f64,
+    #[arg(long, env = "TERRITORY_REMATCH_BURST", default_value_t = 5.0)]
+    pub rematch_burst: f64,
+    /// Player policies in one uploaded file, at most.
+    #[arg(long, env = "TERRITORY_MAX_POLICY_PLAYERS", default_value_t = 16)]
+    pub max_policy_players: usize,
+    /// Policies one address may store an hour (uploads and saved session slots).
+    #[arg(long, env = "TERRITORY_POLICIES_PER_HOUR", default_value_t = 200)]
+    pub policies_per_hour: u32,
+    /// MiB the data directory keeps free: client writes are refused (507) below it.
+    #[arg(long, env = "TERRITORY_MIN_FREE_MB", default_value_t = 256)]
+    pub min_free_mb: u64,
+    /// API requests one address may send a second (0: no limit); more are refused with 429.
+    #[arg(long, env = "TERRITORY_REST_RATE", default_value_t = 100.0)]
+    pub rest_rate: f64,
+    /// The burst of API requests one address may send at once.
+    #[arg(long, env = "TERRITORY_REST_BURST", default_value_t = 200)]
+    pub rest_burst: u32,
+    /// TCP connections (HTTP and WebSocket), at most (more are answered 503 and closed).
+    #[arg(long, env = "TERRITORY_MAX_HTTP_CONNECTIONS", default_value_t = 12_000)]
+    pub max_http_connections: usize,
+    /// TCP connections from one address, at most (more are answered 429 and closed).
+    #[arg(
+        long,
+        env = "TERRITORY_MAX_HTTP_CONNECTIONS_PER_ADDRESS",
+        default_value_t = 512
+    )]
+    pub max_http_connections_per_address: usize,
+    /// Seconds a new connection has to send its first request head.
+    #[arg(long, env = "TERRITORY_HEAD_TIMEOUT", default_value_t = 5.0)]
+    pub head_timeout_secs: f64,
+    /// Seconds a connection may sit idle between requests (and send the next head).
+    #[arg(long, env = "TERRITORY_KEEPALIVE_TIMEOUT", default_value_t = 15.0)]
+    pub keepalive_secs: f64,
+    /// Seconds a request (head, body and answer) may take, at most.
+    #[arg(long, env = "TERRITORY_REQUEST_TIMEOUT", default_value_t = 30.0)]
+    pub request_timeout_secs: f64,
 }
 
-impl Default for ServeArgs {
-    fn default() -> Self {
-        Self {
-            bind: "127.0.0.1:8080".into(),
-            data: "data".into(),
-            web: None,
-            max_sessions: 2000,
-            session_idle: 300,
-            reclaim_secs: 60,
-            job_queue: 16,
-            job_threads: None,
-            allowed_origins: vec![],
-            max_connections: 10_000,
-            max_connections_per_address: 256,
-            no_bootstrap: false,
-        }
+/// Seconds from a flag, refused unless positive and finite.
+fn secs(flag: &str, v: f64) -> Result<Duration> {
+    if v.is_finite() && v > 0.0 && v < 1e9 {
+        Ok(Duration::from_secs_f64(v))
+    } else {
+        bail!("--{flag} must be a positive number of seconds, got {v}")
     }
 }
 
@@ -93,7 +147,7 @@ fn find_web(explicit: Option<PathBuf>) -> Option<PathBuf> {
 }
 
 impl ServeArgs {
-    pub fn config(&self) -> ServerConfig {
+    pub fn config(&self) -> Result<ServerConfig> {
         let mut cfg = ServerConfig::new(self.data.clone());
         cfg.http.web_dir = find_web(self.web.clone());
         cfg.http.allowed_origins = self
@@ -112,7 +166,48 @@ impl ServeArgs {
             cfg.jobs.threads = t.max(1);
         }
         cfg.bootstrap = !self.no_bootstrap;
-        cfg
+        let budget = crate::budget::ScenarioBudget {
+            max_episode_steps: self.max_episode_steps,
+            max_players: self.max_players,
+        };
+        cfg.sessions.budget = budget;
+        cfg.jobs.budget = budget;
+        cfg.jobs.max_player_steps = self.max_job_player_steps;
+        if !(self.games_max_age_days.is_finite() && self.games_max_age_days > 0.0) {
+            bail!(
+                "--games-max-age-days must be positive, got {}",
+                self.games_max_age_days
+            );
+        }
+        cfg.retention = crate::storage::Retention {
+            keep: self.games_keep,
+            max_age_ms: (self.games_max_age_days * 86_400_000.0).min(i64::MAX as f64) as i64,
+        };
+        cfg.prune_every = secs("games-prune-secs", self.games_prune_secs)?;
+        cfg.sessions.machine_games_per_minute = self.machine_games_per_minute;
+        if !(self.rematch_rate.is_finite() && self.rematch_rate > 0.0 && self.rematch_burst >= 1.0)
+        {
+            bail!("--rematch-rate must be positive and --rematch-burst at least 1");
+        }
+        cfg.sessions.rematch_rate = self.rematch_rate;
+        cfg.sessions.rematch_burst = self.rematch_burst;
+        cfg.http.max_policy_players = self.max_policy_players;
+        cfg.http.policies_per_hour = self.policies_per_hour;
+        cfg.min_free = self.min_free_mb.saturating_mul(1024 * 1024);
+        if !(self.rest_rate.is_finite() && self.rest_rate >= 0.0) {
+            bail!(
+                "--rest-rate must be 0 (no limit) or positive, got {}",
+                self.rest_rate
+            );
+        }
+        cfg.http.rest_rate = self.rest_rate;
+        cfg.http.rest_burst = self.rest_burst;
+        cfg.http.max_http_connections = self.max_http_connections;
+        cfg.http.max_http_connections_per_address = self.max_http_connections_per_address;
+        cfg.http.head_timeout = secs("head-timeout-secs", self.head_timeout_secs)?;
+        cfg.http.keepalive_timeout = secs("keepalive-secs", self.keepalive_secs)?;
+        cfg.http.request_timeout = secs("request-timeout-secs", self.request_timeout_secs)?;
+        Ok(cfg)
     }
 }
 
@@ -131,7 +226,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         let listener = tokio::net::TcpListener::bind(&args.bind)
             .await
             .with_context(|| format!("cannot listen on {}", args.bind))?;
-        let cfg = args.config();
+        let cfg = args.config()?;
         if cfg.http.web_dir.is_none() {
             tracing::warn!("no browser client found (pass --web DIR); serving the API only");
         }

@@ -5,7 +5,7 @@ use std::convert::Infallible;
 use std::time::Duration;
 
 use axum::Json;
-use axum::extract::{Path, Query, State};
+use axum::extract::State;
 use axum::http::{StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
@@ -19,7 +19,7 @@ use proto::{PolicyFile, Role, ScenarioSpec};
 use serde::Deserialize;
 
 use super::AppState;
-use super::error::{ApiError, ApiJson};
+use super::error::{ApiError, ApiJson, ApiPath as Path, ApiQuery as Query, ClientIp};
 use crate::facl::FaclPolicy;
 use crate::game::{BUILTIN, Scenario, builtin};
 use crate::ids::{new_id, now_ms};
@@ -46,16 +46,55 @@ fn resolve_scenario(r: &ScenarioRef) -> Result<Scenario, ApiError> {
         .map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, "invalid_scenario", e.to_string()))
 }
 
-/// Liveness and load.
-#[utoipa::path(get, path = "/health", responses((status = 200, body = Health)))]
-pub async fn health(State(s): State<AppState>) -> Json<Health> {
-    Json(Health {
+/// Liveness, load, what is stored, and every budget this server enforces.
+#[utoipa::path(get, path = "/health", responses((status = 200, body = Health), (status = 500, body = proto::api::ErrorBody)))]
+pub async fn health(State(s): State<AppState>) -> Result<Json<Health>, ApiError> {
+    let storage = s.storage.clone();
+    let (totals, free) = blocking(move || {
+        let t = storage.totals()?;
+        // The reading is the same one the writes are checked against.
+        let free = match storage.check_space() {
+            Ok(f) => f,
+            Err(crate::storage::StorageError::LowSpace { free, .. }) => free,
+            Err(e) => return Err(e.into()),
+        };
+        Ok((t, free))
+    })
+    .await?;
+    Ok(Json(Health {
         status: "ok".into(),
         version: env!("CARGO_PKG_VERSION").into(),
         sessions: s.sessions.len(),
         jobs_running: s.jobs.running(),
         jobs_queued: s.jobs.queued(),
-    })
+        stored: proto::api::StoredTotals {
+            jobs: totals.jobs,
+            policies: totals.policies,
+            games: totals.games,
+        },
+        free_bytes: free,
+        limits: (*s.limits).clone(),
+    }))
+}
+
+/// Takes `n` places of `ip`'s hourly policy quota, or refuses with 429 naming it.
+fn take_policy_quota(s: &AppState, ip: std::net::IpAddr, n: usize) -> Result<(), ApiError> {
+    let mut q = s.policy_quota.lock().unwrap_or_else(|e| e.into_inner());
+    let now = std::time::Instant::now();
+    for _ in 0..n {
+        if let Err(wait) = q.take(&ip, now) {
+            return Err(ApiError::new(
+                StatusCode::TOO_MANY_REQUESTS,
+                "policy_quota",
+                format!(
+                    "one address may store at most {} policies an hour",
+                    s.cfg.policies_per_hour
+                ),
+            )
+            .retry_after(wait.as_secs_f64().ceil() as u64));
+        }
+    }
+    Ok(())
 }
 
 /// The built-in scenarios.
@@ -171,9 +210,7 @@ pub async fn rematch(
         .sessions
         .get(&id)
         .ok_or_else(|| ApiError::not_found(format!("no live session {id}")))?;
-    h.rematch()
-        .await
-        .map_err(|e| ApiError::new(StatusCode::CONFLICT, "not_ended", e.to_string()))?;
+    h.rematch().await?;
     Ok(Json(h.info()))
 }
 
@@ -182,12 +219,14 @@ pub async fn rematch(
     responses((status = 201, body = SavedPolicy), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody)))]
 pub async fn save_slot_policy(
     State(s): State<AppState>,
+    ClientIp(ip): ClientIp,
     Path((id, slot)): Path<(String, usize)>,
 ) -> Result<(StatusCode, Json<SavedPolicy>), ApiError> {
     let h = s
         .sessions
         .get(&id)
         .ok_or_else(|| ApiError::not_found(format!("no live session {id}")))?;
+    take_policy_quota(&s, ip, 1)?;
     let policy = h.save_policy(slot).await?;
     Ok((StatusCode::CREATED, Json(SavedPolicy { policy })))
 }
@@ -229,9 +268,10 @@ pub async fn get_job(
         .ok_or_else(|| ApiError::not_found(format!("no job {id}")))
 }
 
-/// Cancels a queued or running job. A queued job is cancelled at once; a running one stops at the
-/// end of its current epoch, so the answer may still say `running`: watch the job (or its event
-/// stream) for `cancelled`.
+/// Cancels a queued or running job and answers what happened: a queued job is cancelled at once;
+/// a running one stops within about a thousand game steps, and the answer comes once it has
+/// stopped: `cancelled`, or `succeeded` when the job finished first (within 5 s; a job still
+/// stopping then is answered as it is).
 #[utoipa::path(post, path = "/api/jobs/{id}/cancel", tag = "jobs", params(("id" = String, Path)),
     responses((status = 200, body = JobInfo), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody)))]
 pub async fn cancel_job(
@@ -239,9 +279,12 @@ pub async fn cancel_job(
     Path(id): Path<String>,
 ) -> Result<Json<JobInfo>, ApiError> {
     let jobs = s.jobs.clone();
-    Ok(Json(
-        blocking(move || jobs.cancel(&id).map_err(ApiError::from)).await?,
-    ))
+    let i = id.clone();
+    let info = blocking(move || jobs.cancel(&i).map_err(ApiError::from)).await?;
+    if info.status.is_final() {
+        return Ok(Json(info));
+    }
+    Ok(Json(s.jobs.settled(&id).await.unwrap_or(info)))
 }
 
 /// Queues a new job with the same request as a finished, failed, cancelled or interrupted one.
@@ -434,8 +477,16 @@ pub async fn get_policy(
               (status = 422, body = proto::api::ErrorBody)))]
 pub async fn upload_policy(
     State(s): State<AppState>,
+    ClientIp(ip): ClientIp,
     ApiJson(file): ApiJson<PolicyFile>,
 ) -> Result<(StatusCode, Json<PoliciesCreated>), ApiError> {
+    if file.players.len() > s.cfg.max_policy_players {
+        return Err(ApiError::bad_request(format!(
+            "players: the file holds {} player policies; this server takes at most {} per file",
+            file.players.len(),
+            s.cfg.max_policy_players
+        )));
+    }
     if file.format != proto::policy::POLICY_FORMAT || file.version != proto::policy::POLICY_VERSION
     {
         return Err(ApiError::bad_request(format!(
@@ -514,6 +565,7 @@ pub async fn upload_policy(
             p.clone(),
         ));
     }
+    take_policy_quota(&s, ip, items.len())?;
     let storage = s.storage.clone();
     let infos: Vec<PolicyInfo> = items.iter().map(|(i, _)| i.clone()).collect();
     blocking(move || storage.put_policies(&items).map_err(ApiError::from)).await?;
@@ -554,10 +606,14 @@ pub async fn list_games(
     let storage = s.storage.clone();
     let limit = match q.limit.as_deref() {
         None => 50,
-        Some(l) => l
-            .parse::<usize>()
-            .map_err(|_| ApiError::bad_request(format!("limit {l:?} is not a whole number")))?
-            .clamp(1, 1000),
+        Some(l) => match l.parse::<usize>() {
+            Ok(n @ 1..=1000) => n,
+            _ => {
+                return Err(ApiError::bad_request(format!(
+                    "limit must be a whole number from 1 to 1000, got {l:?}"
+                )));
+            }
+        },
     };
     Ok(Json(
         blocking(move || storage.games(limit).map_err(ApiError::from)).await?,

@@ -2,7 +2,8 @@
 //! code and a message a person can act on; and `ApiJson`, the body extractor that reports
 //! malformed bodies that way, naming the field at fault.
 
-use axum::extract::{FromRequest, Request};
+use axum::extract::{ConnectInfo, FromRequest, FromRequestParts, Request};
+use axum::http::request::Parts;
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use proto::api::ErrorBody;
@@ -18,7 +19,13 @@ pub struct ApiError {
     pub status: StatusCode,
     pub code: &'static str,
     pub message: String,
+    /// Seconds after which the same request may succeed (`Retry-After`). Every 429 and 503
+    /// carries one: one second when the refusal does not say.
+    pub retry_after: Option<u64>,
 }
+
+/// The `Retry-After` of a 429 or 503 whose cause names no wait.
+pub const DEFAULT_RETRY_AFTER: u64 = 1;
 
 impl ApiError {
     pub fn new(status: StatusCode, code: &'static str, message: impl Into<String>) -> Self {
@@ -26,7 +33,25 @@ impl ApiError {
             status,
             code,
             message: message.into(),
+            retry_after: None,
         }
+    }
+
+    /// The same error, telling the client to retry after `secs` seconds.
+    pub fn retry_after(mut self, secs: u64) -> Self {
+        self.retry_after = Some(secs.max(1));
+        self
+    }
+
+    /// A refusal under a budget: the request was fine, the server chose not to do it now. These
+    /// are logged at WARN once per interval, never as errors of the server.
+    pub fn is_refusal(&self) -> bool {
+        matches!(
+            self.status,
+            StatusCode::TOO_MANY_REQUESTS
+                | StatusCode::SERVICE_UNAVAILABLE
+                | StatusCode::INSUFFICIENT_STORAGE
+        )
     }
 
     pub fn not_found(message: impl Into<String>) -> Self {
@@ -44,23 +69,50 @@ impl ApiError {
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        if self.status.is_server_error() {
+        if self.is_refusal() {
+            super::refusals::note(self.code, &self.message);
+        } else if self.status.is_server_error() {
             tracing::error!(code = self.code, message = %self.message, "request failed");
         }
-        (
+        let retry_after = self.retry_after.or(matches!(
+            self.status,
+            StatusCode::TOO_MANY_REQUESTS | StatusCode::SERVICE_UNAVAILABLE
+        )
+        .then_some(DEFAULT_RETRY_AFTER));
+        let mut r = (
             self.status,
             axum::Json(ErrorBody {
                 code: self.code.to_owned(),
                 message: self.message,
             }),
         )
-            .into_response()
+            .into_response();
+        if let Some(secs) = retry_after {
+            r.headers_mut()
+                .insert(header::RETRY_AFTER, header::HeaderValue::from(secs));
+        }
+        r
     }
 }
 
+/// How long a client should wait for free space: a minute (an operator has to act).
+const LOW_SPACE_RETRY: u64 = 60;
+
 impl From<StorageError> for ApiError {
     fn from(e: StorageError) -> Self {
-        Self::internal(format!("storage failed: {e}"))
+        match e {
+            StorageError::LowSpace { .. } => Self::new(
+                StatusCode::INSUFFICIENT_STORAGE,
+                "insufficient_storage",
+                e.to_string(),
+            )
+            .retry_after(LOW_SPACE_RETRY),
+            e => Self::new(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                "storage",
+                format!("storage failed: {e}"),
+            ),
+        }
     }
 }
 
@@ -71,12 +123,20 @@ impl From<SessionError> for ApiError {
             SessionError::InvalidSlots(_) => {
                 Self::new(StatusCode::BAD_REQUEST, "invalid_slots", msg)
             }
+            SessionError::Scenario(_) => {
+                Self::new(StatusCode::BAD_REQUEST, "invalid_scenario", msg)
+            }
+            SessionError::NotEnded => Self::new(StatusCode::CONFLICT, "not_ended", msg),
+            SessionError::RematchRate { retry, .. } => {
+                Self::new(StatusCode::TOO_MANY_REQUESTS, "rematch_rate", msg)
+                    .retry_after(retry.as_secs_f64().ceil() as u64)
+            }
             SessionError::UnknownPolicy(_) => Self::not_found(msg),
             SessionError::PolicyMismatch { .. } => {
                 Self::new(StatusCode::BAD_REQUEST, "policy_mismatch", msg)
             }
             SessionError::Full(_) => {
-                Self::new(StatusCode::SERVICE_UNAVAILABLE, "too_many_sessions", msg)
+                Self::new(StatusCode::SERVICE_UNAVAILABLE, "too_many_sessions", msg).retry_after(5)
             }
             SessionError::Gone => Self::not_found(msg),
             SessionError::NotFacl(_) => Self::new(StatusCode::CONFLICT, "not_facl", msg),
@@ -92,7 +152,9 @@ impl From<JobError> for ApiError {
         match e {
             JobError::Invalid(_) => Self::new(StatusCode::BAD_REQUEST, "invalid_job", msg),
             JobError::Scenario(_) => Self::new(StatusCode::BAD_REQUEST, "invalid_scenario", msg),
-            JobError::QueueFull(_) => Self::new(StatusCode::TOO_MANY_REQUESTS, "queue_full", msg),
+            JobError::QueueFull(_) => {
+                Self::new(StatusCode::TOO_MANY_REQUESTS, "queue_full", msg).retry_after(10)
+            }
             JobError::NotFound(_) | JobError::UnknownPolicy(_) => Self::not_found(msg),
             JobError::Final(..) => Self::new(StatusCode::CONFLICT, "job_final", msg),
             JobError::Storage(s) => s.into(),
@@ -164,5 +226,61 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ApiJson<T> {
                 }
             }
         }
+    }
+}
+
+/// A path parameter, refused as 400 `bad_path` JSON naming the parameter when it does not parse
+/// (`slots/abc`, `slots/-1`).
+pub struct ApiPath<T>(pub T);
+
+impl<S: Send + Sync, T: DeserializeOwned + Send> FromRequestParts<S> for ApiPath<T> {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, ApiError> {
+        match axum::extract::Path::<T>::from_request_parts(parts, state).await {
+            Ok(axum::extract::Path(v)) => Ok(ApiPath(v)),
+            Err(e) => Err(ApiError::new(
+                StatusCode::BAD_REQUEST,
+                "bad_path",
+                e.body_text(),
+            )),
+        }
+    }
+}
+
+/// A query string, refused as 400 `bad_query` JSON when it does not parse.
+pub struct ApiQuery<T>(pub T);
+
+impl<S: Send + Sync, T: DeserializeOwned> FromRequestParts<S> for ApiQuery<T> {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, ApiError> {
+        match axum::extract::Query::<T>::from_request_parts(parts, state).await {
+            Ok(axum::extract::Query(v)) => Ok(ApiQuery(v)),
+            Err(e) => Err(ApiError::new(
+                StatusCode::BAD_REQUEST,
+                "bad_query",
+                e.body_text(),
+            )),
+        }
+    }
+}
+
+/// The client's address (the unspecified address for a request that did not come through the
+/// listener, as in a test that drives the router directly).
+pub struct ClientIp(pub std::net::IpAddr);
+
+impl<S: Send + Sync> FromRequestParts<S> for ClientIp {
+    type Rejection = std::convert::Infallible;
+
+    async fn from_request_parts(parts: &mut Parts, _: &S) -> Result<Self, Self::Rejection> {
+        Ok(ClientIp(
+            parts
+                .extensions
+                .get::<ConnectInfo<super::listener::Peer>>()
+                .map_or(std::net::IpAddr::V4(std::net::Ipv4Addr::UNSPECIFIED), |c| {
+                    c.0.0.ip()
+                }),
+        ))
     }
 }

@@ -1,76 +1,232 @@
-//! The accepting side: TCP_NODELAY on every socket, and a deadline for the request head so a
-//! client that connects and then sends nothing (or dribbles its headers) is dropped.
+//! The accepting side and the connection loop: every accepted socket is counted against a
+//! global and a per-address cap (refused over it with a short JSON answer and `Retry-After`),
+//! gets TCP_NODELAY, a bounded send buffer and a deadline for its first request head, and is
+//! served by hyper's HTTP/1 with a timeout for every later head (which bounds how long an idle
+//! keep-alive connection is held). Upgrades (WebSockets) leave the head timeouts behind.
 
+use std::collections::HashMap;
 use std::io;
-use std::net::SocketAddr;
+use std::net::{IpAddr, SocketAddr};
 use std::pin::Pin;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 use std::task::{Context, Poll};
 use std::time::Duration;
 
-use axum::extract::connect_info::Connected;
-use axum::serve::IncomingStream;
-use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
+use axum::Router;
+use axum::extract::ConnectInfo;
+use hyper_util::rt::{TokioIo, TokioTimer};
+use tokio::io::{AsyncRead, AsyncWrite, AsyncWriteExt, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
 use tokio::time::Sleep;
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+use tower::ServiceExt;
 
 /// SO_SNDBUF of every accepted socket.
 pub const SEND_BUFFER: usize = 64 * 1024;
 
-/// A TCP listener whose connections must send a complete request head within `head_timeout`.
-pub struct TimedListener {
-    inner: TcpListener,
-    head_timeout: Duration,
+/// The connection limits of the listener.
+#[derive(Debug, Clone, Copy)]
+pub struct ConnectionLimits {
+    /// TCP connections held at once, at most (HTTP and WebSocket alike).
+    pub max_total: usize,
+    /// TCP connections from one address, at most.
+    pub max_per_address: usize,
+    /// The first request head must arrive within this long.
+    pub head_timeout: Duration,
+    /// Between requests, a connection may sit idle (and then send the next head) this long.
+    pub keepalive_timeout: Duration,
 }
 
-impl TimedListener {
-    pub fn new(inner: TcpListener, head_timeout: Duration) -> Self {
-        Self {
-            inner,
-            head_timeout,
+/// Why a connection (or a WebSocket) was not admitted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OverCap {
+    /// The address already holds this many, its cap.
+    Address(usize),
+    /// The server already holds this many, its cap.
+    Total(usize),
+}
+
+/// Connections held, in all and per address.
+#[derive(Default)]
+pub struct Counter {
+    total: AtomicUsize,
+    per_address: Mutex<HashMap<IpAddr, usize>>,
+}
+
+/// One admitted connection; frees its place when dropped.
+pub struct Admitted {
+    counter: Arc<Counter>,
+    ip: IpAddr,
+}
+
+impl Drop for Admitted {
+    fn drop(&mut self) {
+        self.counter.total.fetch_sub(1, Ordering::SeqCst);
+        let mut map = self
+            .counter
+            .per_address
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        if let Some(n) = map.get_mut(&self.ip) {
+            *n -= 1;
+            if *n == 0 {
+                map.remove(&self.ip);
+            }
         }
     }
 }
 
-impl axum::serve::Listener for TimedListener {
-    type Io = HeadDeadline;
-    type Addr = SocketAddr;
+impl Counter {
+    /// Admits one more from `ip`, or names the cap it would exceed.
+    pub fn admit(
+        self: &Arc<Self>,
+        ip: IpAddr,
+        max_total: usize,
+        max_per_address: usize,
+    ) -> Result<Admitted, OverCap> {
+        let mut map = self.per_address.lock().unwrap_or_else(|e| e.into_inner());
+        let here = map.get(&ip).copied().unwrap_or(0);
+        if here >= max_per_address {
+            return Err(OverCap::Address(here));
+        }
+        let total = self.total.load(Ordering::SeqCst);
+        if total >= max_total {
+            return Err(OverCap::Total(total));
+        }
+        *map.entry(ip).or_insert(0) += 1;
+        self.total.fetch_add(1, Ordering::SeqCst);
+        Ok(Admitted {
+            counter: self.clone(),
+            ip,
+        })
+    }
 
-    async fn accept(&mut self) -> (Self::Io, Self::Addr) {
-        loop {
-            match self.inner.accept().await {
-                Ok((stream, addr)) => {
-                    // A state message must not wait for Nagle's algorithm.
-                    let _ = stream.set_nodelay(true);
-                    // A bounded kernel send buffer: a client that stops reading backs up into it
-                    // within seconds (at 100 states a second) instead of into megabytes, and is
-                    // then cut off by the writer's stall timeout. 64 KiB holds two seconds of
-                    // states and does not slow larger answers on a healthy link.
-                    let _ = socket2::SockRef::from(&stream).set_send_buffer_size(SEND_BUFFER);
-                    return (HeadDeadline::new(stream, self.head_timeout), addr);
-                }
+    /// Connections held now.
+    pub fn total(&self) -> usize {
+        self.total.load(Ordering::SeqCst)
+    }
+}
+
+/// The whole answer to a connection over a cap, written before the socket is closed.
+fn refusal(over: OverCap, ip: IpAddr) -> Vec<u8> {
+    let (status, code, message) = match over {
+        OverCap::Address(n) => (
+            "429 Too Many Requests",
+            "too_many_connections_from_address",
+            format!("{ip} already holds {n} connections, the most one address may open"),
+        ),
+        OverCap::Total(n) => (
+            "503 Service Unavailable",
+            "too_many_connections",
+            format!("the server already holds {n} connections; try again later"),
+        ),
+    };
+    let body = serde_json::to_string(&proto::api::ErrorBody {
+        code: code.into(),
+        message,
+    })
+    .unwrap_or_default();
+    format!(
+        "HTTP/1.1 {status}\r\ncontent-type: application/json\r\ncontent-length: {}\r\nretry-after: {}\r\nconnection: close\r\n\r\n{body}",
+        body.len(),
+        super::error::DEFAULT_RETRY_AFTER
+    )
+    .into_bytes()
+}
+
+fn tune(stream: &TcpStream) {
+    // A state message must not wait for Nagle's algorithm.
+    let _ = stream.set_nodelay(true);
+    // A bounded kernel send buffer: a client that stops reading backs up into it within seconds
+    // (at 100 states a second) instead of into megabytes, and is then cut off by the writer's
+    // stall timeout. 64 KiB holds two seconds of states and does not slow larger answers on a
+    // healthy link.
+    let _ = socket2::SockRef::from(stream).set_send_buffer_size(SEND_BUFFER);
+}
+
+/// Serves `router` on `listener` until `stop` fires, then lets open connections finish their
+/// current request (WebSockets are closed by their sessions) and returns once all have ended.
+pub async fn serve(
+    listener: TcpListener,
+    router: Router,
+    limits: ConnectionLimits,
+    counter: Arc<Counter>,
+    stop: CancellationToken,
+) {
+    let tracker = TaskTracker::new();
+    loop {
+        let (stream, addr) = tokio::select! {
+            _ = stop.cancelled() => break,
+            r = listener.accept() => match r {
+                Ok(a) => a,
                 Err(e) => {
                     // Out of file descriptors and the like: back off instead of spinning.
                     tracing::warn!(error = %e, "accept failed");
                     tokio::time::sleep(Duration::from_millis(50)).await;
+                    continue;
                 }
+            },
+        };
+        let admitted = match counter.admit(addr.ip(), limits.max_total, limits.max_per_address) {
+            Ok(a) => a,
+            Err(over) => {
+                super::refusals::note(
+                    match over {
+                        OverCap::Address(_) => "too_many_connections_from_address",
+                        OverCap::Total(_) => "too_many_connections",
+                    },
+                    &addr.ip().to_string(),
+                );
+                // The answer fits any send buffer; a peer that does not read it is dropped.
+                tracker.spawn(async move {
+                    let mut stream = stream;
+                    let _ = tokio::time::timeout(Duration::from_secs(1), async {
+                        stream.write_all(&refusal(over, addr.ip())).await?;
+                        stream.shutdown().await
+                    })
+                    .await;
+                });
+                continue;
             }
-        }
+        };
+        tune(&stream);
+        let io = TokioIo::new(HeadDeadline::new(stream, limits.head_timeout));
+        let router = router.clone();
+        let service = hyper::service::service_fn(move |mut req: hyper::Request<_>| {
+            req.extensions_mut().insert(ConnectInfo(Peer(addr)));
+            router.clone().oneshot(req.map(axum::body::Body::new))
+        });
+        let stop = stop.clone();
+        tracker.spawn(async move {
+            let _admitted = admitted;
+            let conn = hyper::server::conn::http1::Builder::new()
+                .timer(TokioTimer::new())
+                .header_read_timeout(limits.keepalive_timeout)
+                .keep_alive(true)
+                .serve_connection(io, service)
+                .with_upgrades();
+            let mut conn = std::pin::pin!(conn);
+            tokio::select! {
+                r = conn.as_mut() => {
+                    if let Err(e) = r {
+                        tracing::trace!(error = %e, "connection ended");
+                    }
+                    return;
+                }
+                _ = stop.cancelled() => conn.as_mut().graceful_shutdown(),
+            }
+            let _ = conn.await;
+        });
     }
-
-    fn local_addr(&self) -> io::Result<Self::Addr> {
-        self.inner.local_addr()
-    }
+    tracker.close();
+    tracker.wait().await;
 }
 
 /// The peer's address, as handlers see it (`ConnectInfo<Peer>`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Peer(pub SocketAddr);
-
-impl Connected<IncomingStream<'_, TimedListener>> for Peer {
-    fn connect_info(stream: IncomingStream<'_, TimedListener>) -> Self {
-        Peer(*stream.remote_addr())
-    }
-}
 
 /// A stream that fails its reads with `TimedOut` unless the first request head (up to the
 /// blank line) arrives before the deadline; after that it is a plain stream.
@@ -168,7 +324,6 @@ impl AsyncWrite for HeadDeadline {
 
 #[cfg(test)]
 mod tests {
-    use axum::serve::Listener;
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
     use super::*;
@@ -176,11 +331,38 @@ mod tests {
     async fn accepted(head_timeout: Duration) -> (HeadDeadline, TcpStream) {
         let inner = TcpListener::bind("127.0.0.1:0").await.unwrap();
         let addr = inner.local_addr().unwrap();
-        let mut listener = TimedListener::new(inner, head_timeout);
         let client = TcpStream::connect(addr).await.unwrap();
-        let (io, peer) = listener.accept().await;
+        let (stream, peer) = inner.accept().await.unwrap();
         assert_eq!(peer, client.local_addr().unwrap());
-        (io, client)
+        tune(&stream);
+        (HeadDeadline::new(stream, head_timeout), client)
+    }
+
+    #[test]
+    fn the_counter_refuses_over_each_cap_and_frees_places_on_drop() {
+        let c = Arc::new(Counter::default());
+        let a: IpAddr = "127.0.0.1".parse().unwrap();
+        let b: IpAddr = "127.0.0.2".parse().unwrap();
+        let x = c.admit(a, 3, 2).unwrap();
+        let _y = c.admit(a, 3, 2).unwrap();
+        assert_eq!(c.admit(a, 3, 2).err(), Some(OverCap::Address(2)));
+        let _z = c.admit(b, 3, 2).unwrap();
+        assert_eq!(c.admit(b, 3, 2).err(), Some(OverCap::Total(3)));
+        drop(x);
+        assert_eq!(c.total(), 2);
+        assert!(c.admit(a, 3, 2).is_ok());
+    }
+
+    #[test]
+    fn a_refusal_is_a_whole_http_answer_with_json_and_retry_after() {
+        let r =
+            String::from_utf8(refusal(OverCap::Total(7), "127.0.0.1".parse().unwrap())).unwrap();
+        let (head, body) = r.split_once("\r\n\r\n").unwrap();
+        assert!(head.starts_with("HTTP/1.1 503 "), "{head}");
+        assert!(head.contains("retry-after: 1"), "{head}");
+        assert!(head.contains(&format!("content-length: {}", body.len())));
+        let e: proto::api::ErrorBody = serde_json::from_str(body).unwrap();
+        assert_eq!(e.code, "too_many_connections");
     }
 
     #[tokio::test]

@@ -4,6 +4,8 @@
 mod api;
 mod error;
 pub mod listener;
+mod middleware;
+mod refusals;
 pub(crate) mod ws;
 
 use std::path::PathBuf;
@@ -49,8 +51,23 @@ pub struct HttpConfig {
     pub max_connections: usize,
     /// WebSocket connections from one address, at most (more are refused with 429).
     pub max_connections_per_address: usize,
-    /// A connection must send its request head within this long.
+    /// A connection must send its first request head within this long.
     pub head_timeout: Duration,
+    /// Between requests a connection may sit idle, then send the next head, this long.
+    pub keepalive_timeout: Duration,
+    /// A request must be answered (its head, its body read, its work done) within this long.
+    pub request_timeout: Duration,
+    /// TCP connections (HTTP and WebSocket), at most (more are answered 503 and closed).
+    pub max_http_connections: usize,
+    /// TCP connections from one address, at most (more are answered 429 and closed).
+    pub max_http_connections_per_address: usize,
+    /// API requests one address may send a second (0: no limit), and the burst allowed.
+    pub rest_rate: f64,
+    pub rest_burst: u32,
+    /// Player policies in one uploaded file, at most.
+    pub max_policy_players: usize,
+    /// Policies one address may store (uploads and saved session slots) an hour.
+    pub policies_per_hour: u32,
 }
 
 impl Default for HttpConfig {
@@ -68,6 +85,26 @@ impl Default for HttpConfig {
             max_connections: 10_000,
             max_connections_per_address: 256,
             head_timeout: Duration::from_secs(5),
+            keepalive_timeout: Duration::from_secs(15),
+            request_timeout: Duration::from_secs(30),
+            max_http_connections: 12_000,
+            max_http_connections_per_address: 512,
+            rest_rate: 100.0,
+            rest_burst: 200,
+            max_policy_players: 16,
+            policies_per_hour: 200,
+        }
+    }
+}
+
+impl HttpConfig {
+    /// The listener's part of the configuration.
+    pub fn connection_limits(&self) -> listener::ConnectionLimits {
+        listener::ConnectionLimits {
+            max_total: self.max_http_connections,
+            max_per_address: self.max_http_connections_per_address,
+            head_timeout: self.head_timeout,
+            keepalive_timeout: self.keepalive_timeout,
         }
     }
 }
@@ -81,6 +118,18 @@ pub struct AppState {
     pub cfg: Arc<HttpConfig>,
     pub shutdown: tokio_util::sync::CancellationToken,
     pub connections: Arc<ws::Connections>,
+    /// Policies stored per address and hour (uploads and saved session slots).
+    pub policy_quota: Arc<std::sync::Mutex<crate::budget::KeyedBuckets<std::net::IpAddr>>>,
+    /// Every budget, for `/health`.
+    pub limits: Arc<proto::api::Limits>,
+}
+
+impl AppState {
+    /// The quota of policies per address and hour, as configured.
+    pub fn policy_quota(cfg: &HttpConfig) -> crate::budget::KeyedBuckets<std::net::IpAddr> {
+        let per_hour = f64::from(cfg.policies_per_hour);
+        crate::budget::KeyedBuckets::new(per_hour / 3600.0, per_hour, 100_000)
+    }
 }
 
 #[derive(OpenApi)]
@@ -158,16 +207,30 @@ async fn fallback(
 
 /// The whole application.
 pub fn app(state: AppState) -> Router {
+    use axum::middleware::from_fn;
     let (router, doc) = api_router().split_for_parts();
     let doc = Arc::new(doc);
+    let cfg = state.cfg.clone();
+    let (max_policy_body, max_body) = (cfg.max_policy_body, cfg.max_body);
     let uploads = OpenApiRouter::new()
         .routes(routes!(api::upload_policy))
-        .layer(DefaultBodyLimit::max(state.cfg.max_policy_body))
+        .layer(DefaultBodyLimit::max(max_policy_body))
+        .layer(from_fn(move |r, n| {
+            middleware::content_length(max_policy_body, r, n)
+        }))
         .split_for_parts()
         .0;
-    let router = router
-        .layer(DefaultBodyLimit::max(state.cfg.max_body))
-        .merge(uploads)
+    let mut api = router
+        .layer(DefaultBodyLimit::max(max_body))
+        .layer(from_fn(move |r, n| {
+            middleware::content_length(max_body, r, n)
+        }))
+        .merge(uploads);
+    if let Some(limit) = middleware::rate_limit(cfg.rest_rate, cfg.rest_burst) {
+        api = api.layer(limit);
+    }
+    let timeout = cfg.request_timeout;
+    let router = api
         .route(
             "/api/openapi.json",
             axum::routing::get(move || {
@@ -177,6 +240,17 @@ pub fn app(state: AppState) -> Router {
         )
         .fallback(fallback);
     router
-        .layer(tower_http::trace::TraceLayer::new_for_http())
+        .layer(from_fn(move |r, n| {
+            middleware::request_timeout(timeout, r, n)
+        }))
+        .layer(from_fn(middleware::json_errors))
+        .layer(from_fn(middleware::security_headers))
+        // Failures are logged where they are made (`ApiError`); refusals under a budget are not
+        // failures of the server and must not be logged as errors.
+        .layer(
+            tower_http::trace::TraceLayer::new_for_http().on_failure(
+                tower_http::trace::DefaultOnFailure::new().level(tracing::Level::DEBUG),
+            ),
+        )
         .with_state(state)
 }

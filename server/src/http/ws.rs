@@ -10,7 +10,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
-use axum::extract::{ConnectInfo, Path, Query, State};
+use axum::extract::{ConnectInfo, State};
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::Response;
 use futures_util::{SinkExt, StreamExt};
@@ -20,7 +20,7 @@ use tokio::sync::{broadcast, mpsc};
 use tokio_util::sync::CancellationToken;
 
 use super::AppState;
-use super::error::ApiError;
+use super::error::{ApiError, ApiPath as Path, ApiQuery as Query};
 use super::listener::Peer;
 use crate::sessions::{ClaimError, Frame, SessionHandle, SlotClaim};
 
@@ -43,13 +43,14 @@ pub async fn session_ws(
     ws: WebSocketUpgrade,
 ) -> Result<Response, ApiError> {
     check_origin(&app, &headers)?;
-    let slot_in_caps = app.connections.admit(peer.0.ip(), &app.cfg)?;
+    let slot_in_caps = admit(&app.connections, peer.0.ip(), &app.cfg)?;
     let session = app
         .sessions
         .get(&id)
         .ok_or_else(|| ApiError::not_found(format!("no live session {id}")))?;
+    // An empty token is a token that opens nothing, not a request to watch.
     let claim = match q.token.as_deref() {
-        None | Some("") => None,
+        None => None,
         Some(t) => Some(session.claim(t).map_err(refusal)?),
     };
     let cfg = app.cfg.clone();
@@ -100,71 +101,33 @@ fn refusal(e: ClaimError) -> ApiError {
     }
 }
 
-/// Open WebSocket connections, in all and per address.
-#[derive(Default)]
-pub struct Connections {
-    total: std::sync::atomic::AtomicUsize,
-    per_address: std::sync::Mutex<std::collections::HashMap<std::net::IpAddr, usize>>,
-}
+/// Open WebSocket connections, in all and per address (beside the listener's count of every
+/// connection: WebSockets have caps of their own).
+pub type Connections = super::listener::Counter;
 
-/// One admitted connection; frees its place when dropped.
-pub struct Admitted {
-    conns: Arc<Connections>,
+/// Admits one more WebSocket from `ip`, or refuses it with the cap it would exceed.
+fn admit(
+    conns: &Arc<Connections>,
     ip: std::net::IpAddr,
-}
-
-impl Drop for Admitted {
-    fn drop(&mut self) {
-        self.conns
-            .total
-            .fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
-        let mut map = self
-            .conns
-            .per_address
-            .lock()
-            .unwrap_or_else(|e| e.into_inner());
-        if let Some(n) = map.get_mut(&self.ip) {
-            *n -= 1;
-            if *n == 0 {
-                map.remove(&self.ip);
-            }
-        }
-    }
-}
-
-impl Connections {
-    /// Admits one more connection from `ip`, or refuses it with the cap it would exceed.
-    pub fn admit(
-        self: &Arc<Self>,
-        ip: std::net::IpAddr,
-        cfg: &super::HttpConfig,
-    ) -> Result<Admitted, ApiError> {
-        let mut map = self.per_address.lock().unwrap_or_else(|e| e.into_inner());
-        let here = map.get(&ip).copied().unwrap_or(0);
-        if here >= cfg.max_connections_per_address {
-            return Err(ApiError::new(
+    cfg: &super::HttpConfig,
+) -> Result<super::listener::Admitted, ApiError> {
+    use super::listener::OverCap;
+    conns
+        .admit(ip, cfg.max_connections, cfg.max_connections_per_address)
+        .map_err(|over| match over {
+            OverCap::Address(here) => ApiError::new(
                 StatusCode::TOO_MANY_REQUESTS,
                 "too_many_connections_from_address",
                 format!(
                     "{ip} already has {here} WebSocket connections, the most one address may open"
                 ),
-            ));
-        }
-        let total = self.total.load(std::sync::atomic::Ordering::SeqCst);
-        if total >= cfg.max_connections {
-            return Err(ApiError::new(
+            ),
+            OverCap::Total(total) => ApiError::new(
                 StatusCode::SERVICE_UNAVAILABLE,
                 "too_many_connections",
                 format!("the server already holds {total} WebSocket connections; try again later"),
-            ));
-        }
-        *map.entry(ip).or_insert(0) += 1;
-        self.total.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-        Ok(Admitted {
-            conns: self.clone(),
-            ip,
+            ),
         })
-    }
 }
 
 fn check_origin(app: &AppState, headers: &HeaderMap) -> Result<(), ApiError> {
@@ -547,6 +510,9 @@ async fn connection(
                 None => Some(error("not_a_player", "spectators cannot ask for a rematch")),
                 Some(_) => match session.rematch().await {
                     Ok(()) => None,
+                    Err(e @ crate::sessions::SessionError::RematchRate { .. }) => {
+                        Some(error("rate_limited", e.to_string()))
+                    }
                     Err(e) => Some(error("not_ended", e.to_string())),
                 },
             },

@@ -1,6 +1,6 @@
 //! Training jobs: a bounded queue, run one at a time on a blocking thread with their own rayon
-//! pool (never on the async workers), observable while they run, cancellable between epochs,
-//! stored when they end.
+//! pool (never on the async workers), observable while they run, cancellable within a thousand
+//! steps, stored when they end. A job's worst case (in player-steps) is bounded at the door.
 
 use std::collections::HashMap;
 use std::panic::AssertUnwindSafe;
@@ -29,6 +29,13 @@ pub struct JobConfig {
     pub threads: usize,
     /// trials x epochs of one job, at most.
     pub max_epochs_total: usize,
+    /// The worst case of one job in player-steps, at most: trials x epochs x 2 episodes x
+    /// (time_limit / dt) x players. The paper's 10 x 500 job is 1.8e8.
+    pub max_player_steps: u64,
+    /// Steps per episode and players a job's scenario may have.
+    pub budget: crate::budget::ScenarioBudget,
+    /// How long `cancel` waits for a running job to stop before answering.
+    pub cancel_wait: std::time::Duration,
     /// A fault to inject, for tests; `None` in service.
     pub fault: Option<Fault>,
 }
@@ -55,6 +62,9 @@ impl Default for JobConfig {
             queue: 16,
             threads: cores.saturating_sub(1).max(1),
             max_epochs_total: 200_000,
+            max_player_steps: 1_000_000_000,
+            budget: Default::default(),
+            cancel_wait: std::time::Duration::from_secs(5),
             fault: None,
         }
     }
@@ -209,6 +219,22 @@ impl Jobs {
         let spec = proto::overrides::apply_overrides(&spec, &overrides)
             .map_err(|e| JobError::Invalid(e.to_string()))?;
         let scenario = Scenario::new(spec)?;
+        self.cfg.budget.check(&scenario)?;
+        let worst = (req.trials as u128)
+            * (req.epochs as u128)
+            * 2
+            * u128::from(scenario.max_steps())
+            * scenario.players().len() as u128;
+        if worst > u128::from(self.cfg.max_player_steps) {
+            return Err(JobError::Invalid(format!(
+                "the job may take up to {worst} player-steps (trials {} x epochs {} x 2 episodes x {} steps x {} players); this server allows at most {}",
+                req.trials,
+                req.epochs,
+                scenario.max_steps(),
+                scenario.players().len(),
+                self.cfg.max_player_steps
+            )));
+        }
         for (which, c) in [("guards", &req.guards), ("invader", &req.invader)] {
             if let Some(c) = c {
                 self.parse_setup(&scenario, c, 0)
@@ -301,7 +327,8 @@ impl Jobs {
         Ok(p.row.info)
     }
 
-    /// Asks a job to stop: a queued one is cancelled at once, a running one at its next epoch.
+    /// Asks a job to stop: a queued one is cancelled at once, a running one within
+    /// [`crate::policies::CANCEL_CHECK_STEPS`] steps of each of its trials.
     pub fn cancel(&self, id: &str) -> Result<JobInfo, JobError> {
         if let Some(live) = self.live(id) {
             let mut info = live.info.lock().unwrap_or_else(|e| e.into_inner());
@@ -324,6 +351,22 @@ impl Jobs {
             Some(row) => Err(JobError::Final(id.to_owned(), row.info.status.as_str())),
             None => Err(JobError::NotFound(id.to_owned())),
         }
+    }
+
+    /// Waits (up to the configured `cancel_wait`) until job `id` is in a final state, and
+    /// returns what it is then: a cancel answers what actually happened.
+    pub async fn settled(&self, id: &str) -> Option<JobInfo> {
+        let live = self.live(id)?;
+        let mut rx = live.changed.subscribe();
+        let _ = tokio::time::timeout(self.cfg.cancel_wait, async {
+            while !live.snapshot().status.is_final() {
+                if rx.changed().await.is_err() {
+                    return;
+                }
+            }
+        })
+        .await;
+        Some(live.snapshot())
     }
 
     /// A job by id: live state if it is known in memory, else the stored row.

@@ -7,6 +7,7 @@
 //! else touches it.
 
 mod keys;
+mod optimal;
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
@@ -30,12 +31,12 @@ use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
 use crate::apollonius::{Boundary, Planner, apollonius_circle};
+use crate::budget::{ScenarioBudget, SlidingCount, TokenBucket};
 use crate::facl::{FaclAgent, FaclPolicy, Rates};
 use crate::game::{Game, Scenario};
 use crate::ids::{new_id, now_ms, random_seed};
-use crate::policies::{Controller, Match, optimal_episode};
-use crate::storage::Storage;
-use crate::train::test_starts;
+use crate::policies::{Controller, Match};
+use crate::storage::{Storage, StorageError};
 
 pub use keys::ClaimError;
 use keys::SlotKeys;
@@ -53,6 +54,16 @@ pub struct SessionConfig {
     pub max_speed: f64,
     /// How long a human slot's last token reclaims it after its connection closed.
     pub reclaim: Duration,
+    /// Steps per episode and players a session's scenario may have.
+    pub budget: ScenarioBudget,
+    /// Rematches of one session a second, and the burst allowed (more are refused with 429).
+    pub rematch_rate: f64,
+    pub rematch_burst: f64,
+    /// Games a session without a human slot stores a minute, at most (the others are played
+    /// and reported, not stored).
+    pub machine_games_per_minute: usize,
+    /// Optimal payoffs computed at once, at most (each is one episode on the blocking pool).
+    pub optimal_workers: usize,
 }
 
 impl Default for SessionConfig {
@@ -63,6 +74,11 @@ impl Default for SessionConfig {
             tick: Duration::from_millis(10),
             max_speed: 100.0,
             reclaim: Duration::from_secs(60),
+            budget: ScenarioBudget::default(),
+            rematch_rate: 1.0,
+            rematch_burst: 5.0,
+            machine_games_per_minute: 6,
+            optimal_workers: 2,
         }
     }
 }
@@ -73,6 +89,19 @@ pub enum SessionError {
     /// The slot list does not fit the scenario.
     #[error("{0}")]
     InvalidSlots(String),
+    /// The scenario asks for more than this server allows.
+    #[error("the scenario is not valid: {0}")]
+    Scenario(#[from] crate::game::InvalidScenario),
+    /// A rematch was asked before the game ended.
+    #[error("the game has not ended")]
+    NotEnded,
+    /// Rematches come faster than the session's budget; retry after the duration.
+    #[error("at most {rate} rematches a second (bursts of {burst}) per session")]
+    RematchRate {
+        rate: f64,
+        burst: f64,
+        retry: Duration,
+    },
     /// A policy id is unknown.
     #[error("no policy {0}")]
     UnknownPolicy(String),
@@ -153,7 +182,7 @@ struct Live {
 enum Command {
     /// A human slot's controller connected or left: re-check whether to start.
     SlotsChanged,
-    Rematch(oneshot::Sender<Result<(), &'static str>>),
+    Rematch(oneshot::Sender<Result<(), SessionError>>),
     SavePolicy(usize, oneshot::Sender<Result<PolicyInfo, SessionError>>),
 }
 
@@ -335,9 +364,7 @@ impl SessionHandle {
             .send(Command::Rematch(tx))
             .await
             .map_err(|_| SessionError::Gone)?;
-        rx.await
-            .map_err(|_| SessionError::Gone)?
-            .map_err(|e| SessionError::InvalidSlots(e.to_owned()))
+        rx.await.map_err(|_| SessionError::Gone)?
     }
 
     /// Stores the current policy of a FACL slot as a new policy.
@@ -366,6 +393,7 @@ pub type Tokens = Vec<(usize, String)>;
 pub struct Sessions {
     map: RwLock<HashMap<String, Arc<SessionHandle>>>,
     storage: Arc<Storage>,
+    optimal: Arc<optimal::OptimalPayoffs>,
     cfg: SessionConfig,
     shutdown: CancellationToken,
     tracker: TaskTracker,
@@ -381,6 +409,7 @@ impl Sessions {
         Arc::new(Self {
             map: RwLock::new(HashMap::new()),
             storage,
+            optimal: optimal::OptimalPayoffs::new(cfg.optimal_workers),
             cfg,
             shutdown,
             tracker,
@@ -438,6 +467,7 @@ impl Sessions {
         self: &Arc<Self>,
         new: NewSession,
     ) -> Result<(Arc<SessionHandle>, Tokens), SessionError> {
+        self.cfg.budget.check(&new.scenario)?;
         let n = new.scenario.players().len();
         if new.slots.len() != n {
             return Err(SessionError::InvalidSlots(format!(
@@ -552,7 +582,11 @@ impl Sessions {
         map.insert(id, handle.clone());
         drop(map);
         let game = Game::new(new.scenario.clone());
-        let optimal = optimal_episode(&game, &test_starts(&new.scenario), None).payoff;
+        // The optimal payoff is computed off this path; `ended` waits for it if need be.
+        let optimal_rx = self
+            .optimal
+            .compute(&new.scenario, handle.closed.clone(), &self.tracker);
+        let now = Instant::now();
         let actor = Actor {
             handle: handle.clone(),
             sessions: Arc::downgrade(self),
@@ -562,7 +596,13 @@ impl Sessions {
             status,
             countdown_ticks: (countdown / new.scenario.spec().dt).round() as u64,
             countdown_left: (countdown / new.scenario.spec().dt).round() as u64,
-            optimal,
+            optimal: None,
+            optimal_rx: Some(optimal_rx),
+            store_budget: (humans == 0).then(|| {
+                SlidingCount::new(self.cfg.machine_games_per_minute, Duration::from_secs(60))
+            }),
+            rematches: TokenBucket::new(self.cfg.rematch_rate, self.cfg.rematch_burst, now),
+            rematch_limits: (self.cfg.rematch_rate, self.cfg.rematch_burst),
             games: 0,
             trajectory: Vec::new(),
             planner: Planner::new(),
@@ -584,7 +624,13 @@ struct Actor {
     status: SessionStatus,
     countdown_ticks: u64,
     countdown_left: u64,
-    optimal: f64,
+    /// The payoff of optimal play from the test starts, once computed.
+    optimal: Option<f64>,
+    optimal_rx: Option<oneshot::Receiver<f64>>,
+    /// Games stored in the last minute, for sessions without a human slot.
+    store_budget: Option<SlidingCount>,
+    rematches: TokenBucket,
+    rematch_limits: (f64, f64),
     games: usize,
     /// The game so far: `[x, y, heading, active]` per slot and frame, flat and in f32 (enough for
     /// a replay; a 60 s game of three players is 290 KB).
@@ -621,6 +667,10 @@ impl Actor {
                     Some(c) => self.command(c).await,
                     None => break,
                 },
+                v = async { self.optimal_rx.as_mut().expect("guarded").await }, if self.optimal_rx.is_some() => {
+                    self.optimal = v.ok();
+                    self.optimal_rx = None;
+                }
                 due = interval.tick() => {
                     let late = due.elapsed();
                     if late > tick * 100 {
@@ -676,7 +726,12 @@ impl Actor {
             Command::SlotsChanged => {}
             Command::Rematch(reply) => {
                 if self.status != SessionStatus::Ended {
-                    let _ = reply.send(Err("the game has not ended"));
+                    let _ = reply.send(Err(SessionError::NotEnded));
+                    return;
+                }
+                if let Err(retry) = self.rematches.take(Instant::now()) {
+                    let (rate, burst) = self.rematch_limits;
+                    let _ = reply.send(Err(SessionError::RematchRate { rate, burst, retry }));
                     return;
                 }
                 self.m.reset_to_test_starts();
@@ -896,8 +951,43 @@ impl Actor {
     }
 
     /// The game is over: store it, tell everyone.
+    /// The optimal payoff, waiting for its worker if it is still running (a game that ends
+    /// before it is known is rare: the episode is bounded by the step budget); `None` when the
+    /// session closes first.
+    async fn optimal(&mut self) -> Option<f64> {
+        if self.optimal.is_none()
+            && let Some(rx) = self.optimal_rx.take()
+        {
+            tokio::select! {
+                v = rx => self.optimal = v.ok(),
+                _ = self.handle.closed.cancelled() => {}
+            }
+        }
+        self.optimal
+    }
+
+    /// Whether this game is stored: `Err(reason)` for a machine-only session over its budget.
+    fn may_store(&mut self) -> Result<(), String> {
+        match &mut self.store_budget {
+            Some(b) => {
+                if b.admit(Instant::now()) {
+                    Ok(())
+                } else {
+                    Err(format!(
+                        "a session without a human slot stores at most {} games a minute",
+                        b.max()
+                    ))
+                }
+            }
+            None => Ok(()),
+        }
+    }
+
     async fn finish(&mut self) {
         let summary = self.m.summary().expect("the game is over");
+        let Some(optimal) = self.optimal().await else {
+            return;
+        };
         self.games += 1;
         let info = GameInfo {
             id: new_id("g"),
@@ -917,7 +1007,7 @@ impl Actor {
                 .collect(),
             outcome: summary.outcome.as_str().to_owned(),
             payoff: summary.payoff,
-            optimal_payoff: self.optimal,
+            optimal_payoff: optimal,
             time: summary.time,
             steps: summary.steps,
             finished_ms: now_ms(),
@@ -936,26 +1026,36 @@ impl Actor {
         };
         // The record has its own copy; the recording restarts with the rematch.
         self.trajectory = Vec::new();
-        let storage = self.storage.clone();
-        let stored = tokio::task::spawn_blocking(move || storage.put_game(&record)).await;
-        let game = match stored {
-            Ok(Ok(())) => Some(info.id.clone()),
-            Ok(Err(e)) => {
-                tracing::error!(session = %self.handle.id, error = %e, "storing a finished game failed");
-                None
+        let stored = match self.may_store() {
+            Ok(()) => {
+                let storage = self.storage.clone();
+                match tokio::task::spawn_blocking(move || storage.put_game(&record)).await {
+                    Ok(Ok(())) => Ok(info.id.clone()),
+                    Ok(Err(e @ StorageError::LowSpace { .. })) => Err(e.to_string()),
+                    Ok(Err(e)) => {
+                        tracing::error!(session = %self.handle.id, error = %e, "storing a finished game failed");
+                        Err(format!("storing the game failed: {e}"))
+                    }
+                    Err(e) => {
+                        tracing::error!(session = %self.handle.id, error = %e, "storing a finished game panicked");
+                        Err("storing the game failed".into())
+                    }
+                }
             }
-            Err(e) => {
-                tracing::error!(session = %self.handle.id, error = %e, "storing a finished game panicked");
-                None
-            }
+            Err(reason) => Err(reason),
         };
         self.set_status(SessionStatus::Ended);
+        let (game, not_stored) = match stored {
+            Ok(id) => (Some(id), None),
+            Err(reason) => (None, Some(reason)),
+        };
         let ended = EndedMessage {
             outcome: info.outcome,
             payoff: info.payoff,
-            optimal_payoff: self.optimal,
+            optimal_payoff: optimal,
             time: info.time,
             game,
+            not_stored,
         };
         let msg = json(&ServerMessage::Ended(ended));
         *self

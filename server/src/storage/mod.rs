@@ -17,6 +17,12 @@ use proto::api::{DefaultGuards, GameInfo, GameRecord, JobCurve, JobInfo, JobStat
 use proto::{PlayerPolicy, ScenarioSpec};
 use rusqlite::{Connection, OptionalExtension, params};
 
+use crate::budget::FreeSpace;
+
+/// Free bytes the data directory keeps in reserve by default: writes that clients ask for are
+/// refused below it (a job's own bookkeeping still goes through).
+pub const DEFAULT_MIN_FREE: u64 = 256 * 1024 * 1024;
+
 /// A storage failure.
 #[derive(Debug, thiserror::Error)]
 pub enum StorageError {
@@ -29,6 +35,11 @@ pub enum StorageError {
     /// Writing a game in a group commit failed (the message is SQLite's).
     #[error("database error: {0}")]
     Grouped(String),
+    /// The data directory is low on space: writes are refused until some is freed.
+    #[error(
+        "the data directory has {free} bytes free, under the {min_free} this server keeps in reserve; try again later"
+    )]
+    LowSpace { free: u64, min_free: u64 },
     /// The data directory could not be created.
     #[error("cannot use data directory {path}: {source}")]
     Dir {
@@ -43,7 +54,24 @@ pub type Result<T> = std::result::Result<T, StorageError>;
 pub struct Storage {
     conn: Mutex<Connection>,
     path: PathBuf,
+    dir: PathBuf,
     games: Mutex<GameQueue>,
+    space: Mutex<FreeSpace>,
+}
+
+/// What is stored, in rows, for `/health`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Totals {
+    pub jobs: u64,
+    pub policies: u64,
+    pub games: u64,
+}
+
+/// How long finished games are kept: the newest `keep` at most, none older than `max_age_ms`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Retention {
+    pub keep: u64,
+    pub max_age_ms: i64,
 }
 
 /// Games waiting for a group commit, and the outcomes of those written by another caller.
@@ -123,8 +151,72 @@ impl Storage {
         Ok(Self {
             conn: Mutex::new(conn),
             path,
+            dir: dir.to_owned(),
             games: Mutex::new(GameQueue::default()),
+            space: Mutex::new(FreeSpace::new(
+                DEFAULT_MIN_FREE,
+                std::time::Duration::from_secs(1),
+            )),
         })
+    }
+
+    /// Sets the free bytes kept in reserve (see [`Storage::check_space`]).
+    pub fn set_min_free(&self, bytes: u64) {
+        *self.space.lock().unwrap_or_else(|e| e.into_inner()) =
+            FreeSpace::new(bytes, std::time::Duration::from_secs(1));
+    }
+
+    /// Refuses a write that a client asked for while the data directory has less free space
+    /// than the reserve. The free space is read at most once a second.
+    pub fn check_space(&self) -> Result<u64> {
+        let mut space = self.space.lock().unwrap_or_else(|e| e.into_inner());
+        let now = std::time::Instant::now();
+        if space.stale(now) {
+            // A directory whose free space cannot be read is not refused for it.
+            let free = fs4::available_space(&self.dir).unwrap_or(u64::MAX);
+            space.record(now, free);
+        }
+        let min_free = space.min_free();
+        space
+            .check()
+            .map_err(|free| StorageError::LowSpace { free, min_free })
+    }
+
+    /// The free bytes kept in reserve.
+    pub fn min_free(&self) -> u64 {
+        self.space
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .min_free()
+    }
+
+    /// Rows stored, by kind.
+    pub fn totals(&self) -> Result<Totals> {
+        let c = self.conn();
+        let (jobs, policies, games): (i64, i64, i64) = c.query_row(
+            "SELECT (SELECT COUNT(*) FROM jobs), (SELECT COUNT(*) FROM policies), (SELECT COUNT(*) FROM games)",
+            [],
+            |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
+        )?;
+        Ok(Totals {
+            jobs: jobs as u64,
+            policies: policies as u64,
+            games: games as u64,
+        })
+    }
+
+    /// Deletes the games that `rule` no longer keeps, as of `now_ms`; returns how many.
+    pub fn prune_games(&self, rule: Retention, now_ms: i64) -> Result<usize> {
+        let c = self.conn();
+        let old = c.execute(
+            "DELETE FROM games WHERE finished_ms < ?1",
+            [now_ms.saturating_sub(rule.max_age_ms)],
+        )?;
+        let over = c.execute(
+            "DELETE FROM games WHERE id NOT IN (SELECT id FROM games ORDER BY finished_ms DESC, id LIMIT ?1)",
+            [rule.keep as i64],
+        )?;
+        Ok(old + over)
     }
 
     /// The database file.
@@ -158,8 +250,9 @@ impl Storage {
 
     // ---- jobs ----
 
-    /// Inserts or replaces a job.
+    /// Stores a new job (refused while the data directory is low on space).
     pub fn put_job(&self, row: &JobRow) -> Result<()> {
+        self.check_space()?;
         self.conn().execute(
             "INSERT INTO jobs (id, status, created_ms, info, request, scenario) VALUES (?1, ?2, ?3, ?4, ?5, ?6)
              ON CONFLICT(id) DO UPDATE SET status = excluded.status, info = excluded.info",
@@ -311,8 +404,10 @@ impl Storage {
         self.put_policies(std::slice::from_ref(&(info.clone(), body.clone())))
     }
 
-    /// Several policies in one transaction.
+    /// Several policies in one transaction (refused while the data directory is low on space;
+    /// a finished job's policies go through [`Storage::finish_job`], which is not).
     pub fn put_policies(&self, items: &[(PolicyInfo, PlayerPolicy)]) -> Result<()> {
+        self.check_space()?;
         let mut c = self.conn();
         let tx = c.transaction()?;
         for (info, body) in items {
@@ -360,7 +455,9 @@ impl Storage {
     // ---- games ----
 
     /// Stores a finished game; returns once it is on disk (in a group commit, see above).
+    /// Refused while the data directory is low on space.
     pub fn put_game(&self, record: &GameRecord) -> Result<()> {
+        self.check_space()?;
         let row = GameRow {
             id: record.info.id.clone(),
             finished_ms: record.info.finished_ms,
@@ -623,5 +720,49 @@ mod tests {
         // Nothing is left waiting.
         let q = s.game_queue();
         assert!(q.pending.is_empty() && q.done.is_empty());
+    }
+
+    #[test]
+    fn retention_keeps_the_newest_games_and_none_too_old() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = Storage::open(dir.path()).unwrap();
+        for k in 0..10 {
+            s.put_game(&game(&format!("g-{k}"), 1000 + k)).unwrap();
+        }
+        // Older than 5 ms at 1009: games finished before 1004 go; then the newest 4 stay.
+        let rule = Retention {
+            keep: 4,
+            max_age_ms: 5,
+        };
+        assert_eq!(s.prune_games(rule, 1009).unwrap(), 6);
+        let ids: Vec<String> = s.games(100).unwrap().into_iter().map(|g| g.id).collect();
+        assert_eq!(ids, ["g-9", "g-8", "g-7", "g-6"]);
+        assert_eq!(s.totals().unwrap().games, 4);
+        assert_eq!(s.prune_games(rule, 1009).unwrap(), 0);
+    }
+
+    #[test]
+    fn writes_clients_ask_for_are_refused_while_space_is_low() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = Storage::open(dir.path()).unwrap();
+        s.put_game(&game("g-1", 1)).unwrap();
+        // No disk has this much free: every client write is refused, and nothing is written.
+        s.set_min_free(u64::MAX);
+        let e = s.put_game(&game("g-2", 2)).unwrap_err();
+        assert!(matches!(e, StorageError::LowSpace { .. }), "{e}");
+        assert!(matches!(
+            s.put_job(&job("j-1", JobStatus::Queued)).unwrap_err(),
+            StorageError::LowSpace { .. }
+        ));
+        assert_eq!(
+            s.totals().unwrap(),
+            Totals {
+                jobs: 0,
+                policies: 0,
+                games: 1
+            }
+        );
+        s.set_min_free(0);
+        s.put_game(&game("g-2", 2)).unwrap();
     }
 }

@@ -205,6 +205,13 @@ async fn start_server(
             // Every client comes from 127.0.0.1.
             "--max-connections-per-address",
             &(args.sessions + 16).to_string(),
+            "--max-http-connections-per-address",
+            &(args.sessions + 64).to_string(),
+            "--max-http-connections",
+            &(args.sessions + 1024).to_string(),
+            // The generator creates every session from one address in a burst.
+            "--rest-rate",
+            "0",
         ])
         .arg("--data")
         .arg(data)

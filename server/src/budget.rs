@@ -1,0 +1,276 @@
+//! Budgets of the shell as pure rules given the time, like `sessions/keys.rs`: a token bucket
+//! (rematches of a session, policies stored per client), a sliding count (games a machine-only
+//! session may store per minute), and the free-space rule of the data directory. The async
+//! code that feeds them the clock lives where they are used; nothing here reads a clock.
+
+use std::collections::HashMap;
+use std::hash::Hash;
+use std::time::{Duration, Instant};
+
+use crate::game::{InvalidScenario, Scenario};
+
+/// What one scenario may ask of this server: steps per episode and players. Checked wherever a
+/// scenario comes in (sessions, jobs), with the field named in the refusal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ScenarioBudget {
+    /// `time_limit / dt`, at most.
+    pub max_episode_steps: u64,
+    /// Players in one scenario, at most.
+    pub max_players: usize,
+}
+
+impl Default for ScenarioBudget {
+    fn default() -> Self {
+        // The paper's episodes are 6,000 steps and its games have 3 players.
+        Self {
+            max_episode_steps: 100_000,
+            max_players: 16,
+        }
+    }
+}
+
+impl ScenarioBudget {
+    pub fn check(&self, s: &Scenario) -> Result<(), InvalidScenario> {
+        s.check_episode_steps(self.max_episode_steps)?;
+        s.check_players(self.max_players)
+    }
+}
+
+/// A token bucket: `rate` tokens a second, holding at most `burst`; it starts full.
+#[derive(Debug, Clone)]
+pub struct TokenBucket {
+    rate: f64,
+    burst: f64,
+    tokens: f64,
+    last: Instant,
+}
+
+impl TokenBucket {
+    pub fn new(rate: f64, burst: f64, now: Instant) -> Self {
+        Self {
+            rate,
+            burst,
+            tokens: burst,
+            last: now,
+        }
+    }
+
+    fn refill(&mut self, now: Instant) {
+        let dt = now.saturating_duration_since(self.last).as_secs_f64();
+        self.tokens = (self.tokens + dt * self.rate).min(self.burst);
+        self.last = now;
+    }
+
+    /// Takes one token, or says how long until one is there.
+    pub fn take(&mut self, now: Instant) -> Result<(), Duration> {
+        self.refill(now);
+        if self.tokens >= 1.0 {
+            self.tokens -= 1.0;
+            return Ok(());
+        }
+        let wait = if self.rate > 0.0 {
+            (1.0 - self.tokens) / self.rate
+        } else {
+            f64::INFINITY
+        };
+        Err(Duration::from_secs_f64(wait.min(1e9)))
+    }
+
+    /// Whether the bucket is full at `now`: a full bucket carries no state worth keeping.
+    pub fn is_full(&mut self, now: Instant) -> bool {
+        self.refill(now);
+        self.tokens >= self.burst
+    }
+}
+
+/// One token bucket per key (a client address), the map bounded: when it holds `max_keys`
+/// buckets, full ones are forgotten first, and a key that finds no room is refused (its wait is
+/// one token's time), so a flood of addresses cannot grow memory without bound.
+#[derive(Debug)]
+pub struct KeyedBuckets<K> {
+    rate: f64,
+    burst: f64,
+    max_keys: usize,
+    buckets: HashMap<K, TokenBucket>,
+}
+
+impl<K: Hash + Eq + Clone> KeyedBuckets<K> {
+    pub fn new(rate: f64, burst: f64, max_keys: usize) -> Self {
+        Self {
+            rate,
+            burst,
+            max_keys,
+            buckets: HashMap::new(),
+        }
+    }
+
+    /// Takes one token of `key`'s bucket.
+    pub fn take(&mut self, key: &K, now: Instant) -> Result<(), Duration> {
+        if !self.buckets.contains_key(key) && self.buckets.len() >= self.max_keys {
+            self.buckets.retain(|_, b| !b.is_full(now));
+            if self.buckets.len() >= self.max_keys {
+                return Err(Duration::from_secs_f64(1.0 / self.rate.max(1e-9)));
+            }
+        }
+        self.buckets
+            .entry(key.clone())
+            .or_insert_with(|| TokenBucket::new(self.rate, self.burst, now))
+            .take(now)
+    }
+
+    /// The most tokens a key holds: the limit to name in a refusal.
+    pub fn burst(&self) -> f64 {
+        self.burst
+    }
+}
+
+/// At most `max` events in any `window`: the times of the last `max` events are kept.
+#[derive(Debug, Clone)]
+pub struct SlidingCount {
+    max: usize,
+    window: Duration,
+    times: std::collections::VecDeque<Instant>,
+}
+
+impl SlidingCount {
+    pub fn new(max: usize, window: Duration) -> Self {
+        Self {
+            max,
+            window,
+            times: std::collections::VecDeque::with_capacity(max.min(1024)),
+        }
+    }
+
+    /// The most events a window admits.
+    pub fn max(&self) -> usize {
+        self.max
+    }
+
+    /// Counts one event at `now` if fewer than `max` happened in the window before it.
+    pub fn admit(&mut self, now: Instant) -> bool {
+        while self
+            .times
+            .front()
+            .is_some_and(|&t| now.saturating_duration_since(t) >= self.window)
+        {
+            self.times.pop_front();
+        }
+        if self.times.len() >= self.max {
+            return false;
+        }
+        self.times.push_back(now);
+        true
+    }
+}
+
+/// The free-space rule of the data directory: writes are refused while fewer than `min_free`
+/// bytes are free. A reading is reused for `refresh`, so a flood of writes costs one `statvfs`
+/// a second.
+#[derive(Debug, Clone)]
+pub struct FreeSpace {
+    min_free: u64,
+    refresh: Duration,
+    last: Option<(Instant, u64)>,
+}
+
+impl FreeSpace {
+    pub fn new(min_free: u64, refresh: Duration) -> Self {
+        Self {
+            min_free,
+            refresh,
+            last: None,
+        }
+    }
+
+    /// Whether a new reading is due at `now`.
+    pub fn stale(&self, now: Instant) -> bool {
+        self.last
+            .is_none_or(|(t, _)| now.saturating_duration_since(t) >= self.refresh)
+    }
+
+    pub fn record(&mut self, now: Instant, free: u64) {
+        self.last = Some((now, free));
+    }
+
+    /// The last reading: `Err(free)` when it is under the threshold.
+    pub fn check(&self) -> Result<u64, u64> {
+        match self.last {
+            Some((_, free)) if free < self.min_free => Err(free),
+            Some((_, free)) => Ok(free),
+            None => Ok(u64::MAX),
+        }
+    }
+
+    pub fn min_free(&self) -> u64 {
+        self.min_free
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_bucket_gives_its_burst_then_one_token_per_period_and_says_how_long_to_wait() {
+        let t0 = Instant::now();
+        let mut b = TokenBucket::new(2.0, 3.0, t0);
+        for _ in 0..3 {
+            assert!(b.take(t0).is_ok());
+        }
+        let wait = b.take(t0).unwrap_err();
+        assert!((wait.as_secs_f64() - 0.5).abs() < 1e-9, "{wait:?}");
+        // Half a token after 0.25 s: still 0.25 s to wait.
+        let wait = b.take(t0 + Duration::from_millis(250)).unwrap_err();
+        assert!((wait.as_secs_f64() - 0.25).abs() < 1e-9, "{wait:?}");
+        assert!(b.take(t0 + Duration::from_millis(500)).is_ok());
+        // Long idle refills to the burst, no further.
+        let later = t0 + Duration::from_secs(100);
+        assert!(b.is_full(later));
+        for _ in 0..3 {
+            assert!(b.take(later).is_ok());
+        }
+        assert!(b.take(later).is_err());
+    }
+
+    #[test]
+    fn keyed_buckets_are_per_key_and_bounded_in_number() {
+        let t0 = Instant::now();
+        let mut k = KeyedBuckets::new(1.0, 2.0, 2);
+        assert!(k.take(&"a", t0).is_ok());
+        assert!(k.take(&"a", t0).is_ok());
+        assert!(k.take(&"a", t0).is_err());
+        assert!(k.take(&"b", t0).is_ok());
+        // The map is full of buckets in use: a third key waits.
+        assert!(k.take(&"c", t0).is_err());
+        // Once the others have refilled they are forgotten and make room.
+        let later = t0 + Duration::from_secs(10);
+        assert!(k.take(&"c", later).is_ok());
+        assert!(k.buckets.len() <= 2);
+    }
+
+    #[test]
+    fn a_sliding_count_admits_max_per_window() {
+        let t0 = Instant::now();
+        let mut c = SlidingCount::new(3, Duration::from_secs(60));
+        for i in 0..3 {
+            assert!(c.admit(t0 + Duration::from_secs(i)));
+        }
+        assert!(!c.admit(t0 + Duration::from_secs(30)));
+        // The first event leaves the window at 60 s: one more fits.
+        assert!(c.admit(t0 + Duration::from_secs(60)));
+        assert!(!c.admit(t0 + Duration::from_secs(60)));
+    }
+
+    #[test]
+    fn free_space_refuses_under_the_threshold_and_is_read_once_per_refresh() {
+        let t0 = Instant::now();
+        let mut f = FreeSpace::new(1000, Duration::from_secs(1));
+        assert!(f.stale(t0));
+        f.record(t0, 5000);
+        assert_eq!(f.check(), Ok(5000));
+        assert!(!f.stale(t0 + Duration::from_millis(999)));
+        assert!(f.stale(t0 + Duration::from_secs(1)));
+        f.record(t0 + Duration::from_secs(1), 999);
+        assert_eq!(f.check(), Err(999));
+    }
+}

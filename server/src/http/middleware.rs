@@ -1,0 +1,235 @@
+//! Layers every request passes: the per-address rate limit (tower_governor), the whole-request
+//! timeout, the `Content-Length` check against the route's body limit, the JSON shape of every
+//! error (axum's own rejections included), `OPTIONS`, and the security headers of pages.
+
+use std::net::{IpAddr, Ipv4Addr};
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::extract::{ConnectInfo, Request};
+use axum::http::{HeaderValue, Method, StatusCode, header};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+use tower_governor::GovernorError;
+use tower_governor::governor::GovernorConfigBuilder;
+use tower_governor::key_extractor::KeyExtractor;
+
+use super::ApiError;
+use super::listener::Peer;
+
+/// The rate limiter's key: the peer's address (a request without one, from a test driving the
+/// router directly, shares one key).
+#[derive(Debug, Clone, Copy)]
+pub struct PeerAddress;
+
+impl KeyExtractor for PeerAddress {
+    type Key = IpAddr;
+
+    fn extract<T>(&self, req: &axum::http::Request<T>) -> Result<IpAddr, GovernorError> {
+        Ok(req
+            .extensions()
+            .get::<ConnectInfo<Peer>>()
+            .map_or(IpAddr::V4(Ipv4Addr::UNSPECIFIED), |c| c.0.0.ip()))
+    }
+}
+
+/// The per-address limit of API requests: `rate` a second with bursts of `burst`; `None` when
+/// `rate` is 0 (no limit). Refusals are 429 `rate_limited` with `Retry-After`.
+pub fn rate_limit(
+    rate: f64,
+    burst: u32,
+) -> Option<
+    tower_governor::GovernorLayer<
+        PeerAddress,
+        governor::middleware::NoOpMiddleware<governor::clock::QuantaInstant>,
+        axum::body::Body,
+    >,
+> {
+    if !(rate.is_finite() && rate > 0.0) {
+        return None;
+    }
+    let period = Duration::from_secs_f64(1.0 / rate).max(Duration::from_nanos(1));
+    let config = GovernorConfigBuilder::default()
+        .period(period)
+        .burst_size(burst.max(1))
+        .key_extractor(PeerAddress)
+        .finish()?;
+    let config = Arc::new(config);
+    // Forget addresses that have been quiet for a while, so the table stays bounded.
+    if let Ok(rt) = tokio::runtime::Handle::try_current() {
+        let limiter = Arc::downgrade(config.limiter());
+        rt.spawn(async move {
+            let mut every = tokio::time::interval(Duration::from_secs(60));
+            loop {
+                every.tick().await;
+                let Some(l) = limiter.upgrade() else { break };
+                l.retain_recent();
+                l.shrink_to_fit();
+            }
+        });
+    }
+    let message =
+        format!("more than {rate} API requests a second (bursts of {burst}) from one address");
+    Some(
+        tower_governor::GovernorLayer::new(config).error_handler(move |e| match e {
+            GovernorError::TooManyRequests { wait_time, .. } => ApiError::new(
+                StatusCode::TOO_MANY_REQUESTS,
+                "rate_limited",
+                message.clone(),
+            )
+            .retry_after(wait_time)
+            .into_response(),
+            e => ApiError::internal(e.to_string()).into_response(),
+        }),
+    )
+}
+
+/// Answers 408 `request_timeout` when a request (its head, its body and the handler's work)
+/// takes longer than `limit` to produce an answer. WebSocket upgrades and event streams answer
+/// at once, so their lifetime is not bounded here.
+pub async fn request_timeout(limit: Duration, req: Request, next: Next) -> Response {
+    match tokio::time::timeout(limit, next.run(req)).await {
+        Ok(r) => r,
+        Err(_) => {
+            let mut r = ApiError::new(
+                StatusCode::REQUEST_TIMEOUT,
+                "request_timeout",
+                format!(
+                    "the request was not complete within {} s (head, body and answer)",
+                    limit.as_secs_f64()
+                ),
+            )
+            .into_response();
+            r.headers_mut()
+                .insert(header::CONNECTION, HeaderValue::from_static("close"));
+            r
+        }
+    }
+}
+
+/// Answers 413 at once, from the header, when `Content-Length` exceeds `limit`: the body is
+/// never waited for.
+pub async fn content_length(limit: usize, req: Request, next: Next) -> Response {
+    let declared = req
+        .headers()
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.trim().parse::<u128>().ok());
+    if let Some(n) = declared
+        && n > limit as u128
+    {
+        let mut r = ApiError::new(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "too_large",
+            format!("the body declares {n} bytes; this endpoint accepts at most {limit}"),
+        )
+        .into_response();
+        r.headers_mut()
+            .insert(header::CONNECTION, HeaderValue::from_static("close"));
+        return r;
+    }
+    next.run(req).await
+}
+
+/// The code of an error answer that carried none (axum's own rejections).
+fn code_of(status: StatusCode) -> &'static str {
+    match status {
+        StatusCode::BAD_REQUEST => "bad_request",
+        StatusCode::NOT_FOUND => "not_found",
+        StatusCode::METHOD_NOT_ALLOWED => "method_not_allowed",
+        StatusCode::PAYLOAD_TOO_LARGE => "too_large",
+        StatusCode::UNSUPPORTED_MEDIA_TYPE => "unsupported_media_type",
+        StatusCode::UNPROCESSABLE_ENTITY => "invalid_body",
+        StatusCode::REQUEST_TIMEOUT => "request_timeout",
+        StatusCode::TOO_MANY_REQUESTS => "rate_limited",
+        s if s.is_server_error() => "internal",
+        _ => "error",
+    }
+}
+
+/// Every API error is `{"code", "message"}` JSON, whoever produced it; `OPTIONS` on an API path
+/// answers 204 with `Allow` listing its methods (there is no cross-origin access to grant).
+pub async fn json_errors(req: Request, next: Next) -> Response {
+    let api = {
+        let p = req.uri().path();
+        p.starts_with("/api") || p == "/health"
+    };
+    let options = req.method() == Method::OPTIONS;
+    let r = next.run(req).await;
+    if !api || r.status().is_success() || r.status().is_informational() {
+        return r;
+    }
+    if options && r.status() == StatusCode::METHOD_NOT_ALLOWED {
+        let allow = r.headers().get(header::ALLOW).cloned();
+        let mut ok = StatusCode::NO_CONTENT.into_response();
+        if let Some(a) = allow {
+            let with_options = format!("{}, OPTIONS", a.to_str().unwrap_or(""));
+            if let Ok(v) = HeaderValue::from_str(with_options.trim_start_matches(", ")) {
+                ok.headers_mut().insert(header::ALLOW, v);
+            }
+        }
+        return ok;
+    }
+    let is_json = r
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.starts_with("application/json"));
+    if is_json {
+        return r;
+    }
+    let (parts, body) = r.into_parts();
+    // axum's rejections are short texts; read at most 4 KiB of them.
+    let text = axum::body::to_bytes(body, 4096).await.unwrap_or_default();
+    let text = String::from_utf8_lossy(&text).trim().to_owned();
+    let message = if text.is_empty() {
+        parts
+            .status
+            .canonical_reason()
+            .unwrap_or("error")
+            .to_owned()
+    } else {
+        text
+    };
+    let mut e = ApiError::new(parts.status, code_of(parts.status), message);
+    if let Some(secs) = parts
+        .headers
+        .get(header::RETRY_AFTER)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse().ok())
+    {
+        e = e.retry_after(secs);
+    }
+    let mut out = e.into_response();
+    for name in [header::ALLOW, header::CONNECTION] {
+        if let Some(v) = parts.headers.get(&name) {
+            out.headers_mut().insert(name, v.clone());
+        }
+    }
+    out
+}
+
+/// The headers every answer carries: the client's pages load only their own scripts, styles
+/// and images (no inline script, no CDN), talk only to this server (its WebSocket included),
+/// and may not be framed.
+pub const SECURITY_HEADERS: &[(&str, &str)] = &[
+    (
+        "content-security-policy",
+        "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data: blob:; connect-src 'self'; font-src 'self'; object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'",
+    ),
+    ("x-content-type-options", "nosniff"),
+    ("x-frame-options", "DENY"),
+    ("referrer-policy", "no-referrer"),
+];
+
+/// Adds [`SECURITY_HEADERS`] to an answer that does not set them itself.
+pub async fn security_headers(req: Request, next: Next) -> Response {
+    let mut r = next.run(req).await;
+    for (name, value) in SECURITY_HEADERS {
+        let h = r.headers_mut();
+        if !h.contains_key(*name) {
+            h.insert(*name, HeaderValue::from_static(value));
+        }
+    }
+    r
+}
