@@ -57,8 +57,8 @@ describe('training from the browser', { timeout: 120000 }, () => {
 
   test('a running job shows its progress and curve growing, and Cancel stops it', async () => {
     // One trial, so the mean curve (over epochs every trial has finished) grows from the start.
-    const job = await startJob(page, { trials: 1, epochs: 100000, seed: 5, label: 'long' });
-    assert.equal(job.epochs, 100000);
+    const job = await startJob(page, { trials: 1, epochs: 20000, seed: 5, label: 'long' });
+    assert.equal(job.epochs, 20000);
     await until(page, () => window.__territory.job?.status === 'running', null, { what: 'the job to run' });
     const first = await until(page, () => (window.__territory.curve?.mean.length > 0 ? { done: window.__territory.job.progress.epochs_done, points: window.__territory.curve.mean.length } : false), null, { timeout: 15000, what: 'a first curve point' });
     const later = await until(
@@ -72,7 +72,7 @@ describe('training from the browser', { timeout: 120000 }, () => {
     );
     assert.ok(later.done > first.done && later.points > first.points);
     const bar = await page.$eval('#job-progress-bar', (el) => [Number(el.value), Number(el.max)]);
-    assert.equal(bar[1], 100000);
+    assert.equal(bar[1], 20000);
     assert.ok(bar[0] > 0);
     await screenshot(page, 'training-running');
     await page.click('#job-cancel');

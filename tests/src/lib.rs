@@ -34,6 +34,15 @@ pub async fn ws_refusal<R>(request: R) -> (u16, String)
 where
     R: tokio_tungstenite::tungstenite::client::IntoClientRequest + Unpin,
 {
+    let (status, code, _) = ws_refusal_retry(request).await;
+    (status, code)
+}
+
+/// As [`ws_refusal`], with the refusal's `Retry-After` header.
+pub async fn ws_refusal_retry<R>(request: R) -> (u16, String, Option<String>)
+where
+    R: tokio_tungstenite::tungstenite::client::IntoClientRequest + Unpin,
+{
     match tokio_tungstenite::connect_async(request).await {
         Ok(_) => panic!("the upgrade was accepted"),
         Err(tokio_tungstenite::tungstenite::Error::Http(r)) => {
@@ -41,7 +50,12 @@ where
                 serde_json::from_slice(r.body().as_deref().unwrap_or_default())
                     .expect("a refusal has a JSON error body");
             assert!(!body.message.is_empty());
-            (r.status().as_u16(), body.code)
+            let retry = r
+                .headers()
+                .get("retry-after")
+                .and_then(|v| v.to_str().ok())
+                .map(str::to_owned);
+            (r.status().as_u16(), body.code, retry)
         }
         Err(e) => panic!("not an HTTP refusal: {e}"),
     }

@@ -107,8 +107,11 @@ pub async fn request_timeout(limit: Duration, req: Request, next: Next) -> Respo
     }
 }
 
-/// Answers 413 at once, from the header, when `Content-Length` exceeds `limit`: the body is
-/// never waited for.
+/// Answers 413 at once, from the header, when `Content-Length` exceeds twice `limit`: that
+/// body is never waited for. A body declared between the limit and twice it is read up to the
+/// limit and then refused by the body extractor, as one over a limit that was not declared: a
+/// client still sending it would otherwise find the connection closed under it and never read
+/// the answer, and reading it costs no more than a body that is taken.
 pub async fn content_length(limit: usize, req: Request, next: Next) -> Response {
     let declared = req
         .headers()
@@ -116,7 +119,7 @@ pub async fn content_length(limit: usize, req: Request, next: Next) -> Response 
         .and_then(|v| v.to_str().ok())
         .and_then(|v| v.trim().parse::<u128>().ok());
     if let Some(n) = declared
-        && n > limit as u128
+        && n > 2 * limit as u128
     {
         let mut r = ApiError::new(
             StatusCode::PAYLOAD_TOO_LARGE,
@@ -154,21 +157,33 @@ pub async fn json_errors(req: Request, next: Next) -> Response {
         let p = req.uri().path();
         p.starts_with("/api") || p == "/health"
     };
-    let options = req.method() == Method::OPTIONS;
-    let r = next.run(req).await;
-    if !api || r.status().is_success() || r.status().is_informational() {
-        return r;
+    let options = api && req.method() == Method::OPTIONS;
+    let mut req = req;
+    if options {
+        // Ask the router which methods the path has: no route takes TRACE, so the answer is
+        // its 405 with `Allow` (or 404 for a path that does not exist), and no handler runs.
+        *req.method_mut() = Method::TRACE;
     }
+    let r = next.run(req).await;
     if options && r.status() == StatusCode::METHOD_NOT_ALLOWED {
-        let allow = r.headers().get(header::ALLOW).cloned();
+        let mut allow: Vec<String> = r
+            .headers()
+            .get(header::ALLOW)
+            .and_then(|a| a.to_str().ok())
+            .unwrap_or("")
+            .split(',')
+            .map(|m| m.trim().to_owned())
+            .filter(|m| !m.is_empty())
+            .collect();
+        allow.push("OPTIONS".into());
         let mut ok = StatusCode::NO_CONTENT.into_response();
-        if let Some(a) = allow {
-            let with_options = format!("{}, OPTIONS", a.to_str().unwrap_or(""));
-            if let Ok(v) = HeaderValue::from_str(with_options.trim_start_matches(", ")) {
-                ok.headers_mut().insert(header::ALLOW, v);
-            }
+        if let Ok(v) = HeaderValue::from_str(&allow.join(", ")) {
+            ok.headers_mut().insert(header::ALLOW, v);
         }
         return ok;
+    }
+    if !api || r.status().is_success() || r.status().is_informational() {
+        return r;
     }
     let is_json = r
         .headers()

@@ -238,11 +238,16 @@ pub fn app(state: AppState) -> Router {
                 async move { axum::Json(doc.as_ref().clone()) }
             }),
         )
-        .fallback(fallback);
-    router
+        .fallback(fallback)
         .layer(from_fn(move |r, n| {
             middleware::request_timeout(timeout, r, n)
         }))
+        .with_state(state);
+    // The layers below see every request before it is routed (a `Router::layer` runs inside
+    // each route, after the method is chosen), so they can answer OPTIONS and reshape axum's
+    // own rejections.
+    Router::new()
+        .fallback_service(router)
         .layer(from_fn(middleware::json_errors))
         .layer(from_fn(middleware::security_headers))
         // Failures are logged where they are made (`ApiError`); refusals under a budget are not
@@ -252,5 +257,4 @@ pub fn app(state: AppState) -> Router {
                 tower_http::trace::DefaultOnFailure::new().level(tracing::Level::DEBUG),
             ),
         )
-        .with_state(state)
 }

@@ -34,7 +34,8 @@ export function mountTraining(root, _route, app) {
   };
 
   const scenarioSelect = h('select', { id: 'job-scenario', name: 'scenario' });
-  // The server's limits: 1 to 64 trials, trials x epochs at most 200000 (it says so when over).
+  // The server's limits: 1 to 64 trials, trials x epochs at most 200000, and a worst case in
+  // player-steps within its budget (it says which when over; /health lists the budgets).
   const trials = h('input', { type: 'number', id: 'job-trials', min: '1', max: '64', value: '2', required: true });
   const epochs = h('input', { type: 'number', id: 'job-epochs', min: '1', max: '200000', value: '100', required: true });
   const seed = h('input', { type: 'number', id: 'job-seed', min: '0', value: '1', required: true });
@@ -52,7 +53,7 @@ export function mountTraining(root, _route, app) {
       { class: 'row' },
       field('Scenario', scenarioSelect),
       field('Trials', trials),
-      field('Epochs', epochs, 'the paper: 10 x 500; trials x epochs at most 200000'),
+      field('Epochs', epochs, 'the paper: 10 x 500; trials x epochs at most 200000, within the step budget /health lists'),
       field('Seed', seed),
       field('Label', label),
     ),

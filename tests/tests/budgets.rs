@@ -1,0 +1,910 @@
+//! Bounded cost per request: each budget of docs/operations.md, hit as a hostile client would,
+//! against a server on 127.0.0.1:0. Each test fails on a server without the budget.
+
+use std::time::{Duration, Instant};
+
+use futures_util::StreamExt;
+use proto::api::{
+    ErrorBody, Health, JobInfo, JobStatus, SessionCreated, SessionInfo, SessionStatus,
+};
+use serde_json::{Value, json};
+use territory_tests::TestServer;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio_tungstenite::tungstenite::Message;
+
+/// The paper's game with every player nearly still and no capture possible: each episode runs
+/// its whole `time_limit` (100 steps a second of game time).
+fn still(time_limit: f64, guards: usize) -> Value {
+    let mut s: Value =
+        serde_json::to_value(territory::game::builtin("paper-two-guards").unwrap()).unwrap();
+    s["name"] = json!("still");
+    s["time_limit"] = json!(time_limit);
+    s["capture_radius"] = json!(0.0);
+    let guard = s["players"][0].clone();
+    let invader = s["players"][2].clone();
+    let mut players: Vec<Value> = (0..guards)
+        .map(|k| {
+            let mut g = guard.clone();
+            g["start"]["x"] = json!(1.0 + 1.5 * k as f64);
+            g["start"]["y"] = json!(2.0);
+            g["speed"] = json!(1e-3);
+            g
+        })
+        .collect();
+    let mut i = invader;
+    i["speed"] = json!(1.3e-3);
+    players.push(i);
+    s["players"] = json!(players);
+    s
+}
+
+fn bots(n: usize) -> Value {
+    json!(vec![json!({"kind": "apollonius"}); n])
+}
+
+async fn error_of(r: reqwest::Response) -> (u16, ErrorBody, Option<String>) {
+    let status = r.status().as_u16();
+    let retry = r
+        .headers()
+        .get("retry-after")
+        .and_then(|v| v.to_str().ok())
+        .map(str::to_owned);
+    let ct = r
+        .headers()
+        .get("content-type")
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("")
+        .to_owned();
+    assert!(ct.starts_with("application/json"), "error as {ct}");
+    (status, r.json().await.expect("a JSON error"), retry)
+}
+
+/// Sends `bytes` on a fresh connection and reads what comes back until the server closes it or
+/// `wait` passes; the text, and whether the server closed.
+async fn raw(addr: std::net::SocketAddr, bytes: &[u8], wait: Duration) -> (String, bool) {
+    let mut c = tokio::net::TcpStream::connect(addr).await.unwrap();
+    c.write_all(bytes).await.unwrap();
+    read_until_closed(&mut c, wait).await
+}
+
+async fn read_until_closed(c: &mut tokio::net::TcpStream, wait: Duration) -> (String, bool) {
+    let mut out = Vec::new();
+    let mut buf = [0u8; 4096];
+    let end = Instant::now() + wait;
+    loop {
+        let Some(left) = end.checked_duration_since(Instant::now()) else {
+            return (String::from_utf8_lossy(&out).into_owned(), false);
+        };
+        match tokio::time::timeout(left, c.read(&mut buf)).await {
+            Ok(Ok(0)) | Ok(Err(_)) => return (String::from_utf8_lossy(&out).into_owned(), true),
+            Ok(Ok(n)) => out.extend_from_slice(&buf[..n]),
+            Err(_) => return (String::from_utf8_lossy(&out).into_owned(), false),
+        }
+    }
+}
+
+async fn session(s: &TestServer, id: &str) -> SessionInfo {
+    reqwest::get(s.url(&format!("/api/sessions/{id}")))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap()
+}
+
+/// Waits until the machine-only session `id` has played `games` games and ended.
+async fn ended(s: &TestServer, id: &str, games: usize) {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let i = session(s, id).await;
+        if i.status == SessionStatus::Ended && i.games >= games {
+            return;
+        }
+        assert!(Instant::now() < deadline, "session {id} never ended: {i:?}");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+}
+
+async fn rematch(s: &TestServer, id: &str) -> reqwest::Response {
+    s.post(&format!("/api/sessions/{id}/rematch"), json!({}))
+        .await
+}
+
+async fn fast_bot_session(s: &TestServer) -> SessionCreated {
+    let r = s
+        .post(
+            "/api/sessions",
+            json!({"scenario": "paper-two-guards", "speed": 100.0, "slots": bots(3)}),
+        )
+        .await;
+    assert_eq!(r.status(), 201);
+    r.json().await.unwrap()
+}
+
+// ---- CPU ----
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn episodes_longer_than_the_step_budget_are_refused_naming_time_limit() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    // The issue's two cases: 10^6 steps of dt = 0.01, and 10^6 steps of dt = 1e-9.
+    let mut tiny_dt = still(60.0, 2);
+    tiny_dt["time_limit"] = json!(0.001);
+    tiny_dt["dt"] = json!(1e-9);
+    for scenario in [still(1e4, 2), tiny_dt] {
+        for (path, body) in [
+            (
+                "/api/sessions",
+                json!({"scenario": scenario, "slots": bots(3)}),
+            ),
+            (
+                "/api/jobs",
+                json!({"scenario": scenario, "trials": 1, "epochs": 1}),
+            ),
+        ] {
+            let (status, e, _) = error_of(s.post(path, body).await).await;
+            assert_eq!(
+                (status, e.code.as_str()),
+                (400, "invalid_scenario"),
+                "{path}"
+            );
+            assert!(
+                e.message
+                    .starts_with("the scenario is not valid: time_limit:"),
+                "{}",
+                e.message
+            );
+            assert!(e.message.contains("100000"), "{}", e.message);
+        }
+    }
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn creating_a_session_does_not_wait_for_its_optimal_payoff() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    // Sixteen players standing still for 10^5 steps, the most the budget allows: its optimal
+    // episode took 1.6 s of one core here (`territory eval` on the same scenario), which the
+    // server used to spend before answering, 16 requests then holding both cores for 13 s.
+    // Answering is now validation and an actor's start, well under 0.5 s for all eight.
+    let heavy = still(1000.0, 15);
+    let t0 = Instant::now();
+    let mut ids = Vec::new();
+    for _ in 0..8 {
+        let r = s
+            .post(
+                "/api/sessions",
+                json!({"scenario": heavy, "slots": bots(16)}),
+            )
+            .await;
+        assert_eq!(r.status(), 201);
+        ids.push(r.json::<SessionCreated>().await.unwrap().session.id);
+    }
+    let took = t0.elapsed();
+    assert!(took < Duration::from_millis(500), "8 creates took {took:?}");
+    // Nobody needs them: deleting the sessions stops their workers, and an ordinary game still
+    // reports its optimal payoff when it ends.
+    let c = reqwest::Client::new();
+    for id in &ids {
+        let r = c
+            .delete(s.url(&format!("/api/sessions/{id}")))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 204);
+    }
+    let created = fast_bot_session(&s).await;
+    let (mut ws, _) = tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
+        .await
+        .unwrap();
+    let ended = loop {
+        match tokio::time::timeout(Duration::from_secs(15), ws.next()).await {
+            Ok(Some(Ok(Message::Text(t)))) if t.as_str().contains("\"type\":\"ended\"") => {
+                break serde_json::from_str::<Value>(t.as_str()).unwrap();
+            }
+            Ok(Some(Ok(_))) => continue,
+            other => panic!("no ended message: {other:?}"),
+        }
+    };
+    assert!(
+        (ended["optimal_payoff"].as_f64().unwrap() - 5.17).abs() < 0.05,
+        "{ended}"
+    );
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_whose_worst_case_exceeds_the_step_budget_is_refused_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    // 64 x 3000 trial-epochs passed the old cap of 200,000; their worst case is 6.9e9
+    // player-steps (x 2 episodes x 6000 steps x 3 players).
+    let r = s
+        .post(
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "trials": 64, "epochs": 3000}),
+        )
+        .await;
+    let (status, e, _) = error_of(r).await;
+    assert_eq!((status, e.code.as_str()), (400, "invalid_job"));
+    assert!(
+        e.message.contains("6912000000 player-steps"),
+        "{}",
+        e.message
+    );
+    assert!(e.message.contains("at most 1000000000"), "{}", e.message);
+    // The paper's 10 x 500 (1.8e8) is fine.
+    let r = s
+        .post(
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "trials": 10, "epochs": 500}),
+        )
+        .await;
+    assert_eq!(r.status(), 201);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_cancelled_job_stops_within_a_second_whatever_its_episode_length() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    // Episodes of 10^5 steps (the budget) with two Apollonius guards: one epoch is about two
+    // seconds here, so a job checked only between epochs ran on for up to that long. Inside an
+    // episode the flag is read every 1024 steps (about 20 ms of this job), so the job stops
+    // well within 1 s of the cancel, including the cancel's own storage write.
+    let job: JobInfo = territory_tests::post_ok(
+        &s.url(""),
+        "/api/jobs",
+        json!({"scenario": still(1000.0, 2), "trials": 1, "epochs": 3, "guards": "apollonius"}),
+    )
+    .await;
+    territory_tests::wait_for_job(&s.url(""), &job.id, 20, |j| j.status == JobStatus::Running)
+        .await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let t0 = Instant::now();
+    let r = s
+        .post(&format!("/api/jobs/{}/cancel", job.id), json!({}))
+        .await;
+    assert_eq!(r.status(), 200);
+    let answered: JobInfo = r.json().await.unwrap();
+    let took = t0.elapsed();
+    assert_eq!(
+        answered.status,
+        JobStatus::Cancelled,
+        "the answer says what happened"
+    );
+    assert!(took < Duration::from_secs(1), "cancel took {took:?}");
+    // The one-job queue is free again: a short job runs to its end.
+    let next: JobInfo = territory_tests::post_ok(
+        &s.url(""),
+        "/api/jobs",
+        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 5}),
+    )
+    .await;
+    let done =
+        territory_tests::wait_for_job(&s.url(""), &next.id, 20, |j| j.status.is_final()).await;
+    assert_eq!(done.status, JobStatus::Succeeded);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_cancel_that_races_the_end_of_a_job_answers_what_happened() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    // Jobs of about 50 ms, cancelled at moments spread over their run: some answers are
+    // `cancelled`, some `succeeded` (or 409 when the job had already ended); each agrees with
+    // what the job is afterwards.
+    for k in 0..8u64 {
+        let job: JobInfo = territory_tests::post_ok(
+            &s.url(""),
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 30, "seed": k}),
+        )
+        .await;
+        tokio::time::sleep(Duration::from_millis(10 * k)).await;
+        let r = s
+            .post(&format!("/api/jobs/{}/cancel", job.id), json!({}))
+            .await;
+        let status = r.status().as_u16();
+        let body: Value = r.json().await.unwrap();
+        let after: JobInfo = reqwest::get(s.url(&format!("/api/jobs/{}", job.id)))
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        assert!(after.status.is_final(), "{after:?}");
+        match status {
+            200 => {
+                let answered: JobInfo = serde_json::from_value(body).unwrap();
+                assert_eq!(answered.status, after.status, "job {k}");
+            }
+            409 => {
+                assert_eq!(body["code"], "job_final");
+                assert!(
+                    body["message"]
+                        .as_str()
+                        .unwrap()
+                        .contains(after.status.as_str())
+                );
+            }
+            other => panic!("cancel answered {other}: {body}"),
+        }
+    }
+    s.stop().await;
+}
+
+// ---- Disk ----
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn machine_only_sessions_store_a_bounded_number_of_games_a_minute() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.sessions.machine_games_per_minute = 3;
+        c.sessions.rematch_burst = 100.0;
+    })
+    .await;
+    let created = fast_bot_session(&s).await;
+    let id = created.session.id.clone();
+    let (mut ws, _) = tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
+        .await
+        .unwrap();
+    let mut endings = Vec::new();
+    for g in 1..=5 {
+        ended(&s, &id, g).await;
+        if g < 5 {
+            assert_eq!(rematch(&s, &id).await.status(), 200);
+        }
+    }
+    while endings.len() < 5 {
+        match tokio::time::timeout(Duration::from_secs(5), ws.next()).await {
+            Ok(Some(Ok(Message::Text(t)))) if t.as_str().contains("\"type\":\"ended\"") => {
+                endings.push(serde_json::from_str::<Value>(t.as_str()).unwrap());
+            }
+            Ok(Some(Ok(_))) => continue,
+            other => panic!("fewer ended messages than games: {other:?}"),
+        }
+    }
+    let stored: Vec<bool> = endings.iter().map(|e| e["game"].is_string()).collect();
+    assert_eq!(stored, [true, true, true, false, false]);
+    assert!(
+        endings[3]["not_stored"]
+            .as_str()
+            .unwrap()
+            .contains("at most 3 games a minute"),
+        "{}",
+        endings[3]
+    );
+    let h: Health = reqwest::get(s.url("/health"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(h.stored.games, 3);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn rematches_are_rate_limited_with_retry_after() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| {
+        // One rematch every 10 s after a burst of 2: the third within seconds is refused.
+        c.sessions.rematch_rate = 0.1;
+        c.sessions.rematch_burst = 2.0;
+    })
+    .await;
+    let id = fast_bot_session(&s).await.session.id;
+    for g in 1..=2 {
+        ended(&s, &id, g).await;
+        assert_eq!(rematch(&s, &id).await.status(), 200);
+    }
+    ended(&s, &id, 3).await;
+    let (status, e, retry) = error_of(rematch(&s, &id).await).await;
+    assert_eq!((status, e.code.as_str()), (429, "rematch_rate"));
+    let retry: u64 = retry.expect("Retry-After").parse().unwrap();
+    assert!((1..=10).contains(&retry), "Retry-After {retry}");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn old_games_are_pruned_in_the_background() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.retention.keep = 2;
+        c.prune_every = Duration::from_millis(100);
+        c.sessions.rematch_burst = 100.0;
+    })
+    .await;
+    let id = fast_bot_session(&s).await.session.id;
+    for g in 1..=5 {
+        ended(&s, &id, g).await;
+        if g < 5 {
+            assert_eq!(rematch(&s, &id).await.status(), 200);
+        }
+    }
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let games: Vec<Value> = reqwest::get(s.url("/api/games?limit=1000"))
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        if games.len() == 2 {
+            break;
+        }
+        assert!(Instant::now() < deadline, "{} games kept", games.len());
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    s.stop().await;
+}
+
+fn policy_file(players: usize) -> Value {
+    let spec =
+        territory::game::Scenario::new(territory::game::builtin("paper-two-guards").unwrap())
+            .unwrap();
+    let p = territory::facl::FaclPolicy::zeros(&spec, 0).to_proto(0);
+    json!({"format": "territory-policy", "version": 1, "scenario": "paper-two-guards", "players": vec![p; players]})
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn policies_are_bounded_per_file_and_per_address_and_hour() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| c.http.policies_per_hour = 20).await;
+    let (status, e, _) = error_of(s.post("/api/policies", policy_file(17)).await).await;
+    assert_eq!((status, e.code.as_str()), (400, "bad_request"));
+    assert!(e.message.contains("at most 16 per file"), "{}", e.message);
+    // 16 players fit a file; the next five would pass the hour's 20.
+    assert_eq!(s.post("/api/policies", policy_file(16)).await.status(), 201);
+    assert_eq!(s.post("/api/policies", policy_file(4)).await.status(), 201);
+    let (status, e, retry) = error_of(s.post("/api/policies", policy_file(1)).await).await;
+    assert_eq!((status, e.code.as_str()), (429, "policy_quota"));
+    assert!(e.message.contains("20 policies an hour"), "{}", e.message);
+    // One policy comes back every 3 minutes.
+    let retry: u64 = retry.expect("Retry-After").parse().unwrap();
+    assert!((170..=180).contains(&retry), "Retry-After {retry}");
+    let h: Health = reqwest::get(s.url("/health"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(h.stored.policies, 20);
+    assert_eq!(h.limits.policies_per_hour, 20);
+    assert_eq!(h.limits.max_policy_players, 16);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn scenarios_with_more_players_than_the_server_allows_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    let r = s
+        .post(
+            "/api/sessions",
+            json!({"scenario": still(60.0, 16), "slots": bots(17)}),
+        )
+        .await;
+    let (status, e, _) = error_of(r).await;
+    assert_eq!((status, e.code.as_str()), (400, "invalid_scenario"));
+    assert!(
+        e.message
+            .contains("players: 17 players; this server allows at most 16"),
+        "{}",
+        e.message
+    );
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn writes_are_refused_with_507_while_the_data_directory_is_low_on_space() {
+    let dir = tempfile::tempdir().unwrap();
+    // No disk has this much free: the reserve is never met.
+    let s = TestServer::start_with(dir.path(), |c| c.min_free = u64::MAX).await;
+    for (path, body) in [
+        ("/api/policies", policy_file(1)),
+        (
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 1}),
+        ),
+    ] {
+        let (status, e, retry) = error_of(s.post(path, body).await).await;
+        assert_eq!(
+            (status, e.code.as_str()),
+            (507, "insufficient_storage"),
+            "{path}"
+        );
+        assert_eq!(retry.as_deref(), Some("60"), "{path}");
+    }
+    // A game still ends and says why it was not stored; reading goes on.
+    let created = fast_bot_session(&s).await;
+    let (mut ws, _) = tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
+        .await
+        .unwrap();
+    let ended = loop {
+        match tokio::time::timeout(Duration::from_secs(15), ws.next()).await {
+            Ok(Some(Ok(Message::Text(t)))) if t.as_str().contains("\"type\":\"ended\"") => {
+                break serde_json::from_str::<Value>(t.as_str()).unwrap();
+            }
+            Ok(Some(Ok(_))) => continue,
+            other => panic!("no ended message: {other:?}"),
+        }
+    };
+    assert!(ended["game"].is_null());
+    assert!(
+        ended["not_stored"].as_str().unwrap().contains("bytes free"),
+        "{ended}"
+    );
+    let h: Health = reqwest::get(s.url("/health"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(h.stored.games + h.stored.jobs + h.stored.policies, 0);
+    assert!(h.free_bytes < h.limits.min_free_bytes);
+    s.stop().await;
+}
+
+// ---- Connections ----
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_body_that_never_finishes_gets_408_and_the_connection_closes() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.http.request_timeout = Duration::from_secs(1);
+    })
+    .await;
+    let t0 = Instant::now();
+    let head = "POST /api/sessions HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 100\r\n\r\n{\"scen";
+    let (text, closed) = raw(s.addr, head.as_bytes(), Duration::from_secs(5)).await;
+    assert!(text.starts_with("HTTP/1.1 408"), "{text}");
+    assert!(text.contains("request_timeout"), "{text}");
+    assert!(closed, "the connection stays open");
+    assert!(t0.elapsed() < Duration::from_secs(3), "{:?}", t0.elapsed());
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_idle_keep_alive_connection_is_closed() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.http.keepalive_timeout = Duration::from_secs(1);
+    })
+    .await;
+    let mut c = tokio::net::TcpStream::connect(s.addr).await.unwrap();
+    c.write_all(b"GET /health HTTP/1.1\r\nHost: x\r\n\r\n")
+        .await
+        .unwrap();
+    let t0 = Instant::now();
+    let (text, closed) = read_until_closed(&mut c, Duration::from_secs(5)).await;
+    assert!(text.starts_with("HTTP/1.1 200"), "{text}");
+    assert!(closed, "an idle connection was held 5 s");
+    let idle = t0.elapsed();
+    assert!(
+        idle >= Duration::from_millis(900) && idle < Duration::from_secs(3),
+        "{idle:?}"
+    );
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn connections_over_the_caps_are_answered_and_closed() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.http.max_http_connections_per_address = 3;
+    })
+    .await;
+    let mut held = Vec::new();
+    for _ in 0..3 {
+        held.push(tokio::net::TcpStream::connect(s.addr).await.unwrap());
+    }
+    let (text, closed) = raw(
+        s.addr,
+        b"GET /health HTTP/1.1\r\nHost: x\r\n\r\n",
+        Duration::from_secs(3),
+    )
+    .await;
+    assert!(text.starts_with("HTTP/1.1 429"), "{text}");
+    assert!(text.contains("retry-after: 1"), "{text}");
+    assert!(text.contains("too_many_connections_from_address"), "{text}");
+    assert!(closed);
+    // A place frees when a connection closes.
+    drop(held.pop());
+    let deadline = Instant::now() + Duration::from_secs(3);
+    loop {
+        let (text, _) = raw(
+            s.addr,
+            b"GET /health HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n",
+            Duration::from_secs(3),
+        )
+        .await;
+        if text.starts_with("HTTP/1.1 200") {
+            break;
+        }
+        assert!(Instant::now() < deadline, "{text}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    drop(held);
+    s.stop().await;
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| c.http.max_http_connections = 2).await;
+    let _a = tokio::net::TcpStream::connect(s.addr).await.unwrap();
+    let _b = tokio::net::TcpStream::connect(s.addr).await.unwrap();
+    let (text, _) = raw(
+        s.addr,
+        b"GET /health HTTP/1.1\r\nHost: x\r\n\r\n",
+        Duration::from_secs(3),
+    )
+    .await;
+    assert!(text.starts_with("HTTP/1.1 503"), "{text}");
+    assert!(text.contains("\"too_many_connections\""), "{text}");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_huge_content_length_gets_413_at_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    for path in ["/api/sessions", "/api/policies"] {
+        let head = format!(
+            "POST {path} HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 1000000000000\r\n\r\n"
+        );
+        let t0 = Instant::now();
+        let (text, _) = raw(s.addr, head.as_bytes(), Duration::from_secs(3)).await;
+        assert!(text.starts_with("HTTP/1.1 413"), "{path}: {text}");
+        assert!(text.contains("\"too_large\""), "{text}");
+        assert!(t0.elapsed() < Duration::from_secs(1), "{:?}", t0.elapsed());
+    }
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn api_requests_are_rate_limited_per_address_with_retry_after() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.http.rest_rate = 2.0;
+        c.http.rest_burst = 5;
+    })
+    .await;
+    let c = reqwest::Client::new();
+    let mut codes = Vec::new();
+    for _ in 0..8 {
+        let r = c.get(s.url("/api/scenarios")).send().await.unwrap();
+        codes.push(r.status().as_u16());
+        if r.status() == 429 {
+            let (_, e, retry) = error_of(r).await;
+            assert_eq!(e.code, "rate_limited");
+            assert!(retry.is_some(), "429 without Retry-After");
+        }
+    }
+    // The burst of 5 passes; at 2 a second, the next three within milliseconds do not.
+    assert_eq!(codes[..5], [200; 5]);
+    assert_eq!(codes[5..], [429; 3]);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_429_and_503_carries_retry_after() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.sessions.max_sessions = 1;
+        c.jobs.queue = 1;
+        c.http.max_connections = 1;
+    })
+    .await;
+    let created = fast_bot_session(&s).await;
+    let (status, e, retry) = error_of(
+        s.post(
+            "/api/sessions",
+            json!({"scenario": "paper-two-guards", "slots": bots(3)}),
+        )
+        .await,
+    )
+    .await;
+    assert_eq!((status, e.code.as_str()), (503, "too_many_sessions"));
+    assert!(retry.is_some());
+    let long = json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 20000});
+    let first: JobInfo = territory_tests::post_ok(&s.url(""), "/api/jobs", long.clone()).await;
+    territory_tests::wait_for_job(&s.url(""), &first.id, 20, |j| {
+        j.status == JobStatus::Running
+    })
+    .await;
+    assert_eq!(s.post("/api/jobs", long.clone()).await.status(), 201);
+    let (status, e, retry) = error_of(s.post("/api/jobs", long).await).await;
+    assert_eq!((status, e.code.as_str()), (429, "queue_full"));
+    assert!(retry.is_some());
+    let _ws = tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
+        .await
+        .unwrap();
+    let (status, code, retry) = territory_tests::ws_refusal_retry(s.ws_url(&created.ws_path)).await;
+    assert_eq!((status, code.as_str()), (503, "too_many_connections"));
+    assert!(retry.is_some());
+    s.stop().await;
+}
+
+#[test]
+fn refusals_under_a_cap_are_warnings_logged_once_per_interval() {
+    use std::io::Read;
+    let dir = tempfile::tempdir().unwrap();
+    let mut cmd = std::process::Command::new(territory_tests::territory_bin());
+    cmd.args([
+        "serve",
+        "--bind",
+        "127.0.0.1:0",
+        "--no-bootstrap",
+        "--max-sessions",
+        "1",
+    ])
+    .arg("--data")
+    .arg(dir.path())
+    .env("RUST_LOG", "info");
+    let mut child = cmd
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(child.stdout.take().unwrap()),
+        &mut line,
+    )
+    .unwrap();
+    let base = line
+        .trim()
+        .strip_prefix("territory listening on ")
+        .unwrap()
+        .to_owned();
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    rt.block_on(async {
+        let body = json!({"scenario": "paper-two-guards", "slots": bots(3)});
+        assert_eq!(
+            territory_tests::post_to(&base, "/api/sessions", body.clone())
+                .await
+                .status(),
+            201
+        );
+        for _ in 0..30 {
+            let r = territory_tests::post_to(&base, "/api/sessions", body.clone()).await;
+            assert_eq!(r.status(), 503);
+        }
+    });
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let mut log = String::new();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut log)
+        .unwrap();
+    assert!(!log.contains("ERROR"), "{log}");
+    let warnings: Vec<&str> = log
+        .lines()
+        .filter(|l| l.contains("WARN") && l.contains("too_many_sessions"))
+        .collect();
+    // 30 refusals well within one 10 s interval: one line, counting the first.
+    assert_eq!(warnings.len(), 1, "{log}");
+    assert!(warnings[0].contains("refused=1"), "{}", warnings[0]);
+}
+
+// ---- Smaller ----
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_empty_token_is_a_bad_token_not_a_spectator() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    let created: SessionCreated = s
+        .post("/api/sessions", json!({"scenario": "paper-two-guards"}))
+        .await
+        .json()
+        .await
+        .unwrap();
+    let (status, code) =
+        territory_tests::ws_refusal(s.ws_url(&format!("{}?token=", created.ws_path))).await;
+    assert_eq!((status, code.as_str()), (403, "bad_token"));
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn malformed_paths_and_queries_answer_json_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    let id = fast_bot_session(&s).await.session.id;
+    for slot in ["abc", "-1", "99999999999999999999999"] {
+        let r = s
+            .post(
+                &format!("/api/sessions/{id}/slots/{slot}/policy"),
+                json!({}),
+            )
+            .await;
+        let (status, e, _) = error_of(r).await;
+        assert_eq!((status, e.code.as_str()), (400, "bad_path"), "{slot}");
+        assert!(!e.message.is_empty());
+    }
+    for limit in ["0", "1001", "-3", "x"] {
+        let r = reqwest::get(s.url(&format!("/api/games?limit={limit}")))
+            .await
+            .unwrap();
+        let (status, e, _) = error_of(r).await;
+        assert_eq!(status, 400, "{limit}");
+        assert!(e.message.contains("1 to 1000"), "{}", e.message);
+    }
+    // A method a route does not have: JSON too, with Allow.
+    let r = reqwest::Client::new()
+        .put(s.url("/api/jobs"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 405);
+    assert!(r.headers().get("allow").is_some());
+    let (_, e, _) = error_of(r).await;
+    assert_eq!(e.code, "method_not_allowed");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pages_carry_security_headers_and_options_answers_with_allow() {
+    let dir = tempfile::tempdir().unwrap();
+    let web = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../web"));
+    let s = TestServer::start_with(dir.path(), |c| c.http.web_dir = Some(web)).await;
+    for path in ["/", "/api/scenarios"] {
+        let r = reqwest::get(s.url(path)).await.unwrap();
+        assert_eq!(r.status(), 200, "{path}");
+        let h = r.headers();
+        let csp = h.get("content-security-policy").unwrap().to_str().unwrap();
+        assert!(
+            csp.contains("default-src 'self'") && csp.contains("frame-ancestors 'none'"),
+            "{csp}"
+        );
+        assert_eq!(h.get("x-content-type-options").unwrap(), "nosniff");
+        assert_eq!(h.get("x-frame-options").unwrap(), "DENY");
+        assert_eq!(h.get("referrer-policy").unwrap(), "no-referrer");
+    }
+    let r = reqwest::Client::new()
+        .request(reqwest::Method::OPTIONS, s.url("/api/sessions"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 204);
+    let allow = r
+        .headers()
+        .get("allow")
+        .unwrap()
+        .to_str()
+        .unwrap()
+        .to_owned();
+    for m in ["GET", "POST", "OPTIONS"] {
+        assert!(allow.contains(m), "{allow}");
+    }
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn extreme_but_finite_numbers_are_refused_naming_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    let paper: Value =
+        serde_json::to_value(territory::game::builtin("paper-two-guards").unwrap()).unwrap();
+    for (pointer, value, field) in [
+        ("/capture_radius", 1e300, "capture_radius"),
+        ("/arena/x_max", 1e308, "arena.x_max"),
+        ("/players/2/speed", 1e308, "players[2].speed"),
+    ] {
+        let mut sc = paper.clone();
+        *sc.pointer_mut(pointer).unwrap() = json!(value);
+        let r = s
+            .post("/api/sessions", json!({"scenario": sc, "slots": bots(3)}))
+            .await;
+        let (status, e, _) = error_of(r).await;
+        assert_eq!(
+            (status, e.code.as_str()),
+            (400, "invalid_scenario"),
+            "{field}"
+        );
+        assert!(e.message.contains(&format!("{field}: ")), "{}", e.message);
+    }
+    s.stop().await;
+}
