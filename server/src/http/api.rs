@@ -134,7 +134,8 @@ pub async fn list_sessions(State(s): State<AppState>) -> Json<Vec<SessionInfo>> 
 /// Creates a live session; returns one token per human slot.
 #[utoipa::path(post, path = "/api/sessions", tag = "sessions", request_body = CreateSession,
     responses((status = 201, body = SessionCreated), (status = 400, body = proto::api::ErrorBody), (status = 404, body = proto::api::ErrorBody),
-              (status = 422, body = proto::api::ErrorBody), (status = 503, body = proto::api::ErrorBody)))]
+              (status = 422, body = proto::api::ErrorBody), (status = 429, body = proto::api::ErrorBody, description = "`rate_limited`, with Retry-After"),
+              (status = 503, body = proto::api::ErrorBody, description = "`too_many_sessions`, with Retry-After")))]
 pub async fn create_session(
     State(s): State<AppState>,
     ApiJson(req): ApiJson<CreateSession>,
@@ -201,7 +202,8 @@ pub async fn delete_session(
 
 /// Starts an ended game again from the test starts.
 #[utoipa::path(post, path = "/api/sessions/{id}/rematch", tag = "sessions", params(("id" = String, Path)),
-    responses((status = 200, body = SessionInfo), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody)))]
+    responses((status = 200, body = SessionInfo), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody),
+              (status = 429, body = proto::api::ErrorBody, description = "`rematch_rate`, with Retry-After")))]
 pub async fn rematch(
     State(s): State<AppState>,
     Path(id): Path<String>,
@@ -216,7 +218,9 @@ pub async fn rematch(
 
 /// Stores the current policy of a `facl` slot (with what it learned while playing).
 #[utoipa::path(post, path = "/api/sessions/{id}/slots/{slot}/policy", tag = "sessions", params(("id" = String, Path), ("slot" = usize, Path)),
-    responses((status = 201, body = SavedPolicy), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody)))]
+    responses((status = 201, body = SavedPolicy), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody),
+              (status = 429, body = proto::api::ErrorBody, description = "`policy_quota`, with Retry-After"),
+              (status = 507, body = proto::api::ErrorBody, description = "`insufficient_storage`, with Retry-After")))]
 pub async fn save_slot_policy(
     State(s): State<AppState>,
     ClientIp(ip): ClientIp,
@@ -243,7 +247,8 @@ pub async fn list_jobs(State(s): State<AppState>) -> Result<Json<Vec<JobInfo>>, 
 /// Queues a training job.
 #[utoipa::path(post, path = "/api/jobs", tag = "jobs", request_body = CreateJob,
     responses((status = 201, body = JobInfo), (status = 400, body = proto::api::ErrorBody), (status = 422, body = proto::api::ErrorBody),
-              (status = 429, body = proto::api::ErrorBody)))]
+              (status = 429, body = proto::api::ErrorBody, description = "`queue_full` or `rate_limited`, with Retry-After"),
+              (status = 507, body = proto::api::ErrorBody, description = "`insufficient_storage`, with Retry-After")))]
 pub async fn create_job(
     State(s): State<AppState>,
     ApiJson(req): ApiJson<CreateJob>,
@@ -474,7 +479,8 @@ pub async fn get_policy(
 /// its scenario (a built-in name) when it names one.
 #[utoipa::path(post, path = "/api/policies", tag = "policies", request_body = PolicyFile,
     responses((status = 201, body = PoliciesCreated), (status = 400, body = proto::api::ErrorBody), (status = 413, body = proto::api::ErrorBody),
-              (status = 422, body = proto::api::ErrorBody)))]
+              (status = 422, body = proto::api::ErrorBody), (status = 429, body = proto::api::ErrorBody, description = "`policy_quota` or `rate_limited`, with Retry-After"),
+              (status = 507, body = proto::api::ErrorBody, description = "`insufficient_storage`, with Retry-After")))]
 pub async fn upload_policy(
     State(s): State<AppState>,
     ClientIp(ip): ClientIp,
@@ -598,7 +604,7 @@ pub struct GamesQuery {
 }
 
 /// Finished games, newest first.
-#[utoipa::path(get, path = "/api/games", tag = "games", params(GamesQuery), responses((status = 200, body = Vec<GameInfo>)))]
+#[utoipa::path(get, path = "/api/games", tag = "games", params(GamesQuery), responses((status = 200, body = Vec<GameInfo>), (status = 400, body = proto::api::ErrorBody)))]
 pub async fn list_games(
     State(s): State<AppState>,
     Query(q): Query<GamesQuery>,
