@@ -1,13 +1,13 @@
 //! REST bodies of the server's API (`/api/...`), documented in the served OpenAPI document.
 
 use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
 
 use crate::scenario::{Role, ScenarioSpec};
 use crate::train::TrainSummary;
 
 /// Every error of the API: a machine-readable code and a message a person can act on.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ErrorBody {
     /// Stable identifier, e.g. `not_found`, `invalid_scenario`, `bad_request`, `queue_full`.
     pub code: String,
@@ -16,7 +16,8 @@ pub struct ErrorBody {
 }
 
 /// A scenario: a built-in name, or a full scenario document.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(untagged)]
 pub enum ScenarioRef {
     /// The name of a built-in scenario, e.g. `paper-two-guards`.
@@ -26,7 +27,8 @@ pub enum ScenarioRef {
 }
 
 /// One entry of `GET /api/scenarios`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ScenarioSummary {
     pub name: String,
     pub description: String,
@@ -35,7 +37,8 @@ pub struct ScenarioSummary {
 }
 
 /// Who drives a player slot of a live session.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum SlotController {
     /// A WebSocket client holding the slot's token steers it.
@@ -54,7 +57,8 @@ pub enum SlotController {
 }
 
 /// `POST /api/sessions`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct CreateSession {
     pub scenario: ScenarioRef,
@@ -72,7 +76,8 @@ pub struct CreateSession {
 }
 
 /// A slot of a session as reported by the API.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct SlotInfo {
     pub slot: usize,
     pub role: Role,
@@ -87,7 +92,8 @@ pub struct SlotInfo {
 }
 
 /// A human slot's secret: present it as `?token=` on the WebSocket to steer that slot.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct SlotToken {
     pub slot: usize,
     /// 128 random bits, hex.
@@ -95,7 +101,8 @@ pub struct SlotToken {
 }
 
 /// `POST /api/sessions` answer.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct SessionCreated {
     pub session: SessionInfo,
     /// One token per human slot; shown only here.
@@ -105,7 +112,8 @@ pub struct SessionCreated {
 }
 
 /// A session's lifecycle.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum SessionStatus {
     /// Waiting for every human slot to connect.
@@ -118,7 +126,8 @@ pub enum SessionStatus {
 }
 
 /// `GET /api/sessions/{id}` and the entries of `GET /api/sessions`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct SessionInfo {
     pub id: String,
     pub scenario: String,
@@ -135,13 +144,15 @@ pub struct SessionInfo {
 }
 
 /// `POST /api/sessions/{id}/slots/{slot}/policy` answer: the slot's current policy, stored.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct SavedPolicy {
     pub policy: PolicyInfo,
 }
 
 /// `POST /api/jobs`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct CreateJob {
     pub scenario: ScenarioRef,
@@ -178,7 +189,8 @@ fn default_seed() -> u64 {
 }
 
 /// A training job's lifecycle.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum JobStatus {
     Queued,
@@ -221,7 +233,8 @@ impl JobStatus {
 }
 
 /// How far a job has come.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct JobProgress {
     /// Epochs finished, summed over trials.
     pub epochs_done: usize,
@@ -233,7 +246,8 @@ pub struct JobProgress {
 }
 
 /// `GET /api/jobs/{id}` and the entries of `GET /api/jobs`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct JobInfo {
     pub id: String,
     pub label: Option<String>,
@@ -261,7 +275,8 @@ pub struct JobInfo {
 }
 
 /// `GET /api/jobs/{id}/curve`: the mean test payoff per epoch so far.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct JobCurve {
     /// Mean over trials of the test payoff of epoch k (k = 1..). While the job runs, epoch k
     /// averages the trials that have finished it (trials may run one after another); once it has
@@ -275,7 +290,8 @@ pub struct JobCurve {
 }
 
 /// A stored policy (one player's controller).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct PolicyInfo {
     pub id: String,
     pub role: Role,
@@ -300,13 +316,15 @@ pub struct PolicyInfo {
 }
 
 /// `POST /api/policies` answer.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct PoliciesCreated {
     pub policies: Vec<PolicyInfo>,
 }
 
 /// `GET /api/policies/default`: the learned guard pair a new player meets.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct DefaultGuards {
     pub scenario: String,
     /// Guard policy ids, in guard slot order; empty while the bootstrap job is still training.
@@ -317,7 +335,8 @@ pub struct DefaultGuards {
 }
 
 /// One player of a finished game.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct GamePlayer {
     pub slot: usize,
     pub role: Role,
@@ -327,7 +346,8 @@ pub struct GamePlayer {
 }
 
 /// A finished game, as listed by `GET /api/games`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct GameInfo {
     pub id: String,
     pub session: String,
@@ -344,7 +364,8 @@ pub struct GameInfo {
 }
 
 /// `GET /api/games/{id}`: a finished game with everything needed to replay it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct GameRecord {
     pub info: GameInfo,
     pub scenario: ScenarioSpec,
@@ -353,14 +374,16 @@ pub struct GameRecord {
 
 /// A recorded trajectory: `frames[k][slot] = [x, y, heading, active]` at time k * dt, single
 /// precision (about 1e-6 of the arena: plenty for a replay).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct TrajectoryData {
     pub dt: f64,
     pub frames: Vec<Vec<[f32; 4]>>,
 }
 
 /// `GET /health`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Health {
     /// `ok`.
     pub status: String,
@@ -377,7 +400,8 @@ pub struct Health {
 }
 
 /// Rows stored, by kind.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct StoredTotals {
     pub jobs: u64,
     pub policies: u64,
@@ -385,7 +409,8 @@ pub struct StoredTotals {
 }
 
 /// The budgets of a server, as configured.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Limits {
     /// `time_limit / dt` of a session's or a job's scenario, at most.
     pub max_episode_steps: u64,

@@ -6,7 +6,6 @@
 //! to play in instead of silently misreading the weights.
 
 use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
 
 use crate::scenario::{AnglePartition, Role};
 
@@ -16,7 +15,8 @@ pub const POLICY_FORMAT: &str = "territory-policy";
 pub const POLICY_VERSION: u32 = 1;
 
 /// A set of learned controllers, one per player that learned.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct PolicyFile {
     /// Always [`POLICY_FORMAT`].
@@ -33,7 +33,8 @@ pub struct PolicyFile {
 }
 
 /// Provenance of a learned policy.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct PolicyOrigin {
     /// Training job id, when trained by the server.
@@ -50,7 +51,8 @@ pub struct PolicyOrigin {
 }
 
 /// One player's fuzzy actor (W) and critic (zeta) over its rule base.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct PlayerPolicy {
     /// Slot index in the scenario it was trained in.
@@ -65,7 +67,8 @@ pub struct PlayerPolicy {
 }
 
 /// The triangular partition of one input.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum InputPartition {
     /// An angle on [-pi, pi].

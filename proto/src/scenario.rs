@@ -6,10 +6,10 @@
 //! validates it and refuses impossible values with a message that names the field.
 
 use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
 
 /// A complete game setup: arena, territory, rules, players, rewards and learning settings.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct ScenarioSpec {
     /// Short identifier, for listings and file names.
@@ -69,7 +69,8 @@ fn default_steering_gain() -> f64 {
 }
 
 /// An axis-aligned rectangle.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct ArenaSpec {
     pub x_min: f64,
@@ -90,7 +91,8 @@ impl Default for ArenaSpec {
 }
 
 /// The arena rule.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum ArenaRule {
     /// The paper's rule: a step that would leave the arena leaves the position unchanged (the
@@ -102,7 +104,8 @@ pub enum ArenaRule {
 }
 
 /// The circular territory.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct TerritorySpec {
     pub center: [f64; 2],
@@ -119,7 +122,8 @@ impl Default for TerritorySpec {
 }
 
 /// Whether a player defends or attacks the territory.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Role {
     Guard,
@@ -136,7 +140,8 @@ impl Role {
 }
 
 /// A position and heading (radians from the global x axis).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct Pose {
     pub x: f64,
@@ -145,7 +150,8 @@ pub struct Pose {
 }
 
 /// One player slot.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct PlayerSpec {
     pub role: Role,
@@ -158,7 +164,8 @@ pub struct PlayerSpec {
 }
 
 /// A rectangle of start positions and an interval of start headings.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct RegionSpec {
     pub x: [f64; 2],
@@ -173,7 +180,8 @@ fn default_heading_range() -> [f64; 2] {
 }
 
 /// Reward weights.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct RewardSpec {
     /// D of eq. (23): weight of the invader's progress toward the territory.
@@ -215,7 +223,8 @@ impl Default for RewardSpec {
 }
 
 /// How the angle input's fuzzy sets are laid out on [-pi, pi].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum AnglePartition {
     /// The sets are spread evenly around the circle; the set next to -pi is the one next to +pi.
@@ -226,7 +235,8 @@ pub enum AnglePartition {
 }
 
 /// What the TD target uses for the value of the next state when a step ends the episode.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum TerminalValue {
     /// V(x_{t+1}) = 0 at capture or arrival (the state after the end is worth nothing); the time
@@ -238,7 +248,8 @@ pub enum TerminalValue {
 }
 
 /// Fuzzy controller and actor-critic settings.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct FaclSpec {
     /// Discount factor gamma.
@@ -337,7 +348,8 @@ impl Default for FaclSpec {
 }
 
 /// The boundary of a guard's capture region used by the optimal policy.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum ApolloniusBoundary {
     /// The guard captures at P when |GP| - R_C <= lambda |IP| (a Cartesian oval): the capture
@@ -349,7 +361,8 @@ pub enum ApolloniusBoundary {
 }
 
 /// Optimal-policy settings.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct ApolloniusSpec {
     #[serde(default)]

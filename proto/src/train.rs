@@ -2,12 +2,12 @@
 //! returns it.
 
 use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
 
 use crate::scenario::ScenarioSpec;
 
 /// Everything a training run reports besides its per-epoch curve.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct TrainSummary {
     /// The scenario exactly as trained (overrides applied).
     pub scenario: ScenarioSpec,
@@ -44,7 +44,8 @@ pub struct TrainSummary {
 }
 
 /// How many episodes ended each way.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct OutcomeCounts {
     pub captured: usize,
     pub reached: usize,

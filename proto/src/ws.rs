@@ -2,7 +2,6 @@
 //! frames, one message per frame, tagged by `type`. See docs/protocol.md.
 
 use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
 
 use crate::api::{SessionStatus, SlotInfo};
 use crate::scenario::{Role, ScenarioSpec};
@@ -12,7 +11,8 @@ use crate::scenario::{Role, ScenarioSpec};
 pub const PROTOCOL_VERSION: u32 = 1;
 
 /// Messages a client sends.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ClientMessage {
     /// Optional first message: the protocol version the client speaks.
@@ -27,7 +27,8 @@ pub enum ClientMessage {
 }
 
 /// Messages the server sends.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum ServerMessage {
     /// First message on every connection.
@@ -43,7 +44,8 @@ pub enum ServerMessage {
 }
 
 /// Who the connection is.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Identity {
     /// Controls `slot`.
@@ -52,7 +54,8 @@ pub enum Identity {
     Spectator,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Welcome {
     pub protocol: u32,
     pub session: String,
@@ -70,7 +73,8 @@ pub struct Welcome {
     pub reconnect: Option<String>,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct StatusMessage {
     pub status: SessionStatus,
     /// Seconds left of the countdown, while counting down.
@@ -79,7 +83,8 @@ pub struct StatusMessage {
 }
 
 /// One player in a `state`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct PlayerState {
     pub slot: usize,
     pub role: Role,
@@ -89,7 +94,8 @@ pub struct PlayerState {
     pub active: bool,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct StateMessage {
     /// Steps since the game started.
     pub tick: u64,
@@ -103,7 +109,8 @@ pub struct StateMessage {
 }
 
 /// The Apollonius construction at this tick, for drawing.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Overlay {
     /// One per (guard, active invader) pair: eqs. (29)-(30).
     pub circles: Vec<OverlayCircle>,
@@ -111,7 +118,8 @@ pub struct Overlay {
     pub optimal: Vec<OverlayPoint>,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct OverlayCircle {
     pub guard: usize,
     pub invader: usize,
@@ -125,7 +133,8 @@ pub struct OverlayCircle {
     pub normal: Option<[f64; 2]>,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct OverlayPoint {
     pub invader: usize,
     pub point: [f64; 2],
@@ -133,7 +142,8 @@ pub struct OverlayPoint {
     pub payoff: f64,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct EndedMessage {
     /// `captured`, `reached`, `mixed` or `timeout`.
     pub outcome: String,
@@ -150,7 +160,8 @@ pub struct EndedMessage {
     pub not_stored: Option<String>,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ErrorMessage {
     /// `malformed`, `unknown_type`, `protocol_version`, `not_a_player`, `non_finite`,
     /// `not_ended`, `rate_limited`, `too_large`.

@@ -1,17 +1,9 @@
-//! Territory: the guarding-a-territory game, fuzzy actor-critic learners, the Apollonius optimal
-//! policy, and the server and CLI around them.
-//!
-//! The core folders (`game`, `fuzzy`, `facl`, `apollonius`, `policies`, `train`) are pure: they
-//! take time steps and random generators as arguments and never touch tokio, axum, storage, the
-//! clock or the terminal. The shell (`cli`, `plots`, `storage`, `sessions`, `jobs`, `http`, `serve`) does
-//! the I/O. See ARCHITECTURE.md.
+//! Territory's shell: the server and the CLI around the pure core (`territory-core`: `game`,
+//! `fuzzy`, `facl`, `apollonius`, `policies`, `train`, re-exported here under the same names).
+//! The shell (`cli`, `plots`, `storage`, `sessions`, `jobs`, `http`, `serve`) does the I/O. See
+//! ARCHITECTURE.md.
 
-pub mod apollonius;
-pub mod facl;
-pub mod fuzzy;
-pub mod game;
-pub mod policies;
-pub mod train;
+pub use territory_core::{apollonius, facl, fuzzy, game, policies, train};
 
 #[cfg(test)]
 mod fuzz_tests;
