@@ -36,24 +36,86 @@ pub struct ScenarioSummary {
     pub invaders: usize,
 }
 
-/// Who drives a player slot of a live session.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// Who plays a slot: the one vocabulary of sessions (`slots`), jobs (`guards`, `invader`,
+/// `slots`) and the CLI (whose text forms [`Controller::from_str`] parses).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub enum SlotController {
-    /// A WebSocket client holding the slot's token steers it.
+pub enum Controller {
+    /// A WebSocket client holding the slot's token steers it (sessions only).
     Human,
     /// The Apollonius optimal policy.
     Apollonius,
     /// Straight for the territory (invader) or the nearest invader (guard).
     Straight,
-    /// A stored FACL policy; with `learn` it keeps learning (online FACL, exploring) while it
-    /// plays.
+    /// A FACL controller: a stored policy (`policy`, a policy id; a file on the CLI), or zero
+    /// weights without one. With `learn` it keeps learning (online FACL, exploring) while it
+    /// plays; `learn` defaults to true without a policy and to false with one.
     Facl {
-        policy: String,
-        #[serde(default)]
-        learn: bool,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        policy: Option<String>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        learn: Option<bool>,
     },
+}
+
+impl Controller {
+    /// Whether a FACL controller learns (false for every other kind).
+    pub fn learns(&self) -> bool {
+        match self {
+            Controller::Facl { policy, learn } => learn.unwrap_or(policy.is_none()),
+            _ => false,
+        }
+    }
+
+    /// The stored policy (or file) a FACL controller starts from.
+    pub fn policy(&self) -> Option<&str> {
+        match self {
+            Controller::Facl { policy, .. } => policy.as_deref(),
+            _ => None,
+        }
+    }
+
+    /// `human`, `apollonius`, `straight`, `facl` or `facl-learning`.
+    pub fn label(&self) -> &'static str {
+        match self {
+            Controller::Human => "human",
+            Controller::Apollonius => "apollonius",
+            Controller::Straight => "straight",
+            Controller::Facl { .. } if self.learns() => "facl-learning",
+            Controller::Facl { .. } => "facl",
+        }
+    }
+}
+
+impl std::str::FromStr for Controller {
+    type Err = String;
+
+    /// The text forms: `human`, `apollonius` (or `optimal`), `straight`, `facl` (zero weights,
+    /// learning), `facl:REF` (the policy REF, learning from it where the context learns),
+    /// `frozen:REF` (the policy REF, never learning).
+    fn from_str(s: &str) -> Result<Self, String> {
+        let facl = |policy: &str, learn| Controller::Facl {
+            policy: Some(policy.to_owned()),
+            learn: Some(learn),
+        };
+        match s {
+            "human" => Ok(Controller::Human),
+            "apollonius" | "optimal" => Ok(Controller::Apollonius),
+            "straight" => Ok(Controller::Straight),
+            "facl" => Ok(Controller::Facl {
+                policy: None,
+                learn: Some(true),
+            }),
+            _ => match s.split_once(':') {
+                Some(("facl", r)) if !r.is_empty() => Ok(facl(r, true)),
+                Some(("frozen", r)) if !r.is_empty() => Ok(facl(r, false)),
+                _ => Err(format!(
+                    "unknown controller {s:?}: use human, apollonius, straight, facl, facl:POLICY or frozen:POLICY"
+                )),
+            },
+        }
+    }
 }
 
 /// `POST /api/sessions`.
@@ -65,7 +127,7 @@ pub struct CreateSession {
     /// One controller per player slot, in slot order. Missing: every guard `apollonius`, every
     /// invader `human`.
     #[serde(default)]
-    pub slots: Option<Vec<SlotController>>,
+    pub slots: Option<Vec<Controller>>,
     /// Game seconds per real second; above 1 only for sessions without a human slot. Default 1.
     #[serde(default)]
     pub speed: Option<f64>,
@@ -166,16 +228,50 @@ pub struct CreateJob {
     /// `facl.beta0=0.1`.
     #[serde(default)]
     pub overrides: Vec<String>,
-    /// Controller of every guard during training: `facl` (learns, default), `apollonius`,
-    /// `straight`, or `policy:ID` (a stored policy, frozen).
-    #[serde(default)]
-    pub guards: Option<String>,
+    /// Controller of every guard during training (default `{"kind": "facl"}`: learns from
+    /// zeros). A stored policy plays frozen unless `learn` is set, in which case training goes
+    /// on from it. `human` is refused.
+    /// The text forms of the CLI (`apollonius`, `facl:ID`, `frozen:ID`) are accepted too, and
+    /// `policy:ID` (a stored policy, frozen) as jobs stored before this vocabulary say.
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "controller_or_text"
+    )]
+    pub guards: Option<Controller>,
     /// Controller of every invader, as for `guards`.
-    #[serde(default)]
-    pub invader: Option<String>,
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "controller_or_text"
+    )]
+    pub invader: Option<Controller>,
+    /// One controller per slot, in slot order, instead of `guards` and `invader`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slots: Option<Vec<Controller>>,
     /// A name for listings.
     #[serde(default)]
     pub label: Option<String>,
+}
+
+/// A controller as its JSON object or as one of its text forms.
+fn controller_or_text<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<Option<Controller>, D::Error> {
+    use serde::de::Error;
+    match Option::<serde_json::Value>::deserialize(d)? {
+        None | Some(serde_json::Value::Null) => Ok(None),
+        Some(serde_json::Value::String(text)) => {
+            let text = match text.strip_prefix("policy:") {
+                Some(id) => format!("frozen:{id}"),
+                None => text,
+            };
+            text.parse().map(Some).map_err(D::Error::custom)
+        }
+        Some(v) => Controller::deserialize(v)
+            .map(Some)
+            .map_err(D::Error::custom),
+    }
 }
 
 fn default_trials() -> usize {

@@ -16,4 +16,5 @@ pub mod jobs;
 pub mod plots;
 pub mod serve;
 pub mod sessions;
+pub mod slots;
 pub mod storage;

@@ -102,6 +102,7 @@ pub fn bootstrap_request() -> CreateJob {
         overrides: vec![],
         guards: None,
         invader: None,
+        slots: None,
         label: Some(BOOTSTRAP_LABEL.into()),
     }
 }

@@ -5,48 +5,15 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 use anyhow::{Context, Result, bail};
-use proto::{PolicyFile, Role};
+use proto::api::Controller;
+use proto::{PlayerPolicy, PolicyFile, Role};
 
-use crate::facl::FaclPolicy;
 use crate::game::Scenario;
+use crate::train::SlotSetup;
 
-/// A controller named on the command line.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum ControllerArg {
-    /// `apollonius`: the optimal policy.
-    Apollonius,
-    /// `straight`: the naive baseline.
-    Straight,
-    /// `facl`: a FACL learner from zeros (only `train`).
-    Facl,
-    /// `facl:FILE`: the learned policy in FILE (in `train` it goes on learning from there).
-    FaclFile(PathBuf),
-    /// `frozen:FILE`: the policy in FILE, never learning.
-    Frozen(PathBuf),
-}
-
-impl FromStr for ControllerArg {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "apollonius" | "optimal" => Ok(Self::Apollonius),
-            "straight" => Ok(Self::Straight),
-            "facl" => Ok(Self::Facl),
-            _ => {
-                if let Some(f) = s.strip_prefix("facl:") {
-                    Ok(Self::FaclFile(f.into()))
-                } else if let Some(f) = s.strip_prefix("frozen:") {
-                    Ok(Self::Frozen(f.into()))
-                } else {
-                    Err(format!(
-                        "unknown controller {s:?}: use apollonius, straight, facl, facl:FILE or frozen:FILE"
-                    ))
-                }
-            }
-        }
-    }
-}
+/// A controller named on the command line: `proto`'s one vocabulary, in its text forms
+/// (`apollonius`, `straight`, `facl`, `facl:FILE`, `frozen:FILE`), a policy named by its file.
+pub type ControllerArg = Controller;
 
 /// `SLOT=CONTROLLER`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -107,12 +74,50 @@ pub struct PolicyLoader {
 }
 
 impl PolicyLoader {
-    pub fn policy_for(
+    /// Each slot's setup, through the core's one conversion, the policy files read here.
+    /// `learning` is whether the command trains (a `human` slot never plays here).
+    pub fn setups(
+        &mut self,
+        scenario: &Scenario,
+        controllers: &[Controller],
+        learning: bool,
+    ) -> Result<Vec<SlotSetup>> {
+        let mut out = Vec::with_capacity(controllers.len());
+        for (slot, c) in controllers.iter().enumerate() {
+            match c {
+                Controller::Human => bail!("slot {slot}: `human` plays only in a live session"),
+                Controller::Facl { policy: None, .. } if !learning => {
+                    bail!("slot {slot}: `facl` needs a policy file here: facl:FILE")
+                }
+                _ => {}
+            }
+            let body = match c.policy() {
+                Some(path) => Some(self.entry_for(scenario, slot, Path::new(path))?.clone()),
+                None => None,
+            };
+            let setup =
+                SlotSetup::from_proto(scenario, slot, c, body.as_ref()).with_context(|| {
+                    format!(
+                        "{} does not fit slot {slot} of {}",
+                        c.policy().unwrap_or("the controller"),
+                        scenario.name()
+                    )
+                })?;
+            // Nothing learns outside training; a policy plays as it is.
+            out.push(match setup {
+                SlotSetup::Learn { init: Some(p) } if !learning => SlotSetup::Frozen(p),
+                s => s,
+            });
+        }
+        Ok(out)
+    }
+
+    fn entry_for(
         &mut self,
         scenario: &Scenario,
         slot: usize,
         path: &Path,
-    ) -> Result<FaclPolicy> {
+    ) -> Result<&PlayerPolicy> {
         if !self.files.contains_key(path) {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("reading policy file {}", path.display()))?;
@@ -146,12 +151,6 @@ impl PolicyLoader {
             .iter()
             .filter(|p| p.role == role)
             .count();
-        FaclPolicy::from_proto(scenario, slot, entries[k % entries.len()]).with_context(|| {
-            format!(
-                "{} does not fit slot {slot} of {}",
-                path.display(),
-                scenario.name()
-            )
-        })
+        Ok(entries[k % entries.len()])
     }
 }

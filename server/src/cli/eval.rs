@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::Result;
 use clap::Args;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -11,7 +11,7 @@ use serde::Serialize;
 use super::ScenarioArgs;
 use super::controllers::{ControllerArg, PolicyLoader, SlotArg, resolve};
 use super::output::{FinalPlayer, final_players, write_trajectory_csv};
-use crate::facl::{FaclAgent, Rates};
+use crate::facl::Rates;
 use crate::game::Game;
 use crate::plots::{TrajectoryPlot, trajectories};
 use crate::policies::{Controller, Match, Trajectory, optimal_episode};
@@ -55,21 +55,12 @@ struct EvalResult {
 pub fn run(args: EvalArgs) -> Result<()> {
     let scenario = args.scenario.load()?;
     let choice = resolve(&scenario, &args.guards, &args.invader, &args.player)?;
-    let mut loader = PolicyLoader::default();
-    let mut controllers = Vec::with_capacity(choice.len());
-    for (slot, c) in choice.iter().enumerate() {
-        controllers.push(match c {
-            ControllerArg::Apollonius => Controller::Apollonius,
-            ControllerArg::Straight => Controller::Straight,
-            ControllerArg::Facl => {
-                bail!("slot {slot}: `facl` needs a policy file in eval: facl:FILE")
-            }
-            ControllerArg::FaclFile(p) | ControllerArg::Frozen(p) => Controller::facl(
-                FaclAgent::new(loader.policy_for(&scenario, slot, p)?),
-                false,
-            ),
-        });
-    }
+    let controllers: Vec<Controller> = PolicyLoader::default()
+        .setups(&scenario, &choice, false)?
+        .iter()
+        .enumerate()
+        .map(|(slot, s)| s.controller(&scenario, slot))
+        .collect();
     let labels: Vec<String> = controllers.iter().map(|c| c.label().to_owned()).collect();
     let game = Game::new(scenario.clone());
     let mut m = Match::new(game.clone(), controllers);

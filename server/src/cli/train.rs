@@ -14,7 +14,7 @@ use super::ScenarioArgs;
 use super::controllers::{ControllerArg, PolicyLoader, SlotArg, resolve};
 use super::output::{policy_file, write_json, write_trajectory_csv};
 use crate::plots::{CurvePlot, TrajectoryPlot, payoff_curve, trajectories};
-use crate::train::{Progress, SlotSetup, TrainConfig, summarize};
+use crate::train::{Progress, TrainConfig, summarize};
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
@@ -60,19 +60,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     );
     let scenario = args.scenario.load()?;
     let choice = resolve(&scenario, &args.guards, &args.invader, &args.player)?;
-    let mut loader = PolicyLoader::default();
-    let mut slots = Vec::with_capacity(choice.len());
-    for (slot, c) in choice.iter().enumerate() {
-        slots.push(match c {
-            ControllerArg::Facl => SlotSetup::Learn { init: None },
-            ControllerArg::FaclFile(p) => SlotSetup::Learn {
-                init: Some(loader.policy_for(&scenario, slot, p)?),
-            },
-            ControllerArg::Frozen(p) => SlotSetup::Frozen(loader.policy_for(&scenario, slot, p)?),
-            ControllerArg::Apollonius => SlotSetup::Apollonius,
-            ControllerArg::Straight => SlotSetup::Straight,
-        });
-    }
+    let slots = PolicyLoader::default().setups(&scenario, &choice, true)?;
     let cfg = TrainConfig {
         scenario: scenario.clone(),
         slots,

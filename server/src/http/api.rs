@@ -13,7 +13,7 @@ use futures_util::stream::Stream;
 use proto::api::{
     CreateJob, CreateSession, DefaultGuards, GameInfo, GameRecord, Health, JobCurve, JobInfo,
     PoliciesCreated, PolicyInfo, SavedPolicy, ScenarioRef, ScenarioSummary, SessionCreated,
-    SessionInfo, SlotController, SlotToken,
+    SessionInfo, SlotToken,
 };
 use proto::{PolicyFile, Role, ScenarioSpec};
 use serde::Deserialize;
@@ -36,7 +36,7 @@ fn resolve_scenario(r: &ScenarioRef) -> Result<Scenario, ApiError> {
         ScenarioRef::Name(n) => builtin(n).ok_or_else(|| {
             let names: Vec<&str> = BUILTIN.iter().map(|(n, _)| *n).collect();
             ApiError::not_found(format!(
-                "no built-in scenario {n:?}; there are {}",
+                "no built-in scenario {n:?}; GET /api/scenarios lists them ({})",
                 names.join(", ")
             ))
         })?,
@@ -146,8 +146,8 @@ pub async fn create_session(
             .players()
             .iter()
             .map(|p| match p.role {
-                Role::Guard => SlotController::Apollonius,
-                Role::Invader => SlotController::Human,
+                Role::Guard => proto::api::Controller::Apollonius,
+                Role::Invader => proto::api::Controller::Human,
             })
             .collect()
     });

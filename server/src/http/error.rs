@@ -11,6 +11,7 @@ use serde::de::DeserializeOwned;
 
 use crate::jobs::JobError;
 use crate::sessions::SessionError;
+use crate::slots::SlotsError;
 use crate::storage::StorageError;
 
 /// An error answer.
@@ -131,10 +132,7 @@ impl From<SessionError> for ApiError {
                 Self::new(StatusCode::TOO_MANY_REQUESTS, "rematch_rate", msg)
                     .retry_after(retry.as_secs_f64().ceil() as u64)
             }
-            SessionError::UnknownPolicy(_) => Self::not_found(msg),
-            SessionError::PolicyMismatch { .. } => {
-                Self::new(StatusCode::BAD_REQUEST, "policy_mismatch", msg)
-            }
+            SessionError::Slots(e) => e.into(),
             SessionError::Full(_) => {
                 Self::new(StatusCode::SERVICE_UNAVAILABLE, "too_many_sessions", msg).retry_after(5)
             }
@@ -142,6 +140,20 @@ impl From<SessionError> for ApiError {
             SessionError::NotFacl(_) => Self::new(StatusCode::CONFLICT, "not_facl", msg),
             SessionError::NoSlot(_) => Self::not_found(msg),
             SessionError::Storage(s) => s.into(),
+        }
+    }
+}
+
+impl From<SlotsError> for ApiError {
+    fn from(e: SlotsError) -> Self {
+        let msg = e.to_string();
+        match e {
+            SlotsError::Count { .. } | SlotsError::Human(_) => {
+                Self::new(StatusCode::BAD_REQUEST, "invalid_slots", msg)
+            }
+            SlotsError::UnknownPolicy { .. } => Self::not_found(msg),
+            SlotsError::Mismatch(_) => Self::new(StatusCode::BAD_REQUEST, "policy_mismatch", msg),
+            SlotsError::Storage(s) => s.into(),
         }
     }
 }
@@ -155,7 +167,8 @@ impl From<JobError> for ApiError {
             JobError::QueueFull(_) => {
                 Self::new(StatusCode::TOO_MANY_REQUESTS, "queue_full", msg).retry_after(10)
             }
-            JobError::NotFound(_) | JobError::UnknownPolicy(_) => Self::not_found(msg),
+            JobError::NotFound(_) | JobError::UnknownScenario(_) => Self::not_found(msg),
+            JobError::Slots(e) => e.into(),
             JobError::Final(..) => Self::new(StatusCode::CONFLICT, "job_final", msg),
             JobError::Storage(s) => s.into(),
         }

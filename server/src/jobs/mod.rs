@@ -7,13 +7,12 @@ use std::panic::AssertUnwindSafe;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
 
+use proto::PlayerPolicy;
 use proto::api::{CreateJob, JobCurve, JobInfo, JobProgress, JobStatus, PolicyInfo, ScenarioRef};
-use proto::{PlayerPolicy, Role};
 use tokio::sync::{mpsc, watch};
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
-use crate::facl::FaclPolicy;
 use crate::game::{Scenario, builtin};
 use crate::ids::{new_id, now_ms};
 use crate::plots::{CurvePlot, TrajectoryPlot, payoff_curve, trajectories};
@@ -81,8 +80,12 @@ pub enum JobError {
     QueueFull(usize),
     #[error("no job {0}")]
     NotFound(String),
-    #[error("no policy {0}")]
-    UnknownPolicy(String),
+    /// A built-in scenario name that does not exist.
+    #[error("no built-in scenario {0:?}; GET /api/scenarios lists them")]
+    UnknownScenario(String),
+    /// The controllers do not fit the scenario's slots.
+    #[error(transparent)]
+    Slots(#[from] crate::slots::SlotsError),
     #[error("job {0} is {1} and cannot be cancelled")]
     Final(String, &'static str),
     #[error(transparent)]
@@ -206,8 +209,9 @@ impl Jobs {
             )));
         }
         let spec = match &req.scenario {
-            ScenarioRef::Name(n) => builtin(n)
-                .ok_or_else(|| JobError::Invalid(format!("no built-in scenario {n:?}")))?,
+            ScenarioRef::Name(n) => {
+                builtin(n).ok_or_else(|| JobError::UnknownScenario(n.clone()))?
+            }
             ScenarioRef::Spec(s) => (**s).clone(),
         };
         let overrides = req
@@ -235,12 +239,9 @@ impl Jobs {
                 self.cfg.max_player_steps
             )));
         }
-        for (which, c) in [("guards", &req.guards), ("invader", &req.invader)] {
-            if let Some(c) = c {
-                self.parse_setup(&scenario, c, 0)
-                    .map_err(|e| JobError::Invalid(format!("{which}: {e}")))?;
-            }
-        }
+        // Every slot's controller checked against its own slot (role, rule base), now and again
+        // when the job runs (a policy it names may have been deleted meanwhile).
+        self.setups(&scenario, req)?;
         let now = now_ms();
         let info = JobInfo {
             id: new_id("j"),
@@ -272,33 +273,25 @@ impl Jobs {
         })
     }
 
-    /// `facl`, `apollonius`, `straight` or `policy:ID` for the slot.
-    fn parse_setup(
-        &self,
-        scenario: &Scenario,
-        text: &str,
-        slot: usize,
-    ) -> Result<SlotSetup, String> {
-        Ok(match text {
-            "facl" => SlotSetup::Learn { init: None },
-            "apollonius" => SlotSetup::Apollonius,
-            "straight" => SlotSetup::Straight,
-            _ => {
-                let Some(id) = text.strip_prefix("policy:") else {
-                    return Err(format!(
-                        "unknown controller {text:?}: use facl, apollonius, straight or policy:ID"
-                    ));
-                };
-                let (_, body) = self
-                    .storage
-                    .policy(id)
-                    .map_err(|e| e.to_string())?
-                    .ok_or_else(|| format!("no policy {id}"))?;
-                SlotSetup::Frozen(
-                    FaclPolicy::from_proto(scenario, slot, &body).map_err(|e| e.to_string())?,
-                )
-            }
-        })
+    /// Each slot's setup: the request's `slots`, or `guards` and `invader` per role, every
+    /// unnamed one learning from zeros.
+    fn setups(&self, scenario: &Scenario, req: &CreateJob) -> Result<Vec<SlotSetup>, JobError> {
+        let controllers = crate::slots::per_slot(
+            scenario,
+            req.slots.as_deref(),
+            req.guards.as_ref(),
+            req.invader.as_ref(),
+            |_| proto::api::Controller::Facl {
+                policy: None,
+                learn: None,
+            },
+        );
+        Ok(crate::slots::setups(
+            &self.storage,
+            scenario,
+            &controllers,
+            false,
+        )?)
     }
 
     /// Validates, stores and queues a job. Blocking (storage): call from `spawn_blocking`.
@@ -515,15 +508,9 @@ impl Jobs {
         String,
     > {
         let scenario = Scenario::new(row.scenario.clone()).map_err(|e| e.to_string())?;
-        let mut slots = Vec::with_capacity(scenario.players().len());
-        for (slot, p) in scenario.players().iter().enumerate() {
-            let text = match p.role {
-                Role::Guard => row.request.guards.as_deref(),
-                Role::Invader => row.request.invader.as_deref(),
-            }
-            .unwrap_or("facl");
-            slots.push(self.parse_setup(&scenario, text, slot)?);
-        }
+        let slots = self
+            .setups(&scenario, &row.request)
+            .map_err(|e| e.to_string())?;
         let cfg = TrainConfig {
             scenario: scenario.clone(),
             slots,

@@ -17,8 +17,8 @@ use std::time::{Duration, Instant};
 use axum::extract::ws::Utf8Bytes;
 use proto::Role;
 use proto::api::{
-    GameInfo, GamePlayer, GameRecord, PolicyInfo, SessionInfo, SessionStatus, SlotController,
-    SlotInfo, TrajectoryData,
+    Controller as ProtoController, GameInfo, GamePlayer, GameRecord, PolicyInfo, SessionInfo,
+    SessionStatus, SlotInfo, TrajectoryData,
 };
 use proto::ws::{
     EndedMessage, Overlay, OverlayCircle, OverlayPoint, PlayerState, ServerMessage, StateMessage,
@@ -32,7 +32,7 @@ use tokio_util::task::TaskTracker;
 
 use crate::apollonius::{Boundary, Planner, apollonius_circle};
 use crate::budget::{ScenarioBudget, SlidingCount, TokenBucket};
-use crate::facl::{FaclAgent, FaclPolicy, Rates};
+use crate::facl::Rates;
 use crate::game::{Game, Scenario};
 use crate::ids::{new_id, now_ms, random_seed};
 use crate::policies::{Controller, Match};
@@ -102,16 +102,9 @@ pub enum SessionError {
         burst: f64,
         retry: Duration,
     },
-    /// A policy id is unknown.
-    #[error("no policy {0}")]
-    UnknownPolicy(String),
-    /// A stored policy does not fit its slot.
-    #[error("policy {id} does not fit slot {slot}: {reason}")]
-    PolicyMismatch {
-        id: String,
-        slot: usize,
-        reason: String,
-    },
+    /// The controllers do not fit the scenario's slots.
+    #[error(transparent)]
+    Slots(#[from] crate::slots::SlotsError),
     /// The server already hosts its maximum number of sessions.
     #[error("the server already hosts {0} sessions; try again later")]
     Full(usize),
@@ -132,25 +125,16 @@ pub enum SessionError {
 #[derive(Debug, Clone)]
 pub struct SlotMeta {
     pub role: Role,
-    pub controller: SlotController,
+    pub controller: ProtoController,
 }
 
 impl SlotMeta {
     fn label(&self) -> &'static str {
-        match &self.controller {
-            SlotController::Human => "human",
-            SlotController::Apollonius => "apollonius",
-            SlotController::Straight => "straight",
-            SlotController::Facl { learn: true, .. } => "facl-learning",
-            SlotController::Facl { learn: false, .. } => "facl",
-        }
+        self.controller.label()
     }
 
     fn policy(&self) -> Option<String> {
-        match &self.controller {
-            SlotController::Facl { policy, .. } => Some(policy.clone()),
-            _ => None,
-        }
+        self.controller.policy().map(str::to_owned)
     }
 }
 
@@ -381,7 +365,7 @@ impl SessionHandle {
 /// A session to create: validated scenario, one controller per slot, the policies they load.
 pub struct NewSession {
     pub scenario: Scenario,
-    pub slots: Vec<SlotController>,
+    pub slots: Vec<ProtoController>,
     pub speed: f64,
     pub countdown: Option<f64>,
 }
@@ -469,16 +453,10 @@ impl Sessions {
     ) -> Result<(Arc<SessionHandle>, Tokens), SessionError> {
         self.cfg.budget.check(&new.scenario)?;
         let n = new.scenario.players().len();
-        if new.slots.len() != n {
-            return Err(SessionError::InvalidSlots(format!(
-                "the scenario has {n} player slots but {} controllers were given",
-                new.slots.len()
-            )));
-        }
         let humans = new
             .slots
             .iter()
-            .filter(|s| matches!(s, SlotController::Human))
+            .filter(|s| matches!(s, ProtoController::Human))
             .count();
         if !new.speed.is_finite() || new.speed <= 0.0 || new.speed > self.cfg.max_speed {
             return Err(SessionError::InvalidSlots(format!(
@@ -497,30 +475,13 @@ impl Sessions {
                 "countdown must be 0 to 30 seconds, got {countdown}"
             )));
         }
-        let mut controllers = Vec::with_capacity(n);
-        for (slot, c) in new.slots.iter().enumerate() {
-            controllers.push(match c {
-                SlotController::Human => Controller::External {
-                    heading: new.scenario.players()[slot].start.heading,
-                },
-                SlotController::Apollonius => Controller::Apollonius,
-                SlotController::Straight => Controller::Straight,
-                SlotController::Facl { policy, learn } => {
-                    let (_, body) = self
-                        .storage
-                        .policy(policy)?
-                        .ok_or_else(|| SessionError::UnknownPolicy(policy.clone()))?;
-                    let p = FaclPolicy::from_proto(&new.scenario, slot, &body).map_err(|e| {
-                        SessionError::PolicyMismatch {
-                            id: policy.clone(),
-                            slot,
-                            reason: e.to_string(),
-                        }
-                    })?;
-                    Controller::facl(FaclAgent::new(p), *learn)
-                }
-            });
-        }
+        let controllers: Vec<Controller> =
+            crate::slots::setups(&self.storage, &new.scenario, &new.slots, true)?
+                .iter()
+                .enumerate()
+                .map(|(slot, s)| s.controller(&new.scenario, slot))
+                .collect();
+        debug_assert_eq!(controllers.len(), n);
         let mut map = self.map.write().unwrap_or_else(|e| e.into_inner());
         if map.len() >= self.cfg.max_sessions {
             return Err(SessionError::Full(self.cfg.max_sessions));
@@ -529,7 +490,7 @@ impl Sessions {
         let human: Vec<bool> = new
             .slots
             .iter()
-            .map(|s| matches!(s, SlotController::Human))
+            .map(|s| matches!(s, ProtoController::Human))
             .collect();
         let (keys, tokens) = SlotKeys::new(&human, self.cfg.reclaim);
         let (cmd, cmd_rx) = mpsc::channel(64);
@@ -845,7 +806,7 @@ impl Actor {
 
     fn step(&mut self) {
         for (slot, meta) in self.handle.slots.iter().enumerate() {
-            if matches!(meta.controller, SlotController::Human) {
+            if matches!(meta.controller, ProtoController::Human) {
                 let heading = f64::from_bits(self.handle.inputs[slot].load(Ordering::Relaxed));
                 *self.m.controller_mut(slot) = Controller::External { heading };
             }

@@ -603,6 +603,7 @@ mod tests {
                 overrides: vec![],
                 guards: None,
                 invader: None,
+                slots: None,
                 label: None,
             },
             scenario: crate::game::builtin("paper-two-guards").unwrap(),

@@ -61,11 +61,20 @@ pub enum StepEnd {
     Truncated,
 }
 
+/// "a guard", "an invader".
+fn a(role: &str) -> String {
+    if role.starts_with(['a', 'e', 'i', 'o', 'u']) {
+        format!("an {role}")
+    } else {
+        format!("a {role}")
+    }
+}
+
 /// A policy file entry that does not fit the player it was given to.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PolicyMismatch {
     /// The policy was learned for the other role.
-    #[error("the policy is for a {found}, but slot {slot} is a {wanted}")]
+    #[error("the policy is for {}, but slot {slot} is {}", a(found), a(wanted))]
     Role {
         slot: usize,
         wanted: &'static str,

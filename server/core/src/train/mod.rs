@@ -35,6 +35,17 @@ pub enum SlotSetup {
     Apollonius,
     /// Plays the straight-line baseline.
     Straight,
+    /// Steered from outside (a person in a live session); never in training.
+    Human,
+}
+
+/// A controller that does not fit the slot it was given for.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("slot {slot} ({role}): {reason}")]
+pub struct SlotMismatch {
+    pub slot: usize,
+    pub role: &'static str,
+    pub reason: String,
 }
 
 impl SlotSetup {
@@ -45,6 +56,72 @@ impl SlotSetup {
             SlotSetup::Frozen(_) => "facl (frozen)",
             SlotSetup::Apollonius => "apollonius",
             SlotSetup::Straight => "straight",
+            SlotSetup::Human => "human",
+        }
+    }
+
+    /// The one conversion of a `proto` controller into a slot's setup, checked against the slot
+    /// it is for: its role, the rule base the scenario gives it. `policy` is the body of the
+    /// policy the controller names (loaded by the caller: from storage, or from a file).
+    pub fn from_proto(
+        scenario: &Scenario,
+        slot: usize,
+        controller: &proto::api::Controller,
+        policy: Option<&proto::PlayerPolicy>,
+    ) -> Result<Self, SlotMismatch> {
+        use proto::api::Controller as C;
+        let Some(player) = scenario.players().get(slot) else {
+            return Err(SlotMismatch {
+                slot,
+                role: "none",
+                reason: format!("the scenario has {} slots", scenario.players().len()),
+            });
+        };
+        let mismatch = |reason: String| SlotMismatch {
+            slot,
+            role: player.role.as_str(),
+            reason,
+        };
+        Ok(match controller {
+            C::Human => SlotSetup::Human,
+            C::Apollonius => SlotSetup::Apollonius,
+            C::Straight => SlotSetup::Straight,
+            C::Facl { .. } => {
+                let init = match (controller.policy(), policy) {
+                    (None, _) => None,
+                    (Some(id), Some(body)) => Some(
+                        FaclPolicy::from_proto(scenario, slot, body)
+                            .map_err(|e| mismatch(format!("policy {id}: {e}")))?,
+                    ),
+                    (Some(id), None) => {
+                        return Err(mismatch(format!("policy {id} was not given")));
+                    }
+                };
+                match (init, controller.learns()) {
+                    (init, true) => SlotSetup::Learn { init },
+                    (Some(p), false) => SlotSetup::Frozen(p),
+                    (None, false) => SlotSetup::Frozen(FaclPolicy::zeros(scenario, slot)),
+                }
+            }
+        })
+    }
+
+    /// The controller that plays this setup (a human slot holds its start heading until the
+    /// shell sets one).
+    pub fn controller(&self, scenario: &Scenario, slot: usize) -> Controller {
+        match self {
+            SlotSetup::Learn { init } => {
+                let policy = init
+                    .clone()
+                    .unwrap_or_else(|| FaclPolicy::zeros(scenario, slot));
+                Controller::facl(FaclAgent::new(policy), true)
+            }
+            SlotSetup::Frozen(p) => Controller::facl(FaclAgent::new(p.clone()), false),
+            SlotSetup::Apollonius => Controller::Apollonius,
+            SlotSetup::Straight => Controller::Straight,
+            SlotSetup::Human => Controller::External {
+                heading: scenario.players()[slot].start.heading,
+            },
         }
     }
 }
@@ -233,17 +310,7 @@ fn controllers(cfg: &TrainConfig) -> Vec<Controller> {
     cfg.slots
         .iter()
         .enumerate()
-        .map(|(slot, s)| match s {
-            SlotSetup::Learn { init } => {
-                let policy = init
-                    .clone()
-                    .unwrap_or_else(|| FaclPolicy::zeros(&cfg.scenario, slot));
-                Controller::facl(FaclAgent::new(policy), true)
-            }
-            SlotSetup::Frozen(p) => Controller::facl(FaclAgent::new(p.clone()), false),
-            SlotSetup::Apollonius => Controller::Apollonius,
-            SlotSetup::Straight => Controller::Straight,
-        })
+        .map(|(slot, s)| s.controller(&cfg.scenario, slot))
         .collect()
 }
 
