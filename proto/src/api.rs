@@ -493,6 +493,9 @@ pub struct Health {
     pub free_bytes: u64,
     /// Every budget this server enforces (docs/operations.md lists what a refusal looks like).
     pub limits: Limits,
+    /// The sessions' storage writer: writes waiting, and refused because its queue was full.
+    pub store_waiting: usize,
+    pub store_refused: u64,
 }
 
 /// Rows stored, by kind.

@@ -150,8 +150,16 @@ impl Server {
         let token = CancellationToken::new();
         let tracker = TaskTracker::new();
         let jobs = Jobs::start(storage.clone(), cfg.jobs.clone(), token.clone(), &tracker);
+        let writer = crate::storage::StoreWriter::start(
+            storage.clone(),
+            cfg.sessions.store_queue,
+            cfg.sessions.store_delay,
+            token.clone(),
+            &tracker,
+        );
         let sessions = Sessions::new(
             storage.clone(),
+            writer,
             cfg.sessions.clone(),
             token.clone(),
             tracker.clone(),

@@ -908,3 +908,152 @@ async fn extreme_but_finite_numbers_are_refused_naming_the_field() {
     }
     s.stop().await;
 }
+
+// ---- Storage never on a session's tick ----
+
+/// Reads a spectator's states for `d`: their ticks, and the largest gap between two.
+async fn watch(ws: &mut Ws, d: Duration) -> (Vec<u64>, Duration) {
+    let end = Instant::now() + d;
+    let (mut ticks, mut gap, mut last) = (Vec::new(), Duration::ZERO, None::<Instant>);
+    while let Some(left) = end.checked_duration_since(Instant::now()) {
+        if let Ok(Some(Ok(Message::Text(t)))) = tokio::time::timeout(left, ws.next()).await
+            && t.as_str().starts_with("{\"type\":\"state\"")
+        {
+            let v: Value = serde_json::from_str(t.as_str()).unwrap();
+            ticks.push(v["tick"].as_u64().unwrap());
+            let now = Instant::now();
+            if let Some(l) = last {
+                gap = gap.max(now - l);
+            }
+            last = Some(now);
+        }
+    }
+    (ticks, gap)
+}
+
+type Ws =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// A machine-only session that runs for 1000 s, and a spectator of it.
+async fn watched(s: &TestServer) -> Ws {
+    let r = s
+        .post(
+            "/api/sessions",
+            json!({"scenario": still(1000.0, 2), "slots": [{"kind": "facl"}, {"kind": "apollonius"}, {"kind": "straight"}]}),
+        )
+        .await;
+    assert_eq!(r.status(), 201);
+    let c: SessionCreated = r.json().await.unwrap();
+    let (ws, _) = tokio_tungstenite::connect_async(s.ws_url(&c.ws_path))
+        .await
+        .unwrap();
+    ws
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn saving_a_policy_does_not_stop_the_session_while_storage_is_slow() {
+    let dir = tempfile::tempdir().unwrap();
+    // Every write takes 2 s: a session that waited on it would send nothing meanwhile.
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.sessions.store_delay = Some(Duration::from_secs(2));
+    })
+    .await;
+    let mut ws = watched(&s).await;
+    let id = session_ids(&s).await.remove(0);
+    let save = {
+        let url = s.url(&format!("/api/sessions/{id}/slots/0/policy"));
+        tokio::spawn(async move { reqwest::Client::new().post(url).send().await.unwrap() })
+    };
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let (ticks, gap) = watch(&mut ws, Duration::from_millis(1500)).await;
+    // 150 states in 1.5 s at 100 Hz; the bound leaves a fifth to this machine's scheduling
+    // (the server tests ask 190 of 200).
+    assert!(
+        ticks.len() >= 120,
+        "{} states, largest gap {gap:?}",
+        ticks.len()
+    );
+    assert!(!save.is_finished(), "the slow write answered early");
+    let r = save.await.unwrap();
+    assert_eq!(r.status(), 201, "{}", r.text().await.unwrap());
+    s.stop().await;
+}
+
+async fn session_ids(s: &TestServer) -> Vec<String> {
+    let list: Vec<SessionInfo> = reqwest::get(s.url("/api/sessions"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    list.into_iter().map(|i| i.id).collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_hundred_games_stored_at_once_leave_other_sessions_ticking() {
+    // Two servers doing the same work, 200 fast games ending within about a second, one storing
+    // them and one not (its machine-only sessions may store none): a spectator of a long game on
+    // each. The storing side must deliver every state, with a largest gap within 5 ticks of the
+    // largest the other side sees in the same rounds (the machine's own jitter is in both).
+    let (da, db) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let storing = TestServer::start(da.path()).await;
+    let not_storing =
+        TestServer::start_with(db.path(), |c| c.sessions.machine_games_per_minute = 0).await;
+    let mut gaps = [Vec::new(), Vec::new()];
+    for round in 0..2 {
+        for (k, s) in [&storing, &not_storing].into_iter().enumerate() {
+            let mut ws = watched(s).await;
+            watch(&mut ws, Duration::from_millis(300)).await;
+            let burst = {
+                let base = s.url("");
+                tokio::spawn(async move {
+                    for _ in 0..200 {
+                        let r = territory_tests::post_to(
+                            &base,
+                            "/api/sessions",
+                            json!({"scenario": "paper-two-guards", "speed": 100.0, "slots": bots(3)}),
+                        )
+                        .await;
+                        assert_eq!(r.status(), 201);
+                    }
+                })
+            };
+            let (ticks, gap) = watch(&mut ws, Duration::from_millis(2500)).await;
+            burst.await.unwrap();
+            let skipped: Vec<_> = ticks.windows(2).filter(|w| w[1] != w[0] + 1).collect();
+            assert!(
+                skipped.is_empty(),
+                "round {round}, server {k}: states skipped {skipped:?}"
+            );
+            gaps[k].push(gap);
+        }
+    }
+    let worst = |g: &[Duration]| g.iter().copied().max().unwrap();
+    let (with, without) = (worst(&gaps[0]), worst(&gaps[1]));
+    eprintln!(
+        "largest gaps per round: storing {:?}, not storing {:?}",
+        gaps[0], gaps[1]
+    );
+    assert!(
+        with <= without + Duration::from_millis(50),
+        "largest gap {with:?} storing, {without:?} not ({gaps:?})"
+    );
+    // Every game of the storing side is there.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let h: Health = reqwest::get(storing.url("/health"))
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        if h.stored.games >= 400 {
+            assert_eq!(h.store_refused, 0);
+            break;
+        }
+        assert!(Instant::now() < deadline, "{} games stored", h.stored.games);
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    storing.stop().await;
+    not_storing.stop().await;
+}

@@ -74,6 +74,8 @@ pub async fn health(State(s): State<AppState>) -> Result<Json<Health>, ApiError>
         },
         free_bytes: free,
         limits: (*s.limits).clone(),
+        store_waiting: s.sessions.writer().waiting(),
+        store_refused: s.sessions.writer().refused(),
     }))
 }
 

@@ -140,6 +140,9 @@ impl From<SessionError> for ApiError {
             SessionError::NotFacl(_) => Self::new(StatusCode::CONFLICT, "not_facl", msg),
             SessionError::NoSlot(_) => Self::not_found(msg),
             SessionError::Storage(s) => s.into(),
+            SessionError::StoreBusy(_) => {
+                Self::new(StatusCode::SERVICE_UNAVAILABLE, "store_busy", msg).retry_after(1)
+            }
         }
     }
 }

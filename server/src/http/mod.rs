@@ -21,6 +21,7 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 pub use error::ApiError;
+pub(crate) use refusals::note as note_refusal;
 
 use crate::jobs::Jobs;
 use crate::sessions::Sessions;

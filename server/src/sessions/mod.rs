@@ -64,6 +64,10 @@ pub struct SessionConfig {
     pub machine_games_per_minute: usize,
     /// Optimal payoffs computed at once, at most (each is one episode on the blocking pool).
     pub optimal_workers: usize,
+    /// Finished games and saved policies waiting for the storage writer, at most.
+    pub store_queue: usize,
+    /// A delay before every write of the storage writer, for tests; `None` in service.
+    pub store_delay: Option<Duration>,
 }
 
 impl Default for SessionConfig {
@@ -79,6 +83,8 @@ impl Default for SessionConfig {
             rematch_burst: 5.0,
             machine_games_per_minute: 6,
             optimal_workers: 2,
+            store_queue: 4096,
+            store_delay: None,
         }
     }
 }
@@ -119,6 +125,9 @@ pub enum SessionError {
     /// Storage failed.
     #[error(transparent)]
     Storage(#[from] crate::storage::StorageError),
+    /// The storage writer's queue is full.
+    #[error("the server is storing {0} things already; try again shortly")]
+    StoreBusy(usize),
 }
 
 /// A slot as created.
@@ -377,6 +386,7 @@ pub type Tokens = Vec<(usize, String)>;
 pub struct Sessions {
     map: RwLock<HashMap<String, Arc<SessionHandle>>>,
     storage: Arc<Storage>,
+    writer: Arc<crate::storage::StoreWriter>,
     optimal: Arc<optimal::OptimalPayoffs>,
     cfg: SessionConfig,
     shutdown: CancellationToken,
@@ -386,6 +396,7 @@ pub struct Sessions {
 impl Sessions {
     pub fn new(
         storage: Arc<Storage>,
+        writer: Arc<crate::storage::StoreWriter>,
         cfg: SessionConfig,
         shutdown: CancellationToken,
         tracker: TaskTracker,
@@ -393,6 +404,7 @@ impl Sessions {
         Arc::new(Self {
             map: RwLock::new(HashMap::new()),
             storage,
+            writer,
             optimal: optimal::OptimalPayoffs::new(cfg.optimal_workers),
             cfg,
             shutdown,
@@ -402,6 +414,11 @@ impl Sessions {
 
     pub fn config(&self) -> &SessionConfig {
         &self.cfg
+    }
+
+    /// The storage writer of the sessions.
+    pub fn writer(&self) -> &crate::storage::StoreWriter {
+        &self.writer
     }
 
     pub fn get(&self, id: &str) -> Option<Arc<SessionHandle>> {
@@ -551,7 +568,6 @@ impl Sessions {
         let actor = Actor {
             handle: handle.clone(),
             sessions: Arc::downgrade(self),
-            storage: self.storage.clone(),
             m: Match::new(game, controllers),
             rng: ChaCha8Rng::seed_from_u64(random_seed()),
             status,
@@ -559,6 +575,8 @@ impl Sessions {
             countdown_left: (countdown / new.scenario.spec().dt).round() as u64,
             optimal: None,
             optimal_rx: Some(optimal_rx),
+            ending: None,
+            writer: self.writer.clone(),
             store_budget: (humans == 0).then(|| {
                 SlidingCount::new(self.cfg.machine_games_per_minute, Duration::from_secs(60))
             }),
@@ -576,10 +594,18 @@ impl Sessions {
     }
 }
 
+/// A game that is over, on its way to storage and to its `ended` message.
+struct Ending {
+    summary: crate::policies::EpisodeSummary,
+    finished_ms: i64,
+    trajectory: Vec<[f32; 4]>,
+    /// Handed to the storage writer: the game's info and the writer's answer.
+    commit: Option<(GameInfo, oneshot::Receiver<Result<(), StorageError>>)>,
+}
+
 struct Actor {
     handle: Arc<SessionHandle>,
     sessions: std::sync::Weak<Sessions>,
-    storage: Arc<Storage>,
     m: Match,
     rng: ChaCha8Rng,
     status: SessionStatus,
@@ -588,6 +614,9 @@ struct Actor {
     /// The payoff of optimal play from the test starts, once computed.
     optimal: Option<f64>,
     optimal_rx: Option<oneshot::Receiver<f64>>,
+    /// The game that ended and whose `ended` message is not out yet.
+    ending: Option<Ending>,
+    writer: Arc<crate::storage::StoreWriter>,
     /// Games stored in the last minute, for sessions without a human slot.
     store_budget: Option<SlidingCount>,
     rematches: TokenBucket,
@@ -631,13 +660,19 @@ impl Actor {
                 v = async { self.optimal_rx.as_mut().expect("guarded").await }, if self.optimal_rx.is_some() => {
                     self.optimal = v.ok();
                     self.optimal_rx = None;
+                    self.advance_end();
+                }
+                r = async {
+                    (&mut self.ending.as_mut().and_then(|e| e.commit.as_mut()).expect("guarded").1).await
+                }, if self.ending.as_ref().is_some_and(|e| e.commit.is_some()) => {
+                    self.committed(r);
                 }
                 due = interval.tick() => {
                     let late = due.elapsed();
                     if late > tick * 100 {
                         interval.reset();
                     }
-                    if !self.tick().await {
+                    if !self.tick() {
                         break;
                     }
                     // Making up missed ticks: let the subscribers' writers run between them, or
@@ -686,7 +721,8 @@ impl Actor {
         match c {
             Command::SlotsChanged => {}
             Command::Rematch(reply) => {
-                if self.status != SessionStatus::Ended {
+                // A game whose `ended` is not out yet has not ended for its players.
+                if self.status != SessionStatus::Ended || self.ending.is_some() {
                     let _ = reply.send(Err(SessionError::NotEnded));
                     return;
                 }
@@ -718,13 +754,31 @@ impl Actor {
                 self.publish_state();
                 let _ = reply.send(Ok(()));
             }
-            Command::SavePolicy(slot, reply) => {
-                let _ = reply.send(self.save_policy(slot).await);
-            }
+            Command::SavePolicy(slot, reply) => match self.save_policy(slot) {
+                // The writer answers; the actor does not wait for the commit.
+                Ok((info, committed)) => {
+                    tokio::spawn(async move {
+                        let r = match committed.await {
+                            Ok(Ok(())) => Ok(info),
+                            Ok(Err(e)) => Err(SessionError::Storage(e)),
+                            Err(_) => Err(SessionError::Gone),
+                        };
+                        let _ = reply.send(r);
+                    });
+                }
+                Err(e) => {
+                    let _ = reply.send(Err(e));
+                }
+            },
         }
     }
 
-    async fn save_policy(&self, slot: usize) -> Result<PolicyInfo, SessionError> {
+    /// The slot's policy as it is now, handed to the storage writer.
+    #[allow(clippy::type_complexity)]
+    fn save_policy(
+        &self,
+        slot: usize,
+    ) -> Result<(PolicyInfo, oneshot::Receiver<Result<(), StorageError>>), SessionError> {
         let Some(meta) = self.handle.slots.get(slot) else {
             return Err(SessionError::NoSlot(slot));
         };
@@ -745,16 +799,15 @@ impl Actor {
             rules: body.actor.len(),
             created_ms: now_ms(),
         };
-        let storage = self.storage.clone();
-        let stored = info.clone();
-        tokio::task::spawn_blocking(move || storage.put_policy(&stored, &body))
-            .await
-            .map_err(|_| SessionError::Gone)??;
-        Ok(info)
+        let committed = self
+            .writer
+            .policy(info.clone(), body)
+            .map_err(|e| SessionError::StoreBusy(e.0))?;
+        Ok((info, committed))
     }
 
     /// One tick; false when the session should end (idle).
-    async fn tick(&mut self) -> bool {
+    fn tick(&mut self) -> bool {
         let connected = self.handle.connections.load(Ordering::SeqCst) > 0;
         if connected
             || self.status == SessionStatus::Running
@@ -792,7 +845,7 @@ impl Actor {
                     self.step();
                     if self.m.game().is_over() {
                         self.publish_state();
-                        self.finish().await;
+                        self.finish();
                     }
                 }
                 if self.status == SessionStatus::Running {
@@ -911,22 +964,6 @@ impl Actor {
         Overlay { circles, optimal }
     }
 
-    /// The game is over: store it, tell everyone.
-    /// The optimal payoff, waiting for its worker if it is still running (a game that ends
-    /// before it is known is rare: the episode is bounded by the step budget); `None` when the
-    /// session closes first.
-    async fn optimal(&mut self) -> Option<f64> {
-        if self.optimal.is_none()
-            && let Some(rx) = self.optimal_rx.take()
-        {
-            tokio::select! {
-                v = rx => self.optimal = v.ok(),
-                _ = self.handle.closed.cancelled() => {}
-            }
-        }
-        self.optimal
-    }
-
     /// Whether this game is stored: `Err(reason)` for a machine-only session over its budget.
     fn may_store(&mut self) -> Result<(), String> {
         match &mut self.store_budget {
@@ -944,12 +981,36 @@ impl Actor {
         }
     }
 
-    async fn finish(&mut self) {
+    /// The game is over: the status `ended` and the `ended` message go out together once the
+    /// optimal payoff is known and the game is stored ([`Actor::advance_end`]). Nothing here
+    /// waits: the actor goes on ticking and answering meanwhile.
+    fn finish(&mut self) {
         let summary = self.m.summary().expect("the game is over");
-        let Some(optimal) = self.optimal().await else {
+        self.games += 1;
+        // Ended for the actor (nothing steps any more); announced with the `ended` message, so
+        // a client that sees the status `ended` can ask for a rematch at once.
+        self.status = SessionStatus::Ended;
+        self.ending = Some(Ending {
+            summary,
+            finished_ms: now_ms(),
+            // The ending keeps the recording; a new one starts with the rematch.
+            trajectory: std::mem::take(&mut self.trajectory),
+            commit: None,
+        });
+        self.advance_end();
+    }
+
+    /// Moves the game's end on as far as it can go without waiting: with the optimal payoff
+    /// known, hands the record to the storage writer (or says why not), and publishes `ended`
+    /// once nothing is pending.
+    fn advance_end(&mut self) {
+        let Some(optimal) = self.optimal else { return };
+        let Some(ending) = self.ending.as_mut() else {
             return;
         };
-        self.games += 1;
+        if ending.commit.is_some() {
+            return;
+        }
         let info = GameInfo {
             id: new_id("g"),
             session: self.handle.id.clone(),
@@ -966,54 +1027,68 @@ impl Actor {
                     policy: s.policy(),
                 })
                 .collect(),
-            outcome: summary.outcome.as_str().to_owned(),
-            payoff: summary.payoff,
+            outcome: ending.summary.outcome.as_str().to_owned(),
+            payoff: ending.summary.payoff,
             optimal_payoff: optimal,
-            time: summary.time,
-            steps: summary.steps,
-            finished_ms: now_ms(),
+            time: ending.summary.time,
+            steps: ending.summary.steps,
+            finished_ms: ending.finished_ms,
         };
+        let frames = std::mem::take(&mut ending.trajectory);
         let record = GameRecord {
             info: info.clone(),
             scenario: self.handle.scenario.spec().clone(),
             trajectory: TrajectoryData {
                 dt: self.handle.scenario.spec().dt,
-                frames: self
-                    .trajectory
+                frames: frames
                     .chunks(self.handle.slots.len())
                     .map(<[[f32; 4]]>::to_vec)
                     .collect(),
             },
         };
-        // The record has its own copy; the recording restarts with the rematch.
-        self.trajectory = Vec::new();
-        let stored = match self.may_store() {
-            Ok(()) => {
-                let storage = self.storage.clone();
-                match tokio::task::spawn_blocking(move || storage.put_game(&record)).await {
-                    Ok(Ok(())) => Ok(info.id.clone()),
-                    Ok(Err(e @ StorageError::LowSpace { .. })) => Err(e.to_string()),
-                    Ok(Err(e)) => {
-                        tracing::error!(session = %self.handle.id, error = %e, "storing a finished game failed");
-                        Err(format!("storing the game failed: {e}"))
-                    }
-                    Err(e) => {
-                        tracing::error!(session = %self.handle.id, error = %e, "storing a finished game panicked");
-                        Err("storing the game failed".into())
-                    }
+        let queued = self.may_store().and_then(|()| {
+            self.writer.game(record).map_err(|e| {
+                crate::http::note_refusal("store_queue_full", &e.to_string());
+                format!("not stored: {e}")
+            })
+        });
+        match queued {
+            Ok(rx) => {
+                if let Some(e) = self.ending.as_mut() {
+                    e.commit = Some((info, rx));
                 }
             }
-            Err(reason) => Err(reason),
+            Err(reason) => self.publish_ended(&info, None, Some(reason)),
+        }
+    }
+
+    /// The storage writer answered for the game of [`Actor::ending`].
+    fn committed(&mut self, outcome: Result<Result<(), StorageError>, oneshot::error::RecvError>) {
+        let Some((info, _)) = self.ending.as_mut().and_then(|e| e.commit.take()) else {
+            return;
         };
+        let stored = match outcome {
+            Ok(Ok(())) => Ok(info.id.clone()),
+            Ok(Err(e @ StorageError::LowSpace { .. })) => Err(e.to_string()),
+            Ok(Err(e)) => {
+                tracing::error!(session = %self.handle.id, error = %e, "storing a finished game failed");
+                Err(format!("storing the game failed: {e}"))
+            }
+            Err(_) => Err("the storage writer stopped".into()),
+        };
+        match stored {
+            Ok(id) => self.publish_ended(&info, Some(id), None),
+            Err(reason) => self.publish_ended(&info, None, Some(reason)),
+        }
+    }
+
+    fn publish_ended(&mut self, info: &GameInfo, game: Option<String>, not_stored: Option<String>) {
+        self.ending = None;
         self.set_status(SessionStatus::Ended);
-        let (game, not_stored) = match stored {
-            Ok(id) => (Some(id), None),
-            Err(reason) => (None, Some(reason)),
-        };
         let ended = EndedMessage {
-            outcome: info.outcome,
+            outcome: info.outcome.clone(),
             payoff: info.payoff,
-            optimal_payoff: optimal,
+            optimal_payoff: info.optimal_payoff,
             time: info.time,
             game,
             not_stored,

@@ -50,6 +50,9 @@ pub enum StorageError {
 
 pub type Result<T> = std::result::Result<T, StorageError>;
 
+mod writer;
+pub use writer::{QueueFull, StoreWriter};
+
 /// The database.
 pub struct Storage {
     conn: Mutex<Connection>,
@@ -88,6 +91,17 @@ struct GameRow {
     finished_ms: i64,
     info: String,
     record: String,
+}
+
+impl GameRow {
+    fn of(record: &GameRecord) -> Result<Self> {
+        Ok(Self {
+            id: record.info.id.clone(),
+            finished_ms: record.info.finished_ms,
+            info: serde_json::to_string(&record.info)?,
+            record: serde_json::to_string(record)?,
+        })
+    }
 }
 
 const SCHEMA: &str = "
@@ -458,12 +472,7 @@ impl Storage {
     /// Refused while the data directory is low on space.
     pub fn put_game(&self, record: &GameRecord) -> Result<()> {
         self.check_space()?;
-        let row = GameRow {
-            id: record.info.id.clone(),
-            finished_ms: record.info.finished_ms,
-            info: serde_json::to_string(&record.info)?,
-            record: serde_json::to_string(record)?,
-        };
+        let row = GameRow::of(record)?;
         let ticket = {
             let mut q = self.game_queue();
             let t = q.next;
@@ -492,6 +501,37 @@ impl Storage {
             }
         }
         mine.map_err(StorageError::Grouped)
+    }
+
+    /// Stores several finished games in one transaction (one sync to disk); one outcome per
+    /// game, in order (a failing row fails alone). Refused whole while space is low.
+    pub fn put_games(&self, records: &[&GameRecord]) -> Vec<Result<()>> {
+        if let Err(e) = self.check_space() {
+            let (free, min_free) = match e {
+                StorageError::LowSpace { free, min_free } => (free, min_free),
+                _ => (0, 0),
+            };
+            return records
+                .iter()
+                .map(|_| Err(StorageError::LowSpace { free, min_free }))
+                .collect();
+        }
+        let mut outcomes: Vec<Option<Result<()>>> = Vec::with_capacity(records.len());
+        let mut batch = Vec::with_capacity(records.len());
+        for (k, r) in records.iter().enumerate() {
+            match GameRow::of(r) {
+                Ok(row) => {
+                    batch.push((k as u64, row));
+                    outcomes.push(None);
+                }
+                Err(e) => outcomes.push(Some(Err(e))),
+            }
+        }
+        let written = write_games(&mut self.conn(), &batch);
+        for ((k, _), o) in batch.iter().zip(written) {
+            outcomes[*k as usize] = Some(o.map_err(StorageError::Grouped));
+        }
+        outcomes.into_iter().map(|o| o.unwrap_or(Ok(()))).collect()
     }
 
     fn game_queue(&self) -> MutexGuard<'_, GameQueue> {
