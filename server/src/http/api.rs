@@ -523,34 +523,8 @@ pub async fn upload_policy(
             FaclPolicy::from_proto(sc, p.slot, p)
                 .map_err(|e| ApiError::bad_request(format!("players[{k}]: {e}")))?;
         } else {
-            if p.actor.len() != p.critic.len()
-                || p.actor.is_empty()
-                || p.actor.len() > crate::game::MAX_RULES
-            {
-                return Err(ApiError::bad_request(format!(
-                    "players[{k}]: actor and critic must have the same length, 1 to {}",
-                    crate::game::MAX_RULES
-                )));
-            }
-            if !p.actor.iter().chain(&p.critic).all(|w| w.is_finite()) {
-                return Err(ApiError::bad_request(format!(
-                    "players[{k}]: the policy has a non-finite weight"
-                )));
-            }
-            let expected: usize = p
-                .inputs
-                .iter()
-                .map(|i| match i {
-                    proto::InputPartition::Angle { sets, .. }
-                    | proto::InputPartition::Offset { sets, .. } => *sets,
-                })
-                .product();
-            if expected != p.actor.len() {
-                return Err(ApiError::bad_request(format!(
-                    "players[{k}]: its inputs define {expected} rules but it has {} weights",
-                    p.actor.len()
-                )));
-            }
+            FaclPolicy::check_body(p)
+                .map_err(|e| ApiError::bad_request(format!("players[{k}]: {e}")))?;
         }
         items.push((
             PolicyInfo {

@@ -240,6 +240,14 @@ fn frame_message(f: Frame, overlay: bool) -> Message {
     })
 }
 
+/// Whether a read failed on the size limits: an oversized frame or message is tungstenite's
+/// capacity error, inside axum's.
+fn is_capacity(e: axum::Error) -> bool {
+    e.into_inner()
+        .downcast::<tungstenite::Error>()
+        .is_ok_and(|e| matches!(*e, tungstenite::Error::Capacity(_)))
+}
+
 /// The WebSocket read buffer of a connection (see `session_ws`).
 pub const READ_BUFFER: usize = 8 * 1024;
 
@@ -424,10 +432,7 @@ async fn connection(
         let msg = match frame {
             None => break,
             Some(Err(e)) => {
-                // Oversized frames and messages surface here as capacity errors.
-                let too_large = e.to_string().to_ascii_lowercase().contains("too long")
-                    || e.to_string().to_ascii_lowercase().contains("capacity");
-                if too_large {
+                if is_capacity(e) {
                     let _ = direct_tx
                         .send(error(
                             "too_large",

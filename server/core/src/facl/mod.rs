@@ -96,6 +96,9 @@ pub enum PolicyMismatch {
     /// A weight is NaN or infinite.
     #[error("the policy has a non-finite weight")]
     NonFinite,
+    /// The inputs define more rules than any scenario may have.
+    #[error("the policy's inputs define more than {max} rules")]
+    TooLarge { max: usize },
 }
 
 /// The inputs of a player's controller in a scenario, as a policy file records them.
@@ -145,6 +148,35 @@ impl FaclPolicy {
         }
     }
 
+    /// The checks a policy passes whatever it is played in: one actor and one critic weight per
+    /// rule its inputs define (at most [`crate::game::MAX_RULES`]), every weight finite. An
+    /// upload for a scenario this server does not know is held to these; [`Self::from_proto`]
+    /// adds the slot's role and the scenario's partitions.
+    pub fn check_body(p: &PlayerPolicy) -> Result<(), PolicyMismatch> {
+        let rules = p
+            .inputs
+            .iter()
+            .map(|i| match i {
+                InputPartition::Angle { sets, .. } | InputPartition::Offset { sets, .. } => *sets,
+            })
+            .try_fold(1usize, |n, k| n.checked_mul(k))
+            .filter(|&n| n <= crate::game::MAX_RULES)
+            .ok_or(PolicyMismatch::TooLarge {
+                max: crate::game::MAX_RULES,
+            })?;
+        if p.actor.len() != rules || p.critic.len() != rules {
+            return Err(PolicyMismatch::Length {
+                rules,
+                actor: p.actor.len(),
+                critic: p.critic.len(),
+            });
+        }
+        if !p.actor.iter().chain(&p.critic).all(|w| w.is_finite()) {
+            return Err(PolicyMismatch::NonFinite);
+        }
+        Ok(())
+    }
+
     /// A policy read from a file, checked against the controller of `slot`.
     pub fn from_proto(
         scenario: &Scenario,
@@ -165,17 +197,8 @@ impl FaclPolicy {
                 found: p.inputs.clone(),
             });
         }
-        let n = policy.rules.rules();
-        if p.actor.len() != n || p.critic.len() != n {
-            return Err(PolicyMismatch::Length {
-                rules: n,
-                actor: p.actor.len(),
-                critic: p.critic.len(),
-            });
-        }
-        if !p.actor.iter().chain(&p.critic).all(|w| w.is_finite()) {
-            return Err(PolicyMismatch::NonFinite);
-        }
+        // The layout is the scenario's: the body's own checks are the rest.
+        Self::check_body(p)?;
         for (q, (&w, &z)) in policy.params.iter_mut().zip(p.actor.iter().zip(&p.critic)) {
             *q = [w, z];
         }
@@ -337,6 +360,37 @@ mod tests {
 
     use super::*;
     use crate::game::{Scenario, builtin};
+
+    #[test]
+    fn upload_and_load_refuse_a_body_the_same_way() {
+        let sc = Scenario::new(builtin("paper-two-guards").unwrap()).unwrap();
+        let good = FaclPolicy::zeros(&sc, 0).to_proto(0);
+        assert_eq!(FaclPolicy::check_body(&good), Ok(()));
+        let mut short = good.clone();
+        short.critic.pop();
+        let mut nan = good.clone();
+        nan.actor[3] = f64::NAN;
+        for bad in [short, nan] {
+            // Without a scenario (an upload for one this server does not know) and with one,
+            // the same body gets the same refusal.
+            let alone = FaclPolicy::check_body(&bad).unwrap_err();
+            assert_eq!(FaclPolicy::from_proto(&sc, 0, &bad).unwrap_err(), alone);
+        }
+        let mut huge = good;
+        huge.inputs = vec![
+            proto::InputPartition::Offset {
+                sets: 1 << 20,
+                range: 30.0
+            };
+            2
+        ];
+        assert_eq!(
+            FaclPolicy::check_body(&huge),
+            Err(PolicyMismatch::TooLarge {
+                max: crate::game::MAX_RULES
+            })
+        );
+    }
 
     fn guard_agent() -> (Scenario, FaclAgent) {
         let s = Scenario::new(builtin("paper-two-guards").unwrap()).unwrap();
