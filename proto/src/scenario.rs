@@ -152,15 +152,44 @@ pub struct Pose {
 /// One player slot.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(deny_unknown_fields)]
+#[serde(from = "PlayerSpecFile")]
 pub struct PlayerSpec {
     pub role: Role,
     /// Constant linear speed, units per second.
     pub speed: f64,
     /// Where the test episode (and a live session) starts.
     pub start: Pose,
-    /// Where training episodes start, drawn uniformly.
+    /// Where training episodes start, drawn uniformly. Optional in a file: it defaults to the
+    /// start position with a uniform heading, so a hand-written scenario for `eval` or a live
+    /// session needs none.
     pub training_region: RegionSpec,
+}
+
+/// [`PlayerSpec`] as a file may write it.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PlayerSpecFile {
+    role: Role,
+    speed: f64,
+    start: Pose,
+    #[serde(default)]
+    training_region: Option<RegionSpec>,
+}
+
+impl From<PlayerSpecFile> for PlayerSpec {
+    fn from(f: PlayerSpecFile) -> Self {
+        let training_region = f.training_region.unwrap_or(RegionSpec {
+            x: [f.start.x, f.start.x],
+            y: [f.start.y, f.start.y],
+            heading: default_heading_range(),
+        });
+        Self {
+            role: f.role,
+            speed: f.speed,
+            start: f.start,
+            training_region,
+        }
+    }
 }
 
 /// A rectangle of start positions and an interval of start headings.

@@ -86,7 +86,7 @@ describe('training from the browser', { timeout: 120000 }, () => {
     const job = await startJob(page, { trials: 2, epochs: 20, seed: 3 });
     assert.equal(job.trials, 2);
     await until(page, () => window.__territory.job?.status === 'succeeded', null, { timeout: 60000, what: 'the job to succeed' });
-    assert.match(await page.textContent('#job-progress'), /40 of 40 epochs \(100%\)/);
+    assert.match(await page.textContent('#job-progress'), /40 of 40 trial-epochs \(2 trials x 20 epochs, 100%\)/);
     const curve = await until(page, () => (window.__territory.curve?.mean.length === 20 ? window.__territory.curve : false), null, { what: 'the final curve' });
     assert.ok(Number.isFinite(curve.optimal) && curve.optimal > 4 && curve.optimal < 6.5, `optimal ${curve.optimal}`);
     assert.equal(await page.textContent('#job-optimal'), curve.optimal.toFixed(2));

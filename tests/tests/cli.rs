@@ -297,3 +297,24 @@ fn the_image_entrypoint_serves_and_its_healthcheck_passes() {
     ]);
     assert!(!out.status.success());
 }
+
+#[test]
+fn eval_takes_a_hand_written_scenario_without_training_regions() {
+    // The smallest file a person would write: the arena, the territory and three players with
+    // their starts; every other field is the paper's, and no training region is needed.
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("mine.json");
+    std::fs::write(
+        &file,
+        r#"{"name": "mine", "players": [
+            {"role": "guard", "speed": 1.0, "start": {"x": 5, "y": 5, "heading": 0}},
+            {"role": "guard", "speed": 1.0, "start": {"x": 25, "y": 25, "heading": -1.5708}},
+            {"role": "invader", "speed": 1.3, "start": {"x": 5, "y": 25, "heading": 0}}]}"#,
+    )
+    .unwrap();
+    let out = territory_ok(&["eval", "--scenario", file.to_str().unwrap()]);
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["scenario"], "mine");
+    // The paper's test starts: optimal play against optimal play gives its payoff.
+    assert!((v["payoff"].as_f64().unwrap() - 5.17).abs() < 0.05, "{v}");
+}

@@ -11,10 +11,12 @@ import { policyLabel } from './lobby.js';
 
 const REFRESH_MS = 2000;
 
+// Progress counts trial-epochs: a 2 x 100 job is done at 200, so say what is counted.
 function progressText(job) {
   const p = job.progress;
   const pct = p.epochs_total ? Math.floor((100 * p.epochs_done) / p.epochs_total) : 0;
-  return `${p.epochs_done} of ${p.epochs_total} epochs (${pct}%)`;
+  const trials = `${job.trials} trial${job.trials === 1 ? '' : 's'}`;
+  return `${p.epochs_done} of ${p.epochs_total} trial-epochs (${trials} x ${job.epochs} epochs, ${pct}%)`;
 }
 
 function progressBar(job, id) {
