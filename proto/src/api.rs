@@ -10,7 +10,7 @@ use crate::train::TrainSummary;
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ErrorBody {
     /// Stable identifier, e.g. `not_found`, `invalid_scenario`, `bad_request`, `queue_full`.
-    pub code: String,
+    pub code: crate::ErrorCode,
     /// What went wrong and what to do about it.
     pub message: String,
 }
@@ -402,8 +402,8 @@ pub struct PolicyInfo {
     /// The test payoff it reached (its trial's mean over the final epochs), when known.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub payoff: Option<f64>,
-    /// `job`, `upload`, `session` or `bootstrap`.
-    pub source: String,
+    /// Where it came from.
+    pub source: PolicySource,
     /// The policy it was learned from, for one saved from a learning session slot.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub parent: Option<String>,
@@ -450,7 +450,7 @@ pub struct GameInfo {
     pub scenario: String,
     pub players: Vec<GamePlayer>,
     /// `captured`, `reached`, `mixed` or `timeout`.
-    pub outcome: String,
+    pub outcome: crate::Outcome,
     pub payoff: f64,
     /// The payoff of optimal play from the same start.
     pub optimal_payoff: f64,
@@ -550,4 +550,17 @@ pub struct Limits {
     pub request_timeout_secs: f64,
     /// Jobs waiting to run, at most.
     pub job_queue: usize,
+}
+
+/// Where a stored policy came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum PolicySource {
+    /// Learned by a training job.
+    Job,
+    /// Uploaded as a file.
+    Upload,
+    /// Saved from a learning slot of a live session.
+    Session,
 }

@@ -1,10 +1,13 @@
 //! Territory's wire types: everything that crosses the REST API, the WebSocket or a file.
 //!
-//! This crate knows JSON shapes and nothing else: no game logic, no I/O. The server converts
-//! between these types and its core types in one place per module (`game::scenario` for
-//! scenarios, `policies` for policy files).
+//! This crate knows JSON shapes and nothing else: no game logic, no I/O. Every closed set that
+//! crosses the wire (controllers, outcomes, overlay shapes, policy sources, error codes) is an
+//! enum here. The core converts between these types and its own in one place per module
+//! (`game::scenario` for scenarios, `facl` for policy files, `train` for controllers and
+//! summaries).
 
 pub mod api;
+pub mod codes;
 pub mod json;
 pub mod overrides;
 pub mod policy;
@@ -12,9 +15,10 @@ pub mod scenario;
 pub mod train;
 pub mod ws;
 
+pub use codes::ErrorCode;
 pub use policy::{InputPartition, PlayerPolicy, PolicyFile, PolicyOrigin};
 pub use scenario::{
     AnglePartition, ApolloniusBoundary, ApolloniusSpec, ArenaRule, ArenaSpec, FaclSpec, PlayerSpec,
     Pose, RegionSpec, RewardSpec, Role, ScenarioSpec, TerminalValue, TerritorySpec,
 };
-pub use train::{OutcomeCounts, TrainSummary};
+pub use train::{Outcome, OutcomeCounts, TrainSummary};

@@ -27,7 +27,7 @@ pub struct TrainSummary {
     /// The payoff when every slot plays the Apollonius policy from the test starts.
     pub optimal_payoff: f64,
     /// `captured`, `reached`, `mixed` or `timeout` for that optimal episode.
-    pub optimal_outcome: String,
+    pub optimal_outcome: Outcome,
     /// How the last epoch's test episodes ended, counted over trials.
     pub final_outcomes: OutcomeCounts,
     /// How the test episodes of the last `final_window` epochs ended, counted over trials.
@@ -51,4 +51,30 @@ pub struct OutcomeCounts {
     pub reached: usize,
     pub mixed: usize,
     pub timeout: usize,
+}
+
+/// How a game ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    /// Every invader was captured.
+    Captured,
+    /// Every invader reached the territory.
+    Reached,
+    /// Some were captured, some arrived.
+    Mixed,
+    /// The time limit came first.
+    Timeout,
+}
+
+impl Outcome {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Outcome::Captured => "captured",
+            Outcome::Reached => "reached",
+            Outcome::Mixed => "mixed",
+            Outcome::Timeout => "timeout",
+        }
+    }
 }

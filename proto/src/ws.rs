@@ -118,6 +118,15 @@ pub struct Overlay {
     pub optimal: Vec<OverlayPoint>,
 }
 
+/// The shape of a dominance boundary in the overlay.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum OverlayShape {
+    Circle,
+    Line,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct OverlayCircle {
@@ -125,7 +134,7 @@ pub struct OverlayCircle {
     pub invader: usize,
     /// `circle` (centre and radius) or `line` (the perpendicular bisector at equal speeds:
     /// through `centre`, normal `normal`).
-    pub kind: String,
+    pub kind: OverlayShape,
     pub centre: [f64; 2],
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub radius: Option<f64>,
@@ -146,7 +155,7 @@ pub struct OverlayPoint {
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct EndedMessage {
     /// `captured`, `reached`, `mixed` or `timeout`.
-    pub outcome: String,
+    pub outcome: crate::Outcome,
     pub payoff: f64,
     /// The payoff optimal play reaches from the same start.
     pub optimal_payoff: f64,
@@ -165,6 +174,6 @@ pub struct EndedMessage {
 pub struct ErrorMessage {
     /// `malformed`, `unknown_type`, `protocol_version`, `not_a_player`, `non_finite`,
     /// `not_ended`, `rate_limited`, `too_large`.
-    pub code: String,
+    pub code: crate::ErrorCode,
     pub message: String,
 }

@@ -55,7 +55,7 @@ where
                 .get("retry-after")
                 .and_then(|v| v.to_str().ok())
                 .map(str::to_owned);
-            (r.status().as_u16(), body.code, retry)
+            (r.status().as_u16(), body.code.to_string(), retry)
         }
         Err(e) => panic!("not an HTTP refusal: {e}"),
     }

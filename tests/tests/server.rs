@@ -98,12 +98,12 @@ async fn a_human_steering_at_the_territory_is_captured_by_optimal_guards() {
     assert!(saw_countdown);
     // Straight at the territory against optimal guards is a capture (territory eval --invader
     // straight: 5.674 after 11.98 s); the bot steers from states up to a tick old, so allow 0.3.
-    assert_eq!(ended.outcome, "captured");
+    assert_eq!(ended.outcome, proto::Outcome::Captured);
     assert!((ended.payoff - 5.674).abs() < 0.3, "{ended:?}");
     assert!((ended.optimal_payoff - 5.173).abs() < 1e-3);
     let game = ended.game.expect("the game is stored");
     let rec: GameRecord = get_json(&s, &format!("/api/games/{game}")).await;
-    assert_eq!(rec.info.outcome, "captured");
+    assert_eq!(rec.info.outcome, proto::Outcome::Captured);
     assert_eq!(rec.trajectory.frames.len() as u64, rec.info.steps + 1);
     let games: Vec<GameInfo> = get_json(&s, "/api/games").await;
     assert!(games.iter().any(|g| g.id == game));

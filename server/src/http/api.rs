@@ -1,6 +1,7 @@
 //! REST handlers. Each converts between `proto` bodies and the shell's services; blocking
 //! storage calls run on `spawn_blocking`.
 
+use proto::ErrorCode;
 use std::convert::Infallible;
 use std::time::Duration;
 
@@ -42,8 +43,13 @@ fn resolve_scenario(r: &ScenarioRef) -> Result<Scenario, ApiError> {
         })?,
         ScenarioRef::Spec(s) => (**s).clone(),
     };
-    Scenario::new(spec)
-        .map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, "invalid_scenario", e.to_string()))
+    Scenario::new(spec).map_err(|e| {
+        ApiError::new(
+            StatusCode::BAD_REQUEST,
+            ErrorCode::InvalidScenario,
+            e.to_string(),
+        )
+    })
 }
 
 /// Liveness, load, what is stored, and every budget this server enforces.
@@ -87,7 +93,7 @@ fn take_policy_quota(s: &AppState, ip: std::net::IpAddr, n: usize) -> Result<(),
         if let Err(wait) = q.take(&ip, now) {
             return Err(ApiError::new(
                 StatusCode::TOO_MANY_REQUESTS,
-                "policy_quota",
+                ErrorCode::PolicyQuota,
                 format!(
                     "one address may store at most {} policies an hour",
                     s.cfg.policies_per_hour
@@ -309,7 +315,7 @@ pub async fn restart_job(
         if !row.info.status.is_final() {
             return Err(ApiError::new(
                 StatusCode::CONFLICT,
-                "job_running",
+                ErrorCode::JobRunning,
                 format!("job {id} is {}", row.info.status.as_str()),
             ));
         }
@@ -539,7 +545,7 @@ pub async fn upload_policy(
                     .as_ref()
                     .map(|o| o.final_payoff)
                     .filter(|p| p.is_finite()),
-                source: "upload".into(),
+                source: proto::api::PolicySource::Upload,
                 parent: None,
                 rules: p.actor.len(),
                 created_ms: now,

@@ -6,6 +6,7 @@ use axum::extract::{ConnectInfo, FromRequest, FromRequestParts, Request};
 use axum::http::request::Parts;
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
+use proto::ErrorCode;
 use proto::api::ErrorBody;
 use serde::de::DeserializeOwned;
 
@@ -18,7 +19,7 @@ use crate::storage::StorageError;
 #[derive(Debug, Clone)]
 pub struct ApiError {
     pub status: StatusCode,
-    pub code: &'static str,
+    pub code: ErrorCode,
     pub message: String,
     /// Seconds after which the same request may succeed (`Retry-After`). Every 429 and 503
     /// carries one: one second when the refusal does not say.
@@ -29,7 +30,7 @@ pub struct ApiError {
 pub const DEFAULT_RETRY_AFTER: u64 = 1;
 
 impl ApiError {
-    pub fn new(status: StatusCode, code: &'static str, message: impl Into<String>) -> Self {
+    pub fn new(status: StatusCode, code: ErrorCode, message: impl Into<String>) -> Self {
         Self {
             status,
             code,
@@ -56,15 +57,19 @@ impl ApiError {
     }
 
     pub fn not_found(message: impl Into<String>) -> Self {
-        Self::new(StatusCode::NOT_FOUND, "not_found", message)
+        Self::new(StatusCode::NOT_FOUND, ErrorCode::NotFound, message)
     }
 
     pub fn bad_request(message: impl Into<String>) -> Self {
-        Self::new(StatusCode::BAD_REQUEST, "bad_request", message)
+        Self::new(StatusCode::BAD_REQUEST, ErrorCode::BadRequest, message)
     }
 
     pub fn internal(message: impl Into<String>) -> Self {
-        Self::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", message)
+        Self::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            ErrorCode::Internal,
+            message,
+        )
     }
 }
 
@@ -73,7 +78,7 @@ impl IntoResponse for ApiError {
         if self.is_refusal() {
             super::refusals::note(self.code, &self.message);
         } else if self.status.is_server_error() {
-            tracing::error!(code = self.code, message = %self.message, "request failed");
+            tracing::error!(code = self.code.as_str(), message = %self.message, "request failed");
         }
         let retry_after = self.retry_after.or(matches!(
             self.status,
@@ -83,7 +88,7 @@ impl IntoResponse for ApiError {
         let mut r = (
             self.status,
             axum::Json(ErrorBody {
-                code: self.code.to_owned(),
+                code: self.code,
                 message: self.message,
             }),
         )
@@ -104,13 +109,13 @@ impl From<StorageError> for ApiError {
         match e {
             StorageError::LowSpace { .. } => Self::new(
                 StatusCode::INSUFFICIENT_STORAGE,
-                "insufficient_storage",
+                ErrorCode::InsufficientStorage,
                 e.to_string(),
             )
             .retry_after(LOW_SPACE_RETRY),
             e => Self::new(
                 StatusCode::INTERNAL_SERVER_ERROR,
-                "storage",
+                ErrorCode::Storage,
                 format!("storage failed: {e}"),
             ),
         }
@@ -122,26 +127,29 @@ impl From<SessionError> for ApiError {
         let msg = e.to_string();
         match e {
             SessionError::InvalidSlots(_) => {
-                Self::new(StatusCode::BAD_REQUEST, "invalid_slots", msg)
+                Self::new(StatusCode::BAD_REQUEST, ErrorCode::InvalidSlots, msg)
             }
             SessionError::Scenario(_) => {
-                Self::new(StatusCode::BAD_REQUEST, "invalid_scenario", msg)
+                Self::new(StatusCode::BAD_REQUEST, ErrorCode::InvalidScenario, msg)
             }
-            SessionError::NotEnded => Self::new(StatusCode::CONFLICT, "not_ended", msg),
+            SessionError::NotEnded => Self::new(StatusCode::CONFLICT, ErrorCode::NotEnded, msg),
             SessionError::RematchRate { retry, .. } => {
-                Self::new(StatusCode::TOO_MANY_REQUESTS, "rematch_rate", msg)
+                Self::new(StatusCode::TOO_MANY_REQUESTS, ErrorCode::RematchRate, msg)
                     .retry_after(retry.as_secs_f64().ceil() as u64)
             }
             SessionError::Slots(e) => e.into(),
-            SessionError::Full(_) => {
-                Self::new(StatusCode::SERVICE_UNAVAILABLE, "too_many_sessions", msg).retry_after(5)
-            }
+            SessionError::Full(_) => Self::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                ErrorCode::TooManySessions,
+                msg,
+            )
+            .retry_after(5),
             SessionError::Gone => Self::not_found(msg),
-            SessionError::NotFacl(_) => Self::new(StatusCode::CONFLICT, "not_facl", msg),
+            SessionError::NotFacl(_) => Self::new(StatusCode::CONFLICT, ErrorCode::NotFacl, msg),
             SessionError::NoSlot(_) => Self::not_found(msg),
             SessionError::Storage(s) => s.into(),
             SessionError::StoreBusy(_) => {
-                Self::new(StatusCode::SERVICE_UNAVAILABLE, "store_busy", msg).retry_after(1)
+                Self::new(StatusCode::SERVICE_UNAVAILABLE, ErrorCode::StoreBusy, msg).retry_after(1)
             }
         }
     }
@@ -152,10 +160,12 @@ impl From<SlotsError> for ApiError {
         let msg = e.to_string();
         match e {
             SlotsError::Count { .. } | SlotsError::Human(_) => {
-                Self::new(StatusCode::BAD_REQUEST, "invalid_slots", msg)
+                Self::new(StatusCode::BAD_REQUEST, ErrorCode::InvalidSlots, msg)
             }
             SlotsError::UnknownPolicy { .. } => Self::not_found(msg),
-            SlotsError::Mismatch(_) => Self::new(StatusCode::BAD_REQUEST, "policy_mismatch", msg),
+            SlotsError::Mismatch(_) => {
+                Self::new(StatusCode::BAD_REQUEST, ErrorCode::PolicyMismatch, msg)
+            }
             SlotsError::Storage(s) => s.into(),
         }
     }
@@ -165,14 +175,16 @@ impl From<JobError> for ApiError {
     fn from(e: JobError) -> Self {
         let msg = e.to_string();
         match e {
-            JobError::Invalid(_) => Self::new(StatusCode::BAD_REQUEST, "invalid_job", msg),
-            JobError::Scenario(_) => Self::new(StatusCode::BAD_REQUEST, "invalid_scenario", msg),
+            JobError::Invalid(_) => Self::new(StatusCode::BAD_REQUEST, ErrorCode::InvalidJob, msg),
+            JobError::Scenario(_) => {
+                Self::new(StatusCode::BAD_REQUEST, ErrorCode::InvalidScenario, msg)
+            }
             JobError::QueueFull(_) => {
-                Self::new(StatusCode::TOO_MANY_REQUESTS, "queue_full", msg).retry_after(10)
+                Self::new(StatusCode::TOO_MANY_REQUESTS, ErrorCode::QueueFull, msg).retry_after(10)
             }
             JobError::NotFound(_) | JobError::UnknownScenario(_) => Self::not_found(msg),
             JobError::Slots(e) => e.into(),
-            JobError::Final(..) => Self::new(StatusCode::CONFLICT, "job_final", msg),
+            JobError::Final(..) => Self::new(StatusCode::CONFLICT, ErrorCode::JobFinal, msg),
             JobError::Storage(s) => s.into(),
         }
     }
@@ -205,7 +217,7 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ApiJson<T> {
         if !json {
             return Err(ApiError::new(
                 StatusCode::UNSUPPORTED_MEDIA_TYPE,
-                "unsupported_media_type",
+                ErrorCode::UnsupportedMediaType,
                 "send the body as JSON with Content-Type: application/json",
             ));
         }
@@ -215,7 +227,7 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ApiJson<T> {
                 if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
                     ApiError::new(
                         StatusCode::PAYLOAD_TOO_LARGE,
-                        "too_large",
+                        ErrorCode::TooLarge,
                         "the request body is larger than this endpoint accepts",
                     )
                 } else {
@@ -230,13 +242,13 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ApiJson<T> {
                 if serde_json::from_slice::<serde::de::IgnoredAny>(&bytes).is_err() {
                     Err(ApiError::new(
                         StatusCode::BAD_REQUEST,
-                        "malformed_json",
+                        ErrorCode::MalformedJson,
                         format!("the body is not valid JSON: {}", e.message),
                     ))
                 } else {
                     Err(ApiError::new(
                         StatusCode::UNPROCESSABLE_ENTITY,
-                        "invalid_body",
+                        ErrorCode::InvalidBody,
                         e.to_string(),
                     ))
                 }
@@ -257,7 +269,7 @@ impl<S: Send + Sync, T: DeserializeOwned + Send> FromRequestParts<S> for ApiPath
             Ok(axum::extract::Path(v)) => Ok(ApiPath(v)),
             Err(e) => Err(ApiError::new(
                 StatusCode::BAD_REQUEST,
-                "bad_path",
+                ErrorCode::BadPath,
                 e.body_text(),
             )),
         }
@@ -275,7 +287,7 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequestParts<S> for ApiQuery<T> {
             Ok(axum::extract::Query(v)) => Ok(ApiQuery(v)),
             Err(e) => Err(ApiError::new(
                 StatusCode::BAD_REQUEST,
-                "bad_query",
+                ErrorCode::BadQuery,
                 e.body_text(),
             )),
         }

@@ -16,6 +16,7 @@ use std::time::Duration;
 use axum::Router;
 use axum::extract::ConnectInfo;
 use hyper_util::rt::{TokioIo, TokioTimer};
+use proto::ErrorCode;
 use tokio::io::{AsyncRead, AsyncWrite, AsyncWriteExt, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
 use tokio::time::Sleep;
@@ -114,20 +115,16 @@ fn refusal(over: OverCap, ip: IpAddr) -> Vec<u8> {
     let (status, code, message) = match over {
         OverCap::Address(n) => (
             "429 Too Many Requests",
-            "too_many_connections_from_address",
+            ErrorCode::TooManyConnectionsFromAddress,
             format!("{ip} already holds {n} connections, the most one address may open"),
         ),
         OverCap::Total(n) => (
             "503 Service Unavailable",
-            "too_many_connections",
+            ErrorCode::TooManyConnections,
             format!("the server already holds {n} connections; try again later"),
         ),
     };
-    let body = serde_json::to_string(&proto::api::ErrorBody {
-        code: code.into(),
-        message,
-    })
-    .unwrap_or_default();
+    let body = serde_json::to_string(&proto::api::ErrorBody { code, message }).unwrap_or_default();
     format!(
         "HTTP/1.1 {status}\r\ncontent-type: application/json\r\ncontent-length: {}\r\nretry-after: {}\r\nconnection: close\r\n\r\n{body}",
         body.len(),
@@ -174,8 +171,8 @@ pub async fn serve(
             Err(over) => {
                 super::refusals::note(
                     match over {
-                        OverCap::Address(_) => "too_many_connections_from_address",
-                        OverCap::Total(_) => "too_many_connections",
+                        OverCap::Address(_) => ErrorCode::TooManyConnectionsFromAddress,
+                        OverCap::Total(_) => ErrorCode::TooManyConnections,
                     },
                     &addr.ip().to_string(),
                 );

@@ -2,6 +2,7 @@
 //! timeout, the `Content-Length` check against the route's body limit, the JSON shape of every
 //! error (axum's own rejections included), `OPTIONS`, and the security headers of pages.
 
+use proto::ErrorCode;
 use std::net::{IpAddr, Ipv4Addr};
 use std::sync::Arc;
 use std::time::Duration;
@@ -74,7 +75,7 @@ pub fn rate_limit(
         tower_governor::GovernorLayer::new(config).error_handler(move |e| match e {
             GovernorError::TooManyRequests { wait_time, .. } => ApiError::new(
                 StatusCode::TOO_MANY_REQUESTS,
-                "rate_limited",
+                ErrorCode::RateLimited,
                 message.clone(),
             )
             .retry_after(wait_time)
@@ -93,7 +94,7 @@ pub async fn request_timeout(limit: Duration, req: Request, next: Next) -> Respo
         Err(_) => {
             let mut r = ApiError::new(
                 StatusCode::REQUEST_TIMEOUT,
-                "request_timeout",
+                ErrorCode::RequestTimeout,
                 format!(
                     "the request was not complete within {} s (head, body and answer)",
                     limit.as_secs_f64()
@@ -123,7 +124,7 @@ pub async fn content_length(limit: usize, req: Request, next: Next) -> Response 
     {
         let mut r = ApiError::new(
             StatusCode::PAYLOAD_TOO_LARGE,
-            "too_large",
+            ErrorCode::TooLarge,
             format!("the body declares {n} bytes; this endpoint accepts at most {limit}"),
         )
         .into_response();
@@ -135,18 +136,18 @@ pub async fn content_length(limit: usize, req: Request, next: Next) -> Response 
 }
 
 /// The code of an error answer that carried none (axum's own rejections).
-fn code_of(status: StatusCode) -> &'static str {
+fn code_of(status: StatusCode) -> ErrorCode {
     match status {
-        StatusCode::BAD_REQUEST => "bad_request",
-        StatusCode::NOT_FOUND => "not_found",
-        StatusCode::METHOD_NOT_ALLOWED => "method_not_allowed",
-        StatusCode::PAYLOAD_TOO_LARGE => "too_large",
-        StatusCode::UNSUPPORTED_MEDIA_TYPE => "unsupported_media_type",
-        StatusCode::UNPROCESSABLE_ENTITY => "invalid_body",
-        StatusCode::REQUEST_TIMEOUT => "request_timeout",
-        StatusCode::TOO_MANY_REQUESTS => "rate_limited",
-        s if s.is_server_error() => "internal",
-        _ => "error",
+        StatusCode::BAD_REQUEST => ErrorCode::BadRequest,
+        StatusCode::NOT_FOUND => ErrorCode::NotFound,
+        StatusCode::METHOD_NOT_ALLOWED => ErrorCode::MethodNotAllowed,
+        StatusCode::PAYLOAD_TOO_LARGE => ErrorCode::TooLarge,
+        StatusCode::UNSUPPORTED_MEDIA_TYPE => ErrorCode::UnsupportedMediaType,
+        StatusCode::UNPROCESSABLE_ENTITY => ErrorCode::InvalidBody,
+        StatusCode::REQUEST_TIMEOUT => ErrorCode::RequestTimeout,
+        StatusCode::TOO_MANY_REQUESTS => ErrorCode::RateLimited,
+        s if s.is_server_error() => ErrorCode::Internal,
+        _ => ErrorCode::Error,
     }
 }
 

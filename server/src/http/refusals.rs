@@ -6,18 +6,20 @@ use std::collections::HashMap;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use proto::ErrorCode;
+
 /// One line per code at most this often.
 pub const INTERVAL: Duration = Duration::from_secs(10);
 
 /// Per code: refusals not yet logged, and when the last line went out.
 struct Counts {
-    by_code: HashMap<&'static str, (u64, Option<Instant>)>,
+    by_code: HashMap<ErrorCode, (u64, Option<Instant>)>,
 }
 
 static COUNTS: Mutex<Option<Counts>> = Mutex::new(None);
 
 /// What [`note`] decides for one refusal: log a line with this many refusals, or stay quiet.
-fn count(counts: &mut Counts, code: &'static str, now: Instant) -> Option<u64> {
+fn count(counts: &mut Counts, code: ErrorCode, now: Instant) -> Option<u64> {
     let (n, last) = counts.by_code.entry(code).or_insert((0, None));
     *n += 1;
     if last.is_none_or(|t| now.saturating_duration_since(t) >= INTERVAL) {
@@ -28,7 +30,7 @@ fn count(counts: &mut Counts, code: &'static str, now: Instant) -> Option<u64> {
 }
 
 /// Counts one refusal with `code`; logs at WARN when the interval for that code has passed.
-pub fn note(code: &'static str, message: &str) {
+pub fn note(code: ErrorCode, message: &str) {
     let mut guard = COUNTS.lock().unwrap_or_else(|e| e.into_inner());
     let counts = guard.get_or_insert_with(|| Counts {
         by_code: HashMap::new(),
@@ -36,7 +38,7 @@ pub fn note(code: &'static str, message: &str) {
     if let Some(n) = count(counts, code, Instant::now()) {
         drop(guard);
         tracing::warn!(
-            code,
+            code = code.as_str(),
             refused = n,
             last = message,
             "requests refused under a budget (at most one line per code every {} s)",
@@ -55,13 +57,14 @@ mod tests {
             by_code: HashMap::new(),
         };
         let t0 = Instant::now();
-        assert_eq!(count(&mut c, "a", t0), Some(1));
+        let (a, b) = (ErrorCode::TooManySessions, ErrorCode::QueueFull);
+        assert_eq!(count(&mut c, a, t0), Some(1));
         for k in 1..=5 {
-            assert_eq!(count(&mut c, "a", t0 + Duration::from_millis(k)), None);
+            assert_eq!(count(&mut c, a, t0 + Duration::from_millis(k)), None);
         }
         // Another code has its own interval.
-        assert_eq!(count(&mut c, "b", t0), Some(1));
-        // The next line of "a" reports the five held back and this one.
-        assert_eq!(count(&mut c, "a", t0 + INTERVAL), Some(6));
+        assert_eq!(count(&mut c, b, t0), Some(1));
+        // The next line of the first reports the five held back and this one.
+        assert_eq!(count(&mut c, a, t0 + INTERVAL), Some(6));
     }
 }

@@ -6,6 +6,7 @@
 //! reader parses client messages, applies inputs to the connection's slot, and enforces the size
 //! and rate limits. When either half ends the other is stopped and the slot is released.
 
+use proto::ErrorCode;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -73,19 +74,19 @@ fn refusal(e: ClaimError) -> ApiError {
     match e {
         ClaimError::Unknown => ApiError::new(
             StatusCode::FORBIDDEN,
-            "bad_token",
+            ErrorCode::BadToken,
             "this token controls no slot of this session",
         ),
         ClaimError::Used { slot } => ApiError::new(
             StatusCode::FORBIDDEN,
-            "token_used",
+            ErrorCode::TokenUsed,
             format!(
                 "this token opened slot {slot} once already; reconnect with the `reconnect` token of your latest `welcome`"
             ),
         ),
         ClaimError::Expired { slot, window } => ApiError::new(
             StatusCode::GONE,
-            "token_expired",
+            ErrorCode::TokenExpired,
             format!(
                 "slot {slot} was given up: its connection closed more than {} s ago",
                 window.as_secs()
@@ -93,7 +94,7 @@ fn refusal(e: ClaimError) -> ApiError {
         ),
         ClaimError::Taken { slot } => ApiError::new(
             StatusCode::CONFLICT,
-            "slot_taken",
+            ErrorCode::SlotTaken,
             format!(
                 "slot {slot} is controlled by another connection; it is free again when that one closes"
             ),
@@ -117,14 +118,14 @@ fn admit(
         .map_err(|over| match over {
             OverCap::Address(here) => ApiError::new(
                 StatusCode::TOO_MANY_REQUESTS,
-                "too_many_connections_from_address",
+                ErrorCode::TooManyConnectionsFromAddress,
                 format!(
                     "{ip} already has {here} WebSocket connections, the most one address may open"
                 ),
             ),
             OverCap::Total(total) => ApiError::new(
                 StatusCode::SERVICE_UNAVAILABLE,
-                "too_many_connections",
+                ErrorCode::TooManyConnections,
                 format!("the server already holds {total} WebSocket connections; try again later"),
             ),
         })
@@ -155,7 +156,7 @@ fn check_origin(app: &AppState, headers: &HeaderMap) -> Result<(), ApiError> {
     }
     Err(ApiError::new(
         StatusCode::FORBIDDEN,
-        "origin_not_allowed",
+        ErrorCode::OriginNotAllowed,
         format!("WebSocket connections from {origin} are not allowed"),
     ))
 }
@@ -166,9 +167,9 @@ fn text(msg: &ServerMessage) -> Message {
     ))
 }
 
-fn error(code: &str, message: impl Into<String>) -> Message {
+fn error(code: ErrorCode, message: impl Into<String>) -> Message {
     text(&ServerMessage::Error(ErrorMessage {
-        code: code.into(),
+        code,
         message: message.into(),
     }))
 }
@@ -186,23 +187,27 @@ pub(crate) fn classify(text: &str, e: &proto::json::JsonError) -> Message {
         Ok(v) => v,
         // serde_json refuses numbers beyond f64 (1e999): the only way JSON can say "infinity".
         Err(j) if j.to_string().contains("number out of range") => {
-            return error("non_finite", "numbers must be finite; headings are radians");
+            return error(
+                ErrorCode::NonFinite,
+                "numbers must be finite; headings are radians",
+            );
         }
-        Err(j) => return error("malformed", format!("not JSON: {j}")),
+        Err(j) => return error(ErrorCode::Malformed, format!("not JSON: {j}")),
     };
     match value.get("type").and_then(|t| t.as_str()) {
         None => error(
-            "malformed",
+            ErrorCode::Malformed,
             "a message is a JSON object with a string \"type\"; see docs/protocol.md",
         ),
-        Some("input") if value.get("heading").is_some_and(|h| !h.is_number()) => {
-            error("non_finite", "heading must be a finite number of radians")
-        }
+        Some("input") if value.get("heading").is_some_and(|h| !h.is_number()) => error(
+            ErrorCode::NonFinite,
+            "heading must be a finite number of radians",
+        ),
         Some(t @ ("hello" | "input" | "overlay" | "rematch")) => {
-            error("malformed", format!("bad {t:?} message: {e}"))
+            error(ErrorCode::Malformed, format!("bad {t:?} message: {e}"))
         }
         Some(t) => error(
-            "unknown_type",
+            ErrorCode::UnknownType,
             format!("unknown message type {t:?}; see docs/protocol.md"),
         ),
     }
@@ -435,7 +440,7 @@ async fn connection(
                 if is_capacity(e) {
                     let _ = direct_tx
                         .send(error(
-                            "too_large",
+                            ErrorCode::TooLarge,
                             format!(
                                 "frames and messages are limited to {} bytes",
                                 cfg.max_ws_message
@@ -457,7 +462,7 @@ async fn connection(
         if tokens < 1.0 {
             let _ = direct_tx
                 .send(error(
-                    "rate_limited",
+                    ErrorCode::RateLimited,
                     format!("more than {} messages per second", cfg.ws_rate),
                 ))
                 .await;
@@ -468,7 +473,10 @@ async fn connection(
         let text = match msg {
             Message::Text(t) => t,
             Message::Binary(_) => {
-                let _ = direct_tx.try_send(error("malformed", "send JSON text frames, not binary"));
+                let _ = direct_tx.try_send(error(
+                    ErrorCode::Malformed,
+                    "send JSON text frames, not binary",
+                ));
                 continue;
             }
             Message::Close(_) => break,
@@ -481,7 +489,7 @@ async fn connection(
                 if protocol != PROTOCOL_VERSION {
                     let _ = direct_tx
                         .send(error(
-                            "protocol_version",
+                            ErrorCode::ProtocolVersion,
                             format!(
                                 "this server speaks protocol {PROTOCOL_VERSION}, not {protocol}"
                             ),
@@ -493,9 +501,9 @@ async fn connection(
                 None
             }
             Ok(ClientMessage::Input { heading }) => match &claim {
-                None => Some(error("not_a_player", "spectators cannot steer")),
+                None => Some(error(ErrorCode::NotAPlayer, "spectators cannot steer")),
                 Some(_) if !heading.is_finite() => Some(error(
-                    "non_finite",
+                    ErrorCode::NonFinite,
                     "heading must be a finite number of radians",
                 )),
                 Some(c) => {
@@ -512,13 +520,16 @@ async fn connection(
                 None
             }
             Ok(ClientMessage::Rematch {}) => match &claim {
-                None => Some(error("not_a_player", "spectators cannot ask for a rematch")),
+                None => Some(error(
+                    ErrorCode::NotAPlayer,
+                    "spectators cannot ask for a rematch",
+                )),
                 Some(_) => match session.rematch().await {
                     Ok(()) => None,
                     Err(e @ crate::sessions::SessionError::RematchRate { .. }) => {
-                        Some(error("rate_limited", e.to_string()))
+                        Some(error(ErrorCode::RateLimited, e.to_string()))
                     }
-                    Err(e) => Some(error("not_ended", e.to_string())),
+                    Err(e) => Some(error(ErrorCode::NotEnded, e.to_string())),
                 },
             },
         };

@@ -569,7 +569,7 @@ impl Jobs {
                         job: Some(row.info.id.clone()),
                         trial: Some(t.trial),
                         payoff: Some(finals[t.trial]),
-                        source: "job".into(),
+                        source: proto::api::PolicySource::Job,
                         parent: None,
                         rules: body.actor.len(),
                         created_ms: now,

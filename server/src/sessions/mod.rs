@@ -9,6 +9,7 @@
 mod keys;
 mod optimal;
 
+use proto::ErrorCode;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
@@ -794,7 +795,7 @@ impl Actor {
             job: None,
             trial: None,
             payoff: None,
-            source: "session".into(),
+            source: proto::api::PolicySource::Session,
             parent: meta.policy(),
             rules: body.actor.len(),
             created_ms: now_ms(),
@@ -944,7 +945,7 @@ impl Actor {
                         Boundary::Circle { centre, radius } => OverlayCircle {
                             guard: gd,
                             invader: i,
-                            kind: "circle".into(),
+                            kind: proto::ws::OverlayShape::Circle,
                             centre: [centre.x, centre.y],
                             radius: Some(radius),
                             normal: None,
@@ -952,7 +953,7 @@ impl Actor {
                         Boundary::Line { point, normal } => OverlayCircle {
                             guard: gd,
                             invader: i,
-                            kind: "line".into(),
+                            kind: proto::ws::OverlayShape::Line,
                             centre: [point.x, point.y],
                             radius: None,
                             normal: Some([normal.x, normal.y]),
@@ -1027,7 +1028,7 @@ impl Actor {
                     policy: s.policy(),
                 })
                 .collect(),
-            outcome: ending.summary.outcome.as_str().to_owned(),
+            outcome: ending.summary.outcome,
             payoff: ending.summary.payoff,
             optimal_payoff: optimal,
             time: ending.summary.time,
@@ -1048,7 +1049,7 @@ impl Actor {
         };
         let queued = self.may_store().and_then(|()| {
             self.writer.game(record).map_err(|e| {
-                crate::http::note_refusal("store_queue_full", &e.to_string());
+                crate::http::note_refusal(ErrorCode::StoreBusy, &e.to_string());
                 format!("not stored: {e}")
             })
         });

@@ -666,7 +666,7 @@ mod tests {
                 job: None,
                 trial: None,
                 payoff: None,
-                source: "upload".into(),
+                source: proto::api::PolicySource::Upload,
                 parent: None,
                 rules: 2,
                 created_ms: 5,
@@ -693,7 +693,7 @@ mod tests {
         );
         assert_eq!(s.jobs().unwrap().len(), 2);
         let (p, b) = s.policy("p-1").unwrap().unwrap();
-        assert_eq!(p.source, "upload");
+        assert_eq!(p.source, proto::api::PolicySource::Upload);
         assert_eq!(b.actor, vec![1.0, 2.0]);
         assert!(s.delete_policy("p-1").unwrap());
         assert!(!s.delete_policy("p-1").unwrap());
@@ -707,7 +707,7 @@ mod tests {
                 session: "s-1".into(),
                 scenario: "paper-two-guards".into(),
                 players: vec![],
-                outcome: "captured".into(),
+                outcome: proto::Outcome::Captured,
                 payoff: 4.5,
                 optimal_payoff: 5.17,
                 time: 1.0,

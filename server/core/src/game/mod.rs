@@ -74,30 +74,8 @@ pub enum InvaderFate {
     Captured { step: u64, by: usize },
 }
 
-/// The game's overall outcome once it is over.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Outcome {
-    /// Every invader was captured.
-    Captured,
-    /// Every invader reached the territory.
-    Reached,
-    /// Every invader ended, some captured and some arrived.
-    Mixed,
-    /// The time limit came first.
-    Timeout,
-}
-
-impl Outcome {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Outcome::Captured => "captured",
-            Outcome::Reached => "reached",
-            Outcome::Mixed => "mixed",
-            Outcome::Timeout => "timeout",
-        }
-    }
-}
+/// The game's overall outcome once it is over: the wire's enum, which the core uses as is.
+pub use proto::Outcome;
 
 /// What one step did to the episode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

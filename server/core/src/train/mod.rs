@@ -457,7 +457,7 @@ pub fn summarize(
         final_stderr,
         trial_finals: result.trial_finals(window),
         optimal_payoff: result.optimal.payoff,
-        optimal_outcome: result.optimal.outcome.as_str().to_owned(),
+        optimal_outcome: result.optimal.outcome,
         final_outcomes,
         window_outcomes,
         wrap_disagreement: result
