@@ -1087,7 +1087,7 @@ impl Actor {
         self.ending = None;
         self.set_status(SessionStatus::Ended);
         let ended = EndedMessage {
-            outcome: info.outcome.clone(),
+            outcome: info.outcome,
             payoff: info.payoff,
             optimal_payoff: info.optimal_payoff,
             time: info.time,
