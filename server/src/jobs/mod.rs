@@ -2,6 +2,8 @@
 //! pool (never on the async workers), observable while they run, cancellable within a thousand
 //! steps, stored when they end. A job's worst case (in player-steps) is bounded at the door.
 
+pub mod bootstrap;
+
 use std::collections::HashMap;
 use std::panic::AssertUnwindSafe;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -1,0 +1,173 @@
+//! The session WebSocket (docs/protocol.md): admission ([`admission`]: origin, caps, tokens),
+//! then a reader ([`reader`]) and a writer ([`writer`]) per connection. When either half ends
+//! the other is stopped and the slot is released.
+
+mod admission;
+mod reader;
+mod writer;
+
+use std::sync::Arc;
+
+use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
+use axum::extract::{ConnectInfo, State};
+use axum::http::HeaderMap;
+use axum::response::Response;
+use futures_util::StreamExt;
+use proto::ErrorCode;
+use proto::ws::{ErrorMessage, Identity, PROTOCOL_VERSION, ServerMessage, Welcome};
+use serde::Deserialize;
+use tokio::sync::mpsc;
+use tokio_util::sync::CancellationToken;
+
+pub use admission::Connections;
+#[cfg(test)]
+pub(crate) use reader::classify;
+
+use super::AppState;
+use super::error::{ApiError, ApiPath as Path, ApiQuery as Query};
+use super::listener::Peer;
+use crate::sessions::{SessionHandle, SlotClaim};
+
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+pub struct WsQuery {
+    /// A human slot's token (from `POST /api/sessions`); absent for a spectator.
+    token: Option<String>,
+}
+
+/// Opens the session's WebSocket: with `?token=` to steer that slot, without to watch.
+#[utoipa::path(get, path = "/api/sessions/{id}/ws", tag = "sessions", params(("id" = String, Path), WsQuery),
+    responses((status = 101, description = "WebSocket; see docs/protocol.md"), (status = 403, body = proto::api::ErrorBody),
+              (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody), (status = 410, body = proto::api::ErrorBody)))]
+pub async fn session_ws(
+    State(app): State<AppState>,
+    Path(id): Path<String>,
+    Query(q): Query<WsQuery>,
+    ConnectInfo(peer): ConnectInfo<Peer>,
+    headers: HeaderMap,
+    ws: WebSocketUpgrade,
+) -> Result<Response, ApiError> {
+    admission::check_origin(&app, &headers)?;
+    let slot_in_caps = admission::admit(&app.connections, peer.0.ip(), &app.cfg)?;
+    let session = app
+        .sessions
+        .get(&id)
+        .ok_or_else(|| ApiError::not_found(format!("no live session {id}")))?;
+    // An empty token is a token that opens nothing, not a request to watch.
+    let claim = match q.token.as_deref() {
+        None => None,
+        Some(t) => Some(session.claim(t).map_err(admission::refusal)?),
+    };
+    let cfg = app.cfg.clone();
+    let shutdown = app.shutdown.clone();
+    Ok(ws
+        .max_message_size(cfg.max_ws_message)
+        .max_frame_size(cfg.max_ws_message)
+        // Every read zero-fills the read buffer up to this size (tungstenite's default is
+        // 128 KiB): client messages are at most 4 KiB, so twice that is plenty, and it saves a
+        // 128 KiB memset per message received and that much resident memory per connection.
+        .read_buffer_size(READ_BUFFER)
+        .on_upgrade(move |socket| async move {
+            let _counted = slot_in_caps;
+            connection(socket, session, claim, cfg, shutdown).await
+        }))
+}
+
+pub(super) fn text(msg: &ServerMessage) -> Message {
+    Message::Text(Utf8Bytes::from(
+        serde_json::to_string(msg).unwrap_or_default(),
+    ))
+}
+
+pub(super) fn error(code: ErrorCode, message: impl Into<String>) -> Message {
+    text(&ServerMessage::Error(ErrorMessage {
+        code,
+        message: message.into(),
+    }))
+}
+
+pub(super) fn close(code: u16, reason: &str) -> Message {
+    Message::Close(Some(CloseFrame {
+        code,
+        reason: Utf8Bytes::from(reason.to_owned()),
+    }))
+}
+
+/// The WebSocket read buffer of a connection (see `session_ws`).
+pub const READ_BUFFER: usize = 8 * 1024;
+
+async fn connection(
+    socket: WebSocket,
+    session: Arc<SessionHandle>,
+    claim: Option<(SlotClaim, String)>,
+    cfg: Arc<super::HttpConfig>,
+    shutdown: CancellationToken,
+) {
+    let (claim, reconnect) = claim.unzip();
+    let _count = session.connect(claim.is_none());
+    let (sink, mut stream) = socket.split();
+    // Cancelled by either half when it ends, and with the session (which is cancelled with the
+    // server): one future for the writer to poll.
+    let stop = session.closed.child_token();
+    let (direct_tx, direct_rx) = mpsc::channel::<Message>(16);
+    let overlay = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let you = match &claim {
+        Some(c) => Identity::Player {
+            slot: c.slot(),
+            role: session.slots[c.slot()].role,
+        },
+        None => Identity::Spectator,
+    };
+    // Subscribed before the welcome reads the status: a change in between then arrives as an
+    // event too (at worst twice), instead of being lost.
+    let feed_rx = session.subscribe();
+    let greeting = writer::Greeting {
+        welcome: ServerMessage::Welcome(Box::new(Welcome {
+            protocol: PROTOCOL_VERSION,
+            session: session.id.clone(),
+            you,
+            status: session.status(),
+            scenario: session.scenario.spec().clone(),
+            slots: session.slot_infos(),
+            dt: session.scenario.spec().dt,
+            speed: session.speed,
+            reconnect,
+        })),
+        first_state: session.last_state(),
+        ended: session.last_ended(),
+    };
+    let mut writer = tokio::spawn(writer::run(
+        sink,
+        greeting,
+        writer::Wiring {
+            session: session.clone(),
+            feed_rx,
+            direct_rx,
+            overlay: overlay.clone(),
+            stop: stop.clone(),
+            shutdown,
+            ping: cfg.ws_ping,
+            stall: cfg.ws_stall,
+        },
+    ));
+    reader::Reader {
+        session: &session,
+        claim: claim.as_ref(),
+        overlay: &overlay,
+        cfg: &cfg,
+        direct_tx: &direct_tx,
+        overlay_on: false,
+    }
+    .run(&mut stream, &stop)
+    .await;
+    // Closing our sender ends the writer once it has sent what is queued (a close frame);
+    // a writer stuck on a stalled socket is stopped after a second.
+    drop(direct_tx);
+    if tokio::time::timeout(std::time::Duration::from_secs(1), &mut writer)
+        .await
+        .is_err()
+    {
+        stop.cancel();
+        let _ = writer.await;
+    }
+    drop(claim);
+}

@@ -1,0 +1,199 @@
+//! The reading half of a session WebSocket: decodes client messages, applies them to the
+//! connection's slot, and enforces the size limit, the rate limit (a pure [`TokenBucket`]) and
+//! the silence timeout.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use axum::extract::ws::{Message, WebSocket};
+use futures_util::StreamExt;
+use futures_util::stream::SplitStream;
+use proto::ErrorCode;
+use proto::ws::{ClientMessage, PROTOCOL_VERSION};
+use tokio::sync::mpsc;
+use tokio_util::sync::CancellationToken;
+
+use super::{close, error};
+use crate::budget::TokenBucket;
+use crate::sessions::{SessionError, SessionHandle, SlotClaim};
+
+/// What a client message asks of the connection.
+enum Reply {
+    /// Nothing to send.
+    Nothing,
+    /// An answer; the connection stays open.
+    Answer(Message),
+    /// An error, then closing.
+    Close(Message, Message),
+}
+
+/// The reader's state.
+pub(super) struct Reader<'a> {
+    pub session: &'a Arc<SessionHandle>,
+    pub claim: Option<&'a SlotClaim>,
+    pub overlay: &'a std::sync::atomic::AtomicBool,
+    pub cfg: &'a super::super::HttpConfig,
+    pub direct_tx: &'a mpsc::Sender<Message>,
+    pub overlay_on: bool,
+}
+
+impl Reader<'_> {
+    /// Reads until the client closes, breaks a limit, falls silent, or `stop` fires.
+    pub async fn run(&mut self, stream: &mut SplitStream<WebSocket>, stop: &CancellationToken) {
+        let rate = self.cfg.ws_rate;
+        let mut bucket = TokenBucket::new(rate, rate, Instant::now());
+        let mut last_heard = Instant::now();
+        let mut check = tokio::time::interval(std::time::Duration::from_secs(1));
+        let mut stopped = std::pin::pin!(stop.cancelled());
+        loop {
+            let frame = tokio::select! {
+                _ = &mut stopped => break,
+                _ = check.tick() => {
+                    if last_heard.elapsed() > self.cfg.ws_timeout {
+                        let _ = self.direct_tx.send(close(1001, "no message or pong for too long")).await;
+                        break;
+                    }
+                    continue;
+                }
+                f = stream.next() => f,
+            };
+            let msg = match frame {
+                None => break,
+                Some(Err(e)) => {
+                    if is_capacity(e) {
+                        let limit = self.cfg.max_ws_message;
+                        let m = format!("frames and messages are limited to {limit} bytes");
+                        let _ = self.direct_tx.send(error(ErrorCode::TooLarge, m)).await;
+                        let _ = self.direct_tx.send(close(1009, "message too large")).await;
+                    }
+                    break;
+                }
+                Some(Ok(m)) => m,
+            };
+            last_heard = Instant::now();
+            if bucket.take(last_heard).is_err() {
+                let m = format!("more than {rate} messages per second");
+                let _ = self.direct_tx.send(error(ErrorCode::RateLimited, m)).await;
+                let _ = self
+                    .direct_tx
+                    .send(close(1008, "rate limit exceeded"))
+                    .await;
+                break;
+            }
+            let reply = match msg {
+                Message::Text(t) => self.dispatch(t.as_str()).await,
+                Message::Binary(_) => Reply::Answer(error(
+                    ErrorCode::Malformed,
+                    "send JSON text frames, not binary",
+                )),
+                Message::Close(_) => break,
+                Message::Ping(_) | Message::Pong(_) => continue,
+            };
+            match reply {
+                Reply::Nothing => {}
+                // A client that floods us with bad messages and does not read is cut by the
+                // rate limit; a full queue just drops the answer.
+                Reply::Answer(m) => {
+                    let _ = self.direct_tx.try_send(m);
+                }
+                Reply::Close(e, c) => {
+                    let _ = self.direct_tx.send(e).await;
+                    let _ = self.direct_tx.send(c).await;
+                    break;
+                }
+            }
+        }
+        if self.overlay_on {
+            self.session.want_overlay(false);
+        }
+    }
+
+    /// What one text frame asks for.
+    async fn dispatch(&mut self, text: &str) -> Reply {
+        let parsed: Result<ClientMessage, _> = proto::json::from_json_str(text);
+        match parsed {
+            Err(e) => Reply::Answer(classify(text, &e)),
+            Ok(ClientMessage::Hello { protocol }) if protocol != PROTOCOL_VERSION => Reply::Close(
+                error(
+                    ErrorCode::ProtocolVersion,
+                    format!("this server speaks protocol {PROTOCOL_VERSION}, not {protocol}"),
+                ),
+                close(1002, "protocol version"),
+            ),
+            Ok(ClientMessage::Hello { .. }) => Reply::Nothing,
+            Ok(ClientMessage::Input { heading }) => match self.claim {
+                None => Reply::Answer(error(ErrorCode::NotAPlayer, "spectators cannot steer")),
+                Some(_) if !heading.is_finite() => Reply::Answer(error(
+                    ErrorCode::NonFinite,
+                    "heading must be a finite number of radians",
+                )),
+                Some(c) => {
+                    self.session.set_input(c, heading);
+                    Reply::Nothing
+                }
+            },
+            Ok(ClientMessage::Overlay { enabled }) => {
+                if enabled != self.overlay_on {
+                    self.overlay_on = enabled;
+                    self.overlay
+                        .store(enabled, std::sync::atomic::Ordering::Relaxed);
+                    self.session.want_overlay(enabled);
+                }
+                Reply::Nothing
+            }
+            Ok(ClientMessage::Rematch {}) => match self.claim {
+                None => Reply::Answer(error(
+                    ErrorCode::NotAPlayer,
+                    "spectators cannot ask for a rematch",
+                )),
+                Some(_) => match self.session.rematch().await {
+                    Ok(()) => Reply::Nothing,
+                    Err(e @ SessionError::RematchRate { .. }) => {
+                        Reply::Answer(error(ErrorCode::RateLimited, e.to_string()))
+                    }
+                    Err(e) => Reply::Answer(error(ErrorCode::NotEnded, e.to_string())),
+                },
+            },
+        }
+    }
+}
+
+/// Whether a read failed on the size limits: an oversized frame or message is tungstenite's
+/// capacity error, inside axum's.
+fn is_capacity(e: axum::Error) -> bool {
+    e.into_inner()
+        .downcast::<tungstenite::Error>()
+        .is_ok_and(|e| matches!(*e, tungstenite::Error::Capacity(_)))
+}
+
+/// The error for a client message that did not parse.
+pub(crate) fn classify(text: &str, e: &proto::json::JsonError) -> Message {
+    let value = match serde_json::from_str::<serde_json::Value>(text) {
+        Ok(v) => v,
+        // serde_json refuses numbers beyond f64 (1e999): the only way JSON can say "infinity".
+        Err(j) if j.to_string().contains("number out of range") => {
+            return error(
+                ErrorCode::NonFinite,
+                "numbers must be finite; headings are radians",
+            );
+        }
+        Err(j) => return error(ErrorCode::Malformed, format!("not JSON: {j}")),
+    };
+    match value.get("type").and_then(|t| t.as_str()) {
+        None => error(
+            ErrorCode::Malformed,
+            "a message is a JSON object with a string \"type\"; see docs/protocol.md",
+        ),
+        Some("input") if value.get("heading").is_some_and(|h| !h.is_number()) => error(
+            ErrorCode::NonFinite,
+            "heading must be a finite number of radians",
+        ),
+        Some(t @ ("hello" | "input" | "overlay" | "rematch")) => {
+            error(ErrorCode::Malformed, format!("bad {t:?} message: {e}"))
+        }
+        Some(t) => error(
+            ErrorCode::UnknownType,
+            format!("unknown message type {t:?}; see docs/protocol.md"),
+        ),
+    }
+}
