@@ -7,6 +7,7 @@
 //! else touches it.
 
 mod keys;
+mod lifecycle;
 mod optimal;
 
 use proto::ErrorCode;
@@ -513,13 +514,15 @@ impl Sessions {
         let (keys, tokens) = SlotKeys::new(&human, self.cfg.reclaim);
         let (cmd, cmd_rx) = mpsc::channel(64);
         let (feed, _) = broadcast::channel(16);
-        let status = if humans > 0 {
-            SessionStatus::Waiting
-        } else if countdown > 0.0 {
-            SessionStatus::Countdown
-        } else {
-            SessionStatus::Running
-        };
+        let dt = new.scenario.spec().dt;
+        let life = lifecycle::Lifecycle::new(
+            humans > 0,
+            (countdown / dt).round() as u64,
+            (1.0 / dt).round().max(1.0) as u64,
+            self.cfg.idle_timeout,
+            Instant::now(),
+        );
+        let status = life.status();
         let handle = Arc::new(SessionHandle {
             id: id.clone(),
             slots: new
@@ -571,9 +574,7 @@ impl Sessions {
             sessions: Arc::downgrade(self),
             m: Match::new(game, controllers),
             rng: ChaCha8Rng::seed_from_u64(random_seed()),
-            status,
-            countdown_ticks: (countdown / new.scenario.spec().dt).round() as u64,
-            countdown_left: (countdown / new.scenario.spec().dt).round() as u64,
+            life,
             optimal: None,
             optimal_rx: Some(optimal_rx),
             ending: None,
@@ -587,8 +588,6 @@ impl Sessions {
             trajectory: Vec::new(),
             planner: Planner::new(),
             carry: 0.0,
-            idle_since: Instant::now(),
-            idle_timeout: self.cfg.idle_timeout,
         };
         self.tracker.spawn(actor.run(cmd_rx, self.cfg.tick));
         Ok((handle, tokens))
@@ -609,9 +608,8 @@ struct Actor {
     sessions: std::sync::Weak<Sessions>,
     m: Match,
     rng: ChaCha8Rng,
-    status: SessionStatus,
-    countdown_ticks: u64,
-    countdown_left: u64,
+    /// Waiting, countdown, running, ended: the pure rules of [`lifecycle`].
+    life: lifecycle::Lifecycle,
     /// The payoff of optimal play from the test starts, once computed.
     optimal: Option<f64>,
     optimal_rx: Option<oneshot::Receiver<f64>>,
@@ -629,8 +627,6 @@ struct Actor {
     planner: Planner,
     /// Fractional steps owed at speeds that are not whole numbers.
     carry: f64,
-    idle_since: Instant,
-    idle_timeout: Duration,
 }
 
 fn json(msg: &ServerMessage) -> Utf8Bytes {
@@ -694,11 +690,10 @@ impl Actor {
         self.handle.keys().all_held()
     }
 
+    /// Publishes `status` (the lifecycle's, or `ended` once the game's end is out).
     fn set_status(&mut self, status: SessionStatus) {
-        self.status = status;
-        self.update_live();
-        let countdown = (status == SessionStatus::Countdown)
-            .then(|| self.countdown_left as f64 * self.m.game().scenario().spec().dt);
+        self.update_live(status);
+        let countdown = (status == SessionStatus::Countdown).then(|| self.life.countdown_secs());
         let msg = json(&ServerMessage::Status(StatusMessage { status, countdown }));
         *self
             .handle
@@ -708,10 +703,10 @@ impl Actor {
         let _ = self.handle.feed.send(Frame::Event(msg));
     }
 
-    fn update_live(&self) {
+    fn update_live(&self, status: SessionStatus) {
         let g = self.m.game();
         *self.handle.live.lock().unwrap_or_else(|e| e.into_inner()) = Live {
-            status: self.status,
+            status,
             tick: g.steps(),
             time: g.time(),
             games: self.games,
@@ -723,7 +718,7 @@ impl Actor {
             Command::SlotsChanged => {}
             Command::Rematch(reply) => {
                 // A game whose `ended` is not out yet has not ended for its players.
-                if self.status != SessionStatus::Ended || self.ending.is_some() {
+                if self.life.status() != SessionStatus::Ended || self.ending.is_some() {
                     let _ = reply.send(Err(SessionError::NotEnded));
                     return;
                 }
@@ -743,14 +738,10 @@ impl Actor {
                     .lock()
                     .unwrap_or_else(|e| e.into_inner()) = None;
                 self.record_frame();
-                self.countdown_left = self.countdown_ticks;
-                let next = if !self.humans_ready() {
-                    SessionStatus::Waiting
-                } else if self.countdown_ticks > 0 {
-                    SessionStatus::Countdown
-                } else {
-                    SessionStatus::Running
-                };
+                let next = self
+                    .life
+                    .rematch(self.humans_ready())
+                    .expect("the game has ended");
                 self.set_status(next);
                 self.publish_state();
                 let _ = reply.send(Ok(()));
@@ -810,52 +801,32 @@ impl Actor {
     /// One tick; false when the session should end (idle).
     fn tick(&mut self) -> bool {
         let connected = self.handle.connections.load(Ordering::SeqCst) > 0;
-        if connected
-            || self.status == SessionStatus::Running
-            || self.status == SessionStatus::Countdown
+        match self
+            .life
+            .tick(self.humans_ready(), connected, Instant::now())
         {
-            self.idle_since = Instant::now();
-        } else if self.idle_since.elapsed() >= self.idle_timeout {
-            return false;
-        }
-        match self.status {
-            SessionStatus::Waiting => {
-                if self.humans_ready() {
-                    if self.countdown_ticks > 0 {
-                        self.countdown_left = self.countdown_ticks;
-                        self.set_status(SessionStatus::Countdown);
-                    } else {
-                        self.set_status(SessionStatus::Running);
-                    }
-                }
-            }
-            SessionStatus::Countdown => {
-                self.countdown_left = self.countdown_left.saturating_sub(1);
-                // Announce each whole second so clients can show 3, 2, 1 without their own clock.
-                let per_second = (1.0 / self.m.game().scenario().spec().dt).round().max(1.0) as u64;
-                if self.countdown_left == 0 {
-                    self.set_status(SessionStatus::Running);
-                } else if self.countdown_left.is_multiple_of(per_second) {
-                    self.set_status(SessionStatus::Countdown);
-                }
-            }
-            SessionStatus::Running => {
-                self.carry += self.handle.speed;
-                while self.carry >= 1.0 && self.status == SessionStatus::Running {
-                    self.carry -= 1.0;
-                    self.step();
-                    if self.m.game().is_over() {
-                        self.publish_state();
-                        self.finish();
-                    }
-                }
-                if self.status == SessionStatus::Running {
-                    self.publish_state();
-                }
-            }
-            SessionStatus::Ended => {}
+            lifecycle::Tick::Remove => return false,
+            lifecycle::Tick::Nothing => {}
+            lifecycle::Tick::Announce(status) => self.set_status(status),
+            lifecycle::Tick::Run => self.run_steps(),
         }
         true
+    }
+
+    /// The steps this tick owes at the session's speed, then the state.
+    fn run_steps(&mut self) {
+        self.carry += self.handle.speed;
+        while self.carry >= 1.0 && self.life.status() == SessionStatus::Running {
+            self.carry -= 1.0;
+            self.step();
+            if self.m.game().is_over() {
+                self.publish_state();
+                self.finish();
+            }
+        }
+        if self.life.status() == SessionStatus::Running {
+            self.publish_state();
+        }
     }
 
     fn step(&mut self) {
@@ -887,7 +858,7 @@ impl Actor {
         ServerMessage::State(StateMessage {
             tick: g.steps(),
             time: g.time(),
-            status: self.status,
+            status: self.life.status(),
             players: g
                 .players()
                 .iter()
@@ -918,7 +889,7 @@ impl Actor {
             .lock()
             .unwrap_or_else(|e| e.into_inner()) = Some(frame.clone());
         let _ = self.handle.feed.send(Frame::State(frame));
-        self.update_live();
+        self.update_live(self.life.status());
     }
 
     fn overlay(&mut self) -> Overlay {
@@ -990,7 +961,7 @@ impl Actor {
         self.games += 1;
         // Ended for the actor (nothing steps any more); announced with the `ended` message, so
         // a client that sees the status `ended` can ask for a rematch at once.
-        self.status = SessionStatus::Ended;
+        self.life.end();
         self.ending = Some(Ending {
             summary,
             finished_ms: now_ms(),
