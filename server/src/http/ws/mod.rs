@@ -14,7 +14,7 @@ use axum::http::HeaderMap;
 use axum::response::Response;
 use futures_util::StreamExt;
 use proto::ErrorCode;
-use proto::ws::{ErrorMessage, Identity, PROTOCOL_VERSION, ServerMessage, Welcome};
+use proto::ws::{ErrorMessage, Identity, ServerMessage};
 use serde::Deserialize;
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
@@ -121,17 +121,7 @@ async fn connection(
     // event too (at worst twice), instead of being lost.
     let feed_rx = session.subscribe();
     let greeting = writer::Greeting {
-        welcome: ServerMessage::Welcome(Box::new(Welcome {
-            protocol: PROTOCOL_VERSION,
-            session: session.id.clone(),
-            you,
-            status: session.status(),
-            scenario: session.scenario.spec().clone(),
-            slots: session.slot_infos(),
-            dt: session.scenario.spec().dt,
-            speed: session.speed,
-            reconnect,
-        })),
+        welcome: crate::sessions::welcome(&session, you, reconnect),
         first_state: session.last_state(),
         ended: session.last_ended(),
     };

@@ -11,12 +11,12 @@ use futures_util::SinkExt;
 use tokio::sync::{broadcast, mpsc};
 use tokio_util::sync::CancellationToken;
 
-use super::{close, text};
+use super::close;
 use crate::sessions::{Frame, SessionHandle};
 
 /// What a new connection is sent first.
 pub(super) struct Greeting {
-    pub welcome: proto::ws::ServerMessage,
+    pub welcome: Utf8Bytes,
     pub first_state: Option<Arc<crate::sessions::TickFrame>>,
     pub ended: Option<Utf8Bytes>,
 }
@@ -50,7 +50,7 @@ async fn greet<S: futures_util::Sink<Message> + Unpin>(
     g: Greeting,
     stall: Duration,
 ) -> Result<(), ()> {
-    feed(sink, text(&g.welcome), stall).await?;
+    feed(sink, Message::Text(g.welcome), stall).await?;
     if let Some(f) = g.first_state {
         let _ = feed(sink, frame_message(Frame::State(f), false), stall).await;
     }

@@ -1,0 +1,405 @@
+//! A session's actor: the one task that owns its game. It ticks at 100 Hz (missed ticks made
+//! up), reads the human inputs, steps the [`Match`], publishes each tick's state serialized once,
+//! and hands finished games and saved policies to the storage writer without waiting for them.
+
+use super::encode;
+use super::*;
+
+/// A game that is over, on its way to storage and to its `ended` message.
+pub(super) struct Ending {
+    pub(super) summary: crate::policies::EpisodeSummary,
+    pub(super) finished_ms: i64,
+    pub(super) trajectory: Vec<[f32; 4]>,
+    /// Handed to the storage writer: the game's info and the writer's answer.
+    pub(super) commit: Option<(GameInfo, oneshot::Receiver<Result<(), StorageError>>)>,
+}
+
+pub(super) struct Actor {
+    pub(super) handle: Arc<SessionHandle>,
+    pub(super) sessions: std::sync::Weak<Sessions>,
+    pub(super) m: Match,
+    pub(super) rng: ChaCha8Rng,
+    /// Waiting, countdown, running, ended: the pure rules of [`lifecycle`].
+    pub(super) life: lifecycle::Lifecycle,
+    /// The payoff of optimal play from the test starts, once computed.
+    pub(super) optimal: Option<f64>,
+    pub(super) optimal_rx: Option<oneshot::Receiver<f64>>,
+    /// The game that ended and whose `ended` message is not out yet.
+    pub(super) ending: Option<Ending>,
+    pub(super) writer: Arc<crate::storage::StoreWriter>,
+    /// Games stored in the last minute, for sessions without a human slot.
+    pub(super) store_budget: Option<SlidingCount>,
+    pub(super) rematches: TokenBucket,
+    pub(super) rematch_limits: (f64, f64),
+    pub(super) games: usize,
+    /// The game so far: `[x, y, heading, active]` per slot and frame, flat and in f32 (enough for
+    /// a replay; a 60 s game of three players is 290 KB).
+    pub(super) trajectory: Vec<[f32; 4]>,
+    pub(super) planner: Planner,
+    /// Fractional steps owed at speeds that are not whole numbers.
+    pub(super) carry: f64,
+}
+
+impl Actor {
+    pub(super) async fn run(mut self, mut cmd_rx: mpsc::Receiver<Command>, tick: Duration) {
+        // Burst: a tick that comes late is made up at once, so game time keeps pace with real
+        // time; after a stall of more than a second the session resumes instead of racing.
+        let mut interval = tokio::time::interval(tick);
+        interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+        self.record_frame();
+        self.publish_state();
+        let closed = self.handle.closed.clone();
+        let mut closed = std::pin::pin!(closed.cancelled_owned());
+        loop {
+            tokio::select! {
+                _ = &mut closed => break,
+                cmd = cmd_rx.recv() => match cmd {
+                    Some(c) => self.command(c).await,
+                    None => break,
+                },
+                v = async { self.optimal_rx.as_mut().expect("guarded").await }, if self.optimal_rx.is_some() => {
+                    self.optimal = v.ok();
+                    self.optimal_rx = None;
+                    self.advance_end();
+                }
+                r = async {
+                    (&mut self.ending.as_mut().and_then(|e| e.commit.as_mut()).expect("guarded").1).await
+                }, if self.ending.as_ref().is_some_and(|e| e.commit.is_some()) => {
+                    self.committed(r);
+                }
+                due = interval.tick() => {
+                    let late = due.elapsed();
+                    if late > tick * 100 {
+                        interval.reset();
+                    }
+                    if !self.tick() {
+                        break;
+                    }
+                    // Making up missed ticks: let the subscribers' writers run between them, or
+                    // a burst would outrun the feed's capacity and they would skip states.
+                    if late > tick {
+                        tokio::task::yield_now().await;
+                    }
+                }
+            }
+        }
+        if let Some(s) = self.sessions.upgrade() {
+            s.remove(&self.handle.id);
+        }
+        self.handle.closed.cancel();
+    }
+
+    fn humans_ready(&self) -> bool {
+        self.handle.keys().all_held()
+    }
+
+    /// Publishes `status` (the lifecycle's, or `ended` once the game's end is out).
+    fn set_status(&mut self, status: SessionStatus) {
+        self.update_live(status);
+        let countdown = (status == SessionStatus::Countdown).then(|| self.life.countdown_secs());
+        let msg = encode::status(status, countdown);
+        *self
+            .handle
+            .last_status
+            .lock()
+            .unwrap_or_else(|e| e.into_inner()) = Some(msg.clone());
+        let _ = self.handle.feed.send(Frame::Event(msg));
+    }
+
+    fn update_live(&self, status: SessionStatus) {
+        let g = self.m.game();
+        *self.handle.live.lock().unwrap_or_else(|e| e.into_inner()) = Live {
+            status,
+            tick: g.steps(),
+            time: g.time(),
+            games: self.games,
+        };
+    }
+
+    async fn command(&mut self, c: Command) {
+        match c {
+            Command::SlotsChanged => {}
+            Command::Rematch(reply) => {
+                // A game whose `ended` is not out yet has not ended for its players.
+                if self.life.status() != SessionStatus::Ended || self.ending.is_some() {
+                    let _ = reply.send(Err(SessionError::NotEnded));
+                    return;
+                }
+                if let Err(retry) = self.rematches.take(Instant::now()) {
+                    let (rate, burst) = self.rematch_limits;
+                    let _ = reply.send(Err(SessionError::RematchRate { rate, burst, retry }));
+                    return;
+                }
+                self.m.reset_to_test_starts();
+                for (slot, p) in self.m.game().scenario().players().iter().enumerate() {
+                    self.handle.inputs[slot].store(p.start.heading.to_bits(), Ordering::Relaxed);
+                }
+                self.trajectory.clear();
+                *self
+                    .handle
+                    .last_ended
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner()) = None;
+                self.record_frame();
+                let next = self
+                    .life
+                    .rematch(self.humans_ready())
+                    .expect("the game has ended");
+                self.set_status(next);
+                self.publish_state();
+                let _ = reply.send(Ok(()));
+            }
+            Command::SavePolicy(slot, reply) => match self.save_policy(slot) {
+                // The writer answers; the actor does not wait for the commit.
+                Ok((info, committed)) => {
+                    tokio::spawn(async move {
+                        let r = match committed.await {
+                            Ok(Ok(())) => Ok(info),
+                            Ok(Err(e)) => Err(SessionError::Storage(e)),
+                            Err(_) => Err(SessionError::Gone),
+                        };
+                        let _ = reply.send(r);
+                    });
+                }
+                Err(e) => {
+                    let _ = reply.send(Err(e));
+                }
+            },
+        }
+    }
+
+    /// The slot's policy as it is now, handed to the storage writer.
+    #[allow(clippy::type_complexity)]
+    fn save_policy(
+        &self,
+        slot: usize,
+    ) -> Result<(PolicyInfo, oneshot::Receiver<Result<(), StorageError>>), SessionError> {
+        let Some(meta) = self.handle.slots.get(slot) else {
+            return Err(SessionError::NoSlot(slot));
+        };
+        let Controller::Facl { agent, .. } = &self.m.controllers()[slot] else {
+            return Err(SessionError::NotFacl(slot));
+        };
+        let body = agent.policy().to_proto(slot);
+        let info = PolicyInfo {
+            id: new_id("p"),
+            role: meta.role,
+            slot,
+            scenario: self.handle.scenario.name().to_owned(),
+            job: None,
+            trial: None,
+            payoff: None,
+            source: proto::api::PolicySource::Session,
+            parent: meta.policy(),
+            rules: body.actor.len(),
+            created_ms: now_ms(),
+        };
+        let committed = self
+            .writer
+            .policy(info.clone(), body)
+            .map_err(|e| SessionError::StoreBusy(e.0))?;
+        Ok((info, committed))
+    }
+
+    /// One tick; false when the session should end (idle).
+    fn tick(&mut self) -> bool {
+        let connected = self.handle.connections.load(Ordering::SeqCst) > 0;
+        match self
+            .life
+            .tick(self.humans_ready(), connected, Instant::now())
+        {
+            lifecycle::Tick::Remove => return false,
+            lifecycle::Tick::Nothing => {}
+            lifecycle::Tick::Announce(status) => self.set_status(status),
+            lifecycle::Tick::Run => self.run_steps(),
+        }
+        true
+    }
+
+    /// The steps this tick owes at the session's speed, then the state.
+    fn run_steps(&mut self) {
+        self.carry += self.handle.speed;
+        while self.carry >= 1.0 && self.life.status() == SessionStatus::Running {
+            self.carry -= 1.0;
+            self.step();
+            if self.m.game().is_over() {
+                self.publish_state();
+                self.finish();
+            }
+        }
+        if self.life.status() == SessionStatus::Running {
+            self.publish_state();
+        }
+    }
+
+    fn step(&mut self) {
+        for (slot, meta) in self.handle.slots.iter().enumerate() {
+            if matches!(meta.controller, ProtoController::Human) {
+                let heading = f64::from_bits(self.handle.inputs[slot].load(Ordering::Relaxed));
+                *self.m.controller_mut(slot) = Controller::External { heading };
+            }
+        }
+        let rates = Rates::for_epoch(self.m.game().scenario(), self.games);
+        self.m.step(&rates, true, &mut self.rng);
+        self.record_frame();
+    }
+
+    fn record_frame(&mut self) {
+        let players = self.m.game().players();
+        self.trajectory.extend(players.iter().map(|p| {
+            [
+                p.pos.x as f32,
+                p.pos.y as f32,
+                p.heading as f32,
+                if p.active { 1.0 } else { 0.0 },
+            ]
+        }));
+    }
+
+    fn publish_state(&mut self) {
+        let status = self.life.status();
+        let plain = encode::state(self.m.game(), status, None);
+        let overlay = (self.handle.overlay_wanted.load(Ordering::Relaxed) > 0).then(|| {
+            let o = encode::overlay(&mut self.planner, self.m.game());
+            encode::state(self.m.game(), status, Some(o))
+        });
+        let frame = Arc::new(TickFrame { plain, overlay });
+        *self
+            .handle
+            .last_state
+            .lock()
+            .unwrap_or_else(|e| e.into_inner()) = Some(frame.clone());
+        let _ = self.handle.feed.send(Frame::State(frame));
+        self.update_live(self.life.status());
+    }
+
+    /// Whether this game is stored: `Err(reason)` for a machine-only session over its budget.
+    fn may_store(&mut self) -> Result<(), String> {
+        match &mut self.store_budget {
+            Some(b) => {
+                if b.admit(Instant::now()) {
+                    Ok(())
+                } else {
+                    Err(format!(
+                        "a session without a human slot stores at most {} games a minute",
+                        b.max()
+                    ))
+                }
+            }
+            None => Ok(()),
+        }
+    }
+
+    /// The game is over: the status `ended` and the `ended` message go out together once the
+    /// optimal payoff is known and the game is stored ([`Actor::advance_end`]). Nothing here
+    /// waits: the actor goes on ticking and answering meanwhile.
+    fn finish(&mut self) {
+        let summary = self.m.summary().expect("the game is over");
+        self.games += 1;
+        // Ended for the actor (nothing steps any more); announced with the `ended` message, so
+        // a client that sees the status `ended` can ask for a rematch at once.
+        self.life.end();
+        self.ending = Some(Ending {
+            summary,
+            finished_ms: now_ms(),
+            // The ending keeps the recording; a new one starts with the rematch.
+            trajectory: std::mem::take(&mut self.trajectory),
+            commit: None,
+        });
+        self.advance_end();
+    }
+
+    /// Moves the game's end on as far as it can go without waiting: with the optimal payoff
+    /// known, hands the record to the storage writer (or says why not), and publishes `ended`
+    /// once nothing is pending.
+    fn advance_end(&mut self) {
+        let Some(optimal) = self.optimal else { return };
+        let Some(ending) = self.ending.as_mut() else {
+            return;
+        };
+        if ending.commit.is_some() {
+            return;
+        }
+        let info = GameInfo {
+            id: new_id("g"),
+            session: self.handle.id.clone(),
+            scenario: self.handle.scenario.name().to_owned(),
+            players: self
+                .handle
+                .slots
+                .iter()
+                .enumerate()
+                .map(|(slot, s)| GamePlayer {
+                    slot,
+                    role: s.role,
+                    controller: s.label().to_owned(),
+                    policy: s.policy(),
+                })
+                .collect(),
+            outcome: ending.summary.outcome,
+            payoff: ending.summary.payoff,
+            optimal_payoff: optimal,
+            time: ending.summary.time,
+            steps: ending.summary.steps,
+            finished_ms: ending.finished_ms,
+        };
+        let frames = std::mem::take(&mut ending.trajectory);
+        let record = GameRecord {
+            info: info.clone(),
+            scenario: self.handle.scenario.spec().clone(),
+            trajectory: TrajectoryData {
+                dt: self.handle.scenario.spec().dt,
+                frames: frames
+                    .chunks(self.handle.slots.len())
+                    .map(<[[f32; 4]]>::to_vec)
+                    .collect(),
+            },
+        };
+        let queued = self.may_store().and_then(|()| {
+            self.writer.game(record).map_err(|e| {
+                crate::http::note_refusal(ErrorCode::StoreBusy, &e.to_string());
+                format!("not stored: {e}")
+            })
+        });
+        match queued {
+            Ok(rx) => {
+                if let Some(e) = self.ending.as_mut() {
+                    e.commit = Some((info, rx));
+                }
+            }
+            Err(reason) => self.publish_ended(&info, None, Some(reason)),
+        }
+    }
+
+    /// The storage writer answered for the game of [`Actor::ending`].
+    fn committed(&mut self, outcome: Result<Result<(), StorageError>, oneshot::error::RecvError>) {
+        let Some((info, _)) = self.ending.as_mut().and_then(|e| e.commit.take()) else {
+            return;
+        };
+        let stored = match outcome {
+            Ok(Ok(())) => Ok(info.id.clone()),
+            Ok(Err(e @ StorageError::LowSpace { .. })) => Err(e.to_string()),
+            Ok(Err(e)) => {
+                tracing::error!(session = %self.handle.id, error = %e, "storing a finished game failed");
+                Err(format!("storing the game failed: {e}"))
+            }
+            Err(_) => Err("the storage writer stopped".into()),
+        };
+        match stored {
+            Ok(id) => self.publish_ended(&info, Some(id), None),
+            Err(reason) => self.publish_ended(&info, None, Some(reason)),
+        }
+    }
+
+    fn publish_ended(&mut self, info: &GameInfo, game: Option<String>, not_stored: Option<String>) {
+        self.ending = None;
+        self.set_status(SessionStatus::Ended);
+        let msg = encode::ended(info, game, not_stored);
+        *self
+            .handle
+            .last_ended
+            .lock()
+            .unwrap_or_else(|e| e.into_inner()) = Some(msg.clone());
+        let _ = self.handle.feed.send(Frame::Event(msg));
+    }
+}

@@ -1,0 +1,226 @@
+//! All live sessions of this node: the map from id to [`SessionHandle`], the caps, and the
+//! creation of a session (its controllers checked, its actor started).
+
+use super::*;
+use actor::Actor;
+
+/// A session to create: validated scenario, one controller per slot, the policies they load.
+pub struct NewSession {
+    pub scenario: Scenario,
+    pub slots: Vec<ProtoController>,
+    pub speed: f64,
+    pub countdown: Option<f64>,
+}
+
+/// `(slot, token)` for each human slot.
+pub type Tokens = Vec<(usize, String)>;
+
+/// All live sessions.
+pub struct Sessions {
+    map: RwLock<HashMap<String, Arc<SessionHandle>>>,
+    storage: Arc<Storage>,
+    writer: Arc<crate::storage::StoreWriter>,
+    optimal: Arc<optimal::OptimalPayoffs>,
+    cfg: SessionConfig,
+    shutdown: CancellationToken,
+    tracker: TaskTracker,
+}
+
+impl Sessions {
+    pub fn new(
+        storage: Arc<Storage>,
+        writer: Arc<crate::storage::StoreWriter>,
+        cfg: SessionConfig,
+        shutdown: CancellationToken,
+        tracker: TaskTracker,
+    ) -> Arc<Self> {
+        Arc::new(Self {
+            map: RwLock::new(HashMap::new()),
+            storage,
+            writer,
+            optimal: optimal::OptimalPayoffs::new(cfg.optimal_workers),
+            cfg,
+            shutdown,
+            tracker,
+        })
+    }
+
+    pub fn config(&self) -> &SessionConfig {
+        &self.cfg
+    }
+
+    /// The storage writer of the sessions.
+    pub fn writer(&self) -> &crate::storage::StoreWriter {
+        &self.writer
+    }
+
+    pub fn get(&self, id: &str) -> Option<Arc<SessionHandle>> {
+        self.map
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(id)
+            .cloned()
+    }
+
+    pub fn list(&self) -> Vec<SessionInfo> {
+        let mut v: Vec<SessionInfo> = self
+            .map
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .values()
+            .map(|s| s.info())
+            .collect();
+        v.sort_by(|a, b| b.created_ms.cmp(&a.created_ms).then(a.id.cmp(&b.id)));
+        v
+    }
+
+    pub fn len(&self) -> usize {
+        self.map.read().unwrap_or_else(|e| e.into_inner()).len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Ends a session and closes its connections.
+    pub fn remove(&self, id: &str) -> bool {
+        let s = self
+            .map
+            .write()
+            .unwrap_or_else(|e| e.into_inner())
+            .remove(id);
+        if let Some(s) = &s {
+            s.closed.cancel();
+        }
+        s.is_some()
+    }
+
+    /// Creates a session and starts its actor. Returns the handle and one token per human slot.
+    /// Policies are read from storage: call from a blocking context or accept a short block.
+    pub fn create(
+        self: &Arc<Self>,
+        new: NewSession,
+    ) -> Result<(Arc<SessionHandle>, Tokens), SessionError> {
+        self.cfg.budget.check(&new.scenario)?;
+        let n = new.scenario.players().len();
+        let humans = new
+            .slots
+            .iter()
+            .filter(|s| matches!(s, ProtoController::Human))
+            .count();
+        if !new.speed.is_finite() || new.speed <= 0.0 || new.speed > self.cfg.max_speed {
+            return Err(SessionError::InvalidSlots(format!(
+                "speed must be in (0, {}], got {}",
+                self.cfg.max_speed, new.speed
+            )));
+        }
+        if humans > 0 && new.speed != 1.0 {
+            return Err(SessionError::InvalidSlots(
+                "a session with a human slot runs at speed 1".into(),
+            ));
+        }
+        let countdown = new.countdown.unwrap_or(if humans > 0 { 3.0 } else { 0.0 });
+        if !countdown.is_finite() || !(0.0..=30.0).contains(&countdown) {
+            return Err(SessionError::InvalidSlots(format!(
+                "countdown must be 0 to 30 seconds, got {countdown}"
+            )));
+        }
+        let controllers: Vec<Controller> =
+            crate::slots::setups(&self.storage, &new.scenario, &new.slots, true)?
+                .iter()
+                .enumerate()
+                .map(|(slot, s)| s.controller(&new.scenario, slot))
+                .collect();
+        debug_assert_eq!(controllers.len(), n);
+        let mut map = self.map.write().unwrap_or_else(|e| e.into_inner());
+        if map.len() >= self.cfg.max_sessions {
+            return Err(SessionError::Full(self.cfg.max_sessions));
+        }
+        let id = new_id("s");
+        let human: Vec<bool> = new
+            .slots
+            .iter()
+            .map(|s| matches!(s, ProtoController::Human))
+            .collect();
+        let (keys, tokens) = SlotKeys::new(&human, self.cfg.reclaim);
+        let (cmd, cmd_rx) = mpsc::channel(64);
+        let (feed, _) = broadcast::channel(16);
+        let dt = new.scenario.spec().dt;
+        let life = lifecycle::Lifecycle::new(
+            humans > 0,
+            (countdown / dt).round() as u64,
+            (1.0 / dt).round().max(1.0) as u64,
+            self.cfg.idle_timeout,
+            Instant::now(),
+        );
+        let status = life.status();
+        let handle = Arc::new(SessionHandle {
+            id: id.clone(),
+            slots: new
+                .scenario
+                .players()
+                .iter()
+                .zip(&new.slots)
+                .map(|(p, c)| SlotMeta {
+                    role: p.role,
+                    controller: c.clone(),
+                })
+                .collect(),
+            inputs: new
+                .scenario
+                .players()
+                .iter()
+                .map(|p| AtomicU64::new(p.start.heading.to_bits()))
+                .collect(),
+            scenario: new.scenario.clone(),
+            speed: new.speed,
+            created_ms: now_ms(),
+            keys: Mutex::new(keys),
+            overlay_wanted: AtomicUsize::new(0),
+            connections: AtomicUsize::new(0),
+            spectators: AtomicUsize::new(0),
+            live: Mutex::new(Live {
+                status,
+                tick: 0,
+                time: 0.0,
+                games: 0,
+            }),
+            last_state: Mutex::new(None),
+            last_ended: Mutex::new(None),
+            cmd,
+            feed,
+            last_status: Mutex::new(None),
+            closed: self.shutdown.child_token(),
+        });
+        map.insert(id, handle.clone());
+        drop(map);
+        let game = Game::new(new.scenario.clone());
+        // The optimal payoff is computed off this path; `ended` waits for it if need be.
+        let optimal_rx = self
+            .optimal
+            .compute(&new.scenario, handle.closed.clone(), &self.tracker);
+        let now = Instant::now();
+        let actor = Actor {
+            handle: handle.clone(),
+            sessions: Arc::downgrade(self),
+            m: Match::new(game, controllers),
+            rng: ChaCha8Rng::seed_from_u64(random_seed()),
+            life,
+            optimal: None,
+            optimal_rx: Some(optimal_rx),
+            ending: None,
+            writer: self.writer.clone(),
+            store_budget: (humans == 0).then(|| {
+                SlidingCount::new(self.cfg.machine_games_per_minute, Duration::from_secs(60))
+            }),
+            rematches: TokenBucket::new(self.cfg.rematch_rate, self.cfg.rematch_burst, now),
+            rematch_limits: (self.cfg.rematch_rate, self.cfg.rematch_burst),
+            games: 0,
+            trajectory: Vec::new(),
+            planner: Planner::new(),
+            carry: 0.0,
+        };
+        self.tracker.spawn(actor.run(cmd_rx, self.cfg.tick));
+        Ok((handle, tokens))
+    }
+}
