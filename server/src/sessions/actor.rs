@@ -95,25 +95,25 @@ impl Actor {
 
     /// Publishes `status` (the lifecycle's, or `ended` once the game's end is out).
     fn set_status(&mut self, status: SessionStatus) {
-        self.update_live(status);
         let countdown = (status == SessionStatus::Countdown).then(|| self.life.countdown_secs());
         let msg = encode::status(status, countdown);
-        *self
-            .handle
-            .last_status
-            .lock()
-            .unwrap_or_else(|e| e.into_inner()) = Some(msg.clone());
+        let live = self.live(status);
+        {
+            let mut snap = self.handle.snapshot();
+            snap.live = live;
+            snap.status = Some(msg.clone());
+        }
         let _ = self.handle.feed.send(Frame::Event(msg));
     }
 
-    fn update_live(&self, status: SessionStatus) {
+    fn live(&self, status: SessionStatus) -> Live {
         let g = self.m.game();
-        *self.handle.live.lock().unwrap_or_else(|e| e.into_inner()) = Live {
+        Live {
             status,
             tick: g.steps(),
             time: g.time(),
             games: self.games,
-        };
+        }
     }
 
     async fn command(&mut self, c: Command) {
@@ -135,11 +135,7 @@ impl Actor {
                     self.handle.inputs[slot].store(p.start.heading.to_bits(), Ordering::Relaxed);
                 }
                 self.trajectory.clear();
-                *self
-                    .handle
-                    .last_ended
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner()) = None;
+                self.handle.snapshot().ended = None;
                 self.record_frame();
                 let next = self
                     .life
@@ -264,13 +260,13 @@ impl Actor {
             encode::state(self.m.game(), status, Some(o))
         });
         let frame = Arc::new(TickFrame { plain, overlay });
-        *self
-            .handle
-            .last_state
-            .lock()
-            .unwrap_or_else(|e| e.into_inner()) = Some(frame.clone());
+        let live = self.live(status);
+        {
+            let mut snap = self.handle.snapshot();
+            snap.state = Some(frame.clone());
+            snap.live = live;
+        }
         let _ = self.handle.feed.send(Frame::State(frame));
-        self.update_live(self.life.status());
     }
 
     /// Whether this game is stored: `Err(reason)` for a machine-only session over its budget.
@@ -395,11 +391,7 @@ impl Actor {
         self.ending = None;
         self.set_status(SessionStatus::Ended);
         let msg = encode::ended(info, game, not_stored);
-        *self
-            .handle
-            .last_ended
-            .lock()
-            .unwrap_or_else(|e| e.into_inner()) = Some(msg.clone());
+        self.handle.snapshot().ended = Some(msg.clone());
         let _ = self.handle.feed.send(Frame::Event(msg));
     }
 }

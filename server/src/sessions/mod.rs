@@ -233,21 +233,33 @@ pub struct SessionHandle {
     overlay_wanted: AtomicUsize,
     connections: AtomicUsize,
     spectators: AtomicUsize,
-    live: Mutex<Live>,
-    last_state: Mutex<Option<Arc<TickFrame>>>,
-    /// The `ended` message of the last game while the session is ended, for late joiners.
-    last_ended: Mutex<Option<Utf8Bytes>>,
+    /// What the actor last published, in one place: read together, never torn.
+    snapshot: Mutex<Snapshot>,
     cmd: mpsc::Sender<Command>,
     /// Per-tick states and events. A subscriber that falls more than its capacity behind skips
     /// to the newest and is resynchronised with [`SessionHandle::resync`].
     feed: broadcast::Sender<Frame>,
-    /// The last `status` message, for resynchronising a subscriber that lagged.
-    last_status: Mutex<Option<Utf8Bytes>>,
     /// Cancelled when the session ends; connections close when it fires.
     pub closed: CancellationToken,
 }
 
+/// What a session's actor last published.
+#[derive(Debug, Clone)]
+struct Snapshot {
+    live: Live,
+    /// The latest state, for a connection that just joined.
+    state: Option<Arc<TickFrame>>,
+    /// The last `status` message, for resynchronising a subscriber that lagged.
+    status: Option<Utf8Bytes>,
+    /// The `ended` message of the last game while the session is ended, for late joiners.
+    ended: Option<Utf8Bytes>,
+}
+
 impl SessionHandle {
+    fn snapshot(&self) -> std::sync::MutexGuard<'_, Snapshot> {
+        self.snapshot.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
     fn keys(&self) -> std::sync::MutexGuard<'_, SlotKeys> {
         self.keys.lock().unwrap_or_else(|e| e.into_inner())
     }
@@ -299,32 +311,26 @@ impl SessionHandle {
     /// The events a subscriber that skipped messages may have missed: the current status and,
     /// while ended, the `ended` message (in the order to send them, last first).
     pub fn resync(&self) -> Vec<Utf8Bytes> {
-        let status = self
-            .last_status
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .clone();
-        self.last_ended().into_iter().chain(status).collect()
+        let s = self.snapshot();
+        s.ended
+            .clone()
+            .into_iter()
+            .chain(s.status.clone())
+            .collect()
     }
 
     /// The latest state, for a connection that just joined.
     pub fn last_state(&self) -> Option<Arc<TickFrame>> {
-        self.last_state
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .clone()
+        self.snapshot().state.clone()
     }
 
     /// The last game's `ended` message, while the session is ended.
     pub fn last_ended(&self) -> Option<Utf8Bytes> {
-        self.last_ended
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .clone()
+        self.snapshot().ended.clone()
     }
 
     pub fn status(&self) -> SessionStatus {
-        self.live.lock().unwrap_or_else(|e| e.into_inner()).status
+        self.snapshot().live.status
     }
 
     pub fn slot_infos(&self) -> Vec<SlotInfo> {
@@ -343,7 +349,7 @@ impl SessionHandle {
     }
 
     pub fn info(&self) -> SessionInfo {
-        let live = *self.live.lock().unwrap_or_else(|e| e.into_inner());
+        let live = self.snapshot().live;
         SessionInfo {
             id: self.id.clone(),
             scenario: self.scenario.name().to_owned(),

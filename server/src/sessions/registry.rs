@@ -179,17 +179,19 @@ impl Sessions {
             overlay_wanted: AtomicUsize::new(0),
             connections: AtomicUsize::new(0),
             spectators: AtomicUsize::new(0),
-            live: Mutex::new(Live {
-                status,
-                tick: 0,
-                time: 0.0,
-                games: 0,
+            snapshot: Mutex::new(Snapshot {
+                live: Live {
+                    status,
+                    tick: 0,
+                    time: 0.0,
+                    games: 0,
+                },
+                state: None,
+                status: None,
+                ended: None,
             }),
-            last_state: Mutex::new(None),
-            last_ended: Mutex::new(None),
             cmd,
             feed,
-            last_status: Mutex::new(None),
             closed: self.shutdown.child_token(),
         });
         map.insert(id, handle.clone());
