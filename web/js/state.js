@@ -472,3 +472,49 @@ export function slotsFor(players, policyBySlot = {}, humanSlots = new Set(), lea
 export function slotsOfRole(players, role) {
   return players.flatMap((p, slot) => (p.role === role ? [slot] : []));
 }
+
+/**
+ * A live game as the page knows it, before any message: no welcome, watching.
+ */
+export function initialGame() {
+  return { welcome: null, scenario: null, you: { kind: 'spectator' }, status: null, countdown: null, ended: null, overlay: null, error: null, reset: null, end: false };
+}
+
+function withStatus(g, s) {
+  const next = { ...g, status: s };
+  if (s !== 'countdown') next.countdown = s === 'waiting' ? null : g.countdown;
+  if (g.status === 'ended' && (s === 'countdown' || s === 'running')) {
+    // A rematch: the old game's picture, outcome and messages go.
+    next.ended = null;
+    next.error = null;
+    next.reset = 'game';
+  }
+  if (s === 'ended' && !next.ended) next.end = true;
+  return next;
+}
+
+/**
+ * The live game's lifecycle as a pure function: the state after server message `msg`
+ * (docs/protocol.md) arrives at `now` (seconds). `reset` says what the page must clear
+ * (`'connection'` after a welcome: buffers and clock; `'game'` after a rematch: the old game's
+ * picture and end panel); `end` that the end panel must be drawn.
+ */
+export function apply(g, msg, now) {
+  const next = { ...g, reset: null, end: false };
+  switch (msg.type) {
+    case 'welcome':
+      return withStatus({ ...next, welcome: msg, scenario: msg.scenario, you: msg.you, reset: 'connection' }, msg.status);
+    case 'status':
+      if (msg.status === 'countdown') next.countdown = { value: msg.countdown ?? 0, at: now };
+      return withStatus(next, msg.status);
+    case 'state':
+      next.overlay = msg.overlay ?? null;
+      return msg.status !== g.status ? withStatus(next, msg.status) : next;
+    case 'ended':
+      return { ...withStatus({ ...next, ended: msg }, 'ended'), end: true };
+    case 'error':
+      return { ...next, error: `${msg.message} (${msg.code})` };
+    default:
+      return next;
+  }
+}

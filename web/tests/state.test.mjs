@@ -2,6 +2,8 @@
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import {
+  apply,
+  initialGame,
   wrapAngle,
   lerpAngle,
   distanceToTerritory,
@@ -354,4 +356,42 @@ test('session slots from policies and human seats', () => {
     { kind: 'apollonius' },
     { kind: 'facl', policy: 'p-3', learn: true },
   ]);
+});
+
+test('the live game: welcome, countdown, running, ended, rematch, as a pure reducer', () => {
+  const welcome = { type: 'welcome', status: 'waiting', scenario: { name: 'paper-two-guards' }, you: { kind: 'player', slot: 2, role: 'invader' }, speed: 1 };
+  let g = apply(initialGame(), welcome, 0);
+  assert.equal(g.status, 'waiting');
+  assert.equal(g.reset, 'connection');
+  assert.deepEqual(g.you, welcome.you);
+  g = apply(g, { type: 'status', status: 'countdown', countdown: 3 }, 10);
+  assert.deepEqual(g.countdown, { value: 3, at: 10 });
+  assert.equal(g.reset, null);
+  g = apply(g, { type: 'state', status: 'running', time: 0, players: [] }, 13);
+  assert.equal(g.status, 'running');
+  const ended = { type: 'ended', outcome: 'captured', payoff: 6.1, optimal_payoff: 5.17, time: 12.4 };
+  g = apply(g, ended, 25);
+  assert.equal(g.status, 'ended');
+  assert.equal(g.end, true);
+  assert.equal(g.ended, ended);
+  // A repeated status is no news; the end panel is not drawn again.
+  g = apply(g, { type: 'status', status: 'ended' }, 26);
+  assert.equal(g.end, false);
+  assert.equal(g.ended, ended);
+  // A rematch clears the old game.
+  g = apply(g, { type: 'status', status: 'countdown', countdown: 3 }, 30);
+  assert.equal(g.reset, 'game');
+  assert.equal(g.ended, null);
+  assert.equal(g.status, 'countdown');
+});
+
+test('the live game: a status of ended without its ended message still shows the end', () => {
+  let g = apply(initialGame(), { type: 'status', status: 'ended' }, 0);
+  assert.equal(g.end, true);
+  assert.equal(g.ended, null);
+  g = apply(g, { type: 'error', code: 'not_ended', message: 'the game has not ended' }, 1);
+  assert.equal(g.error, 'the game has not ended (not_ended)');
+  // Waiting clears a countdown that was shown.
+  g = apply(apply(initialGame(), { type: 'status', status: 'countdown', countdown: 2 }, 0), { type: 'status', status: 'waiting' }, 1);
+  assert.equal(g.countdown, null);
 });

@@ -8,6 +8,8 @@ import { href } from '../route.js';
 import { bindInput } from '../input.js';
 import { drawGame, sizeCanvas, playerLabel } from '../render.js';
 import {
+  apply,
+  initialGame,
   StateBuffer,
   GameClock,
   Trails,
@@ -42,14 +44,10 @@ export function mount(root, route, app) {
   const trails = new Trails(TRAIL_SECONDS, 0.05);
   const throttle = new InputThrottle();
   let clock = new GameClock(1);
-  let welcome = null;
-  let scenario = null;
-  let you = { kind: 'spectator' };
-  let status = null;
-  let countdown = null;
-  let ended = null;
+  // The game's lifecycle is state.js's pure `apply`; these are views of its state for drawing.
+  let game = initialGame();
+  let { welcome, scenario, you, status, countdown, ended, overlay } = game;
   let overlayOn = false;
-  let overlay = null;
   const steer = { mode: 'none', keyHeading: null, aim: null };
   let view = null;
   let size = null;
@@ -174,82 +172,52 @@ export function mount(root, route, app) {
 
   function onMessage(msg) {
     const now = performance.now() / 1000;
-    switch (msg.type) {
-      case 'welcome': {
-        welcome = msg;
-        scenario = msg.scenario;
-        you = msg.you;
-        clock = new GameClock(msg.speed || 1);
-        buffer.clear();
-        trails.clear();
-        throttle.reset();
-        setStatus(msg.status);
-        debug.welcome = msg;
-        if (you.kind === 'player') {
-          // The token this connection presented is used up; the welcome's replaces it.
-          held.token = conn.token;
-          tokens.save(id, you.slot, held.token);
-          held.slot = you.slot;
-          conn.slot = you.slot;
-          if (route.query.token) history.replaceState(null, '', `${href('game', id)}?slot=${you.slot}`);
-          setText(title, `Game: ${scenario.name}`);
-          setText(roleEl, `You are ${playerLabel(msg.scenario.players.map((p, slot) => ({ ...p, slot })), you.slot)}, the ${you.role}${you.role === 'invader' ? ': reach the green territory, or get as close as you can.' : ': capture the invader far from the territory.'}`);
-        } else {
-          setText(title, `Watching: ${scenario.name}`);
-          setText(roleEl, held ? 'Your seat could not be claimed, so you are watching.' : 'You are watching: nothing you do steers.');
-        }
-        if (overlayOn) conn.send({ type: 'overlay', enabled: true });
-        size = null;
-        break;
-      }
-      case 'status':
-        if (msg.status === 'countdown') countdown = { value: msg.countdown ?? 0, at: now };
-        setStatus(msg.status);
-        break;
-      case 'state': {
-        if (buffer.push(msg)) {
-          trails.clear();
-          clock.reset();
-        }
-        clock.observe(msg.time, now);
-        trails.add(msg.time, msg.players);
-        overlay = msg.overlay ?? null;
-        if (msg.status !== status) setStatus(msg.status);
-        debug.state = msg;
-        break;
-      }
-      case 'ended':
-        ended = msg;
-        debug.ended = msg;
-        setStatus('ended');
-        showEnd();
-        break;
-      case 'error':
-        setText(messageEl, `The server said: ${msg.message} (${msg.code})`);
-        break;
-      default:
-        break;
-    }
-  }
-
-  function setStatus(s) {
-    const wasEnded = status === 'ended';
-    status = s;
-    debug.status = s;
-    if (s !== 'countdown') countdown = s === 'waiting' ? null : countdown;
-    if (wasEnded && (s === 'countdown' || s === 'running')) {
-      // A rematch: the old game's picture and outcome go.
-      ended = null;
-      debug.ended = null;
+    const before = game;
+    game = apply(game, msg, now);
+    ({ welcome, scenario, you, status, countdown, ended, overlay } = game);
+    if (game.reset === 'connection') clock = new GameClock(msg.speed || 1);
+    if (game.reset) {
       buffer.clear();
       trails.clear();
       throttle.reset();
-      clock.reset();
-      endBox.hidden = true;
-      setText(messageEl, '');
+      if (game.reset === 'game') {
+        clock.reset();
+        endBox.hidden = true;
+      }
     }
-    if (s === 'ended' && !ended) showEnd();
-    setText(statusEl, statusWords(s));
+    if (game.error !== before.error) setText(messageEl, game.error ? `The server said: ${game.error}` : '');
+    if (msg.type === 'welcome') welcomed(msg);
+    if (msg.type === 'state') {
+      if (buffer.push(msg)) {
+        trails.clear();
+        clock.reset();
+      }
+      clock.observe(msg.time, now);
+      trails.add(msg.time, msg.players);
+      debug.state = msg;
+    }
+    Object.assign(debug, { status, ended });
+    setText(statusEl, statusWords(status));
+    if (game.end) showEnd();
+  }
+
+  function welcomed(msg) {
+    debug.welcome = msg;
+    if (you.kind === 'player') {
+      // The token this connection presented is used up; the welcome's replaces it.
+      held.token = conn.token;
+      tokens.save(id, you.slot, held.token);
+      held.slot = you.slot;
+      conn.slot = you.slot;
+      if (route.query.token) history.replaceState(null, '', `${href('game', id)}?slot=${you.slot}`);
+      setText(title, `Game: ${scenario.name}`);
+      setText(roleEl, `You are ${playerLabel(msg.scenario.players.map((p, slot) => ({ ...p, slot })), you.slot)}, the ${you.role}${you.role === 'invader' ? ': reach the green territory, or get as close as you can.' : ': capture the invader far from the territory.'}`);
+    } else {
+      setText(title, `Watching: ${scenario.name}`);
+      setText(roleEl, held ? 'Your seat could not be claimed, so you are watching.' : 'You are watching: nothing you do steers.');
+    }
+    if (overlayOn) conn.send({ type: 'overlay', enabled: true });
+    size = null;
   }
 
   function statusWords(s) {
