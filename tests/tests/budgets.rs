@@ -105,6 +105,19 @@ async fn ended(s: &TestServer, id: &str, games: usize) {
     }
 }
 
+/// The next `ended` message on `ws` (within 15 s).
+async fn next_ended(ws: &mut Ws) -> Value {
+    loop {
+        match tokio::time::timeout(Duration::from_secs(15), ws.next()).await {
+            Ok(Some(Ok(Message::Text(t)))) if t.as_str().contains("\"type\":\"ended\"") => {
+                return serde_json::from_str(t.as_str()).unwrap();
+            }
+            Ok(Some(Ok(_))) => continue,
+            other => panic!("no ended message: {other:?}"),
+        }
+    }
+}
+
 async fn rematch(s: &TestServer, id: &str) -> reqwest::Response {
     s.post(&format!("/api/sessions/{id}/rematch"), json!({}))
         .await
@@ -198,15 +211,7 @@ async fn creating_a_session_does_not_wait_for_its_optimal_payoff() {
     let (mut ws, _) = tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
         .await
         .unwrap();
-    let ended = loop {
-        match tokio::time::timeout(Duration::from_secs(15), ws.next()).await {
-            Ok(Some(Ok(Message::Text(t)))) if t.as_str().contains("\"type\":\"ended\"") => {
-                break serde_json::from_str::<Value>(t.as_str()).unwrap();
-            }
-            Ok(Some(Ok(_))) => continue,
-            other => panic!("no ended message: {other:?}"),
-        }
-    };
+    let ended = next_ended(&mut ws).await;
     assert!(
         (ended["optimal_payoff"].as_f64().unwrap() - 5.17).abs() < 0.05,
         "{ended}"
@@ -358,13 +363,7 @@ async fn machine_only_sessions_store_a_bounded_number_of_games_a_minute() {
         }
     }
     while endings.len() < 5 {
-        match tokio::time::timeout(Duration::from_secs(5), ws.next()).await {
-            Ok(Some(Ok(Message::Text(t)))) if t.as_str().contains("\"type\":\"ended\"") => {
-                endings.push(serde_json::from_str::<Value>(t.as_str()).unwrap());
-            }
-            Ok(Some(Ok(_))) => continue,
-            other => panic!("fewer ended messages than games: {other:?}"),
-        }
+        endings.push(next_ended(&mut ws).await);
     }
     let stored: Vec<bool> = endings.iter().map(|e| e["game"].is_string()).collect();
     assert_eq!(stored, [true, true, true, false, false]);
@@ -523,15 +522,7 @@ async fn writes_are_refused_with_507_while_the_data_directory_is_low_on_space() 
     let (mut ws, _) = tokio_tungstenite::connect_async(s.ws_url(&created.ws_path))
         .await
         .unwrap();
-    let ended = loop {
-        match tokio::time::timeout(Duration::from_secs(15), ws.next()).await {
-            Ok(Some(Ok(Message::Text(t)))) if t.as_str().contains("\"type\":\"ended\"") => {
-                break serde_json::from_str::<Value>(t.as_str()).unwrap();
-            }
-            Ok(Some(Ok(_))) => continue,
-            other => panic!("no ended message: {other:?}"),
-        }
-    };
+    let ended = next_ended(&mut ws).await;
     assert!(ended["game"].is_null());
     assert!(
         ended["not_stored"].as_str().unwrap().contains("bytes free"),
