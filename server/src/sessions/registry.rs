@@ -101,8 +101,39 @@ impl Sessions {
         self: &Arc<Self>,
         new: NewSession,
     ) -> Result<(Arc<SessionHandle>, Tokens), SessionError> {
+        let (humans, countdown) = self.check(&new)?;
+        let controllers: Vec<Controller> =
+            crate::slots::setups(&self.storage, &new.scenario, &new.slots, true)?
+                .iter()
+                .enumerate()
+                .map(|(slot, s)| s.controller(&new.scenario, slot))
+                .collect();
+        let dt = new.scenario.spec().dt;
+        let life = lifecycle::Lifecycle::new(
+            humans > 0,
+            (countdown / dt).round() as u64,
+            (1.0 / dt).round().max(1.0) as u64,
+            self.cfg.idle_timeout,
+            Instant::now(),
+        );
+        let (cmd, cmd_rx) = mpsc::channel(64);
+        let (handle, tokens) = {
+            let mut map = self.map.write().unwrap_or_else(|e| e.into_inner());
+            if map.len() >= self.cfg.max_sessions {
+                return Err(SessionError::Full(self.cfg.max_sessions));
+            }
+            let (handle, tokens) = self.handle(&new, life.status(), cmd);
+            map.insert(handle.id.clone(), handle.clone());
+            (handle, tokens)
+        };
+        let actor = self.actor(&handle, &new.scenario, controllers, life, humans == 0);
+        self.tracker.spawn(actor.run(cmd_rx, self.cfg.tick));
+        Ok((handle, tokens))
+    }
+
+    /// Refuses what the session may not ask for; the number of human slots and the countdown.
+    fn check(&self, new: &NewSession) -> Result<(usize, f64), SessionError> {
         self.cfg.budget.check(&new.scenario)?;
-        let n = new.scenario.players().len();
         let humans = new
             .slots
             .iter()
@@ -125,40 +156,26 @@ impl Sessions {
                 "countdown must be 0 to 30 seconds, got {countdown}"
             )));
         }
-        let controllers: Vec<Controller> =
-            crate::slots::setups(&self.storage, &new.scenario, &new.slots, true)?
-                .iter()
-                .enumerate()
-                .map(|(slot, s)| s.controller(&new.scenario, slot))
-                .collect();
-        debug_assert_eq!(controllers.len(), n);
-        let mut map = self.map.write().unwrap_or_else(|e| e.into_inner());
-        if map.len() >= self.cfg.max_sessions {
-            return Err(SessionError::Full(self.cfg.max_sessions));
-        }
-        let id = new_id("s");
+        Ok((humans, countdown))
+    }
+
+    /// The shared face of a new session, and one token per human slot.
+    fn handle(
+        &self,
+        new: &NewSession,
+        status: SessionStatus,
+        cmd: mpsc::Sender<Command>,
+    ) -> (Arc<SessionHandle>, Tokens) {
         let human: Vec<bool> = new
             .slots
             .iter()
             .map(|s| matches!(s, ProtoController::Human))
             .collect();
         let (keys, tokens) = SlotKeys::new(&human, self.cfg.reclaim);
-        let (cmd, cmd_rx) = mpsc::channel(64);
-        let (feed, _) = broadcast::channel(16);
-        let dt = new.scenario.spec().dt;
-        let life = lifecycle::Lifecycle::new(
-            humans > 0,
-            (countdown / dt).round() as u64,
-            (1.0 / dt).round().max(1.0) as u64,
-            self.cfg.idle_timeout,
-            Instant::now(),
-        );
-        let status = life.status();
+        let players = new.scenario.players();
         let handle = Arc::new(SessionHandle {
-            id: id.clone(),
-            slots: new
-                .scenario
-                .players()
+            id: new_id("s"),
+            slots: players
                 .iter()
                 .zip(&new.slots)
                 .map(|(p, c)| SlotMeta {
@@ -166,9 +183,7 @@ impl Sessions {
                     controller: c.clone(),
                 })
                 .collect(),
-            inputs: new
-                .scenario
-                .players()
+            inputs: players
                 .iter()
                 .map(|p| AtomicU64::new(p.start.heading.to_bits()))
                 .collect(),
@@ -191,38 +206,43 @@ impl Sessions {
                 ended: None,
             }),
             cmd,
-            feed,
+            feed: broadcast::channel(16).0,
             closed: self.shutdown.child_token(),
         });
-        map.insert(id, handle.clone());
-        drop(map);
-        let game = Game::new(new.scenario.clone());
-        // The optimal payoff is computed off this path; `ended` waits for it if need be.
+        (handle, tokens)
+    }
+
+    /// The actor of a new session; its optimal payoff starts computing off this path.
+    fn actor(
+        self: &Arc<Self>,
+        handle: &Arc<SessionHandle>,
+        scenario: &Scenario,
+        controllers: Vec<Controller>,
+        life: lifecycle::Lifecycle,
+        machines_only: bool,
+    ) -> Actor {
         let optimal_rx = self
             .optimal
-            .compute(&new.scenario, handle.closed.clone(), &self.tracker);
-        let now = Instant::now();
-        let actor = Actor {
+            .compute(scenario, handle.closed.clone(), &self.tracker);
+        let cfg = &self.cfg;
+        Actor {
             handle: handle.clone(),
             sessions: Arc::downgrade(self),
-            m: Match::new(game, controllers),
+            m: Match::new(Game::new(scenario.clone()), controllers),
             rng: ChaCha8Rng::seed_from_u64(random_seed()),
             life,
             optimal: None,
             optimal_rx: Some(optimal_rx),
             ending: None,
             writer: self.writer.clone(),
-            store_budget: (humans == 0).then(|| {
-                SlidingCount::new(self.cfg.machine_games_per_minute, Duration::from_secs(60))
-            }),
-            rematches: TokenBucket::new(self.cfg.rematch_rate, self.cfg.rematch_burst, now),
-            rematch_limits: (self.cfg.rematch_rate, self.cfg.rematch_burst),
+            store_budget: machines_only
+                .then(|| SlidingCount::new(cfg.machine_games_per_minute, Duration::from_secs(60))),
+            rematches: TokenBucket::new(cfg.rematch_rate, cfg.rematch_burst, Instant::now()),
+            rematch_limits: (cfg.rematch_rate, cfg.rematch_burst),
             games: 0,
             trajectory: Vec::new(),
             planner: Planner::new(),
             carry: 0.0,
-        };
-        self.tracker.spawn(actor.run(cmd_rx, self.cfg.tick));
-        Ok((handle, tokens))
+        }
     }
 }
