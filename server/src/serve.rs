@@ -106,27 +106,7 @@ impl Server {
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> anyhow::Result<Self> {
         let addr = listener.local_addr()?;
-        let data = cfg.data_dir.clone();
-        let storage = Arc::new(tokio::task::spawn_blocking(move || Storage::open(&data)).await??);
-        storage.set_min_free(cfg.min_free);
-        let first_start = {
-            let s = storage.clone();
-            tokio::task::spawn_blocking(move || -> anyhow::Result<bool> {
-                let empty = s.is_empty()?;
-                let n = s.interrupt_unfinished(
-                    "the server stopped while the job was queued or running",
-                    now_ms(),
-                )?;
-                if n > 0 {
-                    tracing::warn!(
-                        jobs = n,
-                        "jobs left unfinished by an earlier run are marked interrupted"
-                    );
-                }
-                Ok(empty)
-            })
-            .await??
-        };
+        let (storage, first_start) = open_storage(&cfg).await?;
         let token = CancellationToken::new();
         let tracker = TaskTracker::new();
         let jobs = Jobs::start(storage.clone(), cfg.jobs.clone(), token.clone(), &tracker);
@@ -215,6 +195,31 @@ impl Server {
         .await;
         // Jobs that could not record themselves in time are marked interrupted at the next start.
     }
+}
+
+/// Opens the database, and marks the jobs an earlier run left unfinished as interrupted.
+/// Returns the storage and whether this is a first start (nothing ever stored).
+async fn open_storage(cfg: &ServerConfig) -> anyhow::Result<(Arc<Storage>, bool)> {
+    let data = cfg.data_dir.clone();
+    let storage = Arc::new(tokio::task::spawn_blocking(move || Storage::open(&data)).await??);
+    storage.set_min_free(cfg.min_free);
+    let s = storage.clone();
+    let first_start = tokio::task::spawn_blocking(move || -> anyhow::Result<bool> {
+        let empty = s.is_empty()?;
+        let n = s.interrupt_unfinished(
+            "the server stopped while the job was queued or running",
+            now_ms(),
+        )?;
+        if n > 0 {
+            tracing::warn!(
+                jobs = n,
+                "jobs left unfinished by an earlier run are marked interrupted"
+            );
+        }
+        Ok(empty)
+    })
+    .await??;
+    Ok((storage, first_start))
 }
 
 /// Deletes the finished games that `rule` no longer keeps, now and every `every`.

@@ -8,13 +8,14 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use proto::PolicyOrigin;
+use proto::{PolicyOrigin, TrainSummary};
 
 use super::ScenarioArgs;
 use super::controllers::{ControllerArg, PolicyLoader, SlotArg, resolve};
 use super::output::{policy_file, write_json, write_trajectory_csv};
+use crate::game::Scenario;
 use crate::plots::{CurvePlot, TrajectoryPlot, payoff_curve, trajectories};
-use crate::train::{Progress, TrainConfig, summarize};
+use crate::train::{Progress, TrainConfig, TrainResult, summarize};
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
@@ -102,14 +103,20 @@ pub fn run(args: TrainArgs) -> Result<()> {
     bar.finish_and_clear();
 
     let summary = summarize(&cfg, &result, args.window, wall, threads);
-    let mean = result.mean_curve();
-    let stderr = result.stderr_curve();
+    write_outputs(&args, &scenario, &result, &summary)?;
+    print_result(&args, &scenario, &summary, wall, threads)
+}
+
+/// `curve.csv`: per epoch, the mean test payoff, its standard error, the optimal payoff and each
+/// trial's payoff.
+fn curve_csv(result: &TrainResult) -> String {
+    let (mean, stderr) = (result.mean_curve(), result.stderr_curve());
     let mut csv = String::from("epoch,mean_payoff,stderr,optimal_payoff");
-    for t in 0..args.trials {
+    for t in 0..result.trials.len() {
         csv.push_str(&format!(",trial_{t}"));
     }
     csv.push('\n');
-    for e in 0..args.epochs {
+    for e in 0..mean.len() {
         csv.push_str(&format!(
             "{},{:.6},{:.6},{:.6}",
             e + 1,
@@ -122,8 +129,20 @@ pub fn run(args: TrainArgs) -> Result<()> {
         }
         csv.push('\n');
     }
-    std::fs::write(args.out.join("curve.csv"), csv)?;
-    write_json(&args.out.join("summary.json"), &summary)?;
+    csv
+}
+
+/// Everything a run writes under `--out`: the curve, the summary, the scenario, each trial's
+/// policies, the two figures and the final trajectory.
+fn write_outputs(
+    args: &TrainArgs,
+    scenario: &Scenario,
+    result: &TrainResult,
+    summary: &TrainSummary,
+) -> Result<()> {
+    let (mean, stderr) = (result.mean_curve(), result.stderr_curve());
+    std::fs::write(args.out.join("curve.csv"), curve_csv(result))?;
+    write_json(&args.out.join("summary.json"), summary)?;
     write_json(&args.out.join("scenario.json"), scenario.spec())?;
     for t in &result.trials {
         let origin = PolicyOrigin {
@@ -178,6 +197,16 @@ pub fn run(args: TrainArgs) -> Result<()> {
         &first.final_trajectory,
     )?;
 
+    Ok(())
+}
+
+fn print_result(
+    args: &TrainArgs,
+    scenario: &Scenario,
+    summary: &TrainSummary,
+    wall: f64,
+    threads: usize,
+) -> Result<()> {
     if args.json {
         println!("{}", serde_json::to_string(&summary)?);
     } else {

@@ -38,96 +38,104 @@ pub(crate) async fn ensure_default_guards(
     shutdown: CancellationToken,
 ) {
     let s = storage.clone();
-    let existing = tokio::task::spawn_blocking(move || -> anyhow::Result<Option<String>> {
+    let existing = blocking(move || {
         if s.default_guards()?.is_some_and(|d| !d.policies.is_empty()) {
             return Ok(None);
         }
         let done = s.jobs()?.into_iter().find(|j| {
             j.label.as_deref() == Some(BOOTSTRAP_LABEL) && j.status == JobStatus::Succeeded
         });
-        Ok(Some(done.map(|j| j.id).unwrap_or_default()))
+        Ok(Some(done.map(|j| j.id)))
     })
     .await;
     let job_id = match existing {
-        Ok(Ok(None)) => return,
-        Ok(Ok(Some(id))) if !id.is_empty() => id,
-        Ok(Ok(Some(_))) => {
+        Ok(None) => return,
+        Ok(Some(Some(id))) => id,
+        Ok(Some(None)) => {
             if !first_start {
                 tracing::info!("no default guards yet: training them");
             }
             let j = jobs.clone();
-            match tokio::task::spawn_blocking(move || j.submit(&bootstrap_request())).await {
-                Ok(Ok(info)) => info.id,
-                Ok(Err(e)) => {
-                    return tracing::error!(error = %e, "could not queue the default guards' training");
-                }
+            match blocking(move || Ok(j.submit(&bootstrap_request())?)).await {
+                Ok(info) => info.id,
                 Err(e) => {
                     return tracing::error!(error = %e, "could not queue the default guards' training");
                 }
             }
         }
-        Ok(Err(e)) => {
-            return tracing::error!(error = %e, "reading storage for the default guards failed");
-        }
         Err(e) => {
             return tracing::error!(error = %e, "reading storage for the default guards failed");
         }
     };
-    // Wait for the job to end.
-    if let Some(live) = jobs.live(&job_id) {
-        let mut rx = live.changed.subscribe();
-        while !live.snapshot().status.is_final() {
-            tokio::select! {
-                _ = shutdown.cancelled() => return,
-                r = rx.changed() => if r.is_err() { return },
-            }
-        }
+    if !finished(&jobs, &job_id, &shutdown).await {
+        return;
     }
     let s = storage.clone();
-    let r = tokio::task::spawn_blocking(move || -> anyhow::Result<()> {
-        let Some(row) = s.job(&job_id)? else {
-            return Ok(());
-        };
-        if row.info.status != JobStatus::Succeeded {
-            anyhow::bail!(
-                "the default guards' training ended {}: {:?}",
-                row.info.status.as_str(),
-                row.info.error
-            );
-        }
-        // The trial whose guards did best: the highest final test payoff.
-        let policies: Vec<_> = s
-            .policies()?
-            .into_iter()
-            .filter(|p| p.job.as_deref() == Some(job_id.as_str()))
-            .collect();
-        let best = policies
-            .iter()
-            .filter(|p| p.role == proto::Role::Guard)
-            .max_by(|a, b| {
-                a.payoff
-                    .unwrap_or(f64::MIN)
-                    .total_cmp(&b.payoff.unwrap_or(f64::MIN))
-            })
-            .and_then(|p| p.trial);
-        let mut guards: Vec<_> = policies
-            .into_iter()
-            .filter(|p| p.role == proto::Role::Guard && p.trial == best)
-            .collect();
-        guards.sort_by_key(|p| p.slot);
-        let d = DefaultGuards {
-            scenario: row.info.scenario,
-            policies: guards.into_iter().map(|p| p.id).collect(),
-            job: Some(job_id),
-        };
-        s.set_default_guards(&d)?;
-        tracing::info!(policies = ?d.policies, "default guards ready");
-        Ok(())
-    })
-    .await;
-    match r {
-        Ok(Ok(())) => {}
-        Ok(Err(e)) => tracing::error!(error = %e, "no default guards"),
-        Err(e) => tracing::error!(error = %e, "no default guards"),
+    if let Err(e) = blocking(move || adopt(&s, &job_id)).await {
+        tracing::error!(error = %e, "no default guards");
     }
+}
+
+async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> anyhow::Result<T> + Send + 'static,
+) -> anyhow::Result<T> {
+    tokio::task::spawn_blocking(f).await?
+}
+
+/// Waits until job `id` is final; false if the server shuts down first.
+async fn finished(jobs: &Jobs, id: &str, shutdown: &CancellationToken) -> bool {
+    let Some(live) = jobs.live(id) else {
+        return true;
+    };
+    let mut rx = live.changed.subscribe();
+    while !live.snapshot().status.is_final() {
+        tokio::select! {
+            _ = shutdown.cancelled() => return false,
+            r = rx.changed() => if r.is_err() { return false },
+        }
+    }
+    true
+}
+
+/// Makes the guard pair of the finished job's best trial (the highest final test payoff) the
+/// default guards. Blocking (storage).
+fn adopt(s: &Storage, job_id: &str) -> anyhow::Result<()> {
+    let Some(row) = s.job(job_id)? else {
+        return Ok(());
+    };
+    if row.info.status != JobStatus::Succeeded {
+        anyhow::bail!(
+            "the default guards' training ended {}: {:?}",
+            row.info.status.as_str(),
+            row.info.error
+        );
+    }
+    // The trial whose guards did best: the highest final test payoff.
+    let policies: Vec<_> = s
+        .policies()?
+        .into_iter()
+        .filter(|p| p.job.as_deref() == Some(job_id))
+        .collect();
+    let best = policies
+        .iter()
+        .filter(|p| p.role == proto::Role::Guard)
+        .max_by(|a, b| {
+            a.payoff
+                .unwrap_or(f64::MIN)
+                .total_cmp(&b.payoff.unwrap_or(f64::MIN))
+        })
+        .and_then(|p| p.trial);
+    let mut guards: Vec<_> = policies
+        .into_iter()
+        .filter(|p| p.role == proto::Role::Guard && p.trial == best)
+        .collect();
+    guards.sort_by_key(|p| p.slot);
+    let d = DefaultGuards {
+        scenario: row.info.scenario,
+        policies: guards.into_iter().map(|p| p.id).collect(),
+        job: Some(job_id.to_owned()),
+    };
+    s.set_default_guards(&d)?;
+    tracing::info!(policies = ?d.policies, "default guards ready");
+    Ok(())
 }

@@ -3,13 +3,11 @@
 //!
 //! Every write is one transaction with `synchronous = FULL`, so what a call returned `Ok` for is
 //! on disk before the API reports it: a `kill -9` loses nothing that was reported stored. Games,
-//! which end many at a time, are committed in groups: a caller that gets the connection writes
-//! every game queued by then in one transaction (one sync to disk), and each caller returns once
-//! its own game is in a committed group. The
-//! rows keep their API shape as JSON (`proto` types) beside the columns that queries need. The
+//! which end many at a time, are written in batches by the sessions' one storage writer
+//! ([`StoreWriter`]): one transaction (one sync to disk) per batch, each game answered on its
+//! own once its batch is committed. The rows keep their API shape as JSON (`proto` types) beside the columns that queries need. The
 //! calls are blocking; async callers run them on `spawn_blocking`.
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, MutexGuard};
 
@@ -32,7 +30,7 @@ pub enum StorageError {
     /// A stored document no longer parses (a corrupted or foreign database).
     #[error("stored data is corrupt: {0}")]
     Corrupt(#[from] serde_json::Error),
-    /// Writing a game in a group commit failed (the message is SQLite's).
+    /// Writing one game of a batch failed (the message is SQLite's).
     #[error("database error: {0}")]
     Grouped(String),
     /// The data directory is low on space: writes are refused until some is freed.
@@ -58,7 +56,6 @@ pub struct Storage {
     conn: Mutex<Connection>,
     path: PathBuf,
     dir: PathBuf,
-    games: Mutex<GameQueue>,
     space: Mutex<FreeSpace>,
 }
 
@@ -75,14 +72,6 @@ pub struct Totals {
 pub struct Retention {
     pub keep: u64,
     pub max_age_ms: i64,
-}
-
-/// Games waiting for a group commit, and the outcomes of those written by another caller.
-#[derive(Default)]
-struct GameQueue {
-    next: u64,
-    pending: Vec<(u64, GameRow)>,
-    done: HashMap<u64, std::result::Result<(), String>>,
 }
 
 /// A game's columns, serialized before any lock is taken.
@@ -166,7 +155,6 @@ impl Storage {
             conn: Mutex::new(conn),
             path,
             dir: dir.to_owned(),
-            games: Mutex::new(GameQueue::default()),
             space: Mutex::new(FreeSpace::new(
                 DEFAULT_MIN_FREE,
                 std::time::Duration::from_secs(1),
@@ -468,39 +456,11 @@ impl Storage {
 
     // ---- games ----
 
-    /// Stores a finished game; returns once it is on disk (in a group commit, see above).
-    /// Refused while the data directory is low on space.
+    /// Stores one finished game; returns once it is on disk.
     pub fn put_game(&self, record: &GameRecord) -> Result<()> {
-        self.check_space()?;
-        let row = GameRow::of(record)?;
-        let ticket = {
-            let mut q = self.game_queue();
-            let t = q.next;
-            q.next += 1;
-            q.pending.push((t, row));
-            t
-        };
-        // Whoever holds the connection while games are queued writes them all: when this caller
-        // gets it, its game is either written (the outcome waits in `done`) or still queued.
-        let mut conn = self.conn();
-        let batch = {
-            let mut q = self.game_queue();
-            if let Some(outcome) = q.done.remove(&ticket) {
-                return outcome.map_err(StorageError::Grouped);
-            }
-            std::mem::take(&mut q.pending)
-        };
-        let outcomes = write_games(&mut conn, &batch);
-        let mut mine = Ok(());
-        let mut q = self.game_queue();
-        for ((t, _), outcome) in batch.iter().zip(outcomes) {
-            if *t == ticket {
-                mine = outcome;
-            } else {
-                q.done.insert(*t, outcome);
-            }
-        }
-        mine.map_err(StorageError::Grouped)
+        self.put_games(&[record])
+            .pop()
+            .expect("one outcome per game")
     }
 
     /// Stores several finished games in one transaction (one sync to disk); one outcome per
@@ -532,10 +492,6 @@ impl Storage {
             outcomes[*k as usize] = Some(o.map_err(StorageError::Grouped));
         }
         outcomes.into_iter().map(|o| o.unwrap_or(Ok(()))).collect()
-    }
-
-    fn game_queue(&self) -> MutexGuard<'_, GameQueue> {
-        self.games.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     pub fn game(&self, id: &str) -> Result<Option<GameRecord>> {
@@ -723,44 +679,29 @@ mod tests {
     }
 
     #[test]
-    fn games_stored_at_once_from_many_threads_are_all_there_and_fail_one_by_one() {
+    fn a_batch_of_games_is_one_transaction_in_which_a_failing_row_fails_alone() {
         let dir = tempfile::tempdir().unwrap();
         let s = Storage::open(dir.path()).unwrap();
         s.put_game(&game("g-dup", 0)).unwrap();
-        let outcomes: Vec<(String, bool)> = std::thread::scope(|scope| {
-            let handles: Vec<_> = (0..16)
-                .map(|t| {
-                    let s = &s;
-                    scope.spawn(move || {
-                        (0..10)
-                            .map(|k| {
-                                // Thread 7 tries an id that is taken once: only that row fails.
-                                let id = if t == 7 && k == 5 {
-                                    "g-dup".to_owned()
-                                } else {
-                                    format!("g-{t}-{k}")
-                                };
-                                let ok = s.put_game(&game(&id, t * 10 + k)).is_ok();
-                                (id, ok)
-                            })
-                            .collect::<Vec<_>>()
-                    })
-                })
-                .collect();
-            handles
-                .into_iter()
-                .flat_map(|h| h.join().unwrap())
-                .collect()
-        });
-        for (id, ok) in &outcomes {
-            assert_eq!(*ok, id != "g-dup", "{id}");
+        // 160 games, one of whose ids is taken: only that row fails.
+        let records: Vec<GameRecord> = (0..160)
+            .map(|k| {
+                let id = if k == 75 {
+                    "g-dup".to_owned()
+                } else {
+                    format!("g-{k}")
+                };
+                game(&id, k)
+            })
+            .collect();
+        let refs: Vec<&GameRecord> = records.iter().collect();
+        let outcomes = s.put_games(&refs);
+        assert_eq!(outcomes.len(), 160);
+        for (k, o) in outcomes.iter().enumerate() {
+            assert_eq!(o.is_ok(), k != 75, "game {k}: {o:?}");
         }
         assert_eq!(s.games(1000).unwrap().len(), 1 + 159);
-        let g = s.game("g-3-4").unwrap().unwrap();
-        assert_eq!(g, game("g-3-4", 34));
-        // Nothing is left waiting.
-        let q = s.game_queue();
-        assert!(q.pending.is_empty() && q.done.is_empty());
+        assert_eq!(s.game("g-34").unwrap().unwrap(), game("g-34", 34));
     }
 
     #[test]

@@ -37,7 +37,7 @@ pub struct StoreWriter {
 }
 
 /// At most this many writes are handed to one blocking call (games among them share one
-/// transaction through [`Storage::put_game`]'s group commit).
+/// transaction, [`Storage::put_games`]).
 const BATCH: usize = 64;
 
 impl StoreWriter {
