@@ -152,7 +152,7 @@ fn write_outputs(
             epochs: args.epochs,
             final_payoff: *t.payoffs.last().unwrap_or(&f64::NAN),
         };
-        let file = policy_file(&scenario, &t.policies, Some(origin));
+        let file = policy_file(scenario, &t.policies, Some(origin));
         write_json(
             &args
                 .out
@@ -193,7 +193,7 @@ fn write_outputs(
     )?;
     write_trajectory_csv(
         &args.out.join("final-trajectory.csv"),
-        &scenario,
+        scenario,
         &first.final_trajectory,
     )?;
 
