@@ -36,6 +36,17 @@ pub struct Rates {
 }
 
 impl Rates {
+    /// No learning and no exploration: for episodes of fixed controllers.
+    pub fn frozen() -> Self {
+        Self {
+            alpha: 0.0,
+            beta: 0.0,
+            sigma: 0.0,
+            gamma: 0.0,
+            terminal: Default::default(),
+        }
+    }
+
     /// The rates of epoch `k` (0-based) of a scenario: beta = beta_decay^k beta_0 and so on.
     pub fn for_epoch(scenario: &Scenario, k: usize) -> Self {
         let f = &scenario.spec().facl;

@@ -190,6 +190,20 @@ fn inside(arena: &ArenaSpec, x: f64, y: f64) -> bool {
     (arena.x_min..=arena.x_max).contains(&x) && (arena.y_min..=arena.y_max).contains(&y)
 }
 
+fn half_side(field: &str, v: f64, side: f64) -> Result<f64, InvalidScenario> {
+    if v <= side / 2.0 {
+        Ok(v)
+    } else {
+        Err(bad(
+            field,
+            format!(
+                "must be at most half the arena's smaller side ({}), got {v}",
+                side / 2.0
+            ),
+        ))
+    }
+}
+
 fn coordinate(field: &str, v: f64) -> Result<f64, InvalidScenario> {
     finite(field, v)?;
     if v.abs() <= MAX_COORD {
@@ -234,27 +248,9 @@ fn validate(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
     // Radii are bounded by the arena: a territory wider than half the arena, or a capture
     // radius that spans it, decides every game at its first step.
     let side = (a.x_max - a.x_min).min(a.y_max - a.y_min);
-    if t.radius > side / 2.0 {
-        return Err(bad(
-            "territory.radius",
-            format!(
-                "must be at most half the arena's smaller side ({}), got {}",
-                side / 2.0,
-                t.radius
-            ),
-        ));
-    }
+    half_side("territory.radius", t.radius, side)?;
     non_negative("capture_radius", s.capture_radius)?;
-    if s.capture_radius > side / 2.0 {
-        return Err(bad(
-            "capture_radius",
-            format!(
-                "must be at most half the arena's smaller side ({}), got {}",
-                side / 2.0,
-                s.capture_radius
-            ),
-        ));
-    }
+    half_side("capture_radius", s.capture_radius, side)?;
     positive("dt", s.dt)?;
     positive("time_limit", s.time_limit)?;
     if s.dt > s.time_limit {

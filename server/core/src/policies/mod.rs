@@ -343,13 +343,7 @@ pub fn optimal_episode_cancellable(
     g.reset(starts);
     let controllers = vec![Controller::Apollonius; g.players().len()];
     let mut m = Match::new(g, controllers);
-    let rates = Rates {
-        alpha: 0.0,
-        beta: 0.0,
-        sigma: 0.0,
-        gamma: 0.0,
-        terminal: Default::default(),
-    };
+    let rates = Rates::frozen();
     // The Apollonius policy draws no random numbers; any generator will do.
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     m.run_cancellable(&rates, false, &mut rng, trace, cancel)

@@ -46,13 +46,7 @@ fn the_textbook_circles_leave_an_opening() {
 #[test]
 fn the_optimal_invader_beats_the_straight_line_invader_against_optimal_guards() {
     let g = paper("paper-two-guards");
-    let rates = Rates {
-        alpha: 0.0,
-        beta: 0.0,
-        sigma: 0.0,
-        gamma: 0.0,
-        terminal: Default::default(),
-    };
+    let rates = Rates::frozen();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut m = Match::new(
         g.clone(),
