@@ -13,6 +13,9 @@ pub struct ErrorBody {
     pub code: crate::ErrorCode,
     /// What went wrong and what to do about it.
     pub message: String,
+    /// With `wrong_node`: the base URL of the node that owns the session.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub owner_url: Option<String>,
 }
 
 /// A scenario: a built-in name, or a full scenario document.
@@ -171,6 +174,9 @@ pub struct SessionCreated {
     pub tokens: Vec<SlotToken>,
     /// The WebSocket path, relative to the server (`/api/sessions/{id}/ws`).
     pub ws_path: String,
+    /// The WebSocket URL on the node that owns the session, absolute: connect here.
+    #[serde(default)]
+    pub ws_url: String,
 }
 
 /// A session's lifecycle.
@@ -185,6 +191,9 @@ pub enum SessionStatus {
     Running,
     /// The game is over; a rematch starts it again.
     Ended,
+    /// The node that owned it stopped renewing its lease (it died or lost the database): the
+    /// session is gone.
+    Lost,
 }
 
 /// `GET /api/sessions/{id}` and the entries of `GET /api/sessions`.
@@ -203,6 +212,12 @@ pub struct SessionInfo {
     pub games: usize,
     /// Unix milliseconds.
     pub created_ms: i64,
+    /// The node that owns the session (its id ends in `.{node}`).
+    #[serde(default)]
+    pub node: String,
+    /// The WebSocket URL on the owner, absolute (from the owner's `--public-url`).
+    #[serde(default)]
+    pub ws_url: String,
 }
 
 /// `POST /api/sessions/{id}/slots/{slot}/policy` answer: the slot's current policy, stored.
@@ -368,6 +383,79 @@ pub struct JobInfo {
     pub summary: Option<TrainSummary>,
     /// Ids of the policies the job stored.
     pub policies: Vec<String>,
+    /// Each trial as a unit of work: its status, the node that runs (or ran) it, and how many
+    /// times it was claimed.
+    #[serde(default)]
+    pub trial_states: Vec<TrialState>,
+}
+
+/// One trial of a job, as a unit of work any node may claim.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct TrialState {
+    pub trial: usize,
+    pub status: TrialStatus,
+    /// The node that holds (or last held) it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub node: Option<String>,
+    /// Claims so far (at most 3: a trial whose node died three times fails its job).
+    pub attempts: u32,
+}
+
+/// A trial's state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum TrialStatus {
+    Queued,
+    Running,
+    Succeeded,
+    Failed,
+    Cancelled,
+}
+
+impl TrialStatus {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Queued => "queued",
+            Self::Running => "running",
+            Self::Succeeded => "succeeded",
+            Self::Failed => "failed",
+            Self::Cancelled => "cancelled",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Self> {
+        Some(match s {
+            "queued" => Self::Queued,
+            "running" => Self::Running,
+            "succeeded" => Self::Succeeded,
+            "failed" => Self::Failed,
+            "cancelled" => Self::Cancelled,
+            _ => return None,
+        })
+    }
+}
+
+/// `GET /api/nodes`: one entry per node (or worker) that has registered with the store.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct NodeInfo {
+    pub name: String,
+    /// `node` (serves HTTP and sessions) or `worker` (runs trials only).
+    pub kind: String,
+    /// The public base URL of a node; none for a worker.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub url: Option<String>,
+    /// Live sessions it owns.
+    pub sessions: u64,
+    /// Trials it is running.
+    pub running_trials: u64,
+    /// Unix milliseconds of its last heartbeat, by the store's clock.
+    pub last_heartbeat_ms: i64,
+    pub started_ms: i64,
+    /// Whether its heartbeat is recent (within the session lease).
+    pub alive: bool,
 }
 
 /// `GET /api/jobs/{id}/curve`: the mean test payoff per epoch so far.

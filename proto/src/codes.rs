@@ -32,6 +32,9 @@ macro_rules! codes {
 codes! {
     /// Unknown id, path, scenario or policy.
     NotFound = "not_found",
+    /// A WebSocket upgrade on a node that does not own the session (HTTP 421, with
+    /// `owner_url`).
+    WrongNode = "wrong_node",
     /// A request that is wrong in a way no other code names.
     BadRequest = "bad_request",
     /// A bug of the server.

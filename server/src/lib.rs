@@ -10,9 +10,11 @@ mod fuzz_tests;
 
 pub mod budget;
 pub mod cli;
+pub mod cluster;
 pub mod http;
 pub mod ids;
 pub mod jobs;
+pub mod metrics;
 pub mod plots;
 pub mod serve;
 pub mod sessions;

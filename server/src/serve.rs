@@ -11,16 +11,24 @@ use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
+use crate::cluster::NodeId;
 use crate::http::{AppState, HttpConfig, app};
-use crate::ids::now_ms;
 use crate::jobs::{JobConfig, Jobs};
 use crate::sessions::{SessionConfig, Sessions};
-use crate::storage::{Retention, Storage};
+use crate::storage::{Retention, Store};
 
 /// Everything the server is configured with.
 #[derive(Debug, Clone)]
 pub struct ServerConfig {
     pub data_dir: PathBuf,
+    /// `postgres://...`: the shared store of a cluster; `None`: SQLite under `data_dir`.
+    pub database: Option<String>,
+    /// This node's name (default: the host name and a random suffix).
+    pub node: Option<String>,
+    /// The base URL clients reach this node at (default: `http://` and the bound address).
+    pub public_url: Option<String>,
+    /// How long a session stays listed after its owner's last renewal, before it is `lost`.
+    pub session_lease: Duration,
     pub http: HttpConfig,
     pub sessions: SessionConfig,
     pub jobs: JobConfig,
@@ -39,6 +47,10 @@ impl ServerConfig {
     pub fn new(data_dir: PathBuf) -> Self {
         Self {
             data_dir,
+            database: None,
+            node: None,
+            public_url: None,
+            session_lease: Duration::from_secs(5),
             http: HttpConfig::default(),
             sessions: SessionConfig::default(),
             jobs: JobConfig::default(),
@@ -106,10 +118,18 @@ impl Server {
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> anyhow::Result<Self> {
         let addr = listener.local_addr()?;
-        let (storage, first_start) = open_storage(&cfg).await?;
+        let node = node_id(&cfg, addr)?;
+        let (storage, first_start) = open_store(&cfg, &node.name).await?;
+        crate::metrics::install();
         let token = CancellationToken::new();
         let tracker = TaskTracker::new();
-        let jobs = Jobs::start(storage.clone(), cfg.jobs.clone(), token.clone(), &tracker);
+        let jobs = Jobs::start(
+            storage.clone(),
+            cfg.jobs.clone(),
+            node.name.clone(),
+            token.clone(),
+            &tracker,
+        );
         let writer = crate::storage::StoreWriter::start(
             storage.clone(),
             cfg.sessions.store_queue,
@@ -119,6 +139,7 @@ impl Server {
         );
         let sessions = Sessions::new(
             storage.clone(),
+            node.clone(),
             writer,
             cfg.sessions.clone(),
             token.clone(),
@@ -126,14 +147,24 @@ impl Server {
         );
         let state = AppState {
             storage: storage.clone(),
-            sessions,
+            sessions: sessions.clone(),
             jobs: jobs.clone(),
             cfg: Arc::new(cfg.http.clone()),
             shutdown: token.clone(),
             connections: Default::default(),
             policy_quota: Arc::new(std::sync::Mutex::new(AppState::policy_quota(&cfg.http))),
             limits: Arc::new(cfg.limits()),
+            session_lease: cfg.session_lease,
         };
+        tracker.spawn(crate::cluster::beat(
+            storage.clone(),
+            node.clone(),
+            "node",
+            Some(sessions),
+            jobs.clone(),
+            cfg.session_lease,
+            token.clone(),
+        ));
         tracker.spawn(prune_games(
             storage.clone(),
             cfg.retention,
@@ -148,6 +179,12 @@ impl Server {
                 token.clone(),
             ));
         }
+        tracing::info!(
+            node = node.name,
+            url = node.public_url,
+            store = storage.engine(),
+            "node started"
+        );
         let router = app(state.clone());
         let stop = token.clone();
         tokio::spawn({
@@ -197,34 +234,167 @@ impl Server {
     }
 }
 
-/// Opens the database, and marks the jobs an earlier run left unfinished as interrupted.
-/// Returns the storage and whether this is a first start (nothing ever stored).
-async fn open_storage(cfg: &ServerConfig) -> anyhow::Result<(Arc<Storage>, bool)> {
-    let data = cfg.data_dir.clone();
-    let storage = Arc::new(tokio::task::spawn_blocking(move || Storage::open(&data)).await??);
-    storage.set_min_free(cfg.min_free);
-    let s = storage.clone();
-    let first_start = tokio::task::spawn_blocking(move || -> anyhow::Result<bool> {
-        let empty = s.is_empty()?;
-        let n = s.interrupt_unfinished(
-            "the server stopped while the job was queued or running",
-            now_ms(),
-        )?;
-        if n > 0 {
-            tracing::warn!(
-                jobs = n,
-                "jobs left unfinished by an earlier run are marked interrupted"
-            );
+/// A worker: a trial runner on the shared store, serving `/health` and `/metrics` only.
+pub struct Worker {
+    pub addr: SocketAddr,
+    pub node: String,
+    shutdown: CancellationToken,
+    tracker: TaskTracker,
+    serving: tokio::task::JoinHandle<()>,
+    grace: Duration,
+}
+
+impl Worker {
+    pub async fn start(
+        cfg: ServerConfig,
+        listener: TcpListener,
+        shutdown: impl Future<Output = ()> + Send + 'static,
+    ) -> anyhow::Result<Self> {
+        use axum::routing::get;
+        let addr = listener.local_addr()?;
+        let node = node_id(&cfg, addr)?;
+        let (store, _) = open_store(&cfg, &node.name).await?;
+        crate::metrics::install();
+        let token = CancellationToken::new();
+        let tracker = TaskTracker::new();
+        let jobs = Jobs::start(
+            store.clone(),
+            cfg.jobs.clone(),
+            node.name.clone(),
+            token.clone(),
+            &tracker,
+        );
+        tracker.spawn(crate::cluster::beat(
+            store.clone(),
+            node.clone(),
+            "worker",
+            None,
+            jobs.clone(),
+            cfg.session_lease,
+            token.clone(),
+        ));
+        tracing::info!(
+            node = node.name,
+            store = store.engine(),
+            threads = cfg.jobs.threads,
+            "worker started"
+        );
+        let router = axum::Router::new()
+            .route(
+                "/health",
+                get(
+                    |axum::extract::State(j): axum::extract::State<Arc<Jobs>>| async move {
+                        axum::Json(serde_json::json!({
+                            "status": "ok",
+                            "kind": "worker",
+                            "node": j.node(),
+                            "running_trials": j.running(),
+                        }))
+                    },
+                ),
+            )
+            .route(
+                "/metrics",
+                get(
+                    |axum::extract::State(j): axum::extract::State<Arc<Jobs>>| async move {
+                        let jobs = j.list().await.unwrap_or_default();
+                        crate::metrics::gauges(0, 0, &jobs);
+                        crate::metrics::render()
+                    },
+                ),
+            )
+            .with_state(jobs);
+        tokio::spawn({
+            let stop = token.clone();
+            async move {
+                shutdown.await;
+                stop.cancel();
+            }
+        });
+        let serving = tokio::spawn(crate::http::listener::serve(
+            listener,
+            router,
+            cfg.http.connection_limits(),
+            Default::default(),
+            token.clone(),
+        ));
+        Ok(Self {
+            addr,
+            node: node.name,
+            shutdown: token,
+            tracker,
+            serving,
+            grace: cfg.grace,
+        })
+    }
+
+    /// Stops claiming, hands running trials back to the queue, and waits for it.
+    pub async fn stop(self) {
+        self.shutdown.cancel();
+        self.wait().await;
+    }
+
+    pub async fn wait(self) {
+        self.shutdown.cancelled().await;
+        self.tracker.close();
+        let _ = tokio::time::timeout(self.grace, async {
+            let _ = self.serving.await;
+            self.tracker.wait().await;
+        })
+        .await;
+    }
+}
+
+/// This node's name and public URL, from the configuration or the defaults.
+fn node_id(cfg: &ServerConfig, addr: SocketAddr) -> anyhow::Result<NodeId> {
+    let name = cfg
+        .node
+        .clone()
+        .unwrap_or_else(crate::cluster::default_node_name);
+    crate::cluster::check_node_name(&name).map_err(anyhow::Error::msg)?;
+    let url = match &cfg.public_url {
+        Some(u) => u.clone(),
+        None => {
+            // A wildcard bind is reached on loopback from this host.
+            let ip = if addr.ip().is_unspecified() {
+                std::net::IpAddr::from([127, 0, 0, 1])
+            } else {
+                addr.ip()
+            };
+            format!("http://{}", SocketAddr::new(ip, addr.port()))
         }
-        Ok(empty)
-    })
-    .await??;
-    Ok((storage, first_start))
+    };
+    if !(url.starts_with("http://") || url.starts_with("https://")) {
+        anyhow::bail!("--public-url {url:?}: use an http:// or https:// URL");
+    }
+    Ok(NodeId::new(name, &url))
+}
+
+/// Opens the store (migrating it) and frees what an earlier run of this node held: its leases
+/// (claimable again at once, and fenced off from that run) and its sessions (lost). Returns the
+/// store and whether this is a first start (nothing ever stored).
+pub(crate) async fn open_store(
+    cfg: &ServerConfig,
+    node: &str,
+) -> anyhow::Result<(Arc<dyn Store>, bool)> {
+    let store = crate::storage::open(cfg.database.as_deref(), &cfg.data_dir, cfg.min_free)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot open the store: {e}"))?;
+    let empty = store.is_empty().await?;
+    let n = store.expire_node(node).await?;
+    if n > 0 {
+        tracing::warn!(
+            items = n,
+            node,
+            "work an earlier run of this node held is free to claim again"
+        );
+    }
+    Ok((store, empty))
 }
 
 /// Deletes the finished games that `rule` no longer keeps, now and every `every`.
 async fn prune_games(
-    storage: Arc<Storage>,
+    storage: Arc<dyn Store>,
     rule: Retention,
     every: Duration,
     shutdown: CancellationToken,
@@ -235,11 +405,9 @@ async fn prune_games(
             _ = shutdown.cancelled() => return,
             _ = tick.tick() => {}
         }
-        let s = storage.clone();
-        match tokio::task::spawn_blocking(move || s.prune_games(rule, now_ms())).await {
-            Ok(Ok(0)) => {}
-            Ok(Ok(n)) => tracing::info!(games = n, "old games deleted (retention)"),
-            Ok(Err(e)) => tracing::warn!(error = %e, "deleting old games failed"),
+        match storage.prune_games(rule).await {
+            Ok(0) => {}
+            Ok(n) => tracing::info!(games = n, "old games deleted (retention)"),
             Err(e) => tracing::warn!(error = %e, "deleting old games failed"),
         }
     }

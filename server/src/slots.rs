@@ -6,7 +6,7 @@ use proto::Role;
 use proto::api::Controller;
 
 use crate::game::Scenario;
-use crate::storage::{Storage, StorageError};
+use crate::storage::{StorageError, Store};
 use crate::train::{SlotMismatch, SlotSetup};
 
 /// Why the controllers of a request do not fit its scenario.
@@ -54,10 +54,9 @@ pub fn per_slot(
     }
 }
 
-/// Checks and converts every slot's controller. Blocking (storage): call from a blocking
-/// context.
-pub fn setups(
-    storage: &Storage,
+/// Checks and converts every slot's controller, reading the policies they name.
+pub async fn setups(
+    storage: &dyn Store,
     scenario: &Scenario,
     controllers: &[Controller],
     allow_human: bool,
@@ -69,26 +68,25 @@ pub fn setups(
             given: controllers.len(),
         });
     }
-    controllers
-        .iter()
-        .enumerate()
-        .map(|(slot, c)| {
-            if !allow_human && *c == Controller::Human {
-                return Err(SlotsError::Human(slot));
-            }
-            let body = match c.policy() {
-                Some(id) => Some(
-                    storage
-                        .policy(id)?
-                        .ok_or_else(|| SlotsError::UnknownPolicy {
-                            slot,
-                            id: id.to_owned(),
-                        })?
-                        .1,
-                ),
-                None => None,
-            };
-            Ok(SlotSetup::from_proto(scenario, slot, c, body.as_ref())?)
-        })
-        .collect()
+    let mut out = Vec::with_capacity(n);
+    for (slot, c) in controllers.iter().enumerate() {
+        if !allow_human && *c == Controller::Human {
+            return Err(SlotsError::Human(slot));
+        }
+        let body = match c.policy() {
+            Some(id) => Some(
+                storage
+                    .policy(id)
+                    .await?
+                    .ok_or_else(|| SlotsError::UnknownPolicy {
+                        slot,
+                        id: id.to_owned(),
+                    })?
+                    .1,
+            ),
+            None => None,
+        };
+        out.push(SlotSetup::from_proto(scenario, slot, c, body.as_ref())?);
+    }
+    Ok(out)
 }

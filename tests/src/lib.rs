@@ -100,6 +100,9 @@ impl TestServer {
         tune: impl FnOnce(&mut territory::serve::ServerConfig),
     ) -> Self {
         let mut cfg = territory::serve::ServerConfig::new(data.to_owned());
+        if on_postgres() {
+            cfg.database = Some(pg_database(&data.display().to_string()).await);
+        }
         cfg.bootstrap = false;
         cfg.jobs.threads = 1;
         cfg.sessions.idle_timeout = std::time::Duration::from_secs(60);
@@ -214,4 +217,51 @@ pub fn spawn_serving(mut cmd: Command) -> (std::process::Child, String) {
         .expect("the ready line")
         .to_owned();
     (child, base)
+}
+
+/// The test PostgreSQL's URL (`TERRITORY_TEST_DATABASE`, which `tests/run` sets to a throwaway
+/// server it starts, or to one of the developer's). A test that needs PostgreSQL fails without
+/// it: none is skipped.
+pub fn test_database_url() -> String {
+    std::env::var("TERRITORY_TEST_DATABASE").unwrap_or_else(|_| {
+        panic!(
+            "TERRITORY_TEST_DATABASE is not set: run tests/run (it starts a throwaway PostgreSQL), \
+             or start one with `tests/infra/pg-start STATE` and export its URL"
+        )
+    })
+}
+
+/// Whether the REST and WebSocket tests run on PostgreSQL (`TERRITORY_TEST_ENGINE=postgres`)
+/// instead of SQLite.
+pub fn on_postgres() -> bool {
+    std::env::var("TERRITORY_TEST_ENGINE").is_ok_and(|e| e == "postgres")
+}
+
+/// A database of its own for `key` (a test's data directory, say) on the test PostgreSQL,
+/// created on first use: the same key finds the same database again, as a data directory does.
+pub async fn pg_database(key: &str) -> String {
+    use std::hash::{Hash, Hasher};
+    let admin = test_database_url();
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    key.hash(&mut h);
+    let name = format!("t_{:016x}", h.finish());
+    let (client, conn) = tokio_postgres::connect(&admin, tokio_postgres::NoTls)
+        .await
+        .unwrap_or_else(|e| panic!("cannot reach the test PostgreSQL at {admin}: {e}"));
+    let task = tokio::spawn(conn);
+    let exists = client
+        .query_opt("SELECT 1 FROM pg_database WHERE datname = $1", &[&name])
+        .await
+        .expect("querying pg_database")
+        .is_some();
+    if !exists {
+        // Two tests racing for one key: the loser's "already exists" is fine.
+        let _ = client
+            .batch_execute(&format!("CREATE DATABASE {name}"))
+            .await;
+    }
+    drop(client);
+    let _ = task.await;
+    let (base, _) = admin.rsplit_once('/').expect("a URL with a database name");
+    format!("{base}/{name}")
 }

@@ -204,6 +204,9 @@ fn spawn_server(data: &std::path::Path) -> (std::process::Child, String) {
         "--no-bootstrap",
         "--job-threads",
         "1",
+        // One name for every start: a restart frees what the killed process held at once.
+        "--node",
+        "hardening",
     ])
     .arg("--data")
     .arg(data)
@@ -260,7 +263,7 @@ async fn kill_9_loses_nothing_reported_stored() {
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
 
-    let storage = territory::storage::Storage::open(dir.path()).unwrap();
+    let storage = territory::storage::SqliteDb::open(dir.path()).unwrap();
     assert_eq!(storage.integrity_check().unwrap(), "ok");
     drop(storage);
     let (mut child, base) = spawn_server(dir.path());
@@ -286,21 +289,27 @@ async fn kill_9_loses_nothing_reported_stored() {
             "game {g}"
         );
     }
-    let j: JobInfo = http
-        .get(format!("{base}/api/jobs/{}", running.id))
+    // The job's one trial was held by the killed process: the restarted node (same name) frees
+    // that lease at its start and claims the trial again, as its second attempt.
+    let j = territory_tests::wait_for_job(&base, &running.id, 20, |j| {
+        j.trial_states
+            .first()
+            .is_some_and(|t| t.attempts == 2 && t.status == proto::api::TrialStatus::Running)
+    })
+    .await;
+    assert_eq!(j.status, JobStatus::Running);
+    let r = http
+        .post(format!("{base}/api/jobs/{}/cancel", running.id))
         .send()
         .await
-        .unwrap()
-        .json()
-        .await
         .unwrap();
-    assert_eq!(j.status, JobStatus::Interrupted);
+    assert_eq!(r.status(), 200);
     let r = http
         .post(format!("{base}/api/jobs/{}/restart", running.id))
         .send()
         .await
         .unwrap();
-    assert_eq!(r.status(), 201, "an interrupted job can be restarted");
+    assert_eq!(r.status(), 201, "a cancelled job can be restarted");
     child.kill().unwrap();
     child.wait().unwrap();
 }
@@ -357,12 +366,16 @@ async fn sigterm_closes_sockets_with_1001_and_exits() {
         std::thread::sleep(Duration::from_millis(20));
     };
     assert!(status.success(), "{status}");
-    let storage = territory::storage::Storage::open(dir.path()).unwrap();
+    // The running trial went back to the queue, its attempt not counted: the next node to
+    // start (or any other node of a cluster) takes it up.
+    let storage = territory::storage::SqliteDb::open(dir.path()).unwrap();
     let j = storage.job(&running.id).unwrap().unwrap();
+    assert_eq!(j.info.status, JobStatus::Running, "{:?}", j.info);
+    let t = &j.info.trial_states[0];
     assert_eq!(
-        j.info.status,
-        JobStatus::Interrupted,
-        "the running job was recorded"
+        (t.status, t.attempts),
+        (proto::api::TrialStatus::Queued, 0),
+        "the running trial was handed back"
     );
 }
 

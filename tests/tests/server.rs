@@ -593,7 +593,15 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
     let status = |id: &str| jobs.iter().find(|j| j.id == id).map(|j| j.status);
     assert_eq!(status(&job.id), Some(JobStatus::Succeeded));
     assert_eq!(status(&long.id), Some(JobStatus::Cancelled));
-    assert_eq!(status(&running.id), Some(JobStatus::Interrupted));
+    // The job running at the stop handed its trial back to the queue: it runs again here.
+    assert!(
+        matches!(
+            status(&running.id),
+            Some(JobStatus::Running | JobStatus::Queued)
+        ),
+        "{:?}",
+        status(&running.id)
+    );
     let policies: Vec<PolicyInfo> = get_json(&s, "/api/policies").await;
     assert!(policies.iter().any(|p| p.id == guards[0].id));
     assert!(policies.iter().any(|p| p.id == saved.policy.id));
@@ -606,7 +614,11 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
         .await
         .unwrap();
     assert_eq!(png.status(), 200);
-    // An interrupted job can be restarted.
+    // Cancelled, it can be restarted.
+    let r = s
+        .post(&format!("/api/jobs/{}/cancel", running.id), json!({}))
+        .await;
+    assert_eq!(r.status(), 200);
     let r = s
         .post(&format!("/api/jobs/{}/restart", running.id), json!({}))
         .await;

@@ -53,6 +53,12 @@ export function wsUrl(wsPath, token, loc = globalThis.location) {
   return `${scheme}//${loc.host}${wsPath}${q}`;
 }
 
+/** An absolute WebSocket URL (a session's `ws_url`) with the slot's token, if any. */
+export function withToken(url, token) {
+  if (!token) return url;
+  return `${url}${url.includes('?') ? '&' : '?'}token=${encodeURIComponent(token)}`;
+}
+
 /** Seconds to wait before reconnect attempt `n` (0-based): 0.5, 1, 2, 4, then 8 at most. */
 export function backoffDelay(n) {
   return Math.min(8, 0.5 * 2 ** n);
@@ -70,6 +76,9 @@ export class LiveConnection {
     this.sessionId = sessionId;
     this.slot = slot;
     this.wsPath = wsPath ?? `/api/sessions/${encodeURIComponent(sessionId)}/ws`;
+    // Where the session lives: its `ws_url`, on the node that owns it (asked once, below).
+    this.url = null;
+    this.asked = false;
     this.token = token ?? null;
     this.onMessage = onMessage;
     this.onConnection = onConnection ?? (() => {});
@@ -82,9 +91,21 @@ export class LiveConnection {
   connect() {
     if (this.stopped) return;
     this.onConnection(this.attempt ? 'reconnecting' : 'connecting', {});
+    if (!this.asked) {
+      // In a cluster the session lives on one node, which its `ws_url` names (a proxy routes
+      // there); a lone server's `ws_url` is its own address.
+      this.asked = true;
+      get(`/api/sessions/${encodeURIComponent(this.sessionId)}`)
+        .then((info) => {
+          this.url = info.ws_url || null;
+        })
+        .catch(() => {})
+        .finally(() => this.connect());
+      return;
+    }
     let ws;
     try {
-      ws = new WebSocket(wsUrl(this.wsPath, this.token));
+      ws = new WebSocket(this.url ? withToken(this.url, this.token) : wsUrl(this.wsPath, this.token));
     } catch (e) {
       this.retry(String(e.message));
       return;
@@ -140,6 +161,9 @@ export class LiveConnection {
   async diagnose(opened) {
     try {
       const info = await get(`/api/sessions/${encodeURIComponent(this.sessionId)}`);
+      if (info.status === 'lost') {
+        return { fatal: true, reason: 'The server that ran this game stopped: the game is lost.' };
+      }
       if (!opened && this.token && this.slot !== undefined) {
         const s = info.slots?.find((x) => x.slot === this.slot);
         if (s?.connected) return { fatal: false, reason: 'another window controls this slot' };

@@ -2,7 +2,7 @@
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { parseRoute, href } from '../js/route.js';
-import { backoffDelay, wsUrl, tokens, isFinalJob } from '../js/net.js';
+import { backoffDelay, wsUrl, withToken, tokens, isFinalJob } from '../js/net.js';
 
 test('routes', () => {
   assert.deepEqual(parseRoute(''), { page: 'lobby', id: null, query: {} });
@@ -31,6 +31,9 @@ test('WebSocket URL on the page host, with the token escaped', () => {
   assert.equal(wsUrl('/api/sessions/s-1/ws', null, loc), 'ws://127.0.0.1:8080/api/sessions/s-1/ws');
   assert.equal(wsUrl('/api/sessions/s-1/ws', 'a+b', loc), 'ws://127.0.0.1:8080/api/sessions/s-1/ws?token=a%2Bb');
   assert.equal(wsUrl('/x', 't', { protocol: 'https:', host: 'h' }), 'wss://h/x?token=t');
+  // A session's ws_url (on the node that owns it, through a proxy's prefix) takes the token too.
+  assert.equal(withToken('ws://p:8080/n/node2/api/sessions/s-1.node2/ws', 'a+b'), 'ws://p:8080/n/node2/api/sessions/s-1.node2/ws?token=a%2Bb');
+  assert.equal(withToken('ws://h/x', null), 'ws://h/x');
 });
 
 test('tokens are kept per session and slot', () => {

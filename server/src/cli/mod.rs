@@ -42,6 +42,9 @@ impl Cli {
 pub enum Command {
     /// Run the game server and the browser client (the default).
     Serve(serve::ServeArgs),
+    /// Run training trials from the store shared with the nodes (serves /health and /metrics
+    /// only).
+    Worker(serve::WorkerArgs),
     /// Exit 0 if a running server answers its health endpoint (for Docker's HEALTHCHECK).
     Healthcheck(serve::HealthcheckArgs),
     /// List or print the built-in scenarios.
@@ -142,6 +145,7 @@ pub fn run(command: Command) -> Result<()> {
         Command::Train(args) => train::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Serve(args) => serve::serve(args),
+        Command::Worker(args) => serve::worker(args),
         Command::Healthcheck(args) => serve::healthcheck(args),
     }
 }

@@ -15,9 +15,30 @@ pub struct ServeArgs {
     /// Address to listen on (`0.0.0.0:8080` to accept connections from other machines).
     #[arg(long, env = "TERRITORY_BIND", default_value = "127.0.0.1:8080")]
     pub bind: String,
-    /// Data directory: the SQLite database lives here.
+    /// Data directory: the SQLite database lives here (when no --database is given).
     #[arg(long, env = "TERRITORY_DATA", default_value = "data")]
     pub data: PathBuf,
+    /// A PostgreSQL URL (`postgres://user:password@host:port/db`) shared by the nodes of a
+    /// cluster; without it, SQLite under --data.
+    #[arg(long, env = "TERRITORY_DATABASE")]
+    pub database: Option<String>,
+    /// This node's name, unique in the cluster (default: the host name and a random suffix).
+    #[arg(long, env = "TERRITORY_NODE")]
+    pub node: Option<String>,
+    /// The base URL clients reach this node at, e.g. a proxy's `http://host/n/node1` (default:
+    /// `http://` and the bound address).
+    #[arg(long, env = "TERRITORY_PUBLIC_URL")]
+    pub public_url: Option<String>,
+    /// Seconds a claimed trial's lease lasts (renewed every third of it): a node that dies
+    /// loses its trials to another node this long after its last renewal.
+    #[arg(long, env = "TERRITORY_LEASE_SECS", default_value_t = 15.0)]
+    pub lease_secs: f64,
+    /// Seconds a session stays listed after its owner's last renewal, before it is `lost`.
+    #[arg(long, env = "TERRITORY_SESSION_LEASE_SECS", default_value_t = 5.0)]
+    pub session_lease_secs: f64,
+    /// Milliseconds an idle trial runner waits before it looks for work again.
+    #[arg(long, env = "TERRITORY_CLAIM_POLL_MS", default_value_t = 500)]
+    pub claim_poll_ms: u64,
     /// The browser client's directory (default: `web` beside the working directory or the
     /// source tree the binary was built in).
     #[arg(long, env = "TERRITORY_WEB")]
@@ -34,7 +55,8 @@ pub struct ServeArgs {
     /// Training jobs waiting to run, at most (more are refused with 429).
     #[arg(long, env = "TERRITORY_JOB_QUEUE", default_value_t = 16)]
     pub job_queue: usize,
-    /// Threads a training job uses (default: all cores but one, at least one).
+    /// Trials this node runs at once, one thread each (default: all cores but one, at least
+    /// one; 0: this node runs none, leaving them to workers).
     #[arg(long, env = "TERRITORY_JOB_THREADS")]
     pub job_threads: Option<usize>,
     /// Origins allowed to open WebSockets besides pages served by this server (`*` for any);
@@ -163,8 +185,14 @@ impl ServeArgs {
         cfg.sessions.reclaim = Duration::from_secs(self.reclaim_secs);
         cfg.jobs.queue = self.job_queue;
         if let Some(t) = self.job_threads {
-            cfg.jobs.threads = t.max(1);
+            cfg.jobs.threads = t;
         }
+        cfg.database = self.database.clone();
+        cfg.node = self.node.clone();
+        cfg.public_url = self.public_url.clone();
+        cfg.jobs.lease = secs("lease-secs", self.lease_secs)?;
+        cfg.session_lease = secs("session-lease-secs", self.session_lease_secs)?;
+        cfg.jobs.poll = Duration::from_millis(self.claim_poll_ms.clamp(10, 60_000));
         cfg.bootstrap = !self.no_bootstrap;
         let budget = crate::budget::ScenarioBudget {
             max_episode_steps: self.max_episode_steps,
@@ -211,7 +239,7 @@ impl ServeArgs {
     }
 }
 
-pub fn serve(args: ServeArgs) -> Result<()> {
+fn init_logs() {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -221,6 +249,10 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         // Colours only for a person at a terminal, not in files, pipes and container logs.
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
+}
+
+pub fn serve(args: ServeArgs) -> Result<()> {
+    init_logs();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
@@ -285,4 +317,61 @@ pub fn healthcheck(args: HealthcheckArgs) -> Result<()> {
     } else {
         bail!("unhealthy: {}", line.lines().next().unwrap_or("no answer"))
     }
+}
+
+#[derive(Debug, Args)]
+pub struct WorkerArgs {
+    /// The store shared with the nodes: a PostgreSQL URL (or, without it, SQLite under --data,
+    /// beside a node on the same machine).
+    #[arg(long, env = "TERRITORY_DATABASE")]
+    pub database: Option<String>,
+    /// Data directory, for SQLite.
+    #[arg(long, env = "TERRITORY_DATA", default_value = "data")]
+    pub data: PathBuf,
+    /// This worker's name, unique in the cluster (default: the host name and a random suffix).
+    #[arg(long, env = "TERRITORY_NODE")]
+    pub node: Option<String>,
+    /// Trials run at once, one thread each (default: every core).
+    #[arg(long, env = "TERRITORY_JOB_THREADS")]
+    pub threads: Option<usize>,
+    /// Address of `/health` and `/metrics` (the worker serves nothing else).
+    #[arg(long, env = "TERRITORY_BIND", default_value = "127.0.0.1:8081")]
+    pub bind: String,
+    /// Seconds a claimed trial's lease lasts (renewed every third of it).
+    #[arg(long, env = "TERRITORY_LEASE_SECS", default_value_t = 15.0)]
+    pub lease_secs: f64,
+    /// Milliseconds an idle runner waits before it looks for work again.
+    #[arg(long, env = "TERRITORY_CLAIM_POLL_MS", default_value_t = 500)]
+    pub claim_poll_ms: u64,
+}
+
+/// `territory worker`: runs trials from the store until SIGTERM, serving `/health` and
+/// `/metrics` only.
+pub fn worker(args: WorkerArgs) -> Result<()> {
+    init_logs();
+    let mut cfg = ServerConfig::new(args.data.clone());
+    cfg.database = args.database.clone();
+    cfg.node = args.node.clone();
+    cfg.bootstrap = false;
+    cfg.jobs.threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    cfg.jobs.lease = secs("lease-secs", args.lease_secs)?;
+    cfg.jobs.poll = Duration::from_millis(args.claim_poll_ms.clamp(10, 60_000));
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(&args.bind)
+            .await
+            .with_context(|| format!("cannot listen on {}", args.bind))?;
+        let worker = crate::serve::Worker::start(cfg, listener, shutdown_signal()).await?;
+        println!(
+            "territory worker {} listening on http://{}",
+            worker.node, worker.addr
+        );
+        worker.wait().await;
+        Ok(())
+    })
 }

@@ -1,5 +1,5 @@
-//! REST handlers. Each converts between `proto` bodies and the shell's services; blocking
-//! storage calls run on `spawn_blocking`.
+//! REST handlers. Each converts between `proto` bodies and the shell's services (the store is
+//! async: SQLite's blocking calls run on tokio's blocking pool inside it).
 
 use proto::ErrorCode;
 use std::convert::Infallible;
@@ -26,12 +26,6 @@ use crate::game::{BUILTIN, Scenario, builtin};
 use crate::ids::{new_id, now_ms};
 use crate::sessions::NewSession;
 
-async fn blocking<T: Send + 'static>(
-    f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
-) -> Result<T, ApiError> {
-    tokio::task::spawn_blocking(f).await?
-}
-
 fn resolve_scenario(r: &ScenarioRef) -> Result<Scenario, ApiError> {
     let spec = match r {
         ScenarioRef::Name(n) => builtin(n).ok_or_else(|| {
@@ -55,24 +49,19 @@ fn resolve_scenario(r: &ScenarioRef) -> Result<Scenario, ApiError> {
 /// Liveness, load, what is stored, and every budget this server enforces.
 #[utoipa::path(get, path = "/health", responses((status = 200, body = Health), (status = 500, body = proto::api::ErrorBody)))]
 pub async fn health(State(s): State<AppState>) -> Result<Json<Health>, ApiError> {
-    let storage = s.storage.clone();
-    let (totals, free) = blocking(move || {
-        let t = storage.totals()?;
-        // The reading is the same one the writes are checked against.
-        let free = match storage.check_space() {
-            Ok(f) => f,
-            Err(crate::storage::StorageError::LowSpace { free, .. }) => free,
-            Err(e) => return Err(e.into()),
-        };
-        Ok((t, free))
-    })
-    .await?;
+    let totals = s.storage.totals().await?;
+    // The reading is the same one the writes are checked against.
+    let free = match s.storage.check_space() {
+        Ok(f) => f,
+        Err(crate::storage::StorageError::LowSpace { free, .. }) => free,
+        Err(e) => return Err(e.into()),
+    };
     Ok(Json(Health {
         status: "ok".into(),
         version: env!("CARGO_PKG_VERSION").into(),
         sessions: s.sessions.len(),
         jobs_running: s.jobs.running(),
-        jobs_queued: s.jobs.queued(),
+        jobs_queued: 0,
         stored: proto::api::StoredTotals {
             jobs: totals.jobs,
             policies: totals.policies,
@@ -133,10 +122,20 @@ pub async fn get_scenario(Path(name): Path<String>) -> Result<Json<ScenarioSpec>
     ))
 }
 
-/// Live sessions.
+/// Live sessions of every node: this node's as they are now, the others' as their owners last
+/// published them (`lost` once an owner stopped renewing them). Each names its `node` and
+/// carries the absolute `ws_url` to connect to.
 #[utoipa::path(get, path = "/api/sessions", tag = "sessions", responses((status = 200, body = Vec<SessionInfo>)))]
-pub async fn list_sessions(State(s): State<AppState>) -> Json<Vec<SessionInfo>> {
-    Json(s.sessions.list())
+pub async fn list_sessions(State(s): State<AppState>) -> Result<Json<Vec<SessionInfo>>, ApiError> {
+    let mut all = s.sessions.list();
+    let node = &s.sessions.node().name;
+    for (row, lost) in s.storage.sessions().await? {
+        if row.info.node != *node {
+            all.push(crate::cluster::remote_view(row, lost));
+        }
+    }
+    all.sort_by(|a, b| b.created_ms.cmp(&a.created_ms).then(a.id.cmp(&b.id)));
+    Ok(Json(all))
 }
 
 /// Creates a live session; returns one token per human slot.
@@ -165,8 +164,7 @@ pub async fn create_session(
         speed: req.speed.unwrap_or(1.0),
         countdown: req.countdown,
     };
-    let sessions = s.sessions.clone();
-    let (handle, tokens) = blocking(move || sessions.create(new).map_err(ApiError::from)).await?;
+    let (handle, tokens) = s.sessions.create(new).await?;
     let ws_path = format!("/api/sessions/{}/ws", handle.id);
     Ok((
         StatusCode::CREATED,
@@ -177,21 +175,28 @@ pub async fn create_session(
                 .map(|(slot, token)| SlotToken { slot, token })
                 .collect(),
             ws_path,
+            ws_url: handle.ws_url.clone(),
         }),
     ))
 }
 
-/// One live session.
+/// One live session, on whichever node owns it (`node`, `ws_url`; `lost` once its owner stopped
+/// renewing it).
 #[utoipa::path(get, path = "/api/sessions/{id}", tag = "sessions", params(("id" = String, Path)),
     responses((status = 200, body = SessionInfo), (status = 404, body = proto::api::ErrorBody)))]
 pub async fn get_session(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<SessionInfo>, ApiError> {
-    s.sessions
-        .get(&id)
-        .map(|h| Json(h.info()))
-        .ok_or_else(|| ApiError::not_found(format!("no live session {id}")))
+    if let Some(h) = s.sessions.get(&id) {
+        return Ok(Json(h.info()));
+    }
+    match s.storage.session(&id).await? {
+        Some((row, lost)) if row.info.node != s.sessions.node().name || lost => {
+            Ok(Json(crate::cluster::remote_view(row, lost)))
+        }
+        _ => Err(ApiError::not_found(format!("no live session {id}"))),
+    }
 }
 
 /// Ends a session and closes its sockets.
@@ -246,10 +251,7 @@ pub async fn save_slot_policy(
 /// Training jobs, newest first.
 #[utoipa::path(get, path = "/api/jobs", tag = "jobs", responses((status = 200, body = Vec<JobInfo>)))]
 pub async fn list_jobs(State(s): State<AppState>) -> Result<Json<Vec<JobInfo>>, ApiError> {
-    let jobs = s.jobs.clone();
-    Ok(Json(
-        blocking(move || jobs.list().map_err(ApiError::from)).await?,
-    ))
+    Ok(Json(s.jobs.list().await?))
 }
 
 /// Queues a training job.
@@ -261,8 +263,7 @@ pub async fn create_job(
     State(s): State<AppState>,
     ApiJson(req): ApiJson<CreateJob>,
 ) -> Result<(StatusCode, Json<JobInfo>), ApiError> {
-    let jobs = s.jobs.clone();
-    let info = blocking(move || jobs.submit(&req).map_err(ApiError::from)).await?;
+    let info = s.jobs.submit(&req).await?;
     Ok((StatusCode::CREATED, Json(info)))
 }
 
@@ -273,9 +274,8 @@ pub async fn get_job(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<JobInfo>, ApiError> {
-    let jobs = s.jobs.clone();
-    let i = id.clone();
-    blocking(move || jobs.get(&i).map_err(ApiError::from))
+    s.jobs
+        .get(&id)
         .await?
         .map(Json)
         .ok_or_else(|| ApiError::not_found(format!("no job {id}")))
@@ -291,13 +291,11 @@ pub async fn cancel_job(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<JobInfo>, ApiError> {
-    let jobs = s.jobs.clone();
-    let i = id.clone();
-    let info = blocking(move || jobs.cancel(&i).map_err(ApiError::from)).await?;
+    let info = s.jobs.cancel(&id).await?;
     if info.status.is_final() {
         return Ok(Json(info));
     }
-    Ok(Json(s.jobs.settled(&id).await.unwrap_or(info)))
+    Ok(Json(s.jobs.settled(&id).await?.unwrap_or(info)))
 }
 
 /// Queues a new job with the same request as a finished, failed, cancelled or interrupted one.
@@ -307,21 +305,19 @@ pub async fn restart_job(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<(StatusCode, Json<JobInfo>), ApiError> {
-    let (jobs, storage) = (s.jobs.clone(), s.storage.clone());
-    let info = blocking(move || {
-        let row = storage
-            .job(&id)?
-            .ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
-        if !row.info.status.is_final() {
-            return Err(ApiError::new(
-                StatusCode::CONFLICT,
-                ErrorCode::JobRunning,
-                format!("job {id} is {}", row.info.status.as_str()),
-            ));
-        }
-        jobs.submit(&row.request).map_err(ApiError::from)
-    })
-    .await?;
+    let row = s
+        .storage
+        .job(&id)
+        .await?
+        .ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
+    if !row.info.status.is_final() {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            ErrorCode::JobRunning,
+            format!("job {id} is {}", row.info.status.as_str()),
+        ));
+    }
+    let info = s.jobs.submit(&row.request).await?;
     Ok((StatusCode::CREATED, Json(info)))
 }
 
@@ -332,95 +328,95 @@ pub async fn job_curve(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<JobCurve>, ApiError> {
-    let jobs = s.jobs.clone();
-    let i = id.clone();
-    blocking(move || jobs.curve(&i).map_err(ApiError::from))
-        .await?
-        .map(Json)
-        .ok_or_else(|| {
-            ApiError::not_found(format!("job {id} has no curve (unknown, or it never ran)"))
-        })
+    s.jobs.curve(&id).await?.map(Json).ok_or_else(|| {
+        ApiError::not_found(format!("job {id} has no curve (unknown, or it never ran)"))
+    })
 }
 
-/// Server-sent events: `job` (a JobInfo) and `curve` (a JobCurve) on every change, at most five
-/// per second; the stream ends after the job's final state.
+/// Server-sent events: `job` (a JobInfo) and `curve` (a JobCurve) on every change, at most four
+/// per second; the stream ends after the job's final state. Any node streams any job: the
+/// stream polls the store every 250 ms (the trials' owners write their progress there twice a
+/// second).
 #[utoipa::path(get, path = "/api/jobs/{id}/events", tag = "jobs", params(("id" = String, Path)),
     responses((status = 200, description = "text/event-stream of `job` and `curve` events"), (status = 404, body = proto::api::ErrorBody)))]
 pub async fn job_events(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
-    let jobs = s.jobs.clone();
-    let i = id.clone();
-    let stored = blocking(move || jobs.get(&i).map_err(ApiError::from))
+    let first = s
+        .jobs
+        .get(&id)
         .await?
         .ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
-    let live = s.jobs.live(&id);
-    let curve = {
-        let jobs = s.jobs.clone();
-        let i = id.clone();
-        blocking(move || jobs.curve(&i).map_err(ApiError::from)).await?
-    };
-    let shutdown = s.shutdown.clone();
-    let events = |info: &JobInfo, curve: Option<&JobCurve>| {
-        let mut v = vec![
-            Event::default()
-                .event("job")
-                .json_data(info)
-                .unwrap_or_default(),
-        ];
-        if let Some(c) = curve {
-            v.push(
-                Event::default()
-                    .event("curve")
-                    .json_data(c)
-                    .unwrap_or_default(),
-            );
-        }
-        v
-    };
-    let first = events(&stored, curve.as_ref());
-    let stream = async_stream(first, live, shutdown, stored.status.is_final(), events);
+    let curve = s.jobs.curve(&id).await?;
+    let stream = job_stream(s.jobs.clone(), id, first, curve, s.shutdown.clone());
     Ok(Sse::new(stream).keep_alive(KeepAlive::new().interval(Duration::from_secs(10))))
 }
 
-fn async_stream(
-    first: Vec<Event>,
-    live: Option<std::sync::Arc<crate::jobs::LiveJob>>,
+fn job_events_of(info: &JobInfo, curve: Option<&JobCurve>) -> Vec<Event> {
+    let mut v = vec![
+        Event::default()
+            .event("job")
+            .json_data(info)
+            .unwrap_or_default(),
+    ];
+    if let Some(c) = curve {
+        v.push(
+            Event::default()
+                .event("curve")
+                .json_data(c)
+                .unwrap_or_default(),
+        );
+    }
+    v
+}
+
+fn job_stream(
+    jobs: std::sync::Arc<crate::jobs::Jobs>,
+    id: String,
+    first: JobInfo,
+    curve: Option<JobCurve>,
     shutdown: tokio_util::sync::CancellationToken,
-    done: bool,
-    events: impl Fn(&JobInfo, Option<&JobCurve>) -> Vec<Event> + Send + 'static,
 ) -> impl Stream<Item = Result<Event, Infallible>> {
     use futures_util::StreamExt;
     struct St {
-        live: Option<std::sync::Arc<crate::jobs::LiveJob>>,
-        rx: Option<tokio::sync::watch::Receiver<u64>>,
+        last: (JobInfo, Option<JobCurve>),
         done: bool,
     }
-    let rx = live.as_ref().map(|l| l.changed.subscribe());
-    let head = futures_util::stream::iter(first.into_iter().map(Ok));
-    let events = std::sync::Arc::new(events);
-    let tail = futures_util::stream::unfold(St { live, rx, done }, move |mut st| {
-        let shutdown = shutdown.clone();
-        let events = events.clone();
-        async move {
-            if st.done {
-                return None;
+    let head =
+        futures_util::stream::iter(job_events_of(&first, curve.as_ref()).into_iter().map(Ok));
+    let done = first.status.is_final();
+    let tail = futures_util::stream::unfold(
+        St {
+            last: (first, curve),
+            done,
+        },
+        move |mut st| {
+            let (jobs, id, shutdown) = (jobs.clone(), id.clone(), shutdown.clone());
+            async move {
+                loop {
+                    if st.done {
+                        return None;
+                    }
+                    tokio::select! {
+                        _ = shutdown.cancelled() => return None,
+                        _ = tokio::time::sleep(Duration::from_millis(250)) => {}
+                    }
+                    let Ok(Some(info)) = jobs.get(&id).await else {
+                        continue;
+                    };
+                    let curve = jobs.curve(&id).await.ok().flatten();
+                    if (&info, &curve) == (&st.last.0, &st.last.1) {
+                        continue;
+                    }
+                    st.done = info.status.is_final();
+                    let events = job_events_of(&info, curve.as_ref());
+                    st.last = (info, curve);
+                    return Some((events, st));
+                }
             }
-            let (live, rx) = (st.live.clone()?, st.rx.as_mut()?);
-            tokio::select! {
-                _ = shutdown.cancelled() => return None,
-                r = rx.changed() => r.ok()?,
-            }
-            // At most five updates a second: coalesce what arrives meanwhile.
-            tokio::time::sleep(Duration::from_millis(200)).await;
-            rx.borrow_and_update();
-            let info = live.snapshot();
-            st.done = info.status.is_final();
-            let curve = live.curve();
-            Some((events(&info, Some(&curve)), st))
-        }
-    });
+        },
+    );
     head.chain(tail.flat_map(|v| futures_util::stream::iter(v.into_iter().map(Ok))))
 }
 
@@ -431,9 +427,9 @@ pub async fn job_plot(
     State(s): State<AppState>,
     Path((id, name)): Path<(String, String)>,
 ) -> Result<Response, ApiError> {
-    let storage = s.storage.clone();
-    let (i, n) = (id.clone(), name.clone());
-    let png = blocking(move || storage.job_plot(&i, &n).map_err(ApiError::from))
+    let png = s
+        .storage
+        .job_plot(&id, &name)
         .await?
         .ok_or_else(|| ApiError::not_found(format!("job {id} has no plot {name:?} (plots exist once a job succeeded: payoff.png, trajectories.png)")))?;
     Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
@@ -442,17 +438,13 @@ pub async fn job_plot(
 /// Stored policies, newest first.
 #[utoipa::path(get, path = "/api/policies", tag = "policies", responses((status = 200, body = Vec<PolicyInfo>)))]
 pub async fn list_policies(State(s): State<AppState>) -> Result<Json<Vec<PolicyInfo>>, ApiError> {
-    let storage = s.storage.clone();
-    Ok(Json(
-        blocking(move || storage.policies().map_err(ApiError::from)).await?,
-    ))
+    Ok(Json(s.storage.policies().await?))
 }
 
 /// The learned guard pair a new player meets (trained on first start).
 #[utoipa::path(get, path = "/api/policies/default", tag = "policies", responses((status = 200, body = DefaultGuards)))]
 pub async fn default_policies(State(s): State<AppState>) -> Result<Json<DefaultGuards>, ApiError> {
-    let storage = s.storage.clone();
-    let d = blocking(move || storage.default_guards().map_err(ApiError::from)).await?;
+    let d = s.storage.default_guards().await?;
     Ok(Json(d.unwrap_or(DefaultGuards {
         scenario: "paper-two-guards".into(),
         policies: vec![],
@@ -467,9 +459,9 @@ pub async fn get_policy(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let storage = s.storage.clone();
-    let i = id.clone();
-    let (info, body) = blocking(move || storage.policy(&i).map_err(ApiError::from))
+    let (info, body) = s
+        .storage
+        .policy(&id)
         .await?
         .ok_or_else(|| ApiError::not_found(format!("no policy {id}")))?;
     let file = PolicyFile {
@@ -554,9 +546,9 @@ pub async fn upload_policy(
         ));
     }
     take_policy_quota(&s, ip, items.len())?;
-    let storage = s.storage.clone();
     let infos: Vec<PolicyInfo> = items.iter().map(|(i, _)| i.clone()).collect();
-    blocking(move || storage.put_policies(&items).map_err(ApiError::from)).await?;
+    s.storage.check_space()?;
+    s.storage.put_policies(&items).await?;
     Ok((
         StatusCode::CREATED,
         Json(PoliciesCreated { policies: infos }),
@@ -570,9 +562,7 @@ pub async fn delete_policy(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<StatusCode, ApiError> {
-    let storage = s.storage.clone();
-    let i = id.clone();
-    if blocking(move || storage.delete_policy(&i).map_err(ApiError::from)).await? {
+    if s.storage.delete_policy(&id).await? {
         Ok(StatusCode::NO_CONTENT)
     } else {
         Err(ApiError::not_found(format!("no policy {id}")))
@@ -591,7 +581,6 @@ pub async fn list_games(
     State(s): State<AppState>,
     Query(q): Query<GamesQuery>,
 ) -> Result<Json<Vec<GameInfo>>, ApiError> {
-    let storage = s.storage.clone();
     let limit = match q.limit.as_deref() {
         None => 50,
         Some(l) => match l.parse::<usize>() {
@@ -603,9 +592,7 @@ pub async fn list_games(
             }
         },
     };
-    Ok(Json(
-        blocking(move || storage.games(limit).map_err(ApiError::from)).await?,
-    ))
+    Ok(Json(s.storage.games(limit).await?))
 }
 
 /// A finished game with its trajectory, for replay.
@@ -615,10 +602,31 @@ pub async fn get_game(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<GameRecord>, ApiError> {
-    let storage = s.storage.clone();
-    let i = id.clone();
-    blocking(move || storage.game(&i).map_err(ApiError::from))
+    s.storage
+        .game(&id)
         .await?
         .map(Json)
         .ok_or_else(|| ApiError::not_found(format!("no game {id}")))
+}
+
+/// Every node and worker that registered with the store: its URL, load and heartbeat.
+#[utoipa::path(get, path = "/api/nodes", tag = "nodes", responses((status = 200, body = Vec<proto::api::NodeInfo>)))]
+pub async fn list_nodes(
+    State(s): State<AppState>,
+) -> Result<Json<Vec<proto::api::NodeInfo>>, ApiError> {
+    Ok(Json(
+        crate::cluster::nodes(&*s.storage, s.session_lease).await?,
+    ))
+}
+
+/// Prometheus metrics of this node (text exposition format).
+#[utoipa::path(get, path = "/metrics", responses((status = 200, content_type = "text/plain", description = "Prometheus text format")))]
+pub async fn metrics(State(s): State<AppState>) -> Result<Response, ApiError> {
+    let jobs = s.jobs.list().await?;
+    crate::metrics::gauges(s.sessions.len(), s.connections.total(), &jobs);
+    Ok((
+        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
+        crate::metrics::render(),
+    )
+        .into_response())
 }

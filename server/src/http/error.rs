@@ -24,6 +24,8 @@ pub struct ApiError {
     /// Seconds after which the same request may succeed (`Retry-After`). Every 429 and 503
     /// carries one: one second when the refusal does not say.
     pub retry_after: Option<u64>,
+    /// With `wrong_node`: the owner's base URL.
+    pub owner_url: Option<String>,
 }
 
 /// The `Retry-After` of a 429 or 503 whose cause names no wait.
@@ -36,7 +38,21 @@ impl ApiError {
             code,
             message: message.into(),
             retry_after: None,
+            owner_url: None,
         }
+    }
+
+    /// 421 `wrong_node`: the session lives on another node, at `owner_url`.
+    pub fn wrong_node(id: &str, node: &str, owner_url: &str) -> Self {
+        let mut e = Self::new(
+            StatusCode::MISDIRECTED_REQUEST,
+            ErrorCode::WrongNode,
+            format!(
+                "session {id} lives on node {node}: connect to its ws_url (GET /api/sessions/{id}) at {owner_url}"
+            ),
+        );
+        e.owner_url = Some(owner_url.to_owned());
+        e
     }
 
     /// The same error, telling the client to retry after `secs` seconds.
@@ -90,6 +106,7 @@ impl IntoResponse for ApiError {
             axum::Json(ErrorBody {
                 code: self.code,
                 message: self.message,
+                owner_url: self.owner_url,
             }),
         )
             .into_response();

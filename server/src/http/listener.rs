@@ -124,7 +124,12 @@ fn refusal(over: OverCap, ip: IpAddr) -> Vec<u8> {
             format!("the server already holds {n} connections; try again later"),
         ),
     };
-    let body = serde_json::to_string(&proto::api::ErrorBody { code, message }).unwrap_or_default();
+    let body = serde_json::to_string(&proto::api::ErrorBody {
+        code,
+        message,
+        owner_url: None,
+    })
+    .unwrap_or_default();
     format!(
         "HTTP/1.1 {status}\r\ncontent-type: application/json\r\ncontent-length: {}\r\nretry-after: {}\r\nconnection: close\r\n\r\n{body}",
         body.len(),

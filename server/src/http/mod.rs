@@ -25,7 +25,7 @@ pub(crate) use refusals::note as note_refusal;
 
 use crate::jobs::Jobs;
 use crate::sessions::Sessions;
-use crate::storage::Storage;
+use crate::storage::Store;
 
 /// Limits the HTTP layer enforces.
 #[derive(Debug, Clone)]
@@ -113,7 +113,7 @@ impl HttpConfig {
 /// What every handler can reach.
 #[derive(Clone)]
 pub struct AppState {
-    pub storage: Arc<Storage>,
+    pub storage: Arc<dyn Store>,
     pub sessions: Arc<Sessions>,
     pub jobs: Arc<Jobs>,
     pub cfg: Arc<HttpConfig>,
@@ -123,6 +123,8 @@ pub struct AppState {
     pub policy_quota: Arc<std::sync::Mutex<crate::budget::KeyedBuckets<std::net::IpAddr>>>,
     /// Every budget, for `/health`.
     pub limits: Arc<proto::api::Limits>,
+    /// A node is alive while its heartbeat is younger than this (the sessions' lease).
+    pub session_lease: std::time::Duration,
 }
 
 impl AppState {
@@ -142,6 +144,7 @@ impl AppState {
         (name = "policies", description = "Learned FACL policies"),
         (name = "games", description = "Finished games, for replay"),
         (name = "scenarios", description = "Built-in scenarios"),
+        (name = "nodes", description = "The nodes and workers sharing the store"),
     )
 )]
 struct ApiDoc;
@@ -154,6 +157,8 @@ pub fn openapi() -> utoipa::openapi::OpenApi {
 fn api_router() -> OpenApiRouter<AppState> {
     OpenApiRouter::with_openapi(ApiDoc::openapi())
         .routes(routes!(api::health))
+        .routes(routes!(api::metrics))
+        .routes(routes!(api::list_nodes))
         .routes(routes!(api::list_scenarios))
         .routes(routes!(api::get_scenario))
         .routes(routes!(api::list_sessions, api::create_session))
@@ -184,7 +189,7 @@ async fn fallback(
     use axum::response::IntoResponse;
     use tower::ServiceExt;
     let path = req.uri().path();
-    if path.starts_with("/api") || path == "/health" {
+    if path.starts_with("/api") || path == "/health" || path == "/metrics" {
         return ApiError::not_found(format!(
             "no API endpoint {} {path}; see /api/openapi.json",
             req.method()

@@ -8,7 +8,7 @@ use proto::api::{CreateJob, DefaultGuards, JobStatus, ScenarioRef};
 use tokio_util::sync::CancellationToken;
 
 use super::Jobs;
-use crate::storage::Storage;
+use crate::storage::Store;
 
 /// The label of the job that trains the default guards.
 pub const BOOTSTRAP_LABEL: &str = "default guards";
@@ -30,77 +30,73 @@ pub fn bootstrap_request() -> CreateJob {
 }
 
 /// Makes sure `GET /api/policies/default` has a learned guard pair: reuse a finished bootstrap
-/// job, else (on a first start, or after one was interrupted) train one.
+/// job, else (on a first start, or after one failed) train one. In a cluster every node runs
+/// this, but the store lets exactly one of them queue the training (`Store::once`, keyed by the
+/// attempt it follows); every node then waits for it and adopts the same pair.
 pub(crate) async fn ensure_default_guards(
-    storage: Arc<Storage>,
+    store: Arc<dyn Store>,
     jobs: Arc<Jobs>,
     first_start: bool,
     shutdown: CancellationToken,
 ) {
-    let s = storage.clone();
-    let existing = blocking(move || {
-        if s.default_guards()?.is_some_and(|d| !d.policies.is_empty()) {
-            return Ok(None);
-        }
-        let done = s.jobs()?.into_iter().find(|j| {
-            j.label.as_deref() == Some(BOOTSTRAP_LABEL) && j.status == JobStatus::Succeeded
-        });
-        Ok(Some(done.map(|j| j.id)))
-    })
-    .await;
-    let job_id = match existing {
-        Ok(None) => return,
-        Ok(Some(Some(id))) => id,
-        Ok(Some(None)) => {
-            if !first_start {
-                tracing::info!("no default guards yet: training them");
-            }
-            let j = jobs.clone();
-            match blocking(move || Ok(j.submit(&bootstrap_request())?)).await {
-                Ok(info) => info.id,
-                Err(e) => {
-                    return tracing::error!(error = %e, "could not queue the default guards' training");
-                }
-            }
-        }
-        Err(e) => {
-            return tracing::error!(error = %e, "reading storage for the default guards failed");
-        }
-    };
-    if !finished(&jobs, &job_id, &shutdown).await {
-        return;
-    }
-    let s = storage.clone();
-    if let Err(e) = blocking(move || adopt(&s, &job_id)).await {
+    if let Err(e) = ensure(&*store, &jobs, first_start, &shutdown).await {
         tracing::error!(error = %e, "no default guards");
     }
 }
 
-async fn blocking<T: Send + 'static>(
-    f: impl FnOnce() -> anyhow::Result<T> + Send + 'static,
-) -> anyhow::Result<T> {
-    tokio::task::spawn_blocking(f).await?
-}
-
-/// Waits until job `id` is final; false if the server shuts down first.
-async fn finished(jobs: &Jobs, id: &str, shutdown: &CancellationToken) -> bool {
-    let Some(live) = jobs.live(id) else {
-        return true;
-    };
-    let mut rx = live.changed.subscribe();
-    while !live.snapshot().status.is_final() {
-        tokio::select! {
-            _ = shutdown.cancelled() => return false,
-            r = rx.changed() => if r.is_err() { return false },
-        }
+async fn ensure(
+    store: &dyn Store,
+    jobs: &Jobs,
+    first_start: bool,
+    shutdown: &CancellationToken,
+) -> anyhow::Result<()> {
+    if store
+        .default_guards()
+        .await?
+        .is_some_and(|d| !d.policies.is_empty())
+    {
+        return Ok(());
     }
-    true
+    // Bootstrap jobs, newest first.
+    let tries: Vec<_> = store
+        .jobs()
+        .await?
+        .into_iter()
+        .filter(|j| j.label.as_deref() == Some(BOOTSTRAP_LABEL))
+        .collect();
+    let job_id = match tries.iter().find(|j| {
+        !matches!(
+            j.status,
+            JobStatus::Failed | JobStatus::Cancelled | JobStatus::Interrupted
+        )
+    }) {
+        Some(j) => j.id.clone(),
+        None => {
+            let after = tries.first().map_or("none", |j| j.id.as_str());
+            if !store
+                .once(&format!("default-guards-after:{after}"), jobs.node())
+                .await?
+            {
+                // Another node queued it: wait for it to appear.
+                tokio::time::sleep(std::time::Duration::from_secs(1)).await;
+                return Box::pin(ensure(store, jobs, first_start, shutdown)).await;
+            }
+            if !first_start {
+                tracing::info!("no default guards yet: training them");
+            }
+            jobs.submit(&bootstrap_request()).await?.id
+        }
+    };
+    let Some(_) = jobs.final_state(&job_id, shutdown).await else {
+        return Ok(());
+    };
+    adopt(store, &job_id).await
 }
 
 /// Makes the guard pair of the finished job's best trial (the highest final test payoff) the
-/// default guards. Blocking (storage).
-fn adopt(s: &Storage, job_id: &str) -> anyhow::Result<()> {
-    let Some(row) = s.job(job_id)? else {
+/// default guards.
+async fn adopt(s: &dyn Store, job_id: &str) -> anyhow::Result<()> {
+    let Some(row) = s.job(job_id).await? else {
         return Ok(());
     };
     if row.info.status != JobStatus::Succeeded {
@@ -112,7 +108,8 @@ fn adopt(s: &Storage, job_id: &str) -> anyhow::Result<()> {
     }
     // The trial whose guards did best: the highest final test payoff.
     let policies: Vec<_> = s
-        .policies()?
+        .policies()
+        .await?
         .into_iter()
         .filter(|p| p.job.as_deref() == Some(job_id))
         .collect();
@@ -135,7 +132,7 @@ fn adopt(s: &Storage, job_id: &str) -> anyhow::Result<()> {
         policies: guards.into_iter().map(|p| p.id).collect(),
         job: Some(job_id.to_owned()),
     };
-    s.set_default_guards(&d)?;
+    s.set_default_guards(&d).await?;
     tracing::info!(policies = ?d.policies, "default guards ready");
     Ok(())
 }

@@ -89,7 +89,7 @@ impl Lifecycle {
         }
         match self.status {
             SessionStatus::Waiting if humans_ready => self.start(),
-            SessionStatus::Waiting | SessionStatus::Ended => Tick::Nothing,
+            SessionStatus::Waiting | SessionStatus::Ended | SessionStatus::Lost => Tick::Nothing,
             SessionStatus::Countdown => {
                 self.countdown_left = self.countdown_left.saturating_sub(1);
                 if self.countdown_left == 0 {

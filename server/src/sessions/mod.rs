@@ -44,7 +44,7 @@ use crate::facl::Rates;
 use crate::game::{Game, Scenario};
 use crate::ids::{new_id, now_ms, random_seed};
 use crate::policies::{Controller, Match};
-use crate::storage::{Storage, StorageError};
+use crate::storage::{StorageError, Store};
 
 pub use keys::ClaimError;
 use keys::SlotKeys;
@@ -224,6 +224,9 @@ impl Drop for ConnectionGuard {
 /// The shared face of a live session.
 pub struct SessionHandle {
     pub id: String,
+    /// The node that owns it, and the absolute WebSocket URL on that node.
+    pub node: String,
+    pub ws_url: String,
     pub scenario: Scenario,
     pub slots: Vec<SlotMeta>,
     pub speed: f64,
@@ -361,6 +364,8 @@ impl SessionHandle {
             spectators: self.spectators.load(Ordering::SeqCst),
             games: live.games,
             created_ms: self.created_ms,
+            node: self.node.clone(),
+            ws_url: self.ws_url.clone(),
         }
     }
 

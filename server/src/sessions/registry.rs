@@ -18,7 +18,8 @@ pub type Tokens = Vec<(usize, String)>;
 /// All live sessions.
 pub struct Sessions {
     map: RwLock<HashMap<String, Arc<SessionHandle>>>,
-    storage: Arc<Storage>,
+    storage: Arc<dyn Store>,
+    node: crate::cluster::NodeId,
     writer: Arc<crate::storage::StoreWriter>,
     optimal: Arc<optimal::OptimalPayoffs>,
     cfg: SessionConfig,
@@ -28,7 +29,8 @@ pub struct Sessions {
 
 impl Sessions {
     pub fn new(
-        storage: Arc<Storage>,
+        storage: Arc<dyn Store>,
+        node: crate::cluster::NodeId,
         writer: Arc<crate::storage::StoreWriter>,
         cfg: SessionConfig,
         shutdown: CancellationToken,
@@ -37,12 +39,18 @@ impl Sessions {
         Arc::new(Self {
             map: RwLock::new(HashMap::new()),
             storage,
+            node,
             writer,
             optimal: optimal::OptimalPayoffs::new(cfg.optimal_workers),
             cfg,
             shutdown,
             tracker,
         })
+    }
+
+    /// This node's name and public URL.
+    pub fn node(&self) -> &crate::cluster::NodeId {
+        &self.node
     }
 
     pub fn config(&self) -> &SessionConfig {
@@ -96,14 +104,15 @@ impl Sessions {
     }
 
     /// Creates a session and starts its actor. Returns the handle and one token per human slot.
-    /// Policies are read from storage: call from a blocking context or accept a short block.
-    pub fn create(
+    /// The policies its slots name are read from the store first.
+    pub async fn create(
         self: &Arc<Self>,
         new: NewSession,
     ) -> Result<(Arc<SessionHandle>, Tokens), SessionError> {
         let (humans, countdown) = self.check(&new)?;
         let controllers: Vec<Controller> =
-            crate::slots::setups(&self.storage, &new.scenario, &new.slots, true)?
+            crate::slots::setups(&*self.storage, &new.scenario, &new.slots, true)
+                .await?
                 .iter()
                 .enumerate()
                 .map(|(slot, s)| s.controller(&new.scenario, slot))
@@ -173,8 +182,12 @@ impl Sessions {
             .collect();
         let (keys, tokens) = SlotKeys::new(&human, self.cfg.reclaim);
         let players = new.scenario.players();
+        // The id names its node, as Nakama's match ids do: `s-<hex>.<node>`.
+        let id = format!("{}.{}", new_id("s"), self.node.name);
         let handle = Arc::new(SessionHandle {
-            id: new_id("s"),
+            ws_url: self.node.ws_url(&id),
+            node: self.node.name.clone(),
+            id,
             slots: players
                 .iter()
                 .zip(&new.slots)

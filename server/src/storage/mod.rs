@@ -1,25 +1,42 @@
-//! SQLite storage (rusqlite, WAL) for jobs, policies, games and job plots, in one file under the
-//! data directory.
+//! The store: rows (jobs, policies, games, plots) *and* coordination (nodes, trials as leased
+//! work items, the sessions each node owns), behind one async trait with two engines:
 //!
-//! Every write is one transaction with `synchronous = FULL`, so what a call returned `Ok` for is
-//! on disk before the API reports it: a `kill -9` loses nothing that was reported stored. Games,
-//! which end many at a time, are written in batches by the sessions' one storage writer
-//! ([`StoreWriter`]): one transaction (one sync to disk) per batch, each game answered on its
-//! own once its batch is committed. The rows keep their API shape as JSON (`proto` types) beside the columns that queries need. The
-//! calls are blocking; async callers run them on `spawn_blocking`.
+//! - [`SqliteStore`]: rusqlite in WAL mode, one file under the data directory: the embedded
+//!   default, for one node.
+//! - [`PgStore`]: PostgreSQL through tokio-postgres and deadpool-postgres, shared by any number
+//!   of nodes and workers.
+//!
+//! Both keep the same contract (the tests in `tests/tests/store.rs` run against both): what a
+//! call returned `Ok` for is committed; a trial's result, a job's policies and its final state
+//! are written only by the current holder of the item's lease (fenced by the attempt number);
+//! times that leases compare are the store's own clock (PostgreSQL's for [`PgStore`]), so nodes
+//! whose clocks disagree still agree on who holds what. Rows keep their API shape as JSON
+//! (`proto` types) beside the columns that queries need.
 
-use std::path::{Path, PathBuf};
-use std::sync::{Mutex, MutexGuard};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
 
-use proto::api::{DefaultGuards, GameInfo, GameRecord, JobCurve, JobInfo, JobStatus, PolicyInfo};
+use async_trait::async_trait;
+use proto::api::{
+    DefaultGuards, GameInfo, GameRecord, JobCurve, JobInfo, PolicyInfo, SessionInfo, TrialState,
+};
 use proto::{PlayerPolicy, ScenarioSpec};
-use rusqlite::{Connection, OptionalExtension, params};
 
-use crate::budget::FreeSpace;
+mod pg;
+mod sqlite;
+mod writer;
+
+pub use pg::PgStore;
+pub use sqlite::{SqliteDb, SqliteStore};
+pub use writer::{QueueFull, StoreWriter};
 
 /// Free bytes the data directory keeps in reserve by default: writes that clients ask for are
 /// refused below it (a job's own bookkeeping still goes through).
 pub const DEFAULT_MIN_FREE: u64 = 256 * 1024 * 1024;
+
+/// Claims of one trial, at most: a trial whose holder died this many times fails its job.
+pub const MAX_ATTEMPTS: u32 = 3;
 
 /// A storage failure.
 #[derive(Debug, thiserror::Error)]
@@ -27,10 +44,16 @@ pub enum StorageError {
     /// SQLite refused an operation.
     #[error("database error: {0}")]
     Sqlite(#[from] rusqlite::Error),
+    /// PostgreSQL refused an operation.
+    #[error("database error: {0}")]
+    Postgres(#[from] tokio_postgres::Error),
+    /// No connection to PostgreSQL could be had.
+    #[error("database unavailable: {0}")]
+    Pool(String),
     /// A stored document no longer parses (a corrupted or foreign database).
     #[error("stored data is corrupt: {0}")]
     Corrupt(#[from] serde_json::Error),
-    /// Writing one game of a batch failed (the message is SQLite's).
+    /// Writing one game of a batch failed (the message is the database's).
     #[error("database error: {0}")]
     Grouped(String),
     /// The data directory is low on space: writes are refused until some is freed.
@@ -44,20 +67,18 @@ pub enum StorageError {
         path: PathBuf,
         source: std::io::Error,
     },
+    /// A job that is already final.
+    #[error("job {0} is {1}")]
+    Final(String, String),
+    /// A blocking task of the SQLite engine did not finish.
+    #[error("storage task failed: {0}")]
+    Task(String),
+    /// `--database` names no engine this build has.
+    #[error("unsupported database URL {0:?}: use postgres://user:password@host:port/database")]
+    Url(String),
 }
 
 pub type Result<T> = std::result::Result<T, StorageError>;
-
-mod writer;
-pub use writer::{QueueFull, StoreWriter};
-
-/// The database.
-pub struct Storage {
-    conn: Mutex<Connection>,
-    path: PathBuf,
-    dir: PathBuf,
-    space: Mutex<FreeSpace>,
-}
 
 /// What is stored, in rows, for `/health`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -74,61 +95,6 @@ pub struct Retention {
     pub max_age_ms: i64,
 }
 
-/// A game's columns, serialized before any lock is taken.
-struct GameRow {
-    id: String,
-    finished_ms: i64,
-    info: String,
-    record: String,
-}
-
-impl GameRow {
-    fn of(record: &GameRecord) -> Result<Self> {
-        Ok(Self {
-            id: record.info.id.clone(),
-            finished_ms: record.info.finished_ms,
-            info: serde_json::to_string(&record.info)?,
-            record: serde_json::to_string(record)?,
-        })
-    }
-}
-
-const SCHEMA: &str = "
-CREATE TABLE IF NOT EXISTS jobs (
-    id TEXT PRIMARY KEY,
-    status TEXT NOT NULL,
-    created_ms INTEGER NOT NULL,
-    info TEXT NOT NULL,
-    request TEXT NOT NULL,
-    scenario TEXT NOT NULL,
-    curve TEXT
-);
-CREATE INDEX IF NOT EXISTS jobs_status ON jobs(status);
-CREATE TABLE IF NOT EXISTS job_plots (
-    job TEXT NOT NULL,
-    name TEXT NOT NULL,
-    png BLOB NOT NULL,
-    PRIMARY KEY (job, name)
-);
-CREATE TABLE IF NOT EXISTS policies (
-    id TEXT PRIMARY KEY,
-    created_ms INTEGER NOT NULL,
-    info TEXT NOT NULL,
-    body TEXT NOT NULL
-);
-CREATE TABLE IF NOT EXISTS games (
-    id TEXT PRIMARY KEY,
-    finished_ms INTEGER NOT NULL,
-    info TEXT NOT NULL,
-    record TEXT NOT NULL
-);
-CREATE INDEX IF NOT EXISTS games_finished ON games(finished_ms);
-CREATE TABLE IF NOT EXISTS meta (
-    key TEXT PRIMARY KEY,
-    value TEXT NOT NULL
-);
-";
-
 /// A job row: its API view, the request that made it (to run or restart it) and its scenario.
 #[derive(Debug, Clone, PartialEq)]
 pub struct JobRow {
@@ -137,614 +103,320 @@ pub struct JobRow {
     pub scenario: ScenarioSpec,
 }
 
-impl Storage {
-    /// Opens (creating if needed) `territory.db` in `dir`.
-    pub fn open(dir: &Path) -> Result<Self> {
-        std::fs::create_dir_all(dir).map_err(|source| StorageError::Dir {
-            path: dir.to_owned(),
-            source,
-        })?;
-        let path = dir.join("territory.db");
-        let conn = Connection::open(&path)?;
-        conn.pragma_update(None, "journal_mode", "WAL")?;
-        conn.pragma_update(None, "synchronous", "FULL")?;
-        conn.pragma_update(None, "foreign_keys", "ON")?;
-        conn.busy_timeout(std::time::Duration::from_secs(5))?;
-        conn.execute_batch(SCHEMA)?;
-        Ok(Self {
-            conn: Mutex::new(conn),
-            path,
-            dir: dir.to_owned(),
-            space: Mutex::new(FreeSpace::new(
-                DEFAULT_MIN_FREE,
-                std::time::Duration::from_secs(1),
-            )),
-        })
-    }
+/// A node as it registers itself: who, where, and how busy.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NodeBeat {
+    pub name: String,
+    /// `node` or `worker`.
+    pub kind: String,
+    pub url: Option<String>,
+    /// Random per process start: a restarted node is a new incarnation of the same name.
+    pub incarnation: String,
+    pub sessions: u64,
+    pub running_trials: u64,
+}
 
-    /// Sets the free bytes kept in reserve (see [`Storage::check_space`]).
-    pub fn set_min_free(&self, bytes: u64) {
-        *self.space.lock().unwrap_or_else(|e| e.into_inner()) =
-            FreeSpace::new(bytes, std::time::Duration::from_secs(1));
-    }
+/// A registered node, as the store last heard from it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NodeRow {
+    pub beat: NodeBeat,
+    pub started_ms: i64,
+    pub heartbeat_ms: i64,
+    /// Milliseconds since its heartbeat, by the store's clock.
+    pub age_ms: i64,
+}
 
-    /// Refuses a write that a client asked for while the data directory has less free space
-    /// than the reserve. The free space is read at most once a second.
-    pub fn check_space(&self) -> Result<u64> {
-        let mut space = self.space.lock().unwrap_or_else(|e| e.into_inner());
-        let now = std::time::Instant::now();
-        if space.stale(now) {
-            // A directory whose free space cannot be read is not refused for it.
-            let free = fs4::available_space(&self.dir).unwrap_or(u64::MAX);
-            space.record(now, free);
-        }
-        let min_free = space.min_free();
-        space
-            .check()
-            .map_err(|free| StorageError::LowSpace { free, min_free })
+/// A claimed work item: trial `item` of `job`, or, with `item == trials`, the job's assembly
+/// (the optimal episode, plots and policies, once every trial is done). `attempt` fences every
+/// write: a holder whose lease another node took over writes nothing.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Claim {
+    pub job: String,
+    pub item: usize,
+    pub trials: usize,
+    pub attempt: u32,
+    pub node: String,
+}
+
+impl Claim {
+    /// Whether this is the job's assembly rather than one of its trials.
+    pub fn is_assembly(&self) -> bool {
+        self.item == self.trials
     }
+}
+
+/// What a renewal found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Renewal {
+    /// The lease is still ours; `cancel`: the job was asked to stop.
+    Held { cancel: bool },
+    /// Another node holds the item now (ours expired and was claimed again), or it ended.
+    Lost,
+}
+
+/// How a trial ends short of a result.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum TrialEnd {
+    /// The job was cancelled.
+    Cancelled,
+    /// The trial failed (a panic, an invalid setup): the job fails with this reason.
+    Failed(String),
+    /// The node stops: the trial goes back to the queue without counting the attempt.
+    Released,
+}
+
+/// A live session as its owner publishes it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionRow {
+    pub info: SessionInfo,
+    /// The owner's public base URL.
+    pub url: String,
+}
+
+/// The store. Every method is one transaction.
+#[async_trait]
+pub trait Store: Send + Sync + 'static {
+    /// `sqlite` or `postgres`.
+    fn engine(&self) -> &'static str;
+
+    /// Refuses a write a client asked for while the data directory is low on space (SQLite);
+    /// PostgreSQL manages its own disk. Returns the free bytes, as far as known.
+    fn check_space(&self) -> Result<u64>;
 
     /// The free bytes kept in reserve.
-    pub fn min_free(&self) -> u64 {
-        self.space
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .min_free()
-    }
+    fn min_free(&self) -> u64;
 
-    /// Rows stored, by kind.
-    pub fn totals(&self) -> Result<Totals> {
-        let c = self.conn();
-        let (jobs, policies, games): (i64, i64, i64) = c.query_row(
-            "SELECT (SELECT COUNT(*) FROM jobs), (SELECT COUNT(*) FROM policies), (SELECT COUNT(*) FROM games)",
-            [],
-            |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
-        )?;
-        Ok(Totals {
-            jobs: jobs as u64,
-            policies: policies as u64,
-            games: games as u64,
-        })
-    }
-
-    /// Deletes the games that `rule` no longer keeps, as of `now_ms`; returns how many.
-    pub fn prune_games(&self, rule: Retention, now_ms: i64) -> Result<usize> {
-        let c = self.conn();
-        let old = c.execute(
-            "DELETE FROM games WHERE finished_ms < ?1",
-            [now_ms.saturating_sub(rule.max_age_ms)],
-        )?;
-        let over = c.execute(
-            "DELETE FROM games WHERE id NOT IN (SELECT id FROM games ORDER BY finished_ms DESC, id LIMIT ?1)",
-            [rule.keep as i64],
-        )?;
-        Ok(old + over)
-    }
-
-    /// The database file.
-    pub fn path(&self) -> &Path {
-        &self.path
-    }
-
-    fn conn(&self) -> MutexGuard<'_, Connection> {
-        // A panic while holding the lock cannot leave SQLite inconsistent (every write is one
-        // statement or one transaction), so a poisoned lock is still usable.
-        self.conn.lock().unwrap_or_else(|e| e.into_inner())
-    }
-
-    /// `PRAGMA integrity_check`: `ok` for a sound database.
-    pub fn integrity_check(&self) -> Result<String> {
-        Ok(self
-            .conn()
-            .query_row("PRAGMA integrity_check", [], |r| r.get(0))?)
-    }
+    async fn totals(&self) -> Result<Totals>;
 
     /// Whether nothing has ever been stored (a first start).
-    pub fn is_empty(&self) -> Result<bool> {
-        let c = self.conn();
-        let n: i64 = c.query_row(
-            "SELECT (SELECT COUNT(*) FROM jobs) + (SELECT COUNT(*) FROM policies) + (SELECT COUNT(*) FROM games) + (SELECT COUNT(*) FROM meta)",
-            [],
-            |r| r.get(0),
-        )?;
-        Ok(n == 0)
-    }
+    async fn is_empty(&self) -> Result<bool>;
+
+    /// Deletes the games that `rule` no longer keeps; returns how many.
+    async fn prune_games(&self, rule: Retention) -> Result<usize>;
 
     // ---- jobs ----
 
-    /// Stores a new job (refused while the data directory is low on space).
-    pub fn put_job(&self, row: &JobRow) -> Result<()> {
-        self.check_space()?;
-        self.conn().execute(
-            "INSERT INTO jobs (id, status, created_ms, info, request, scenario) VALUES (?1, ?2, ?3, ?4, ?5, ?6)
-             ON CONFLICT(id) DO UPDATE SET status = excluded.status, info = excluded.info",
-            params![
-                row.info.id,
-                row.info.status.as_str(),
-                row.info.created_ms,
-                serde_json::to_string(&row.info)?,
-                serde_json::to_string(&row.request)?,
-                serde_json::to_string(&row.scenario)?
-            ],
-        )?;
-        Ok(())
-    }
+    /// Stores a new job with its work items: one per trial and its assembly, all queued
+    /// (refused while the data directory is low on space).
+    async fn put_job(&self, row: &JobRow) -> Result<()>;
 
-    /// Updates a job's API view (status, progress, summary).
-    pub fn update_job(&self, info: &JobInfo) -> Result<()> {
-        self.conn().execute(
-            "UPDATE jobs SET status = ?2, info = ?3 WHERE id = ?1",
-            params![info.id, info.status.as_str(), serde_json::to_string(info)?],
-        )?;
-        Ok(())
-    }
+    /// A job with its live state: status, progress and each trial's state.
+    async fn job(&self, id: &str) -> Result<Option<JobRow>>;
 
-    /// Stores a finished job's results in one transaction: its final view, curve, plots and the
-    /// policies it learned.
-    pub fn finish_job(
+    /// Every job, newest first, with its live state.
+    async fn jobs(&self) -> Result<Vec<JobInfo>>;
+
+    /// The curve: the stored one of a finished job, else the trials' progress so far.
+    async fn job_curve(&self, id: &str) -> Result<Option<JobCurve>>;
+
+    async fn job_plot(&self, id: &str, name: &str) -> Result<Option<Vec<u8>>>;
+
+    /// Asks a job to stop: queued trials are cancelled at once, running ones at their next
+    /// renewal; a job with nothing running becomes `cancelled` here. `Final` if it had ended.
+    async fn cancel_job(&self, id: &str) -> Result<Option<JobInfo>>;
+
+    /// Records that a job's runner could not start it at all (`failed`, with the reason).
+    async fn fail_job(&self, id: &str, reason: &str) -> Result<()>;
+
+    // ---- work items ----
+
+    /// Claims the oldest claimable item for `node` under a lease of `lease`: a queued one, or a
+    /// running one whose lease expired (its holder is presumed dead). Items that expired
+    /// [`MAX_ATTEMPTS`] times fail their job instead.
+    async fn claim(&self, node: &str, lease: Duration) -> Result<Option<Claim>>;
+
+    /// Extends the lease, and stores the trial's test payoffs so far when given.
+    async fn renew(
         &self,
+        claim: &Claim,
+        lease: Duration,
+        progress: Option<&[f64]>,
+    ) -> Result<Renewal>;
+
+    /// Stores a trial's result (JSON) and marks it done; false if the lease was lost.
+    async fn finish_trial(&self, claim: &Claim, result: &str) -> Result<bool>;
+
+    /// Ends a trial (or assembly) short of a result; false if the lease was lost.
+    async fn end_trial(&self, claim: &Claim, end: &TrialEnd) -> Result<bool>;
+
+    /// The stored results of a job's trials, in trial order.
+    async fn trial_results(&self, job: &str) -> Result<Vec<String>>;
+
+    /// The assembly's write, fenced like a trial's: the job's final view, curve, plots and the
+    /// policies its trials learned, in one transaction; false if the lease was lost.
+    async fn finish_job(
+        &self,
+        claim: &Claim,
         info: &JobInfo,
         curve: &JobCurve,
         plots: &[(&str, Vec<u8>)],
         policies: &[(PolicyInfo, PlayerPolicy)],
-    ) -> Result<()> {
-        let mut c = self.conn();
-        let tx = c.transaction()?;
-        for (p, body) in policies {
-            tx.execute(
-                "INSERT INTO policies (id, created_ms, info, body) VALUES (?1, ?2, ?3, ?4)",
-                params![
-                    p.id,
-                    p.created_ms,
-                    serde_json::to_string(p)?,
-                    serde_json::to_string(body)?
-                ],
-            )?;
-        }
-        for (name, png) in plots {
-            tx.execute(
-                "INSERT OR REPLACE INTO job_plots (job, name, png) VALUES (?1, ?2, ?3)",
-                params![info.id, name, png],
-            )?;
-        }
-        tx.execute(
-            "UPDATE jobs SET status = ?2, info = ?3, curve = ?4 WHERE id = ?1",
-            params![
-                info.id,
-                info.status.as_str(),
-                serde_json::to_string(info)?,
-                serde_json::to_string(curve)?
-            ],
-        )?;
-        tx.commit()?;
-        Ok(())
-    }
+    ) -> Result<bool>;
 
-    pub fn job(&self, id: &str) -> Result<Option<JobRow>> {
-        let c = self.conn();
-        let row = c
-            .query_row(
-                "SELECT info, request, scenario FROM jobs WHERE id = ?1",
-                [id],
-                |r| {
-                    Ok((
-                        r.get::<_, String>(0)?,
-                        r.get::<_, String>(1)?,
-                        r.get::<_, String>(2)?,
-                    ))
-                },
-            )
-            .optional()?;
-        row.map(|(i, q, s)| {
-            Ok(JobRow {
-                info: serde_json::from_str(&i)?,
-                request: serde_json::from_str(&q)?,
-                scenario: serde_json::from_str(&s)?,
-            })
-        })
-        .transpose()
-    }
-
-    /// Every job, newest first.
-    pub fn jobs(&self) -> Result<Vec<JobInfo>> {
-        let c = self.conn();
-        let mut st = c.prepare("SELECT info FROM jobs ORDER BY created_ms DESC, id")?;
-        let rows = st.query_map([], |r| r.get::<_, String>(0))?;
-        rows.map(|r| Ok(serde_json::from_str(&r?)?)).collect()
-    }
-
-    /// The stored curve of a finished job.
-    pub fn job_curve(&self, id: &str) -> Result<Option<JobCurve>> {
-        let c = self.conn();
-        let s: Option<Option<String>> = c
-            .query_row("SELECT curve FROM jobs WHERE id = ?1", [id], |r| r.get(0))
-            .optional()?;
-        s.flatten()
-            .map(|s| Ok(serde_json::from_str(&s)?))
-            .transpose()
-    }
-
-    pub fn job_plot(&self, id: &str, name: &str) -> Result<Option<Vec<u8>>> {
-        Ok(self
-            .conn()
-            .query_row(
-                "SELECT png FROM job_plots WHERE job = ?1 AND name = ?2",
-                [id, name],
-                |r| r.get(0),
-            )
-            .optional()?)
-    }
-
-    /// Marks every job that was queued or running as interrupted (at start-up, after a stop or
-    /// crash); returns how many.
-    pub fn interrupt_unfinished(&self, reason: &str, now_ms: i64) -> Result<usize> {
-        let mut c = self.conn();
-        let tx = c.transaction()?;
-        let rows: Vec<String> = {
-            let mut st =
-                tx.prepare("SELECT info FROM jobs WHERE status IN ('queued', 'running')")?;
-            st.query_map([], |r| r.get::<_, String>(0))?
-                .collect::<std::result::Result<_, _>>()?
-        };
-        for text in &rows {
-            let mut info: JobInfo = serde_json::from_str(text)?;
-            info.status = JobStatus::Interrupted;
-            info.error = Some(reason.to_owned());
-            info.finished_ms = Some(now_ms);
-            tx.execute(
-                "UPDATE jobs SET status = ?2, info = ?3 WHERE id = ?1",
-                params![info.id, info.status.as_str(), serde_json::to_string(&info)?],
-            )?;
-        }
-        tx.commit()?;
-        Ok(rows.len())
-    }
+    /// Expires every lease `node` holds (a node starting again under its name: whatever its
+    /// previous incarnation held is free to claim at once, and that incarnation's writes are
+    /// fenced off); marks its sessions lost. Returns the items freed.
+    async fn expire_node(&self, node: &str) -> Result<usize>;
 
     // ---- policies ----
 
-    pub fn put_policy(&self, info: &PolicyInfo, body: &PlayerPolicy) -> Result<()> {
-        self.put_policies(std::slice::from_ref(&(info.clone(), body.clone())))
-    }
-
-    /// Several policies in one transaction (refused while the data directory is low on space;
-    /// a finished job's policies go through [`Storage::finish_job`], which is not).
-    pub fn put_policies(&self, items: &[(PolicyInfo, PlayerPolicy)]) -> Result<()> {
-        self.check_space()?;
-        let mut c = self.conn();
-        let tx = c.transaction()?;
-        for (info, body) in items {
-            tx.execute(
-                "INSERT INTO policies (id, created_ms, info, body) VALUES (?1, ?2, ?3, ?4)",
-                params![
-                    info.id,
-                    info.created_ms,
-                    serde_json::to_string(info)?,
-                    serde_json::to_string(body)?
-                ],
-            )?;
-        }
-        tx.commit()?;
-        Ok(())
-    }
-
-    pub fn policy(&self, id: &str) -> Result<Option<(PolicyInfo, PlayerPolicy)>> {
-        let c = self.conn();
-        let row = c
-            .query_row("SELECT info, body FROM policies WHERE id = ?1", [id], |r| {
-                Ok((r.get::<_, String>(0)?, r.get::<_, String>(1)?))
-            })
-            .optional()?;
-        row.map(|(i, b)| Ok((serde_json::from_str(&i)?, serde_json::from_str(&b)?)))
-            .transpose()
-    }
-
+    /// Several policies in one transaction (refused while the data directory is low on space).
+    async fn put_policies(&self, items: &[(PolicyInfo, PlayerPolicy)]) -> Result<()>;
+    async fn policy(&self, id: &str) -> Result<Option<(PolicyInfo, PlayerPolicy)>>;
     /// Every policy, newest first.
-    pub fn policies(&self) -> Result<Vec<PolicyInfo>> {
-        let c = self.conn();
-        let mut st = c.prepare("SELECT info FROM policies ORDER BY created_ms DESC, id")?;
-        let rows = st.query_map([], |r| r.get::<_, String>(0))?;
-        rows.map(|r| Ok(serde_json::from_str(&r?)?)).collect()
-    }
-
+    async fn policies(&self) -> Result<Vec<PolicyInfo>>;
     /// Deletes a policy; false if there was none.
-    pub fn delete_policy(&self, id: &str) -> Result<bool> {
-        Ok(self
-            .conn()
-            .execute("DELETE FROM policies WHERE id = ?1", [id])?
-            > 0)
-    }
+    async fn delete_policy(&self, id: &str) -> Result<bool>;
 
     // ---- games ----
 
-    /// Stores one finished game; returns once it is on disk.
-    pub fn put_game(&self, record: &GameRecord) -> Result<()> {
-        self.put_games(&[record])
-            .pop()
-            .expect("one outcome per game")
-    }
-
-    /// Stores several finished games in one transaction (one sync to disk); one outcome per
-    /// game, in order (a failing row fails alone). Refused whole while space is low.
-    pub fn put_games(&self, records: &[&GameRecord]) -> Vec<Result<()>> {
-        if let Err(e) = self.check_space() {
-            let (free, min_free) = match e {
-                StorageError::LowSpace { free, min_free } => (free, min_free),
-                _ => (0, 0),
-            };
-            return records
-                .iter()
-                .map(|_| Err(StorageError::LowSpace { free, min_free }))
-                .collect();
-        }
-        let mut outcomes: Vec<Option<Result<()>>> = Vec::with_capacity(records.len());
-        let mut batch = Vec::with_capacity(records.len());
-        for (k, r) in records.iter().enumerate() {
-            match GameRow::of(r) {
-                Ok(row) => {
-                    batch.push((k as u64, row));
-                    outcomes.push(None);
-                }
-                Err(e) => outcomes.push(Some(Err(e))),
-            }
-        }
-        let written = write_games(&mut self.conn(), &batch);
-        for ((k, _), o) in batch.iter().zip(written) {
-            outcomes[*k as usize] = Some(o.map_err(StorageError::Grouped));
-        }
-        outcomes.into_iter().map(|o| o.unwrap_or(Ok(()))).collect()
-    }
-
-    pub fn game(&self, id: &str) -> Result<Option<GameRecord>> {
-        let c = self.conn();
-        let s: Option<String> = c
-            .query_row("SELECT record FROM games WHERE id = ?1", [id], |r| r.get(0))
-            .optional()?;
-        s.map(|s| Ok(serde_json::from_str(&s)?)).transpose()
-    }
-
+    /// Stores several finished games in one transaction; one outcome per game, in order (a
+    /// failing row fails alone). Refused whole while space is low.
+    async fn put_games(&self, records: Vec<Arc<GameRecord>>) -> Vec<Result<()>>;
+    async fn game(&self, id: &str) -> Result<Option<GameRecord>>;
     /// The newest `limit` games, newest first.
-    pub fn games(&self, limit: usize) -> Result<Vec<GameInfo>> {
-        let c = self.conn();
-        let mut st = c.prepare("SELECT info FROM games ORDER BY finished_ms DESC, id LIMIT ?1")?;
-        let rows = st.query_map([limit as i64], |r| r.get::<_, String>(0))?;
-        rows.map(|r| Ok(serde_json::from_str(&r?)?)).collect()
-    }
+    async fn games(&self, limit: usize) -> Result<Vec<GameInfo>>;
 
     // ---- meta ----
 
-    pub fn default_guards(&self) -> Result<Option<DefaultGuards>> {
-        let c = self.conn();
-        let s: Option<String> = c
-            .query_row(
-                "SELECT value FROM meta WHERE key = 'default_guards'",
-                [],
-                |r| r.get(0),
-            )
-            .optional()?;
-        s.map(|s| Ok(serde_json::from_str(&s)?)).transpose()
-    }
+    async fn default_guards(&self) -> Result<Option<DefaultGuards>>;
+    async fn set_default_guards(&self, d: &DefaultGuards) -> Result<()>;
+    /// Takes the cluster-wide right to do `what` once (e.g. train the first-start guards):
+    /// true for exactly one caller ever.
+    async fn once(&self, what: &str, node: &str) -> Result<bool>;
 
-    pub fn set_default_guards(&self, d: &DefaultGuards) -> Result<()> {
-        self.conn().execute(
-            "INSERT INTO meta (key, value) VALUES ('default_guards', ?1) ON CONFLICT(key) DO UPDATE SET value = excluded.value",
-            [serde_json::to_string(d)?],
-        )?;
-        Ok(())
+    // ---- nodes and sessions ----
+
+    /// Registers or refreshes a node; the store stamps the heartbeat with its own clock.
+    async fn heartbeat(&self, beat: &NodeBeat) -> Result<()>;
+    /// Every registered node.
+    async fn nodes(&self) -> Result<Vec<NodeRow>>;
+
+    /// Publishes `node`'s live sessions: upserts `changed`, drops this node's rows not in
+    /// `live`, and renews the lease of all of them to `lease` from now.
+    async fn publish_sessions(
+        &self,
+        node: &str,
+        changed: &[SessionRow],
+        live: &[String],
+        lease: Duration,
+    ) -> Result<()>;
+    /// Every published session, with whether its lease has expired (its owner is gone).
+    async fn sessions(&self) -> Result<Vec<(SessionRow, bool)>>;
+    async fn session(&self, id: &str) -> Result<Option<(SessionRow, bool)>>;
+    /// Deletes sessions reported lost for longer than `age`.
+    async fn prune_sessions(&self, age: Duration) -> Result<usize>;
+}
+
+/// Opens the store `database` names (`postgres://...`), or SQLite under `data` without one;
+/// applies the schema migrations either way. A bad URL or an unreachable database is an error
+/// here, at start.
+pub async fn open(
+    database: Option<&str>,
+    data: &std::path::Path,
+    min_free: u64,
+) -> Result<Arc<dyn Store>> {
+    match database {
+        None => {
+            let s = SqliteStore::open(data).await?;
+            s.set_min_free(min_free);
+            Ok(Arc::new(s))
+        }
+        Some(url) if url.starts_with("postgres://") || url.starts_with("postgresql://") => {
+            Ok(Arc::new(PgStore::connect(url).await?))
+        }
+        Some(url) => Err(StorageError::Url(url.to_owned())),
     }
 }
 
-/// Writes `batch` in one transaction; a row that fails (its statement is undone, the others
-/// stay) gets its own error; a failed commit fails them all.
-fn write_games(
-    conn: &mut Connection,
-    batch: &[(u64, GameRow)],
-) -> Vec<std::result::Result<(), String>> {
-    let all = |e: rusqlite::Error| vec![Err(e.to_string()); batch.len()];
-    let tx = match conn.transaction() {
-        Ok(tx) => tx,
-        Err(e) => return all(e),
+/// A trial's live state as the store keeps it, turned into the API's view.
+pub(crate) fn trial_state(
+    trial: usize,
+    status: &str,
+    owner: Option<String>,
+    attempt: i64,
+) -> TrialState {
+    let status = match status {
+        "done" => proto::api::TrialStatus::Succeeded,
+        s => proto::api::TrialStatus::parse(s).unwrap_or(proto::api::TrialStatus::Queued),
     };
-    let outcomes: Vec<_> = batch
-        .iter()
-        .map(|(_, g)| {
-            tx.execute(
-                "INSERT INTO games (id, finished_ms, info, record) VALUES (?1, ?2, ?3, ?4)",
-                params![g.id, g.finished_ms, g.info, g.record],
-            )
-            .map(|_| ())
-            .map_err(|e| e.to_string())
-        })
-        .collect();
-    match tx.commit() {
-        Ok(()) => outcomes,
-        Err(e) => all(e),
+    TrialState {
+        trial,
+        status,
+        node: owner,
+        attempts: attempt.max(0) as u32,
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use proto::Role;
-    use proto::api::{CreateJob, JobProgress, ScenarioRef};
-
-    use super::*;
-
-    fn job(id: &str, status: JobStatus) -> JobRow {
-        JobRow {
-            info: JobInfo {
-                id: id.into(),
-                label: None,
-                status,
-                scenario: "paper-two-guards".into(),
-                trials: 1,
-                epochs: 2,
-                seed: 3,
-                overrides: vec![],
-                progress: JobProgress {
-                    epochs_done: 0,
-                    epochs_total: 2,
-                    mean_payoff: None,
-                },
-                error: None,
-                created_ms: 1,
-                started_ms: None,
-                finished_ms: None,
-                summary: None,
-                policies: vec![],
-            },
-            request: CreateJob {
-                scenario: ScenarioRef::Name("paper-two-guards".into()),
-                trials: 1,
-                epochs: 2,
-                seed: 3,
-                overrides: vec![],
-                guards: None,
-                invader: None,
-                slots: None,
-                label: None,
-            },
-            scenario: crate::game::builtin("paper-two-guards").unwrap(),
-        }
-    }
-
-    #[test]
-    fn rows_survive_reopening_and_unfinished_jobs_become_interrupted() {
-        let dir = tempfile::tempdir().unwrap();
-        {
-            let s = Storage::open(dir.path()).unwrap();
-            assert!(s.is_empty().unwrap());
-            s.put_job(&job("j-1", JobStatus::Running)).unwrap();
-            s.put_job(&job("j-2", JobStatus::Succeeded)).unwrap();
-            let info = PolicyInfo {
-                id: "p-1".into(),
-                role: Role::Guard,
-                slot: 0,
-                scenario: "paper-two-guards".into(),
-                job: None,
-                trial: None,
-                payoff: None,
-                source: proto::api::PolicySource::Upload,
-                parent: None,
-                rules: 2,
-                created_ms: 5,
-            };
-            let body = PlayerPolicy {
-                slot: 0,
-                role: Role::Guard,
-                inputs: vec![],
-                actor: vec![1.0, 2.0],
-                critic: vec![0.0, 0.0],
-            };
-            s.put_policy(&info, &body).unwrap();
-        }
-        let s = Storage::open(dir.path()).unwrap();
-        assert_eq!(s.integrity_check().unwrap(), "ok");
-        assert!(!s.is_empty().unwrap());
-        assert_eq!(s.interrupt_unfinished("stopped", 9).unwrap(), 1);
-        let j = s.job("j-1").unwrap().unwrap();
-        assert_eq!(j.info.status, JobStatus::Interrupted);
-        assert_eq!(j.info.error.as_deref(), Some("stopped"));
-        assert_eq!(
-            s.job("j-2").unwrap().unwrap().info.status,
-            JobStatus::Succeeded
-        );
-        assert_eq!(s.jobs().unwrap().len(), 2);
-        let (p, b) = s.policy("p-1").unwrap().unwrap();
-        assert_eq!(p.source, proto::api::PolicySource::Upload);
-        assert_eq!(b.actor, vec![1.0, 2.0]);
-        assert!(s.delete_policy("p-1").unwrap());
-        assert!(!s.delete_policy("p-1").unwrap());
-        assert!(s.policy("p-1").unwrap().is_none());
-    }
-
-    fn game(id: &str, finished_ms: i64) -> GameRecord {
-        GameRecord {
-            info: GameInfo {
-                id: id.into(),
-                session: "s-1".into(),
-                scenario: "paper-two-guards".into(),
-                players: vec![],
-                outcome: proto::Outcome::Captured,
-                payoff: 4.5,
-                optimal_payoff: 5.17,
-                time: 1.0,
-                steps: 2,
-                finished_ms,
-            },
-            scenario: crate::game::builtin("paper-two-guards").unwrap(),
-            trajectory: proto::api::TrajectoryData {
-                dt: 0.01,
-                frames: vec![vec![[1.0, 2.0, 0.5, 1.0]; 3]; 2],
-            },
-        }
-    }
-
-    #[test]
-    fn a_batch_of_games_is_one_transaction_in_which_a_failing_row_fails_alone() {
-        let dir = tempfile::tempdir().unwrap();
-        let s = Storage::open(dir.path()).unwrap();
-        s.put_game(&game("g-dup", 0)).unwrap();
-        // 160 games, one of whose ids is taken: only that row fails.
-        let records: Vec<GameRecord> = (0..160)
-            .map(|k| {
-                let id = if k == 75 {
-                    "g-dup".to_owned()
-                } else {
-                    format!("g-{k}")
-                };
-                game(&id, k)
-            })
-            .collect();
-        let refs: Vec<&GameRecord> = records.iter().collect();
-        let outcomes = s.put_games(&refs);
-        assert_eq!(outcomes.len(), 160);
-        for (k, o) in outcomes.iter().enumerate() {
-            assert_eq!(o.is_ok(), k != 75, "game {k}: {o:?}");
-        }
-        assert_eq!(s.games(1000).unwrap().len(), 1 + 159);
-        assert_eq!(s.game("g-34").unwrap().unwrap(), game("g-34", 34));
-    }
-
-    #[test]
-    fn retention_keeps_the_newest_games_and_none_too_old() {
-        let dir = tempfile::tempdir().unwrap();
-        let s = Storage::open(dir.path()).unwrap();
-        for k in 0..10 {
-            s.put_game(&game(&format!("g-{k}"), 1000 + k)).unwrap();
-        }
-        // Older than 5 ms at 1009: games finished before 1004 go; then the newest 4 stay.
-        let rule = Retention {
-            keep: 4,
-            max_age_ms: 5,
-        };
-        assert_eq!(s.prune_games(rule, 1009).unwrap(), 6);
-        let ids: Vec<String> = s.games(100).unwrap().into_iter().map(|g| g.id).collect();
-        assert_eq!(ids, ["g-9", "g-8", "g-7", "g-6"]);
-        assert_eq!(s.totals().unwrap().games, 4);
-        assert_eq!(s.prune_games(rule, 1009).unwrap(), 0);
-    }
-
-    #[test]
-    fn writes_clients_ask_for_are_refused_while_space_is_low() {
-        let dir = tempfile::tempdir().unwrap();
-        let s = Storage::open(dir.path()).unwrap();
-        s.put_game(&game("g-1", 1)).unwrap();
-        // No disk has this much free: every client write is refused, and nothing is written.
-        s.set_min_free(u64::MAX);
-        let e = s.put_game(&game("g-2", 2)).unwrap_err();
-        assert!(matches!(e, StorageError::LowSpace { .. }), "{e}");
-        assert!(matches!(
-            s.put_job(&job("j-1", JobStatus::Queued)).unwrap_err(),
-            StorageError::LowSpace { .. }
+/// What a job becomes after one of its items changed, from its trials' states (`(status,
+/// error)` of each item, the assembly last) and whether it was asked to stop: a failed item
+/// fails it; a stop request with nothing left running cancels it; else it stays as it is
+/// (success is written by the assembly itself).
+pub(crate) fn settle(
+    items: &[(String, Option<String>)],
+    cancel_requested: bool,
+) -> Option<(proto::api::JobStatus, String)> {
+    use proto::api::JobStatus;
+    if let Some((_, e)) = items.iter().find(|(s, _)| s == "failed") {
+        return Some((
+            JobStatus::Failed,
+            e.clone().unwrap_or_else(|| "a trial failed".into()),
         ));
-        assert_eq!(
-            s.totals().unwrap(),
-            Totals {
-                jobs: 0,
-                policies: 0,
-                games: 1
-            }
-        );
-        s.set_min_free(0);
-        s.put_game(&game("g-2", 2)).unwrap();
+    }
+    if cancel_requested && !items.iter().any(|(s, _)| s == "running") {
+        return Some((JobStatus::Cancelled, "cancelled".into()));
+    }
+    None
+}
+
+/// The reason a job fails when one of its trials lost its node too often.
+pub(crate) fn expired_reason(item: usize, trials: usize, owner: Option<&str>) -> String {
+    let what = if item == trials {
+        "the job's assembly".to_owned()
+    } else {
+        format!("trial {item}")
+    };
+    format!(
+        "{what} lost its node {MAX_ATTEMPTS} times (last: {}); its lease expired each time",
+        owner.unwrap_or("unknown")
+    )
+}
+
+/// Fills a job's live fields from its work items: the trials' states, and while it runs its
+/// progress (epochs done, the latest payoffs' mean).
+pub(crate) fn live_view(info: &mut JobInfo, items: Vec<(TrialState, Vec<f64>)>) {
+    let mut trials: Vec<(TrialState, Vec<f64>)> = items
+        .into_iter()
+        .filter(|(t, _)| t.trial < info.trials)
+        .collect();
+    trials.sort_by_key(|(t, _)| t.trial);
+    if !info.status.is_final() {
+        let done: usize = trials.iter().map(|(_, p)| p.len()).sum();
+        let latest: Vec<f64> = trials
+            .iter()
+            .filter_map(|(_, p)| p.last().copied())
+            .collect();
+        info.progress.epochs_done = done;
+        info.progress.mean_payoff =
+            (!latest.is_empty()).then(|| latest.iter().sum::<f64>() / latest.len() as f64);
+    }
+    info.trial_states = trials.into_iter().map(|(t, _)| t).collect();
+}
+
+/// The curve of a running job from its trials' payoffs so far: epoch k averages the trials
+/// that have finished it.
+pub(crate) fn curve_of(payoffs: &[Vec<f64>], optimal: Option<f64>) -> JobCurve {
+    let done = payoffs.iter().map(Vec::len).max().unwrap_or(0);
+    let (mut mean, mut stderr) = (Vec::with_capacity(done), Vec::with_capacity(done));
+    for e in 0..done {
+        let xs: Vec<f64> = payoffs.iter().filter_map(|t| t.get(e).copied()).collect();
+        let (m, s) = crate::train::mean_stderr(&xs);
+        mean.push(m);
+        stderr.push(s);
+    }
+    JobCurve {
+        mean,
+        stderr,
+        optimal,
     }
 }

@@ -13,11 +13,11 @@ use tokio::sync::{mpsc, oneshot};
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
-use super::{Storage, StorageError};
+use super::{StorageError, Store};
 
 /// What the writer stores.
 enum Write {
-    Game(Box<GameRecord>, oneshot::Sender<Result<(), StorageError>>),
+    Game(Arc<GameRecord>, oneshot::Sender<Result<(), StorageError>>),
     Policy(
         Box<(PolicyInfo, PlayerPolicy)>,
         oneshot::Sender<Result<(), StorageError>>,
@@ -37,14 +37,14 @@ pub struct StoreWriter {
 }
 
 /// At most this many writes are handed to one blocking call (games among them share one
-/// transaction, [`Storage::put_games`]).
+/// transaction, [`Store::put_games`]).
 const BATCH: usize = 64;
 
 impl StoreWriter {
     /// Starts the writer task. `delay` slows every write, to let tests see that nothing waits
     /// on storage; `None` in service.
     pub fn start(
-        storage: Arc<Storage>,
+        storage: Arc<dyn Store>,
         capacity: usize,
         delay: Option<Duration>,
         shutdown: CancellationToken,
@@ -72,7 +72,7 @@ impl StoreWriter {
         record: GameRecord,
     ) -> Result<oneshot::Receiver<Result<(), StorageError>>, QueueFull> {
         let (tx, rx) = oneshot::channel();
-        self.submit(Write::Game(Box::new(record), tx))?;
+        self.submit(Write::Game(Arc::new(record), tx))?;
         Ok(rx)
     }
 
@@ -99,7 +99,7 @@ impl StoreWriter {
 }
 
 async fn run(
-    storage: Arc<Storage>,
+    storage: Arc<dyn Store>,
     mut rx: mpsc::Receiver<Write>,
     delay: Option<Duration>,
     shutdown: CancellationToken,
@@ -117,33 +117,26 @@ async fn run(
         if n == 0 {
             return;
         }
-        let s = storage.clone();
-        let writes = std::mem::take(&mut batch);
-        let done = tokio::task::spawn_blocking(move || {
-            if let Some(d) = delay {
-                std::thread::sleep(d);
-            }
-            // Every game of the batch in one transaction: one sync to disk for all of them.
-            let (mut games, mut replies) = (Vec::new(), Vec::new());
-            for w in writes {
-                match w {
-                    Write::Game(record, reply) => {
-                        games.push(record);
-                        replies.push(reply);
-                    }
-                    Write::Policy(item, reply) => {
-                        let _ = reply.send(s.put_policies(std::slice::from_ref(&item)));
-                    }
+        if let Some(d) = delay {
+            tokio::time::sleep(d).await;
+        }
+        // Every game of the batch in one transaction: one commit for all of them.
+        let (mut games, mut replies) = (Vec::new(), Vec::new());
+        for w in std::mem::take(&mut batch) {
+            match w {
+                Write::Game(record, reply) => {
+                    games.push(record);
+                    replies.push(reply);
+                }
+                Write::Policy(item, reply) => {
+                    let _ = reply.send(storage.put_policies(std::slice::from_ref(&*item)).await);
                 }
             }
-            let refs: Vec<&GameRecord> = games.iter().map(|g| &**g).collect();
-            for (reply, outcome) in replies.into_iter().zip(s.put_games(&refs)) {
+        }
+        if !games.is_empty() {
+            for (reply, outcome) in replies.into_iter().zip(storage.put_games(games).await) {
                 let _ = reply.send(outcome);
             }
-        })
-        .await;
-        if let Err(e) = done {
-            tracing::error!(error = %e, "the storage writer's worker failed");
         }
         if shutdown.is_cancelled() && rx.is_closed() && rx.is_empty() {
             return;

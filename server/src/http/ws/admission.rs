@@ -72,6 +72,28 @@ pub(super) fn admit(
         })
 }
 
+/// The answer to an upgrade for a session this node does not hold: 421 `wrong_node` with the
+/// owner's URL when another node publishes it (browsers do not follow redirects on upgrades),
+/// else 404.
+pub(super) async fn elsewhere(app: &AppState, id: &str) -> ApiError {
+    let missing = || ApiError::not_found(format!("no live session {id}"));
+    match app.storage.session(id).await {
+        Ok(Some((row, false))) if row.info.node != app.sessions.node().name => {
+            ApiError::wrong_node(id, &row.info.node, &row.url)
+        }
+        Ok(Some((row, true))) if row.info.node != app.sessions.node().name => ApiError::new(
+            StatusCode::GONE,
+            ErrorCode::NotFound,
+            format!(
+                "session {id} was lost: its node {} stopped renewing it",
+                row.info.node
+            ),
+        ),
+        Ok(_) => missing(),
+        Err(e) => e.into(),
+    }
+}
+
 pub(super) fn check_origin(app: &AppState, headers: &HeaderMap) -> Result<(), ApiError> {
     let Some(origin) = headers.get(header::ORIGIN).and_then(|o| o.to_str().ok()) else {
         return Ok(());
@@ -92,7 +114,13 @@ pub(super) fn check_origin(app: &AppState, headers: &HeaderMap) -> Result<(), Ap
         .strip_prefix("http://")
         .or_else(|| origin.strip_prefix("https://"))
         .is_some_and(|o| o.eq_ignore_ascii_case(host));
-    if same {
+    // So is a page served through this node's public address (a proxy in front of it).
+    let public = &app.sessions.node().public_url;
+    let public_origin = public.find("://").map(|k| match public[k + 3..].find('/') {
+        Some(e) => &public[..k + 3 + e],
+        None => public.as_str(),
+    });
+    if same || public_origin.is_some_and(|p| p.eq_ignore_ascii_case(origin)) {
         return Ok(());
     }
     Err(ApiError::new(

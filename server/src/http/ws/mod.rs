@@ -37,7 +37,8 @@ pub struct WsQuery {
 /// Opens the session's WebSocket: with `?token=` to steer that slot, without to watch.
 #[utoipa::path(get, path = "/api/sessions/{id}/ws", tag = "sessions", params(("id" = String, Path), WsQuery),
     responses((status = 101, description = "WebSocket; see docs/protocol.md"), (status = 403, body = proto::api::ErrorBody),
-              (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody), (status = 410, body = proto::api::ErrorBody)))]
+              (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody), (status = 410, body = proto::api::ErrorBody),
+              (status = 421, body = proto::api::ErrorBody, description = "`wrong_node`: the session lives on the node at `owner_url`")))]
 pub async fn session_ws(
     State(app): State<AppState>,
     Path(id): Path<String>,
@@ -47,11 +48,10 @@ pub async fn session_ws(
     ws: WebSocketUpgrade,
 ) -> Result<Response, ApiError> {
     admission::check_origin(&app, &headers)?;
+    let Some(session) = app.sessions.get(&id) else {
+        return Err(admission::elsewhere(&app, &id).await);
+    };
     let slot_in_caps = admission::admit(&app.connections, peer.0.ip(), &app.cfg)?;
-    let session = app
-        .sessions
-        .get(&id)
-        .ok_or_else(|| ApiError::not_found(format!("no live session {id}")))?;
     // An empty token is a token that opens nothing, not a request to watch.
     let claim = match q.token.as_deref() {
         None => None,

@@ -1,0 +1,156 @@
+# The game nodes: each hosts live sessions in its own memory and shares everything else through
+# PostgreSQL.
+#
+# Why a StatefulSet and not a Deployment: a client's game socket must come back to the pod that
+# holds its session, so each pod advertises http://territory.example/n/<pod name>/ and the proxy
+# must turn <pod name> into that pod's address. Kubernetes DNS publishes
+# <pod>.<headless service>.<namespace>.svc only for pods whose spec sets hostname and subdomain;
+# a StatefulSet sets both for each pod (territory-node-0, -1, -2), a Deployment cannot (its pods
+# share one template, and their random names are not known when it is written). Nothing here is
+# stateful otherwise: /data is an emptyDir, pods start and stop in parallel, and any pod can be
+# replaced; its live sessions end with it, as they would on a Deployment.
+apiVersion: apps/v1
+kind: StatefulSet
+metadata:
+  name: territory-node
+  namespace: territory
+  labels: &labels
+    app.kubernetes.io/name: territory
+    app.kubernetes.io/component: node
+    app.kubernetes.io/part-of: territory
+spec:
+  replicas: 3
+  serviceName: territory-node-headless
+  podManagementPolicy: Parallel
+  selector:
+    matchLabels:
+      app.kubernetes.io/name: territory
+      app.kubernetes.io/component: node
+  template:
+    metadata:
+      labels: *labels
+    spec:
+      automountServiceAccountToken: false
+      # Long enough for the node to close its sockets (code 1001) and record running jobs as
+      # interrupted after SIGTERM.
+      terminationGracePeriodSeconds: 30
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 10001
+        runAsGroup: 10001
+        fsGroup: 10001
+        seccompProfile:
+          type: RuntimeDefault
+      containers:
+        - name: territory
+          # Built from the repository's Dockerfile; push it to your registry and name it here.
+          image: territory:latest
+          imagePullPolicy: IfNotPresent
+          args: ["serve"]
+          env:
+            # Defined before TERRITORY_PUBLIC_URL, which refers to it.
+            - name: TERRITORY_NODE
+              valueFrom:
+                fieldRef:
+                  fieldPath: metadata.name
+            - name: TERRITORY_PUBLIC_URL
+              value: http://territory.example/n/$(TERRITORY_NODE)
+            - name: TERRITORY_DATABASE
+              valueFrom:
+                secretKeyRef:
+                  name: territory-db
+                  key: url
+            - name: TERRITORY_BIND
+              value: 0.0.0.0:8080
+            - name: TERRITORY_DATA
+              value: /data
+            - name: RUST_LOG
+              value: info
+          ports:
+            - name: http
+              containerPort: 8080
+          # The first start may train the default guards for a few seconds before /health is up.
+          startupProbe:
+            httpGet:
+              path: /health
+              port: http
+            periodSeconds: 2
+            failureThreshold: 30
+          readinessProbe:
+            httpGet:
+              path: /health
+              port: http
+            periodSeconds: 5
+            timeoutSeconds: 3
+            failureThreshold: 2
+          livenessProbe:
+            httpGet:
+              path: /health
+              port: http
+            periodSeconds: 10
+            timeoutSeconds: 5
+            failureThreshold: 3
+          resources:
+            requests:
+              cpu: 500m
+              memory: 256Mi
+            limits:
+              cpu: "2"
+              memory: 1Gi
+          securityContext:
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities:
+              drop: ["ALL"]
+          volumeMounts:
+            - name: data
+              mountPath: /data
+            - name: tmp
+              mountPath: /tmp
+      volumes:
+        # Scratch only: what must outlive the pod is in PostgreSQL.
+        - name: data
+          emptyDir:
+            sizeLimit: 1Gi
+        - name: tmp
+          emptyDir:
+            sizeLimit: 64Mi
+---
+# The nodes as one address, for anything in the cluster that does not care which node answers.
+apiVersion: v1
+kind: Service
+metadata:
+  name: territory-node
+  namespace: territory
+  labels:
+    app.kubernetes.io/name: territory
+    app.kubernetes.io/component: node
+spec:
+  selector:
+    app.kubernetes.io/name: territory
+    app.kubernetes.io/component: node
+  ports:
+    - name: http
+      port: 8080
+      targetPort: http
+---
+# One DNS record per ready pod: territory-node-headless.territory.svc.cluster.local lists them
+# all (the proxy's round-robin), territory-node-N.territory-node-headless... names one (the
+# proxy's /n/<pod>/ routes). It is also the StatefulSet's serviceName.
+apiVersion: v1
+kind: Service
+metadata:
+  name: territory-node-headless
+  namespace: territory
+  labels:
+    app.kubernetes.io/name: territory
+    app.kubernetes.io/component: node
+spec:
+  clusterIP: None
+  selector:
+    app.kubernetes.io/name: territory
+    app.kubernetes.io/component: node
+  ports:
+    - name: http
+      port: 8080
+      targetPort: http

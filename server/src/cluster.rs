@@ -1,0 +1,252 @@
+//! A node among others: its name and public address, its heartbeat in the store, and the
+//! publication of the sessions it owns, so that any node can list them, say where each lives,
+//! and report them `lost` once their owner stops renewing them.
+//!
+//! Placement: a session lives on the node that created it (a front door that spreads requests
+//! round-robin spreads sessions with them). Its id ends in `.{node}`, and its `ws_url` is on the
+//! owner's `--public-url`.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::time::Duration;
+
+use proto::api::{NodeInfo, SessionInfo, SessionStatus};
+use tokio_util::sync::CancellationToken;
+
+use crate::jobs::Jobs;
+use crate::sessions::Sessions;
+use crate::storage::{NodeBeat, SessionRow, Store};
+
+/// How often a node beats and publishes its sessions.
+pub const BEAT_EVERY: Duration = Duration::from_secs(1);
+
+/// A node's name and where clients reach it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NodeId {
+    pub name: String,
+    /// The base URL clients use for this node, without a trailing slash (may carry a path
+    /// prefix, e.g. a proxy's `http://host/n/node1`).
+    pub public_url: String,
+    /// Random per process start.
+    pub incarnation: String,
+}
+
+impl NodeId {
+    pub fn new(name: String, public_url: &str) -> Self {
+        Self {
+            name,
+            public_url: public_url.trim_end_matches('/').to_owned(),
+            incarnation: crate::ids::new_token(),
+        }
+    }
+
+    /// The absolute WebSocket URL of session `id` on this node.
+    pub fn ws_url(&self, id: &str) -> String {
+        ws_url(&self.public_url, id)
+    }
+}
+
+/// The absolute WebSocket URL of session `id` on the node whose base URL is `base`.
+pub fn ws_url(base: &str, id: &str) -> String {
+    let base = base.trim_end_matches('/');
+    let ws = if let Some(rest) = base.strip_prefix("https://") {
+        format!("wss://{rest}")
+    } else if let Some(rest) = base.strip_prefix("http://") {
+        format!("ws://{rest}")
+    } else {
+        base.to_owned()
+    };
+    format!("{ws}/api/sessions/{id}/ws")
+}
+
+/// The default node name: the host name and a short random suffix, so two processes on one
+/// host differ.
+pub fn default_node_name() -> String {
+    let host = std::fs::read_to_string("/etc/hostname")
+        .ok()
+        .map(|h| h.trim().to_owned())
+        .filter(|h| !h.is_empty())
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .unwrap_or_else(|| "node".into());
+    let host: String = host
+        .chars()
+        .filter(|c| c.is_ascii_alphanumeric() || *c == '-')
+        .take(40)
+        .collect();
+    format!("{host}-{}", &crate::ids::new_token()[..4])
+}
+
+/// Node names are path segments (`/n/{node}/`) and id suffixes: 1 to 63 letters, digits, `-`
+/// or `_`.
+pub fn check_node_name(name: &str) -> Result<(), String> {
+    if name.is_empty()
+        || name.len() > 63
+        || !name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+    {
+        return Err(format!(
+            "node name {name:?}: use 1 to 63 letters, digits, '-' or '_'"
+        ));
+    }
+    Ok(())
+}
+
+/// The node a session id names, if it names one.
+pub fn node_of(session_id: &str) -> Option<&str> {
+    session_id.rsplit_once('.').map(|(_, n)| n)
+}
+
+/// The part of a session that other nodes see change: status, players connected, spectators,
+/// games. Tick and time are published with it, not on every tick.
+fn published_key(i: &SessionInfo) -> String {
+    let connected: Vec<Option<bool>> = i.slots.iter().map(|s| s.connected).collect();
+    format!("{:?}{connected:?}{}{}", i.status, i.spectators, i.games)
+}
+
+/// Beats every [`BEAT_EVERY`] until `shutdown`: registers the node, publishes its sessions
+/// (those that changed, and a renewal of all), and prunes sessions lost for an hour.
+pub async fn beat(
+    store: Arc<dyn Store>,
+    node: NodeId,
+    kind: &'static str,
+    sessions: Option<Arc<Sessions>>,
+    jobs: Arc<Jobs>,
+    session_lease: Duration,
+    shutdown: CancellationToken,
+) {
+    let mut published: HashMap<String, String> = HashMap::new();
+    let mut tick = tokio::time::interval(BEAT_EVERY);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut beats = 0u64;
+    loop {
+        tokio::select! {
+            _ = shutdown.cancelled() => break,
+            _ = tick.tick() => {}
+        }
+        let infos = sessions.as_ref().map(|s| s.list()).unwrap_or_default();
+        let beat = NodeBeat {
+            name: node.name.clone(),
+            kind: kind.to_owned(),
+            url: (kind == "node").then(|| node.public_url.clone()),
+            incarnation: node.incarnation.clone(),
+            sessions: infos.len() as u64,
+            running_trials: jobs.running() as u64,
+        };
+        let t0 = std::time::Instant::now();
+        if let Err(e) = store.heartbeat(&beat).await {
+            tracing::warn!(error = %e, "heartbeat failed");
+        }
+        metrics::histogram!("territory_store_seconds", "op" => "heartbeat")
+            .record(t0.elapsed().as_secs_f64());
+        if sessions.is_some() {
+            publish(&*store, &node, &infos, &mut published, session_lease).await;
+        }
+        beats += 1;
+        if beats.is_multiple_of(60)
+            && let Err(e) = store.prune_sessions(Duration::from_secs(3600)).await
+        {
+            tracing::warn!(error = %e, "pruning lost sessions failed");
+        }
+    }
+    // A node that stops cleanly takes its sessions with it: they end, they are not lost.
+    if sessions.is_some() {
+        let _ = store
+            .publish_sessions(&node.name, &[], &[], Duration::ZERO)
+            .await;
+    }
+}
+
+async fn publish(
+    store: &dyn Store,
+    node: &NodeId,
+    infos: &[SessionInfo],
+    published: &mut HashMap<String, String>,
+    lease: Duration,
+) {
+    let changed: Vec<SessionRow> = infos
+        .iter()
+        .filter(|i| published.get(&i.id) != Some(&published_key(i)))
+        .map(|i| SessionRow {
+            info: i.clone(),
+            url: node.public_url.clone(),
+        })
+        .collect();
+    let live: Vec<String> = infos.iter().map(|i| i.id.clone()).collect();
+    let t0 = std::time::Instant::now();
+    match store
+        .publish_sessions(&node.name, &changed, &live, lease)
+        .await
+    {
+        Ok(()) => {
+            published.retain(|id, _| live.contains(id));
+            for r in &changed {
+                published.insert(r.info.id.clone(), published_key(&r.info));
+            }
+        }
+        Err(e) => tracing::warn!(error = %e, "publishing sessions failed"),
+    }
+    metrics::histogram!("territory_store_seconds", "op" => "publish_sessions")
+        .record(t0.elapsed().as_secs_f64());
+}
+
+/// A session another node published, as this node reports it: `lost` once its lease expired.
+pub fn remote_view(row: SessionRow, lost: bool) -> SessionInfo {
+    let mut info = row.info;
+    if lost {
+        info.status = SessionStatus::Lost;
+    }
+    info.ws_url = ws_url(&row.url, &info.id);
+    info
+}
+
+/// Every registered node, as `GET /api/nodes` reports it: alive while its heartbeat is younger
+/// than `alive_within`.
+pub async fn nodes(
+    store: &dyn Store,
+    alive_within: Duration,
+) -> crate::storage::Result<Vec<NodeInfo>> {
+    Ok(store
+        .nodes()
+        .await?
+        .into_iter()
+        .map(|n| NodeInfo {
+            name: n.beat.name,
+            kind: n.beat.kind,
+            url: n.beat.url,
+            sessions: n.beat.sessions,
+            running_trials: n.beat.running_trials,
+            last_heartbeat_ms: n.heartbeat_ms,
+            started_ms: n.started_ms,
+            alive: n.age_ms < alive_within.as_millis() as i64,
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ws_urls_follow_the_public_url_and_its_prefix() {
+        assert_eq!(
+            ws_url("http://127.0.0.1:8080", "s-1.a"),
+            "ws://127.0.0.1:8080/api/sessions/s-1.a/ws"
+        );
+        assert_eq!(
+            ws_url("https://example.org/n/node2/", "s-2.node2"),
+            "wss://example.org/n/node2/api/sessions/s-2.node2/ws"
+        );
+        assert_eq!(node_of("s-0123abcd.node2"), Some("node2"));
+        assert_eq!(node_of("s-0123abcd"), None);
+    }
+
+    #[test]
+    fn node_names_are_path_segments() {
+        assert!(check_node_name("territory-node-0").is_ok());
+        assert!(check_node_name("a_b").is_ok());
+        for bad in ["", "a/b", "a.b", "ü", &"x".repeat(64)] {
+            assert!(check_node_name(bad).is_err(), "{bad}");
+        }
+    }
+}

@@ -1,0 +1,1037 @@
+//! The shared engine: PostgreSQL through tokio-postgres, with a deadpool-postgres pool.
+//!
+//! Work items are claimed with `FOR UPDATE SKIP LOCKED`: concurrent claimers never wait for each
+//! other and never take the same item. Every lease compares times read from the database's own
+//! clock (`clock_timestamp()`), so the nodes' clocks do not matter. Locks are always taken work
+//! rows first, then the job's row, so claims, cancels and ends of trials cannot deadlock.
+
+use std::str::FromStr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use async_trait::async_trait;
+use deadpool_postgres::{Manager, ManagerConfig, Pool, RecyclingMethod};
+use proto::PlayerPolicy;
+use proto::api::{
+    DefaultGuards, GameInfo, GameRecord, JobCurve, JobInfo, JobStatus, PolicyInfo, SessionInfo,
+    TrialState,
+};
+use tokio_postgres::{NoTls, Row, Transaction};
+
+use super::sqlite::{JobColumns, refuse_all};
+use super::{
+    Claim, JobRow, MAX_ATTEMPTS, NodeBeat, NodeRow, Renewal, Result, Retention, SessionRow,
+    StorageError, Store, Totals, TrialEnd, curve_of, expired_reason, live_view, settle,
+    trial_state,
+};
+
+/// The schema, one migration per entry; `territory_schema.version` counts those applied.
+const MIGRATIONS: &[&str] = &["
+CREATE TABLE jobs (
+    id TEXT PRIMARY KEY,
+    status TEXT NOT NULL,
+    created_ms BIGINT NOT NULL,
+    info TEXT NOT NULL,
+    request TEXT NOT NULL,
+    scenario TEXT NOT NULL,
+    curve TEXT,
+    trials BIGINT NOT NULL,
+    cancel_requested BIGINT NOT NULL DEFAULT 0,
+    error TEXT,
+    started_ms BIGINT,
+    finished_ms BIGINT
+);
+CREATE INDEX jobs_status ON jobs(status);
+CREATE TABLE job_plots (
+    job TEXT NOT NULL,
+    name TEXT NOT NULL,
+    png BYTEA NOT NULL,
+    PRIMARY KEY (job, name)
+);
+CREATE TABLE policies (
+    id TEXT PRIMARY KEY,
+    created_ms BIGINT NOT NULL,
+    info TEXT NOT NULL,
+    body TEXT NOT NULL
+);
+CREATE TABLE games (
+    id TEXT PRIMARY KEY,
+    finished_ms BIGINT NOT NULL,
+    info TEXT NOT NULL,
+    record TEXT NOT NULL
+);
+CREATE INDEX games_finished ON games(finished_ms);
+CREATE TABLE meta (
+    key TEXT PRIMARY KEY,
+    value TEXT NOT NULL
+);
+CREATE TABLE work (
+    job TEXT NOT NULL,
+    item BIGINT NOT NULL,
+    status TEXT NOT NULL,
+    owner TEXT,
+    attempt BIGINT NOT NULL DEFAULT 0,
+    lease_until_ms BIGINT,
+    progress TEXT,
+    result TEXT,
+    error TEXT,
+    PRIMARY KEY (job, item)
+);
+CREATE INDEX work_claimable ON work(status, lease_until_ms);
+CREATE TABLE nodes (
+    name TEXT PRIMARY KEY,
+    kind TEXT NOT NULL,
+    url TEXT,
+    incarnation TEXT NOT NULL,
+    started_ms BIGINT NOT NULL,
+    heartbeat_ms BIGINT NOT NULL,
+    sessions BIGINT NOT NULL,
+    trials BIGINT NOT NULL
+);
+CREATE TABLE live_sessions (
+    id TEXT PRIMARY KEY,
+    node TEXT NOT NULL,
+    url TEXT NOT NULL,
+    info TEXT NOT NULL,
+    lease_until_ms BIGINT NOT NULL
+);
+CREATE INDEX live_sessions_node ON live_sessions(node);
+"];
+
+/// The key of the advisory lock that serializes migrations across nodes starting together.
+const MIGRATION_LOCK: i64 = 0x7e44_1709;
+
+/// The database's clock, in Unix milliseconds.
+const NOW: &str = "SELECT (extract(epoch FROM clock_timestamp()) * 1000)::bigint";
+
+/// PostgreSQL, shared by every node and worker of a cluster.
+#[derive(Clone)]
+pub struct PgStore {
+    pool: Pool,
+}
+
+fn pool_err(e: impl std::fmt::Display) -> StorageError {
+    StorageError::Pool(e.to_string())
+}
+
+impl PgStore {
+    /// Connects (failing within 10 s when the database cannot be reached), and migrates.
+    pub async fn connect(url: &str) -> Result<Self> {
+        let mut cfg = tokio_postgres::Config::from_str(url)
+            .map_err(|e| StorageError::Pool(format!("bad database URL: {e}")))?;
+        if cfg.get_connect_timeout().is_none() {
+            cfg.connect_timeout(Duration::from_secs(10));
+        }
+        let mgr = Manager::from_config(
+            cfg,
+            NoTls,
+            ManagerConfig {
+                recycling_method: RecyclingMethod::Fast,
+            },
+        );
+        let pool = Pool::builder(mgr)
+            .max_size(16)
+            .runtime(deadpool_postgres::Runtime::Tokio1)
+            .wait_timeout(Some(Duration::from_secs(10)))
+            .create_timeout(Some(Duration::from_secs(10)))
+            .build()
+            .map_err(pool_err)?;
+        let store = Self { pool };
+        store.migrate().await?;
+        Ok(store)
+    }
+
+    async fn client(&self) -> Result<deadpool_postgres::Object> {
+        self.pool.get().await.map_err(pool_err)
+    }
+
+    async fn migrate(&self) -> Result<()> {
+        let mut c = self.client().await?;
+        let tx = c.transaction().await?;
+        tx.execute("SELECT pg_advisory_xact_lock($1)", &[&MIGRATION_LOCK])
+            .await?;
+        tx.batch_execute("CREATE TABLE IF NOT EXISTS territory_schema (version BIGINT NOT NULL)")
+            .await?;
+        let applied: i64 = tx
+            .query_opt("SELECT version FROM territory_schema", &[])
+            .await?
+            .map_or(0, |r| r.get(0));
+        for sql in MIGRATIONS.iter().skip(applied.max(0) as usize) {
+            tx.batch_execute(sql).await?;
+        }
+        tx.execute("DELETE FROM territory_schema", &[]).await?;
+        tx.execute(
+            "INSERT INTO territory_schema (version) VALUES ($1)",
+            &[&(MIGRATIONS.len() as i64)],
+        )
+        .await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    async fn items(
+        c: &impl tokio_postgres::GenericClient,
+        job: &str,
+    ) -> Result<Vec<(TrialState, Vec<f64>)>> {
+        let rows = c
+            .query(
+                "SELECT item, status, owner, attempt, progress FROM work WHERE job = $1 ORDER BY item",
+                &[&job],
+            )
+            .await?;
+        rows.iter()
+            .map(|r| {
+                let progress: Option<String> = r.get(4);
+                let payoffs = match progress {
+                    Some(p) => serde_json::from_str(&p)?,
+                    None => Vec::new(),
+                };
+                let item: i64 = r.get(0);
+                let status: String = r.get(1);
+                Ok((
+                    trial_state(item as usize, &status, r.get(2), r.get(3)),
+                    payoffs,
+                ))
+            })
+            .collect()
+    }
+
+    async fn now(tx: &Transaction<'_>) -> Result<i64> {
+        Ok(tx.query_one(NOW, &[]).await?.get(0))
+    }
+
+    /// Applies [`settle`] to `job` inside `tx` (taking the job's row lock).
+    async fn settle_job(tx: &Transaction<'_>, job: &str, now: i64) -> Result<()> {
+        let row = tx
+            .query_one(
+                "SELECT status, cancel_requested FROM jobs WHERE id = $1 FOR UPDATE",
+                &[&job],
+            )
+            .await?;
+        let status: String = row.get(0);
+        let cancel: i64 = row.get(1);
+        if JobStatus::parse(&status).is_some_and(JobStatus::is_final) {
+            return Ok(());
+        }
+        let items: Vec<(String, Option<String>)> = tx
+            .query("SELECT status, error FROM work WHERE job = $1", &[&job])
+            .await?
+            .iter()
+            .map(|r| (r.get(0), r.get(1)))
+            .collect();
+        if let Some((status, error)) = settle(&items, cancel != 0) {
+            tx.execute(
+                "UPDATE jobs SET status = $2, error = $3, finished_ms = $4, cancel_requested = 1 WHERE id = $1",
+                &[&job, &status.as_str(), &error, &now],
+            )
+            .await?;
+            tx.execute(
+                "UPDATE work SET status = 'cancelled' WHERE job = $1 AND status = 'queued'",
+                &[&job],
+            )
+            .await?;
+        }
+        Ok(())
+    }
+
+    /// Moves `claim`'s item with `set` if the claim still holds it (`$5` is `a`).
+    async fn fenced(
+        tx: &Transaction<'_>,
+        claim: &Claim,
+        set: &str,
+        a: Option<&str>,
+    ) -> Result<bool> {
+        let n = tx
+            .execute(
+                &format!(
+                    "UPDATE work SET {set}
+                     WHERE job = $1 AND item = $2 AND attempt = $3 AND owner = $4 AND status = 'running'"
+                ),
+                &[
+                    &claim.job,
+                    &(claim.item as i64),
+                    &i64::from(claim.attempt),
+                    &claim.node,
+                    &a,
+                ],
+            )
+            .await?;
+        Ok(n == 1)
+    }
+
+    async fn fail_expired(tx: &Transaction<'_>, now: i64) -> Result<()> {
+        let dead = tx
+            .query(
+                "SELECT w.job, w.item, j.trials, w.owner FROM work w JOIN jobs j ON j.id = w.job
+                 WHERE w.status = 'running' AND w.lease_until_ms < $1 AND w.attempt >= $2
+                 FOR UPDATE OF w SKIP LOCKED",
+                &[&now, &i64::from(MAX_ATTEMPTS)],
+            )
+            .await?;
+        for r in &dead {
+            let (job, item, trials, owner): (String, i64, i64, Option<String>) =
+                (r.get(0), r.get(1), r.get(2), r.get(3));
+            let reason = expired_reason(item as usize, trials as usize, owner.as_deref());
+            tx.execute(
+                "UPDATE work SET status = 'failed', error = $3 WHERE job = $1 AND item = $2",
+                &[&job, &item, &reason],
+            )
+            .await?;
+            Self::settle_job(tx, &job, now).await?;
+        }
+        Ok(())
+    }
+
+    async fn session_rows(&self, filter: Option<&str>) -> Result<Vec<(SessionRow, bool)>> {
+        let c = self.client().await?;
+        let rows = c
+            .query(
+                &format!(
+                    "SELECT info, url, lease_until_ms < ({NOW}) FROM live_sessions
+                     WHERE $1::text IS NULL OR id = $1 ORDER BY id"
+                ),
+                &[&filter],
+            )
+            .await?;
+        rows.iter()
+            .map(|r| {
+                let info: String = r.get(0);
+                let info: SessionInfo = serde_json::from_str(&info)?;
+                Ok((
+                    SessionRow {
+                        info,
+                        url: r.get(1),
+                    },
+                    r.get(2),
+                ))
+            })
+            .collect()
+    }
+}
+
+fn job_columns(r: &Row) -> JobColumns {
+    JobColumns {
+        info: r.get(0),
+        status: r.get(1),
+        error: r.get(2),
+        started_ms: r.get(3),
+        finished_ms: r.get(4),
+    }
+}
+
+async fn insert_policies(tx: &Transaction<'_>, items: &[(PolicyInfo, PlayerPolicy)]) -> Result<()> {
+    for (info, body) in items {
+        tx.execute(
+            "INSERT INTO policies (id, created_ms, info, body) VALUES ($1, $2, $3, $4)",
+            &[
+                &info.id,
+                &info.created_ms,
+                &serde_json::to_string(info)?,
+                &serde_json::to_string(body)?,
+            ],
+        )
+        .await?;
+    }
+    Ok(())
+}
+
+#[async_trait]
+impl Store for PgStore {
+    fn engine(&self) -> &'static str {
+        "postgres"
+    }
+
+    fn check_space(&self) -> Result<u64> {
+        Ok(u64::MAX)
+    }
+
+    fn min_free(&self) -> u64 {
+        0
+    }
+
+    async fn totals(&self) -> Result<Totals> {
+        let r = self
+            .client()
+            .await?
+            .query_one(
+                "SELECT (SELECT COUNT(*) FROM jobs), (SELECT COUNT(*) FROM policies), (SELECT COUNT(*) FROM games)",
+                &[],
+            )
+            .await?;
+        Ok(Totals {
+            jobs: r.get::<_, i64>(0) as u64,
+            policies: r.get::<_, i64>(1) as u64,
+            games: r.get::<_, i64>(2) as u64,
+        })
+    }
+
+    async fn is_empty(&self) -> Result<bool> {
+        let r = self
+            .client()
+            .await?
+            .query_one(
+                "SELECT (SELECT COUNT(*) FROM jobs) + (SELECT COUNT(*) FROM policies) + (SELECT COUNT(*) FROM games) + (SELECT COUNT(*) FROM meta)",
+                &[],
+            )
+            .await?;
+        Ok(r.get::<_, i64>(0) == 0)
+    }
+
+    async fn prune_games(&self, rule: Retention) -> Result<usize> {
+        let mut c = self.client().await?;
+        let tx = c.transaction().await?;
+        let now = Self::now(&tx).await?;
+        let old = tx
+            .execute(
+                "DELETE FROM games WHERE finished_ms < $1",
+                &[&now.saturating_sub(rule.max_age_ms)],
+            )
+            .await?;
+        let over = tx
+            .execute(
+                "DELETE FROM games WHERE id NOT IN (SELECT id FROM games ORDER BY finished_ms DESC, id LIMIT $1)",
+                &[&(rule.keep as i64)],
+            )
+            .await?;
+        tx.commit().await?;
+        Ok((old + over) as usize)
+    }
+
+    async fn put_job(&self, row: &JobRow) -> Result<()> {
+        let mut c = self.client().await?;
+        let tx = c.transaction().await?;
+        tx.execute(
+            "INSERT INTO jobs (id, status, created_ms, info, request, scenario, trials) VALUES ($1, $2, $3, $4, $5, $6, $7)",
+            &[
+                &row.info.id,
+                &row.info.status.as_str(),
+                &row.info.created_ms,
+                &serde_json::to_string(&row.info)?,
+                &serde_json::to_string(&row.request)?,
+                &serde_json::to_string(&row.scenario)?,
+                &(row.info.trials as i64),
+            ],
+        )
+        .await?;
+        tx.execute(
+            "INSERT INTO work (job, item, status) SELECT $1, g, 'queued' FROM generate_series(0, $2::bigint) g",
+            &[&row.info.id, &(row.info.trials as i64)],
+        )
+        .await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    async fn job(&self, id: &str) -> Result<Option<JobRow>> {
+        let c = self.client().await?;
+        let Some(r) = c
+            .query_opt(
+                "SELECT info, status, error, started_ms, finished_ms, request, scenario FROM jobs WHERE id = $1",
+                &[&id],
+            )
+            .await?
+        else {
+            return Ok(None);
+        };
+        let mut info = job_columns(&r).view()?;
+        live_view(&mut info, Self::items(&**c, id).await?);
+        let (request, scenario): (String, String) = (r.get(5), r.get(6));
+        Ok(Some(JobRow {
+            info,
+            request: serde_json::from_str(&request)?,
+            scenario: serde_json::from_str(&scenario)?,
+        }))
+    }
+
+    async fn jobs(&self) -> Result<Vec<JobInfo>> {
+        let c = self.client().await?;
+        let rows = c
+            .query(
+                "SELECT info, status, error, started_ms, finished_ms FROM jobs ORDER BY created_ms DESC, id",
+                &[],
+            )
+            .await?;
+        let items = c
+            .query(
+                "SELECT job, item, status, owner, attempt, progress FROM work ORDER BY job, item",
+                &[],
+            )
+            .await?;
+        let mut by_job: std::collections::HashMap<String, Vec<(TrialState, Vec<f64>)>> =
+            Default::default();
+        for r in &items {
+            let progress: Option<String> = r.get(5);
+            let payoffs = match progress {
+                Some(p) => serde_json::from_str(&p)?,
+                None => Vec::new(),
+            };
+            let item: i64 = r.get(1);
+            let status: String = r.get(2);
+            by_job.entry(r.get(0)).or_default().push((
+                trial_state(item as usize, &status, r.get(3), r.get(4)),
+                payoffs,
+            ));
+        }
+        rows.iter()
+            .map(|r| {
+                let mut info = job_columns(r).view()?;
+                let items = by_job.remove(&info.id).unwrap_or_default();
+                live_view(&mut info, items);
+                Ok(info)
+            })
+            .collect()
+    }
+
+    async fn job_curve(&self, id: &str) -> Result<Option<JobCurve>> {
+        let c = self.client().await?;
+        let Some(r) = c
+            .query_opt("SELECT curve FROM jobs WHERE id = $1", &[&id])
+            .await?
+        else {
+            return Ok(None);
+        };
+        if let Some(s) = r.get::<_, Option<String>>(0) {
+            return Ok(Some(serde_json::from_str(&s)?));
+        }
+        let payoffs: Vec<Vec<f64>> = Self::items(&**c, id)
+            .await?
+            .into_iter()
+            .map(|(_, p)| p)
+            .collect();
+        let n = payoffs.len().saturating_sub(1);
+        Ok(Some(curve_of(&payoffs[..n], None)))
+    }
+
+    async fn job_plot(&self, id: &str, name: &str) -> Result<Option<Vec<u8>>> {
+        Ok(self
+            .client()
+            .await?
+            .query_opt(
+                "SELECT png FROM job_plots WHERE job = $1 AND name = $2",
+                &[&id, &name],
+            )
+            .await?
+            .map(|r| r.get(0)))
+    }
+
+    async fn cancel_job(&self, id: &str) -> Result<Option<JobInfo>> {
+        {
+            let mut c = self.client().await?;
+            let tx = c.transaction().await?;
+            let Some(r) = tx
+                .query_opt("SELECT status FROM jobs WHERE id = $1", &[&id])
+                .await?
+            else {
+                return Ok(None);
+            };
+            let status: String = r.get(0);
+            if JobStatus::parse(&status).is_some_and(JobStatus::is_final) {
+                return Err(StorageError::Final(id.to_owned(), status));
+            }
+            let now = Self::now(&tx).await?;
+            // Work rows first, then the job's: the order every transaction takes them in.
+            tx.execute(
+                "UPDATE work SET status = 'cancelled' WHERE job = $1 AND status = 'queued'",
+                &[&id],
+            )
+            .await?;
+            tx.execute("UPDATE jobs SET cancel_requested = 1 WHERE id = $1", &[&id])
+                .await?;
+            Self::settle_job(&tx, id, now).await?;
+            tx.commit().await?;
+        }
+        Ok(self.job(id).await?.map(|r| r.info))
+    }
+
+    async fn fail_job(&self, id: &str, reason: &str) -> Result<()> {
+        self.client()
+            .await?
+            .execute(
+                &format!(
+                    "UPDATE jobs SET status = 'failed', error = $2, finished_ms = ({NOW}), cancel_requested = 1
+                     WHERE id = $1 AND status IN ('queued', 'running')"
+                ),
+                &[&id, &reason],
+            )
+            .await?;
+        Ok(())
+    }
+
+    async fn claim(&self, node: &str, lease: Duration) -> Result<Option<Claim>> {
+        let mut c = self.client().await?;
+        let tx = c.transaction().await?;
+        let now = Self::now(&tx).await?;
+        Self::fail_expired(&tx, now).await?;
+        let found = tx
+            .query_opt(
+                "SELECT w.job, w.item, j.trials, w.attempt FROM work w JOIN jobs j ON j.id = w.job
+                 WHERE j.status IN ('queued', 'running') AND j.cancel_requested = 0
+                   AND (w.status = 'queued' OR (w.status = 'running' AND w.lease_until_ms < $1))
+                   AND w.attempt < $2
+                   AND (w.item < j.trials OR NOT EXISTS (
+                        SELECT 1 FROM work d WHERE d.job = w.job AND d.item < j.trials AND d.status <> 'done'))
+                 ORDER BY j.created_ms, j.id, w.item LIMIT 1
+                 FOR UPDATE OF w SKIP LOCKED",
+                &[&now, &i64::from(MAX_ATTEMPTS)],
+            )
+            .await?;
+        let claim = match found {
+            None => None,
+            Some(r) => {
+                let (job, item, trials, attempt): (String, i64, i64, i64) =
+                    (r.get(0), r.get(1), r.get(2), r.get(3));
+                let until = now + lease.as_millis() as i64;
+                tx.execute(
+                    "UPDATE work SET status = 'running', owner = $3, attempt = $4, lease_until_ms = $5, progress = NULL
+                     WHERE job = $1 AND item = $2",
+                    &[&job, &item, &node, &(attempt + 1), &until],
+                )
+                .await?;
+                tx.execute(
+                    "UPDATE jobs SET status = 'running', started_ms = COALESCE(started_ms, $2)
+                     WHERE id = $1 AND status = 'queued'",
+                    &[&job, &now],
+                )
+                .await?;
+                Some(Claim {
+                    job,
+                    item: item as usize,
+                    trials: trials as usize,
+                    attempt: (attempt + 1) as u32,
+                    node: node.to_owned(),
+                })
+            }
+        };
+        tx.commit().await?;
+        Ok(claim)
+    }
+
+    async fn renew(
+        &self,
+        claim: &Claim,
+        lease: Duration,
+        progress: Option<&[f64]>,
+    ) -> Result<Renewal> {
+        let progress = progress.map(serde_json::to_string).transpose()?;
+        let row = self
+            .client()
+            .await?
+            .query_opt(
+                &format!(
+                    "UPDATE work SET lease_until_ms = ({NOW}) + $5, progress = COALESCE($6, progress)
+                     WHERE job = $1 AND item = $2 AND attempt = $3 AND owner = $4 AND status = 'running'
+                     RETURNING (SELECT cancel_requested FROM jobs WHERE id = $1)"
+                ),
+                &[
+                    &claim.job,
+                    &(claim.item as i64),
+                    &i64::from(claim.attempt),
+                    &claim.node,
+                    &(lease.as_millis() as i64),
+                    &progress,
+                ],
+            )
+            .await?;
+        Ok(match row {
+            None => Renewal::Lost,
+            Some(r) => Renewal::Held {
+                cancel: r.get::<_, i64>(0) != 0,
+            },
+        })
+    }
+
+    async fn finish_trial(&self, claim: &Claim, result: &str) -> Result<bool> {
+        let mut c = self.client().await?;
+        let tx = c.transaction().await?;
+        let ok = Self::fenced(
+            &tx,
+            claim,
+            "status = 'done', result = $5, lease_until_ms = NULL",
+            Some(result),
+        )
+        .await?;
+        tx.commit().await?;
+        Ok(ok)
+    }
+
+    async fn end_trial(&self, claim: &Claim, end: &TrialEnd) -> Result<bool> {
+        let mut c = self.client().await?;
+        let tx = c.transaction().await?;
+        let ok = match end {
+            TrialEnd::Cancelled => {
+                Self::fenced(
+                    &tx,
+                    claim,
+                    "status = 'cancelled', lease_until_ms = NULL, error = $5",
+                    None,
+                )
+                .await?
+            }
+            TrialEnd::Failed(reason) => {
+                Self::fenced(
+                    &tx,
+                    claim,
+                    "status = 'failed', lease_until_ms = NULL, error = $5",
+                    Some(reason),
+                )
+                .await?
+            }
+            TrialEnd::Released => {
+                Self::fenced(
+                    &tx,
+                    claim,
+                    "status = 'queued', owner = NULL, lease_until_ms = NULL, progress = NULL, attempt = attempt - 1, error = $5",
+                    None,
+                )
+                .await?
+            }
+        };
+        if ok {
+            let now = Self::now(&tx).await?;
+            Self::settle_job(&tx, &claim.job, now).await?;
+        }
+        tx.commit().await?;
+        Ok(ok)
+    }
+
+    async fn trial_results(&self, job: &str) -> Result<Vec<String>> {
+        Ok(self
+            .client()
+            .await?
+            .query(
+                "SELECT w.result FROM work w JOIN jobs j ON j.id = w.job
+                 WHERE w.job = $1 AND w.item < j.trials AND w.status = 'done' ORDER BY w.item",
+                &[&job],
+            )
+            .await?
+            .iter()
+            .map(|r| r.get(0))
+            .collect())
+    }
+
+    async fn finish_job(
+        &self,
+        claim: &Claim,
+        info: &JobInfo,
+        curve: &JobCurve,
+        plots: &[(&str, Vec<u8>)],
+        policies: &[(PolicyInfo, PlayerPolicy)],
+    ) -> Result<bool> {
+        let mut c = self.client().await?;
+        let tx = c.transaction().await?;
+        if !Self::fenced(
+            &tx,
+            claim,
+            "status = 'done', lease_until_ms = NULL, error = $5",
+            None,
+        )
+        .await?
+        {
+            return Ok(false);
+        }
+        insert_policies(&tx, policies).await?;
+        for (name, png) in plots {
+            tx.execute(
+                "INSERT INTO job_plots (job, name, png) VALUES ($1, $2, $3)
+                 ON CONFLICT (job, name) DO UPDATE SET png = excluded.png",
+                &[&info.id, name, png],
+            )
+            .await?;
+        }
+        tx.execute(
+            "UPDATE jobs SET status = $2, info = $3, curve = $4, error = $5, finished_ms = $6 WHERE id = $1",
+            &[
+                &info.id,
+                &info.status.as_str(),
+                &serde_json::to_string(info)?,
+                &serde_json::to_string(curve)?,
+                &info.error,
+                &info.finished_ms,
+            ],
+        )
+        .await?;
+        tx.commit().await?;
+        Ok(true)
+    }
+
+    async fn expire_node(&self, node: &str) -> Result<usize> {
+        let mut c = self.client().await?;
+        let tx = c.transaction().await?;
+        let n = tx
+            .execute(
+                "UPDATE work SET lease_until_ms = 0 WHERE owner = $1 AND status = 'running'",
+                &[&node],
+            )
+            .await?;
+        tx.execute(
+            "UPDATE live_sessions SET lease_until_ms = 0 WHERE node = $1",
+            &[&node],
+        )
+        .await?;
+        tx.commit().await?;
+        Ok(n as usize)
+    }
+
+    async fn put_policies(&self, items: &[(PolicyInfo, PlayerPolicy)]) -> Result<()> {
+        let mut c = self.client().await?;
+        let tx = c.transaction().await?;
+        insert_policies(&tx, items).await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    async fn policy(&self, id: &str) -> Result<Option<(PolicyInfo, PlayerPolicy)>> {
+        let row = self
+            .client()
+            .await?
+            .query_opt("SELECT info, body FROM policies WHERE id = $1", &[&id])
+            .await?;
+        row.map(|r| {
+            let (i, b): (String, String) = (r.get(0), r.get(1));
+            Ok((serde_json::from_str(&i)?, serde_json::from_str(&b)?))
+        })
+        .transpose()
+    }
+
+    async fn policies(&self) -> Result<Vec<PolicyInfo>> {
+        self.client()
+            .await?
+            .query(
+                "SELECT info FROM policies ORDER BY created_ms DESC, id",
+                &[],
+            )
+            .await?
+            .iter()
+            .map(|r| Ok(serde_json::from_str(r.get::<_, &str>(0))?))
+            .collect()
+    }
+
+    async fn delete_policy(&self, id: &str) -> Result<bool> {
+        Ok(self
+            .client()
+            .await?
+            .execute("DELETE FROM policies WHERE id = $1", &[&id])
+            .await?
+            > 0)
+    }
+
+    async fn put_games(&self, records: Vec<Arc<GameRecord>>) -> Vec<Result<()>> {
+        if let Err(e) = self.check_space() {
+            return refuse_all(e, records.len());
+        }
+        let all = |e: StorageError| -> Vec<Result<()>> {
+            let msg = e.to_string();
+            (0..records.len())
+                .map(|_| Err(StorageError::Grouped(msg.clone())))
+                .collect()
+        };
+        let mut c = match self.client().await {
+            Ok(c) => c,
+            Err(e) => return all(e),
+        };
+        let tx = match c.transaction().await {
+            Ok(tx) => tx,
+            Err(e) => return all(e.into()),
+        };
+        let mut outcomes = Vec::with_capacity(records.len());
+        for (k, g) in records.iter().enumerate() {
+            // A savepoint per game: a failing row is undone alone, as on SQLite.
+            let sp = format!("g{k}");
+            let row = (|| -> Result<(String, String)> {
+                Ok((
+                    serde_json::to_string(&g.info)?,
+                    serde_json::to_string(&**g)?,
+                ))
+            })();
+            let outcome = match row {
+                Err(e) => Err(e),
+                Ok((info, record)) => {
+                    let _ = tx.batch_execute(&format!("SAVEPOINT {sp}")).await;
+                    match tx
+                        .execute(
+                            "INSERT INTO games (id, finished_ms, info, record) VALUES ($1, $2, $3, $4)",
+                            &[&g.info.id, &g.info.finished_ms, &info, &record],
+                        )
+                        .await
+                    {
+                        Ok(_) => Ok(()),
+                        Err(e) => {
+                            let _ = tx.batch_execute(&format!("ROLLBACK TO SAVEPOINT {sp}")).await;
+                            Err(StorageError::Grouped(e.to_string()))
+                        }
+                    }
+                }
+            };
+            outcomes.push(outcome);
+        }
+        match tx.commit().await {
+            Ok(()) => outcomes,
+            Err(e) => all(e.into()),
+        }
+    }
+
+    async fn game(&self, id: &str) -> Result<Option<GameRecord>> {
+        self.client()
+            .await?
+            .query_opt("SELECT record FROM games WHERE id = $1", &[&id])
+            .await?
+            .map(|r| Ok(serde_json::from_str(r.get::<_, &str>(0))?))
+            .transpose()
+    }
+
+    async fn games(&self, limit: usize) -> Result<Vec<GameInfo>> {
+        self.client()
+            .await?
+            .query(
+                "SELECT info FROM games ORDER BY finished_ms DESC, id LIMIT $1",
+                &[&(limit as i64)],
+            )
+            .await?
+            .iter()
+            .map(|r| Ok(serde_json::from_str(r.get::<_, &str>(0))?))
+            .collect()
+    }
+
+    async fn default_guards(&self) -> Result<Option<DefaultGuards>> {
+        self.client()
+            .await?
+            .query_opt("SELECT value FROM meta WHERE key = 'default_guards'", &[])
+            .await?
+            .map(|r| Ok(serde_json::from_str(r.get::<_, &str>(0))?))
+            .transpose()
+    }
+
+    async fn set_default_guards(&self, d: &DefaultGuards) -> Result<()> {
+        self.client()
+            .await?
+            .execute(
+                "INSERT INTO meta (key, value) VALUES ('default_guards', $1)
+                 ON CONFLICT (key) DO UPDATE SET value = excluded.value",
+                &[&serde_json::to_string(d)?],
+            )
+            .await?;
+        Ok(())
+    }
+
+    async fn once(&self, what: &str, node: &str) -> Result<bool> {
+        let n = self
+            .client()
+            .await?
+            .execute(
+                "INSERT INTO meta (key, value) VALUES ($1, $2) ON CONFLICT (key) DO NOTHING",
+                &[&format!("once:{what}"), &node],
+            )
+            .await?;
+        Ok(n == 1)
+    }
+
+    async fn heartbeat(&self, b: &NodeBeat) -> Result<()> {
+        self.client()
+            .await?
+            .execute(
+                &format!(
+                    "INSERT INTO nodes (name, kind, url, incarnation, started_ms, heartbeat_ms, sessions, trials)
+                     VALUES ($1, $2, $3, $4, ({NOW}), ({NOW}), $5, $6)
+                     ON CONFLICT (name) DO UPDATE SET kind = excluded.kind, url = excluded.url,
+                         started_ms = CASE WHEN nodes.incarnation = excluded.incarnation THEN nodes.started_ms ELSE excluded.started_ms END,
+                         incarnation = excluded.incarnation, heartbeat_ms = excluded.heartbeat_ms,
+                         sessions = excluded.sessions, trials = excluded.trials"
+                ),
+                &[
+                    &b.name,
+                    &b.kind,
+                    &b.url,
+                    &b.incarnation,
+                    &(b.sessions as i64),
+                    &(b.running_trials as i64),
+                ],
+            )
+            .await?;
+        Ok(())
+    }
+
+    async fn nodes(&self) -> Result<Vec<NodeRow>> {
+        let rows = self
+            .client()
+            .await?
+            .query(
+                &format!(
+                    "SELECT name, kind, url, incarnation, started_ms, heartbeat_ms, sessions, trials,
+                            ({NOW}) - heartbeat_ms FROM nodes ORDER BY name"
+                ),
+                &[],
+            )
+            .await?;
+        Ok(rows
+            .iter()
+            .map(|r| NodeRow {
+                beat: NodeBeat {
+                    name: r.get(0),
+                    kind: r.get(1),
+                    url: r.get(2),
+                    incarnation: r.get(3),
+                    sessions: r.get::<_, i64>(6) as u64,
+                    running_trials: r.get::<_, i64>(7) as u64,
+                },
+                started_ms: r.get(4),
+                heartbeat_ms: r.get(5),
+                age_ms: r.get(8),
+            })
+            .collect())
+    }
+
+    async fn publish_sessions(
+        &self,
+        node: &str,
+        changed: &[SessionRow],
+        live: &[String],
+        lease: Duration,
+    ) -> Result<()> {
+        let rows: Vec<String> = changed
+            .iter()
+            .map(|r| serde_json::to_string(&r.info))
+            .collect::<std::result::Result<_, _>>()?;
+        let mut c = self.client().await?;
+        let tx = c.transaction().await?;
+        let until = Self::now(&tx).await? + lease.as_millis() as i64;
+        for (r, info) in changed.iter().zip(&rows) {
+            tx.execute(
+                "INSERT INTO live_sessions (id, node, url, info, lease_until_ms) VALUES ($1, $2, $3, $4, $5)
+                 ON CONFLICT (id) DO UPDATE SET info = excluded.info, url = excluded.url, lease_until_ms = excluded.lease_until_ms",
+                &[&r.info.id, &node, &r.url, info, &until],
+            )
+            .await?;
+        }
+        tx.execute(
+            "DELETE FROM live_sessions WHERE node = $1 AND NOT (id = ANY($2))",
+            &[&node, &live],
+        )
+        .await?;
+        tx.execute(
+            "UPDATE live_sessions SET lease_until_ms = $2 WHERE node = $1",
+            &[&node, &until],
+        )
+        .await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    async fn sessions(&self) -> Result<Vec<(SessionRow, bool)>> {
+        self.session_rows(None).await
+    }
+
+    async fn session(&self, id: &str) -> Result<Option<(SessionRow, bool)>> {
+        Ok(self.session_rows(Some(id)).await?.pop())
+    }
+
+    async fn prune_sessions(&self, age: Duration) -> Result<usize> {
+        Ok(self
+            .client()
+            .await?
+            .execute(
+                &format!("DELETE FROM live_sessions WHERE lease_until_ms < ({NOW}) - $1"),
+                &[&(age.as_millis() as i64)],
+            )
+            .await? as usize)
+    }
+}

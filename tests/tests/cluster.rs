@@ -1,0 +1,412 @@
+//! Several nodes on one PostgreSQL, with HAProxy (deploy/haproxy.cfg, unchanged) in front: sessions
+//! land on several nodes and stream from wherever `ws_url` says; an upgrade on the wrong node is
+//! told where to go; a 10-trial job runs on every node; a node killed with SIGKILL loses its
+//! trials to the others within the lease, and its sessions turn `lost`. Every process is started
+//! here and stopped by its PID.
+
+use std::collections::{HashMap, HashSet};
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+use futures_util::StreamExt;
+use proto::api::{
+    JobInfo, JobStatus, PolicyInfo, SessionCreated, SessionInfo, SessionStatus, TrialStatus,
+};
+use serde_json::json;
+use tokio_tungstenite::tungstenite::Message;
+
+/// Seconds a trial's lease lasts in this cluster (short, so a death shows quickly).
+const LEASE_SECS: f64 = 2.0;
+/// How often an idle runner polls for work, in ms.
+const POLL_MS: u64 = 100;
+
+struct Node {
+    name: String,
+    child: Child,
+    base: String,
+}
+
+/// Processes killed by PID when the test ends, however it ends.
+struct Cluster {
+    nodes: Vec<Node>,
+    proxy: Option<Child>,
+    proxy_url: String,
+    database: String,
+    data: tempfile::TempDir,
+}
+
+impl Drop for Cluster {
+    fn drop(&mut self) {
+        for n in &mut self.nodes {
+            let _ = n.child.kill();
+            let _ = n.child.wait();
+        }
+        if let Some(p) = &mut self.proxy {
+            let _ = p.kill();
+            let _ = p.wait();
+        }
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+impl Cluster {
+    fn start_node(&self, name: &str) -> Node {
+        let mut cmd = Command::new(territory_tests::territory_bin());
+        cmd.args([
+            "serve",
+            "--bind",
+            "127.0.0.1:0",
+            "--no-bootstrap",
+            "--rest-rate",
+            "0",
+        ])
+        .args(["--database", &self.database, "--node", name])
+        .args(["--public-url", &format!("{}/n/{name}", self.proxy_url)])
+        .args([
+            "--job-threads",
+            "1",
+            "--lease-secs",
+            &LEASE_SECS.to_string(),
+        ])
+        .args([
+            "--session-lease-secs",
+            "2",
+            "--claim-poll-ms",
+            &POLL_MS.to_string(),
+        ])
+        .arg("--data")
+        .arg(self.data.path().join(name))
+        .env("RUST_LOG", "warn");
+        let (child, base) = territory_tests::spawn_serving(cmd);
+        Node {
+            name: name.into(),
+            child,
+            base,
+        }
+    }
+
+    async fn start(n: usize) -> Self {
+        let data = tempfile::tempdir().unwrap();
+        let database =
+            territory_tests::pg_database(&format!("cluster:{}", data.path().display())).await;
+        let mut c = Cluster {
+            nodes: vec![],
+            proxy: None,
+            proxy_url: format!("http://127.0.0.1:{}", free_port()),
+            database,
+            data,
+        };
+        for k in 1..=n {
+            let node = c.start_node(&format!("node{k}"));
+            c.nodes.push(node);
+        }
+        c
+    }
+
+    /// HAProxy with the project's own config, the nodes' addresses in its environment.
+    async fn start_proxy(&mut self) {
+        let bind = self.proxy_url.trim_start_matches("http://").to_owned();
+        let mut cmd = Command::new(haproxy());
+        cmd.args([
+            "-db",
+            "-f",
+            concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/haproxy.cfg"),
+        ])
+        .env("PROXY_BIND", &bind)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
+        for (k, n) in self.nodes.iter().enumerate() {
+            cmd.env(
+                format!("NODE{}_ADDR", k + 1),
+                n.base.trim_start_matches("http://"),
+            );
+        }
+        self.proxy = Some(cmd.spawn().expect("haproxy starts (tests/run installs it)"));
+        // Up once every node passes its health check through it.
+        let deadline = Instant::now() + Duration::from_secs(15);
+        let http = reqwest::Client::new();
+        loop {
+            let mut up = 0;
+            for n in &self.nodes {
+                let url = format!("{}/n/{}/health", self.proxy_url, n.name);
+                if let Ok(r) = http.get(&url).send().await
+                    && r.status() == 200
+                {
+                    up += 1;
+                }
+            }
+            if up == self.nodes.len() {
+                return;
+            }
+            assert!(Instant::now() < deadline, "haproxy did not come up");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+
+    fn node(&self, name: &str) -> &Node {
+        self.nodes.iter().find(|n| n.name == name).unwrap()
+    }
+}
+
+fn haproxy() -> String {
+    ["/usr/sbin/haproxy", "/usr/local/sbin/haproxy"]
+        .into_iter()
+        .find(|p| std::path::Path::new(p).exists())
+        .unwrap_or("haproxy")
+        .to_owned()
+}
+
+async fn get<T: serde::de::DeserializeOwned>(url: &str) -> T {
+    let r = reqwest::get(url).await.unwrap();
+    assert_eq!(r.status(), 200, "{url}");
+    r.json().await.unwrap()
+}
+
+/// States received on `ws_url` in one second.
+async fn states_in_a_second(ws_url: &str) -> usize {
+    let (mut ws, _) = tokio_tungstenite::connect_async(ws_url).await.unwrap();
+    let end = Instant::now() + Duration::from_secs(1);
+    let mut states = 0;
+    while let Ok(Some(Ok(m))) = tokio::time::timeout_at(end.into(), ws.next()).await {
+        if let Message::Text(t) = m
+            && t.as_str().starts_with("{\"type\":\"state\"")
+        {
+            states += 1;
+        }
+    }
+    states
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn three_nodes_share_sessions_and_trials_and_survive_a_kill() {
+    let mut c = Cluster::start(3).await;
+    c.start_proxy().await;
+    let proxy = c.proxy_url.clone();
+
+    // Sessions created through the proxy land on several nodes; each streams its 100 Hz to a
+    // client that connects where ws_url says (through the proxy, to the owner).
+    let mut created: Vec<SessionCreated> = vec![];
+    for _ in 0..6 {
+        // Slow bots: the game lasts long enough to be watched.
+        created.push(
+            territory_tests::post_ok(
+                &proxy,
+                "/api/sessions",
+                json!({"scenario": "paper-two-guards", "slots": [{"kind": "apollonius"}, {"kind": "apollonius"}, {"kind": "human"}]}),
+            )
+            .await,
+        );
+    }
+    let owners: HashSet<&str> = created.iter().map(|s| s.session.node.as_str()).collect();
+    assert!(owners.len() >= 2, "sessions on {owners:?}");
+    for s in &created {
+        let prefix = format!(
+            "ws://{}/n/{}/api/sessions/",
+            proxy.trim_start_matches("http://"),
+            s.session.node
+        );
+        assert!(s.ws_url.starts_with(&prefix), "{} vs {prefix}", s.ws_url);
+        assert!(s.session.id.ends_with(&format!(".{}", s.session.node)));
+    }
+    // A human slot's session waits for its player; watch one that runs: a machine-only one.
+    let bot: SessionCreated = territory_tests::post_ok(
+        &proxy,
+        "/api/sessions",
+        json!({"scenario": "paper-two-guards", "slots": [{"kind": "apollonius"}, {"kind": "apollonius"}, {"kind": "straight"}]}),
+    )
+    .await;
+    let n = states_in_a_second(&bot.ws_url).await;
+    // 100 Hz for one second; a connection's first state and the machine's scheduling give or
+    // take a few.
+    assert!(
+        (85..=110).contains(&n),
+        "{n} states in a second through the proxy"
+    );
+    created.push(bot);
+
+    // Any node lists every node's sessions, each with its owner and ws_url.
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let listed: Vec<SessionInfo> = get(&format!("{}/api/sessions", c.nodes[0].base)).await;
+    for s in &created {
+        let l = listed
+            .iter()
+            .find(|l| l.id == s.session.id)
+            .unwrap_or_else(|| panic!("{} not listed", s.session.id));
+        assert_eq!(
+            (l.node.as_str(), l.ws_url.as_str()),
+            (s.session.node.as_str(), s.ws_url.as_str())
+        );
+    }
+    // An upgrade on a node that does not own the session: 421 with the owner's URL.
+    let s = &created[0];
+    let other = c.nodes.iter().find(|n| n.name != s.session.node).unwrap();
+    let url = format!("{}{}", other.base.replacen("http", "ws", 1), s.ws_path);
+    match tokio_tungstenite::connect_async(url).await {
+        Err(tokio_tungstenite::tungstenite::Error::Http(r)) => {
+            assert_eq!(r.status().as_u16(), 421);
+            let body: proto::api::ErrorBody =
+                serde_json::from_slice(r.body().as_deref().unwrap()).unwrap();
+            assert_eq!(body.code, "wrong_node");
+            assert_eq!(
+                body.owner_url.as_deref(),
+                Some(format!("{proxy}/n/{}", s.session.node).as_str())
+            );
+        }
+        other => panic!("{other:?}"),
+    }
+    // GET of another node's session from any node says where it lives.
+    let one: SessionInfo = get(&format!("{}/api/sessions/{}", other.base, s.session.id)).await;
+    assert_eq!(one.ws_url, s.ws_url);
+
+    // A 10-trial job is claimed by every node; one node is killed mid-job.
+    let job: JobInfo = territory_tests::post_ok(
+        &proxy,
+        "/api/jobs",
+        json!({"scenario": "paper-two-guards", "trials": 10, "epochs": 150, "seed": 11}),
+    )
+    .await;
+    let jurl = format!("{}/api/jobs/{}", c.nodes[0].base, job.id);
+    let victim = "node2";
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let mut ran_on: HashSet<String> = HashSet::new();
+    // Wait for the victim to hold a trial, then kill it.
+    let held: Vec<usize> = loop {
+        let j: JobInfo = get(&jurl).await;
+        for t in &j.trial_states {
+            if let Some(n) = &t.node {
+                ran_on.insert(n.clone());
+            }
+        }
+        let held: Vec<usize> = j
+            .trial_states
+            .iter()
+            .filter(|t| t.status == TrialStatus::Running && t.node.as_deref() == Some(victim))
+            .map(|t| t.trial)
+            .collect();
+        if !held.is_empty() && j.progress.epochs_done > 0 {
+            break held;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{victim} never held a trial: {j:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    let victim_sessions: Vec<String> = created
+        .iter()
+        .filter(|s| s.session.node == victim)
+        .map(|s| s.session.id.clone())
+        .collect();
+    let pos = c.nodes.iter().position(|n| n.name == victim).unwrap();
+    let mut dead = c.nodes.remove(pos);
+    dead.child.kill().unwrap(); // SIGKILL
+    dead.child.wait().unwrap();
+    let killed = Instant::now();
+    // Its trials run elsewhere within the lease plus a poll (and a renewal's slack).
+    let mut reclaimed: HashMap<usize, Duration> = HashMap::new();
+    let final_job = loop {
+        let j: JobInfo = get(&jurl).await;
+        for t in &j.trial_states {
+            if let Some(n) = &t.node {
+                ran_on.insert(n.clone());
+            }
+            if held.contains(&t.trial)
+                && t.attempts == 2
+                && t.node.as_deref() != Some(victim)
+                && !reclaimed.contains_key(&t.trial)
+            {
+                reclaimed.insert(t.trial, killed.elapsed());
+            }
+        }
+        if j.status.is_final() {
+            break j;
+        }
+        assert!(
+            Instant::now() < killed + Duration::from_secs(60),
+            "job still {:?}",
+            j.status
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    assert_eq!(
+        final_job.status,
+        JobStatus::Succeeded,
+        "{:?}",
+        final_job.error
+    );
+    let bound = Duration::from_secs_f64(LEASE_SECS)
+        + Duration::from_millis(POLL_MS)
+        + Duration::from_secs(1);
+    for t in &held {
+        let after = reclaimed
+            .get(t)
+            .unwrap_or_else(|| panic!("trial {t} was not claimed again"));
+        assert!(
+            *after <= bound,
+            "trial {t} claimed again {after:?} after the kill (bound {bound:?})"
+        );
+    }
+    assert!(ran_on.len() >= 3, "trials ran on {ran_on:?}");
+    eprintln!(
+        "held by {victim} at the kill: {held:?}; claimed again after {reclaimed:?}; trials ran on {ran_on:?}"
+    );
+    // Exactly one policy set per trial: three learners per trial, ten trials.
+    let policies: Vec<PolicyInfo> = get(&format!("{}/api/policies", c.nodes[0].base)).await;
+    let mine: Vec<&PolicyInfo> = policies
+        .iter()
+        .filter(|p| p.job.as_deref() == Some(job.id.as_str()))
+        .collect();
+    assert_eq!(mine.len(), 30);
+    let mut per_trial: HashMap<usize, usize> = HashMap::new();
+    for p in &mine {
+        *per_trial.entry(p.trial.unwrap()).or_default() += 1;
+    }
+    assert_eq!(per_trial.len(), 10);
+    assert!(per_trial.values().all(|&n| n == 3), "{per_trial:?}");
+    // The same seed gives the same numbers whichever node ran which trial: the same job on one
+    // node alone (below) gives the same per-trial finals.
+    let finals = final_job.summary.as_ref().unwrap().trial_finals.clone();
+
+    // The dead node's sessions are reported lost, not silently gone.
+    let listed: Vec<SessionInfo> = get(&format!("{}/api/sessions", c.nodes[0].base)).await;
+    for id in &victim_sessions {
+        let l = listed
+            .iter()
+            .find(|l| &l.id == id)
+            .unwrap_or_else(|| panic!("{id} vanished"));
+        assert_eq!(l.status, SessionStatus::Lost, "{id}");
+    }
+    let nodes: Vec<proto::api::NodeInfo> = get(&format!("{}/api/nodes", c.nodes[0].base)).await;
+    let n2 = nodes.iter().find(|n| n.name == victim).unwrap();
+    assert!(!n2.alive);
+    assert!(nodes.iter().filter(|n| n.alive).count() >= 2);
+
+    // Trials of the same seed again, on node1 alone with the others stopped: each trial's
+    // stream depends on the seed and its index only, so the numbers are the same.
+    for n in c.nodes.iter_mut().filter(|n| n.name != "node1") {
+        let _ = n.child.kill();
+        let _ = n.child.wait();
+    }
+    let again: JobInfo = territory_tests::post_ok(
+        &c.node("node1").base,
+        "/api/jobs",
+        json!({"scenario": "paper-two-guards", "trials": 3, "epochs": 150, "seed": 11}),
+    )
+    .await;
+    let done = territory_tests::wait_for_job(&c.node("node1").base, &again.id, 60, |j| {
+        j.status == JobStatus::Succeeded
+    })
+    .await;
+    assert_eq!(
+        done.summary.unwrap().trial_finals,
+        finals[..3],
+        "same seed, same numbers"
+    );
+}

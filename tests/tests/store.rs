@@ -1,0 +1,432 @@
+//! The store's contract, run against both engines: SQLite (a temporary data directory) and
+//! PostgreSQL (a database of its own on the test server that `tests/run` starts). Claims, leases,
+//! fencing, cancels, the assembly, sessions and the once-per-cluster flag behave the same on both.
+
+use std::collections::HashSet;
+use std::sync::Arc;
+use std::time::Duration;
+
+use proto::Role;
+use proto::api::{
+    CreateJob, JobCurve, JobInfo, JobProgress, JobStatus, PolicyInfo, ScenarioRef, SessionInfo,
+    SessionStatus, TrialStatus,
+};
+use territory::storage::{Claim, JobRow, NodeBeat, Renewal, SessionRow, Store, TrialEnd};
+
+/// Both engines, each fresh.
+async fn engines(name: &str) -> Vec<(Arc<dyn Store>, tempfile::TempDir)> {
+    let dir = tempfile::tempdir().unwrap();
+    let sqlite = territory::storage::open(None, dir.path(), 0).await.unwrap();
+    let key = format!("{}:{name}", dir.path().display());
+    let pg_url = territory_tests::pg_database(&key).await;
+    let pg = territory::storage::open(Some(&pg_url), dir.path(), 0)
+        .await
+        .unwrap();
+    let dir2 = tempfile::tempdir().unwrap();
+    vec![(sqlite, dir), (pg, dir2)]
+}
+
+fn job(id: &str, trials: usize) -> JobRow {
+    JobRow {
+        info: JobInfo {
+            id: id.into(),
+            label: None,
+            status: JobStatus::Queued,
+            scenario: "paper-two-guards".into(),
+            trials,
+            epochs: 2,
+            seed: 3,
+            overrides: vec![],
+            progress: JobProgress {
+                epochs_done: 0,
+                epochs_total: 2 * trials,
+                mean_payoff: None,
+            },
+            error: None,
+            created_ms: 1,
+            started_ms: None,
+            finished_ms: None,
+            summary: None,
+            policies: vec![],
+            trial_states: vec![],
+        },
+        request: CreateJob {
+            scenario: ScenarioRef::Name("paper-two-guards".into()),
+            trials,
+            epochs: 2,
+            seed: 3,
+            overrides: vec![],
+            guards: None,
+            invader: None,
+            slots: None,
+            label: None,
+        },
+        scenario: territory::game::builtin("paper-two-guards").unwrap(),
+    }
+}
+
+const LEASE: Duration = Duration::from_secs(30);
+
+fn policy(job: &str, trial: usize) -> (PolicyInfo, proto::PlayerPolicy) {
+    (
+        PolicyInfo {
+            id: format!("p-{job}-{trial}"),
+            role: Role::Guard,
+            slot: 0,
+            scenario: "paper-two-guards".into(),
+            job: Some(job.into()),
+            trial: Some(trial),
+            payoff: None,
+            source: proto::api::PolicySource::Job,
+            parent: None,
+            rules: 1,
+            created_ms: 1,
+        },
+        proto::PlayerPolicy {
+            slot: 0,
+            role: Role::Guard,
+            inputs: vec![],
+            actor: vec![0.0],
+            critic: vec![0.0],
+        },
+    )
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn eight_claimers_take_each_trial_once_and_the_assembly_waits_for_all() {
+    for (store, _dir) in engines("claims").await {
+        let engine = store.engine();
+        store.put_job(&job("j-1", 6)).await.unwrap();
+        // Eight claimers at once: six trials, each claimed by exactly one.
+        let claims: Vec<Option<Claim>> = futures_util::future::join_all((0..8).map(|k| {
+            let store = store.clone();
+            async move { store.claim(&format!("n{k}"), LEASE).await.unwrap() }
+        }))
+        .await;
+        let got: Vec<Claim> = claims.into_iter().flatten().collect();
+        let items: HashSet<usize> = got.iter().map(|c| c.item).collect();
+        assert_eq!(items, (0..6).collect(), "{engine}: {got:?}");
+        // The assembly is not claimable while trials are unfinished.
+        assert!(
+            store.claim("late", LEASE).await.unwrap().is_none(),
+            "{engine}"
+        );
+        let j = store.job("j-1").await.unwrap().unwrap().info;
+        assert_eq!(j.status, JobStatus::Running, "{engine}");
+        assert!(
+            j.trial_states
+                .iter()
+                .all(|t| t.status == TrialStatus::Running && t.attempts == 1)
+        );
+        // Progress written with a renewal shows in the job's view and curve.
+        assert_eq!(
+            store
+                .renew(&got[0], LEASE, Some(&[1.0, 2.0]))
+                .await
+                .unwrap(),
+            Renewal::Held { cancel: false }
+        );
+        let j = store.job("j-1").await.unwrap().unwrap().info;
+        assert_eq!(j.progress.epochs_done, 2, "{engine}");
+        let curve = store.job_curve("j-1").await.unwrap().unwrap();
+        assert_eq!(curve.mean, vec![1.0, 2.0], "{engine}");
+        for c in &got {
+            assert!(
+                store
+                    .finish_trial(c, &format!("{{\"t\":{}}}", c.item))
+                    .await
+                    .unwrap()
+            );
+        }
+        let a = store.claim("assembler", LEASE).await.unwrap().unwrap();
+        assert!(a.is_assembly(), "{engine}: {a:?}");
+        assert_eq!(
+            store.trial_results("j-1").await.unwrap(),
+            (0..6).map(|t| format!("{{\"t\":{t}}}")).collect::<Vec<_>>()
+        );
+        let mut info = store.job("j-1").await.unwrap().unwrap().info;
+        info.status = JobStatus::Succeeded;
+        info.finished_ms = Some(5);
+        let policies: Vec<_> = (0..6).map(|t| policy("j-1", t)).collect();
+        let curve = JobCurve {
+            mean: vec![1.0],
+            stderr: vec![0.0],
+            optimal: Some(5.0),
+        };
+        assert!(
+            store
+                .finish_job(&a, &info, &curve, &[("payoff.png", vec![1, 2])], &policies)
+                .await
+                .unwrap()
+        );
+        let j = store.job("j-1").await.unwrap().unwrap().info;
+        assert_eq!(j.status, JobStatus::Succeeded, "{engine}");
+        assert_eq!(store.policies().await.unwrap().len(), 6, "{engine}");
+        assert_eq!(store.job_curve("j-1").await.unwrap(), Some(curve));
+        assert_eq!(
+            store.job_plot("j-1", "payoff.png").await.unwrap(),
+            Some(vec![1, 2])
+        );
+        assert!(store.claim("idle", LEASE).await.unwrap().is_none());
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_expired_lease_is_claimed_again_and_the_old_holder_is_fenced_off() {
+    for (store, _dir) in engines("fence").await {
+        let engine = store.engine();
+        store.put_job(&job("j-2", 1)).await.unwrap();
+        let short = Duration::from_millis(150);
+        let old = store.claim("a", short).await.unwrap().unwrap();
+        // Within the lease nobody else gets it.
+        assert!(store.claim("b", short).await.unwrap().is_none(), "{engine}");
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let new = store.claim("b", LEASE).await.unwrap().unwrap();
+        assert_eq!((new.item, new.attempt), (0, 2), "{engine}");
+        // The presumed-dead holder comes back: it can neither renew nor write.
+        assert_eq!(
+            store.renew(&old, LEASE, Some(&[9.0])).await.unwrap(),
+            Renewal::Lost,
+            "{engine}"
+        );
+        assert!(!store.finish_trial(&old, "{\"old\":1}").await.unwrap());
+        assert!(
+            !store
+                .end_trial(&old, &TrialEnd::Failed("x".into()))
+                .await
+                .unwrap()
+        );
+        assert!(store.finish_trial(&new, "{\"new\":1}").await.unwrap());
+        assert_eq!(store.trial_results("j-2").await.unwrap(), ["{\"new\":1}"]);
+        let t = &store.job("j-2").await.unwrap().unwrap().info.trial_states[0];
+        assert_eq!(
+            (t.status, t.attempts, t.node.as_deref()),
+            (TrialStatus::Succeeded, 2, Some("b"))
+        );
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_trial_whose_node_dies_three_times_fails_its_job_with_the_reason() {
+    for (store, _dir) in engines("attempts").await {
+        let engine = store.engine();
+        store.put_job(&job("j-3", 2)).await.unwrap();
+        let short = Duration::from_millis(50);
+        for attempt in 1..=3 {
+            // Trial 1 keeps a long lease from its one claim; trial 0 dies each time.
+            let c = store
+                .claim(&format!("dying{attempt}"), short)
+                .await
+                .unwrap()
+                .unwrap();
+            assert_eq!((c.item, c.attempt), (0, attempt), "{engine}");
+            if attempt == 1 {
+                let other = store.claim("steady", LEASE).await.unwrap().unwrap();
+                assert_eq!(other.item, 1);
+            }
+            tokio::time::sleep(Duration::from_millis(120)).await;
+        }
+        assert!(
+            store.claim("next", LEASE).await.unwrap().is_none(),
+            "{engine}"
+        );
+        let j = store.job("j-3").await.unwrap().unwrap().info;
+        assert_eq!(j.status, JobStatus::Failed, "{engine}");
+        let e = j.error.unwrap();
+        assert!(
+            e.contains("trial 0 lost its node 3 times (last: dying3)"),
+            "{engine}: {e}"
+        );
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cancel_reaches_running_trials_through_their_renewal() {
+    for (store, _dir) in engines("cancel").await {
+        let engine = store.engine();
+        // A queued job is cancelled at once.
+        store.put_job(&job("j-q", 2)).await.unwrap();
+        let j = store.cancel_job("j-q").await.unwrap().unwrap();
+        assert_eq!(j.status, JobStatus::Cancelled, "{engine}");
+        assert!(matches!(
+            store.cancel_job("j-q").await,
+            Err(territory::storage::StorageError::Final(..))
+        ));
+        assert!(store.cancel_job("j-none").await.unwrap().is_none());
+        // A running one: its holder hears it when it renews, stops, and the job is cancelled.
+        store.put_job(&job("j-r", 2)).await.unwrap();
+        let c = store.claim("a", LEASE).await.unwrap().unwrap();
+        let j = store.cancel_job("j-r").await.unwrap().unwrap();
+        assert_eq!(j.status, JobStatus::Running, "{engine}");
+        assert_eq!(
+            store.renew(&c, LEASE, None).await.unwrap(),
+            Renewal::Held { cancel: true }
+        );
+        assert!(store.claim("b", LEASE).await.unwrap().is_none(), "{engine}");
+        assert!(store.end_trial(&c, &TrialEnd::Cancelled).await.unwrap());
+        let j = store.job("j-r").await.unwrap().unwrap().info;
+        assert_eq!(j.status, JobStatus::Cancelled, "{engine}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_released_trial_goes_back_uncounted_and_a_restarted_node_frees_its_leases() {
+    for (store, _dir) in engines("release").await {
+        let engine = store.engine();
+        store.put_job(&job("j-4", 2)).await.unwrap();
+        let c = store.claim("a", LEASE).await.unwrap().unwrap();
+        assert!(store.end_trial(&c, &TrialEnd::Released).await.unwrap());
+        let again = store.claim("b", LEASE).await.unwrap().unwrap();
+        assert_eq!((again.item, again.attempt), (0, 1), "{engine}");
+        // Node b starts again under its name: its lease is free at once, and fenced.
+        assert_eq!(store.expire_node("b").await.unwrap(), 1, "{engine}");
+        let third = store.claim("b", LEASE).await.unwrap().unwrap();
+        assert_eq!((third.item, third.attempt), (0, 2), "{engine}");
+        assert_eq!(
+            store.renew(&again, LEASE, None).await.unwrap(),
+            Renewal::Lost
+        );
+        // A failed trial fails the job, and stops the rest at their renewal.
+        let other = store.claim("c", LEASE).await.unwrap().unwrap();
+        assert!(
+            store
+                .end_trial(&third, &TrialEnd::Failed("boom".into()))
+                .await
+                .unwrap()
+        );
+        let j = store.job("j-4").await.unwrap().unwrap().info;
+        assert_eq!(
+            (j.status, j.error.as_deref()),
+            (JobStatus::Failed, Some("boom"))
+        );
+        assert_eq!(
+            store.renew(&other, LEASE, None).await.unwrap(),
+            Renewal::Held { cancel: true }
+        );
+    }
+}
+
+fn session(id: &str, node: &str) -> SessionRow {
+    SessionRow {
+        info: SessionInfo {
+            id: id.into(),
+            scenario: "paper-two-guards".into(),
+            status: SessionStatus::Running,
+            tick: 1,
+            time: 0.01,
+            speed: 1.0,
+            slots: vec![],
+            spectators: 0,
+            games: 0,
+            created_ms: 1,
+            node: node.into(),
+            ws_url: String::new(),
+        },
+        url: format!("http://{node}.example"),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sessions_are_listed_until_their_lease_lapses_then_lost() {
+    for (store, _dir) in engines("sessions").await {
+        let engine = store.engine();
+        let rows = [session("s-1.a", "a"), session("s-2.a", "a")];
+        let ids: Vec<String> = rows.iter().map(|r| r.info.id.clone()).collect();
+        store
+            .publish_sessions("a", &rows, &ids, Duration::from_millis(200))
+            .await
+            .unwrap();
+        store
+            .publish_sessions("b", &[session("s-3.b", "b")], &["s-3.b".into()], LEASE)
+            .await
+            .unwrap();
+        let all = store.sessions().await.unwrap();
+        assert_eq!(all.len(), 3, "{engine}");
+        assert!(all.iter().all(|(_, lost)| !lost));
+        // Node a ends one session and renews the other (nothing changed: no row rewritten).
+        store
+            .publish_sessions("a", &[], &ids[..1], Duration::from_millis(200))
+            .await
+            .unwrap();
+        assert!(store.session("s-2.a").await.unwrap().is_none(), "{engine}");
+        // Node a dies: its session turns lost once the lease lapses; b's does not.
+        tokio::time::sleep(Duration::from_millis(350)).await;
+        let (row, lost) = store.session("s-1.a").await.unwrap().unwrap();
+        assert!(lost, "{engine}");
+        assert_eq!(row.url, "http://a.example");
+        assert!(!store.session("s-3.b").await.unwrap().unwrap().1);
+        assert_eq!(
+            store
+                .prune_sessions(Duration::from_millis(1))
+                .await
+                .unwrap(),
+            1
+        );
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn once_is_once_and_nodes_beat() {
+    for (store, _dir) in engines("nodes").await {
+        let engine = store.engine();
+        let winners: Vec<bool> = futures_util::future::join_all((0..4).map(|k| {
+            let store = store.clone();
+            async move { store.once("bootstrap", &format!("n{k}")).await.unwrap() }
+        }))
+        .await;
+        assert_eq!(winners.iter().filter(|w| **w).count(), 1, "{engine}");
+        let beat = NodeBeat {
+            name: "n1".into(),
+            kind: "node".into(),
+            url: Some("http://n1".into()),
+            incarnation: "i1".into(),
+            sessions: 3,
+            running_trials: 1,
+        };
+        store.heartbeat(&beat).await.unwrap();
+        store.heartbeat(&beat).await.unwrap();
+        let nodes = store.nodes().await.unwrap();
+        assert_eq!(nodes.len(), 1, "{engine}");
+        assert_eq!(nodes[0].beat, beat);
+        assert!(nodes[0].age_ms < 5_000, "{engine}: {:?}", nodes[0]);
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_batch_of_games_fails_row_by_row() {
+    for (store, _dir) in engines("games").await {
+        let engine = store.engine();
+        let game = |id: &str, t: i64| proto::api::GameRecord {
+            info: proto::api::GameInfo {
+                id: id.into(),
+                session: "s".into(),
+                scenario: "paper-two-guards".into(),
+                players: vec![],
+                outcome: proto::Outcome::Captured,
+                payoff: 1.0,
+                optimal_payoff: 2.0,
+                time: 1.0,
+                steps: 1,
+                finished_ms: t,
+            },
+            scenario: territory::game::builtin("paper-two-guards").unwrap(),
+            trajectory: proto::api::TrajectoryData {
+                dt: 0.01,
+                frames: vec![],
+            },
+        };
+        let first = store.put_games(vec![Arc::new(game("g-1", 1))]).await;
+        assert!(first[0].is_ok(), "{engine}: {first:?}");
+        let out = store
+            .put_games(vec![
+                Arc::new(game("g-2", 2)),
+                Arc::new(game("g-1", 3)),
+                Arc::new(game("g-3", 4)),
+            ])
+            .await;
+        let ok: Vec<bool> = out.iter().map(Result::is_ok).collect();
+        assert_eq!(ok, [true, false, true], "{engine}: {out:?}");
+        assert_eq!(store.games(10).await.unwrap().len(), 3, "{engine}");
+        assert_eq!(store.totals().await.unwrap().games, 3);
+    }
+}
