@@ -318,3 +318,40 @@ fn eval_takes_a_hand_written_scenario_without_training_regions() {
     // The paper's test starts: optimal play against optimal play gives its payoff.
     assert!((v["payoff"].as_f64().unwrap() - 5.17).abs() < 0.05, "{v}");
 }
+
+#[test]
+fn a_bad_or_unreachable_database_stops_the_start_with_the_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().to_str().unwrap();
+    let run = |db: &str, cmd: &str| {
+        let start = std::time::Instant::now();
+        let out = territory(&[
+            cmd,
+            "--bind",
+            "127.0.0.1:0",
+            "--data",
+            data,
+            "--database",
+            db,
+        ]);
+        (out, start.elapsed())
+    };
+    let (out, _) = run("mysql://localhost/x", "serve");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("unsupported database URL") && err.contains("postgres://"),
+        "{err}"
+    );
+    // Nothing listens on port 1: refused at once, not after a hang.
+    for cmd in ["serve", "worker"] {
+        let (out, took) = run("postgres://territory@127.0.0.1:1/territory", cmd);
+        assert!(!out.status.success(), "{cmd}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("cannot open the store") && err.contains("database"),
+            "{cmd}: {err}"
+        );
+        assert!(took < std::time::Duration::from_secs(15), "{cmd}: {took:?}");
+    }
+}

@@ -383,6 +383,23 @@ async fn three_nodes_share_sessions_and_trials_and_survive_a_kill() {
             .unwrap_or_else(|| panic!("{id} vanished"));
         assert_eq!(l.status, SessionStatus::Lost, "{id}");
     }
+    // The metrics of a node that claimed and ticked.
+    let text = reqwest::get(format!("{}/metrics", c.nodes[0].base))
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    for name in [
+        "territory_claims_total",
+        "territory_ticks_total",
+        "territory_sessions",
+        "territory_jobs{status=\"succeeded\"}",
+        "territory_trials{status=\"succeeded\"}",
+        "territory_store_seconds_bucket{op=\"claim\"",
+    ] {
+        assert!(text.contains(name), "/metrics lacks {name}:\n{text}");
+    }
     let nodes: Vec<proto::api::NodeInfo> = get(&format!("{}/api/nodes", c.nodes[0].base)).await;
     let n2 = nodes.iter().find(|n| n.name == victim).unwrap();
     assert!(!n2.alive);
@@ -409,4 +426,118 @@ async fn three_nodes_share_sessions_and_trials_and_survive_a_kill() {
         finals[..3],
         "same seed, same numbers"
     );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn workers_train_for_the_nodes_and_the_first_start_guards_are_trained_once() {
+    let data = tempfile::tempdir().unwrap();
+    let database =
+        territory_tests::pg_database(&format!("workers:{}", data.path().display())).await;
+    // Two nodes that run no trials, both asking for the default guards on a first start, and
+    // one worker that runs them all.
+    let mut procs = vec![];
+    let mut bases = vec![];
+    for name in ["api1", "api2"] {
+        let mut cmd = Command::new(territory_tests::territory_bin());
+        cmd.args([
+            "serve",
+            "--bind",
+            "127.0.0.1:0",
+            "--rest-rate",
+            "0",
+            "--job-threads",
+            "0",
+        ])
+        .args([
+            "--database",
+            &database,
+            "--node",
+            name,
+            "--claim-poll-ms",
+            "100",
+        ])
+        .arg("--data")
+        .arg(data.path().join(name))
+        .env("RUST_LOG", "warn");
+        let (child, base) = territory_tests::spawn_serving(cmd);
+        procs.push(child);
+        bases.push(base);
+    }
+    let mut cmd = Command::new(territory_tests::territory_bin());
+    cmd.args([
+        "worker",
+        "--database",
+        &database,
+        "--node",
+        "w1",
+        "--threads",
+        "2",
+    ])
+    .args(["--bind", "127.0.0.1:0", "--claim-poll-ms", "100"])
+    .env("RUST_LOG", "warn")
+    .stdout(std::process::Stdio::piped())
+    .stderr(std::process::Stdio::null());
+    let mut worker = cmd.spawn().unwrap();
+    let line = {
+        use std::io::BufRead;
+        let mut line = String::new();
+        std::io::BufReader::new(worker.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        line
+    };
+    let worker_base = line.trim().rsplit_once(' ').unwrap().1.to_owned();
+    procs.push(worker);
+    struct Kill(Vec<Child>);
+    impl Drop for Kill {
+        fn drop(&mut self) {
+            for c in &mut self.0 {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+        }
+    }
+    let _procs = Kill(procs);
+    let health: serde_json::Value = get(&format!("{worker_base}/health")).await;
+    assert_eq!(
+        (health["kind"].as_str(), health["node"].as_str()),
+        (Some("worker"), Some("w1"))
+    );
+    // The default guards appear on both nodes, trained by one job.
+    let deadline = Instant::now() + Duration::from_secs(90);
+    loop {
+        let d: proto::api::DefaultGuards = get(&format!("{}/api/policies/default", bases[1])).await;
+        if d.policies.len() == 2 {
+            break;
+        }
+        assert!(Instant::now() < deadline, "no default guards after 90 s");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    let jobs: Vec<JobInfo> = get(&format!("{}/api/jobs", bases[0])).await;
+    assert_eq!(jobs.len(), 1, "one bootstrap job for the cluster: {jobs:?}");
+    assert!(
+        jobs[0]
+            .trial_states
+            .iter()
+            .all(|t| t.node.as_deref() == Some("w1")),
+        "{:?}",
+        jobs[0].trial_states
+    );
+    let nodes: Vec<proto::api::NodeInfo> = get(&format!("{}/api/nodes", bases[0])).await;
+    let kinds: Vec<(&str, &str)> = nodes
+        .iter()
+        .map(|n| (n.name.as_str(), n.kind.as_str()))
+        .collect();
+    assert_eq!(
+        kinds,
+        [("api1", "node"), ("api2", "node"), ("w1", "worker")]
+    );
+    assert!(nodes.iter().all(|n| n.alive));
+    let text = reqwest::get(format!("{worker_base}/metrics"))
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert!(text.contains("territory_claims_total"), "{text}");
 }

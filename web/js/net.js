@@ -181,6 +181,8 @@ export class LiveConnection {
   }
 
   retry(reason) {
+    // Not known yet where the session lives: ask again before the next attempt.
+    if (!this.url) this.asked = false;
     const delay = backoffDelay(this.attempt++);
     this.onConnection('reconnecting', { delay, reason, attempt: this.attempt });
     clearTimeout(this.timer);

@@ -165,6 +165,21 @@ pub async fn create_session(
         countdown: req.countdown,
     };
     let (handle, tokens) = s.sessions.create(new).await?;
+    // Published at once (the node's beat renews it every second): a GET that the front door
+    // sends to another node right after this answer finds it.
+    let node = s.sessions.node();
+    let live: Vec<String> = s.sessions.list().into_iter().map(|i| i.id).collect();
+    let row = crate::storage::SessionRow {
+        info: handle.info(),
+        url: node.public_url.clone(),
+    };
+    if let Err(e) = s
+        .storage
+        .publish_sessions(&node.name, &[row], &live, s.session_lease)
+        .await
+    {
+        tracing::warn!(error = %e, "publishing a new session failed; the next beat retries");
+    }
     let ws_path = format!("/api/sessions/{}/ws", handle.id);
     Ok((
         StatusCode::CREATED,

@@ -70,9 +70,18 @@ impl Jobs {
                 _ = shutdown.cancelled() => return,
                 p = slots.clone().acquire_owned() => match p { Ok(p) => p, Err(_) => return },
             };
-            match self.store.claim(&self.node, self.cfg.lease).await {
+            let t0 = std::time::Instant::now();
+            let claimed = self.store.claim(&self.node, self.cfg.lease).await;
+            metrics::histogram!("territory_store_seconds", "op" => "claim")
+                .record(t0.elapsed().as_secs_f64());
+            match claimed {
                 Ok(Some(claim)) => {
                     metrics::counter!("territory_claims_total").increment(1);
+                    if claim.attempt > 1 {
+                        // Its previous holder's lease ran out (or it stopped and handed it back
+                        // on a restart under the same name).
+                        metrics::counter!("territory_lease_expiries_total").increment(1);
+                    }
                     tracing::info!(
                         job = claim.job,
                         item = claim.item,
@@ -225,7 +234,11 @@ impl Jobs {
                         let mut g = progress.lock().unwrap_or_else(|e| e.into_inner());
                         std::mem::take(&mut g.1).then(|| g.0.clone())
                     };
-                    match self.store.renew(claim, self.cfg.lease, payoffs.as_deref()).await {
+                    let t0 = std::time::Instant::now();
+                    let renewed = self.store.renew(claim, self.cfg.lease, payoffs.as_deref()).await;
+                    metrics::histogram!("territory_store_seconds", "op" => "renew")
+                        .record(t0.elapsed().as_secs_f64());
+                    match renewed {
                         Ok(Renewal::Held { cancel: true }) => cancel.store(true, Ordering::SeqCst),
                         Ok(Renewal::Held { cancel: false }) => {
                             metrics::counter!("territory_lease_renewals_total").increment(1);

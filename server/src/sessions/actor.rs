@@ -50,6 +50,10 @@ impl Actor {
         self.publish_state();
         let closed = self.handle.closed.clone();
         let mut closed = std::pin::pin!(closed.cancelled_owned());
+        // Handles fetched once: counting a tick is one atomic add.
+        let ticks = metrics::counter!("territory_ticks_total");
+        let late_ticks = metrics::counter!("territory_ticks_late_total");
+        let skipped = metrics::counter!("territory_ticks_skipped_total");
         loop {
             tokio::select! {
                 _ = &mut closed => break,
@@ -69,8 +73,12 @@ impl Actor {
                 }
                 due = interval.tick() => {
                     let late = due.elapsed();
+                    ticks.increment(1);
                     if late > tick * 100 {
+                        skipped.increment((late.as_nanos() / tick.as_nanos().max(1)) as u64);
                         interval.reset();
+                    } else if late > tick {
+                        late_ticks.increment(1);
                     }
                     if !self.tick() {
                         break;

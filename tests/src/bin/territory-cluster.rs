@@ -24,7 +24,9 @@ async fn main() -> anyhow::Result<()> {
         Some("claims") => claims(arg(1, 8.0) as usize).await,
         Some("failover") => failover(arg(1, 10.0) as usize, arg(2, 3.0)).await,
         Some("scale") => scale(arg(1, 500.0) as usize).await,
-        _ => anyhow::bail!("usage: territory-cluster claims [CLAIMERS] | failover [KILLS] [LEASE_SECS] | scale [EPOCHS]"),
+        _ => anyhow::bail!(
+            "usage: territory-cluster claims [CLAIMERS] | failover [KILLS] [LEASE_SECS] | scale [EPOCHS]"
+        ),
     }
 }
 
@@ -70,7 +72,8 @@ fn row(id: &str, trials: usize, epochs: usize) -> JobRow {
 /// Claims and finishes (two transactions per item) as fast as `claimers` tasks can.
 async fn claims(claimers: usize) -> anyhow::Result<()> {
     let url = territory_tests::pg_database(&format!("bench-claims-{}", std::process::id())).await;
-    let store: Arc<dyn Store> = territory::storage::open(Some(&url), std::path::Path::new("."), 0).await?;
+    let store: Arc<dyn Store> =
+        territory::storage::open(Some(&url), std::path::Path::new("."), 0).await?;
     let jobs = 200;
     for k in 0..jobs {
         store.put_job(&row(&format!("j-{k}"), 50, 1)).await?;
@@ -86,7 +89,10 @@ async fn claims(claimers: usize) -> anyhow::Result<()> {
                 while let Some(claim) = store.claim(&node, Duration::from_secs(30)).await.unwrap() {
                     if claim.is_assembly() {
                         // Assemblies are claimable only once a job's trials are done; leave them.
-                        store.end_trial(&claim, &territory::storage::TrialEnd::Cancelled).await.unwrap();
+                        store
+                            .end_trial(&claim, &territory::storage::TrialEnd::Cancelled)
+                            .await
+                            .unwrap();
                         continue;
                     }
                     assert!(store.finish_trial(&claim, "{}").await.unwrap());
@@ -120,19 +126,34 @@ impl Drop for Proc {
 
 fn node(database: &str, name: &str, data: &std::path::Path, extra: &[&str]) -> (Proc, String) {
     let mut cmd = Command::new(territory_tests::territory_bin());
-    cmd.args(["serve", "--bind", "127.0.0.1:0", "--no-bootstrap", "--rest-rate", "0"])
-        .args(["--database", database, "--node", name])
-        .args(extra)
-        .arg("--data")
-        .arg(data.join(name))
-        .env("RUST_LOG", "warn");
+    cmd.args([
+        "serve",
+        "--bind",
+        "127.0.0.1:0",
+        "--no-bootstrap",
+        "--rest-rate",
+        "0",
+    ])
+    .args(["--database", database, "--node", name])
+    .args(extra)
+    .arg("--data")
+    .arg(data.join(name))
+    .env("RUST_LOG", "warn");
     let (child, base) = territory_tests::spawn_serving(cmd);
     (Proc(child), base)
 }
 
 fn worker(database: &str, name: &str) -> Proc {
     let child = Command::new(territory_tests::territory_bin())
-        .args(["worker", "--database", database, "--node", name, "--threads", "1"])
+        .args([
+            "worker",
+            "--database",
+            database,
+            "--node",
+            name,
+            "--threads",
+            "1",
+        ])
         .args(["--bind", "127.0.0.1:0"])
         .env("RUST_LOG", "warn")
         .stdout(std::process::Stdio::null())
@@ -152,15 +173,28 @@ async fn job(base: &str, trials: usize, epochs: usize, seed: u64) -> JobInfo {
 }
 
 async fn get_job(base: &str, id: &str) -> JobInfo {
-    reqwest::get(format!("{base}/api/jobs/{id}")).await.unwrap().json().await.unwrap()
+    reqwest::get(format!("{base}/api/jobs/{id}"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap()
 }
 
 /// Kills the node holding a trial, `kills` times, and times until another node runs it.
 async fn failover(kills: usize, lease: f64) -> anyhow::Result<()> {
     let data = tempfile::tempdir()?;
-    let url = territory_tests::pg_database(&format!("bench-failover-{}", data.path().display())).await;
+    let url =
+        territory_tests::pg_database(&format!("bench-failover-{}", data.path().display())).await;
     let lease_arg = lease.to_string();
-    let extra = ["--job-threads", "1", "--lease-secs", lease_arg.as_str(), "--claim-poll-ms", "500"];
+    let extra = [
+        "--job-threads",
+        "1",
+        "--lease-secs",
+        lease_arg.as_str(),
+        "--claim-poll-ms",
+        "500",
+    ];
     let (_keeper, base) = node(&url, "keeper", data.path(), &extra);
     let mut times = Vec::new();
     for k in 0..kills {
@@ -168,14 +202,17 @@ async fn failover(kills: usize, lease: f64) -> anyhow::Result<()> {
         // Two long trials: the keeper takes one, the victim the other.
         let j = job(&base, 2, 100_000, k as u64).await;
         let deadline = Instant::now() + Duration::from_secs(30);
-        let trial = loop {
-            let info = get_job(&base, &j.id).await;
-            if let Some(t) = info.trial_states.iter().find(|t| t.node.as_deref() == Some("victim") && t.status == TrialStatus::Running) {
-                break t.trial;
-            }
-            anyhow::ensure!(Instant::now() < deadline, "the victim never held a trial");
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        };
+        let trial =
+            loop {
+                let info = get_job(&base, &j.id).await;
+                if let Some(t) = info.trial_states.iter().find(|t| {
+                    t.node.as_deref() == Some("victim") && t.status == TrialStatus::Running
+                }) {
+                    break t.trial;
+                }
+                anyhow::ensure!(Instant::now() < deadline, "the victim never held a trial");
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            };
         // The keeper is busy with the other trial; a standby node, idle and polling, is the one
         // that takes the victim's trial over.
         let (_standby, _) = node(&url, &format!("standby{k}"), data.path(), &extra);
@@ -189,13 +226,24 @@ async fn failover(kills: usize, lease: f64) -> anyhow::Result<()> {
             if t.attempts == 2 && t.status == TrialStatus::Running {
                 break;
             }
-            anyhow::ensure!(killed.elapsed() < Duration::from_secs(120), "not claimed again");
+            anyhow::ensure!(
+                killed.elapsed() < Duration::from_secs(120),
+                "not claimed again"
+            );
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
         let took = killed.elapsed();
-        println!("kill {k}: trial {trial} running again after {:.2} s", took.as_secs_f64());
+        println!(
+            "kill {k}: trial {trial} running again after {:.2} s",
+            took.as_secs_f64()
+        );
         times.push(took.as_secs_f64());
-        let _ = territory_tests::post_to(&base, &format!("/api/jobs/{}/cancel", j.id), serde_json::json!({})).await;
+        let _ = territory_tests::post_to(
+            &base,
+            &format!("/api/jobs/{}/cancel", j.id),
+            serde_json::json!({}),
+        )
+        .await;
     }
     times.sort_by(f64::total_cmp);
     println!(
@@ -211,13 +259,18 @@ async fn failover(kills: usize, lease: f64) -> anyhow::Result<()> {
 async fn scale(epochs: usize) -> anyhow::Result<()> {
     for workers in 1..=3 {
         let data = tempfile::tempdir()?;
-        let url = territory_tests::pg_database(&format!("bench-scale-{}", data.path().display())).await;
+        let url =
+            territory_tests::pg_database(&format!("bench-scale-{}", data.path().display())).await;
         // A node that serves the API and runs no trials itself.
         let (_api, base) = node(&url, "api", data.path(), &["--job-threads", "0"]);
-        let _workers: Vec<Proc> = (0..workers).map(|w| worker(&url, &format!("w{w}"))).collect();
+        let _workers: Vec<Proc> = (0..workers)
+            .map(|w| worker(&url, &format!("w{w}")))
+            .collect();
         let t0 = Instant::now();
         let j = job(&base, 10, epochs, 1).await;
-        let done = territory_tests::wait_for_job(&base, &j.id, 1800, |j| j.status == JobStatus::Succeeded).await;
+        let done =
+            territory_tests::wait_for_job(&base, &j.id, 1800, |j| j.status == JobStatus::Succeeded)
+                .await;
         let secs = t0.elapsed().as_secs_f64();
         let s = done.summary.unwrap();
         println!(

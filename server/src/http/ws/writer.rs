@@ -87,7 +87,8 @@ async fn stream<S: futures_util::Sink<Message> + Unpin>(sink: &mut S, w: Wiring)
                 Ok(f) => frame_message(f, overlay_on()),
                 // A slow reader skips to the newest state, and gets the status (and the end of
                 // the game) it may have missed.
-                Err(broadcast::error::RecvError::Lagged(_)) => {
+                Err(broadcast::error::RecvError::Lagged(n)) => {
+                    metrics::counter!("territory_states_dropped_total").increment(n);
                     resync = session.resync();
                     match resync.pop() {
                         Some(m) => Message::Text(m),
@@ -123,7 +124,8 @@ async fn stream<S: futures_util::Sink<Message> + Unpin>(sink: &mut S, w: Wiring)
             }
             return match feed_rx.try_recv() {
                 Ok(f) => Some(frame_message(f, overlay_on())),
-                Err(broadcast::error::TryRecvError::Lagged(_)) => {
+                Err(broadcast::error::TryRecvError::Lagged(n)) => {
+                    metrics::counter!("territory_states_dropped_total").increment(n);
                     resync = session.resync();
                     continue;
                 }
@@ -196,6 +198,7 @@ async fn send_batch<S: futures_util::Sink<Message> + Unpin>(
         next = ready();
     }
     flush(sink, stall).await?;
+    metrics::counter!("territory_ws_messages_sent_total").increment(sent as u64);
     Ok(closing)
 }
 
