@@ -130,14 +130,18 @@ async fn eight_claimers_take_each_trial_once_and_the_assembly_waits_for_all() {
         assert_eq!(j.progress.epochs_done, 2, "{engine}");
         let curve = store.job_curve("j-1").await.unwrap().unwrap();
         assert_eq!(curve.mean, vec![1.0, 2.0], "{engine}");
-        for c in &got {
-            assert!(
+        // Every trial finishes at once: the last finisher, whichever it is, readies the assembly.
+        let finished = futures_util::future::join_all(got.iter().map(|c| {
+            let store = store.clone();
+            async move {
                 store
                     .finish_trial(c, &format!("{{\"t\":{}}}", c.item))
                     .await
                     .unwrap()
-            );
-        }
+            }
+        }))
+        .await;
+        assert!(finished.iter().all(|f| *f), "{engine}");
         let a = store.claim("assembler", LEASE).await.unwrap().unwrap();
         assert!(a.is_assembly(), "{engine}: {a:?}");
         assert_eq!(

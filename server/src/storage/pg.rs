@@ -68,6 +68,9 @@ CREATE TABLE meta (
 CREATE TABLE work (
     job TEXT NOT NULL,
     item BIGINT NOT NULL,
+    trials BIGINT NOT NULL,
+    created_ms BIGINT NOT NULL,
+    ready BIGINT NOT NULL,
     status TEXT NOT NULL,
     owner TEXT,
     attempt BIGINT NOT NULL DEFAULT 0,
@@ -77,7 +80,8 @@ CREATE TABLE work (
     error TEXT,
     PRIMARY KEY (job, item)
 );
-CREATE INDEX work_claimable ON work(status, lease_until_ms);
+CREATE INDEX work_running ON work(lease_until_ms) WHERE status = 'running';
+CREATE INDEX work_queued ON work(created_ms, job, item) WHERE status = 'queued' AND ready = 1;
 CREATE TABLE nodes (
     name TEXT PRIMARY KEY,
     kind TEXT NOT NULL,
@@ -259,27 +263,47 @@ impl PgStore {
         Ok(n == 1)
     }
 
-    async fn fail_expired(tx: &Transaction<'_>, now: i64) -> Result<()> {
-        let dead = tx
+    /// The first running item whose lease ran out and that may be claimed again (locked for
+    /// this transaction); on the way, items of stopped jobs are cancelled and items that
+    /// expired [`MAX_ATTEMPTS`] times fail their job.
+    async fn expired(tx: &Transaction<'_>, now: i64) -> Result<Option<(String, i64, i64, i64)>> {
+        let rows = tx
             .query(
-                "SELECT w.job, w.item, j.trials, w.owner FROM work w JOIN jobs j ON j.id = w.job
-                 WHERE w.status = 'running' AND w.lease_until_ms < $1 AND w.attempt >= $2
-                 FOR UPDATE OF w SKIP LOCKED",
-                &[&now, &i64::from(MAX_ATTEMPTS)],
+                "SELECT w.job, w.item, w.trials, w.attempt, w.owner, j.cancel_requested
+                 FROM work w JOIN jobs j ON j.id = w.job
+                 WHERE w.status = 'running' AND w.lease_until_ms < $1
+                 ORDER BY w.lease_until_ms LIMIT 16 FOR UPDATE OF w SKIP LOCKED",
+                &[&now],
             )
             .await?;
-        for r in &dead {
-            let (job, item, trials, owner): (String, i64, i64, Option<String>) =
-                (r.get(0), r.get(1), r.get(2), r.get(3));
-            let reason = expired_reason(item as usize, trials as usize, owner.as_deref());
-            tx.execute(
-                "UPDATE work SET status = 'failed', error = $3 WHERE job = $1 AND item = $2",
-                &[&job, &item, &reason],
-            )
-            .await?;
+        for r in &rows {
+            let (job, item, trials, attempt, owner, cancel): (
+                String,
+                i64,
+                i64,
+                i64,
+                Option<String>,
+                i64,
+            ) = (r.get(0), r.get(1), r.get(2), r.get(3), r.get(4), r.get(5));
+            if cancel != 0 {
+                tx.execute(
+                    "UPDATE work SET status = 'cancelled' WHERE job = $1 AND item = $2",
+                    &[&job, &item],
+                )
+                .await?;
+            } else if attempt >= i64::from(MAX_ATTEMPTS) {
+                let reason = expired_reason(item as usize, trials as usize, owner.as_deref());
+                tx.execute(
+                    "UPDATE work SET status = 'failed', error = $3 WHERE job = $1 AND item = $2",
+                    &[&job, &item, &reason],
+                )
+                .await?;
+            } else {
+                return Ok(Some((job, item, trials, attempt)));
+            }
             Self::settle_job(tx, &job, now).await?;
         }
-        Ok(())
+        Ok(None)
     }
 
     async fn session_rows(&self, filter: Option<&str>) -> Result<Vec<(SessionRow, bool)>> {
@@ -414,8 +438,9 @@ impl Store for PgStore {
         )
         .await?;
         tx.execute(
-            "INSERT INTO work (job, item, status) SELECT $1, g, 'queued' FROM generate_series(0, $2::bigint) g",
-            &[&row.info.id, &(row.info.trials as i64)],
+            "INSERT INTO work (job, item, trials, created_ms, ready, status)
+             SELECT $1, g, $2, $3, CASE WHEN g < $2 THEN 1 ELSE 0 END, 'queued' FROM generate_series(0, $2::bigint) g",
+            &[&row.info.id, &(row.info.trials as i64), &row.info.created_ms],
         )
         .await?;
         tx.commit().await?;
@@ -561,25 +586,22 @@ impl Store for PgStore {
         let mut c = self.client().await?;
         let tx = c.transaction().await?;
         let now = Self::now(&tx).await?;
-        Self::fail_expired(&tx, now).await?;
-        let found = tx
-            .query_opt(
-                "SELECT w.job, w.item, j.trials, w.attempt FROM work w JOIN jobs j ON j.id = w.job
-                 WHERE j.status IN ('queued', 'running') AND j.cancel_requested = 0
-                   AND (w.status = 'queued' OR (w.status = 'running' AND w.lease_until_ms < $1))
-                   AND w.attempt < $2
-                   AND (w.item < j.trials OR NOT EXISTS (
-                        SELECT 1 FROM work d WHERE d.job = w.job AND d.item < j.trials AND d.status <> 'done'))
-                 ORDER BY j.created_ms, j.id, w.item LIMIT 1
-                 FOR UPDATE OF w SKIP LOCKED",
-                &[&now, &i64::from(MAX_ATTEMPTS)],
-            )
-            .await?;
+        // First an item whose holder's lease ran out, else the oldest ready queued one; both
+        // through partial indexes, skipping rows other claimers hold.
+        let found = match Self::expired(&tx, now).await? {
+            Some(f) => Some(f),
+            None => tx
+                .query_opt(
+                    "SELECT job, item, trials, attempt FROM work WHERE status = 'queued' AND ready = 1
+                     ORDER BY created_ms, job, item LIMIT 1 FOR UPDATE SKIP LOCKED",
+                    &[],
+                )
+                .await?
+                .map(|r| (r.get(0), r.get(1), r.get(2), r.get(3))),
+        };
         let claim = match found {
             None => None,
-            Some(r) => {
-                let (job, item, trials, attempt): (String, i64, i64, i64) =
-                    (r.get(0), r.get(1), r.get(2), r.get(3));
+            Some((job, item, trials, attempt)) => {
                 let until = now + lease.as_millis() as i64;
                 tx.execute(
                     "UPDATE work SET status = 'running', owner = $3, attempt = $4, lease_until_ms = $5, progress = NULL
@@ -650,6 +672,18 @@ impl Store for PgStore {
             Some(result),
         )
         .await?;
+        if ok {
+            // Finishers of one job take its row lock in turn, so the last of them sees every
+            // other's commit and makes the assembly claimable.
+            tx.execute("SELECT 1 FROM jobs WHERE id = $1 FOR UPDATE", &[&claim.job])
+                .await?;
+            tx.execute(
+                "UPDATE work SET ready = 1 WHERE job = $1 AND item = trials AND NOT EXISTS (
+                     SELECT 1 FROM work d WHERE d.job = $1 AND d.item < d.trials AND d.status <> 'done')",
+                &[&claim.job],
+            )
+            .await?;
+        }
         tx.commit().await?;
         Ok(ok)
     }

@@ -81,6 +81,9 @@ UPDATE jobs SET status = 'interrupted',
 CREATE TABLE work (
     job TEXT NOT NULL,
     item INTEGER NOT NULL,
+    trials INTEGER NOT NULL,
+    created_ms INTEGER NOT NULL,
+    ready INTEGER NOT NULL,
     status TEXT NOT NULL,
     owner TEXT,
     attempt INTEGER NOT NULL DEFAULT 0,
@@ -90,7 +93,8 @@ CREATE TABLE work (
     error TEXT,
     PRIMARY KEY (job, item)
 );
-CREATE INDEX work_claimable ON work(status, lease_until_ms);
+CREATE INDEX work_running ON work(status, lease_until_ms);
+CREATE INDEX work_queued ON work(created_ms, job, item) WHERE status = 'queued' AND ready = 1;
 CREATE TABLE nodes (
     name TEXT PRIMARY KEY,
     kind TEXT NOT NULL,
@@ -301,11 +305,18 @@ impl SqliteDb {
                 row.info.trials as i64,
             ],
         )?;
-        // One item per trial, and the assembly (item = trials).
+        // One item per trial, ready at once, and the assembly (item = trials), ready once every
+        // trial is done.
         for item in 0..=row.info.trials {
             tx.execute(
-                "INSERT INTO work (job, item, status) VALUES (?1, ?2, 'queued')",
-                params![row.info.id, item as i64],
+                "INSERT INTO work (job, item, trials, created_ms, ready, status) VALUES (?1, ?2, ?3, ?4, ?5, 'queued')",
+                params![
+                    row.info.id,
+                    item as i64,
+                    row.info.trials as i64,
+                    row.info.created_ms,
+                    i64::from(item < row.info.trials)
+                ],
             )?;
         }
         tx.commit()?;
@@ -477,38 +488,19 @@ impl SqliteDb {
         let now = now_ms();
         let mut c = self.conn();
         let tx = c.transaction_with_behavior(TransactionBehavior::Immediate)?;
-        // Items whose holder died too often fail their job.
-        let dead: Vec<(String, i64, i64, Option<String>)> = {
-            let mut st = tx.prepare_cached(
-                "SELECT w.job, w.item, j.trials, w.owner FROM work w JOIN jobs j ON j.id = w.job
-                 WHERE w.status = 'running' AND w.lease_until_ms < ?1 AND w.attempt >= ?2",
-            )?;
-            st.query_map(params![now, MAX_ATTEMPTS], |r| {
-                Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?))
-            })?
-            .collect::<std::result::Result<_, _>>()?
+        // First an item whose holder's lease ran out (rare: the index on running leases finds
+        // them without a scan), else the oldest queued one that is ready.
+        let found = match Self::expired(&tx, now)? {
+            Some(f) => Some(f),
+            None => tx
+                .query_row(
+                    "SELECT job, item, trials, attempt FROM work WHERE status = 'queued' AND ready = 1
+                     ORDER BY created_ms, job, item LIMIT 1",
+                    [],
+                    |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)),
+                )
+                .optional()?,
         };
-        for (job, item, trials, owner) in &dead {
-            let reason = expired_reason(*item as usize, *trials as usize, owner.as_deref());
-            tx.execute(
-                "UPDATE work SET status = 'failed', error = ?3 WHERE job = ?1 AND item = ?2",
-                params![job, item, reason],
-            )?;
-            Self::settle_job(&tx, job, now)?;
-        }
-        let found: Option<(String, i64, i64, i64)> = tx
-            .query_row(
-                "SELECT w.job, w.item, j.trials, w.attempt FROM work w JOIN jobs j ON j.id = w.job
-                 WHERE j.status IN ('queued', 'running') AND j.cancel_requested = 0
-                   AND (w.status = 'queued' OR (w.status = 'running' AND w.lease_until_ms < ?1))
-                   AND w.attempt < ?2
-                   AND (w.item < j.trials OR NOT EXISTS (
-                        SELECT 1 FROM work d WHERE d.job = w.job AND d.item < j.trials AND d.status <> 'done'))
-                 ORDER BY j.created_ms, j.id, w.item LIMIT 1",
-                params![now, MAX_ATTEMPTS],
-                |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)),
-            )
-            .optional()?;
         let claim = match found {
             None => None,
             Some((job, item, trials, attempt)) => {
@@ -533,6 +525,51 @@ impl SqliteDb {
         };
         tx.commit()?;
         Ok(claim)
+    }
+
+    /// The first running item whose lease ran out and that may be claimed again; on the way,
+    /// items of stopped jobs are cancelled and items that expired [`MAX_ATTEMPTS`] times fail
+    /// their job.
+    fn expired(
+        tx: &rusqlite::Transaction<'_>,
+        now: i64,
+    ) -> Result<Option<(String, i64, i64, i64)>> {
+        let rows: Vec<(String, i64, i64, i64, Option<String>, i64)> = {
+            let mut st = tx.prepare_cached(
+                "SELECT w.job, w.item, w.trials, w.attempt, w.owner, j.cancel_requested
+                 FROM work w JOIN jobs j ON j.id = w.job
+                 WHERE w.status = 'running' AND w.lease_until_ms < ?1 ORDER BY w.lease_until_ms LIMIT 16",
+            )?;
+            st.query_map([now], |r| {
+                Ok((
+                    r.get(0)?,
+                    r.get(1)?,
+                    r.get(2)?,
+                    r.get(3)?,
+                    r.get(4)?,
+                    r.get(5)?,
+                ))
+            })?
+            .collect::<std::result::Result<_, _>>()?
+        };
+        for (job, item, trials, attempt, owner, cancel) in rows {
+            if cancel != 0 {
+                tx.execute(
+                    "UPDATE work SET status = 'cancelled' WHERE job = ?1 AND item = ?2",
+                    params![job, item],
+                )?;
+            } else if attempt >= i64::from(MAX_ATTEMPTS) {
+                let reason = expired_reason(item as usize, trials as usize, owner.as_deref());
+                tx.execute(
+                    "UPDATE work SET status = 'failed', error = ?3 WHERE job = ?1 AND item = ?2",
+                    params![job, item, reason],
+                )?;
+            } else {
+                return Ok(Some((job, item, trials, attempt)));
+            }
+            Self::settle_job(tx, &job, now)?;
+        }
+        Ok(None)
     }
 
     pub fn renew(
@@ -595,6 +632,14 @@ impl SqliteDb {
             "status = 'done', result = ?5, lease_until_ms = NULL",
             Some(result),
         )?;
+        if ok {
+            // The last trial done makes the assembly claimable.
+            tx.execute(
+                "UPDATE work SET ready = 1 WHERE job = ?1 AND item = trials AND NOT EXISTS (
+                     SELECT 1 FROM work d WHERE d.job = ?1 AND d.item < d.trials AND d.status <> 'done')",
+                [&claim.job],
+            )?;
+        }
         tx.commit()?;
         Ok(ok)
     }

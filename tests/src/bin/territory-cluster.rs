@@ -200,7 +200,7 @@ async fn failover(kills: usize, lease: f64) -> anyhow::Result<()> {
     for k in 0..kills {
         let (victim, _) = node(&url, "victim", data.path(), &extra);
         // Two long trials: the keeper takes one, the victim the other.
-        let j = job(&base, 2, 100_000, k as u64).await;
+        let j = job(&base, 2, 10_000, k as u64).await;
         let deadline = Instant::now() + Duration::from_secs(30);
         let trial =
             loop {
