@@ -30,6 +30,12 @@ const SCAN: usize = 180;
 /// Golden-section iterations: the bracket of 4 degrees shrinks to 4 * 0.618^40 degrees ~ 1e-8.
 const REFINE: usize = 40;
 
+/// The direction of scan sample `k`, in [-pi, pi).
+#[inline]
+fn scan_angle(k: usize) -> f64 {
+    -PI + TAU * k as f64 / SCAN as f64
+}
+
 /// The fixed geometry of a scenario that the optimal point depends on.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Geometry {
@@ -76,25 +82,57 @@ pub struct Optimum {
     pub payoff: f64,
 }
 
+/// One guard's capture condition along rays from the invader, with the terms that do not depend
+/// on the ray's direction computed once: the search evaluates ~200 rays per step against the same
+/// positions.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Threat {
+    /// G - I.
+    w: Vec2,
+    /// |w|^2 - R^2: not positive when the guard already captures at the invader's position.
+    c: f64,
+    /// 1 - lambda^2.
+    a: f64,
+    /// R lambda.
+    rl: f64,
+}
+
+impl Threat {
+    #[inline]
+    fn new(i: Vec2, g: &Pursuer, rc: f64) -> Self {
+        let w = g.pos - i;
+        let l = g.lambda;
+        Self {
+            w,
+            c: w.norm_squared() - rc * rc,
+            a: 1.0 - l * l,
+            rl: rc * l,
+        }
+    }
+
+    /// The distance along the unit direction `u` to the first point where the guard captures, or
+    /// infinity. Solves (1 - l^2) s^2 - 2 (u.w + R l) s + (|w|^2 - R^2) = 0, taking the smallest
+    /// non-negative root in the numerically stable form c / (b + sqrt).
+    #[inline]
+    fn first_capture(&self, u: Vec2) -> f64 {
+        if self.c <= 0.0 {
+            return 0.0;
+        }
+        let b = u.dot(&self.w) + self.rl;
+        let disc = b * b - self.a * self.c;
+        if disc < 0.0 {
+            return f64::INFINITY;
+        }
+        let q = b + disc.sqrt();
+        if q <= 0.0 { f64::INFINITY } else { self.c / q }
+    }
+}
+
 /// The distance along the unit direction `u` from the invader at `i` to the first point where
-/// `guard` captures, or infinity. Solves (1 - l^2) s^2 - 2 (u.w + R l) s + (|w|^2 - R^2) = 0 with
-/// w = G - I, taking the smallest non-negative root in the numerically stable form c / (b + sqrt).
-#[inline]
+/// `guard` captures, or infinity (see [`Threat::first_capture`]).
+#[cfg(test)]
 fn first_capture(i: Vec2, u: Vec2, g: &Pursuer, rc: f64) -> f64 {
-    let w = g.pos - i;
-    let l = g.lambda;
-    let c = w.norm_squared() - rc * rc;
-    if c <= 0.0 {
-        return 0.0;
-    }
-    let a = 1.0 - l * l;
-    let b = u.dot(&w) + rc * l;
-    let disc = b * b - a * c;
-    if disc < 0.0 {
-        return f64::INFINITY;
-    }
-    let q = b + disc.sqrt();
-    if q <= 0.0 { f64::INFINITY } else { c / q }
+    Threat::new(i, g, rc).first_capture(u)
 }
 
 /// The distance along `u` from `i` to the arena's edge.
@@ -117,6 +155,15 @@ fn arena_exit(i: Vec2, u: Vec2, a: &ArenaSpec) -> f64 {
     sx.min(sy).max(0.0)
 }
 
+/// The point of the ray from `i` along the unit direction `u`, cut at `s_max`, that is closest to
+/// `centre`, and its distance to `centre`: the clamped projection.
+#[inline]
+fn point_on_ray(i: Vec2, u: Vec2, s_max: f64, centre: Vec2) -> (Vec2, f64) {
+    let s = u.dot(&(centre - i)).clamp(0.0, s_max);
+    let p = i + s * u;
+    (p, (p - centre).norm())
+}
+
 /// The point reached along direction `phi` that is closest to the territory centre, and its
 /// distance to the centre.
 #[inline]
@@ -126,11 +173,40 @@ fn best_on_ray(i: Vec2, phi: f64, guards: &[Pursuer], geo: &Geometry) -> (Vec2, 
     let rc = geo.effective_capture_radius();
     let mut s_max = arena_exit(i, u, &geo.arena);
     for g in guards {
-        s_max = s_max.min(first_capture(i, u, g, rc));
+        s_max = s_max.min(Threat::new(i, g, rc).first_capture(u));
     }
-    let s = u.dot(&(geo.centre - i)).clamp(0.0, s_max);
-    let p = i + s * u;
-    (p, (p - geo.centre).norm())
+    point_on_ray(i, u, s_max, geo.centre)
+}
+
+/// Golden-section search for the minimum of `f` (a point and its distance) on `[lo, hi]`: the
+/// last two directions probed, with their values. Shared by the full scan and the warm start, so
+/// that both refine by the same sequence of brackets.
+fn golden(
+    mut lo: f64,
+    mut hi: f64,
+    mut f: impl FnMut(f64) -> (Vec2, f64),
+) -> [(f64, Vec2, f64); 2] {
+    let r = 0.5 * (5f64.sqrt() - 1.0);
+    let mut x1 = hi - r * (hi - lo);
+    let mut x2 = lo + r * (hi - lo);
+    let mut f1 = f(x1);
+    let mut f2 = f(x2);
+    for _ in 0..REFINE {
+        if f1.1 < f2.1 {
+            hi = x2;
+            x2 = x1;
+            f2 = f1;
+            x1 = hi - r * (hi - lo);
+            f1 = f(x1);
+        } else {
+            lo = x1;
+            x1 = x2;
+            f1 = f2;
+            x2 = lo + r * (hi - lo);
+            f2 = f(x2);
+        }
+    }
+    [(x1, f1.0, f1.1), (x2, f2.0, f2.1)]
 }
 
 /// The optimal point of the invader at `i` against `guards`.
@@ -147,38 +223,20 @@ pub fn optimal_point(i: Vec2, guards: &[Pursuer], geo: &Geometry) -> Optimum {
     }
     let mut best = (phi_c, p, d);
     for k in 0..SCAN {
-        let phi = -PI + TAU * k as f64 / SCAN as f64;
+        let phi = scan_angle(k);
         let (p, d) = best_on_ray(i, phi, guards, geo);
         if d < best.2 {
             best = (phi, p, d);
         }
     }
-    // Golden-section search for the minimum of the distance on the bracket around the best scan.
+    // Refine on the bracket of one scan interval either side of the best direction.
     let h = TAU / SCAN as f64;
-    let (mut lo, mut hi) = (best.0 - h, best.0 + h);
-    let r = 0.5 * (5f64.sqrt() - 1.0);
-    let mut x1 = hi - r * (hi - lo);
-    let mut x2 = lo + r * (hi - lo);
-    let mut f1 = best_on_ray(i, x1, guards, geo);
-    let mut f2 = best_on_ray(i, x2, guards, geo);
-    for _ in 0..REFINE {
-        if f1.1 < f2.1 {
-            hi = x2;
-            x2 = x1;
-            f2 = f1;
-            x1 = hi - r * (hi - lo);
-            f1 = best_on_ray(i, x1, guards, geo);
-        } else {
-            lo = x1;
-            x1 = x2;
-            f1 = f2;
-            x2 = lo + r * (hi - lo);
-            f2 = best_on_ray(i, x2, guards, geo);
-        }
-    }
-    for cand in [f1, f2] {
-        if cand.1 < best.2 {
-            best = (0.0, cand.0, cand.1);
+    let probes = golden(best.0 - h, best.0 + h, |phi| {
+        best_on_ray(i, phi, guards, geo)
+    });
+    for cand in probes {
+        if cand.2 < best.2 {
+            best = cand;
         }
     }
     Optimum {
