@@ -14,7 +14,9 @@
 //! described by one number per direction u: the distance s_max(u) at which the ray first leaves
 //! the dominance region (or the arena). Along one ray the point closest to the territory centre is
 //! the clamped projection; the optimal point is the best of these over all directions, found by
-//! a scan of the circle of directions refined by golden-section search.
+//! a scan of the circle of directions refined by golden-section search. [`optimal_point`] scans
+//! every direction; the [`Planner`] finds the same point probing only the directions that can win
+//! (`warm.rs`), which is what makes a step of optimal play cheap.
 //!
 //! Pure code: no I/O.
 
@@ -272,23 +274,56 @@ pub fn apollonius_circle(g: Vec2, i: Vec2, lambda: f64) -> Boundary {
 }
 
 /// The optimal policy for every slot of a game, with buffers reused across steps.
+///
+/// By default the planner runs the warm search (see `warm.rs`), which finds the full scan's
+/// optimal point probing a few dozen directions instead of 220; [`Planner::full_scan`] runs
+/// [`optimal_point`] itself, the reference the warm search is tested against.
 #[derive(Debug, Clone, Default)]
 pub struct Planner {
     guards: Vec<Pursuer>,
+    /// The guards' direction-free terms for the invader being planned.
+    threats: Vec<Threat>,
     /// Per slot: the optimal point of an invader, or of a guard's nearest active invader.
     targets: Vec<Option<Optimum>>,
+    /// Per slot: the direction of the invader's optimal point when it was last planned, where the
+    /// warm search starts. Only a hint: a stale one (after a reset, say) costs time, not accuracy.
+    hints: Vec<Option<Vec2>>,
+    full_scan: bool,
 }
 
 impl Planner {
+    /// A planner running the warm search.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// A planner running the full scan of [`optimal_point`] every step: slower, for comparison.
+    pub fn full_scan() -> Self {
+        Self {
+            full_scan: true,
+            ..Self::default()
+        }
     }
 
     /// The optimal point of the invader in `slot` in the game's current state.
     pub fn invader_optimum(&mut self, game: &Game, slot: usize) -> Optimum {
         let geo = Geometry::of(game);
+        self.optimum(game, slot, &geo)
+    }
+
+    fn optimum(&mut self, game: &Game, slot: usize, geo: &Geometry) -> Optimum {
         self.fill_guards(game, slot);
-        optimal_point(game.player(slot).pos, &self.guards, &geo)
+        let i = game.player(slot).pos;
+        if self.full_scan {
+            return optimal_point(i, &self.guards, geo);
+        }
+        if self.hints.len() <= slot {
+            self.hints.resize(slot + 1, None);
+        }
+        let hint = self.hints[slot];
+        let (o, next) = warm::optimal_point(i, &self.guards, geo, hint, &mut self.threats);
+        self.hints[slot] = next;
+        o
     }
 
     fn fill_guards(&mut self, game: &Game, invader: usize) {
@@ -311,8 +346,7 @@ impl Planner {
         let geo = Geometry::of(game);
         for &i in game.scenario().invaders() {
             if game.player(i).active {
-                self.fill_guards(game, i);
-                self.targets[i] = Some(optimal_point(game.player(i).pos, &self.guards, &geo));
+                self.targets[i] = Some(self.optimum(game, i, &geo));
             }
         }
         for &g in game.scenario().guards() {
@@ -383,3 +417,4 @@ pub fn straight_heading(game: &Game, slot: usize) -> f64 {
 
 #[cfg(test)]
 mod tests;
+mod warm;

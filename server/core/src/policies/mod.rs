@@ -153,6 +153,13 @@ impl Match {
         m
     }
 
+    /// The same match with `planner` for its Apollonius slots (for example
+    /// [`Planner::full_scan`], to compare it with the default warm start).
+    pub fn with_planner(mut self, planner: Planner) -> Self {
+        self.planner = planner;
+        self
+    }
+
     pub fn game(&self) -> &Game {
         &self.game
     }
