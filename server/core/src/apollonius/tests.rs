@@ -159,3 +159,163 @@ fn first_capture_solves_the_oval_equation() {
         }
     }
 }
+
+/// Random games for the comparisons below: 1 to 3 guards of speed 1 and an invader 1.1 to 1.6
+/// times faster, anywhere in the paper's arena, with the paper's territory and capture radius,
+/// and either boundary.
+mod random {
+    use proptest::prelude::*;
+
+    use super::*;
+    use crate::facl::Rates;
+    use crate::game::{Scenario, builtin};
+    use crate::policies::{Controller, EpisodeSummary, Match};
+    use proto::{PlayerSpec, Pose, RegionSpec, Role};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn spot() -> impl Strategy<Value = (f64, f64)> {
+        (1.0..29.0, 1.0..29.0)
+    }
+
+    fn player(role: Role, speed: f64, (x, y): (f64, f64)) -> PlayerSpec {
+        PlayerSpec {
+            role,
+            speed,
+            start: Pose { x, y, heading: 0.0 },
+            training_region: RegionSpec {
+                x: [x, x],
+                y: [y, y],
+                heading: [0.0, 0.0],
+            },
+        }
+    }
+
+    /// A game ready to play, or `None` when the invader starts inside the territory or captured.
+    pub(super) fn game(
+        guards: &[(f64, f64)],
+        invader: (f64, f64),
+        ratio: f64,
+        circle: bool,
+    ) -> Option<Game> {
+        let mut spec = builtin("paper-two-guards").unwrap();
+        spec.players = guards
+            .iter()
+            .map(|&g| player(Role::Guard, 1.0, g))
+            .collect();
+        spec.players.push(player(Role::Invader, ratio, invader));
+        if circle {
+            spec.apollonius.boundary = ApolloniusBoundary::Circle;
+        }
+        let g = Game::new(Scenario::new(spec).unwrap());
+        (!g.is_over()).then_some(g)
+    }
+
+    pub(super) fn play(game: &Game, planner: Planner) -> EpisodeSummary {
+        let n = game.players().len();
+        let mut m = Match::new(game.clone(), vec![Controller::Apollonius; n]).with_planner(planner);
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        m.run(&Rates::frozen(), false, &mut rng, None)
+    }
+
+    /// Guard starts, invader start, the invader's speed over the guards', and whether the
+    /// boundary is the bare circle.
+    pub(super) type Config = (Vec<(f64, f64)>, (f64, f64), f64, bool);
+
+    pub(super) fn games() -> impl Strategy<Value = Config> {
+        (
+            prop::collection::vec(spot(), 1..=3),
+            spot(),
+            1.1..1.6,
+            any::<bool>(),
+        )
+    }
+}
+
+/// Whole-episode payoffs of the warm search and the full scan agree within 1e-6 of the payoff
+/// (of one unit for payoffs below one: a payoff of 0 is an arrival).
+///
+/// Why 1e-6 and not 0: at every step the warm search picks the scan sample the full scan picks
+/// (the same numbers, compared in the same order of preference) and refines on the same bracket,
+/// but its probe directions come from rotating the bracket's centre, not from `sin_cos`, so they
+/// differ by a few units in the last place (~1e-16 rad). Golden section can then go the other way
+/// only where two probes' distances tie after rounding (~1e-15 of ~10 units), which near a
+/// smooth minimum of curvature ~1 places the two answers within sqrt(2e-14) ~ 1e-7 rad of each
+/// other: a heading difference of at most ~1e-7 rad for one step, which moves a player by at
+/// most 1e-7 * V dt ~ 1e-9 units. Over the at most 6000 steps of an episode that is below 1e-5
+/// units even if nothing damped it, and optimal play replans every step, which damps it: the
+/// measured differences are around 1e-9 of the payoff. 1e-6 sits between the two.
+fn same_payoff(full: f64, warm: f64) -> bool {
+    (full - warm).abs() <= 1e-6 * full.abs().max(1.0)
+}
+
+#[test]
+fn the_builtin_scenarios_play_the_same_with_the_warm_search() {
+    for (name, _) in crate::game::BUILTIN {
+        for circle in [false, true] {
+            let mut spec = crate::game::builtin(name).unwrap();
+            if circle {
+                spec.apollonius.boundary = ApolloniusBoundary::Circle;
+            }
+            let g = Game::new(crate::game::Scenario::new(spec).unwrap());
+            let full = random::play(&g, Planner::full_scan());
+            let warm = random::play(&g, Planner::new());
+            assert_eq!(full.outcome, warm.outcome, "{name} circle={circle}");
+            assert_eq!(full.steps, warm.steps, "{name} circle={circle}");
+            assert!(
+                same_payoff(full.payoff, warm.payoff),
+                "{name} circle={circle}: {full:?} vs {warm:?}"
+            );
+        }
+    }
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(300))]
+
+    /// A whole episode of optimal play, every player Apollonius: the warm search's payoff, outcome
+    /// and length match the full scan's.
+    #[test]
+    fn warm_search_episodes_match_the_full_scan(
+        (guards, invader, ratio, circle) in random::games()
+    ) {
+        let Some(g) = random::game(&guards, invader, ratio, circle) else {
+            return Ok(());
+        };
+        let full = random::play(&g, Planner::full_scan());
+        let warm = random::play(&g, Planner::new());
+        proptest::prop_assert_eq!(full.outcome, warm.outcome);
+        proptest::prop_assert_eq!(full.steps, warm.steps);
+        proptest::prop_assert!(same_payoff(full.payoff, warm.payoff), "{:?} vs {:?}", full, warm);
+    }
+
+    /// The hint only narrows the scan: with no hint, the right one or an arbitrary one, the warm
+    /// search returns the same bits; and its point is the full scan's, to the refinement's
+    /// resolution.
+    #[test]
+    fn the_hint_changes_the_cost_not_the_answer(
+        (guards, invader, ratio, circle) in random::games(),
+        wrong in -PI..PI,
+    ) {
+        let Some(g) = random::game(&guards, invader, ratio, circle) else {
+            return Ok(());
+        };
+        let geo = Geometry::of(&g);
+        let lambda = 1.0 / ratio;
+        let pursuers: Vec<Pursuer> = guards
+            .iter()
+            .map(|&(x, y)| pursuer(x, y, lambda))
+            .collect();
+        let i = Vec2::new(invader.0, invader.1);
+        let mut scratch = Vec::new();
+        let (cold, right) = warm::optimal_point(i, &pursuers, &geo, None, &mut scratch);
+        let wrong = Some(Vec2::new(wrong.cos(), wrong.sin()));
+        for hint in [right, wrong] {
+            let (o, _) = warm::optimal_point(i, &pursuers, &geo, hint, &mut scratch);
+            proptest::prop_assert_eq!(o, cold);
+        }
+        let full = optimal_point(i, &pursuers, &geo);
+        proptest::prop_assert!((full.payoff - cold.payoff).abs() < 1e-9, "{:?} vs {:?}", full, cold);
+        proptest::prop_assert!((full.point - cold.point).norm() < TOL, "{:?} vs {:?}", full, cold);
+    }
+}
