@@ -5,6 +5,7 @@
 //! Every player plays the Apollonius policy. Each episode is played twice from the same starts,
 //! once per planner, in alternating order, so that noise on a shared machine falls on both. A
 //! player-step is one player moved by one step: an episode of 3 players and 1000 steps is 3000.
+//! The time per step (all players: one plan, one heading each, one game step) is printed too.
 //! Wall time comes from `Instant`; CPU time from Linux's per-thread scheduler statistics, where
 //! they exist. The examples may read the clock; the library never does.
 
@@ -24,18 +25,20 @@ struct Tally {
     wall: Duration,
     cpu_ns: Option<u64>,
     player_steps: u64,
+    steps: u64,
     payoffs: Vec<f64>,
 }
 
 impl Tally {
-    fn add(&mut self, wall: Duration, cpu_ns: Option<u64>, player_steps: u64, payoff: f64) {
+    fn add(&mut self, wall: Duration, cpu_ns: Option<u64>, steps: u64, players: u64, payoff: f64) {
         self.wall += wall;
         self.cpu_ns = match (self.cpu_ns, cpu_ns) {
             (Some(a), Some(b)) => Some(a + b),
             (None, Some(b)) if self.payoffs.is_empty() => Some(b),
             _ => None,
         };
-        self.player_steps += player_steps;
+        self.steps += steps;
+        self.player_steps += steps * players;
         self.payoffs.push(payoff);
     }
 
@@ -46,8 +49,9 @@ impl Tally {
             Some(ns) => format!("{:.3}", ns as f64 * 1e-3 / n),
             None => "n/a".to_owned(),
         };
+        let step = self.wall.as_secs_f64() * 1e6 / self.steps as f64;
         println!(
-            "  {label:<10} {wall:>8.3} us/player-step wall, {cpu:>8} us/player-step cpu  ({} player-steps)",
+            "  {label:<10} {wall:>7.3} us/player-step wall, {cpu:>7} cpu; {step:>7.3} us/step wall  ({} player-steps)",
             self.player_steps
         );
     }
@@ -70,7 +74,7 @@ fn play(game: &Game, starts: &[Pose], planner: Planner, tally: &mut Tally) {
     let s = m.run(&rates, false, &mut rng, None);
     let (wall, c1) = (t0.elapsed(), thread_cpu_ns());
     let cpu = c0.zip(c1).map(|(a, b)| b - a);
-    tally.add(wall, cpu, s.steps * n as u64, s.payoff);
+    tally.add(wall, cpu, s.steps, n as u64, s.payoff);
 }
 
 /// Starts drawn in each player's training region, as a training episode draws them.
