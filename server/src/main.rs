@@ -5,6 +5,11 @@ use std::process::ExitCode;
 use clap::Parser;
 use territory::cli::{Cli, Command, run};
 
+// mimalloc: the live sessions allocate and free small buffers on every worker thread at once
+// (frames, messages); glibc's arenas spent a tenth of the server's CPU in their locks there.
+#[global_allocator]
+static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     // With no subcommand, serve with the defaults (and their environment fallbacks).

@@ -1,6 +1,7 @@
-//! A session's actor: the one task that owns its game. It ticks at 100 Hz (missed ticks made
-//! up), reads the human inputs, steps the [`Match`], publishes each tick's state serialized once,
-//! and hands finished games and saved policies to the storage writer without waiting for them.
+//! A session's actor: the one owner of its game, ticked at 100 Hz by its shard ([`super::shard`]:
+//! missed ticks made up). Each tick it takes its commands, reads the human inputs, steps the
+//! [`Match`], publishes the state serialized once, and hands finished games and saved policies to
+//! the storage writer without waiting for them.
 
 use super::encode;
 use super::*;
@@ -38,59 +39,51 @@ pub(super) struct Actor {
     pub(super) planner: Planner,
     /// Fractional steps owed at speeds that are not whole numbers.
     pub(super) carry: f64,
+    /// Commands from the HTTP layer, taken at each tick.
+    pub(super) cmd_rx: mpsc::Receiver<Command>,
 }
 
 impl Actor {
-    pub(super) async fn run(mut self, mut cmd_rx: mpsc::Receiver<Command>, tick: Duration) {
-        // Burst: a tick that comes late is made up at once, so game time keeps pace with real
-        // time; after a stall of more than a second the session resumes instead of racing.
-        let mut interval = tokio::time::interval(tick);
-        interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+    /// Its first frame and state, when its shard takes it.
+    pub(super) fn start(&mut self) {
         self.record_frame();
         self.publish_state();
-        let closed = self.handle.closed.clone();
-        let mut closed = std::pin::pin!(closed.cancelled_owned());
-        // Handles fetched once: counting a tick is one atomic add.
-        let ticks = metrics::counter!("territory_ticks_total");
-        let late_ticks = metrics::counter!("territory_ticks_late_total");
-        let skipped = metrics::counter!("territory_ticks_skipped_total");
-        loop {
-            tokio::select! {
-                _ = &mut closed => break,
-                cmd = cmd_rx.recv() => match cmd {
-                    Some(c) => self.command(c).await,
-                    None => break,
-                },
-                v = async { self.optimal_rx.as_mut().expect("guarded").await }, if self.optimal_rx.is_some() => {
-                    self.optimal = v.ok();
+    }
+
+    /// One tick of its shard: what arrived since the last (commands, the optimal payoff, the
+    /// storage writer's answer), then the tick itself. False when the session is over (deleted,
+    /// idle, or the server stops).
+    pub(super) fn poll_tick(&mut self) -> bool {
+        // Removal sets `removed`; a stop of the server ends the shard itself.
+        if self.handle.removed.load(Ordering::Relaxed) {
+            return false;
+        }
+        while let Ok(c) = self.cmd_rx.try_recv() {
+            self.command(c);
+        }
+        if let Some(rx) = self.optimal_rx.as_mut() {
+            match rx.try_recv() {
+                Ok(v) => {
+                    self.optimal = Some(v);
                     self.optimal_rx = None;
                     self.advance_end();
                 }
-                r = async {
-                    (&mut self.ending.as_mut().and_then(|e| e.commit.as_mut()).expect("guarded").1).await
-                }, if self.ending.as_ref().is_some_and(|e| e.commit.is_some()) => {
-                    self.committed(r);
-                }
-                due = interval.tick() => {
-                    let late = due.elapsed();
-                    ticks.increment(1);
-                    if late > tick * 100 {
-                        skipped.increment((late.as_nanos() / tick.as_nanos().max(1)) as u64);
-                        interval.reset();
-                    } else if late > tick {
-                        late_ticks.increment(1);
-                    }
-                    if !self.tick() {
-                        break;
-                    }
-                    // Making up missed ticks: let the subscribers' writers run between them, or
-                    // a burst would outrun the feed's capacity and they would skip states.
-                    if late > tick {
-                        tokio::task::yield_now().await;
-                    }
-                }
+                Err(oneshot::error::TryRecvError::Empty) => {}
+                Err(oneshot::error::TryRecvError::Closed) => self.optimal_rx = None,
             }
         }
+        if let Some((_, rx)) = self.ending.as_mut().and_then(|e| e.commit.as_mut()) {
+            match rx.try_recv() {
+                Ok(r) => self.committed(Ok(r)),
+                Err(oneshot::error::TryRecvError::Empty) => {}
+                Err(oneshot::error::TryRecvError::Closed) => self.committed(Err(())),
+            }
+        }
+        self.tick()
+    }
+
+    /// Takes the session out of the node's map and closes its connections.
+    pub(super) fn stop(&mut self) {
         if let Some(s) = self.sessions.upgrade() {
             s.remove(&self.handle.id);
         }
@@ -124,7 +117,7 @@ impl Actor {
         }
     }
 
-    async fn command(&mut self, c: Command) {
+    fn command(&mut self, c: Command) {
         match c {
             Command::SlotsChanged => {}
             Command::Rematch(reply) => {
@@ -262,7 +255,7 @@ impl Actor {
 
     fn publish_state(&mut self) {
         let status = self.life.status();
-        let plain = encode::state(self.m.game(), status, None);
+        let plain = encode::state_plain(self.m.game(), status);
         let overlay = (self.handle.overlay_wanted.load(Ordering::Relaxed) > 0).then(|| {
             let o = encode::overlay(&mut self.planner, self.m.game());
             encode::state(self.m.game(), status, Some(o))
@@ -376,7 +369,8 @@ impl Actor {
     }
 
     /// The storage writer answered for the game of [`Actor::ending`].
-    fn committed(&mut self, outcome: Result<Result<(), StorageError>, oneshot::error::RecvError>) {
+    /// `Err(())`: the writer dropped the answer (it stopped).
+    fn committed(&mut self, outcome: Result<Result<(), StorageError>, ()>) {
         let Some((info, _)) = self.ending.as_mut().and_then(|e| e.commit.take()) else {
             return;
         };

@@ -13,6 +13,60 @@ pub(super) fn json(msg: &ServerMessage) -> Utf8Bytes {
     }))
 }
 
+/// A tick's state without the overlay: the JSON serde writes for `ServerMessage::State`, byte
+/// for byte (tested), written straight into one pre-sized buffer: no intermediate structs, no
+/// per-player allocation. Numbers are the shortest round-trip forms (ryu, as serde_json uses).
+pub(super) fn state_plain(g: &Game, status: SessionStatus) -> Utf8Bytes {
+    use std::fmt::Write as _;
+    let players = g.players();
+    let mut s = String::with_capacity(64 + 96 * players.len());
+    let mut num = ryu::Buffer::new();
+    let mut f = |s: &mut String, x: f64| {
+        if x.is_finite() {
+            s.push_str(num.format_finite(x));
+        } else {
+            s.push_str("null");
+        }
+    };
+    let _ = write!(s, "{{\"type\":\"state\",\"tick\":{},\"time\":", g.steps());
+    f(&mut s, g.time());
+    s.push_str(",\"status\":\"");
+    s.push_str(status_str(status));
+    s.push_str("\",\"players\":[");
+    for (slot, p) in players.iter().enumerate() {
+        if slot > 0 {
+            s.push(',');
+        }
+        let role = match g.role(slot) {
+            proto::Role::Guard => "guard",
+            proto::Role::Invader => "invader",
+        };
+        let _ = write!(s, "{{\"slot\":{slot},\"role\":\"{role}\",\"x\":");
+        f(&mut s, p.pos.x);
+        s.push_str(",\"y\":");
+        f(&mut s, p.pos.y);
+        s.push_str(",\"heading\":");
+        f(&mut s, p.heading);
+        s.push_str(if p.active {
+            ",\"active\":true}"
+        } else {
+            ",\"active\":false}"
+        });
+    }
+    s.push_str("]}");
+    Utf8Bytes::from(s)
+}
+
+fn status_str(s: SessionStatus) -> &'static str {
+    match s {
+        SessionStatus::Waiting => "waiting",
+        SessionStatus::Countdown => "countdown",
+        SessionStatus::Running => "running",
+        SessionStatus::Ended => "ended",
+        SessionStatus::Lost => "lost",
+    }
+}
+
 /// A tick's state, with the overlay when given.
 pub(super) fn state(g: &Game, status: SessionStatus, overlay: Option<Overlay>) -> Utf8Bytes {
     json(&ServerMessage::State(StateMessage {
@@ -116,4 +170,46 @@ pub fn welcome(session: &SessionHandle, you: Identity, reconnect: Option<String>
         speed: session.speed,
         reconnect,
     })))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::game::builtin;
+    use crate::policies::Match;
+
+    /// The hand-written state is what serde writes, byte for byte, through a whole game of
+    /// every built-in scenario (positions, headings, times, inactive players, every status).
+    #[test]
+    fn the_plain_state_is_serdes_json_byte_for_byte() {
+        for (name, _) in crate::game::BUILTIN {
+            let scenario = crate::game::Scenario::new(builtin(name).unwrap()).unwrap();
+            let controllers = (0..scenario.players().len())
+                .map(|_| Controller::Apollonius)
+                .collect();
+            let mut m = Match::new(Game::new(scenario), controllers);
+            let rates = crate::facl::Rates::frozen();
+            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            let statuses = [
+                SessionStatus::Waiting,
+                SessionStatus::Countdown,
+                SessionStatus::Running,
+                SessionStatus::Ended,
+                SessionStatus::Lost,
+            ];
+            let mut k = 0;
+            loop {
+                let status = statuses[k % statuses.len()];
+                let ours = state_plain(m.game(), status);
+                let serde = state(m.game(), status, None);
+                assert_eq!(ours.as_str(), serde.as_str(), "{name}, step {k}");
+                if m.game().is_over() {
+                    break;
+                }
+                m.step(&rates, false, &mut rng);
+                k += 1;
+            }
+            assert!(k > 10, "{name}: {k} steps");
+        }
+    }
 }

@@ -12,6 +12,7 @@ mod keys;
 mod lifecycle;
 mod optimal;
 mod registry;
+mod shard;
 
 pub use encode::welcome;
 pub use registry::{NewSession, Sessions, Tokens};
@@ -76,6 +77,9 @@ pub struct SessionConfig {
     pub store_queue: usize,
     /// A delay before every write of the storage writer, for tests; `None` in service.
     pub store_delay: Option<Duration>,
+    /// Tick loops, each ticking its share of the sessions from one timer (default: one per
+    /// core).
+    pub shards: usize,
 }
 
 impl Default for SessionConfig {
@@ -93,6 +97,7 @@ impl Default for SessionConfig {
             optimal_workers: 2,
             store_queue: 4096,
             store_delay: None,
+            shards: std::thread::available_parallelism().map_or(1, |n| n.get()),
         }
     }
 }
@@ -244,6 +249,9 @@ pub struct SessionHandle {
     feed: broadcast::Sender<Frame>,
     /// Cancelled when the session ends; connections close when it fires.
     pub closed: CancellationToken,
+    /// Set when the session is removed, before `closed` is cancelled: what its shard checks at
+    /// every tick (an atomic load; a token's check takes a lock).
+    pub(crate) removed: std::sync::atomic::AtomicBool,
 }
 
 /// What a session's actor last published.

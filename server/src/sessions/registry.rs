@@ -25,6 +25,7 @@ pub struct Sessions {
     cfg: SessionConfig,
     shutdown: CancellationToken,
     tracker: TaskTracker,
+    shards: shard::Shards,
 }
 
 impl Sessions {
@@ -42,6 +43,7 @@ impl Sessions {
             node,
             writer,
             optimal: optimal::OptimalPayoffs::new(cfg.optimal_workers),
+            shards: shard::Shards::start(cfg.shards, cfg.tick, shutdown.clone(), &tracker),
             cfg,
             shutdown,
             tracker,
@@ -98,6 +100,7 @@ impl Sessions {
             .unwrap_or_else(|e| e.into_inner())
             .remove(id);
         if let Some(s) = &s {
+            s.removed.store(true, Ordering::SeqCst);
             s.closed.cancel();
         }
         s.is_some()
@@ -135,8 +138,15 @@ impl Sessions {
             map.insert(handle.id.clone(), handle.clone());
             (handle, tokens)
         };
-        let actor = self.actor(&handle, &new.scenario, controllers, life, humans == 0);
-        self.tracker.spawn(actor.run(cmd_rx, self.cfg.tick));
+        let actor = self.actor(
+            &handle,
+            &new.scenario,
+            controllers,
+            life,
+            humans == 0,
+            cmd_rx,
+        );
+        self.shards.place(actor);
         Ok((handle, tokens))
     }
 
@@ -221,6 +231,7 @@ impl Sessions {
             cmd,
             feed: broadcast::channel(16).0,
             closed: self.shutdown.child_token(),
+            removed: Default::default(),
         });
         (handle, tokens)
     }
@@ -233,6 +244,7 @@ impl Sessions {
         controllers: Vec<Controller>,
         life: lifecycle::Lifecycle,
         machines_only: bool,
+        cmd_rx: mpsc::Receiver<Command>,
     ) -> Actor {
         let optimal_rx = self
             .optimal
@@ -256,6 +268,7 @@ impl Sessions {
             trajectory: Vec::new(),
             planner: Planner::new(),
             carry: 0.0,
+            cmd_rx,
         }
     }
 }

@@ -77,6 +77,9 @@ async fn stream<S: futures_util::Sink<Message> + Unpin>(sink: &mut S, w: Wiring)
     let mut ping_timer = std::pin::pin!(tokio::time::sleep(ping));
     // Events a lagging subscriber may have missed, to send before anything else.
     let mut resync: Vec<Utf8Bytes> = Vec::new();
+    // Handles fetched once per connection: counting is then one atomic add.
+    let dropped = metrics::counter!("territory_states_dropped_total");
+    let sent_total = metrics::counter!("territory_ws_messages_sent_total");
     let overlay_on = || overlay.load(std::sync::atomic::Ordering::Relaxed);
     loop {
         // In this order, and no further than the first that is ready: a wake-up for a state
@@ -88,7 +91,7 @@ async fn stream<S: futures_util::Sink<Message> + Unpin>(sink: &mut S, w: Wiring)
                 // A slow reader skips to the newest state, and gets the status (and the end of
                 // the game) it may have missed.
                 Err(broadcast::error::RecvError::Lagged(n)) => {
-                    metrics::counter!("territory_states_dropped_total").increment(n);
+                    dropped.increment(n);
                     resync = session.resync();
                     match resync.pop() {
                         Some(m) => Message::Text(m),
@@ -125,7 +128,7 @@ async fn stream<S: futures_util::Sink<Message> + Unpin>(sink: &mut S, w: Wiring)
             return match feed_rx.try_recv() {
                 Ok(f) => Some(frame_message(f, overlay_on())),
                 Err(broadcast::error::TryRecvError::Lagged(n)) => {
-                    metrics::counter!("territory_states_dropped_total").increment(n);
+                    dropped.increment(n);
                     resync = session.resync();
                     continue;
                 }
@@ -133,8 +136,8 @@ async fn stream<S: futures_util::Sink<Message> + Unpin>(sink: &mut S, w: Wiring)
             };
         };
         match send_batch(sink, first, ready, stall).await {
-            Ok(false) => {}
-            Ok(true) | Err(()) => break,
+            Ok((false, n)) => sent_total.increment(n),
+            Ok((true, _)) | Err(()) => break,
         }
     }
     stop.cancel();
@@ -184,7 +187,7 @@ async fn send_batch<S: futures_util::Sink<Message> + Unpin>(
     first: Message,
     mut ready: impl FnMut() -> Option<Message>,
     stall: Duration,
-) -> Result<bool, ()> {
+) -> Result<(bool, u64), ()> {
     let mut next = Some(first);
     let mut sent = 0;
     let mut closing = false;
@@ -198,8 +201,7 @@ async fn send_batch<S: futures_util::Sink<Message> + Unpin>(
         next = ready();
     }
     flush(sink, stall).await?;
-    metrics::counter!("territory_ws_messages_sent_total").increment(sent as u64);
-    Ok(closing)
+    Ok((closing, sent as u64))
 }
 
 #[cfg(test)]
@@ -252,10 +254,12 @@ mod tests {
     async fn the_messages_waiting_go_out_with_one_flush() {
         let mut sink = Counting::default();
         let mut waiting = texts(4);
-        let closing = send_batch(&mut sink, text_of("state"), || waiting.pop_front(), STALL)
-            .await
-            .unwrap();
+        let (closing, sent) =
+            send_batch(&mut sink, text_of("state"), || waiting.pop_front(), STALL)
+                .await
+                .unwrap();
         assert!(!closing);
+        assert_eq!(sent, 5);
         assert_eq!(sink.fed.len(), 5);
         assert_eq!(sink.flushes, 1);
         // A wake-up with nothing else waiting is one message and one flush.
@@ -278,7 +282,7 @@ mod tests {
         let mut sink = Counting::default();
         let mut waiting: VecDeque<Message> =
             [text_of("a"), close(1001, "bye"), text_of("after")].into();
-        let closing = send_batch(&mut sink, text_of("first"), || waiting.pop_front(), STALL)
+        let (closing, _) = send_batch(&mut sink, text_of("first"), || waiting.pop_front(), STALL)
             .await
             .unwrap();
         assert!(closing);
