@@ -40,13 +40,19 @@ struct Args {
     train: bool,
     sample: f64,
     floor_only: bool,
+    overlay: bool,
+    send_floor: bool,
+    /// The hidden writer half of `--send-floor`: N connections to accept.
+    send_floor_writer: Option<usize>,
 }
 
 fn usage() -> ! {
     eprintln!(
         "usage: territory-load [--sessions N (1000)] [--seconds S (20)] [--guards still|straight|apollonius|facl (still)]\n\
          \x20                     [--guard-count G (2)] [--learning] [--probes P (100)] [--time-limit S (60)] [--train] [--sample S] [--binary PATH]\n\
-         \x20      territory-load --floor-only [--seconds S]"
+         \x20                     [--overlay]\n\
+         \x20      territory-load --floor-only [--seconds S]\n\
+         \x20      territory-load --send-floor [--sessions N] [--seconds S]"
     );
     std::process::exit(2)
 }
@@ -64,6 +70,9 @@ fn parse_args() -> Args {
         train: false,
         sample: f64::INFINITY,
         floor_only: false,
+        overlay: false,
+        send_floor: false,
+        send_floor_writer: None,
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -80,6 +89,11 @@ fn parse_args() -> Args {
             "--train" => a.train = true,
             "--sample" => a.sample = v().parse().unwrap_or_else(|_| usage()),
             "--floor-only" => a.floor_only = true,
+            "--overlay" => a.overlay = true,
+            "--send-floor" => a.send_floor = true,
+            "--send-floor-writer" => {
+                a.send_floor_writer = Some(v().parse().unwrap_or_else(|_| usage()))
+            }
             _ => usage(),
         }
     }
@@ -284,9 +298,25 @@ async fn guard_slots(args: &Args, http: &reqwest::Client, base: &str) -> Result<
     })
 }
 
-#[tokio::main(flavor = "current_thread")]
-async fn main() -> Result<()> {
+fn main() -> Result<()> {
     let args = parse_args();
+    if let Some(n) = args.send_floor_writer {
+        // The writer half of the send floor: as many threads as the server's runtime.
+        return tokio::runtime::Builder::new_multi_thread()
+            .enable_all()
+            .build()?
+            .block_on(send_floor_writer(n));
+    }
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?
+        .block_on(run(args))
+}
+
+async fn run(args: Args) -> Result<()> {
+    if args.send_floor {
+        return send_floor(&args).await;
+    }
     if args.floor_only {
         println!("territory-load: the machine's floor, {:.0} s", args.seconds);
         let stop = Arc::new(AtomicBool::new(false));
@@ -339,6 +369,16 @@ async fn main() -> Result<()> {
             .await
             .context("websocket")?;
         connected.fetch_add(1, Ordering::Relaxed);
+        let mut ws = ws;
+        if args.overlay {
+            // A human who asked for the Apollonius overlay: every state carries it.
+            ws.send(Message::Text(
+                json!({"type": "overlay", "enabled": true})
+                    .to_string()
+                    .into(),
+            ))
+            .await?;
+        }
         let probe = k < args.probes;
         let (measuring, stop) = (measuring.clone(), stop.clone());
         tasks.push(tokio::spawn(client(ws, probe, measuring, stop)));
@@ -438,8 +478,9 @@ async fn main() -> Result<()> {
         all_lat.len()
     );
     println!(
-        "  CPU: server {server_cpu:.0}% ({:.1} us per session-tick), load generator {self_cpu:.0}%, of {} cores",
+        "  CPU: server {server_cpu:.0}% ({:.1} us per session-tick), load generator {self_cpu:.0}% ({:.1} us per state received), of {} cores",
         (cpu1 - cpu0) * 1e6 / (args.sessions as f64 * 100.0 * wall),
+        (self1 - self0) * 1e6 / (states.max(1) as f64),
         std::thread::available_parallelism().map_or(1, |n| n.get())
     );
     println!(
@@ -537,4 +578,108 @@ async fn client(
     }
     let _ = tx.close().await;
     stats
+}
+
+/// A state's size on the wire for the send floor: a 3-player JSON state is about 330 bytes.
+const FLOOR_FRAME: usize = 330;
+
+/// The machine's floor for the server's part of a state: a process with the server's runtime
+/// that only writes one `FLOOR_FRAME`-byte chunk to each of N loopback sockets every 10 ms
+/// (two loops, as the server's two shards), while this process reads them. Its CPU per write is
+/// what the kernel and the runtime cost for one state, with no game, encoding or WebSocket.
+async fn send_floor(args: &Args) -> Result<()> {
+    use tokio::io::AsyncReadExt;
+    let me = std::env::current_exe()?;
+    let mut child = tokio::process::Command::new(me)
+        .args(["--send-floor-writer", &args.sessions.to_string()])
+        .stdout(Stdio::piped())
+        .kill_on_drop(true)
+        .spawn()?;
+    let pid = child.id().context("writer pid")?;
+    let mut lines = tokio::io::BufReader::new(child.stdout.take().context("stdout")?).lines();
+    let addr = lines.next_line().await?.context("the writer's address")?;
+    let received = Arc::new(AtomicU64::new(0));
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut readers = Vec::new();
+    for _ in 0..args.sessions {
+        let mut sock = tokio::net::TcpStream::connect(addr.trim()).await?;
+        let (received, stop) = (received.clone(), stop.clone());
+        readers.push(tokio::spawn(async move {
+            let mut buf = vec![0u8; 8192];
+            while !stop.load(Ordering::Relaxed) {
+                match sock.read(&mut buf).await {
+                    Ok(0) | Err(_) => break,
+                    Ok(n) => {
+                        received.fetch_add(n as u64, Ordering::Relaxed);
+                    }
+                }
+            }
+        }));
+    }
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let (cpu0, self0, b0, t0) = (
+        cpu_seconds(pid),
+        cpu_seconds(std::process::id()),
+        received.load(Ordering::Relaxed),
+        Instant::now(),
+    );
+    tokio::time::sleep(Duration::from_secs_f64(args.seconds)).await;
+    let wall = t0.elapsed().as_secs_f64();
+    let (cpu1, self1, b1) = (
+        cpu_seconds(pid),
+        cpu_seconds(std::process::id()),
+        received.load(Ordering::Relaxed),
+    );
+    stop.store(true, Ordering::SeqCst);
+    let _ = child.start_kill();
+    let writes = (b1 - b0) as f64 / FLOOR_FRAME as f64;
+    println!(
+        "territory-load --send-floor: {} loopback sockets, one {FLOOR_FRAME}-byte write each every 10 ms, {wall:.0} s",
+        args.sessions
+    );
+    println!(
+        "  {:.0} writes/s (target {}); writer CPU {:.0}% = {:.2} us per write; reader CPU {:.2} us per write",
+        writes / wall,
+        args.sessions * 100,
+        (cpu1 - cpu0) / wall * 100.0,
+        (cpu1 - cpu0) * 1e6 / writes.max(1.0),
+        (self1 - self0) * 1e6 / writes.max(1.0)
+    );
+    Ok(())
+}
+
+async fn send_floor_writer(n: usize) -> Result<()> {
+    use tokio::io::AsyncWriteExt;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    println!("{}", listener.local_addr()?);
+    let mut socks = Vec::with_capacity(n);
+    for _ in 0..n {
+        let (s, _) = listener.accept().await?;
+        s.set_nodelay(true)?;
+        socks.push(s);
+    }
+    let frame = Arc::new(vec![b'x'; FLOOR_FRAME]);
+    let half = n.div_ceil(2);
+    let mut loops = Vec::new();
+    let mut rest = socks;
+    while !rest.is_empty() {
+        let tail = rest.split_off(half.min(rest.len()));
+        let mut mine = std::mem::replace(&mut rest, tail);
+        let frame = frame.clone();
+        loops.push(tokio::spawn(async move {
+            let mut tick = tokio::time::interval(Duration::from_millis(10));
+            loop {
+                tick.tick().await;
+                for s in &mut mine {
+                    if s.write_all(&frame).await.is_err() {
+                        return;
+                    }
+                }
+            }
+        }));
+    }
+    for l in loops {
+        let _ = l.await;
+    }
+    Ok(())
 }
