@@ -8,6 +8,7 @@
 
 pub mod api;
 pub mod codes;
+pub mod eval;
 pub mod json;
 pub mod overrides;
 pub mod policy;
@@ -16,6 +17,7 @@ pub mod train;
 pub mod ws;
 
 pub use codes::ErrorCode;
+pub use eval::{EvalReport, PanelReport, PanelRow, StartResult, StartsFrom, Unstoppable};
 pub use policy::{InputPartition, PlayerPolicy, PolicyFile, PolicyOrigin};
 pub use scenario::{
     AnglePartition, ApolloniusBoundary, ApolloniusSpec, ArenaRule, ArenaSpec, FaclSpec, PlayerSpec,

@@ -11,10 +11,12 @@
 //! checked between epochs and every [`crate::policies::CANCEL_CHECK_STEPS`] steps inside an
 //! episode, so a cancelled run stops promptly however long its episodes are; no I/O, no clock.
 
+pub mod eval;
+
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use proto::{OutcomeCounts, Pose, TrainSummary};
-use rand::{RngExt, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
@@ -278,34 +280,6 @@ pub fn test_starts(s: &Scenario) -> Vec<Pose> {
     s.players().iter().map(|p| p.start).collect()
 }
 
-/// Draws a start in every slot's training region; redraws (up to 1000 times) a draw in which an
-/// invader would end at once, inside the territory or within capture range.
-fn random_starts(game: &mut Game, rng: &mut ChaCha8Rng, out: &mut Vec<Pose>) {
-    for _ in 0..1000 {
-        out.clear();
-        for p in game.scenario().players() {
-            let r = p.training_region;
-            out.push(Pose {
-                x: uniform(rng, r.x),
-                y: uniform(rng, r.y),
-                heading: uniform(rng, r.heading),
-            });
-        }
-        game.reset(out);
-        if !game.is_over() {
-            return;
-        }
-    }
-}
-
-fn uniform(rng: &mut ChaCha8Rng, [lo, hi]: [f64; 2]) -> f64 {
-    if hi > lo {
-        rng.random_range(lo..hi)
-    } else {
-        lo
-    }
-}
-
 fn controllers(cfg: &TrainConfig) -> Vec<Controller> {
     cfg.slots
         .iter()
@@ -342,7 +316,7 @@ pub fn run_trial(
         let rates = Rates::for_epoch(&cfg.scenario, epoch);
         // Training episode.
         let mut game = m.game().clone();
-        random_starts(&mut game, &mut rng, &mut starts);
+        eval::region_starts(&mut game, &mut rng, &mut starts);
         m.reset(&starts);
         steps += m
             .run_cancellable(&rates, true, &mut rng, None, cancel)?

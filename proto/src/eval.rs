@@ -1,0 +1,119 @@
+//! How exploitable a set of controllers is: `territory eval --starts N`, `territory panel` and
+//! `GET /api/policies/panel` report these shapes.
+
+use serde::{Deserialize, Serialize};
+
+use crate::scenario::Pose;
+use crate::train::{Outcome, OutcomeCounts};
+
+/// Where the evaluation starts are drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum StartsFrom {
+    /// Each player uniformly in its training region (the starts training draws).
+    #[default]
+    Regions,
+    /// Across the whole arena: each invader far from the territory, each guard between the
+    /// territory and an invader (the rule is documented in the core's `train::eval`).
+    Arena,
+}
+
+impl StartsFrom {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StartsFrom::Regions => "regions",
+            StartsFrom::Arena => "arena",
+        }
+    }
+}
+
+impl std::str::FromStr for StartsFrom {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "regions" => Ok(StartsFrom::Regions),
+            "arena" => Ok(StartsFrom::Arena),
+            _ => Err(format!("expected regions or arena, got {s:?}")),
+        }
+    }
+}
+
+/// One start played twice: by the controllers under test, and with every slot optimal.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct StartResult {
+    /// Its place among the drawn starts (0 for the first).
+    pub index: usize,
+    /// One pose per slot, in the form `Game::reset` (and a scenario's `start`) takes.
+    pub starts: Vec<Pose>,
+    pub outcome: Outcome,
+    pub payoff: f64,
+    /// Every slot Apollonius from the same starts.
+    pub optimal_outcome: Outcome,
+    pub optimal_payoff: f64,
+}
+
+/// The starts from which optimal guards cannot stop the invader (the optimal episode ends
+/// `reached`, or at payoff 0): counted apart and left out of every ratio, since no guard can
+/// do well there and a ratio to 0 means nothing.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct Unstoppable {
+    pub n: usize,
+    /// Mean payoff of the controllers under test over these starts (null when there are none).
+    pub mean_payoff: Option<f64>,
+    pub outcomes: OutcomeCounts,
+}
+
+/// N starts played by the controllers under test and by optimal play.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct EvalReport {
+    pub scenario: String,
+    pub starts_from: StartsFrom,
+    pub seed: u64,
+    /// Starts drawn.
+    pub n: usize,
+    /// Starts the means and the ratio are over: `n` less the unstoppable ones.
+    pub counted: usize,
+    /// Mean payoff of the controllers under test over the counted starts.
+    pub mean_payoff: Option<f64>,
+    /// Mean optimal payoff over the counted starts.
+    pub mean_optimal_payoff: Option<f64>,
+    /// `mean_payoff / mean_optimal_payoff` (null when no start counts).
+    pub ratio: Option<f64>,
+    /// How the counted starts ended for the controllers under test.
+    pub outcomes: OutcomeCounts,
+    pub unstoppable: Unstoppable,
+    /// The counted start with the lowest payoff / optimal payoff, to replay.
+    pub worst: Option<StartResult>,
+}
+
+/// One invader of a panel against the guards under test.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct PanelRow {
+    /// `apollonius`, `straight`, or the learned invader's name (its file or policy id).
+    pub invader: String,
+    /// From the scenario's test starts.
+    pub test: StartResult,
+    /// `test.payoff / test.optimal_payoff` (null when optimal guards cannot stop the invader).
+    pub test_ratio: Option<f64>,
+    /// From N seeded starts (absent when N is 0).
+    pub starts: Option<EvalReport>,
+}
+
+/// A guard set against a panel of invaders.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct PanelReport {
+    pub scenario: String,
+    /// Who plays each guard slot.
+    pub guards: Vec<String>,
+    pub rows: Vec<PanelRow>,
+    /// The smallest ratio to optimal over every row, test start and N starts alike: the guards'
+    /// robustness (null when no ratio is defined).
+    pub robustness: Option<f64>,
+}
