@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use proto::{PolicyFile, ScenarioSpec, TrainSummary};
+use proto::{EvalReport, PanelReport, PolicyFile, ScenarioSpec, TrainSummary};
 use serde_json::Value;
 use territory_tests::{territory, territory_ok};
 
@@ -354,4 +354,141 @@ fn a_bad_or_unreachable_database_stops_the_start_with_the_reason() {
         );
         assert!(took < std::time::Duration::from_secs(15), "{cmd}: {took:?}");
     }
+}
+
+/// A small run whose two trials give two different guard pairs and two learned invaders.
+fn small_run(dir: &Path) -> std::path::PathBuf {
+    let out = dir.join("run");
+    territory_ok(&[
+        "train",
+        "--trials",
+        "2",
+        "--epochs",
+        "30",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    out
+}
+
+#[test]
+fn eval_over_seeded_starts_is_deterministic_and_its_worst_start_replays() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = small_run(dir.path());
+    let g0 = format!("0=frozen:{}", run.join("policies/trial-00.json").display());
+    let g1 = format!("1=frozen:{}", run.join("policies/trial-01.json").display());
+    for from in ["regions", "arena"] {
+        let args = [
+            "eval",
+            "--player",
+            &g0,
+            "--player",
+            &g1,
+            "--starts",
+            "8",
+            "--seed",
+            "3",
+            "--starts-from",
+            from,
+        ];
+        let text = territory_ok(&args);
+        assert_eq!(text, territory_ok(&args), "the same seed, the same numbers");
+        let r: EvalReport = serde_json::from_str(&text).unwrap();
+        assert_eq!((r.n, r.seed, r.starts_from.as_str()), (8, 3, from));
+        assert_eq!(r.counted + r.unstoppable.n, 8);
+        let o = r.outcomes;
+        assert_eq!(o.captured + o.reached + o.mixed + o.timeout, r.counted);
+        let (p, q) = (r.mean_payoff.unwrap(), r.mean_optimal_payoff.unwrap());
+        assert!((r.ratio.unwrap() - p / q).abs() < 1e-12);
+        // The worst start, written as a scenario's starts, replays to the same two payoffs.
+        let w = r.worst.unwrap();
+        let mut spec: ScenarioSpec =
+            serde_json::from_str(&territory_ok(&["scenario", "show", "paper-two-guards"])).unwrap();
+        for (p, s) in spec.players.iter_mut().zip(&w.starts) {
+            p.start = *s;
+        }
+        let file = dir.path().join(format!("worst-{from}.json"));
+        std::fs::write(&file, serde_json::to_string(&spec).unwrap()).unwrap();
+        let one: Value = serde_json::from_str(&territory_ok(&[
+            "eval",
+            "-s",
+            file.to_str().unwrap(),
+            "--player",
+            &g0,
+            "--player",
+            &g1,
+        ]))
+        .unwrap();
+        assert_eq!(one["payoff"].as_f64().unwrap(), w.payoff);
+        assert_eq!(one["optimal_payoff"].as_f64().unwrap(), w.optimal_payoff);
+        assert!(w.payoff / w.optimal_payoff <= p / q + 1e-12 || r.counted == 1);
+    }
+    let out = territory(&["eval", "--starts", "2", "--plot", "x.png"]);
+    assert!(!out.status.success());
+}
+
+#[test]
+fn the_panel_is_deterministic_and_its_rows_are_evals() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = small_run(dir.path());
+    let guards = format!("frozen:{}", run.join("policies/trial-00.json").display());
+    let args = [
+        "panel",
+        "--guards",
+        &guards,
+        "--invaders-from",
+        run.to_str().unwrap(),
+        "--starts",
+        "6",
+        "--seed",
+        "2",
+        "--json",
+    ];
+    let text = territory_ok(&args);
+    assert_eq!(text, territory_ok(&args), "the same seed, the same numbers");
+    let p: PanelReport = serde_json::from_str(&text).unwrap();
+    let names: Vec<&str> = p.rows.iter().map(|r| r.invader.as_str()).collect();
+    assert_eq!(names, ["apollonius", "straight", "trial-00", "trial-01"]);
+    // Each row's numbers are those of `eval` with that invader, from the test start and N starts.
+    let invaders = [
+        "apollonius".to_owned(),
+        "straight".to_owned(),
+        format!("frozen:{}", run.join("policies/trial-00.json").display()),
+        format!("frozen:{}", run.join("policies/trial-01.json").display()),
+    ];
+    let mut ratios = vec![];
+    for (row, inv) in p.rows.iter().zip(&invaders) {
+        let one: Value = serde_json::from_str(&territory_ok(&[
+            "eval",
+            "--guards",
+            &guards,
+            "--invader",
+            inv,
+        ]))
+        .unwrap();
+        assert_eq!(one["payoff"].as_f64().unwrap(), row.test.payoff, "{inv}");
+        let n: EvalReport = serde_json::from_str(&territory_ok(&[
+            "eval",
+            "--guards",
+            &guards,
+            "--invader",
+            inv,
+            "--starts",
+            "6",
+            "--seed",
+            "2",
+        ]))
+        .unwrap();
+        assert_eq!(Some(&n), row.starts.as_ref(), "{inv}");
+        ratios.extend([row.test_ratio, n.ratio].into_iter().flatten());
+    }
+    assert_eq!(p.robustness, ratios.into_iter().min_by(f64::total_cmp));
+    let mut table_args = args.to_vec();
+    table_args.pop();
+    let table = territory_ok(&table_args);
+    assert!(
+        table.lines().last().unwrap().starts_with("robustness"),
+        "{table}"
+    );
+    assert!(table.contains("trial-01"), "{table}");
 }

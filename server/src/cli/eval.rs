@@ -1,4 +1,5 @@
-//! `territory eval`: one test episode from the test starts.
+//! `territory eval`: one test episode from the test starts, or (`--starts N`) N seeded starts
+//! each beside optimal play, as aggregates.
 
 use std::path::PathBuf;
 
@@ -13,9 +14,12 @@ use super::controllers::{ControllerArg, PolicyLoader, SlotArg, resolve};
 use super::output::{FinalPlayer, final_players, write_trajectory_csv};
 use crate::facl::Rates;
 use crate::game::Game;
+use crate::game::Scenario;
 use crate::plots::{TrajectoryPlot, trajectories};
 use crate::policies::{Controller, Match, Trajectory, optimal_episode};
+use crate::train::eval::{draw_starts, evaluate, optimal_results, report};
 use crate::train::test_starts;
+use proto::StartsFrom;
 
 #[derive(Debug, Args)]
 pub struct EvalArgs {
@@ -36,6 +40,24 @@ pub struct EvalArgs {
     /// Draw the trajectory (with optimal play dashed) to a PNG or SVG file.
     #[arg(long, value_name = "FILE.png|svg")]
     pub plot: Option<PathBuf>,
+    #[command(flatten)]
+    pub starts: StartsArgs,
+}
+
+/// `--starts N --seed S --starts-from regions|arena`, shared by `eval` and `panel`.
+#[derive(Debug, Clone, Args)]
+pub struct StartsArgs {
+    /// Play N seeded starts (each beside optimal play from the same start) instead of the one
+    /// test start, and print their aggregates.
+    #[arg(long, value_name = "N")]
+    pub starts: Option<usize>,
+    /// Seed of the starts: one ChaCha8 stream, start after start.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Where the starts are drawn: regions (each player in its training region) or arena
+    /// (invaders far out, guards between the territory and them).
+    #[arg(long, default_value = "regions")]
+    pub starts_from: StartsFrom,
 }
 
 #[derive(Debug, Serialize)]
@@ -52,15 +74,38 @@ struct EvalResult {
     players: Vec<FinalPlayer>,
 }
 
-pub fn run(args: EvalArgs) -> Result<()> {
-    let scenario = args.scenario.load()?;
-    let choice = resolve(&scenario, &args.guards, &args.invader, &args.player)?;
-    let controllers: Vec<Controller> = PolicyLoader::default()
-        .setups(&scenario, &choice, false)?
+/// The controller of every slot, from the role options and `--player`, policies read.
+pub fn controllers(
+    scenario: &Scenario,
+    guards: &ControllerArg,
+    invader: &ControllerArg,
+    players: &[SlotArg],
+) -> Result<Vec<Controller>> {
+    let choice = resolve(scenario, guards, invader, players)?;
+    Ok(PolicyLoader::default()
+        .setups(scenario, &choice, false)?
         .iter()
         .enumerate()
-        .map(|(slot, s)| s.controller(&scenario, slot))
-        .collect();
+        .map(|(slot, s)| s.controller(scenario, slot))
+        .collect())
+}
+
+pub fn run(args: EvalArgs) -> Result<()> {
+    let scenario = args.scenario.load()?;
+    let controllers = controllers(&scenario, &args.guards, &args.invader, &args.player)?;
+    if let Some(n) = args.starts.starts {
+        anyhow::ensure!(
+            args.trajectory.is_none() && args.plot.is_none(),
+            "--trajectory and --plot record the one test episode; not with --starts"
+        );
+        let (from, seed) = (args.starts.starts_from, args.starts.seed);
+        let starts = draw_starts(&scenario, from, n, seed);
+        let optimal = optimal_results(&scenario, &starts);
+        let results = evaluate(&scenario, &controllers, &starts, &optimal);
+        let report = report(&scenario, from, seed, &results);
+        println!("{}", serde_json::to_string(&report)?);
+        return Ok(());
+    }
     let labels: Vec<String> = controllers.iter().map(|c| c.label().to_owned()).collect();
     let game = Game::new(scenario.clone());
     let mut m = Match::new(game.clone(), controllers);

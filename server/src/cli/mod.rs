@@ -5,6 +5,7 @@ mod bench;
 mod controllers;
 mod eval;
 mod output;
+mod panel;
 pub mod serve;
 mod train;
 
@@ -50,8 +51,11 @@ pub enum Command {
     /// List or print the built-in scenarios.
     #[command(subcommand)]
     Scenario(ScenarioCommand),
-    /// Play one test episode from the test starts and print the result as JSON.
+    /// Play one test episode from the test starts (or N seeded starts) and print JSON.
     Eval(eval::EvalArgs),
+    /// A guard set against a panel of invaders (Apollonius, straight, a run's learned ones),
+    /// from the test starts and N seeded starts; the smallest ratio to optimal is printed last.
+    Panel(panel::PanelArgs),
     /// Run the Train-Test algorithm (Algorithm 2) and write curves, policies and plots.
     Train(train::TrainArgs),
     /// Measure simulation and learning speed.
@@ -142,6 +146,7 @@ pub fn run(command: Command) -> Result<()> {
             Ok(())
         }
         Command::Eval(args) => eval::run(args),
+        Command::Panel(args) => panel::run(args),
         Command::Train(args) => train::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Serve(args) => serve::serve(args),
