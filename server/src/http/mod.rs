@@ -5,6 +5,7 @@ mod api;
 mod error;
 pub mod listener;
 mod middleware;
+mod panel;
 mod refusals;
 pub(crate) mod ws;
 
@@ -175,6 +176,7 @@ fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(api::job_plot))
         .routes(routes!(api::list_policies))
         .routes(routes!(api::default_policies))
+        .routes(routes!(panel::policy_panel))
         .routes(routes!(api::get_policy, api::delete_policy))
         .routes(routes!(api::list_games))
         .routes(routes!(api::get_game))
