@@ -102,7 +102,7 @@ async fn the_panel_of_a_stored_pair_matches_the_cli_and_is_bounded() {
     // Refused at the door: too many starts or invaders (naming the limit), the wrong role,
     // the wrong number of guards, an unknown id.
     let pair = format!("{},{}", g0.id, g1.id);
-    let many = vec![inv.id.as_str(); 11].join(",");
+    let many = [inv.id.as_str(); 11].join(",");
     for (query, status, code, says) in [
         (
             format!("guards={pair}&starts=101"),
