@@ -516,6 +516,26 @@ pub struct DefaultGuards {
     /// The job that trained them.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub job: Option<String>,
+    /// How they fare against fixed invaders, measured when they were chosen.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub panel: Option<GuardsPanel>,
+}
+
+/// A guard pair against the Apollonius (optimal) and the straight invader: each ratio is the
+/// guards' payoff over the payoff of optimal guards from the same starts (1: as good as optimal;
+/// 0: the invader reached the territory).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct GuardsPanel {
+    /// Seeded starts in the training regions (besides the test start), and their seed.
+    pub starts: usize,
+    pub seed: u64,
+    pub test_vs_optimal: Option<f64>,
+    pub vs_optimal: Option<f64>,
+    pub test_vs_straight: Option<f64>,
+    pub vs_straight: Option<f64>,
+    /// The smallest of the four: the pair's robustness.
+    pub robustness: Option<f64>,
 }
 
 /// One player of a finished game.

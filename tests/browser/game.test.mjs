@@ -31,6 +31,8 @@ describe('playing the invader', { timeout: 120000 }, () => {
     const defaults = await player.evaluate(() => window.__territory.defaultGuards);
     assert.equal(defaults.scenario, 'paper-two-guards');
     assert.equal(defaults.policies.length, 2);
+    // The lobby says how these guards fare against optimal and straight play.
+    assert.match(await player.textContent('#play-status'), /How they fare \(100 seeded starts\): an optimal invader is caught at \d+% .* straight for the territory at \d+%/);
     // The scenario list and the sessions table are there too.
     await until(player, () => document.querySelectorAll('#custom-scenario option').length >= 2, null, { what: 'the scenarios' });
     await until(player, () => document.querySelectorAll('#custom-slots select').length === 3, null, { what: 'the slot controllers' });

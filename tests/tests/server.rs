@@ -640,6 +640,58 @@ async fn a_first_start_trains_the_default_guards() {
         tokio::time::sleep(Duration::from_millis(100)).await;
     };
     assert_eq!(d.policies.len(), 2);
+    // The pair chosen is the most robust of the job's trials on the panel (Apollonius and
+    // straight invaders, 100 seeded starts): the same numbers GET /api/policies/panel gives.
+    let panel = d
+        .panel
+        .clone()
+        .expect("the default guards carry their panel");
+    let ratios = [
+        panel.test_vs_optimal,
+        panel.vs_optimal,
+        panel.test_vs_straight,
+        panel.vs_straight,
+    ];
+    let least = ratios
+        .iter()
+        .flatten()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
+    assert_eq!(panel.robustness, Some(least));
+    let policies: Vec<PolicyInfo> = get_json(&s, "/api/policies").await;
+    let mut trials: Vec<usize> = policies
+        .iter()
+        .filter(|p| p.job == d.job)
+        .filter_map(|p| p.trial)
+        .collect();
+    trials.sort_unstable();
+    trials.dedup();
+    assert_eq!(trials.len(), 4);
+    for t in trials {
+        let mut pair: Vec<&PolicyInfo> = policies
+            .iter()
+            .filter(|p| p.job == d.job && p.trial == Some(t) && p.role == proto::Role::Guard)
+            .collect();
+        pair.sort_by_key(|p| p.slot);
+        let ids: Vec<&str> = pair.iter().map(|p| p.id.as_str()).collect();
+        let url = format!(
+            "/api/policies/panel?guards={}&starts=100&seed=1",
+            ids.join(",")
+        );
+        let report: proto::PanelReport = get_json(&s, &url).await;
+        let r = report.robustness.unwrap_or(f64::MIN);
+        if ids == d.policies.iter().map(String::as_str).collect::<Vec<_>>() {
+            assert_eq!(
+                report.robustness, panel.robustness,
+                "trial {t}: the recorded panel"
+            );
+        } else {
+            assert!(
+                r <= panel.robustness.unwrap_or(f64::MIN),
+                "trial {t} is more robust: {r}"
+            );
+        }
+    }
     let r = s.post("/api/sessions", json!({"scenario": "paper-two-guards", "slots": [
         {"kind": "facl", "policy": d.policies[0]}, {"kind": "facl", "policy": d.policies[1]}, {"kind": "human"}]})).await;
     assert_eq!(r.status(), 201);

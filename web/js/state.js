@@ -518,3 +518,14 @@ export function apply(g, msg, now) {
       return next;
   }
 }
+
+/**
+ * One line on how the default guards fare, from the panel the server measured when it chose
+ * them (`DefaultGuards.panel`); '' when it did not. A ratio is the guards' payoff over optimal
+ * guards' from the same starts: 100% is as good as optimal, 0% lets the invader in.
+ */
+export function guardsFare(panel) {
+  if (!panel || panel.vs_optimal == null || panel.vs_straight == null) return '';
+  const pct = (r) => `${Math.round(100 * r)}%`;
+  return `How they fare (${panel.starts} seeded starts): an optimal invader is caught at ${pct(panel.vs_optimal)} of the distance optimal guards would keep it at, one running straight for the territory at ${pct(panel.vs_straight)}.`;
+}

@@ -395,3 +395,13 @@ test('the live game: a status of ended without its ended message still shows the
   g = apply(apply(initialGame(), { type: 'status', status: 'countdown', countdown: 2 }, 0), { type: 'status', status: 'waiting' }, 1);
   assert.equal(g.countdown, null);
 });
+
+test('the lobby says how the default guards fare, and nothing when it was not measured', async () => {
+  const { guardsFare } = await import('../js/state.js');
+  assert.equal(guardsFare(undefined), '');
+  assert.equal(guardsFare({ starts: 100, vs_optimal: null, vs_straight: 0.5 }), '');
+  const line = guardsFare({ starts: 100, seed: 1, vs_optimal: 0.3149, vs_straight: 0.625, robustness: 0 });
+  assert.match(line, /100 seeded starts/);
+  assert.match(line, /optimal invader is caught at 31% /);
+  assert.match(line, /straight for the territory at 63%/);
+});

@@ -464,6 +464,7 @@ pub async fn default_policies(State(s): State<AppState>) -> Result<Json<DefaultG
         scenario: "paper-two-guards".into(),
         policies: vec![],
         job: None,
+        panel: None,
     })))
 }
 

@@ -1,14 +1,19 @@
-//! The default guards a new player meets: on a first start (or after an interrupted attempt)
-//! a small training job learns them; the best trial's guard pair becomes
-//! `GET /api/policies/default`.
+//! The default guards a new player meets: on a first start (or after a failed attempt) a small
+//! training job learns them; the trial's guard pair that holds best against the Apollonius and
+//! the straight invader (its robustness) becomes `GET /api/policies/default`, with its figures.
 
 use std::sync::Arc;
 
-use proto::api::{CreateJob, DefaultGuards, JobStatus, ScenarioRef};
+use proto::api::{
+    Controller, CreateJob, DefaultGuards, GuardsPanel, JobStatus, PolicyInfo, ScenarioRef,
+};
 use tokio_util::sync::CancellationToken;
 
 use super::Jobs;
+use crate::game::Scenario;
+use crate::policies::Controller as Core;
 use crate::storage::Store;
+use crate::train::eval::{PanelInvader, PanelStarts, panel};
 
 /// The label of the job that trains the default guards.
 pub const BOOTSTRAP_LABEL: &str = "default guards";
@@ -93,8 +98,15 @@ async fn ensure(
     adopt(store, &job_id).await
 }
 
-/// Makes the guard pair of the finished job's best trial (the highest final test payoff) the
-/// default guards.
+/// Starts every candidate pair of the default guards is measured from (seeded: every node, and
+/// every run, picks the same pair).
+pub const PANEL_STARTS: usize = 100;
+pub const PANEL_SEED: u64 = 1;
+
+/// Makes the most robust guard pair of the finished job the default guards: each trial's pair
+/// plays the panel of fixed invaders (Apollonius, straight) from the test start and from
+/// [`PANEL_STARTS`] seeded starts of the training regions; the pair whose smallest ratio to
+/// optimal is largest wins (ties: the higher training payoff). Its panel is recorded with it.
 async fn adopt(s: &dyn Store, job_id: &str) -> anyhow::Result<()> {
     let Some(row) = s.job(job_id).await? else {
         return Ok(());
@@ -106,33 +118,107 @@ async fn adopt(s: &dyn Store, job_id: &str) -> anyhow::Result<()> {
             row.info.error
         );
     }
-    // The trial whose guards did best: the highest final test payoff.
+    let scenario = Scenario::new(row.scenario.clone())?;
     let policies: Vec<_> = s
         .policies()
         .await?
         .into_iter()
-        .filter(|p| p.job.as_deref() == Some(job_id))
+        .filter(|p| p.job.as_deref() == Some(job_id) && p.role == proto::Role::Guard)
         .collect();
-    let best = policies
-        .iter()
-        .filter(|p| p.role == proto::Role::Guard)
-        .max_by(|a, b| {
-            a.payoff
-                .unwrap_or(f64::MIN)
-                .total_cmp(&b.payoff.unwrap_or(f64::MIN))
-        })
-        .and_then(|p| p.trial);
-    let mut guards: Vec<_> = policies
-        .into_iter()
-        .filter(|p| p.role == proto::Role::Guard && p.trial == best)
-        .collect();
-    guards.sort_by_key(|p| p.slot);
+    let mut trials: Vec<usize> = policies.iter().filter_map(|p| p.trial).collect();
+    trials.sort_unstable();
+    trials.dedup();
+    let mut best: Option<(f64, f64, Vec<PolicyInfo>, GuardsPanel)> = None;
+    for t in trials {
+        let mut pair: Vec<PolicyInfo> = policies
+            .iter()
+            .filter(|p| p.trial == Some(t))
+            .cloned()
+            .collect();
+        pair.sort_by_key(|p| p.slot);
+        let measured = measure(s, &scenario, &pair).await?;
+        let key = (
+            measured.robustness.unwrap_or(f64::MIN),
+            pair.first().and_then(|p| p.payoff).unwrap_or(f64::MIN),
+        );
+        if best
+            .as_ref()
+            .is_none_or(|(r, p, _, _)| (key.0, key.1) > (*r, *p))
+        {
+            best = Some((key.0, key.1, pair, measured));
+        }
+    }
+    let Some((_, _, pair, measured)) = best else {
+        anyhow::bail!("the default guards' job stored no guard policies");
+    };
     let d = DefaultGuards {
         scenario: row.info.scenario,
-        policies: guards.into_iter().map(|p| p.id).collect(),
+        policies: pair.into_iter().map(|p| p.id).collect(),
         job: Some(job_id.to_owned()),
+        panel: Some(measured),
     };
     s.set_default_guards(&d).await?;
-    tracing::info!(policies = ?d.policies, "default guards ready");
+    tracing::info!(policies = ?d.policies, robustness = ?d.panel.as_ref().and_then(|p| p.robustness), "default guards ready");
     Ok(())
+}
+
+/// A guard pair against Apollonius and straight invaders (on the blocking pool: a few hundred
+/// episodes).
+async fn measure(
+    s: &dyn Store,
+    scenario: &Scenario,
+    pair: &[PolicyInfo],
+) -> anyhow::Result<GuardsPanel> {
+    let mut ids = pair.iter();
+    let choice: Vec<Controller> = scenario
+        .players()
+        .iter()
+        .map(|p| match (p.role, p.role == proto::Role::Guard) {
+            (_, true) => ids
+                .next()
+                .map_or(Controller::Apollonius, |info| Controller::Facl {
+                    policy: Some(info.id.clone()),
+                    learn: Some(false),
+                }),
+            _ => Controller::Apollonius,
+        })
+        .collect();
+    let guards: Vec<Core> = crate::slots::setups(s, scenario, &choice, false)
+        .await?
+        .iter()
+        .enumerate()
+        .map(|(slot, x)| x.controller(scenario, slot))
+        .collect();
+    let scenario = scenario.clone();
+    let report = tokio::task::spawn_blocking(move || {
+        let n = scenario.players().len();
+        let invaders = [
+            PanelInvader {
+                name: "apollonius".into(),
+                controllers: vec![Core::Apollonius; n],
+            },
+            PanelInvader {
+                name: "straight".into(),
+                controllers: vec![Core::Straight; n],
+            },
+        ];
+        let starts = PanelStarts {
+            from: proto::StartsFrom::Regions,
+            n: PANEL_STARTS,
+            seed: PANEL_SEED,
+        };
+        panel(&scenario, &guards, &invaders, starts)
+    })
+    .await?;
+    let row = |name: &str| report.rows.iter().find(|r| r.invader == name);
+    let (opt, straight) = (row("apollonius"), row("straight"));
+    Ok(GuardsPanel {
+        starts: PANEL_STARTS,
+        seed: PANEL_SEED,
+        test_vs_optimal: opt.and_then(|r| r.test_ratio),
+        vs_optimal: opt.and_then(|r| r.starts.as_ref().and_then(|s| s.ratio)),
+        test_vs_straight: straight.and_then(|r| r.test_ratio),
+        vs_straight: straight.and_then(|r| r.starts.as_ref().and_then(|s| s.ratio)),
+        robustness: report.robustness,
+    })
 }

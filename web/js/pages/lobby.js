@@ -5,6 +5,7 @@ import { h, replace, setText, fmt, errorBox } from '../dom.js';
 import { get, tokens } from '../net.js';
 import { href } from '../route.js';
 import { scenarioSpec, createAndOpen, playAgainstGuards } from '../play.js';
+import { guardsFare } from '../state.js';
 
 const REFRESH_MS = 2000;
 
@@ -37,7 +38,8 @@ export function mount(root, _route, app) {
     app.debug.defaultGuards = defaults;
     if (defaults.policies.length) {
       playButton.disabled = false;
-      setText(playStatus, `Two guards trained with fuzzy actor-critic learning on ${defaults.scenario}. Steer with the mouse, a finger or the arrow keys.`);
+      const fare = guardsFare(defaults.panel);
+      setText(playStatus, `Two guards trained with fuzzy actor-critic learning on ${defaults.scenario}. ${fare ? `${fare} ` : ''}Steer with the mouse, a finger or the arrow keys.`);
       return;
     }
     playButton.disabled = true;
