@@ -679,16 +679,23 @@ async fn a_first_start_trains_the_default_guards() {
             ids.join(",")
         );
         let report: proto::PanelReport = get_json(&s, &url).await;
-        let r = report.robustness.unwrap_or(f64::MIN);
+        // Chosen on the seeded starts: the smaller of the two invaders' ratios there.
+        let over_starts = report
+            .rows
+            .iter()
+            .filter_map(|r| r.starts.as_ref().and_then(|s| s.ratio))
+            .fold(f64::INFINITY, f64::min);
+        let chosen = panel.vs_optimal.unwrap().min(panel.vs_straight.unwrap());
         if ids == d.policies.iter().map(String::as_str).collect::<Vec<_>>() {
             assert_eq!(
                 report.robustness, panel.robustness,
                 "trial {t}: the recorded panel"
             );
+            assert_eq!(over_starts, chosen);
         } else {
             assert!(
-                r <= panel.robustness.unwrap_or(f64::MIN),
-                "trial {t} is more robust: {r}"
+                over_starts <= chosen,
+                "trial {t} holds better: {over_starts} > {chosen}"
             );
         }
     }

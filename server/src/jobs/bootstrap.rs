@@ -105,8 +105,9 @@ pub const PANEL_SEED: u64 = 1;
 
 /// Makes the most robust guard pair of the finished job the default guards: each trial's pair
 /// plays the panel of fixed invaders (Apollonius, straight) from the test start and from
-/// [`PANEL_STARTS`] seeded starts of the training regions; the pair whose smallest ratio to
-/// optimal is largest wins (ties: the higher training payoff). Its panel is recorded with it.
+/// [`PANEL_STARTS`] seeded starts of the training regions; the pair whose smaller ratio to
+/// optimal over the seeded starts is largest wins (ties: the higher training payoff). Its panel
+/// is recorded with it.
 async fn adopt(s: &dyn Store, job_id: &str) -> anyhow::Result<()> {
     let Some(row) = s.job(job_id).await? else {
         return Ok(());
@@ -137,8 +138,10 @@ async fn adopt(s: &dyn Store, job_id: &str) -> anyhow::Result<()> {
             .collect();
         pair.sort_by_key(|p| p.slot);
         let measured = measure(s, &scenario, &pair).await?;
+        // Chosen on the seeded starts: the test start is one start, and from it every pair of
+        // a small job may let the optimal invader in (a tie at 0 that would say nothing).
         let key = (
-            measured.robustness.unwrap_or(f64::MIN),
+            starts_robustness(&measured),
             pair.first().and_then(|p| p.payoff).unwrap_or(f64::MIN),
         );
         if best
@@ -221,4 +224,14 @@ async fn measure(
         vs_straight: straight.and_then(|r| r.starts.as_ref().and_then(|s| s.ratio)),
         robustness: report.robustness,
     })
+}
+
+/// The smaller of a pair's two ratios to optimal over the seeded starts (the test start left
+/// out); what the default pair is chosen by.
+pub fn starts_robustness(p: &GuardsPanel) -> f64 {
+    match (p.vs_optimal, p.vs_straight) {
+        (Some(a), Some(b)) => a.min(b),
+        (Some(a), None) | (None, Some(a)) => a,
+        (None, None) => f64::MIN,
+    }
 }
