@@ -117,19 +117,15 @@ impl Server {
         listener: TcpListener,
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> anyhow::Result<Self> {
-        let addr = listener.local_addr()?;
-        let node = node_id(&cfg, addr)?;
-        let (storage, first_start) = open_store(&cfg, &node.name).await?;
-        crate::metrics::install();
-        let token = CancellationToken::new();
-        let tracker = TaskTracker::new();
-        let jobs = Jobs::start(
-            storage.clone(),
-            cfg.jobs.clone(),
-            node.name.clone(),
-            token.clone(),
-            &tracker,
-        );
+        let Base {
+            addr,
+            node,
+            store: storage,
+            first_start,
+            token,
+            tracker,
+            jobs,
+        } = Base::start(&cfg, &listener).await?;
         let writer = crate::storage::StoreWriter::start(
             storage.clone(),
             cfg.sessions.store_queue,
@@ -234,6 +230,45 @@ impl Server {
     }
 }
 
+/// What a node and a worker both start with: their name and address, the store (migrated,
+/// what an earlier run under this name held freed), and the trial runner.
+struct Base {
+    addr: SocketAddr,
+    node: NodeId,
+    store: Arc<dyn Store>,
+    first_start: bool,
+    token: CancellationToken,
+    tracker: TaskTracker,
+    jobs: Arc<Jobs>,
+}
+
+impl Base {
+    async fn start(cfg: &ServerConfig, listener: &TcpListener) -> anyhow::Result<Self> {
+        let addr = listener.local_addr()?;
+        let node = node_id(cfg, addr)?;
+        let (store, first_start) = open_store(cfg, &node.name).await?;
+        crate::metrics::install();
+        let token = CancellationToken::new();
+        let tracker = TaskTracker::new();
+        let jobs = Jobs::start(
+            store.clone(),
+            cfg.jobs.clone(),
+            node.name.clone(),
+            token.clone(),
+            &tracker,
+        );
+        Ok(Self {
+            addr,
+            node,
+            store,
+            first_start,
+            token,
+            tracker,
+            jobs,
+        })
+    }
+}
+
 /// A worker: a trial runner on the shared store, serving `/health` and `/metrics` only.
 pub struct Worker {
     pub addr: SocketAddr,
@@ -251,19 +286,15 @@ impl Worker {
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> anyhow::Result<Self> {
         use axum::routing::get;
-        let addr = listener.local_addr()?;
-        let node = node_id(&cfg, addr)?;
-        let (store, _) = open_store(&cfg, &node.name).await?;
-        crate::metrics::install();
-        let token = CancellationToken::new();
-        let tracker = TaskTracker::new();
-        let jobs = Jobs::start(
-            store.clone(),
-            cfg.jobs.clone(),
-            node.name.clone(),
-            token.clone(),
-            &tracker,
-        );
+        let Base {
+            addr,
+            node,
+            store,
+            token,
+            tracker,
+            jobs,
+            ..
+        } = Base::start(&cfg, &listener).await?;
         tracker.spawn(crate::cluster::beat(
             store.clone(),
             node.clone(),

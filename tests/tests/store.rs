@@ -7,11 +7,8 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use proto::Role;
-use proto::api::{
-    CreateJob, JobCurve, JobInfo, JobProgress, JobStatus, PolicyInfo, ScenarioRef, SessionInfo,
-    SessionStatus, TrialStatus,
-};
-use territory::storage::{Claim, JobRow, NodeBeat, Renewal, SessionRow, Store, TrialEnd};
+use proto::api::{JobCurve, JobStatus, PolicyInfo, SessionInfo, SessionStatus, TrialStatus};
+use territory::storage::{Claim, NodeBeat, Renewal, SessionRow, Store, TrialEnd};
 
 /// Both engines, each fresh.
 async fn engines(name: &str) -> Vec<(Arc<dyn Store>, tempfile::TempDir)> {
@@ -24,45 +21,6 @@ async fn engines(name: &str) -> Vec<(Arc<dyn Store>, tempfile::TempDir)> {
         .unwrap();
     let dir2 = tempfile::tempdir().unwrap();
     vec![(sqlite, dir), (pg, dir2)]
-}
-
-fn job(id: &str, trials: usize) -> JobRow {
-    JobRow {
-        info: JobInfo {
-            id: id.into(),
-            label: None,
-            status: JobStatus::Queued,
-            scenario: "paper-two-guards".into(),
-            trials,
-            epochs: 2,
-            seed: 3,
-            overrides: vec![],
-            progress: JobProgress {
-                epochs_done: 0,
-                epochs_total: 2 * trials,
-                mean_payoff: None,
-            },
-            error: None,
-            created_ms: 1,
-            started_ms: None,
-            finished_ms: None,
-            summary: None,
-            policies: vec![],
-            trial_states: vec![],
-        },
-        request: CreateJob {
-            scenario: ScenarioRef::Name("paper-two-guards".into()),
-            trials,
-            epochs: 2,
-            seed: 3,
-            overrides: vec![],
-            guards: None,
-            invader: None,
-            slots: None,
-            label: None,
-        },
-        scenario: territory::game::builtin("paper-two-guards").unwrap(),
-    }
 }
 
 const LEASE: Duration = Duration::from_secs(30);
@@ -96,7 +54,10 @@ fn policy(job: &str, trial: usize) -> (PolicyInfo, proto::PlayerPolicy) {
 async fn eight_claimers_take_each_trial_once_and_the_assembly_waits_for_all() {
     for (store, _dir) in engines("claims").await {
         let engine = store.engine();
-        store.put_job(&job("j-1", 6)).await.unwrap();
+        store
+            .put_job(&territory_tests::job_row("j-1", 6, 2))
+            .await
+            .unwrap();
         // Eight claimers at once: six trials, each claimed by exactly one.
         let claims: Vec<Option<Claim>> = futures_util::future::join_all((0..8).map(|k| {
             let store = store.clone();
@@ -179,7 +140,10 @@ async fn eight_claimers_take_each_trial_once_and_the_assembly_waits_for_all() {
 async fn an_expired_lease_is_claimed_again_and_the_old_holder_is_fenced_off() {
     for (store, _dir) in engines("fence").await {
         let engine = store.engine();
-        store.put_job(&job("j-2", 1)).await.unwrap();
+        store
+            .put_job(&territory_tests::job_row("j-2", 1, 2))
+            .await
+            .unwrap();
         let short = Duration::from_millis(150);
         let old = store.claim("a", short).await.unwrap().unwrap();
         // Within the lease nobody else gets it.
@@ -214,7 +178,10 @@ async fn an_expired_lease_is_claimed_again_and_the_old_holder_is_fenced_off() {
 async fn a_trial_whose_node_dies_three_times_fails_its_job_with_the_reason() {
     for (store, _dir) in engines("attempts").await {
         let engine = store.engine();
-        store.put_job(&job("j-3", 2)).await.unwrap();
+        store
+            .put_job(&territory_tests::job_row("j-3", 2, 2))
+            .await
+            .unwrap();
         let short = Duration::from_millis(50);
         for attempt in 1..=3 {
             // Trial 1 keeps a long lease from its one claim; trial 0 dies each time.
@@ -249,7 +216,10 @@ async fn cancel_reaches_running_trials_through_their_renewal() {
     for (store, _dir) in engines("cancel").await {
         let engine = store.engine();
         // A queued job is cancelled at once.
-        store.put_job(&job("j-q", 2)).await.unwrap();
+        store
+            .put_job(&territory_tests::job_row("j-q", 2, 2))
+            .await
+            .unwrap();
         let j = store.cancel_job("j-q").await.unwrap().unwrap();
         assert_eq!(j.status, JobStatus::Cancelled, "{engine}");
         assert!(matches!(
@@ -258,7 +228,10 @@ async fn cancel_reaches_running_trials_through_their_renewal() {
         ));
         assert!(store.cancel_job("j-none").await.unwrap().is_none());
         // A running one: its holder hears it when it renews, stops, and the job is cancelled.
-        store.put_job(&job("j-r", 2)).await.unwrap();
+        store
+            .put_job(&territory_tests::job_row("j-r", 2, 2))
+            .await
+            .unwrap();
         let c = store.claim("a", LEASE).await.unwrap().unwrap();
         let j = store.cancel_job("j-r").await.unwrap().unwrap();
         assert_eq!(j.status, JobStatus::Running, "{engine}");
@@ -277,7 +250,10 @@ async fn cancel_reaches_running_trials_through_their_renewal() {
 async fn a_released_trial_goes_back_uncounted_and_a_restarted_node_frees_its_leases() {
     for (store, _dir) in engines("release").await {
         let engine = store.engine();
-        store.put_job(&job("j-4", 2)).await.unwrap();
+        store
+            .put_job(&territory_tests::job_row("j-4", 2, 2))
+            .await
+            .unwrap();
         let c = store.claim("a", LEASE).await.unwrap().unwrap();
         assert!(store.end_trial(&c, &TrialEnd::Released).await.unwrap());
         let again = store.claim("b", LEASE).await.unwrap().unwrap();

@@ -13,8 +13,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use proto::api::{CreateJob, JobInfo, JobProgress, JobStatus, ScenarioRef, TrialStatus};
-use territory::storage::{JobRow, Store};
+use proto::api::{JobInfo, JobStatus, TrialStatus};
+use territory::storage::Store;
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
@@ -30,45 +30,6 @@ async fn main() -> anyhow::Result<()> {
     }
 }
 
-fn row(id: &str, trials: usize, epochs: usize) -> JobRow {
-    JobRow {
-        info: JobInfo {
-            id: id.into(),
-            label: None,
-            status: JobStatus::Queued,
-            scenario: "paper-two-guards".into(),
-            trials,
-            epochs,
-            seed: 1,
-            overrides: vec![],
-            progress: JobProgress {
-                epochs_done: 0,
-                epochs_total: trials * epochs,
-                mean_payoff: None,
-            },
-            error: None,
-            created_ms: 0,
-            started_ms: None,
-            finished_ms: None,
-            summary: None,
-            policies: vec![],
-            trial_states: vec![],
-        },
-        request: CreateJob {
-            scenario: ScenarioRef::Name("paper-two-guards".into()),
-            trials,
-            epochs,
-            seed: 1,
-            overrides: vec![],
-            guards: None,
-            invader: None,
-            slots: None,
-            label: None,
-        },
-        scenario: territory::game::builtin("paper-two-guards").unwrap(),
-    }
-}
-
 /// Claims and finishes (two transactions per item) as fast as `claimers` tasks can.
 async fn claims(claimers: usize) -> anyhow::Result<()> {
     let url = territory_tests::pg_database(&format!("bench-claims-{}", std::process::id())).await;
@@ -76,7 +37,9 @@ async fn claims(claimers: usize) -> anyhow::Result<()> {
         territory::storage::open(Some(&url), std::path::Path::new("."), 0).await?;
     let jobs = 200;
     for k in 0..jobs {
-        store.put_job(&row(&format!("j-{k}"), 50, 1)).await?;
+        store
+            .put_job(&territory_tests::job_row(&format!("j-{k}"), 50, 1))
+            .await?;
     }
     let items = jobs * 50;
     let done = Arc::new(AtomicU64::new(0));
