@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::scenario::{Role, ScenarioSpec};
-use crate::train::TrainSummary;
+use crate::train::{TrainPlan, TrainSummary};
 
 /// Every error of the API: a machine-readable code and a message a person can act on.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -267,6 +267,10 @@ pub struct CreateJob {
     /// A name for listings.
     #[serde(default)]
     pub label: Option<String>,
+    /// The training episodes' opponents and starts (`territory train --opponents`,
+    /// `--train-starts-from`); absent, the paper's.
+    #[serde(default, skip_serializing_if = "TrainPlan::is_paper")]
+    pub plan: TrainPlan,
 }
 
 /// A controller as its JSON object or as one of its text forms.

@@ -23,4 +23,4 @@ pub use scenario::{
     AnglePartition, ApolloniusBoundary, ApolloniusSpec, ArenaRule, ArenaSpec, FaclSpec, PlayerSpec,
     Pose, RegionSpec, RewardSpec, Role, ScenarioSpec, TerminalValue, TerritorySpec,
 };
-pub use train::{Outcome, OutcomeCounts, TrainSummary};
+pub use train::{Opponent, Outcome, OutcomeCounts, TrainPlan, TrainSummary};

@@ -78,3 +78,66 @@ impl Outcome {
         }
     }
 }
+
+/// Who plays the invaders in a training episode (`territory train --opponents`, a job's
+/// `plan.opponents`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum Opponent {
+    /// Each invader slot's own setup: the learning FACL invader by default, which learns in
+    /// these episodes and only in these.
+    Learner,
+    /// The Apollonius-circle optimal invader.
+    Apollonius,
+    /// The invader that runs straight for the territory.
+    Straight,
+}
+
+impl Opponent {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Opponent::Learner => "learner",
+            Opponent::Apollonius => "apollonius",
+            Opponent::Straight => "straight",
+        }
+    }
+}
+
+impl std::str::FromStr for Opponent {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "learner" => Ok(Opponent::Learner),
+            "apollonius" => Ok(Opponent::Apollonius),
+            "straight" => Ok(Opponent::Straight),
+            _ => Err(format!(
+                "expected learner, apollonius or straight, got {s:?}"
+            )),
+        }
+    }
+}
+
+/// How the training episodes of a run are set up beyond the slots' controllers. The default is
+/// the paper's: every slot plays its own setup, from starts in the training regions.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct TrainPlan {
+    /// The invaders of the training episodes, in turn: epoch e's training episode is played
+    /// against `opponents[e % len]` (repeat an entry to weight it). Empty: the slots' own
+    /// setups every epoch. Test episodes always play the slots' own setups.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub opponents: Vec<Opponent>,
+    /// Where the training episodes start (the test episodes start from the test starts).
+    #[serde(default)]
+    pub starts_from: crate::eval::StartsFrom,
+}
+
+impl TrainPlan {
+    /// Whether this is the paper's setup.
+    pub fn is_paper(&self) -> bool {
+        *self == TrainPlan::default()
+    }
+}

@@ -60,6 +60,7 @@ fn job(id: &str, trials: usize) -> JobRow {
             invader: None,
             slots: None,
             label: None,
+            plan: Default::default(),
         },
         scenario: territory::game::builtin("paper-two-guards").unwrap(),
     }

@@ -67,6 +67,7 @@ fn learning(scenario: &Scenario, trials: usize, epochs: usize, seed: u64) -> Tra
         trials,
         epochs,
         seed,
+        plan: Default::default(),
     }
 }
 

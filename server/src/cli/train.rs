@@ -43,6 +43,16 @@ pub struct TrainArgs {
     /// Controller of one slot, overriding its role's: `--player 1=apollonius`.
     #[arg(long, value_name = "SLOT=CONTROLLER")]
     pub player: Vec<SlotArg>,
+    /// Invaders of the training episodes, in turn (epoch e plays the (e mod n)-th; repeat one to
+    /// weight it): learner (the invader slots' own controller, which learns only in its turns),
+    /// apollonius, straight. Default: the learner every epoch, as in the paper. Test episodes
+    /// always play the learner.
+    #[arg(long, value_delimiter = ',', value_name = "OPPONENT,...")]
+    pub opponents: Vec<proto::Opponent>,
+    /// Where training episodes start: regions (the paper's training regions) or arena (across
+    /// the whole arena, as `eval --starts-from arena`).
+    #[arg(long, default_value = "regions")]
+    pub train_starts_from: proto::StartsFrom,
     /// Epochs averaged for the final payoff.
     #[arg(long, default_value_t = 100)]
     pub window: usize,
@@ -68,6 +78,10 @@ pub fn run(args: TrainArgs) -> Result<()> {
         trials: args.trials,
         epochs: args.epochs,
         seed: args.seed,
+        plan: proto::TrainPlan {
+            opponents: args.opponents.clone(),
+            starts_from: args.train_starts_from,
+        },
     };
     let threads = args
         .threads

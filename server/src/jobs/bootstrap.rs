@@ -26,6 +26,7 @@ pub fn bootstrap_request() -> CreateJob {
         invader: None,
         slots: None,
         label: Some(BOOTSTRAP_LABEL.into()),
+        plan: Default::default(),
     }
 }
 

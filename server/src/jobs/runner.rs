@@ -189,6 +189,7 @@ impl Jobs {
             trials: row.info.trials,
             epochs: row.info.epochs,
             seed: row.info.seed,
+            plan: row.request.plan.clone(),
         };
         Ok(Work::Trial {
             cfg: Box::new(cfg),
@@ -471,6 +472,7 @@ fn assemble(
         trials: row.info.trials,
         epochs: row.info.epochs,
         seed: row.info.seed,
+        plan: row.request.plan.clone(),
     };
     let now = now_ms();
     let wall = row

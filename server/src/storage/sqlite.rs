@@ -1332,6 +1332,7 @@ mod tests {
                 invader: None,
                 slots: None,
                 label: None,
+                plan: Default::default(),
             },
             scenario: crate::game::builtin("paper-two-guards").unwrap(),
         }

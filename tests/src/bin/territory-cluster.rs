@@ -64,6 +64,7 @@ fn row(id: &str, trials: usize, epochs: usize) -> JobRow {
             invader: None,
             slots: None,
             label: None,
+            plan: Default::default(),
         },
         scenario: territory::game::builtin("paper-two-guards").unwrap(),
     }

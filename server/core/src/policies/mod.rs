@@ -172,6 +172,18 @@ impl Match {
         &mut self.controllers[slot]
     }
 
+    /// Puts `controller` in `slot` until replaced again and returns the one it replaces (a
+    /// training episode against another invader than the learner; see `train::TrainConfig::plan`).
+    /// An agent put back keeps its weights; it begins again at the next reset.
+    pub fn replace_controller(&mut self, slot: usize, controller: Controller) -> Controller {
+        let old = std::mem::replace(&mut self.controllers[slot], controller);
+        self.uses_planner = self
+            .controllers
+            .iter()
+            .any(|c| matches!(c, Controller::Apollonius));
+        old
+    }
+
     /// Takes the controllers back (for example to keep the learned policies).
     pub fn into_controllers(self) -> Vec<Controller> {
         self.controllers

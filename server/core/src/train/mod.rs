@@ -15,7 +15,7 @@ pub mod eval;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use proto::{OutcomeCounts, Pose, TrainSummary};
+use proto::{Opponent, OutcomeCounts, Pose, StartsFrom, TrainPlan, TrainSummary};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -137,6 +137,9 @@ pub struct TrainConfig {
     pub trials: usize,
     pub epochs: usize,
     pub seed: u64,
+    /// The training episodes' opponents and starts; the default is the paper's, and with it a
+    /// run is the same, draw for draw, as before the plan existed.
+    pub plan: TrainPlan,
 }
 
 pub use crate::policies::Cancelled;
@@ -314,13 +317,7 @@ pub fn run_trial(
             return Err(Cancelled);
         }
         let rates = Rates::for_epoch(&cfg.scenario, epoch);
-        // Training episode.
-        let mut game = m.game().clone();
-        eval::region_starts(&mut game, &mut rng, &mut starts);
-        m.reset(&starts);
-        steps += m
-            .run_cancellable(&rates, true, &mut rng, None, cancel)?
-            .steps;
+        steps += train_episode(cfg, &mut m, epoch, &rates, &mut rng, &mut starts, cancel)?;
         // Test episode.
         m.reset(&test);
         let last = epoch + 1 == cfg.epochs;
@@ -362,6 +359,49 @@ pub fn run_trial(
         final_trajectory,
         wrap_disagreement,
     })
+}
+
+/// Epoch `epoch`'s training episode (learning and exploring) from starts drawn as the plan says,
+/// against the invaders the plan gives this epoch; returns its steps. The paper's plan draws
+/// region starts and plays the slots' own setups, exactly as Algorithm 2.
+///
+/// Another opponent takes the invader slots for this episode only: the learning invader sits it
+/// out, so it neither learns from play it did not choose nor is pulled towards a fixed policy,
+/// and comes back with its weights for the test episode and its next turn.
+fn train_episode(
+    cfg: &TrainConfig,
+    m: &mut Match,
+    epoch: usize,
+    rates: &Rates,
+    rng: &mut ChaCha8Rng,
+    starts: &mut Vec<Pose>,
+    cancel: &AtomicBool,
+) -> Result<u64, Cancelled> {
+    let mut game = m.game().clone();
+    match cfg.plan.starts_from {
+        StartsFrom::Regions => eval::region_starts(&mut game, rng, starts),
+        StartsFrom::Arena => eval::arena_starts(&mut game, rng, starts),
+    }
+    let opponents = &cfg.plan.opponents;
+    let stand_in = match opponents.get(epoch % opponents.len().max(1)) {
+        None | Some(Opponent::Learner) => None,
+        Some(Opponent::Apollonius) => Some(Controller::Apollonius),
+        Some(Opponent::Straight) => Some(Controller::Straight),
+    };
+    let invaders = cfg.scenario.invaders();
+    let benched: Vec<Controller> = match &stand_in {
+        None => vec![],
+        Some(c) => invaders
+            .iter()
+            .map(|&slot| m.replace_controller(slot, c.clone()))
+            .collect(),
+    };
+    m.reset(starts);
+    let played = m.run_cancellable(rates, true, rng, None, cancel);
+    for (&slot, c) in invaders.iter().zip(benched) {
+        m.replace_controller(slot, c);
+    }
+    Ok(played?.steps)
 }
 
 /// A test episode that records its trajectory and how often the wrap trap shows.

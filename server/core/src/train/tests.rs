@@ -12,6 +12,7 @@ fn config(name: &str, trials: usize, epochs: usize, seed: u64) -> TrainConfig {
         trials,
         epochs,
         seed,
+        plan: TrainPlan::default(),
     }
 }
 
@@ -121,6 +122,50 @@ fn fixed_players_do_not_learn() {
     let r = run_on(1, &cfg);
     let slots: Vec<usize> = r.trials[0].policies.iter().map(|(s, _)| *s).collect();
     assert_eq!(slots, vec![2], "only the learning invader returns a policy");
+}
+
+#[test]
+fn the_learner_learns_only_in_its_turns() {
+    // Against Apollonius every training episode, the learning invader never plays one: it
+    // keeps its zero weights, while the guards learn.
+    let mut cfg = config("paper-two-guards", 1, 6, 3);
+    cfg.plan.opponents = vec![Opponent::Apollonius];
+    let r = run_on(1, &cfg);
+    let zeros = FaclPolicy::zeros(&cfg.scenario, 2);
+    let policy = |slot| {
+        &r.trials[0]
+            .policies
+            .iter()
+            .find(|(s, _)| *s == slot)
+            .unwrap()
+            .1
+    };
+    assert_eq!(policy(2), &zeros, "the benched invader did not learn");
+    assert_ne!(
+        policy(0),
+        &FaclPolicy::zeros(&cfg.scenario, 0),
+        "guard 0 learned"
+    );
+    // With the learner in every other turn it learns.
+    cfg.plan.opponents = vec![Opponent::Learner, Opponent::Straight];
+    let r = run_on(1, &cfg);
+    assert_ne!(&r.trials[0].policies[2].1, &zeros);
+}
+
+#[test]
+fn a_plan_is_deterministic_and_differs_from_the_paper() {
+    let mut cfg = config("paper-two-guards", 3, 12, 42);
+    let paper = run_on(2, &cfg);
+    cfg.plan = TrainPlan {
+        opponents: vec![Opponent::Learner, Opponent::Apollonius, Opponent::Straight],
+        starts_from: StartsFrom::Arena,
+    };
+    let (a, b) = (run_on(1, &cfg), run_on(2, &cfg));
+    for (x, y) in a.trials.iter().zip(&b.trials) {
+        assert_eq!(x.payoffs, y.payoffs);
+        assert_eq!(x.policies, y.policies);
+    }
+    assert_ne!(a.trials[0].payoffs, paper.trials[0].payoffs);
 }
 
 // Learning tests. Each runs the paper's full 10 x 500 (about 3 s per scenario in release) with
