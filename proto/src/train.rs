@@ -141,3 +141,34 @@ impl TrainPlan {
         *self == TrainPlan::default()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::api::CreateJob;
+
+    #[test]
+    fn a_job_without_a_plan_trains_as_the_paper_and_says_nothing_of_it() {
+        let job: CreateJob = serde_json::from_str(r#"{"scenario": "paper-two-guards"}"#).unwrap();
+        assert!(job.plan.is_paper());
+        assert!(!serde_json::to_string(&job).unwrap().contains("plan"));
+    }
+
+    #[test]
+    fn a_plan_reads_its_opponents_and_starts() {
+        let job: CreateJob = serde_json::from_str(
+            r#"{"scenario": "paper-two-guards",
+                "plan": {"opponents": ["learner", "apollonius", "straight"], "starts_from": "arena"}}"#,
+        )
+        .unwrap();
+        let want = TrainPlan {
+            opponents: vec![Opponent::Learner, Opponent::Apollonius, Opponent::Straight],
+            starts_from: crate::eval::StartsFrom::Arena,
+        };
+        assert_eq!(job.plan, want);
+        let back: CreateJob = serde_json::from_str(&serde_json::to_string(&job).unwrap()).unwrap();
+        assert_eq!(back, job);
+        assert!(serde_json::from_str::<Opponent>(r#""human""#).is_err());
+        assert_eq!("straight".parse(), Ok(Opponent::Straight));
+    }
+}
