@@ -78,3 +78,97 @@ impl Outcome {
         }
     }
 }
+
+/// Who plays the invaders in a training episode (`territory train --opponents`, a job's
+/// `plan.opponents`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum Opponent {
+    /// Each invader slot's own setup: the learning FACL invader by default, which learns in
+    /// these episodes and only in these.
+    Learner,
+    /// The Apollonius-circle optimal invader.
+    Apollonius,
+    /// The invader that runs straight for the territory.
+    Straight,
+}
+
+impl Opponent {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Opponent::Learner => "learner",
+            Opponent::Apollonius => "apollonius",
+            Opponent::Straight => "straight",
+        }
+    }
+}
+
+impl std::str::FromStr for Opponent {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "learner" => Ok(Opponent::Learner),
+            "apollonius" => Ok(Opponent::Apollonius),
+            "straight" => Ok(Opponent::Straight),
+            _ => Err(format!(
+                "expected learner, apollonius or straight, got {s:?}"
+            )),
+        }
+    }
+}
+
+/// How the training episodes of a run are set up beyond the slots' controllers. The default is
+/// the paper's: every slot plays its own setup, from starts in the training regions.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct TrainPlan {
+    /// The invaders of the training episodes, in turn: epoch e's training episode is played
+    /// against `opponents[e % len]` (repeat an entry to weight it). Empty: the slots' own
+    /// setups every epoch. Test episodes always play the slots' own setups.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub opponents: Vec<Opponent>,
+    /// Where the training episodes start (the test episodes start from the test starts).
+    #[serde(default)]
+    pub starts_from: crate::eval::StartsFrom,
+}
+
+impl TrainPlan {
+    /// Whether this is the paper's setup.
+    pub fn is_paper(&self) -> bool {
+        *self == TrainPlan::default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::api::CreateJob;
+
+    #[test]
+    fn a_job_without_a_plan_trains_as_the_paper_and_says_nothing_of_it() {
+        let job: CreateJob = serde_json::from_str(r#"{"scenario": "paper-two-guards"}"#).unwrap();
+        assert!(job.plan.is_paper());
+        assert!(!serde_json::to_string(&job).unwrap().contains("plan"));
+    }
+
+    #[test]
+    fn a_plan_reads_its_opponents_and_starts() {
+        let job: CreateJob = serde_json::from_str(
+            r#"{"scenario": "paper-two-guards",
+                "plan": {"opponents": ["learner", "apollonius", "straight"], "starts_from": "arena"}}"#,
+        )
+        .unwrap();
+        let want = TrainPlan {
+            opponents: vec![Opponent::Learner, Opponent::Apollonius, Opponent::Straight],
+            starts_from: crate::eval::StartsFrom::Arena,
+        };
+        assert_eq!(job.plan, want);
+        let back: CreateJob = serde_json::from_str(&serde_json::to_string(&job).unwrap()).unwrap();
+        assert_eq!(back, job);
+        assert!(serde_json::from_str::<Opponent>(r#""human""#).is_err());
+        assert_eq!("straight".parse(), Ok(Opponent::Straight));
+    }
+}

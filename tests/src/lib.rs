@@ -303,6 +303,7 @@ pub fn job_row(id: &str, trials: usize, epochs: usize) -> territory::storage::Jo
             invader: None,
             slots: None,
             label: None,
+            plan: Default::default(),
         },
         scenario: territory::game::builtin("paper-two-guards").expect("a built-in scenario"),
     }
