@@ -43,7 +43,7 @@ async function waitFor(url, ms) {
   }
 }
 
-describe('a game through the proxy of a cluster', { timeout: 120000 }, () => {
+describe('a game through the proxy of a cluster', { timeout: 240000 }, () => {
   let nodes = [];
   let proxy;
   let proxyUrl;
@@ -85,7 +85,7 @@ describe('a game through the proxy of a cluster', { timeout: 120000 }, () => {
     const sockets = [];
     page.on('websocket', (ws) => sockets.push(ws.url()));
     // The default guards are trained once for the cluster, by one of the nodes.
-    await until(page, () => !document.querySelector('#play-invader').disabled, null, { timeout: 60000, what: 'the learned guards' });
+    await until(page, () => !document.querySelector('#play-invader').disabled, null, { timeout: 90000, what: 'the learned guards (about 20 s of training on a first start)' });
     await page.click('#play-invader');
     await page.waitForURL(/#\/game\//);
     const welcome = await until(page, () => window.__territory.welcome, null, { what: 'the welcome message' });

@@ -32,7 +32,7 @@ test('firefox: the lobby, a game that moves, keys that steer', { skip: !existsSy
     });
     await page.goto(`${server.base}/#/lobby`);
     // The default guards train on the first start; the button is enabled once they exist.
-    const play = await page.waitForSelector('#play-invader:not([disabled])', { timeout: 60000 });
+    const play = await page.waitForSelector('#play-invader:not([disabled])', { timeout: 90000 });
     mkdirSync(screenshotDir, { recursive: true });
     writeFileSync(join(screenshotDir, 'firefox-lobby.png'), await page.screenshot());
     await play.click();

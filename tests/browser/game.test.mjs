@@ -5,7 +5,7 @@ import assert from 'node:assert/strict';
 import { startServer, launchBrowser, openPage, screenshot, until, canvasData, sleep, worldToPage } from './lib.mjs';
 import { apolloniusCircle, headingToward } from '../../web/js/state.js';
 
-describe('playing the invader', { timeout: 120000 }, () => {
+describe('playing the invader', { timeout: 240000 }, () => {
   let server;
   let browser;
   let player;
@@ -27,7 +27,7 @@ describe('playing the invader', { timeout: 120000 }, () => {
     player = await openPage(browser, `${server.base}/`);
     await player.waitForSelector('#play-invader');
     // The server trains the default guards on a first start; the button waits for them.
-    await until(player, () => !document.querySelector('#play-invader').disabled, null, { timeout: 30000, what: 'the learned guards' });
+    await until(player, () => !document.querySelector('#play-invader').disabled, null, { timeout: 90000, what: 'the learned guards (about 20 s of training on a first start)' });
     const defaults = await player.evaluate(() => window.__territory.defaultGuards);
     assert.equal(defaults.scenario, 'paper-two-guards');
     assert.equal(defaults.policies.length, 2);

@@ -630,13 +630,15 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
 async fn a_first_start_trains_the_default_guards() {
     let dir = tempfile::tempdir().unwrap();
     let s = TestServer::start_with(dir.path(), |c| c.bootstrap = true).await;
-    let deadline = Instant::now() + Duration::from_secs(60);
+    // About 20 s of one core (4 x 2000 epochs against a pool of invaders) and the panel of the
+    // four pairs; the other tests share the two cores meanwhile.
+    let deadline = Instant::now() + Duration::from_secs(150);
     let d = loop {
         let d: proto::api::DefaultGuards = get_json(&s, "/api/policies/default").await;
         if !d.policies.is_empty() {
             break d;
         }
-        assert!(Instant::now() < deadline, "no default guards after 60 s");
+        assert!(Instant::now() < deadline, "no default guards after 150 s");
         tokio::time::sleep(Duration::from_millis(100)).await;
     };
     assert_eq!(d.policies.len(), 2);
