@@ -96,6 +96,10 @@ describe('training from the browser', { timeout: 120000 }, () => {
       await until(page, (sel) => document.querySelector(sel).complete && document.querySelector(sel).naturalWidth > 0, id, { what: `${id} to load` });
     }
     await page.waitForSelector('#job-play-card button[data-trial="0"]');
+    // How trial 0's guards fare: the panel of the server, in one line.
+    await page.click('#job-play-card button[data-panel-trial="0"]');
+    const fare = await until(page, () => (/robustness \d+%/.test(document.querySelector('#job-panel-0').textContent) ? document.querySelector('#job-panel-0').textContent : false), null, { timeout: 30000, what: 'the panel of trial 0' });
+    assert.match(fare, /Against 100 seeded starts: apollonius \d+% \(test start \d+%\), straight \d+%/);
     await screenshot(page, 'training-done');
     // The jobs list shows both jobs with their final statuses.
     await page.goto(`${server.base}/#/training`);

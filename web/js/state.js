@@ -529,3 +529,15 @@ export function guardsFare(panel) {
   const pct = (r) => `${Math.round(100 * r)}%`;
   return `How they fare (${panel.starts} seeded starts): an optimal invader is caught at ${pct(panel.vs_optimal)} of the distance optimal guards would keep it at, one running straight for the territory at ${pct(panel.vs_straight)}.`;
 }
+
+/**
+ * One line of a guard pair's panel (`GET /api/policies/panel`): its ratio to optimal play
+ * against each invader over the seeded starts (and from the test start), and its robustness,
+ * the smallest of them all.
+ */
+export function panelLine(report) {
+  const pct = (r) => (r == null ? 'n/a' : `${Math.round(100 * r)}%`);
+  const rows = report.rows.map((r) => `${r.invader} ${pct(r.starts?.ratio)} (test start ${pct(r.test_ratio)})`);
+  const n = report.rows.find((r) => r.starts)?.starts?.n;
+  return `Against ${n ?? 0} seeded starts: ${rows.join(', ')}; robustness ${pct(report.robustness)}.`;
+}

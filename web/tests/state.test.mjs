@@ -405,3 +405,19 @@ test('the lobby says how the default guards fare, and nothing when it was not me
   assert.match(line, /optimal invader is caught at 31% /);
   assert.match(line, /straight for the territory at 63%/);
 });
+
+test('a pair\'s panel reads as one line, each invader over the starts and from the test start', async () => {
+  const { panelLine } = await import('../js/state.js');
+  const report = {
+    rows: [
+      { invader: 'apollonius', test_ratio: 0, starts: { n: 100, ratio: 0.4049 } },
+      { invader: 'straight', test_ratio: 0.7449, starts: { n: 100, ratio: 0.8351 } },
+      { invader: 'p-1', test_ratio: null, starts: { n: 100, ratio: null } },
+    ],
+    robustness: 0,
+  };
+  assert.equal(
+    panelLine(report),
+    'Against 100 seeded starts: apollonius 40% (test start 0%), straight 84% (test start 74%), p-1 n/a (test start n/a); robustness 0%.',
+  );
+});

@@ -8,6 +8,7 @@ import { href } from '../route.js';
 import { drawCurve, sizeCanvas } from '../render.js';
 import { playAgainstGuards, playAgainstPolicy } from '../play.js';
 import { policyLabel } from './lobby.js';
+import { panelLine } from '../state.js';
 
 const REFRESH_MS = 2000;
 
@@ -315,6 +316,27 @@ export function mountJob(root, route, app) {
     }
   }
 
+  /** A list item that measures one trial's pair on its panel when asked. */
+  function fareOf(trial, ps, invaders) {
+    const ids = [...ps].sort((a, b) => a.slot - b.slot).map((p) => p.id);
+    const out = h('span', { id: `job-panel-${trial}`, 'aria-live': 'polite' });
+    const b = h('button', { type: 'button', 'data-panel-trial': trial }, `Measure trial ${trial}'s guards`);
+    b.addEventListener('click', async () => {
+      b.disabled = true;
+      setText(out, ' Measuring…');
+      const q = new URLSearchParams({ guards: ids.join(','), starts: '100', seed: '1' });
+      if (invaders.length) q.set('invaders', invaders.join(','));
+      try {
+        const report = await get(`/api/policies/panel?${q}`);
+        setText(out, ` ${panelLine(report)}`);
+      } catch (e) {
+        setText(out, ` The panel could not be measured: ${e.message}`);
+        b.disabled = false;
+      }
+    });
+    return h('li', {}, b, out);
+  }
+
   async function showPlay(j) {
     let all;
     try {
@@ -338,9 +360,13 @@ export function mountJob(root, route, app) {
     }
     const err = h('div');
     const scenario = j.summary?.scenario ?? j.scenario;
+    // This job's learned invaders join the panel (at most the 10 the server takes).
+    const invaders = mine.filter((p) => p.role === 'invader').slice(0, 10).map((p) => p.id);
+    const fares = [];
     const buttons = [...byTrial.entries()]
       .sort((a, b) => a[0] - b[0])
       .map(([trial, ps]) => {
+        fares.push(fareOf(trial, ps, invaders));
         const payoff = ps.find((p) => Number.isFinite(p.payoff))?.payoff;
         const b = h('button', { type: 'button', class: 'primary', 'data-trial': trial }, `Play against trial ${trial}'s guards${Number.isFinite(payoff) ? ` (payoff ${payoff.toFixed(2)})` : ''}`);
         b.addEventListener('click', async () => {
@@ -362,6 +388,9 @@ export function mountJob(root, route, app) {
         { class: 'card', id: 'job-play-card' },
         h('h2', {}, 'Play against these guards'),
         h('p', { class: 'buttons' }, buttons),
+        h('h3', {}, 'How these guards fare'),
+        h('p', { class: 'hint' }, 'Each pair against the Apollonius (optimal) invader, one that runs straight for the territory and this job\'s learned invaders, from the test start and 100 seeded starts: the ratio of its payoff to optimal guards\' from the same starts (100% is as good as optimal, 0% lets the invader in). The smallest is the pair\'s robustness.'),
+        h('ul', { id: 'job-panels' }, fares),
         h('details', {}, h('summary', {}, 'Policies of this job'), h('ul', {}, mine.map((p) => h('li', { class: 'mono' }, policyLabel(p))))),
         err,
       ),
