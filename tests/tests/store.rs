@@ -410,3 +410,23 @@ async fn a_batch_of_games_fails_row_by_row() {
         assert_eq!(store.totals().await.unwrap().games, 3);
     }
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_cancel_while_the_last_trial_finishes_ends_the_job() {
+    for (store, _dir) in engines("cancel-finish").await {
+        let engine = store.engine();
+        store
+            .put_job(&territory_tests::job_row("j-c", 1, 2))
+            .await
+            .unwrap();
+        let c = store.claim("a", LEASE).await.unwrap().unwrap();
+        // Cancelled while its one trial runs (its assembly, queued, is cancelled at once)...
+        let j = store.cancel_job("j-c").await.unwrap().unwrap();
+        assert_eq!(j.status, JobStatus::Running, "{engine}");
+        // ... and the trial finishes before it heard: the job ends, it does not hang.
+        assert!(store.finish_trial(&c, "{}").await.unwrap());
+        let j = store.job("j-c").await.unwrap().unwrap().info;
+        assert_eq!(j.status, JobStatus::Cancelled, "{engine}");
+        assert!(store.claim("b", LEASE).await.unwrap().is_none(), "{engine}");
+    }
+}

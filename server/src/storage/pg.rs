@@ -678,11 +678,14 @@ impl Store for PgStore {
             tx.execute("SELECT 1 FROM jobs WHERE id = $1 FOR UPDATE", &[&claim.job])
                 .await?;
             tx.execute(
-                "UPDATE work SET ready = 1 WHERE job = $1 AND item = trials AND NOT EXISTS (
+                "UPDATE work SET ready = 1 WHERE job = $1 AND item = trials AND status = 'queued' AND NOT EXISTS (
                      SELECT 1 FROM work d WHERE d.job = $1 AND d.item < d.trials AND d.status <> 'done')",
                 &[&claim.job],
             )
             .await?;
+            // A job asked to stop meanwhile (its assembly cancelled) ends here.
+            let now = Self::now(&tx).await?;
+            Self::settle_job(&tx, &claim.job, now).await?;
         }
         tx.commit().await?;
         Ok(ok)

@@ -633,12 +633,14 @@ impl SqliteDb {
             Some(result),
         )?;
         if ok {
-            // The last trial done makes the assembly claimable.
+            // The last trial done makes the assembly claimable; a job asked to stop meanwhile
+            // (its assembly cancelled) ends here, its last trial done.
             tx.execute(
-                "UPDATE work SET ready = 1 WHERE job = ?1 AND item = trials AND NOT EXISTS (
+                "UPDATE work SET ready = 1 WHERE job = ?1 AND item = trials AND status = 'queued' AND NOT EXISTS (
                      SELECT 1 FROM work d WHERE d.job = ?1 AND d.item < d.trials AND d.status <> 'done')",
                 [&claim.job],
             )?;
+            Self::settle_job(&tx, &claim.job, now_ms())?;
         }
         tx.commit()?;
         Ok(ok)
