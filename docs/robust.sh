@@ -20,23 +20,4 @@ for from in regions arena; do
       --starts 100 --seed 1 --starts-from "$from" --json > "$run/panel-$t-$from.json"
   done
 done
-python3 - "$run" <<'PY'
-import json, statistics as st, sys
-run = sys.argv[1]
-for frm in ["regions", "arena"]:
-    rows = []
-    for t in range(10):
-        p = json.load(open(f"{run}/panel-{t:02d}-{frm}.json"))
-        r = {x["invader"]: x for x in p["rows"]}
-        learned = [x["starts"]["ratio"] for x in p["rows"] if x["invader"].startswith("trial")]
-        rows.append({"apollonius, test start": r["apollonius"]["test_ratio"],
-                     "apollonius, 100 starts": r["apollonius"]["starts"]["ratio"],
-                     "straight, test start": r["straight"]["test_ratio"],
-                     "straight, 100 starts": r["straight"]["starts"]["ratio"],
-                     "worst learned invader, 100 starts": min(learned),
-                     "robustness": p["robustness"]})
-    print(f"== {run}: starts from {frm}")
-    for k in rows[0]:
-        xs = [x[k] for x in rows]
-        print(f"{k:36s} {st.mean(xs):.3f} +- {st.stdev(xs) / len(xs) ** 0.5:.3f} (range {min(xs):.2f} to {max(xs):.2f})")
-PY
+python3 "$(dirname "$0")/panel-summary.py" "$run"

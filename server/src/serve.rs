@@ -103,10 +103,7 @@ impl ServerConfig {
 pub struct Server {
     pub addr: SocketAddr,
     pub state: AppState,
-    shutdown: CancellationToken,
-    tracker: TaskTracker,
-    serving: tokio::task::JoinHandle<()>,
-    grace: Duration,
+    running: Running,
 }
 
 impl Server {
@@ -202,31 +199,52 @@ impl Server {
         Ok(Self {
             addr,
             state,
-            shutdown: token,
-            tracker,
-            serving,
-            grace: cfg.grace,
+            running: Running {
+                shutdown: token,
+                tracker,
+                serving,
+                grace: cfg.grace,
+            },
         })
     }
 
-    /// Stops accepting, closes every socket (code 1001), records running jobs as interrupted,
-    /// and waits (up to the grace period) for it all.
+    /// Stops accepting, closes every socket (code 1001), hands running trials back to the
+    /// queue, and waits (up to the grace period) for it all.
     pub async fn stop(self) {
-        self.shutdown.cancel();
-        self.wait().await;
+        self.running.stop().await;
     }
 
     /// Waits until the server has stopped (after the shutdown future fired).
     pub async fn wait(self) {
+        self.running.wait().await;
+    }
+}
+
+/// What a started node or worker waits on to stop.
+struct Running {
+    shutdown: CancellationToken,
+    tracker: TaskTracker,
+    serving: tokio::task::JoinHandle<()>,
+    grace: Duration,
+}
+
+impl Running {
+    async fn stop(self) {
+        self.shutdown.cancel();
+        self.wait().await;
+    }
+
+    /// Waits for the shutdown, then (up to the grace period) for the listener and every task.
+    /// Trials that could not hand themselves back in time are claimed again once their lease
+    /// runs out.
+    async fn wait(self) {
         self.shutdown.cancelled().await;
         self.tracker.close();
-        let grace = self.grace;
-        let _ = tokio::time::timeout(grace, async {
+        let _ = tokio::time::timeout(self.grace, async {
             let _ = self.serving.await;
             self.tracker.wait().await;
         })
         .await;
-        // Jobs that could not record themselves in time are marked interrupted at the next start.
     }
 }
 
@@ -273,10 +291,7 @@ impl Base {
 pub struct Worker {
     pub addr: SocketAddr,
     pub node: String,
-    shutdown: CancellationToken,
-    tracker: TaskTracker,
-    serving: tokio::task::JoinHandle<()>,
-    grace: Duration,
+    running: Running,
 }
 
 impl Worker {
@@ -352,27 +367,22 @@ impl Worker {
         Ok(Self {
             addr,
             node: node.name,
-            shutdown: token,
-            tracker,
-            serving,
-            grace: cfg.grace,
+            running: Running {
+                shutdown: token,
+                tracker,
+                serving,
+                grace: cfg.grace,
+            },
         })
     }
 
     /// Stops claiming, hands running trials back to the queue, and waits for it.
     pub async fn stop(self) {
-        self.shutdown.cancel();
-        self.wait().await;
+        self.running.stop().await;
     }
 
     pub async fn wait(self) {
-        self.shutdown.cancelled().await;
-        self.tracker.close();
-        let _ = tokio::time::timeout(self.grace, async {
-            let _ = self.serving.await;
-            self.tracker.wait().await;
-        })
-        .await;
+        self.running.wait().await;
     }
 }
 
