@@ -492,3 +492,27 @@ fn the_panel_is_deterministic_and_its_rows_are_evals() {
     );
     assert!(table.contains("trial-01"), "{table}");
 }
+
+#[test]
+fn a_bad_node_name_or_public_url_stops_the_start_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().to_str().unwrap();
+    for (flag, value, says) in [
+        ("--node", "a/b", "node name \"a/b\""),
+        ("--node", "n.1", "node name \"n.1\""),
+        ("--public-url", "ftp://x", "--public-url \"ftp://x\""),
+    ] {
+        let out = territory(&[
+            "serve",
+            "--bind",
+            "127.0.0.1:0",
+            "--data",
+            data,
+            flag,
+            value,
+        ]);
+        assert!(!out.status.success(), "{flag} {value}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(says), "{flag} {value}: {err}");
+    }
+}

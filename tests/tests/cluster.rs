@@ -400,6 +400,16 @@ async fn three_nodes_share_sessions_and_trials_and_survive_a_kill() {
     ] {
         assert!(text.contains(name), "/metrics lacks {name}:\n{text}");
     }
+    // An upgrade for a lost session, on a live node: 410. (Seven sessions round-robin over three
+    // healthy nodes: the victim owns at least two.)
+    assert!(!victim_sessions.is_empty(), "{victim} owned no session");
+    let lost_ws = format!(
+        "{}/api/sessions/{}/ws",
+        c.nodes[0].base.replacen("http", "ws", 1),
+        victim_sessions[0]
+    );
+    let (status, code) = territory_tests::ws_refusal(lost_ws).await;
+    assert_eq!((status, code.as_str()), (410, "not_found"));
     let nodes: Vec<proto::api::NodeInfo> = get(&format!("{}/api/nodes", c.nodes[0].base)).await;
     let n2 = nodes.iter().find(|n| n.name == victim).unwrap();
     assert!(!n2.alive);
