@@ -166,18 +166,37 @@ fn point_on_ray(i: Vec2, u: Vec2, s_max: f64, centre: Vec2) -> (Vec2, f64) {
     (p, (p - centre).norm())
 }
 
-/// The point reached along direction `phi` that is closest to the territory centre, and its
-/// distance to the centre.
+/// The point reached along the unit direction `u` that is closest to the territory centre, and
+/// its distance to the centre.
 #[inline]
-fn best_on_ray(i: Vec2, phi: f64, guards: &[Pursuer], geo: &Geometry) -> (Vec2, f64) {
-    let (sn, cs) = phi.sin_cos();
-    let u = Vec2::new(cs, sn);
+fn best_on_ray(i: Vec2, u: Vec2, guards: &[Pursuer], geo: &Geometry) -> (Vec2, f64) {
     let rc = geo.effective_capture_radius();
     let mut s_max = arena_exit(i, u, &geo.arena);
     for g in guards {
         s_max = s_max.min(Threat::new(i, g, rc).first_capture(u));
     }
     point_on_ray(i, u, s_max, geo.centre)
+}
+
+/// The unit direction of angle `phi`.
+#[inline]
+fn unit(phi: f64) -> Vec2 {
+    let (sn, cs) = phi.sin_cos();
+    Vec2::new(cs, sn)
+}
+
+/// `u` turned by the small angle `x` (at most one scan interval, 2 degrees). The Taylor series
+/// stop at x^9 / 9! and x^8 / 8!: the first omitted terms are below 1e-20 for |x| <= 0.035.
+///
+/// Both searches refine with directions turned from the bracket's centre this way (rather than
+/// by `sin_cos` of each probe's angle, which costs several times more), so that the warm search
+/// probes exactly the vectors the full scan probes.
+#[inline]
+fn rotate(u: Vec2, x: f64) -> Vec2 {
+    let x2 = x * x;
+    let sn = x * (1.0 - x2 / 6.0 * (1.0 - x2 / 20.0 * (1.0 - x2 / 42.0 * (1.0 - x2 / 72.0))));
+    let cs = 1.0 - x2 / 2.0 * (1.0 - x2 / 12.0 * (1.0 - x2 / 30.0 * (1.0 - x2 / 56.0)));
+    Vec2::new(u.x * cs - u.y * sn, u.y * cs + u.x * sn)
 }
 
 /// Golden-section search for the minimum of `f` (a point and its distance) on `[lo, hi]`: the
@@ -215,7 +234,8 @@ fn golden(
 pub fn optimal_point(i: Vec2, guards: &[Pursuer], geo: &Geometry) -> Optimum {
     let to_c = geo.centre - i;
     let phi_c = to_c.y.atan2(to_c.x);
-    let (p, d) = best_on_ray(i, phi_c, guards, geo);
+    let u_c = unit(phi_c);
+    let (p, d) = best_on_ray(i, u_c, guards, geo);
     if d <= geo.radius {
         // The straight path into the territory is free: head for its centre.
         return Optimum {
@@ -223,27 +243,30 @@ pub fn optimal_point(i: Vec2, guards: &[Pursuer], geo: &Geometry) -> Optimum {
             payoff: 0.0,
         };
     }
-    let mut best = (phi_c, p, d);
+    let mut best = (phi_c, u_c, p, d);
     for k in 0..SCAN {
         let phi = scan_angle(k);
-        let (p, d) = best_on_ray(i, phi, guards, geo);
-        if d < best.2 {
-            best = (phi, p, d);
+        let u = unit(phi);
+        let (p, d) = best_on_ray(i, u, guards, geo);
+        if d < best.3 {
+            best = (phi, u, p, d);
         }
     }
     // Refine on the bracket of one scan interval either side of the best direction.
     let h = TAU / SCAN as f64;
-    let probes = golden(best.0 - h, best.0 + h, |phi| {
-        best_on_ray(i, phi, guards, geo)
+    let (phi0, u0) = (best.0, best.1);
+    let probes = golden(phi0 - h, phi0 + h, |phi| {
+        best_on_ray(i, rotate(u0, phi - phi0), guards, geo)
     });
-    for cand in probes {
-        if cand.2 < best.2 {
-            best = cand;
+    let (mut point, mut dist) = (best.2, best.3);
+    for (_, p, d) in probes {
+        if d < dist {
+            (point, dist) = (p, d);
         }
     }
     Optimum {
-        point: best.1,
-        payoff: (best.2 - geo.radius).max(0.0),
+        point,
+        payoff: (dist - geo.radius).max(0.0),
     }
 }
 

@@ -232,23 +232,6 @@ mod random {
     }
 }
 
-/// Whole-episode payoffs of the warm search and the full scan agree within 1e-6 of the payoff
-/// (of one unit for payoffs below one: a payoff of 0 is an arrival).
-///
-/// Why 1e-6 and not 0: at every step the warm search picks the scan sample the full scan picks
-/// (the same numbers, compared in the same order of preference) and refines on the same bracket,
-/// but its probe directions come from rotating the bracket's centre, not from `sin_cos`, so they
-/// differ by a few units in the last place (~1e-16 rad). Golden section can then go the other way
-/// only where two probes' distances tie after rounding (~1e-15 of ~10 units), which near a
-/// smooth minimum of curvature ~1 places the two answers within sqrt(2e-14) ~ 1e-7 rad of each
-/// other: a heading difference of at most ~1e-7 rad for one step, which moves a player by at
-/// most 1e-7 * V dt ~ 1e-9 units. Over the at most 6000 steps of an episode that is below 1e-5
-/// units even if nothing damped it, and optimal play replans every step, which damps it: the
-/// measured differences are around 1e-9 of the payoff. 1e-6 sits between the two.
-fn same_payoff(full: f64, warm: f64) -> bool {
-    (full - warm).abs() <= 1e-6 * full.abs().max(1.0)
-}
-
 #[test]
 fn the_builtin_scenarios_play_the_same_with_the_warm_search() {
     for (name, _) in crate::game::BUILTIN {
@@ -260,12 +243,7 @@ fn the_builtin_scenarios_play_the_same_with_the_warm_search() {
             let g = Game::new(crate::game::Scenario::new(spec).unwrap());
             let full = random::play(&g, Planner::full_scan());
             let warm = random::play(&g, Planner::new());
-            assert_eq!(full.outcome, warm.outcome, "{name} circle={circle}");
-            assert_eq!(full.steps, warm.steps, "{name} circle={circle}");
-            assert!(
-                same_payoff(full.payoff, warm.payoff),
-                "{name} circle={circle}: {full:?} vs {warm:?}"
-            );
+            assert_eq!(full, warm, "{name} circle={circle}");
         }
     }
 }
@@ -274,7 +252,10 @@ proptest::proptest! {
     #![proptest_config(proptest::prelude::ProptestConfig::with_cases(300))]
 
     /// A whole episode of optimal play, every player Apollonius: the warm search's payoff, outcome
-    /// and length match the full scan's.
+    /// and length are the full scan's, to the bit (it probes the same directions, so it finds the
+    /// same optimum at every step; an earlier version turned probes differently and drifted by
+    /// 1.1e-6 of the payoff over 1802 steps on the regression case kept in
+    /// `proptest-regressions/apollonius/tests.txt`).
     #[test]
     fn warm_search_episodes_match_the_full_scan(
         (guards, invader, ratio, circle) in random::games()
@@ -284,14 +265,11 @@ proptest::proptest! {
         };
         let full = random::play(&g, Planner::full_scan());
         let warm = random::play(&g, Planner::new());
-        proptest::prop_assert_eq!(full.outcome, warm.outcome);
-        proptest::prop_assert_eq!(full.steps, warm.steps);
-        proptest::prop_assert!(same_payoff(full.payoff, warm.payoff), "{:?} vs {:?}", full, warm);
+        proptest::prop_assert_eq!(full, warm);
     }
 
     /// The hint only narrows the scan: with no hint, the right one or an arbitrary one, the warm
-    /// search returns the same bits; and its point is the full scan's, to the refinement's
-    /// resolution.
+    /// search returns the full scan's optimum, to the bit.
     #[test]
     fn the_hint_changes_the_cost_not_the_answer(
         (guards, invader, ratio, circle) in random::games(),
@@ -314,8 +292,6 @@ proptest::proptest! {
             let (o, _) = warm::optimal_point(i, &pursuers, &geo, hint, &mut scratch);
             proptest::prop_assert_eq!(o, cold);
         }
-        let full = optimal_point(i, &pursuers, &geo);
-        proptest::prop_assert!((full.payoff - cold.payoff).abs() < 1e-9, "{:?} vs {:?}", full, cold);
-        proptest::prop_assert!((full.point - cold.point).norm() < TOL, "{:?} vs {:?}", full, cold);
+        proptest::prop_assert_eq!(optimal_point(i, &pursuers, &geo), cold);
     }
 }

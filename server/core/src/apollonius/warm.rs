@@ -14,9 +14,9 @@
 //! costs time, never the answer.
 //!
 //! Each evaluated sample is the very number the full scan computes (same direction vector, same
-//! guard terms), so the chosen sample is the same; and the refinement follows the same brackets,
-//! with directions obtained by rotating the bracket's centre instead of by `sin_cos`, which
-//! changes them by a few units in the last place.
+//! guard terms), so the chosen sample is the same; and the refinement follows the same brackets
+//! with the same probe directions (both turn the bracket's centre, see `rotate`). The optimum is
+//! therefore the full scan's to the last bit, and so is every trajectory of optimal play.
 //!
 //! Pure code: no I/O.
 
@@ -24,29 +24,15 @@ use std::f64::consts::{PI, TAU};
 use std::sync::OnceLock;
 
 use super::{
-    Geometry, Optimum, Pursuer, SCAN, Threat, arena_exit, golden, point_on_ray, scan_angle,
+    Geometry, Optimum, Pursuer, SCAN, Threat, arena_exit, golden, point_on_ray, rotate, scan_angle,
+    unit,
 };
 use crate::game::Vec2;
 
 /// The scan's unit directions, computed once, exactly as the full scan computes them.
 fn directions() -> &'static [Vec2; SCAN] {
     static DIRECTIONS: OnceLock<[Vec2; SCAN]> = OnceLock::new();
-    DIRECTIONS.get_or_init(|| {
-        std::array::from_fn(|k| {
-            let (sn, cs) = scan_angle(k).sin_cos();
-            Vec2::new(cs, sn)
-        })
-    })
-}
-
-/// `u` turned by the small angle `x` (at most one scan interval, 2 degrees). The Taylor series
-/// stop at x^9 / 9! and x^8 / 8!: the first omitted terms are below 1e-20 for |x| <= 0.035.
-#[inline]
-fn rotate(u: Vec2, x: f64) -> Vec2 {
-    let x2 = x * x;
-    let sn = x * (1.0 - x2 / 6.0 * (1.0 - x2 / 20.0 * (1.0 - x2 / 42.0 * (1.0 - x2 / 72.0))));
-    let cs = 1.0 - x2 / 2.0 * (1.0 - x2 / 12.0 * (1.0 - x2 / 30.0 * (1.0 - x2 / 56.0)));
-    Vec2::new(u.x * cs - u.y * sn, u.y * cs + u.x * sn)
+    DIRECTIONS.get_or_init(|| std::array::from_fn(|k| unit(scan_angle(k))))
 }
 
 /// The point reached along the unit direction `u` that is closest to the territory centre, and
@@ -86,8 +72,7 @@ pub(super) fn optimal_point(
     threats.extend(guards.iter().map(|g| Threat::new(i, g, rc)));
     let to_c = geo.centre - i;
     let phi_c = to_c.y.atan2(to_c.x);
-    let (sn, cs) = phi_c.sin_cos();
-    let u_c = Vec2::new(cs, sn);
+    let u_c = unit(phi_c);
     let (p, d) = ray(i, u_c, threats, geo);
     if d <= geo.radius {
         let free = Optimum {
