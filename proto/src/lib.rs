@@ -9,6 +9,7 @@
 pub mod api;
 pub mod codes;
 pub mod eval;
+pub mod frame;
 pub mod json;
 pub mod overrides;
 pub mod policy;

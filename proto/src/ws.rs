@@ -1,21 +1,28 @@
 //! The WebSocket protocol of a live session (`/api/sessions/{id}/ws[?token=...]`), JSON text
-//! frames, one message per frame, tagged by `type`. See docs/protocol.md.
+//! frames, one message per frame, tagged by `type`; in protocol 2 the `state` messages come as
+//! binary frames instead (see [`crate::frame`]). See docs/protocol.md.
 
 use serde::{Deserialize, Serialize};
 
 use crate::api::{SessionStatus, SlotInfo};
 use crate::scenario::{Role, ScenarioSpec};
 
-/// The protocol version this build speaks. The server says it in `welcome`; a client that sends
-/// `hello` with another version gets an `error` with code `protocol_version` and is closed.
+/// The protocol version a connection speaks until its client says otherwise, said in `welcome`:
+/// 1, JSON text frames only. A client that sends `hello` with 2 gets the same messages with the
+/// `state` messages as binary frames (see [`crate::frame`]); a `hello` with a version not in
+/// [`PROTOCOLS`] gets an `error` with code `protocol_version` and is closed.
 pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Every protocol version this build speaks, said in `welcome`'s `protocols`.
+pub const PROTOCOLS: [u32; 2] = [1, 2];
 
 /// Messages a client sends.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ClientMessage {
-    /// Optional first message: the protocol version the client speaks.
+    /// Optional: the protocol version the client speaks (1 by default; 2 asks for binary state
+    /// frames from the next tick on).
     Hello { protocol: u32 },
     /// The desired heading U of the client's slot, radians from the x axis (any finite value;
     /// only U - theta wrapped to [-pi, pi) matters). Holds until the next `input`.
@@ -57,7 +64,11 @@ pub enum Identity {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Welcome {
+    /// The version this connection speaks now: 1 (see `hello`).
     pub protocol: u32,
+    /// Every version the server speaks; a client may ask for any of them with `hello`.
+    #[serde(default)]
+    pub protocols: Vec<u32>,
     pub session: String,
     pub you: Identity,
     pub status: SessionStatus,

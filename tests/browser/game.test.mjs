@@ -62,6 +62,9 @@ describe('playing the invader', { timeout: 240000 }, () => {
     // 100 ticks a second at speed 1: 0.3 s of waiting is 0.3 s of game time, give or take the
     // scheduling of a 2-core machine.
     assert.ok(t2 - t1 > 0.15 && t2 - t1 < 0.6, `game time advanced ${t2 - t1} s in 0.3 s`);
+    // The client asked for protocol 2: after the first state, states come as binary frames.
+    const binary = await player.evaluate(() => window.__territory.binaryStates);
+    assert.ok(binary > 10, `${binary} states as binary frames`);
     const clock = await player.textContent('#clock');
     assert.match(clock, /^\d+\.\d s of 60 s$/);
     const distance = Number(await player.textContent('#distance'));

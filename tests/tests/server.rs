@@ -154,6 +154,96 @@ async fn a_spectator_gets_100_states_per_second_and_cannot_steer() {
     s.stop().await;
 }
 
+/// The states of `n` ticks a connection gets, by tick, from the first for which `from` holds
+/// (what came before, queued before a change of view, is skipped): JSON text parsed, binary
+/// frames decoded (`proto::frame`), each with whether it came binary.
+async fn states_by_tick(
+    ws: &mut Ws,
+    n: usize,
+    from: impl Fn(bool, &proto::ws::StateMessage) -> bool,
+) -> std::collections::BTreeMap<u64, (bool, proto::ws::StateMessage)> {
+    let mut got = std::collections::BTreeMap::new();
+    let mut started = false;
+    let mut keep =
+        |got: &mut std::collections::BTreeMap<_, _>, binary, st: proto::ws::StateMessage| {
+            started |= from(binary, &st);
+            if started {
+                got.insert(st.tick, (binary, st));
+            }
+        };
+    while got.len() < n {
+        let m = tokio::time::timeout(Duration::from_secs(30), ws.next())
+            .await
+            .expect("a message within 30 s")
+            .expect("the socket stays open")
+            .unwrap();
+        match m {
+            Message::Text(t) => {
+                if let ServerMessage::State(st) = serde_json::from_str(t.as_str()).unwrap() {
+                    keep(&mut got, false, st);
+                }
+            }
+            Message::Binary(b) => {
+                let st = proto::frame::decode(&b).expect("a binary frame is a state");
+                keep(&mut got, true, st);
+            }
+            _ => {}
+        }
+    }
+    got
+}
+
+/// Protocol 2 (docs/protocol.md): after `hello` with 2 a connection gets its states as binary
+/// frames, which say what the JSON states of a protocol 1 connection say at the same ticks (as
+/// sent: rounded to f32), with and without the overlay; `hello` with 1 turns JSON back on.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn protocol_2_sends_states_as_binary_frames_that_say_what_json_says() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    // A long game: optimal guards against an invader at the far corner.
+    let r = s.post("/api/sessions", json!({"scenario": "paper-two-guards", "slots": [{"kind": "apollonius"}, {"kind": "apollonius"}, {"kind": "straight"}]})).await;
+    let created: SessionCreated = r.json().await.unwrap();
+    let mut json_ws = connect(&s, &created.ws_path).await;
+    let mut bin_ws = connect(&s, &created.ws_path).await;
+    for ws in [&mut json_ws, &mut bin_ws] {
+        let Some(ServerMessage::Welcome(w)) = next(ws).await else {
+            panic!("welcome first")
+        };
+        assert_eq!((w.protocol, w.protocols.as_slice()), (1, &[1, 2][..]));
+    }
+    send(&mut bin_ws, json!({"type": "hello", "protocol": 2})).await;
+    for overlay in [false, true] {
+        if overlay {
+            for ws in [&mut json_ws, &mut bin_ws] {
+                send(ws, json!({"type": "overlay", "enabled": true})).await;
+            }
+        }
+        // From the first state in the new view on, every one is in it.
+        let wanted = |st: &proto::ws::StateMessage| st.overlay.is_some() == overlay;
+        let bin = states_by_tick(&mut bin_ws, 60, |b, st| b && wanted(st)).await;
+        let text = states_by_tick(&mut json_ws, 80, |_, st| wanted(st)).await;
+        let mut compared = 0;
+        for (tick, (binary, st)) in &bin {
+            assert!(binary, "tick {tick}: a binary frame once protocol 2 is on");
+            assert_eq!(st.overlay.is_some(), overlay, "tick {tick}");
+            if let Some((false, json)) = text.get(tick)
+                && json.overlay.is_some() == overlay
+            {
+                assert_eq!(st, &proto::frame::as_sent(json), "tick {tick}");
+                compared += 1;
+            }
+        }
+        assert!(
+            compared >= 30,
+            "{compared} ticks compared (overlay {overlay})"
+        );
+    }
+    send(&mut bin_ws, json!({"type": "hello", "protocol": 1})).await;
+    let back = states_by_tick(&mut bin_ws, 30, |b, _| !b).await;
+    assert!(back.values().all(|(binary, _)| !binary), "JSON again");
+    s.stop().await;
+}
+
 /// The status and error code of a refused WebSocket upgrade of `path`.
 async fn refused(s: &TestServer, path: &str) -> (u16, String) {
     territory_tests::ws_refusal(s.ws_url(path)).await

@@ -2,7 +2,10 @@
 //! WebSocket with reconnection, and a training job's Server-Sent Events. It knows the wire
 //! shapes of `proto` and nothing of the page: callers get parsed messages through callbacks.
 
-export const PROTOCOL_VERSION = 1;
+import { decodeState } from './frame.js';
+
+/** The protocol this client asks for in `hello`: 2, the JSON messages with binary state frames. */
+export const PROTOCOL_VERSION = 2;
 
 /** An error answer of the API: the HTTP status plus the `ErrorBody` (code, message). */
 export class ApiError extends Error {
@@ -86,6 +89,8 @@ export class LiveConnection {
     this.attempt = 0;
     this.timer = null;
     this.stopped = false;
+    // States received as binary frames: what the page reports as `data-binary-states`.
+    this.binaryStates = 0;
   }
 
   connect() {
@@ -111,19 +116,21 @@ export class LiveConnection {
       return;
     }
     this.ws = ws;
+    ws.binaryType = 'arraybuffer';
     let opened = false;
     ws.onopen = () => {
       opened = true;
       ws.send(JSON.stringify({ type: 'hello', protocol: PROTOCOL_VERSION }));
     };
     ws.onmessage = (ev) => {
-      if (typeof ev.data !== 'string') return;
       let msg;
       try {
-        msg = JSON.parse(ev.data);
+        // Binary frames are states (protocol 2); everything else is JSON text.
+        msg = typeof ev.data === 'string' ? JSON.parse(ev.data) : decodeState(ev.data);
       } catch {
         return;
       }
+      this.binaryStates += typeof ev.data === 'string' ? 0 : 1;
       if (msg.type === 'welcome') {
         this.attempt = 0;
         if (msg.reconnect) this.token = msg.reconnect;

@@ -255,12 +255,27 @@ impl Actor {
 
     fn publish_state(&mut self) {
         let status = self.life.status();
-        let plain = encode::state_plain(self.m.game(), status);
-        let overlay = (self.handle.overlay_wanted.load(Ordering::Relaxed) > 0).then(|| {
-            let o = encode::overlay(&mut self.planner, self.m.game());
-            encode::state(self.m.game(), status, Some(o))
+        let h = &self.handle;
+        let g = self.m.game();
+        let want = |binary, overlay| h.wanted(View { binary, overlay });
+        let plain = encode::state_plain(g, status);
+        let binary = want(true, false).then(|| encode::state_binary(g, status, None));
+        let o =
+            (want(false, true) || want(true, true)).then(|| encode::overlay(&mut self.planner, g));
+        let overlay = o
+            .as_ref()
+            .filter(|_| want(false, true))
+            .map(|o| encode::state(g, status, Some(o.clone())));
+        let binary_overlay = o
+            .as_ref()
+            .filter(|_| want(true, true))
+            .map(|o| encode::state_binary(g, status, Some(o)));
+        let frame = Arc::new(TickFrame {
+            plain,
+            overlay,
+            binary,
+            binary_overlay,
         });
-        let frame = Arc::new(TickFrame { plain, overlay });
         let live = self.live(status);
         {
             let mut snap = self.handle.snapshot();

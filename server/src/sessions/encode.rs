@@ -1,7 +1,7 @@
 //! Every message a session sends, encoded once: a tick's state (with and without the overlay),
 //! status changes, the end of a game, the welcome.
 
-use proto::ws::{Identity, PROTOCOL_VERSION, Welcome};
+use proto::ws::{Identity, PROTOCOL_VERSION, PROTOCOLS, Welcome};
 
 use super::*;
 
@@ -65,6 +65,29 @@ fn status_str(s: SessionStatus) -> &'static str {
         SessionStatus::Ended => "ended",
         SessionStatus::Lost => "lost",
     }
+}
+
+/// A tick's state as protocol 2's binary frame (`proto::frame`), with the overlay when given:
+/// written straight from the game into one pre-sized buffer.
+pub(super) fn state_binary(g: &Game, status: SessionStatus, overlay: Option<&Overlay>) -> Bytes {
+    let players = g.players();
+    let mut out = Vec::with_capacity(proto::frame::HEADER + proto::frame::PLAYER * players.len());
+    proto::frame::encode_state(
+        &mut out,
+        g.steps(),
+        g.time(),
+        status,
+        players.iter().enumerate().map(|(slot, p)| PlayerState {
+            slot,
+            role: g.role(slot),
+            x: p.pos.x,
+            y: p.pos.y,
+            heading: p.heading,
+            active: p.active,
+        }),
+        overlay,
+    );
+    Bytes::from(out)
 }
 
 /// A tick's state, with the overlay when given.
@@ -161,6 +184,7 @@ pub(super) fn ended(
 pub fn welcome(session: &SessionHandle, you: Identity, reconnect: Option<String>) -> Utf8Bytes {
     json(&ServerMessage::Welcome(Box::new(Welcome {
         protocol: PROTOCOL_VERSION,
+        protocols: PROTOCOLS.to_vec(),
         session: session.id.clone(),
         you,
         status: session.status(),
@@ -210,6 +234,51 @@ mod tests {
                 k += 1;
             }
             assert!(k > 10, "{name}: {k} steps");
+        }
+    }
+
+    /// The binary frame carries what the JSON says, rounded as `proto::frame` documents: through
+    /// a whole game of every built-in scenario, with and without the overlay, the decoded frame
+    /// is the parsed JSON with its numbers rounded to f32 (the time kept).
+    #[test]
+    fn the_binary_frame_round_trips_against_the_json_one() {
+        let mut sizes = Vec::new();
+        for (name, _) in crate::game::BUILTIN {
+            let scenario = crate::game::Scenario::new(builtin(name).unwrap()).unwrap();
+            let controllers = (0..scenario.players().len())
+                .map(|_| Controller::Apollonius)
+                .collect();
+            let mut m = Match::new(Game::new(scenario), controllers);
+            let rates = crate::facl::Rates::frozen();
+            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            let mut planner = Planner::new();
+            let mut k = 0;
+            loop {
+                let g = m.game();
+                let o = overlay(&mut planner, g);
+                for o in [None, Some(&o)] {
+                    let json = state(g, SessionStatus::Running, o.cloned());
+                    let binary = state_binary(g, SessionStatus::Running, o);
+                    let Ok(ServerMessage::State(parsed)) = serde_json::from_str(json.as_str())
+                    else {
+                        panic!("{name}: a state")
+                    };
+                    let decoded = proto::frame::decode(&binary).unwrap();
+                    assert_eq!(decoded, proto::frame::as_sent(&parsed), "{name}, step {k}");
+                    if k == 0 {
+                        sizes.push((name, o.is_some(), json.len(), binary.len()));
+                    }
+                }
+                if m.game().is_over() {
+                    break;
+                }
+                m.step(&rates, false, &mut rng);
+                k += 1;
+            }
+        }
+        // Bytes per state, for the docs (cargo test -- --nocapture).
+        for (name, overlay, json, binary) in sizes {
+            println!("{name} overlay={overlay}: JSON {json} bytes, binary {binary} bytes");
         }
     }
 }

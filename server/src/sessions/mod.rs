@@ -23,6 +23,7 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
 use std::time::{Duration, Instant};
 
+use axum::body::Bytes;
 use axum::extract::ws::Utf8Bytes;
 use proto::Role;
 use proto::api::{
@@ -160,11 +161,39 @@ impl SlotMeta {
     }
 }
 
-/// The per-tick payload: the state serialized once, with and without the overlay.
+/// The per-tick payload: the state serialized once per way a connection wants it. The plain
+/// JSON is always there; the others only while some connection wants them.
 #[derive(Debug)]
 pub struct TickFrame {
     pub plain: Utf8Bytes,
     pub overlay: Option<Utf8Bytes>,
+    /// Protocol 2's binary frame (`proto::frame`), without and with the overlay.
+    pub binary: Option<Bytes>,
+    pub binary_overlay: Option<Bytes>,
+}
+
+/// How one connection wants its states: JSON text or binary frames (protocol 2), with or without
+/// the Apollonius overlay.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct View {
+    pub binary: bool,
+    pub overlay: bool,
+}
+
+impl View {
+    /// Every view, by [`View::bits`].
+    const COUNT: usize = 4;
+
+    pub fn bits(self) -> u8 {
+        u8::from(self.binary) << 1 | u8::from(self.overlay)
+    }
+
+    pub fn from_bits(b: u8) -> Self {
+        Self {
+            binary: b & 2 != 0,
+            overlay: b & 1 != 0,
+        }
+    }
 }
 
 /// What a subscriber receives: each tick's state, and the rarer lifecycle events, in one channel
@@ -238,7 +267,8 @@ pub struct SessionHandle {
     pub created_ms: i64,
     keys: Mutex<SlotKeys>,
     inputs: Vec<AtomicU64>,
-    overlay_wanted: AtomicUsize,
+    /// How many connections want each [`View`] (by its bits; the default view is not counted).
+    views: [AtomicUsize; View::COUNT],
     connections: AtomicUsize,
     spectators: AtomicUsize,
     /// What the actor last published, in one place: read together, never torn.
@@ -306,13 +336,23 @@ impl SessionHandle {
         self.inputs[claim.slot].store(heading.to_bits(), Ordering::Relaxed);
     }
 
-    /// One more (or one fewer) connection wants the overlay.
-    pub fn want_overlay(&self, on: bool) {
-        if on {
-            self.overlay_wanted.fetch_add(1, Ordering::SeqCst);
-        } else {
-            self.overlay_wanted.fetch_sub(1, Ordering::SeqCst);
+    /// A connection that wanted its states as `from` wants them as `to` from the next tick on
+    /// (a connection starts and ends with the default view).
+    pub fn change_view(&self, from: View, to: View) {
+        if from == to {
+            return;
         }
+        if from != View::default() {
+            self.views[from.bits() as usize].fetch_sub(1, Ordering::SeqCst);
+        }
+        if to != View::default() {
+            self.views[to.bits() as usize].fetch_add(1, Ordering::SeqCst);
+        }
+    }
+
+    /// Whether some connection wants its states as `v`.
+    fn wanted(&self, v: View) -> bool {
+        self.views[v.bits() as usize].load(Ordering::Relaxed) > 0
     }
 
     pub fn subscribe(&self) -> broadcast::Receiver<Frame> {

@@ -214,7 +214,7 @@ impl Sessions {
             speed: new.speed,
             created_ms: now_ms(),
             keys: Mutex::new(keys),
-            overlay_wanted: AtomicUsize::new(0),
+            views: Default::default(),
             connections: AtomicUsize::new(0),
             spectators: AtomicUsize::new(0),
             snapshot: Mutex::new(Snapshot {

@@ -41,6 +41,8 @@ struct Args {
     sample: f64,
     floor_only: bool,
     overlay: bool,
+    /// 1: JSON states; 2: binary state frames (asked for with `hello`).
+    protocol: u32,
     send_floor: bool,
     /// The hidden writer half of `--send-floor`: N connections to accept.
     send_floor_writer: Option<usize>,
@@ -50,7 +52,7 @@ fn usage() -> ! {
     eprintln!(
         "usage: territory-load [--sessions N (1000)] [--seconds S (20)] [--guards still|straight|apollonius|facl (still)]\n\
          \x20                     [--guard-count G (2)] [--learning] [--probes P (100)] [--time-limit S (60)] [--train] [--sample S] [--binary PATH]\n\
-         \x20                     [--overlay]\n\
+         \x20                     [--overlay] [--protocol 1|2 (1)]\n\
          \x20      territory-load --floor-only [--seconds S]\n\
          \x20      territory-load --send-floor [--sessions N] [--seconds S]"
     );
@@ -71,6 +73,7 @@ fn parse_args() -> Args {
         sample: f64::INFINITY,
         floor_only: false,
         overlay: false,
+        protocol: 1,
         send_floor: false,
         send_floor_writer: None,
     };
@@ -90,6 +93,7 @@ fn parse_args() -> Args {
             "--sample" => a.sample = v().parse().unwrap_or_else(|_| usage()),
             "--floor-only" => a.floor_only = true,
             "--overlay" => a.overlay = true,
+            "--protocol" => a.protocol = v().parse().unwrap_or_else(|_| usage()),
             "--send-floor" => a.send_floor = true,
             "--send-floor-writer" => {
                 a.send_floor_writer = Some(v().parse().unwrap_or_else(|_| usage()))
@@ -104,8 +108,9 @@ fn parse_args() -> Args {
         || a.sessions > 5000
         || !(1.0..=3600.0).contains(&a.seconds)
         || !(1..=8).contains(&a.guard_count)
+        || !(1..=2).contains(&a.protocol)
     {
-        eprintln!("bounds: 1 to 5000 sessions, 1 to 3600 seconds, 1 to 8 guards");
+        eprintln!("bounds: 1 to 5000 sessions, 1 to 3600 seconds, 1 to 8 guards, protocol 1 or 2");
         std::process::exit(2);
     }
     a
@@ -184,6 +189,8 @@ struct ClientStats {
     gaps_ms: Vec<f64>,
     latencies_ms: Vec<f64>,
     states: u64,
+    /// Bytes of the states counted, as the WebSocket payload.
+    state_bytes: u64,
 }
 
 fn scenario(args: &Args) -> Value {
@@ -336,11 +343,13 @@ async fn run(args: Args) -> Result<()> {
     let ws_base = base.replacen("http://", "ws://", 1);
 
     println!(
-        "territory-load: {} sessions ({} {} guards{}), one WebSocket client each, {:.0} s, server pid {pid}",
+        "territory-load: {} sessions ({} {} guards{}{}), one WebSocket client each, protocol {}, {:.0} s, server pid {pid}",
         args.sessions,
         args.guard_count,
         args.guards,
         if args.learning { ", learning" } else { "" },
+        if args.overlay { ", overlay" } else { "" },
+        args.protocol,
         args.seconds
     );
     let measuring = Arc::new(AtomicBool::new(false));
@@ -370,6 +379,12 @@ async fn run(args: Args) -> Result<()> {
             .context("websocket")?;
         connected.fetch_add(1, Ordering::Relaxed);
         let mut ws = ws;
+        if args.protocol == 2 {
+            ws.send(Message::Text(
+                json!({"type": "hello", "protocol": 2}).to_string().into(),
+            ))
+            .await?;
+        }
         if args.overlay {
             // A human who asked for the Apollonius overlay: every state carries it.
             ws.send(Message::Text(
@@ -438,10 +453,12 @@ async fn run(args: Args) -> Result<()> {
     let mut all_lat = Vec::new();
     let mut worst_p99: f64 = 0.0;
     let mut states = 0u64;
+    let mut state_bytes = 0u64;
     let mut games = 0u64;
     for t in tasks {
         let s = t.await?;
         states += s.states;
+        state_bytes += s.state_bytes;
         games += s.games;
         let mut g = s.gaps_ms.clone();
         g.sort_by(f64::total_cmp);
@@ -460,6 +477,16 @@ async fn run(args: Args) -> Result<()> {
         states as f64 / wall,
         args.sessions,
         args.sessions * 100
+    );
+    println!(
+        "  state size: {:.0} bytes per state ({}), {:.1} MB/s",
+        state_bytes as f64 / states.max(1) as f64,
+        if args.protocol == 2 {
+            "binary frames"
+        } else {
+            "JSON"
+        },
+        state_bytes as f64 / wall / 1e6
     );
     println!(
         "  gap between states per client: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms (worst client's p99 {:.2} ms) over {} gaps",
@@ -514,11 +541,18 @@ async fn client(
             Some(Ok(m)) => m,
             _ => break,
         };
-        let Message::Text(t) = msg else { continue };
         let now = Instant::now();
-        // Cheap type check: only states matter here; a game that ended is started again.
-        if !t.as_str().starts_with("{\"type\":\"state\"") {
-            if t.as_str().starts_with("{\"type\":\"ended\"") {
+        let (text, size) = match &msg {
+            Message::Text(t) => (Some(t.as_str()), t.len()),
+            Message::Binary(b) => (None, b.len()),
+            _ => continue,
+        };
+        // Cheap type check: only states matter here (binary frames are states); a game that
+        // ended is started again.
+        if let Some(t) = text
+            && !t.starts_with("{\"type\":\"state\"")
+        {
+            if t.starts_with("{\"type\":\"ended\"") {
                 stats.games += 1;
                 let _ = tx
                     .send(Message::Text(json!({"type": "rematch"}).to_string().into()))
@@ -529,6 +563,7 @@ async fn client(
         let on = measuring.load(Ordering::Relaxed);
         if on {
             stats.states += 1;
+            stats.state_bytes += size as u64;
             if let Some(l) = last {
                 stats
                     .gaps_ms
@@ -539,15 +574,21 @@ async fn client(
         if !probe {
             continue;
         }
-        let v: Value = match serde_json::from_str(t.as_str()) {
-            Ok(v) => v,
-            Err(_) => continue,
+        let heading = match (text, &msg) {
+            (Some(t), _) => match serde_json::from_str::<Value>(t) {
+                Ok(v) => v["players"]
+                    .as_array()
+                    .and_then(|p| p.last())
+                    .and_then(|p| p["heading"].as_f64())
+                    .unwrap_or(0.0),
+                Err(_) => continue,
+            },
+            (None, Message::Binary(b)) => match proto::frame::decode(b) {
+                Ok(st) => st.players.last().map_or(0.0, |p| p.heading),
+                Err(_) => continue,
+            },
+            _ => continue,
         };
-        let heading = v["players"]
-            .as_array()
-            .and_then(|p| p.last())
-            .and_then(|p| p["heading"].as_f64())
-            .unwrap_or(0.0);
         if let (Some((sent, s)), Some(prev)) = (pending, last_heading) {
             let d = heading - prev;
             if d * s > 1e-9 {

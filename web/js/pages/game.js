@@ -195,6 +195,8 @@ export function mount(root, route, app) {
       clock.observe(msg.time, now);
       trails.add(msg.time, msg.players);
       debug.state = msg;
+      // How many states came as protocol 2's binary frames (the tests look).
+      debug.binaryStates = conn.binaryStates;
     }
     Object.assign(debug, { status, ended });
     setText(statusEl, statusWords(status));

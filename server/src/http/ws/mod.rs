@@ -26,7 +26,7 @@ pub(crate) use reader::classify;
 use super::AppState;
 use super::error::{ApiError, ApiPath as Path, ApiQuery as Query};
 use super::listener::Peer;
-use crate::sessions::{SessionHandle, SlotClaim};
+use crate::sessions::{SessionHandle, SlotClaim, View};
 
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 pub struct WsQuery {
@@ -109,7 +109,8 @@ async fn connection(
     // server): one future for the writer to poll.
     let stop = session.closed.child_token();
     let (direct_tx, direct_rx) = mpsc::channel::<Message>(16);
-    let overlay = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    // The connection's view (`View::bits`): the reader sets it, the writer reads it per state.
+    let view = Arc::new(std::sync::atomic::AtomicU8::new(0));
     let you = match &claim {
         Some(c) => Identity::Player {
             slot: c.slot(),
@@ -132,7 +133,7 @@ async fn connection(
             session: session.clone(),
             feed_rx,
             direct_rx,
-            overlay: overlay.clone(),
+            view: view.clone(),
             stop: stop.clone(),
             shutdown,
             ping: cfg.ws_ping,
@@ -142,10 +143,10 @@ async fn connection(
     reader::Reader {
         session: &session,
         claim: claim.as_ref(),
-        overlay: &overlay,
+        view_bits: &view,
         cfg: &cfg,
         direct_tx: &direct_tx,
-        overlay_on: false,
+        view: View::default(),
     }
     .run(&mut stream, &stop)
     .await;

@@ -9,13 +9,13 @@ use axum::extract::ws::{Message, WebSocket};
 use futures_util::StreamExt;
 use futures_util::stream::SplitStream;
 use proto::ErrorCode;
-use proto::ws::{ClientMessage, PROTOCOL_VERSION};
+use proto::ws::{ClientMessage, PROTOCOLS};
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 
 use super::{close, error};
 use crate::budget::TokenBucket;
-use crate::sessions::{SessionError, SessionHandle, SlotClaim};
+use crate::sessions::{SessionError, SessionHandle, SlotClaim, View};
 
 /// What a client message asks of the connection.
 enum Reply {
@@ -31,10 +31,12 @@ enum Reply {
 pub(super) struct Reader<'a> {
     pub session: &'a Arc<SessionHandle>,
     pub claim: Option<&'a SlotClaim>,
-    pub overlay: &'a std::sync::atomic::AtomicBool,
+    /// The view as the writer reads it.
+    pub view_bits: &'a std::sync::atomic::AtomicU8,
     pub cfg: &'a super::super::HttpConfig,
     pub direct_tx: &'a mpsc::Sender<Message>,
-    pub overlay_on: bool,
+    /// How this connection wants its states: the protocol's format, the overlay.
+    pub view: View,
 }
 
 impl Reader<'_> {
@@ -103,9 +105,15 @@ impl Reader<'_> {
                 }
             }
         }
-        if self.overlay_on {
-            self.session.want_overlay(false);
-        }
+        self.set_view(View::default());
+    }
+
+    /// From the next tick on, states go out as `v`.
+    fn set_view(&mut self, v: View) {
+        self.session.change_view(self.view, v);
+        self.view_bits
+            .store(v.bits(), std::sync::atomic::Ordering::Relaxed);
+        self.view = v;
     }
 
     /// What one text frame asks for.
@@ -113,14 +121,23 @@ impl Reader<'_> {
         let parsed: Result<ClientMessage, _> = proto::json::from_json_str(text);
         match parsed {
             Err(e) => Reply::Answer(classify(text, &e)),
-            Ok(ClientMessage::Hello { protocol }) if protocol != PROTOCOL_VERSION => Reply::Close(
-                error(
-                    ErrorCode::ProtocolVersion,
-                    format!("this server speaks protocol {PROTOCOL_VERSION}, not {protocol}"),
-                ),
-                close(1002, "protocol version"),
-            ),
-            Ok(ClientMessage::Hello { .. }) => Reply::Nothing,
+            Ok(ClientMessage::Hello { protocol }) if !PROTOCOLS.contains(&protocol) => {
+                let [a, b] = PROTOCOLS;
+                Reply::Close(
+                    error(
+                        ErrorCode::ProtocolVersion,
+                        format!("this server speaks protocols {a} and {b}, not {protocol}"),
+                    ),
+                    close(1002, "protocol version"),
+                )
+            }
+            Ok(ClientMessage::Hello { protocol }) => {
+                self.set_view(View {
+                    binary: protocol == 2,
+                    ..self.view
+                });
+                Reply::Nothing
+            }
             Ok(ClientMessage::Input { heading }) => match self.claim {
                 None => Reply::Answer(error(ErrorCode::NotAPlayer, "spectators cannot steer")),
                 Some(_) if !heading.is_finite() => Reply::Answer(error(
@@ -133,12 +150,10 @@ impl Reader<'_> {
                 }
             },
             Ok(ClientMessage::Overlay { enabled }) => {
-                if enabled != self.overlay_on {
-                    self.overlay_on = enabled;
-                    self.overlay
-                        .store(enabled, std::sync::atomic::Ordering::Relaxed);
-                    self.session.want_overlay(enabled);
-                }
+                self.set_view(View {
+                    overlay: enabled,
+                    ..self.view
+                });
                 Reply::Nothing
             }
             Ok(ClientMessage::Rematch {}) => match self.claim {

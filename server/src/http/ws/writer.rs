@@ -12,7 +12,7 @@ use tokio::sync::{broadcast, mpsc};
 use tokio_util::sync::CancellationToken;
 
 use super::close;
-use crate::sessions::{Frame, SessionHandle};
+use crate::sessions::{Frame, SessionHandle, View};
 
 /// What a new connection is sent first.
 pub(super) struct Greeting {
@@ -26,7 +26,8 @@ pub(super) struct Wiring {
     pub session: Arc<SessionHandle>,
     pub feed_rx: broadcast::Receiver<Frame>,
     pub direct_rx: mpsc::Receiver<Message>,
-    pub overlay: Arc<std::sync::atomic::AtomicBool>,
+    /// The connection's [`View`], by its bits.
+    pub view: Arc<std::sync::atomic::AtomicU8>,
     /// Cancelled by either half when it ends, and with the session.
     pub stop: CancellationToken,
     pub shutdown: CancellationToken,
@@ -52,7 +53,7 @@ async fn greet<S: futures_util::Sink<Message> + Unpin>(
 ) -> Result<(), ()> {
     feed(sink, Message::Text(g.welcome), stall).await?;
     if let Some(f) = g.first_state {
-        let _ = feed(sink, frame_message(Frame::State(f), false), stall).await;
+        let _ = feed(sink, frame_message(Frame::State(f), View::default()), stall).await;
     }
     if let Some(e) = g.ended {
         let _ = feed(sink, Message::Text(e), stall).await;
@@ -65,7 +66,7 @@ async fn stream<S: futures_util::Sink<Message> + Unpin>(sink: &mut S, w: Wiring)
         session,
         mut feed_rx,
         mut direct_rx,
-        overlay,
+        view,
         stop,
         shutdown,
         ping,
@@ -80,14 +81,14 @@ async fn stream<S: futures_util::Sink<Message> + Unpin>(sink: &mut S, w: Wiring)
     // Handles fetched once per connection: counting is then one atomic add.
     let dropped = metrics::counter!("territory_states_dropped_total");
     let sent_total = metrics::counter!("territory_ws_messages_sent_total");
-    let overlay_on = || overlay.load(std::sync::atomic::Ordering::Relaxed);
+    let view_now = || View::from_bits(view.load(std::sync::atomic::Ordering::Relaxed));
     loop {
         // In this order, and no further than the first that is ready: a wake-up for a state
         // polls the feed alone.
         let first = tokio::select! {
             biased;
             f = feed_rx.recv() => match f {
-                Ok(f) => frame_message(f, overlay_on()),
+                Ok(f) => frame_message(f, view_now()),
                 // A slow reader skips to the newest state, and gets the status (and the end of
                 // the game) it may have missed.
                 Err(broadcast::error::RecvError::Lagged(n)) => {
@@ -126,7 +127,7 @@ async fn stream<S: futures_util::Sink<Message> + Unpin>(sink: &mut S, w: Wiring)
                 return Some(m);
             }
             return match feed_rx.try_recv() {
-                Ok(f) => Some(frame_message(f, overlay_on())),
+                Ok(f) => Some(frame_message(f, view_now())),
                 Err(broadcast::error::TryRecvError::Lagged(n)) => {
                     dropped.increment(n);
                     resync = session.resync();
@@ -166,13 +167,21 @@ async fn flush<S: futures_util::Sink<Message> + Unpin>(
     }
 }
 
-/// The message for a feed frame: a state with or without the overlay, or an event.
-fn frame_message(f: Frame, overlay: bool) -> Message {
-    Message::Text(match f {
-        Frame::State(t) if overlay => t.overlay.clone().unwrap_or_else(|| t.plain.clone()),
-        Frame::State(t) => t.plain.clone(),
-        Frame::Event(e) => e,
-    })
+/// The message for a feed frame: a state as the connection's view wants it, or an event. A state
+/// encoded before the view changed (at most the tick in flight) goes out as plain JSON, which
+/// every client reads.
+fn frame_message(f: Frame, view: View) -> Message {
+    let t = match f {
+        Frame::State(t) => t,
+        Frame::Event(e) => return Message::Text(e),
+    };
+    let wanted = match (view.binary, view.overlay) {
+        (false, false) => None,
+        (false, true) => t.overlay.clone().map(Message::Text),
+        (true, false) => t.binary.clone().map(Message::Binary),
+        (true, true) => t.binary_overlay.clone().map(Message::Binary),
+    };
+    wanted.unwrap_or_else(|| Message::Text(t.plain.clone()))
 }
 
 /// At most this many messages go out with one flush (a writer that keeps finding more must
