@@ -104,7 +104,7 @@ impl Actor {
             snap.live = live;
             snap.status = Some(msg.clone());
         }
-        let _ = self.handle.feed.send(Frame::Event(msg));
+        self.handle.deliver(Frame::Event(msg));
     }
 
     fn live(&self, status: SessionStatus) -> Live {
@@ -258,8 +258,10 @@ impl Actor {
         let h = &self.handle;
         let g = self.m.game();
         let want = |binary, overlay| h.wanted(View { binary, overlay });
-        let plain = encode::state_plain(g, status);
-        let binary = want(true, false).then(|| encode::state_binary(g, status, None));
+        // The plain JSON is written when first asked for: with every connection on protocol 2
+        // it never is.
+        let state = encode::Plain::of(g, status);
+        let binary = want(true, false).then(|| encode::state_binary(&state, None));
         let o =
             (want(false, true) || want(true, true)).then(|| encode::overlay(&mut self.planner, g));
         let overlay = o
@@ -269,9 +271,10 @@ impl Actor {
         let binary_overlay = o
             .as_ref()
             .filter(|_| want(true, true))
-            .map(|o| encode::state_binary(g, status, Some(o)));
+            .map(|o| encode::state_binary(&state, Some(o)));
         let frame = Arc::new(TickFrame {
-            plain,
+            state,
+            plain: Default::default(),
             overlay,
             binary,
             binary_overlay,
@@ -282,7 +285,7 @@ impl Actor {
             snap.state = Some(frame.clone());
             snap.live = live;
         }
-        let _ = self.handle.feed.send(Frame::State(frame));
+        self.handle.deliver(Frame::State(frame));
     }
 
     /// Whether this game is stored: `Err(reason)` for a machine-only session over its budget.
@@ -409,6 +412,6 @@ impl Actor {
         self.set_status(SessionStatus::Ended);
         let msg = encode::ended(info, game, not_stored);
         self.handle.snapshot().ended = Some(msg.clone());
-        let _ = self.handle.feed.send(Frame::Event(msg));
+        self.handle.deliver(Frame::Event(msg));
     }
 }

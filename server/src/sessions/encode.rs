@@ -13,13 +13,61 @@ pub(super) fn json(msg: &ServerMessage) -> Utf8Bytes {
     }))
 }
 
+/// A tick's state without the overlay, as a frame is made from it: one copy of the players.
+#[derive(Debug)]
+pub(super) struct Plain {
+    tick: u64,
+    time: f64,
+    status: SessionStatus,
+    players: Box<[PlayerState]>,
+}
+
+impl Plain {
+    #[cfg(test)]
+    pub(super) fn empty() -> Self {
+        Self {
+            tick: 0,
+            time: 0.0,
+            status: SessionStatus::Waiting,
+            players: Box::new([]),
+        }
+    }
+
+    pub(super) fn of(g: &Game, status: SessionStatus) -> Self {
+        Self {
+            tick: g.steps(),
+            time: g.time(),
+            status,
+            players: g
+                .players()
+                .iter()
+                .enumerate()
+                .map(|(slot, p)| PlayerState {
+                    slot,
+                    role: g.role(slot),
+                    x: p.pos.x,
+                    y: p.pos.y,
+                    heading: p.heading,
+                    active: p.active,
+                })
+                .collect(),
+        }
+    }
+}
+
+/// A tick's state without the overlay (see [`state_json`]).
+#[cfg(test)]
+fn state_plain(g: &Game, status: SessionStatus) -> Utf8Bytes {
+    state_json(&Plain::of(g, status))
+}
+
 /// A tick's state without the overlay: the JSON serde writes for `ServerMessage::State`, byte
 /// for byte (tested), written straight into one pre-sized buffer: no intermediate structs, no
 /// per-player allocation. Numbers are the shortest round-trip forms (ryu, as serde_json uses).
-pub(super) fn state_plain(g: &Game, status: SessionStatus) -> Utf8Bytes {
+pub(super) fn state_json(st: &Plain) -> Utf8Bytes {
     use std::fmt::Write as _;
-    let players = g.players();
-    let mut s = String::with_capacity(64 + 96 * players.len());
+    let players = &st.players;
+    let mut s = String::with_capacity(80 + 128 * players.len());
     let mut num = ryu::Buffer::new();
     let mut f = |s: &mut String, x: f64| {
         if x.is_finite() {
@@ -28,23 +76,23 @@ pub(super) fn state_plain(g: &Game, status: SessionStatus) -> Utf8Bytes {
             s.push_str("null");
         }
     };
-    let _ = write!(s, "{{\"type\":\"state\",\"tick\":{},\"time\":", g.steps());
-    f(&mut s, g.time());
+    let _ = write!(s, "{{\"type\":\"state\",\"tick\":{},\"time\":", st.tick);
+    f(&mut s, st.time);
     s.push_str(",\"status\":\"");
-    s.push_str(status_str(status));
+    s.push_str(status_str(st.status));
     s.push_str("\",\"players\":[");
-    for (slot, p) in players.iter().enumerate() {
-        if slot > 0 {
+    for (k, p) in players.iter().enumerate() {
+        if k > 0 {
             s.push(',');
         }
-        let role = match g.role(slot) {
+        let role = match p.role {
             proto::Role::Guard => "guard",
             proto::Role::Invader => "invader",
         };
-        let _ = write!(s, "{{\"slot\":{slot},\"role\":\"{role}\",\"x\":");
-        f(&mut s, p.pos.x);
+        let _ = write!(s, "{{\"slot\":{},\"role\":\"{role}\",\"x\":", p.slot);
+        f(&mut s, p.x);
         s.push_str(",\"y\":");
-        f(&mut s, p.pos.y);
+        f(&mut s, p.y);
         s.push_str(",\"heading\":");
         f(&mut s, p.heading);
         s.push_str(if p.active {
@@ -69,22 +117,15 @@ fn status_str(s: SessionStatus) -> &'static str {
 
 /// A tick's state as protocol 2's binary frame (`proto::frame`), with the overlay when given:
 /// written straight from the game into one pre-sized buffer.
-pub(super) fn state_binary(g: &Game, status: SessionStatus, overlay: Option<&Overlay>) -> Bytes {
-    let players = g.players();
-    let mut out = Vec::with_capacity(proto::frame::HEADER + proto::frame::PLAYER * players.len());
+pub(super) fn state_binary(st: &Plain, overlay: Option<&Overlay>) -> Bytes {
+    let n = st.players.len();
+    let mut out = Vec::with_capacity(proto::frame::HEADER + proto::frame::PLAYER * n);
     proto::frame::encode_state(
         &mut out,
-        g.steps(),
-        g.time(),
-        status,
-        players.iter().enumerate().map(|(slot, p)| PlayerState {
-            slot,
-            role: g.role(slot),
-            x: p.pos.x,
-            y: p.pos.y,
-            heading: p.heading,
-            active: p.active,
-        }),
+        st.tick,
+        st.time,
+        st.status,
+        st.players.iter().copied(),
         overlay,
     );
     Bytes::from(out)
@@ -258,7 +299,7 @@ mod tests {
                 let o = overlay(&mut planner, g);
                 for o in [None, Some(&o)] {
                     let json = state(g, SessionStatus::Running, o.cloned());
-                    let binary = state_binary(g, SessionStatus::Running, o);
+                    let binary = state_binary(&Plain::of(g, SessionStatus::Running), o);
                     let Ok(ServerMessage::State(parsed)) = serde_json::from_str(json.as_str())
                     else {
                         panic!("{name}: a state")

@@ -1,5 +1,5 @@
-//! Live game sessions: one actor task per session ticks its [`Match`] at 100 Hz and publishes
-//! each tick's state, serialized once, to every subscriber.
+//! Live game sessions: each session's actor, ticked by its shard at 100 Hz, steps its [`Match`]
+//! and hands each tick's state, serialized once, to every connection's [`Outlet`].
 //!
 //! A [`SessionHandle`] is what the HTTP layer holds: the session's fixed facts (scenario, slots),
 //! the slots' keys ([`keys`]: who controls which slot), the latest human inputs (one atomic per
@@ -36,7 +36,7 @@ use proto::ws::{
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use tokio::sync::{broadcast, mpsc, oneshot};
+use tokio::sync::{mpsc, oneshot};
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
@@ -162,14 +162,38 @@ impl SlotMeta {
 }
 
 /// The per-tick payload: the state serialized once per way a connection wants it. The plain
-/// JSON is always there; the others only while some connection wants them.
+/// JSON is written when first asked for (by a protocol 1 connection, or one that joins); the
+/// others only while some connection wants them.
 #[derive(Debug)]
 pub struct TickFrame {
-    pub plain: Utf8Bytes,
+    /// What the plain JSON is written from.
+    state: encode::Plain,
+    plain: std::sync::OnceLock<Utf8Bytes>,
     pub overlay: Option<Utf8Bytes>,
     /// Protocol 2's binary frame (`proto::frame`), without and with the overlay.
     pub binary: Option<Bytes>,
     pub binary_overlay: Option<Bytes>,
+}
+
+impl TickFrame {
+    /// The state as protocol 1's JSON, written once.
+    pub fn plain(&self) -> Utf8Bytes {
+        self.plain
+            .get_or_init(|| encode::state_json(&self.state))
+            .clone()
+    }
+
+    /// A frame whose plain JSON is `plain` (for tests of the connections).
+    #[cfg(test)]
+    pub fn from_plain(plain: Utf8Bytes) -> Self {
+        Self {
+            state: encode::Plain::empty(),
+            plain: plain.into(),
+            overlay: None,
+            binary: None,
+            binary_overlay: None,
+        }
+    }
 }
 
 /// How one connection wants its states: JSON text or binary frames (protocol 2), with or without
@@ -196,12 +220,31 @@ impl View {
     }
 }
 
-/// What a subscriber receives: each tick's state, and the rarer lifecycle events, in one channel
-/// so a connection waits on one receiver.
+/// What a connection receives: each tick's state, and the rarer lifecycle events, in the order
+/// the actor published them.
 #[derive(Debug, Clone)]
 pub enum Frame {
     State(Arc<TickFrame>),
     Event(Utf8Bytes),
+}
+
+/// A connection's end of its session: the actor hands it every frame, on the shard's thread,
+/// and it must never block there (write at once, or queue for the connection's own task). The
+/// HTTP layer implements it (`http::ws::writer::SocketOutlet`).
+pub trait Outlet: Send + Sync {
+    fn deliver(&self, frame: &Frame);
+}
+
+/// An outlet attached to its session; detached when dropped.
+pub struct Attached {
+    session: Arc<SessionHandle>,
+    id: u64,
+}
+
+impl Drop for Attached {
+    fn drop(&mut self) {
+        self.session.outlets().retain(|(id, _)| *id != self.id);
+    }
 }
 
 /// What the actor reports about itself for listings.
@@ -274,9 +317,11 @@ pub struct SessionHandle {
     /// What the actor last published, in one place: read together, never torn.
     snapshot: Mutex<Snapshot>,
     cmd: mpsc::Sender<Command>,
-    /// Per-tick states and events. A subscriber that falls more than its capacity behind skips
-    /// to the newest and is resynchronised with [`SessionHandle::resync`].
-    feed: broadcast::Sender<Frame>,
+    /// The connections' outlets, each handed every state and event. One that cannot keep up
+    /// keeps the newest state only, and is resynchronised with [`SessionHandle::resync`] when
+    /// it had to drop events.
+    outlets: Mutex<Vec<(u64, Arc<dyn Outlet>)>>,
+    next_outlet: AtomicU64,
     /// Cancelled when the session ends; connections close when it fires.
     pub closed: CancellationToken,
     /// Set when the session is removed, before `closed` is cancelled: what its shard checks at
@@ -355,8 +400,26 @@ impl SessionHandle {
         self.views[v.bits() as usize].load(Ordering::Relaxed) > 0
     }
 
-    pub fn subscribe(&self) -> broadcast::Receiver<Frame> {
-        self.feed.subscribe()
+    fn outlets(&self) -> std::sync::MutexGuard<'_, Vec<(u64, Arc<dyn Outlet>)>> {
+        self.outlets.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// From now on `outlet` is handed every frame the actor publishes, until the returned
+    /// handle drops.
+    pub fn attach(self: &Arc<Self>, outlet: Arc<dyn Outlet>) -> Attached {
+        let id = self.next_outlet.fetch_add(1, Ordering::Relaxed);
+        self.outlets().push((id, outlet));
+        Attached {
+            session: self.clone(),
+            id,
+        }
+    }
+
+    /// Hands `frame` to every connection (on the shard's thread: outlets never block).
+    fn deliver(&self, frame: Frame) {
+        for (_, o) in self.outlets().iter() {
+            o.deliver(&frame);
+        }
     }
 
     /// The events a subscriber that skipped messages may have missed: the current status and,

@@ -229,7 +229,8 @@ impl Sessions {
                 ended: None,
             }),
             cmd,
-            feed: broadcast::channel(16).0,
+            outlets: Mutex::new(Vec::new()),
+            next_outlet: AtomicU64::new(0),
             closed: self.shutdown.child_token(),
             removed: Default::default(),
         });

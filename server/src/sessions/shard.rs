@@ -31,7 +31,11 @@ impl Shards {
         let senders = (0..n.max(1))
             .map(|_| {
                 let (tx, rx) = mpsc::unbounded_channel();
-                tracker.spawn(run(rx, tick, shutdown.clone()));
+                // Outside tokio's cooperative budget: a shard writes to hundreds of sockets in
+                // one poll, and past the budget (128 operations) every write would report
+                // "not ready" and go to the connection's writer task. The shard still waits on
+                // its timer every tick.
+                tracker.spawn(tokio::task::unconstrained(run(rx, tick, shutdown.clone())));
                 tx
             })
             .collect();

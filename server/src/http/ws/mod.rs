@@ -109,8 +109,9 @@ async fn connection(
     // server): one future for the writer to poll.
     let stop = session.closed.child_token();
     let (direct_tx, direct_rx) = mpsc::channel::<Message>(16);
-    // The connection's view (`View::bits`): the reader sets it, the writer reads it per state.
-    let view = Arc::new(std::sync::atomic::AtomicU8::new(0));
+    // The socket's sending half, shared by the session's shard and the writer task; the reader
+    // sets its view.
+    let outlet = Arc::new(writer::SocketOutlet::new(View::default().bits()));
     let you = match &claim {
         Some(c) => Identity::Player {
             slot: c.slot(),
@@ -118,9 +119,10 @@ async fn connection(
         },
         None => Identity::Spectator,
     };
-    // Subscribed before the welcome reads the status: a change in between then arrives as an
-    // event too (at worst twice), instead of being lost.
-    let feed_rx = session.subscribe();
+    // Attached before the welcome reads the status: a change in between then arrives as an
+    // event too (at worst twice), instead of being lost. It waits in the outlet until the
+    // welcome is out.
+    let attached = session.attach(outlet.clone());
     let greeting = writer::Greeting {
         welcome: crate::sessions::welcome(&session, you, reconnect),
         first_state: session.last_state(),
@@ -131,9 +133,8 @@ async fn connection(
         greeting,
         writer::Wiring {
             session: session.clone(),
-            feed_rx,
+            outlet: outlet.clone(),
             direct_rx,
-            view: view.clone(),
             stop: stop.clone(),
             shutdown,
             ping: cfg.ws_ping,
@@ -143,7 +144,7 @@ async fn connection(
     reader::Reader {
         session: &session,
         claim: claim.as_ref(),
-        view_bits: &view,
+        view_bits: &outlet.view,
         cfg: &cfg,
         direct_tx: &direct_tx,
         view: View::default(),
@@ -160,5 +161,6 @@ async fn connection(
         stop.cancel();
         let _ = writer.await;
     }
+    drop(attached);
     drop(claim);
 }

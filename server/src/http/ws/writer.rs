@@ -1,18 +1,30 @@
 //! The writing half of a session WebSocket: the welcome, then every event and tick state of
-//! the session. A slow reader skips to the newest state (and is resent what it may have missed);
-//! everything already waiting goes out with one flush; a socket that accepts nothing for
-//! `ws_stall` is dropped; a ping every `ws_ping`.
+//! the session, the reader's answers and a ping every `ws_ping`.
+//!
+//! The session's shard writes each state and event straight to the socket
+//! ([`SocketOutlet::deliver`]): one write, and no task woken, when the socket takes it at once.
+//! When it does not (a slow reader, the reader half holding the socket for a moment, the
+//! writer task busy with the welcome, a ping or an answer), the frame waits in the outlet's
+//! queue, which keeps the newest state only, and the writer task sends what waits before it
+//! hands the socket back. A queue that overflows with events is dropped and replaced by a resync
+//! (the status, and the end of the game). Everything waiting goes out with one flush; a socket
+//! that accepts nothing for `ws_stall` is dropped.
 
-use std::sync::Arc;
+use std::collections::VecDeque;
+use std::pin::Pin;
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::{Arc, Mutex};
+use std::task::{Context, Poll};
 use std::time::Duration;
 
-use axum::extract::ws::{Message, Utf8Bytes};
-use futures_util::SinkExt;
-use tokio::sync::{broadcast, mpsc};
+use axum::extract::ws::{Message, Utf8Bytes, WebSocket};
+use futures_util::stream::SplitSink;
+use futures_util::{Sink, SinkExt};
+use tokio::sync::{Notify, mpsc};
 use tokio_util::sync::CancellationToken;
 
 use super::close;
-use crate::sessions::{Frame, SessionHandle, View};
+use crate::sessions::{Frame, Outlet, SessionHandle, View};
 
 /// What a new connection is sent first.
 pub(super) struct Greeting {
@@ -24,10 +36,8 @@ pub(super) struct Greeting {
 /// The writer's channels and signals.
 pub(super) struct Wiring {
     pub session: Arc<SessionHandle>,
-    pub feed_rx: broadcast::Receiver<Frame>,
+    pub outlet: Arc<SocketOutlet>,
     pub direct_rx: mpsc::Receiver<Message>,
-    /// The connection's [`View`], by its bits.
-    pub view: Arc<std::sync::atomic::AtomicU8>,
     /// Cancelled by either half when it ends, and with the session.
     pub stop: CancellationToken,
     pub shutdown: CancellationToken,
@@ -35,22 +45,205 @@ pub(super) struct Wiring {
     pub stall: Duration,
 }
 
-/// Runs the writer until the socket fails, a close frame went out, or `stop` fires.
-pub(super) async fn run<S: futures_util::Sink<Message> + Unpin>(
-    mut sink: S,
-    greeting: Greeting,
-    w: Wiring,
-) {
-    if greet(&mut sink, greeting, w.stall).await.is_ok() {
-        stream(&mut sink, w).await;
+type WsSink = SplitSink<WebSocket, Message>;
+
+/// At most this many frames wait for a connection's writer task; past it the waiting events are
+/// dropped for a resync.
+const QUEUE: usize = 32;
+
+/// A connection's outlet: the socket's sending half, shared by the session's shard (which writes
+/// when the socket takes a frame at once) and the connection's writer task (which takes the sink
+/// out whenever it has to wait).
+pub(super) struct SocketOutlet {
+    inner: Mutex<Inner>,
+    /// The connection's [`View`], by its bits: the reader sets it.
+    pub view: AtomicU8,
+    /// Wakes the writer task: the shard queued a frame it could not write, or the socket failed.
+    wake: Notify,
+    sent: metrics::Counter,
+    dropped: metrics::Counter,
+    /// Writes the shard could not start (the socket not ready) or finish (the flush would
+    /// wait), handed to the writer task.
+    handovers_ready: metrics::Counter,
+    handovers_flush: metrics::Counter,
+}
+
+struct Inner {
+    /// The sink while the shard may write to it; `None` while the writer task holds it.
+    sink: Option<WsSink>,
+    /// The shard could not finish a write: the writer task takes over (and the shard queues).
+    handover: bool,
+    /// Frames for the writer task to send, in order; at most one state, the newest.
+    queued: VecDeque<Frame>,
+    /// Events were dropped from the queue: the status (and the game's end) go out first.
+    resync: bool,
+    /// The socket failed, or a close frame went out: nothing more is written.
+    done: bool,
+}
+
+impl SocketOutlet {
+    /// An outlet whose sink the writer task holds (it sends the welcome first).
+    pub(super) fn new(view: u8) -> Self {
+        Self {
+            inner: Mutex::new(Inner {
+                sink: None,
+                handover: false,
+                queued: VecDeque::new(),
+                resync: false,
+                done: false,
+            }),
+            view: AtomicU8::new(view),
+            wake: Notify::new(),
+            sent: metrics::counter!("territory_ws_messages_sent_total"),
+            dropped: metrics::counter!("territory_states_dropped_total"),
+            handovers_ready: metrics::counter!("territory_ws_handovers_total", "at" => "ready"),
+            handovers_flush: metrics::counter!("territory_ws_handovers_total", "at" => "flush"),
+        }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Inner> {
+        self.inner.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn view(&self) -> View {
+        View::from_bits(self.view.load(Ordering::Relaxed))
+    }
+
+    /// Queues `f` for the writer task: a state replaces the state waiting, if any.
+    fn queue(&self, g: &mut Inner, f: Frame) {
+        if matches!(f, Frame::State(_))
+            && let Some(k) = g.queued.iter().position(|q| matches!(q, Frame::State(_)))
+        {
+            g.queued.remove(k);
+            self.dropped.increment(1);
+        }
+        g.queued.push_back(f);
+        if g.queued.len() > QUEUE {
+            g.queued.retain(|q| matches!(q, Frame::State(_)));
+            g.resync = true;
+        }
+    }
+
+    /// The writer task takes the sink, to send and wait; `None` once the outlet is done.
+    fn take(&self) -> Option<WsSink> {
+        let mut g = self.lock();
+        if g.done {
+            return None;
+        }
+        g.handover = false;
+        g.sink.take()
+    }
+
+    /// What waits, to send before the sink goes back: the resync first, then the queue.
+    fn waiting(&self, session: &SessionHandle) -> Vec<Message> {
+        let (resync, queued) = {
+            let mut g = self.lock();
+            (std::mem::take(&mut g.resync), std::mem::take(&mut g.queued))
+        };
+        // No other lock is taken while the outlet's is held: the session's snapshot is read
+        // after it is released.
+        let mut out = Vec::new();
+        if resync {
+            out.extend(session.resync().into_iter().rev().map(Message::Text));
+        }
+        let view = self.view();
+        out.extend(queued.into_iter().map(|f| frame_message(f, view)));
+        out
+    }
+
+    /// Gives the sink back to the shard, unless frames arrived meanwhile (then they are returned,
+    /// and the sink stays with the writer task).
+    fn give_back(
+        &self,
+        sink: WsSink,
+        session: &SessionHandle,
+    ) -> Result<(), (WsSink, Vec<Message>)> {
+        let mut g = self.lock();
+        if g.done {
+            return Ok(());
+        }
+        if g.resync || !g.queued.is_empty() {
+            drop(g);
+            return Err((sink, self.waiting(session)));
+        }
+        g.sink = Some(sink);
+        Ok(())
+    }
+
+    /// Nothing more goes out (the writer ends); the sink, if the shard holds it, is dropped.
+    fn finish(&self) {
+        let mut g = self.lock();
+        g.done = true;
+        g.sink = None;
+        g.queued.clear();
+    }
+
+    /// Ends the outlet from the shard's side after a failed write, and tells the writer task.
+    fn fail(&self, g: &mut Inner) {
+        g.done = true;
+        self.wake.notify_one();
     }
 }
 
-async fn greet<S: futures_util::Sink<Message> + Unpin>(
-    sink: &mut S,
-    g: Greeting,
-    stall: Duration,
-) -> Result<(), ()> {
+impl Outlet for SocketOutlet {
+    fn deliver(&self, f: &Frame) {
+        let mut guard = self.lock();
+        let g = &mut *guard;
+        if g.done {
+            return;
+        }
+        if g.handover || g.sink.is_none() {
+            self.queue(g, f.clone());
+            return;
+        }
+        let view = self.view();
+        let Some(sink) = g.sink.as_mut() else { return };
+        // Never waits: whatever would wait is the writer task's (woken below), which polls the
+        // sink again with its own waker.
+        let mut cx = Context::from_waker(futures_util::task::noop_waker_ref());
+        let mut sink = Pin::new(sink);
+        match sink.as_mut().poll_ready(&mut cx) {
+            Poll::Ready(Ok(())) => {}
+            Poll::Ready(Err(_)) => return self.fail(g),
+            Poll::Pending => {
+                g.handover = true;
+                self.handovers_ready.increment(1);
+                self.queue(g, f.clone());
+                self.wake.notify_one();
+                return;
+            }
+        }
+        if sink
+            .as_mut()
+            .start_send(frame_message(f.clone(), view))
+            .is_err()
+        {
+            return self.fail(g);
+        }
+        self.sent.increment(1);
+        match sink.poll_flush(&mut cx) {
+            Poll::Ready(Ok(())) => {}
+            Poll::Ready(Err(_)) => self.fail(g),
+            Poll::Pending => {
+                g.handover = true;
+                self.handovers_flush.increment(1);
+                self.wake.notify_one();
+            }
+        }
+    }
+}
+
+/// Runs the writer until the socket fails, a close frame went out, or `stop` fires.
+pub(super) async fn run(mut sink: WsSink, greeting: Greeting, w: Wiring) {
+    let (outlet, stop) = (w.outlet.clone(), w.stop.clone());
+    if greet(&mut sink, greeting, w.stall).await.is_ok() {
+        stream(sink, w).await;
+    }
+    outlet.finish();
+    stop.cancel();
+}
+
+async fn greet(sink: &mut WsSink, g: Greeting, stall: Duration) -> Result<(), ()> {
     feed(sink, Message::Text(g.welcome), stall).await?;
     if let Some(f) = g.first_state {
         let _ = feed(sink, frame_message(Frame::State(f), View::default()), stall).await;
@@ -61,87 +254,90 @@ async fn greet<S: futures_util::Sink<Message> + Unpin>(
     flush(sink, stall).await
 }
 
-async fn stream<S: futures_util::Sink<Message> + Unpin>(sink: &mut S, w: Wiring) {
+async fn stream(sink: WsSink, w: Wiring) {
     let Wiring {
         session,
-        mut feed_rx,
+        outlet,
         mut direct_rx,
-        view,
         stop,
         shutdown,
         ping,
         stall,
     } = w;
     // The cancellation future and the ping timer are made once: making them anew for every
-    // message would register with shared state each time, for every connection and tick.
+    // message would register with shared state each time, for every connection.
     let mut stopped = std::pin::pin!(stop.cancelled());
     let mut ping_timer = std::pin::pin!(tokio::time::sleep(ping));
-    // Events a lagging subscriber may have missed, to send before anything else.
-    let mut resync: Vec<Utf8Bytes> = Vec::new();
-    // Handles fetched once per connection: counting is then one atomic add.
-    let dropped = metrics::counter!("territory_states_dropped_total");
-    let sent_total = metrics::counter!("territory_ws_messages_sent_total");
-    let view_now = || View::from_bits(view.load(std::sync::atomic::Ordering::Relaxed));
+    // The sink goes to the shard once what waited meanwhile is out.
+    let mut held = Some(sink);
     loop {
-        // In this order, and no further than the first that is ready: a wake-up for a state
-        // polls the feed alone.
-        let first = tokio::select! {
-            biased;
-            f = feed_rx.recv() => match f {
-                Ok(f) => frame_message(f, view_now()),
-                // A slow reader skips to the newest state, and gets the status (and the end of
-                // the game) it may have missed.
-                Err(broadcast::error::RecvError::Lagged(n)) => {
-                    dropped.increment(n);
-                    resync = session.resync();
-                    match resync.pop() {
-                        Some(m) => Message::Text(m),
-                        None => continue,
+        if let Some(sink) = held.take() {
+            match outlet.give_back(sink, &session) {
+                Ok(()) => {}
+                Err((mut sink, waiting)) => {
+                    match send_all(&outlet, &mut sink, waiting, stall).await {
+                        Ok(false) => held = Some(sink),
+                        Ok(true) | Err(()) => return,
                     }
-                }
-                Err(broadcast::error::RecvError::Closed) => break,
-            },
-            // Before the direct queue: a reader that ends with the session closes that queue,
-            // and the close frame must still go out.
-            _ = &mut stopped => {
-                if shutdown.is_cancelled() {
-                    close(1001, "server shutting down")
-                } else if session.closed.is_cancelled() {
-                    close(1001, "session ended")
-                } else {
-                    break;
-                }
-            }
-            m = direct_rx.recv() => match m { Some(m) => m, None => break },
-            _ = &mut ping_timer => {
-                ping_timer.as_mut().reset(tokio::time::Instant::now() + ping);
-                Message::Ping(Default::default())
-            }
-        };
-        // Everything else already waiting goes out with the same flush.
-        let ready = || loop {
-            if let Some(m) = resync.pop() {
-                return Some(Message::Text(m));
-            }
-            if let Ok(m) = direct_rx.try_recv() {
-                return Some(m);
-            }
-            return match feed_rx.try_recv() {
-                Ok(f) => Some(frame_message(f, view_now())),
-                Err(broadcast::error::TryRecvError::Lagged(n)) => {
-                    dropped.increment(n);
-                    resync = session.resync();
                     continue;
                 }
-                Err(_) => None,
-            };
+            }
+        }
+        let first = tokio::select! {
+            biased;
+            _ = &mut stopped => {
+                if shutdown.is_cancelled() {
+                    Some(close(1001, "server shutting down"))
+                } else if session.closed.is_cancelled() {
+                    Some(close(1001, "session ended"))
+                } else {
+                    return;
+                }
+            }
+            // Before the direct queue: a reader that ends with the session closes that queue,
+            // and the close frame must still go out.
+            m = direct_rx.recv() => match m { Some(m) => Some(m), None => return },
+            _ = outlet.wake.notified() => None,
+            _ = &mut ping_timer => {
+                ping_timer.as_mut().reset(tokio::time::Instant::now() + ping);
+                Some(Message::Ping(Default::default()))
+            }
         };
-        match send_batch(sink, first, ready, stall).await {
-            Ok((false, n)) => sent_total.increment(n),
-            Ok((true, _)) | Err(()) => break,
+        let Some(mut sink) = outlet.take() else {
+            return;
+        };
+        // The shard's write that could not finish, then this message and everything waiting.
+        let mut batch: Vec<Message> = first.into_iter().collect();
+        while let Ok(m) = direct_rx.try_recv() {
+            batch.push(m);
+        }
+        batch.extend(outlet.waiting(&session));
+        match send_all(&outlet, &mut sink, batch, stall).await {
+            Ok(false) => held = Some(sink),
+            Ok(true) | Err(()) => return,
         }
     }
-    stop.cancel();
+}
+
+/// Sends `batch` (stopping after a close) and flushes once, waiting at most `stall` for the
+/// socket each time. Returns whether a close frame went out.
+async fn send_all(
+    outlet: &SocketOutlet,
+    sink: &mut WsSink,
+    batch: Vec<Message>,
+    stall: Duration,
+) -> Result<bool, ()> {
+    let mut closing = false;
+    for m in batch {
+        closing = matches!(m, Message::Close(_));
+        feed(sink, m, stall).await?;
+        outlet.sent.increment(1);
+        if closing {
+            break;
+        }
+    }
+    flush(sink, stall).await?;
+    Ok(closing)
 }
 
 /// Queues `m` without flushing; fails when the socket is closed or accepts nothing for `stall`.
@@ -181,125 +377,65 @@ fn frame_message(f: Frame, view: View) -> Message {
         (true, false) => t.binary.clone().map(Message::Binary),
         (true, true) => t.binary_overlay.clone().map(Message::Binary),
     };
-    wanted.unwrap_or_else(|| Message::Text(t.plain.clone()))
-}
-
-/// At most this many messages go out with one flush (a writer that keeps finding more must
-/// still flush now and then).
-const MAX_BATCH: usize = 64;
-
-/// Sends `first` and whatever `ready` has without waiting (up to [`MAX_BATCH`] in all, stopping
-/// after a close), then flushes once: one write to the socket per wake-up of the writer, however
-/// many messages were waiting. Returns whether a close frame went out.
-async fn send_batch<S: futures_util::Sink<Message> + Unpin>(
-    sink: &mut S,
-    first: Message,
-    mut ready: impl FnMut() -> Option<Message>,
-    stall: Duration,
-) -> Result<(bool, u64), ()> {
-    let mut next = Some(first);
-    let mut sent = 0;
-    let mut closing = false;
-    while let Some(m) = next {
-        closing = matches!(m, Message::Close(_));
-        feed(sink, m, stall).await?;
-        sent += 1;
-        if closing || sent == MAX_BATCH {
-            break;
-        }
-        next = ready();
-    }
-    flush(sink, stall).await?;
-    Ok((closing, sent as u64))
+    wanted.unwrap_or_else(|| Message::Text(t.plain()))
 }
 
 #[cfg(test)]
 mod tests {
-    use std::collections::VecDeque;
-    use std::pin::Pin;
-    use std::task::{Context, Poll};
-    use std::time::Duration;
-
     use super::*;
+    use crate::sessions::TickFrame;
 
-    /// A sink that records what it is fed and counts its flushes (each flush of the real sink is
-    /// one write to the socket).
-    #[derive(Default)]
-    struct Counting {
-        fed: Vec<Message>,
-        flushes: usize,
+    fn state(k: u32) -> Frame {
+        Frame::State(Arc::new(TickFrame::from_plain(Utf8Bytes::from(format!(
+            "state {k}"
+        )))))
     }
 
-    impl futures_util::Sink<Message> for Counting {
-        type Error = std::convert::Infallible;
-        fn poll_ready(self: Pin<&mut Self>, _: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
-            Poll::Ready(Ok(()))
-        }
-        fn start_send(mut self: Pin<&mut Self>, m: Message) -> Result<(), Self::Error> {
-            self.fed.push(m);
-            Ok(())
-        }
-        fn poll_flush(
-            mut self: Pin<&mut Self>,
-            _: &mut Context<'_>,
-        ) -> Poll<Result<(), Self::Error>> {
-            self.flushes += 1;
-            Poll::Ready(Ok(()))
-        }
-        fn poll_close(self: Pin<&mut Self>, _: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
-            Poll::Ready(Ok(()))
-        }
+    fn event(k: u32) -> Frame {
+        Frame::Event(Utf8Bytes::from(format!("event {k}")))
     }
 
-    fn texts(n: usize) -> VecDeque<Message> {
-        (0..n)
-            .map(|i| Message::Text(i.to_string().into()))
+    fn queued(o: &SocketOutlet) -> Vec<String> {
+        o.lock()
+            .queued
+            .iter()
+            .map(|f| match f {
+                Frame::State(t) => t.plain().to_string(),
+                Frame::Event(e) => e.to_string(),
+            })
             .collect()
     }
 
-    const STALL: Duration = Duration::from_secs(1);
-
-    #[tokio::test]
-    async fn the_messages_waiting_go_out_with_one_flush() {
-        let mut sink = Counting::default();
-        let mut waiting = texts(4);
-        let (closing, sent) =
-            send_batch(&mut sink, text_of("state"), || waiting.pop_front(), STALL)
-                .await
-                .unwrap();
-        assert!(!closing);
-        assert_eq!(sent, 5);
-        assert_eq!(sink.fed.len(), 5);
-        assert_eq!(sink.flushes, 1);
-        // A wake-up with nothing else waiting is one message and one flush.
-        send_batch(&mut sink, text_of("next"), || None, STALL)
-            .await
-            .unwrap();
-        assert_eq!((sink.fed.len(), sink.flushes), (6, 2));
+    /// While the writer task holds the sink, frames wait in order, with the newest state only.
+    #[test]
+    fn a_waiting_connection_keeps_every_event_and_the_newest_state() {
+        let o = SocketOutlet::new(0);
+        for f in [state(1), event(1), state(2), event(2), state(3)] {
+            o.deliver(&f);
+        }
+        assert_eq!(queued(&o), ["event 1", "event 2", "state 3"]);
+        assert!(!o.lock().resync);
     }
 
-    #[tokio::test]
-    async fn a_batch_is_bounded_and_ends_at_a_close() {
-        let mut sink = Counting::default();
-        let mut waiting = texts(200);
-        send_batch(&mut sink, text_of("first"), || waiting.pop_front(), STALL)
-            .await
-            .unwrap();
-        assert_eq!((sink.fed.len(), sink.flushes), (MAX_BATCH, 1));
-        assert_eq!(waiting.len(), 200 - (MAX_BATCH - 1));
-
-        let mut sink = Counting::default();
-        let mut waiting: VecDeque<Message> =
-            [text_of("a"), close(1001, "bye"), text_of("after")].into();
-        let (closing, _) = send_batch(&mut sink, text_of("first"), || waiting.pop_front(), STALL)
-            .await
-            .unwrap();
-        assert!(closing);
-        assert_eq!((sink.fed.len(), sink.flushes), (3, 1));
-        assert_eq!(waiting.len(), 1, "nothing is sent after a close");
+    /// Past the queue's bound the events go and a resync takes their place; the state stays.
+    #[test]
+    fn an_overflowing_queue_is_resynchronised() {
+        let o = SocketOutlet::new(0);
+        o.deliver(&state(1));
+        for k in 0..QUEUE as u32 {
+            o.deliver(&event(k));
+        }
+        assert_eq!(queued(&o), ["state 1"]);
+        assert!(o.lock().resync);
     }
 
-    fn text_of(s: &str) -> Message {
-        Message::Text(s.to_owned().into())
+    /// A finished outlet takes nothing more.
+    #[test]
+    fn a_finished_outlet_drops_what_it_is_handed() {
+        let o = SocketOutlet::new(0);
+        o.finish();
+        o.deliver(&state(1));
+        assert!(queued(&o).is_empty());
+        assert!(o.take().is_none());
     }
 }
