@@ -153,13 +153,19 @@ describe('playing the invader', { timeout: 240000 }, () => {
     const withOverlay = await until(spectator, () => (window.__territory.state?.overlay ? window.__territory.state : false), null, { what: 'an overlay' });
     assert.equal(withOverlay.overlay.circles.length, 2);
     assert.equal(withOverlay.overlay.optimal.length, 1);
+    // The page speaks protocol 2, whose frames carry 32-bit floats: each position is within half
+    // an ulp of 32 (9.5e-7) of the server's, which the circle's centre (g - l^2 i) / (1 - l^2)
+    // amplifies by (1 + l^2) / (1 - l^2) = 3.9 per coordinate, and the centre sent is itself
+    // rounded (half an ulp of 64, 3.8e-6): at most 1.1e-5 apart; the radius l |g - i| / (1 - l^2)
+    // at most 6e-6. 2e-5 bounds both.
+    const tol = 2e-5;
     for (const c of withOverlay.overlay.circles) {
       const g = withOverlay.players[c.guard];
       const i = withOverlay.players[c.invader];
       const mine = apolloniusCircle([g.x, g.y], [i.x, i.y], 1 / 1.3);
       assert.equal(c.kind, 'circle');
-      assert.ok(Math.hypot(mine.centre[0] - c.centre[0], mine.centre[1] - c.centre[1]) < 1e-6, `centre ${c.centre} vs ${mine.centre}`);
-      assert.ok(Math.abs(mine.radius - c.radius) < 1e-6, `radius ${c.radius} vs ${mine.radius}`);
+      assert.ok(Math.hypot(mine.centre[0] - c.centre[0], mine.centre[1] - c.centre[1]) < tol, `centre ${c.centre} vs ${mine.centre}`);
+      assert.ok(Math.abs(mine.radius - c.radius) < tol, `radius ${c.radius} vs ${mine.radius}`);
     }
     assert.equal(await spectator.getAttribute('#overlay-toggle', 'aria-pressed'), 'true');
     await sleep(100);

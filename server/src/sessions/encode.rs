@@ -133,23 +133,12 @@ pub(super) fn state_binary(st: &Plain, overlay: Option<&Overlay>) -> Bytes {
 
 /// A tick's state, with the overlay when given.
 pub(super) fn state(g: &Game, status: SessionStatus, overlay: Option<Overlay>) -> Utf8Bytes {
+    let st = Plain::of(g, status);
     json(&ServerMessage::State(StateMessage {
-        tick: g.steps(),
-        time: g.time(),
+        tick: st.tick,
+        time: st.time,
         status,
-        players: g
-            .players()
-            .iter()
-            .enumerate()
-            .map(|(slot, p)| PlayerState {
-                slot,
-                role: g.role(slot),
-                x: p.pos.x,
-                y: p.pos.y,
-                heading: p.heading,
-                active: p.active,
-            })
-            .collect(),
+        players: st.players.into_vec(),
         overlay,
     }))
 }
@@ -243,18 +232,26 @@ mod tests {
     use crate::game::builtin;
     use crate::policies::Match;
 
+    /// A built-in scenario's game with every slot Apollonius, frozen rates, a seeded generator.
+    fn optimal_play(name: &str) -> (Match, crate::facl::Rates, ChaCha8Rng) {
+        let scenario = crate::game::Scenario::new(builtin(name).unwrap()).unwrap();
+        let controllers = (0..scenario.players().len())
+            .map(|_| Controller::Apollonius)
+            .collect();
+        let m = Match::new(Game::new(scenario), controllers);
+        (
+            m,
+            crate::facl::Rates::frozen(),
+            ChaCha8Rng::seed_from_u64(1),
+        )
+    }
+
     /// The hand-written state is what serde writes, byte for byte, through a whole game of
     /// every built-in scenario (positions, headings, times, inactive players, every status).
     #[test]
     fn the_plain_state_is_serdes_json_byte_for_byte() {
         for (name, _) in crate::game::BUILTIN {
-            let scenario = crate::game::Scenario::new(builtin(name).unwrap()).unwrap();
-            let controllers = (0..scenario.players().len())
-                .map(|_| Controller::Apollonius)
-                .collect();
-            let mut m = Match::new(Game::new(scenario), controllers);
-            let rates = crate::facl::Rates::frozen();
-            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            let (mut m, rates, mut rng) = optimal_play(name);
             let statuses = [
                 SessionStatus::Waiting,
                 SessionStatus::Countdown,
@@ -285,13 +282,7 @@ mod tests {
     fn the_binary_frame_round_trips_against_the_json_one() {
         let mut sizes = Vec::new();
         for (name, _) in crate::game::BUILTIN {
-            let scenario = crate::game::Scenario::new(builtin(name).unwrap()).unwrap();
-            let controllers = (0..scenario.players().len())
-                .map(|_| Controller::Apollonius)
-                .collect();
-            let mut m = Match::new(Game::new(scenario), controllers);
-            let rates = crate::facl::Rates::frozen();
-            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            let (mut m, rates, mut rng) = optimal_play(name);
             let mut planner = Planner::new();
             let mut k = 0;
             loop {
