@@ -266,45 +266,43 @@ pub async fn pg_database(key: &str) -> String {
     format!("{base}/{name}")
 }
 
-/// A queued job row of `paper-two-guards` as the store keeps it, for the store's own tests and
-/// benchmarks (which talk to the store without a server).
-pub fn job_row(id: &str, trials: usize, epochs: usize) -> territory::storage::JobRow {
-    use proto::api::{CreateJob, JobInfo, JobProgress, JobStatus, ScenarioRef};
-    territory::storage::JobRow {
-        info: JobInfo {
-            id: id.into(),
-            label: None,
-            status: JobStatus::Queued,
-            scenario: "paper-two-guards".into(),
-            trials,
-            epochs,
-            seed: 3,
-            overrides: vec![],
-            progress: JobProgress {
-                epochs_done: 0,
-                epochs_total: trials * epochs,
-                mean_payoff: None,
-            },
-            error: None,
-            created_ms: 1,
-            started_ms: None,
-            finished_ms: None,
-            summary: None,
-            policies: vec![],
-            trial_states: vec![],
-        },
-        request: CreateJob {
-            scenario: ScenarioRef::Name("paper-two-guards".into()),
-            trials,
-            epochs,
-            seed: 3,
-            overrides: vec![],
-            guards: None,
-            invader: None,
-            slots: None,
-            label: None,
-            plan: Default::default(),
-        },
-        scenario: territory::game::builtin("paper-two-guards").expect("a built-in scenario"),
+/// Trains a short `paper-two-guards` job (seed 4) on `s` to success and returns the policies it
+/// stored, one per (trial, slot): `of(trial, slot)` picks one.
+pub async fn trained_policies(
+    s: &TestServer,
+    trials: usize,
+    epochs: usize,
+) -> impl Fn(usize, usize) -> proto::api::PolicyInfo {
+    let base = s.url("");
+    let job: proto::api::JobInfo = post_ok(
+        &base,
+        "/api/jobs",
+        serde_json::json!({"scenario": "paper-two-guards", "trials": trials, "epochs": epochs, "seed": 4}),
+    )
+    .await;
+    let done = wait_for_job(&base, &job.id, 60, |j| j.status.is_final()).await;
+    assert_eq!(done.status, proto::api::JobStatus::Succeeded);
+    let policies: Vec<proto::api::PolicyInfo> = reqwest::get(s.url("/api/policies"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    move |trial, slot| {
+        policies
+            .iter()
+            .find(|p| {
+                p.job.as_deref() == Some(job.id.as_str())
+                    && p.trial == Some(trial)
+                    && p.slot == slot
+            })
+            .cloned()
+            .expect("the job stored this trial's policy for this slot")
     }
+}
+
+/// A queued job row of `paper-two-guards` as the store keeps it, for the store's own tests and
+/// benchmarks (which talk to the store without a server): [`territory::storage::JobRow::queued`].
+pub fn job_row(id: &str, trials: usize, epochs: usize) -> territory::storage::JobRow {
+    territory::storage::JobRow::queued(id, trials, epochs)
 }

@@ -7,29 +7,8 @@ use territory_tests::TestServer;
 
 /// A short job's learned policies: (the guard of slot 0, the invader of slot 2).
 async fn learned(s: &TestServer) -> (PolicyInfo, PolicyInfo) {
-    let base = s.url("");
-    let job: JobInfo = territory_tests::post_ok(
-        &base,
-        "/api/jobs",
-        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 5, "seed": 4}),
-    )
-    .await;
-    let done = territory_tests::wait_for_job(&base, &job.id, 60, |j| j.status.is_final()).await;
-    assert_eq!(done.status, JobStatus::Succeeded);
-    let policies: Vec<PolicyInfo> = reqwest::get(s.url("/api/policies"))
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    let of = |slot| {
-        policies
-            .iter()
-            .find(|p| p.job.as_deref() == Some(job.id.as_str()) && p.slot == slot)
-            .cloned()
-            .unwrap()
-    };
-    (of(0), of(2))
+    let of = territory_tests::trained_policies(s, 1, 5).await;
+    (of(0, 0), of(0, 2))
 }
 
 async fn answer(r: reqwest::Response) -> (u16, Value) {

@@ -2,38 +2,13 @@
 //! numbers as `territory panel` on the same policies, with its cost bounded at the door.
 
 use proto::PanelReport;
-use proto::api::{JobInfo, JobStatus, PolicyInfo};
-use serde_json::{Value, json};
+use proto::api::PolicyInfo;
+use serde_json::Value;
 use territory_tests::{TestServer, territory_ok};
 
 /// A short job's learned policies: trial 0's guards (slots 0 and 1) and trial 1's invader.
 async fn learned(s: &TestServer) -> (PolicyInfo, PolicyInfo, PolicyInfo) {
-    let base = s.url("");
-    let job: JobInfo = territory_tests::post_ok(
-        &base,
-        "/api/jobs",
-        json!({"scenario": "paper-two-guards", "trials": 2, "epochs": 20, "seed": 4}),
-    )
-    .await;
-    let done = territory_tests::wait_for_job(&base, &job.id, 60, |j| j.status.is_final()).await;
-    assert_eq!(done.status, JobStatus::Succeeded);
-    let policies: Vec<PolicyInfo> = reqwest::get(s.url("/api/policies"))
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    let of = |trial, slot| {
-        policies
-            .iter()
-            .find(|p| {
-                p.job.as_deref() == Some(job.id.as_str())
-                    && p.trial == Some(trial)
-                    && p.slot == slot
-            })
-            .cloned()
-            .unwrap()
-    };
+    let of = territory_tests::trained_policies(s, 2, 20).await;
     (of(0, 0), of(0, 1), of(1, 2))
 }
 

@@ -103,6 +103,52 @@ pub struct JobRow {
     pub scenario: ScenarioSpec,
 }
 
+impl JobRow {
+    /// A queued job of `paper-two-guards`, seed 3, as a fixture: the store's tests and
+    /// benchmarks talk to the store without a server.
+    #[doc(hidden)]
+    pub fn queued(id: &str, trials: usize, epochs: usize) -> Self {
+        use proto::api::{CreateJob, JobProgress, JobStatus, ScenarioRef};
+        Self {
+            info: JobInfo {
+                id: id.into(),
+                label: None,
+                status: JobStatus::Queued,
+                scenario: "paper-two-guards".into(),
+                trials,
+                epochs,
+                seed: 3,
+                overrides: vec![],
+                progress: JobProgress {
+                    epochs_done: 0,
+                    epochs_total: trials * epochs,
+                    mean_payoff: None,
+                },
+                error: None,
+                created_ms: 1,
+                started_ms: None,
+                finished_ms: None,
+                summary: None,
+                policies: vec![],
+                trial_states: vec![],
+            },
+            request: CreateJob {
+                scenario: ScenarioRef::Name("paper-two-guards".into()),
+                trials,
+                epochs,
+                seed: 3,
+                overrides: vec![],
+                guards: None,
+                invader: None,
+                slots: None,
+                label: None,
+                plan: Default::default(),
+            },
+            scenario: crate::game::builtin("paper-two-guards").expect("a built-in scenario"),
+        }
+    }
+}
+
 /// A node as it registers itself: who, where, and how busy.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct NodeBeat {

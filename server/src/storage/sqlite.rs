@@ -1296,48 +1296,13 @@ impl Store for SqliteStore {
 #[cfg(test)]
 mod tests {
     use proto::Role;
-    use proto::api::{CreateJob, JobProgress, ScenarioRef};
 
     use super::*;
 
     fn job(id: &str, status: JobStatus) -> JobRow {
-        JobRow {
-            info: JobInfo {
-                id: id.into(),
-                label: None,
-                status,
-                scenario: "paper-two-guards".into(),
-                trials: 1,
-                epochs: 2,
-                seed: 3,
-                overrides: vec![],
-                progress: JobProgress {
-                    epochs_done: 0,
-                    epochs_total: 2,
-                    mean_payoff: None,
-                },
-                error: None,
-                created_ms: 1,
-                started_ms: None,
-                finished_ms: None,
-                summary: None,
-                policies: vec![],
-                trial_states: vec![],
-            },
-            request: CreateJob {
-                scenario: ScenarioRef::Name("paper-two-guards".into()),
-                trials: 1,
-                epochs: 2,
-                seed: 3,
-                overrides: vec![],
-                guards: None,
-                invader: None,
-                slots: None,
-                label: None,
-                plan: Default::default(),
-            },
-            scenario: crate::game::builtin("paper-two-guards").unwrap(),
-        }
+        let mut row = JobRow::queued(id, 1, 2);
+        row.info.status = status;
+        row
     }
 
     #[test]
