@@ -10,9 +10,66 @@ use super::*;
 pub(super) struct Ending {
     pub(super) summary: crate::policies::EpisodeSummary,
     pub(super) finished_ms: i64,
-    pub(super) trajectory: Vec<[f32; 4]>,
+    pub(super) trajectory: Recording,
     /// Handed to the storage writer: the game's info and the writer's answer.
     pub(super) commit: Option<(GameInfo, oneshot::Receiver<Result<(), StorageError>>)>,
+}
+
+/// A game's recording: `[x, y, heading, active]` per slot and frame, in f32 (enough for a
+/// replay; a 60 s game of three players is 290 KB). Kept in blocks of [`Recording::BLOCK`]
+/// frames rather than one growing vector: a vector that doubles into hundreds of kilobytes
+/// takes fresh memory each time (the kernel zeroing a huge page for it), which at 1000
+/// sessions was 6% of the server's CPU; blocks of a few kilobytes are reused as games end.
+#[derive(Debug, Default)]
+pub(super) struct Recording {
+    blocks: Vec<Vec<[f32; 4]>>,
+    /// Players per frame.
+    slots: usize,
+}
+
+impl Recording {
+    /// Frames per block.
+    const BLOCK: usize = 256;
+
+    pub(super) fn new(slots: usize) -> Self {
+        Self {
+            blocks: Vec::new(),
+            slots,
+        }
+    }
+
+    /// Appends one frame: a row per slot.
+    pub(super) fn frame(&mut self, rows: impl ExactSizeIterator<Item = [f32; 4]>) {
+        debug_assert_eq!(rows.len(), self.slots);
+        let cap = Self::BLOCK * self.slots;
+        match self.blocks.last_mut() {
+            Some(b) if b.len() + rows.len() <= cap => b.extend(rows),
+            _ => {
+                let mut b = Vec::with_capacity(cap.max(rows.len()));
+                b.extend(rows);
+                self.blocks.push(b);
+            }
+        }
+    }
+
+    pub(super) fn clear(&mut self) {
+        self.blocks.clear();
+    }
+
+    /// The frames, each a row per slot.
+    pub(super) fn frames(&self) -> Vec<Vec<[f32; 4]>> {
+        self.blocks
+            .iter()
+            .flat_map(|b| b.chunks(self.slots.max(1)))
+            .map(<[[f32; 4]]>::to_vec)
+            .collect()
+    }
+
+    /// An empty recording of the same game, this one moved out.
+    pub(super) fn take(&mut self) -> Self {
+        let slots = self.slots;
+        std::mem::replace(self, Self::new(slots))
+    }
 }
 
 pub(super) struct Actor {
@@ -33,9 +90,8 @@ pub(super) struct Actor {
     pub(super) rematches: TokenBucket,
     pub(super) rematch_limits: (f64, f64),
     pub(super) games: usize,
-    /// The game so far: `[x, y, heading, active]` per slot and frame, flat and in f32 (enough for
-    /// a replay; a 60 s game of three players is 290 KB).
-    pub(super) trajectory: Vec<[f32; 4]>,
+    /// The game so far, for its replay.
+    pub(super) trajectory: Recording,
     pub(super) planner: Planner,
     /// Fractional steps owed at speeds that are not whole numbers.
     pub(super) carry: f64,
@@ -243,7 +299,7 @@ impl Actor {
 
     fn record_frame(&mut self) {
         let players = self.m.game().players();
-        self.trajectory.extend(players.iter().map(|p| {
+        self.trajectory.frame(players.iter().map(|p| {
             [
                 p.pos.x as f32,
                 p.pos.y as f32,
@@ -318,7 +374,7 @@ impl Actor {
             summary,
             finished_ms: now_ms(),
             // The ending keeps the recording; a new one starts with the rematch.
-            trajectory: std::mem::take(&mut self.trajectory),
+            trajectory: self.trajectory.take(),
             commit: None,
         });
         self.advance_end();
@@ -358,16 +414,13 @@ impl Actor {
             steps: ending.summary.steps,
             finished_ms: ending.finished_ms,
         };
-        let frames = std::mem::take(&mut ending.trajectory);
+        let frames = ending.trajectory.take();
         let record = GameRecord {
             info: info.clone(),
             scenario: self.handle.scenario.spec().clone(),
             trajectory: TrajectoryData {
                 dt: self.handle.scenario.spec().dt,
-                frames: frames
-                    .chunks(self.handle.slots.len())
-                    .map(<[[f32; 4]]>::to_vec)
-                    .collect(),
+                frames: frames.frames(),
             },
         };
         let queued = self.may_store().and_then(|()| {
@@ -413,5 +466,27 @@ impl Actor {
         let msg = encode::ended(info, game, not_stored);
         self.handle.snapshot().ended = Some(msg.clone());
         self.handle.deliver(Frame::Event(msg));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Recording;
+
+    /// Frames come back whole and in order across blocks, and a taken recording starts afresh.
+    #[test]
+    fn a_recording_keeps_every_frame_across_blocks() {
+        let mut r = Recording::new(3);
+        let n = 2 * Recording::BLOCK + 7;
+        for k in 0..n {
+            r.frame((0..3).map(|s| [k as f32, s as f32, 0.0, 1.0]));
+        }
+        let frames = r.take().frames();
+        assert_eq!(frames.len(), n);
+        for (k, f) in frames.iter().enumerate() {
+            let want: Vec<_> = (0..3).map(|s| [k as f32, s as f32, 0.0, 1.0]).collect();
+            assert_eq!(f, &want, "frame {k}");
+        }
+        assert!(r.frames().is_empty());
     }
 }

@@ -266,7 +266,7 @@ impl Sessions {
             rematches: TokenBucket::new(cfg.rematch_rate, cfg.rematch_burst, Instant::now()),
             rematch_limits: (cfg.rematch_rate, cfg.rematch_burst),
             games: 0,
-            trajectory: Vec::new(),
+            trajectory: super::actor::Recording::new(scenario.players().len()),
             planner: Planner::new(),
             carry: 0.0,
             cmd_rx,
