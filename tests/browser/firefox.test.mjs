@@ -4,7 +4,7 @@
 // whose canvas moves, and the arrow keys steer the invader as the server reports it.
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { existsSync, mkdirSync, mkdtempSync, writeFileSync } from 'node:fs';
+import { existsSync, mkdirSync, mkdtempSync, rmSync, writeFileSync } from 'node:fs';
 import { tmpdir } from 'node:os';
 import { join } from 'node:path';
 import puppeteer from 'puppeteer-core';
@@ -55,5 +55,7 @@ test('firefox: the lobby, a game that moves, keys that steer', { skip: !existsSy
   } finally {
     await browser.close();
     await server.stop();
+    // The profile is this run's alone: it does not outlive it.
+    rmSync(profile, { recursive: true, force: true });
   }
 });
