@@ -14,10 +14,18 @@ shift 3
 run="$out/$name-$epochs"
 mkdir -p "$run"
 "$bin" train --trials 10 --epochs "$epochs" --seed 1 "$@" --out "$run/train" --json > "$run/train.json"
+# The panel plays the scenario the guards were trained in: the same `--set`s (an input the
+# guards were given, such as facl.guard_inputs, must be there to load them).
+sets=""
+while [ $# -gt 0 ]; do
+  if [ "$1" = --set ]; then sets="$sets --set $2"; shift; fi
+  shift
+done
 for from in regions arena; do
   for t in 00 01 02 03 04 05 06 07 08 09; do
+    # shellcheck disable=SC2086 # $sets is a list of words
     "$bin" panel --guards "frozen:$run/train/policies/trial-$t.json" --invaders-from "$out/paper-500/train" \
-      --starts 100 --seed 1 --starts-from "$from" --json > "$run/panel-$t-$from.json"
+      --starts 100 --seed 1 --starts-from "$from" $sets --json > "$run/panel-$t-$from.json"
   done
 done
 python3 "$(dirname "$0")/panel-summary.py" "$run"

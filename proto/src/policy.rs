@@ -75,4 +75,6 @@ pub enum InputPartition {
     Angle { sets: usize, layout: AnglePartition },
     /// An offset on [-range, range], clamped outside.
     Offset { sets: usize, range: f64 },
+    /// A distance on [0, range], clamped outside.
+    Distance { sets: usize, range: f64 },
 }

@@ -263,6 +263,21 @@ pub enum AnglePartition {
     Ends,
 }
 
+/// What a guard's fuzzy controller observes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum GuardInputs {
+    /// The paper's three (eq. 4): the angle of its line of sight to the territory's centre and
+    /// the offset to the nearest invader. The distance to the territory is not among them.
+    #[default]
+    Paper,
+    /// The paper's three and the distance to the territory's centre, second (fuzzified on
+    /// [0, offset_range] with offset_sets sets): with it, a guard's inputs fix where it, the
+    /// invader and the territory are.
+    Distance,
+}
+
 /// What the TD target uses for the value of the next state when a step ends the episode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -314,6 +329,9 @@ pub struct FaclSpec {
     /// Offsets are fuzzified on [-offset_range, offset_range]; values outside are clamped.
     #[serde(default = "default_offset_range")]
     pub offset_range: f64,
+    /// What a guard observes.
+    #[serde(default)]
+    pub guard_inputs: GuardInputs,
     /// How many of the nearest guards an invader observes (2 for the paper's 5-input invader).
     #[serde(default = "default_observed_guards")]
     pub invader_observed_guards: usize,
@@ -370,6 +388,7 @@ impl Default for FaclSpec {
             angle_partition: AnglePartition::default(),
             offset_sets: default_offset_sets(),
             offset_range: default_offset_range(),
+            guard_inputs: GuardInputs::default(),
             invader_observed_guards: default_observed_guards(),
             terminal_value: TerminalValue::default(),
         }

@@ -14,7 +14,7 @@
 //!
 //! Pure code: randomness comes in as `&mut impl Rng`; no I/O, no clock.
 
-use proto::{InputPartition, PlayerPolicy, Role, TerminalValue};
+use proto::{GuardInputs, InputPartition, PlayerPolicy, Role, TerminalValue};
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 
@@ -112,8 +112,15 @@ pub enum PolicyMismatch {
     TooLarge { max: usize },
 }
 
-/// The inputs of a player's controller in a scenario, as a policy file records them.
+/// The inputs of a new controller of a player in a scenario, as a policy file records them.
 pub fn input_layout(scenario: &Scenario, slot: usize) -> Vec<InputPartition> {
+    let distance = scenario.spec().facl.guard_inputs == GuardInputs::Distance;
+    layout_with(scenario, slot, distance)
+}
+
+/// The inputs of a controller of `slot`, a guard's with or without its distance to the
+/// territory.
+fn layout_with(scenario: &Scenario, slot: usize, guard_distance: bool) -> Vec<InputPartition> {
     let f = &scenario.spec().facl;
     let angle = InputPartition::Angle {
         sets: f.angle_sets,
@@ -123,11 +130,16 @@ pub fn input_layout(scenario: &Scenario, slot: usize) -> Vec<InputPartition> {
         sets: f.offset_sets,
         range: f.offset_range,
     };
-    let offsets = match scenario.players()[slot].role {
-        Role::Guard => 1,
-        Role::Invader => scenario.observed_guards(),
+    let (distance, offsets) = match scenario.players()[slot].role {
+        Role::Guard => (guard_distance, 1),
+        Role::Invader => (false, scenario.observed_guards()),
     };
+    let distance = distance.then_some(InputPartition::Distance {
+        sets: f.offset_sets,
+        range: f.offset_range,
+    });
     std::iter::once(angle)
+        .chain(distance)
         .chain(std::iter::repeat_n(offset, 2 * offsets))
         .collect()
 }
@@ -148,7 +160,10 @@ pub struct FaclPolicy {
 impl FaclPolicy {
     /// W = 0 and zeta = 0 for the controller of `slot` (Algorithm 2, line 3).
     pub fn zeros(scenario: &Scenario, slot: usize) -> Self {
-        let layout = input_layout(scenario, slot);
+        Self::zeros_with(scenario, slot, input_layout(scenario, slot))
+    }
+
+    fn zeros_with(scenario: &Scenario, slot: usize, layout: Vec<InputPartition>) -> Self {
         let rules = RuleBase::new(layout.iter().map(|&p| Partition::from_proto(p)).collect());
         let n = rules.rules();
         Self {
@@ -168,7 +183,9 @@ impl FaclPolicy {
             .inputs
             .iter()
             .map(|i| match i {
-                InputPartition::Angle { sets, .. } | InputPartition::Offset { sets, .. } => *sets,
+                InputPartition::Angle { sets, .. }
+                | InputPartition::Offset { sets, .. }
+                | InputPartition::Distance { sets, .. } => *sets,
             })
             .try_fold(1usize, |n, k| n.checked_mul(k))
             .filter(|&n| n <= crate::game::MAX_RULES)
@@ -188,13 +205,25 @@ impl FaclPolicy {
         Ok(())
     }
 
-    /// A policy read from a file, checked against the controller of `slot`.
+    /// A policy read from a file, checked against the controller of `slot`. A guard's policy
+    /// may have the distance input or not, whatever the scenario gives new learners: the game
+    /// observes for it what it takes ([`crate::policies::Match`]).
     pub fn from_proto(
         scenario: &Scenario,
         slot: usize,
         p: &PlayerPolicy,
     ) -> Result<Self, PolicyMismatch> {
         let mut policy = Self::zeros(scenario, slot);
+        if policy.role == Role::Guard && p.role == Role::Guard {
+            let distance = p
+                .inputs
+                .iter()
+                .any(|i| matches!(i, InputPartition::Distance { .. }));
+            let layout = layout_with(scenario, slot, distance);
+            if same_layout(&p.inputs, &layout) && !same_layout(&layout, &policy.layout) {
+                policy = Self::zeros_with(scenario, slot, layout);
+            }
+        }
         if p.role != policy.role {
             return Err(PolicyMismatch::Role {
                 slot,
@@ -229,6 +258,13 @@ impl FaclPolicy {
 
     pub fn role(&self) -> Role {
         self.role
+    }
+
+    /// Whether its inputs include the distance to the territory (a guard's, `facl.guard_inputs`).
+    pub fn observes_distance(&self) -> bool {
+        self.layout
+            .iter()
+            .any(|i| matches!(i, InputPartition::Distance { .. }))
     }
 
     pub fn rule_base(&self) -> &RuleBase {
@@ -267,6 +303,10 @@ fn same_layout(a: &[InputPartition], b: &[InputPartition]) -> bool {
             (
                 InputPartition::Offset { sets: s, range: r },
                 InputPartition::Offset { sets: t, range: q },
+            )
+            | (
+                InputPartition::Distance { sets: s, range: r },
+                InputPartition::Distance { sets: t, range: q },
             ) => s == t && (r - q).abs() <= 1e-12 * r.abs().max(1.0),
             _ => false,
         })

@@ -47,6 +47,11 @@ impl Partition {
                 lo: -range,
                 hi: range,
             },
+            InputPartition::Distance { sets, range } => Partition::Clamped {
+                sets,
+                lo: 0.0,
+                hi: range,
+            },
         }
     }
 
@@ -302,6 +307,7 @@ impl RuleBase {
         // doubling loops unroll completely.
         match self.fast.len() {
             3 => self.activate_n::<3>(inputs, out),
+            4 => self.activate_n::<4>(inputs, out),
             5 => self.activate_n::<5>(inputs, out),
             _ => self.activate_dyn(inputs, out),
         }

@@ -305,6 +305,13 @@ impl Game {
         })
     }
 
+    /// Whether the guard in `slot` observes its distance to the territory (as its controller's
+    /// inputs say: see [`observe`]); its observation is recomputed at once.
+    pub fn observe_distance(&mut self, slot: usize, on: bool) {
+        self.obs.observe_distance(&self.scenario, slot, on);
+        self.obs.refresh(&self.scenario, &self.players);
+    }
+
     /// The observation of `slot` at the current step (see [`observe`]).
     pub fn observation(&self, slot: usize) -> &[f64] {
         self.obs.observation(slot)

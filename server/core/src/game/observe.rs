@@ -1,7 +1,9 @@
 //! Observations (eqs. 4-6) and instantaneous rewards (eqs. 20-27).
 //!
 //! A guard observes `[theta_GT, x_I - x_G, y_I - y_G]`: the angle of its line of sight to the
-//! territory centre and the offset to the nearest active invader. An invader observes
+//! territory centre and the offset to the nearest active invader; with `facl.guard_inputs =
+//! distance`, `[theta_GT, d_GT, x_I - x_G, y_I - y_G]`, its distance to the territory centre
+//! second. An invader observes
 //! `[theta_IT, x_G1 - x_I, y_G1 - y_I, ...]`: the angle to the territory centre and the offsets to
 //! its K nearest guards, listed in slot order (with K at least the number of guards, as in the
 //! paper, that is guard 1 then guard 2 whatever their distances, so the inputs never swap).
@@ -13,7 +15,7 @@
 
 use super::{PlayerState, Scenario, Vec2};
 use crate::game::MAX_OBSERVED_GUARDS;
-use proto::Role;
+use proto::{GuardInputs, Role};
 
 /// The most inputs any controller has: the angle plus two offsets per observed guard.
 pub const MAX_INPUTS: usize = 1 + 2 * MAX_OBSERVED_GUARDS;
@@ -39,17 +41,27 @@ pub struct Observer {
     prev_targets: Vec<Targets>,
     prev_pos: Vec<Vec2>,
     k: usize,
+    /// Which guards observe their distance to the territory too (the scenario's
+    /// `facl.guard_inputs`, or their controller's inputs: [`Observer::observe_distance`]).
+    distance: Vec<bool>,
 }
 
 impl Observer {
     pub fn new(scenario: &Scenario) -> Self {
         let n = scenario.players().len();
         let k = scenario.observed_guards();
+        let guard_distance = scenario.spec().facl.guard_inputs == GuardInputs::Distance;
+        let distance: Vec<bool> = scenario
+            .players()
+            .iter()
+            .map(|p| p.role == Role::Guard && guard_distance)
+            .collect();
         let lens = scenario
             .players()
             .iter()
-            .map(|p| match p.role {
-                Role::Guard => 3,
+            .zip(&distance)
+            .map(|(p, &d)| match p.role {
+                Role::Guard => 3 + usize::from(d),
                 Role::Invader => 1 + 2 * k,
             })
             .collect();
@@ -60,6 +72,17 @@ impl Observer {
             prev_targets: vec![Targets::default(); n],
             prev_pos: vec![Vec2::zeros(); n],
             k,
+            distance,
+        }
+    }
+
+    /// Whether the guard in `slot` observes its distance to the territory (its controller's
+    /// inputs say); an invader's inputs do not change. Takes effect at the next
+    /// [`Observer::refresh`].
+    pub fn observe_distance(&mut self, scenario: &Scenario, slot: usize, on: bool) {
+        if scenario.players()[slot].role == Role::Guard {
+            self.distance[slot] = on;
+            self.lens[slot] = 3 + usize::from(on);
         }
     }
 
@@ -92,10 +115,16 @@ impl Observer {
                             len: 1,
                         };
                     }
+                    let at = if self.distance[slot] {
+                        out[1] = to_t.norm();
+                        2
+                    } else {
+                        1
+                    };
                     if let Some(&i) = self.targets[slot].as_slice().first() {
                         let d = players[i].pos - me;
-                        out[1] = d.x;
-                        out[2] = d.y;
+                        out[at] = d.x;
+                        out[at + 1] = d.y;
                     }
                 }
                 Role::Invader => {

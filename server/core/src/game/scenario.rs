@@ -342,6 +342,14 @@ fn validate(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
             format!("the invader's rule base would have {rules:.0} rules; at most {MAX_RULES}"),
         ));
     }
+    let distance = i32::from(f.guard_inputs == proto::GuardInputs::Distance);
+    let rules = (f.offset_sets as f64).powi(2 + distance) * f.angle_sets as f64;
+    if rules > MAX_RULES as f64 {
+        return Err(bad(
+            "facl",
+            format!("a guard's rule base would have {rules:.0} rules; at most {MAX_RULES}"),
+        ));
+    }
     Ok(())
 }
 

@@ -229,6 +229,63 @@ fn observations_follow_eqs_4_to_6() {
     assert_eq!(&o[1..], &[0.0, -20.0, 20.0, 0.0]);
 }
 
+/// With `guard_inputs = distance` a guard also observes its distance to the territory centre,
+/// second; its policy's layout says so, and the invader's inputs are the paper's.
+#[test]
+fn a_guard_with_the_distance_input_observes_it_second() {
+    let mut s = spec("paper-two-guards");
+    s.facl.guard_inputs = proto::GuardInputs::Distance;
+    let scenario = Scenario::new(s).unwrap();
+    let g = Game::new(scenario.clone());
+    // Guard 1 at (5, 5), invader at (5, 25), territory centre (22, 8).
+    let o = g.observation(0);
+    assert_eq!(o.len(), 4);
+    assert!((o[0] - (3.0f64).atan2(17.0)).abs() < 1e-12);
+    assert!((o[1] - (17.0f64 * 17.0 + 3.0 * 3.0).sqrt()).abs() < 1e-12);
+    assert_eq!((o[2], o[3]), (0.0, 20.0));
+    assert_eq!(g.observation(2).len(), 5);
+    let layout = crate::facl::input_layout(&scenario, 0);
+    assert!(matches!(
+        layout[1],
+        proto::InputPartition::Distance { sets: 7, range } if range == 30.0
+    ));
+    assert_eq!(
+        crate::facl::FaclPolicy::zeros(&scenario, 0)
+            .rule_base()
+            .rules(),
+        10 * 7 * 7 * 7
+    );
+}
+
+/// A guard's policy plays in any scenario with its players, with or without the distance input:
+/// the game observes for each guard what its policy takes, whatever the scenario gives new
+/// learners.
+#[test]
+fn a_guard_policy_brings_its_own_inputs() {
+    use crate::facl::{FaclAgent, FaclPolicy};
+    use crate::policies::{Controller, Match};
+    let paper = Scenario::new(spec("paper-two-guards")).unwrap();
+    let mut s = spec("paper-two-guards");
+    s.facl.guard_inputs = proto::GuardInputs::Distance;
+    let distance = Scenario::new(s).unwrap();
+    for (trained, played, len) in [(&distance, &paper, 4), (&paper, &distance, 3)] {
+        let file = FaclPolicy::zeros(trained, 0).to_proto(0);
+        let policy = FaclPolicy::from_proto(played, 0, &file).unwrap();
+        assert_eq!(policy.observes_distance(), len == 4);
+        let controllers = vec![
+            Controller::facl(FaclAgent::new(policy), false),
+            Controller::Apollonius,
+            Controller::Straight,
+        ];
+        let m = Match::new(Game::new(played.clone()), controllers);
+        assert_eq!(m.game().observation(0).len(), len, "the policy's inputs");
+        assert_eq!(m.game().observation(1).len(), 7 - len, "the scenario's");
+    }
+    // An invader's policy does not fit a guard's slot, whatever its inputs.
+    let invader = FaclPolicy::zeros(&paper, 2).to_proto(2);
+    assert!(FaclPolicy::from_proto(&distance, 0, &invader).is_err());
+}
+
 #[test]
 fn rewards_follow_eqs_23_and_26() {
     let mut g = Game::new(Scenario::new(spec("paper-two-guards")).unwrap());

@@ -149,8 +149,20 @@ impl Match {
             was_active: vec![true; n],
             scratch: Activation::default(),
         };
+        for slot in 0..n {
+            m.fit_inputs(slot);
+        }
         m.begin_agents();
         m
+    }
+
+    /// The game observes for `slot` what its controller takes as inputs (a FACL guard's policy
+    /// may or may not have the distance input, whatever the scenario's default).
+    fn fit_inputs(&mut self, slot: usize) {
+        if let Controller::Facl { agent, .. } = &self.controllers[slot] {
+            let on = agent.policy().observes_distance();
+            self.game.observe_distance(slot, on);
+        }
     }
 
     /// The same match with `planner` for its Apollonius slots (for example
@@ -177,6 +189,7 @@ impl Match {
     /// An agent put back keeps its weights; it begins again at the next reset.
     pub fn replace_controller(&mut self, slot: usize, controller: Controller) -> Controller {
         let old = std::mem::replace(&mut self.controllers[slot], controller);
+        self.fit_inputs(slot);
         self.uses_planner = self
             .controllers
             .iter()
