@@ -720,7 +720,7 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
 async fn a_first_start_trains_the_default_guards() {
     let dir = tempfile::tempdir().unwrap();
     let s = TestServer::start_with(dir.path(), |c| c.bootstrap = true).await;
-    // About 20 s of one core (4 x 2000 epochs against a pool of invaders) and the panel of the
+    // About 10 s of one core (4 x 2000 epochs, guards with the distance input) and the panel of the
     // four pairs; the other tests share the two cores meanwhile.
     let deadline = Instant::now() + Duration::from_secs(150);
     let d = loop {

@@ -19,11 +19,11 @@ use crate::train::eval::{PanelInvader, PanelStarts, panel};
 pub const BOOTSTRAP_LABEL: &str = "default guards";
 
 /// The bootstrap job: the paper's two-guard game and a fixed seed, with the training setting
-/// that gave the most robust guards (docs/reproduction.md, "Guards that hold"): the guards meet
-/// the learning invader, the Apollonius invader and the straight one in turn, over 2000 epochs
-/// with the learning rates decayed four times more slowly. About 15 s of one core here.
+/// that gave the most robust guards (docs/reproduction.md, "Guards that hold"): guards that
+/// observe their distance to the territory too, over 2000 epochs with the learning rates
+/// decayed four times more slowly, against the learning invader as in the paper. About 15 s of
+/// one core here.
 pub fn bootstrap_request() -> CreateJob {
-    use proto::Opponent::{Apollonius, Learner, Straight};
     CreateJob {
         scenario: ScenarioRef::Name("paper-two-guards".into()),
         trials: 4,
@@ -33,15 +33,13 @@ pub fn bootstrap_request() -> CreateJob {
             "facl.alpha_decay=0.99975".into(),
             "facl.beta_decay=0.9985".into(),
             "facl.sigma_decay=0.9985".into(),
+            "facl.guard_inputs=distance".into(),
         ],
         guards: None,
         invader: None,
         slots: None,
         label: Some(BOOTSTRAP_LABEL.into()),
-        plan: proto::TrainPlan {
-            opponents: vec![Learner, Apollonius, Straight],
-            starts_from: Default::default(),
-        },
+        plan: proto::TrainPlan::default(),
     }
 }
 

@@ -281,41 +281,43 @@ fn panel_ratios(cfg: &TrainConfig, r: &TrainResult) -> Vec<(f64, f64)> {
         .collect()
 }
 
-/// The pool setting of docs/reproduction.md ("Guards that hold"): the invaders of the training
-/// episodes in turn the learner, Apollonius and straight, 2000 epochs with the rates decayed
-/// four times more slowly, so that the last epoch's rates are the paper's at its 500th.
-fn pool_config(seed: u64) -> TrainConfig {
+/// The chosen setting of docs/reproduction.md ("Guards that hold"), the first-start
+/// bootstrap's: guards that observe their distance to the territory too
+/// (`facl.guard_inputs = distance`), 2000 epochs with the rates decayed four times more slowly,
+/// so that the last epoch's rates are the paper's at its 500th.
+fn chosen_config(seed: u64) -> TrainConfig {
     let mut cfg = config("paper-two-guards", 10, 2000, seed);
     let mut spec = cfg.scenario.spec().clone();
     spec.facl.alpha_decay = 0.99975;
     spec.facl.beta_decay = 0.9985;
     spec.facl.sigma_decay = 0.9985;
+    spec.facl.guard_inputs = proto::GuardInputs::Distance;
     cfg.scenario = Scenario::new(spec).unwrap();
-    cfg.plan.opponents = vec![Opponent::Learner, Opponent::Apollonius, Opponent::Straight];
     cfg
 }
 
 #[test]
-fn guards_trained_against_a_pool_of_invaders_hold_better_than_the_paper_s() {
+fn guards_that_see_their_distance_to_the_territory_hold_better_than_the_paper_s() {
     let paper_cfg = config("paper-two-guards", 10, 500, 1);
-    let pool_cfg = pool_config(1);
+    let chosen_cfg = chosen_config(1);
     let mean = |xs: &[(f64, f64)], f: fn(&(f64, f64)) -> f64| {
         xs.iter().map(f).sum::<f64>() / xs.len() as f64
     };
     let paper = panel_ratios(&paper_cfg, &run_on(2, &paper_cfg));
-    let pool = panel_ratios(&pool_cfg, &run_on(2, &pool_cfg));
+    let chosen = panel_ratios(&chosen_cfg, &run_on(2, &chosen_cfg));
     let (paper_a, paper_s) = (mean(&paper, |r| r.0), mean(&paper, |r| r.1));
-    let (pool_a, pool_s) = (mean(&pool, |r| r.0), mean(&pool, |r| r.1));
-    let gain = (pool_a + pool_s) - (paper_a + paper_s);
+    let (chosen_a, chosen_s) = (mean(&chosen, |r| r.0), mean(&chosen, |r| r.1));
+    let gain = (chosen_a + chosen_s) - (paper_a + paper_s);
     let figures =
-        format!("apollonius {pool_a:.3} vs {paper_a:.3}, straight {pool_s:.3} vs {paper_s:.3}");
+        format!("apollonius {chosen_a:.3} vs {paper_a:.3}, straight {chosen_s:.3} vs {paper_s:.3}");
     // Means over the ten pairs of `territory panel --starts 100 --seed 1` from the region
-    // starts, pool against paper, for training seeds 1 to 4 (docs/reproduction.md, "Guards
-    // that hold"): Apollonius 0.40/0.32, 0.35/0.32, 0.44/0.27, 0.42/0.25; straight 0.79/0.62,
-    // 0.71/0.69, 0.77/0.59, 0.70/0.57. The gain in the sum of the two is 0.26, 0.06, 0.34 and
-    // 0.30 (seed 1: 0.26); 0.03 is below all of them, and a pool no better than the paper's
-    // setup (the same runs on both sides) has a gain of exactly 0 and fails.
-    assert!(gain > 0.03, "gain {gain:.3}: {figures}");
-    // The pool gained against the straight invader at every seed (by 0.02 to 0.17).
-    assert!(pool_s > paper_s, "{figures}");
+    // starts, the chosen setting against the paper's, for training seeds 1 to 4
+    // (docs/reproduction.md, "Guards that hold"): Apollonius 0.55/0.32, 0.54/0.32, 0.48/0.27,
+    // 0.54/0.25; straight 0.81/0.62, 0.82/0.69, 0.77/0.59, 0.80/0.57. The gain in the sum of
+    // the two is 0.43, 0.35, 0.38 and 0.52 (seed 1: 0.43); 0.15 is below all of them by more
+    // than twice the spread of the seeds' gains around their mean, and a setting no better
+    // than the paper's (the same runs on both sides) has a gain of exactly 0 and fails.
+    assert!(gain > 0.15, "gain {gain:.3}: {figures}");
+    // It gained against each invader at every seed (by 0.21 to 0.29 and 0.13 to 0.23).
+    assert!(chosen_a > paper_a && chosen_s > paper_s, "{figures}");
 }
