@@ -25,4 +25,4 @@ pub use scenario::{
     GuardInputs, PlayerSpec, Pose, RegionSpec, RewardSpec, Role, ScenarioSpec, TerminalValue,
     TerritorySpec,
 };
-pub use train::{Opponent, Outcome, OutcomeCounts, TrainPlan, TrainSummary};
+pub use train::{Opponent, Outcome, OutcomeCounts, TrainPlan, TrainStarts, TrainSummary};

@@ -119,6 +119,45 @@ impl std::str::FromStr for Opponent {
     }
 }
 
+/// Where a run's training episodes start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum TrainStarts {
+    /// Each player uniformly in its training region (the paper's, and `eval`'s default starts).
+    #[default]
+    Regions,
+    /// Across the whole arena, as `eval --starts-from arena`.
+    Arena,
+    /// A curriculum from the regions to the arena: epoch e of E starts each player the share
+    /// e / (E - 1) of the way from a region start to an arena start (both drawn), so the first
+    /// epoch starts in the training regions and the last across the arena.
+    Widening,
+}
+
+impl TrainStarts {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TrainStarts::Regions => "regions",
+            TrainStarts::Arena => "arena",
+            TrainStarts::Widening => "widening",
+        }
+    }
+}
+
+impl std::str::FromStr for TrainStarts {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "regions" => Ok(TrainStarts::Regions),
+            "arena" => Ok(TrainStarts::Arena),
+            "widening" => Ok(TrainStarts::Widening),
+            _ => Err(format!("expected regions, arena or widening, got {s:?}")),
+        }
+    }
+}
+
 /// How the training episodes of a run are set up beyond the slots' controllers. The default is
 /// the paper's: every slot plays its own setup, from starts in the training regions.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -132,7 +171,7 @@ pub struct TrainPlan {
     pub opponents: Vec<Opponent>,
     /// Where the training episodes start (the test episodes start from the test starts).
     #[serde(default)]
-    pub starts_from: crate::eval::StartsFrom,
+    pub starts_from: TrainStarts,
 }
 
 impl TrainPlan {
@@ -163,12 +202,17 @@ mod tests {
         .unwrap();
         let want = TrainPlan {
             opponents: vec![Opponent::Learner, Opponent::Apollonius, Opponent::Straight],
-            starts_from: crate::eval::StartsFrom::Arena,
+            starts_from: TrainStarts::Arena,
         };
         assert_eq!(job.plan, want);
         let back: CreateJob = serde_json::from_str(&serde_json::to_string(&job).unwrap()).unwrap();
         assert_eq!(back, job);
         assert!(serde_json::from_str::<Opponent>(r#""human""#).is_err());
         assert_eq!("straight".parse(), Ok(Opponent::Straight));
+        assert_eq!("widening".parse(), Ok(TrainStarts::Widening));
+        assert!("everywhere".parse::<TrainStarts>().is_err());
+        let widening: TrainPlan = serde_json::from_str(r#"{"starts_from": "widening"}"#).unwrap();
+        assert_eq!(widening.starts_from, TrainStarts::Widening);
+        assert!(!widening.is_paper());
     }
 }

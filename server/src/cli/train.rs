@@ -49,10 +49,12 @@ pub struct TrainArgs {
     /// always play the learner.
     #[arg(long, value_delimiter = ',', value_name = "OPPONENT,...")]
     pub opponents: Vec<proto::Opponent>,
-    /// Where training episodes start: regions (the paper's training regions) or arena (across
-    /// the whole arena, as `eval --starts-from arena`).
+    /// Where training episodes start: regions (the paper's training regions), arena (across
+    /// the whole arena, as `eval --starts-from arena`) or widening (a curriculum: epoch e of E
+    /// starts each player the share e / (E - 1) of the way from a region start to an arena
+    /// start).
     #[arg(long, default_value = "regions")]
-    pub train_starts_from: proto::StartsFrom,
+    pub train_starts_from: proto::TrainStarts,
     /// Epochs averaged for the final payoff.
     #[arg(long, default_value_t = 100)]
     pub window: usize,

@@ -135,6 +135,27 @@ pub fn arena_starts(game: &mut Game, rng: &mut ChaCha8Rng, out: &mut Vec<Pose>) 
     }
 }
 
+/// Draws a start the share `share` (0 to 1) of the way from the training regions to the arena:
+/// a region start and an arena start are drawn ([`region_starts`], then [`arena_starts`]) and
+/// each player is put at `r + share (a - r)` of its two positions, with its region start's
+/// heading. Share 0 is a region start, share 1 an arena start's positions. Redrawn (up to 1000
+/// times) while the game is over at once. Training's curriculum ([`proto::TrainStarts`]).
+pub fn widening_starts(game: &mut Game, rng: &mut ChaCha8Rng, share: f64, out: &mut Vec<Pose>) {
+    let mut far = Vec::with_capacity(out.len());
+    for _ in 0..REDRAWS {
+        region_starts(game, rng, out);
+        arena_starts(game, rng, &mut far);
+        for (p, a) in out.iter_mut().zip(&far) {
+            p.x += share * (a.x - p.x);
+            p.y += share * (a.y - p.y);
+        }
+        game.reset(out);
+        if !game.is_over() {
+            return;
+        }
+    }
+}
+
 fn pose(rng: &mut ChaCha8Rng, p: Vec2) -> Pose {
     Pose {
         x: p.x,
@@ -411,6 +432,47 @@ mod tests {
             game.reset(&start);
             assert!(!game.is_over());
         }
+    }
+
+    #[test]
+    fn widening_starts_lie_the_share_of_the_way_from_a_region_start_to_an_arena_start() {
+        let s = paper();
+        let mut game = Game::new(s.clone());
+        let (mut out, mut region, mut arena) = (vec![], vec![], vec![]);
+        let mut checked = 0;
+        for k in 0..200u64 {
+            let share = (k % 11) as f64 / 10.0;
+            let mut rng = ChaCha8Rng::seed_from_u64(k);
+            widening_starts(&mut game, &mut rng, share, &mut out);
+            assert!(!game.is_over(), "share {share}: {out:?}");
+            // The same stream again, by hand: the first region and arena draws. When the widened
+            // draw was kept at once (the usual case), it is the mix of exactly these two.
+            let mut again = ChaCha8Rng::seed_from_u64(k);
+            region_starts(&mut game, &mut again, &mut region);
+            arena_starts(&mut game, &mut again, &mut arena);
+            let mixed: Vec<Pose> = region
+                .iter()
+                .zip(&arena)
+                .map(|(r, a)| Pose {
+                    x: r.x + share * (a.x - r.x),
+                    y: r.y + share * (a.y - r.y),
+                    heading: r.heading,
+                })
+                .collect();
+            game.reset(&mixed);
+            if game.is_over() {
+                continue;
+            }
+            assert_eq!(out, mixed, "share {share}");
+            checked += 1;
+        }
+        assert!(checked > 150, "only {checked} of 200 kept their first draw");
+        // Share 0 is a region start, drawn from the same stream as training's.
+        let mut a = ChaCha8Rng::seed_from_u64(9);
+        let mut b = ChaCha8Rng::seed_from_u64(9);
+        widening_starts(&mut game, &mut a, 0.0, &mut out);
+        region_starts(&mut game, &mut b, &mut region);
+        assert_eq!(out, region);
     }
 
     #[test]

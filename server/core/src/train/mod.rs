@@ -15,7 +15,7 @@ pub mod eval;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use proto::{Opponent, OutcomeCounts, Pose, StartsFrom, TrainPlan, TrainSummary};
+use proto::{Opponent, OutcomeCounts, Pose, TrainPlan, TrainStarts, TrainSummary};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -379,8 +379,12 @@ fn train_episode(
 ) -> Result<u64, Cancelled> {
     let mut game = m.game().clone();
     match cfg.plan.starts_from {
-        StartsFrom::Regions => eval::region_starts(&mut game, rng, starts),
-        StartsFrom::Arena => eval::arena_starts(&mut game, rng, starts),
+        TrainStarts::Regions => eval::region_starts(&mut game, rng, starts),
+        TrainStarts::Arena => eval::arena_starts(&mut game, rng, starts),
+        TrainStarts::Widening => {
+            let share = epoch as f64 / cfg.epochs.saturating_sub(1).max(1) as f64;
+            eval::widening_starts(&mut game, rng, share, starts)
+        }
     }
     let opponents = &cfg.plan.opponents;
     let stand_in = match opponents.get(epoch % opponents.len().max(1)) {

@@ -1,5 +1,7 @@
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
+use proto::StartsFrom;
+
 use super::*;
 use crate::game::builtin;
 
@@ -156,16 +158,18 @@ fn the_learner_learns_only_in_its_turns() {
 fn a_plan_is_deterministic_and_differs_from_the_paper() {
     let mut cfg = config("paper-two-guards", 3, 12, 42);
     let paper = run_on(2, &cfg);
-    cfg.plan = TrainPlan {
-        opponents: vec![Opponent::Learner, Opponent::Apollonius, Opponent::Straight],
-        starts_from: StartsFrom::Arena,
-    };
-    let (a, b) = (run_on(1, &cfg), run_on(2, &cfg));
-    for (x, y) in a.trials.iter().zip(&b.trials) {
-        assert_eq!(x.payoffs, y.payoffs);
-        assert_eq!(x.policies, y.policies);
+    for starts_from in [TrainStarts::Arena, TrainStarts::Widening] {
+        cfg.plan = TrainPlan {
+            opponents: vec![Opponent::Learner, Opponent::Apollonius, Opponent::Straight],
+            starts_from,
+        };
+        let (a, b) = (run_on(1, &cfg), run_on(2, &cfg));
+        for (x, y) in a.trials.iter().zip(&b.trials) {
+            assert_eq!(x.payoffs, y.payoffs);
+            assert_eq!(x.policies, y.policies);
+        }
+        assert_ne!(a.trials[0].payoffs, paper.trials[0].payoffs);
     }
-    assert_ne!(a.trials[0].payoffs, paper.trials[0].payoffs);
 }
 
 // Learning tests. Each runs the paper's full 10 x 500 (about 3 s per scenario in release) with
