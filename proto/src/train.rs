@@ -135,16 +135,6 @@ pub enum TrainStarts {
     Widening,
 }
 
-impl TrainStarts {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            TrainStarts::Regions => "regions",
-            TrainStarts::Arena => "arena",
-            TrainStarts::Widening => "widening",
-        }
-    }
-}
-
 impl std::str::FromStr for TrainStarts {
     type Err = String;
 
