@@ -177,6 +177,10 @@ pub struct SessionCreated {
     /// The WebSocket URL on the node that owns the session, absolute: connect here.
     #[serde(default)]
     pub ws_url: String,
+    /// The session's owner token, shown only here: `Authorization: Bearer` it to delete the
+    /// session or save a slot's policy (128 random bits, hex; the server keeps only its hash).
+    #[serde(default)]
+    pub owner_token: String,
 }
 
 /// A session's lifecycle.
@@ -218,6 +222,13 @@ pub struct SessionInfo {
     /// The WebSocket URL on the owner, absolute (from the owner's `--public-url`).
     #[serde(default)]
     pub ws_url: String,
+    /// The session's own CPU per tick on its owner, in microseconds (a moving average).
+    #[serde(default)]
+    pub cpu_us_per_tick: f64,
+    /// Game seconds per real second it runs at now: its `speed`, or less while the sessions
+    /// without a person take more player-steps than the server's budget gives them.
+    #[serde(default)]
+    pub pace: f64,
 }
 
 /// `POST /api/sessions/{id}/slots/{slot}/policy` answer: the slot's current policy, stored.
@@ -391,6 +402,11 @@ pub struct JobInfo {
     /// times it was claimed.
     #[serde(default)]
     pub trial_states: Vec<TrialState>,
+    /// Only in the answer that created the job (`POST /api/jobs`, `.../restart`): its owner
+    /// token, shown once. `Authorization: Bearer` it to cancel or restart the job or delete the
+    /// policies it learned.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub owner_token: Option<String>,
 }
 
 /// One trial of a job, as a unit of work any node may claim.
@@ -475,6 +491,78 @@ pub struct JobCurve {
     /// The optimal payoff from the test starts (known from the job's start).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub optimal: Option<f64>,
+    /// The index (0-based) of the epoch `mean[0]` is: a range of the curve (`/curve?from=`), or
+    /// in an event the first epoch that changed since the stream's last `curve` event.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub first: usize,
+    /// Epochs between two points (`/curve?points=` thins a long curve; 1: every epoch).
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub stride: usize,
+    /// Epochs the whole curve has now.
+    #[serde(default)]
+    pub epochs: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
+}
+fn one() -> usize {
+    1
+}
+fn is_one(n: &usize) -> bool {
+    *n == 1
+}
+
+impl JobCurve {
+    /// A whole curve.
+    pub fn new(mean: Vec<f64>, stderr: Vec<f64>, optimal: Option<f64>) -> Self {
+        let epochs = mean.len();
+        Self {
+            mean,
+            stderr,
+            optimal,
+            first: 0,
+            stride: 1,
+            epochs,
+        }
+    }
+
+    /// Epochs `from..to` of this whole curve (clamped to it), every `stride`-th.
+    pub fn range(&self, from: usize, to: usize, stride: usize) -> Self {
+        let to = to.min(self.mean.len());
+        let from = from.min(to);
+        let stride = stride.max(1);
+        let pick = |v: &[f64]| -> Vec<f64> {
+            v.get(from..to.min(v.len()))
+                .unwrap_or(&[])
+                .iter()
+                .step_by(stride)
+                .copied()
+                .collect()
+        };
+        Self {
+            mean: pick(&self.mean),
+            stderr: pick(&self.stderr),
+            optimal: self.optimal,
+            first: from,
+            stride,
+            epochs: self.mean.len(),
+        }
+    }
+
+    /// What changed from `before` to this whole curve: the epochs from the first that differs
+    /// to the last that does (none: an empty range at the end), as a range of this curve.
+    pub fn changes_since(&self, before: &JobCurve) -> Self {
+        let same = |k: usize| {
+            before.mean.get(k).map(|v| v.to_bits()) == self.mean.get(k).map(|v| v.to_bits())
+                && before.stderr.get(k).map(|v| v.to_bits())
+                    == self.stderr.get(k).map(|v| v.to_bits())
+        };
+        let n = self.mean.len().max(before.mean.len());
+        let first = (0..n).find(|&k| !same(k)).unwrap_or(self.mean.len());
+        let last = (0..n).rev().find(|&k| !same(k)).map_or(first, |k| k + 1);
+        self.range(first, last, 1)
+    }
 }
 
 /// A stored policy (one player's controller).
@@ -499,6 +587,10 @@ pub struct PolicyInfo {
     /// The policy it was learned from, for one saved from a learning session slot.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub parent: Option<String>,
+    /// True for an upload: `job`, `trial` and `payoff` are what its file claims, not what this
+    /// server measured (`job` is kept only when that job exists here).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub claimed: bool,
     pub rules: usize,
     pub created_ms: i64,
 }
@@ -508,6 +600,10 @@ pub struct PolicyInfo {
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct PoliciesCreated {
     pub policies: Vec<PolicyInfo>,
+    /// The owner token of these policies, shown only here: `Authorization: Bearer` it to
+    /// delete one.
+    #[serde(default)]
+    pub owner_token: String,
 }
 
 /// `GET /api/policies/default`: the learned guard pair a new player meets.
@@ -593,8 +689,11 @@ pub struct TrajectoryData {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Health {
-    /// `ok`.
+    /// `ok`, or `degraded` while the store refuses writes (`reason` says why).
     pub status: String,
+    /// Why the server is `degraded`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
     pub version: String,
     pub sessions: usize,
     pub jobs_running: usize,
@@ -662,6 +761,35 @@ pub struct Limits {
     pub request_timeout_secs: f64,
     /// Jobs waiting to run, at most.
     pub job_queue: usize,
+    /// Rules of one player's rule base (a scenario's, a job's or an uploaded policy's), at most.
+    #[serde(default)]
+    pub max_rules: usize,
+    /// Live sessions one address may hold.
+    #[serde(default)]
+    pub max_sessions_per_address: usize,
+    /// Player-steps a second that the sessions without a human slot may take, in all and per
+    /// address; past it they are slowed (the sessions with a person are never slowed).
+    #[serde(default)]
+    pub machine_player_steps_per_second: u64,
+    #[serde(default)]
+    pub machine_player_steps_per_second_per_address: u64,
+    /// Job event streams (`/api/jobs/{id}/events`) one address may hold open.
+    #[serde(default)]
+    pub max_event_streams_per_address: usize,
+    /// Bytes of finished games kept, at most (the oldest go first), and player-frames (frames
+    /// x players) of one stored recording (a longer game is stored at a coarser step).
+    #[serde(default)]
+    pub games_max_bytes: u64,
+    #[serde(default)]
+    pub max_recording_points: usize,
+    /// Characters of a label or a name, and overrides of one job.
+    #[serde(default)]
+    pub max_label_chars: usize,
+    #[serde(default)]
+    pub max_overrides: usize,
+    /// Whether an operator token is configured (it may delete and cancel anything).
+    #[serde(default)]
+    pub operator_token: bool,
 }
 
 /// Where a stored policy came from.

@@ -74,6 +74,17 @@ codes! {
     TokenUsed = "token_used",
     TokenExpired = "token_expired",
     SlotTaken = "slot_taken",
+    /// A request that destroys or changes what another client created (HTTP 403): it needs the
+    /// owner's token (or the operator's) as `Authorization: Bearer`.
+    NotOwner = "not_owner",
+    /// A `Host` this server does not answer for (HTTP 403; DNS rebinding).
+    HostNotAllowed = "host_not_allowed",
+    /// One address holds as many live sessions as it may (HTTP 429).
+    TooManySessionsFromAddress = "too_many_sessions_from_address",
+    /// One address holds as many job event streams as it may (HTTP 429).
+    TooManyEventStreams = "too_many_event_streams",
+    /// An uploaded policy whose rule base is over the server's budget (HTTP 400).
+    TooManyRules = "too_many_rules",
     /// An error answer without a more precise code.
     Error = "error",
     /// WebSocket: a frame that is not a client message.

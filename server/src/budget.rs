@@ -17,23 +17,61 @@ pub struct ScenarioBudget {
     pub max_episode_steps: u64,
     /// Players in one scenario, at most.
     pub max_players: usize,
+    /// Rules of one player's rule base, at most: what a FACL player costs in memory, in time
+    /// per step and in bytes stored grows with it.
+    pub max_rules: usize,
 }
 
 impl Default for ScenarioBudget {
     fn default() -> Self {
-        // The paper's episodes are 6,000 steps and its games have 3 players.
+        // The paper's episodes are 6,000 steps and its games have 3 players; its invader has
+        // 24,010 rules, a guard with the distance input 3,430.
         Self {
             max_episode_steps: 100_000,
             max_players: 16,
+            max_rules: 100_000,
         }
     }
 }
 
 impl ScenarioBudget {
     pub fn check(&self, s: &Scenario) -> Result<(), InvalidScenario> {
+        check_name(s.name()).map_err(|reason| InvalidScenario {
+            field: "name".into(),
+            reason,
+        })?;
         s.check_episode_steps(self.max_episode_steps)?;
-        s.check_players(self.max_players)
+        s.check_players(self.max_players)?;
+        s.check_rules(self.max_rules)
     }
+}
+
+/// Characters of a name (a scenario's, as the server lists and stores it), at most.
+pub const MAX_NAME_CHARS: usize = 64;
+
+/// A name the server stores and shows: 1 to [`MAX_NAME_CHARS`] letters, digits, spaces, `.`,
+/// `_` and `-` (nothing a path, a page or a log line could take for something else).
+pub fn check_name(name: &str) -> Result<(), String> {
+    let ok = |c: char| c.is_ascii_alphanumeric() || matches!(c, ' ' | '.' | '_' | '-');
+    if name.is_empty() || name.chars().count() > MAX_NAME_CHARS || !name.chars().all(ok) {
+        return Err(format!(
+            "{name:.80?} must be 1 to {MAX_NAME_CHARS} letters, digits, spaces, '.', '_' or '-'"
+        ));
+    }
+    Ok(())
+}
+
+/// A free text the server stores and shows (a label, an override): at most `max` characters
+/// and no control characters; the refusal names `field`.
+pub fn check_text(field: &str, text: &str, max: usize) -> Result<(), String> {
+    let n = text.chars().count();
+    if n > max {
+        return Err(format!("{field}: {n} characters; at most {max}"));
+    }
+    if text.chars().any(char::is_control) {
+        return Err(format!("{field}: control characters are not allowed"));
+    }
+    Ok(())
 }
 
 /// A token bucket: `rate` tokens a second, holding at most `burst`; it starts full.
@@ -63,13 +101,20 @@ impl TokenBucket {
 
     /// Takes one token, or says how long until one is there.
     pub fn take(&mut self, now: Instant) -> Result<(), Duration> {
+        self.take_n(1, now)
+    }
+
+    /// Takes `n` tokens at once, or none and says how long until `n` are there (forever, as
+    /// 1e9 s, when `n` is more than the bucket holds).
+    pub fn take_n(&mut self, n: usize, now: Instant) -> Result<(), Duration> {
         self.refill(now);
-        if self.tokens >= 1.0 {
-            self.tokens -= 1.0;
+        let n = n as f64;
+        if self.tokens >= n {
+            self.tokens -= n;
             return Ok(());
         }
-        let wait = if self.rate > 0.0 {
-            (1.0 - self.tokens) / self.rate
+        let wait = if self.rate > 0.0 && n <= self.burst {
+            (n - self.tokens) / self.rate
         } else {
             f64::INFINITY
         };
@@ -106,6 +151,11 @@ impl<K: Hash + Eq + Clone> KeyedBuckets<K> {
 
     /// Takes one token of `key`'s bucket.
     pub fn take(&mut self, key: &K, now: Instant) -> Result<(), Duration> {
+        self.take_n(key, 1, now)
+    }
+
+    /// Takes `n` tokens of `key`'s bucket at once, or none.
+    pub fn take_n(&mut self, key: &K, n: usize, now: Instant) -> Result<(), Duration> {
         if !self.buckets.contains_key(key) && self.buckets.len() >= self.max_keys {
             self.buckets.retain(|_, b| !b.is_full(now));
             if self.buckets.len() >= self.max_keys {
@@ -115,7 +165,7 @@ impl<K: Hash + Eq + Clone> KeyedBuckets<K> {
         self.buckets
             .entry(key.clone())
             .or_insert_with(|| TokenBucket::new(self.rate, self.burst, now))
-            .take(now)
+            .take_n(n, now)
     }
 
     /// The most tokens a key holds: the limit to name in a refusal.

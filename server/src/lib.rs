@@ -15,6 +15,7 @@ pub mod http;
 pub mod ids;
 pub mod jobs;
 pub mod metrics;
+pub mod owner;
 pub mod plots;
 pub mod serve;
 pub mod sessions;

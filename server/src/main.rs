@@ -15,7 +15,7 @@ fn main() -> ExitCode {
     // With no subcommand, serve with the defaults (and their environment fallbacks).
     let result = run(cli
         .command
-        .unwrap_or_else(|| Command::Serve(Cli::serve_defaults())));
+        .unwrap_or_else(|| Command::Serve(Box::new(Cli::serve_defaults()))));
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -59,6 +59,7 @@ impl ServerConfig {
             retention: Retention {
                 keep: 10_000,
                 max_age_ms: 30 * 24 * 3600 * 1000,
+                max_bytes: 1024 * 1024 * 1024,
             },
             prune_every: Duration::from_secs(60),
             min_free: crate::storage::DEFAULT_MIN_FREE,
@@ -95,6 +96,16 @@ impl ServerConfig {
             keepalive_timeout_secs: h.keepalive_timeout.as_secs_f64(),
             request_timeout_secs: h.request_timeout.as_secs_f64(),
             job_queue: j.queue,
+            max_rules: s.budget.max_rules,
+            max_sessions_per_address: s.max_sessions_per_address,
+            machine_player_steps_per_second: s.machine_steps_per_second,
+            machine_player_steps_per_second_per_address: s.machine_steps_per_second_per_address,
+            max_event_streams_per_address: h.max_event_streams_per_address,
+            games_max_bytes: self.retention.max_bytes,
+            max_recording_points: s.max_recording_points,
+            max_label_chars: j.max_label_chars,
+            max_overrides: j.max_overrides,
+            operator_token: h.admin_token_hash.is_some(),
         }
     }
 }
@@ -148,6 +159,8 @@ impl Server {
             policy_quota: Arc::new(std::sync::Mutex::new(AppState::policy_quota(&cfg.http))),
             limits: Arc::new(cfg.limits()),
             session_lease: cfg.session_lease,
+            event_streams: Default::default(),
+            bootstrap: Default::default(),
         };
         tracker.spawn(crate::cluster::beat(
             storage.clone(),
@@ -165,10 +178,11 @@ impl Server {
             token.clone(),
         ));
         if cfg.bootstrap {
-            tracker.spawn(crate::jobs::bootstrap::ensure_default_guards(
+            tracker.spawn(crate::jobs::bootstrap::keep_default_guards(
                 storage.clone(),
                 jobs,
                 first_start,
+                state.bootstrap.clone(),
                 token.clone(),
             ));
         }

@@ -50,6 +50,9 @@ describe('playing the invader', { timeout: 240000 }, () => {
     slot = welcome.you.slot;
     const slots = welcome.slots.map((s) => s.controller);
     assert.deepEqual(slots, ['facl', 'facl', 'human']);
+    // The session's owner token, shown only in the creation answer, is kept in this browser.
+    const kept = await player.evaluate(() => JSON.parse(localStorage.getItem('territory.owned') ?? '[]'));
+    assert.deepEqual(kept.map((e) => [e.kind, e.id, /^[0-9a-f]{32}$/.test(e.token)]), [['session', sessionId, true]]);
     // A 3 s countdown, then the game runs.
     await until(player, () => window.__territory.status === 'running', null, { timeout: 10000, what: 'the game to run' });
     const a = await canvasData(player);

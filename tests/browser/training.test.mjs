@@ -71,10 +71,40 @@ describe('training from the browser', { timeout: 120000 }, () => {
       { timeout: 15000, what: 'the progress and the curve to grow' },
     );
     assert.ok(later.done > first.done && later.points > first.points);
+    // The stream sent patches of the epochs that changed; merged, they make the same curve as
+    // the server's whole one. With one trial an epoch's mean never changes once it is there, so
+    // the page's curve is the start of the server's, read a moment later.
+    const held = await until(page, () => (window.__territory.curvePatches >= 3 ? window.__territory.curve : false), null, { timeout: 15000, what: 'a few curve patches' });
+    const whole = await (await fetch(`${server.base}/api/jobs/${job.id}/curve?points=10000`)).json();
+    assert.equal(whole.stride ?? 1, 1);
+    assert.equal(held.stride, 1);
+    assert.ok(held.mean.length > 0 && held.mean.length <= whole.mean.length, `${held.mean.length} of ${whole.mean.length} epochs`);
+    assert.deepEqual(held.mean, whole.mean.slice(0, held.mean.length));
     const bar = await page.$eval('#job-progress-bar', (el) => [Number(el.value), Number(el.max)]);
     assert.equal(bar[1], 20000);
     assert.ok(bar[0] > 0);
     await screenshot(page, 'training-running');
+    // Another browser (a fresh context, with its own localStorage) holds no owner token of the
+    // job: it is offered no Cancel, and says why.
+    const other = await openPage(browser, `${server.base}/#/job/${job.id}`);
+    await until(other, () => window.__territory.job?.status === 'running', null, { what: 'the job in another browser' });
+    assert.equal(await other.isHidden('#job-cancel'), true);
+    assert.equal(await other.isVisible('#job-owner-note'), true);
+    // Given a token that is not the job's, it offers Cancel; the server refuses it (403
+    // not_owner), the page says so in words and drops the token with the button.
+    await other.evaluate((id) => localStorage.setItem('territory.owned', JSON.stringify([{ kind: 'job', id, token: '0'.repeat(32) }])), job.id);
+    await other.reload();
+    await until(other, () => window.__territory.job?.status === 'running' && !document.querySelector('#job-cancel').hidden, null, { what: 'Cancel with a wrong token' });
+    await other.click('#job-cancel');
+    await other.waitForSelector('#main .error');
+    assert.match(await other.textContent('#main .error'), /could not be cancelled: This browser does not hold the owner token of job/);
+    assert.equal(await other.isHidden('#job-cancel'), true);
+    assert.equal(await other.evaluate(() => localStorage.getItem('territory.owned')), '[]');
+    // Chromium logs the refused request itself; that line is expected here and nothing else.
+    assert.equal(other.errors.length, 1, other.errors.join('\n'));
+    assert.match(other.errors[0], /status of 403/);
+    await other.context().close();
+    assert.equal((await until(page, () => window.__territory.job)).status, 'running', 'the refused cancel left the job running');
     await page.click('#job-cancel');
     await until(page, () => window.__territory.job?.status === 'cancelled', null, { timeout: 15000, what: 'the job to be cancelled' });
     assert.match(await page.textContent('#job-status'), /^cancelled/);
@@ -104,6 +134,8 @@ describe('training from the browser', { timeout: 120000 }, () => {
     // The jobs list shows both jobs with their final statuses.
     await page.goto(`${server.base}/#/training`);
     await until(page, () => document.querySelectorAll('#jobs tbody tr').length === 2, null, { what: 'two jobs listed' });
+    // This browser started both, so both are marked as its own.
+    assert.equal(await page.$$eval('#jobs tbody tr[data-yours]', (trs) => trs.length), 2);
     const statuses = await page.$$eval('#jobs tbody tr td:nth-child(3)', (tds) => tds.map((td) => td.textContent).sort());
     assert.deepEqual(statuses, ['cancelled', 'succeeded']);
     await until(page, () => document.querySelectorAll('#policies tbody tr').length >= 2, null, { what: 'the stored policies' });

@@ -106,6 +106,12 @@ impl TestServer {
         cfg.bootstrap = false;
         cfg.jobs.threads = 1;
         cfg.sessions.idle_timeout = std::time::Duration::from_secs(60);
+        // Every test client comes from 127.0.0.1, as many clients: the per-address budgets
+        // are each tested on their own (tests/budgets.rs, tests/ownership.rs).
+        cfg.sessions.max_sessions_per_address = usize::MAX;
+        cfg.sessions.machine_steps_per_second = u64::MAX;
+        cfg.sessions.machine_steps_per_second_per_address = u64::MAX;
+        cfg.http.max_event_streams_per_address = usize::MAX;
         tune(&mut cfg);
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
             .await
@@ -185,6 +191,49 @@ pub async fn post_to(base: &str, path: &str, body: serde_json::Value) -> reqwest
         .send()
         .await
         .expect("the server answers")
+}
+
+/// `POST {base}{path}` with a JSON body and `Authorization: Bearer token`.
+pub async fn post_as(
+    base: &str,
+    path: &str,
+    body: serde_json::Value,
+    token: &str,
+) -> reqwest::Response {
+    reqwest::Client::new()
+        .post(format!("{base}{path}"))
+        .bearer_auth(token)
+        .json(&body)
+        .send()
+        .await
+        .expect("the server answers")
+}
+
+/// `DELETE {base}{path}` with `Authorization: Bearer token`.
+pub async fn delete_as(base: &str, path: &str, token: &str) -> reqwest::Response {
+    reqwest::Client::new()
+        .delete(format!("{base}{path}"))
+        .bearer_auth(token)
+        .send()
+        .await
+        .expect("the server answers")
+}
+
+impl TestServer {
+    /// `POST path` with a JSON body as the holder of `token`.
+    pub async fn post_as(
+        &self,
+        path: &str,
+        body: serde_json::Value,
+        token: &str,
+    ) -> reqwest::Response {
+        post_as(&self.url(""), path, body, token).await
+    }
+
+    /// `DELETE path` as the holder of `token`.
+    pub async fn delete_as(&self, path: &str, token: &str) -> reqwest::Response {
+        delete_as(&self.url(""), path, token).await
+    }
 }
 
 /// `POST {base}{path}` with a JSON body, asserting success, and reads the answer as a `T`.

@@ -192,19 +192,15 @@ async fn creating_a_session_does_not_wait_for_its_optimal_payoff() {
             )
             .await;
         assert_eq!(r.status(), 201);
-        ids.push(r.json::<SessionCreated>().await.unwrap().session.id);
+        let c = r.json::<SessionCreated>().await.unwrap();
+        ids.push((c.session.id, c.owner_token));
     }
     let took = t0.elapsed();
     assert!(took < Duration::from_millis(500), "8 creates took {took:?}");
     // Nobody needs them: deleting the sessions stops their workers, and an ordinary game still
     // reports its optimal payoff when it ends.
-    let c = reqwest::Client::new();
-    for id in &ids {
-        let r = c
-            .delete(s.url(&format!("/api/sessions/{id}")))
-            .send()
-            .await
-            .unwrap();
+    for (id, token) in &ids {
+        let r = s.delete_as(&format!("/api/sessions/{id}"), token).await;
         assert_eq!(r.status(), 204);
     }
     let created = fast_bot_session(&s).await;
@@ -269,7 +265,11 @@ async fn a_cancelled_job_stops_within_a_second_whatever_its_episode_length() {
     tokio::time::sleep(Duration::from_millis(300)).await;
     let t0 = Instant::now();
     let r = s
-        .post(&format!("/api/jobs/{}/cancel", job.id), json!({}))
+        .post_as(
+            &format!("/api/jobs/{}/cancel", job.id),
+            json!({}),
+            job.owner_token.as_deref().unwrap(),
+        )
         .await;
     assert_eq!(r.status(), 200);
     let answered: JobInfo = r.json().await.unwrap();
@@ -309,7 +309,11 @@ async fn a_cancel_that_races_the_end_of_a_job_answers_what_happened() {
         .await;
         tokio::time::sleep(Duration::from_millis(10 * k)).await;
         let r = s
-            .post(&format!("/api/jobs/{}/cancel", job.id), json!({}))
+            .post_as(
+                &format!("/api/jobs/{}/cancel", job.id),
+                json!({}),
+                job.owner_token.as_deref().unwrap(),
+            )
             .await;
         let status = r.status().as_u16();
         let body: Value = r.json().await.unwrap();
@@ -927,6 +931,11 @@ type Ws =
 
 /// A machine-only session that runs for 1000 s, and a spectator of it.
 async fn watched(s: &TestServer) -> Ws {
+    watched_session(s).await.0
+}
+
+/// A long machine game at speed 1 with a spectator, and the session as created.
+async fn watched_session(s: &TestServer) -> (Ws, SessionCreated) {
     let r = s
         .post(
             "/api/sessions",
@@ -938,7 +947,7 @@ async fn watched(s: &TestServer) -> Ws {
     let (ws, _) = tokio_tungstenite::connect_async(s.ws_url(&c.ws_path))
         .await
         .unwrap();
-    ws
+    (ws, c)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -949,11 +958,19 @@ async fn saving_a_policy_does_not_stop_the_session_while_storage_is_slow() {
         c.sessions.store_delay = Some(Duration::from_secs(2));
     })
     .await;
-    let mut ws = watched(&s).await;
-    let id = session_ids(&s).await.remove(0);
+    let (mut ws, created) = watched_session(&s).await;
+    let id = created.session.id.clone();
     let save = {
         let url = s.url(&format!("/api/sessions/{id}/slots/0/policy"));
-        tokio::spawn(async move { reqwest::Client::new().post(url).send().await.unwrap() })
+        let token = created.owner_token.clone();
+        tokio::spawn(async move {
+            reqwest::Client::new()
+                .post(url)
+                .bearer_auth(token)
+                .send()
+                .await
+                .unwrap()
+        })
     };
     tokio::time::sleep(Duration::from_millis(100)).await;
     let (ticks, gap) = watch(&mut ws, Duration::from_millis(1500)).await;
@@ -968,16 +985,6 @@ async fn saving_a_policy_does_not_stop_the_session_while_storage_is_slow() {
     let r = save.await.unwrap();
     assert_eq!(r.status(), 201, "{}", r.text().await.unwrap());
     s.stop().await;
-}
-
-async fn session_ids(s: &TestServer) -> Vec<String> {
-    let list: Vec<SessionInfo> = reqwest::get(s.url("/api/sessions"))
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    list.into_iter().map(|i| i.id).collect()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -1047,4 +1054,736 @@ async fn two_hundred_games_stored_at_once_leave_other_sessions_ticking() {
     }
     storing.stop().await;
     not_storing.stop().await;
+}
+
+// ---- the budgets of ownership's round: sessions per address, the machine budget, rules,
+// listings, event streams, disk by bytes, hosts ----
+
+/// A client whose requests come from `ip` (an address of 127.0.0.0/8).
+fn client_from(ip: [u8; 4]) -> reqwest::Client {
+    reqwest::Client::builder()
+        .local_address(std::net::IpAddr::from(ip))
+        .build()
+        .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_address_may_hold_only_so_many_sessions() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| c.sessions.max_sessions_per_address = 2).await;
+    let body = json!({"scenario": "paper-two-guards", "slots": bots(3)});
+    let a = client_from([127, 0, 0, 2]);
+    for _ in 0..2 {
+        let r = a
+            .post(s.url("/api/sessions"))
+            .json(&body)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 201);
+    }
+    let (status, e, retry) = error_of(
+        a.post(s.url("/api/sessions"))
+            .json(&body)
+            .send()
+            .await
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(
+        (status, e.code.as_str()),
+        (429, "too_many_sessions_from_address")
+    );
+    assert!(
+        e.message.contains("127.0.0.2") && e.message.contains('2'),
+        "{}",
+        e.message
+    );
+    assert!(retry.is_some());
+    // Another address is not held back by the first one's sessions.
+    let b = client_from([127, 0, 0, 3]);
+    let r = b
+        .post(s.url("/api/sessions"))
+        .json(&body)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    s.stop().await;
+}
+
+/// The probe's heavy session: 8 Apollonius guards and 8 Apollonius invaders (the slowest
+/// controller with the most players allowed), at speed 100, time limit 1000 s, no capture,
+/// invaders that hardly move: a game that never ends by itself.
+fn heavy_session() -> Value {
+    let mut s: Value =
+        serde_json::to_value(territory::game::builtin("paper-two-guards").unwrap()).unwrap();
+    s["name"] = json!("heavy");
+    s["time_limit"] = json!(1000.0);
+    s["capture_radius"] = json!(0.0);
+    let guard = s["players"][0].clone();
+    let invader = s["players"][2].clone();
+    let mut players = Vec::new();
+    for k in 0..8 {
+        let mut g = guard.clone();
+        g["start"]["x"] = json!(2.0 + 3.0 * k as f64);
+        g["start"]["y"] = json!(3.0);
+        players.push(g);
+        let mut i = invader.clone();
+        i["start"]["x"] = json!(2.0 + 3.0 * k as f64);
+        i["start"]["y"] = json!(27.0);
+        i["speed"] = json!(0.01);
+        players.push(i);
+    }
+    s["players"] = json!(players);
+    json!({"scenario": s, "speed": 100.0, "slots": bots(16)})
+}
+
+/// The largest gaps between state messages over `d`: their 99th percentile, from the human
+/// player's socket.
+async fn gap_p99(ws: &mut Ws, d: Duration) -> (Duration, usize) {
+    let end = Instant::now() + d;
+    let (mut gaps, mut last) = (Vec::new(), None::<Instant>);
+    while let Some(left) = end.checked_duration_since(Instant::now()) {
+        if let Ok(Some(Ok(m))) = tokio::time::timeout(left, ws.next()).await {
+            let state = match &m {
+                Message::Text(t) => t.as_str().starts_with("{\"type\":\"state\""),
+                Message::Binary(_) => true,
+                _ => false,
+            };
+            if state {
+                let now = Instant::now();
+                if let Some(l) = last {
+                    gaps.push(now - l);
+                }
+                last = Some(now);
+            }
+        }
+    }
+    gaps.sort();
+    let n = gaps.len();
+    (gaps[(n * 99 / 100).min(n - 1)], n)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn twenty_heavy_machine_sessions_leave_a_human_game_on_time_and_health_quick() {
+    let dir = tempfile::tempdir().unwrap();
+    // The server's own defaults for every budget the probe met.
+    let defaults = territory::sessions::SessionConfig::default();
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.sessions.max_sessions_per_address = defaults.max_sessions_per_address;
+        c.sessions.machine_steps_per_second = defaults.machine_steps_per_second;
+        c.sessions.machine_steps_per_second_per_address =
+            defaults.machine_steps_per_second_per_address;
+    })
+    .await;
+    // A person's long game: Apollonius guards, the player invader, no countdown.
+    let mut human = still(1000.0, 2);
+    human["name"] = json!("human");
+    let r = s
+        .post(
+            "/api/sessions",
+            json!({"scenario": human, "countdown": 0.0, "slots": [{"kind": "apollonius"}, {"kind": "apollonius"}, {"kind": "human"}]}),
+        )
+        .await;
+    assert_eq!(r.status(), 201);
+    let c: SessionCreated = r.json().await.unwrap();
+    let (mut ws, _) = tokio_tungstenite::connect_async(
+        s.ws_url(&format!("{}?token={}", c.ws_path, c.tokens[0].token)),
+    )
+    .await
+    .unwrap();
+    let health = |s: &TestServer| {
+        let url = s.url("/health");
+        tokio::spawn(async move {
+            let http = reqwest::Client::new();
+            let mut took = Vec::new();
+            let end = Instant::now() + Duration::from_secs(3);
+            while Instant::now() < end {
+                let t0 = Instant::now();
+                let r = http.get(&url).send().await.unwrap();
+                assert_eq!(r.status(), 200);
+                let _ = r.bytes().await.unwrap();
+                took.push(t0.elapsed());
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+            took.sort();
+            took[(took.len() * 99 / 100).min(took.len() - 1)]
+        })
+    };
+    // The floor: the same game and the same /health calls on this machine, with nothing else.
+    let _ = gap_p99(&mut ws, Duration::from_millis(500)).await;
+    let floor_health = health(&s);
+    let (floor, n0) = gap_p99(&mut ws, Duration::from_secs(3)).await;
+    let floor_health = floor_health.await.unwrap();
+    // The probe: twenty heavy sessions from another address.
+    let hostile = client_from([127, 0, 0, 9]);
+    let mut heavy = Vec::new();
+    for _ in 0..20 {
+        let r = hostile
+            .post(s.url("/api/sessions"))
+            .json(&heavy_session())
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 201, "{}", r.text().await.unwrap_or_default());
+        heavy.push(r.json::<SessionCreated>().await.unwrap().session.id);
+    }
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let loaded_health = health(&s);
+    let (loaded, n1) = gap_p99(&mut ws, Duration::from_secs(3)).await;
+    let loaded_health = loaded_health.await.unwrap();
+    // They run, slowed to the budget: 200,000 player-steps a second for the address, 625 steps
+    // a second each of 16 players, a pace of 6.25 instead of their speed 100.
+    let info = session(&s, &heavy[0]).await;
+    assert!(info.tick > 0, "the heavy sessions run: {info:?}");
+    assert!(
+        info.pace > 0.0 && info.pace < 100.0,
+        "slowed to the budget: {info:?}"
+    );
+    assert!(info.cpu_us_per_tick > 0.0, "{info:?}");
+    eprintln!(
+        "human gaps p99: alone {floor:?} ({n0} states), beside 20 heavy sessions {loaded:?} ({n1} states); /health p99 {floor_health:?} then {loaded_health:?}; heavy pace {:.2}, {:.0} us a tick",
+        info.pace, info.cpu_us_per_tick
+    );
+    // The goal: every state (3 s at 100 Hz, a tenth left to scheduling), gaps within
+    // 5 ms of the floor measured above, /health under 50 ms.
+    assert!(n1 >= 270, "{n1} states in 3 s");
+    assert!(
+        loaded <= floor + Duration::from_millis(5),
+        "gap p99 {loaded:?} beside the heavy sessions, {floor:?} alone"
+    );
+    assert!(
+        loaded_health < Duration::from_millis(50),
+        "/health p99 {loaded_health:?}"
+    );
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn rule_bases_over_the_budget_are_refused_wherever_they_come_in() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    // The probe's job: 35 offset sets, 10 x 35^4 = 15 million rules for the invader.
+    let (status, e, _) = error_of(
+        s.post(
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 1, "overrides": ["facl.offset_sets=35"]}),
+        )
+        .await,
+    )
+    .await;
+    assert_eq!((status, e.code.as_str()), (400, "invalid_scenario"));
+    assert!(
+        e.message.contains("facl.offset_sets") && e.message.contains("100000"),
+        "{}",
+        e.message
+    );
+    let mut spec: Value =
+        serde_json::to_value(territory::game::builtin("paper-two-guards").unwrap()).unwrap();
+    spec["facl"]["offset_sets"] = json!(35);
+    for (path, body) in [
+        (
+            "/api/jobs",
+            json!({"scenario": spec.clone(), "trials": 1, "epochs": 1}),
+        ),
+        (
+            "/api/sessions",
+            json!({"scenario": spec.clone(), "slots": bots(3)}),
+        ),
+    ] {
+        let (status, e, _) = error_of(s.post(path, body).await).await;
+        assert_eq!(
+            (status, e.code.as_str()),
+            (400, "invalid_scenario"),
+            "{path}"
+        );
+        assert!(
+            e.message.contains("facl.offset_sets"),
+            "{path}: {}",
+            e.message
+        );
+    }
+    s.stop().await;
+    // An upload over a server's bound, which names it.
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| c.http.max_rules = 400).await;
+    let sc = territory::game::Scenario::new(territory::game::builtin("paper-two-guards").unwrap())
+        .unwrap();
+    let p = territory::facl::FaclPolicy::zeros(&sc, 0).to_proto(0);
+    let file = json!({"format": "territory-policy", "version": 1, "scenario": "paper-two-guards", "players": [p]});
+    let (status, e, _) = error_of(s.post("/api/policies", file).await).await;
+    assert_eq!((status, e.code.as_str()), (400, "too_many_rules"));
+    assert!(
+        e.message.contains("players[0].actor") && e.message.contains("400"),
+        "{}",
+        e.message
+    );
+    let health: Health = reqwest::get(s.url("/health"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(
+        health.limits.max_rules, 100_000,
+        "the scenarios' budget, as configured"
+    );
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn labels_overrides_and_names_are_bounded() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    let long = "x".repeat(201);
+    let many: Vec<String> = (0..65).map(|_| "facl.gamma=0.5".to_owned()).collect();
+    let mut named: Value =
+        serde_json::to_value(territory::game::builtin("paper-two-guards").unwrap()).unwrap();
+    named["name"] = json!("../../etc/passwd");
+    for (body, field) in [
+        (
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 1, "label": long}),
+            "label",
+        ),
+        (
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 1, "label": "a\u{7}b"}),
+            "label",
+        ),
+        (
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 1, "overrides": many}),
+            "overrides",
+        ),
+        (
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 1, "overrides": [format!("facl.gamma={}", "1".repeat(300))]}),
+            "overrides[0]",
+        ),
+        (
+            json!({"scenario": named.clone(), "trials": 1, "epochs": 1}),
+            "name",
+        ),
+    ] {
+        let (status, e, _) = error_of(s.post("/api/jobs", body).await).await;
+        assert_eq!(status, 400, "{field}: {}", e.message);
+        assert!(e.message.contains(field), "{field}: {}", e.message);
+    }
+    let (status, e, _) = error_of(
+        s.post(
+            "/api/sessions",
+            json!({"scenario": named, "slots": bots(3)}),
+        )
+        .await,
+    )
+    .await;
+    assert_eq!((status, e.code.as_str()), (400, "invalid_scenario"));
+    assert!(e.message.contains("name"), "{}", e.message);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn what_a_job_will_store_counts_against_the_address_s_policy_quota() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| c.http.policies_per_hour = 5).await;
+    // Two trials of three learners: six policies, over the five an hour.
+    let (status, e, retry) = error_of(
+        s.post(
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "trials": 2, "epochs": 1}),
+        )
+        .await,
+    )
+    .await;
+    assert_eq!((status, e.code.as_str()), (429, "policy_quota"));
+    assert!(retry.is_some());
+    // One trial (three policies) fits; then two more do not.
+    let r = s
+        .post(
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 1}),
+        )
+        .await;
+    assert_eq!(r.status(), 201);
+    let (status, e, _) = error_of(
+        s.post(
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 1}),
+        )
+        .await,
+    )
+    .await;
+    assert_eq!((status, e.code.as_str()), (429, "policy_quota"));
+    // Frozen guards store nothing for themselves: one learning invader fits what is left.
+    let r = s
+        .post(
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 1, "guards": "apollonius"}),
+        )
+        .await;
+    assert_eq!(r.status(), 201);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_job_listing_comes_a_page_at_a_time() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| c.jobs.threads = 0).await;
+    let mut ids = Vec::new();
+    for seed in 0..5 {
+        let j: JobInfo = territory_tests::post_ok(
+            &s.url(""),
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 1, "seed": seed}),
+        )
+        .await;
+        ids.push(j.id);
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+    ids.reverse();
+    let mut seen = Vec::new();
+    let mut next = Some(s.url("/api/jobs?limit=2"));
+    let mut pages = 0;
+    while let Some(url) = next {
+        let r = reqwest::get(&url).await.unwrap();
+        assert_eq!(r.status(), 200);
+        next = r
+            .headers()
+            .get("link")
+            .and_then(|l| l.to_str().ok())
+            .and_then(|l| l.strip_prefix('<'))
+            .and_then(|l| l.split_once(">; rel=\"next\""))
+            .map(|(path, _)| s.url(path));
+        let page: Vec<JobInfo> = r.json().await.unwrap();
+        assert!(page.len() <= 2);
+        seen.extend(page.into_iter().map(|j| j.id));
+        pages += 1;
+        assert!(pages < 10);
+    }
+    assert_eq!(seen, ids, "every job once, newest first");
+    // The default page is bounded too; bad values name the parameter.
+    let all: Vec<JobInfo> = reqwest::get(s.url("/api/jobs"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(all.len(), 5);
+    for q in ["limit=0", "limit=1001", "limit=x", "before=j-nope"] {
+        let (status, e, _) = error_of(
+            reqwest::get(s.url(&format!("/api/jobs?{q}")))
+                .await
+                .unwrap(),
+        )
+        .await;
+        assert_eq!(
+            (status, e.code.as_str()),
+            (400, "bad_query"),
+            "{q}: {}",
+            e.message
+        );
+    }
+    s.stop().await;
+}
+
+/// Reads a job's event stream until it ends (or `secs` pass): its events, as (name, data).
+async fn job_events(s: &TestServer, id: &str, secs: u64) -> Vec<(String, Value)> {
+    let mut r = reqwest::get(s.url(&format!("/api/jobs/{id}/events")))
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    let (mut text, mut events) = (String::new(), Vec::new());
+    let end = Instant::now() + Duration::from_secs(secs);
+    while let Some(left) = end.checked_duration_since(Instant::now()) {
+        match tokio::time::timeout(left, r.chunk()).await {
+            Ok(Ok(Some(chunk))) => text.push_str(&String::from_utf8_lossy(&chunk)),
+            _ => break,
+        }
+        while let Some((event, rest)) = text.split_once("\n\n") {
+            let (mut name, mut data) = (String::new(), String::new());
+            for line in event.lines() {
+                if let Some(n) = line.strip_prefix("event:") {
+                    name = n.trim().to_owned();
+                } else if let Some(d) = line.strip_prefix("data:") {
+                    data.push_str(d.trim_start());
+                }
+            }
+            if !data.is_empty() {
+                events.push((name, serde_json::from_str(&data).unwrap()));
+            }
+            text = rest.to_owned();
+        }
+    }
+    events
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn job_events_send_what_changed_and_streams_per_address_are_bounded() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| c.http.max_event_streams_per_address = 2).await;
+    let job: JobInfo = territory_tests::post_ok(
+        &s.url(""),
+        "/api/jobs",
+        json!({"scenario": "paper-two-guards", "trials": 2, "epochs": 1500, "seed": 2}),
+    )
+    .await;
+    let events = job_events(&s, &job.id, 60).await;
+    let curves: Vec<proto::api::JobCurve> = events
+        .iter()
+        .filter(|(n, _)| n == "curve")
+        .map(|(_, d)| serde_json::from_value(d.clone()).unwrap())
+        .collect();
+    let jobs = events.iter().filter(|(n, _)| n == "job").count();
+    assert!(curves.len() >= 3, "{} curve events", curves.len());
+    // Patches merged in order give the stored curve exactly.
+    let (mut mean, mut stderr) = (Vec::<f64>::new(), Vec::<f64>::new());
+    let mut sent = 0;
+    for c in &curves {
+        mean.resize(c.epochs.max(mean.len()), f64::NAN);
+        stderr.resize(mean.len(), f64::NAN);
+        mean[c.first..c.first + c.mean.len()].copy_from_slice(&c.mean);
+        stderr[c.first..c.first + c.stderr.len()].copy_from_slice(&c.stderr);
+        sent += c.mean.len();
+    }
+    let whole: proto::api::JobCurve =
+        reqwest::get(s.url(&format!("/api/jobs/{}/curve?points=10000", job.id)))
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+    assert_eq!(whole.stride, 1);
+    assert_eq!(mean.len(), 1500);
+    for k in 0..1500 {
+        assert_eq!(mean[k].to_bits(), whole.mean[k].to_bits(), "epoch {k}");
+        assert_eq!(stderr[k].to_bits(), whole.stderr[k].to_bits(), "epoch {k}");
+    }
+    // What went out is a few times the curve (trials finishing epochs update them), not the
+    // curve again at every event: resending it each time is the sum of its lengths.
+    let resent: usize = curves.iter().map(|c| c.epochs).sum();
+    eprintln!(
+        "{} curve events, {jobs} job events: {sent} points sent, {resent} if each had resent the curve",
+        curves.len()
+    );
+    assert!(sent * 2 < resent, "{sent} points sent against {resent}");
+    // The cap on streams per address, while a job runs (a finished job's stream ends by
+    // itself, giving its place back): a third stream is refused, naming it.
+    let long: JobInfo = territory_tests::post_ok(
+        &s.url(""),
+        "/api/jobs",
+        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 20000}),
+    )
+    .await;
+    let hold = || reqwest::get(s.url(&format!("/api/jobs/{}/events", long.id)));
+    let (a, b) = (hold().await.unwrap(), hold().await.unwrap());
+    assert_eq!((a.status().as_u16(), b.status().as_u16()), (200, 200));
+    let (status, e, retry) = error_of(hold().await.unwrap()).await;
+    assert_eq!((status, e.code.as_str()), (429, "too_many_event_streams"));
+    assert!(retry.is_some());
+    // Closed streams give their places back.
+    drop((a, b));
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let r = hold().await.unwrap();
+        if r.status() == 200 {
+            break;
+        }
+        assert!(Instant::now() < deadline, "the places never came back");
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    }
+    s.post_as(
+        &format!("/api/jobs/{}/cancel", long.id),
+        json!({}),
+        long.owner_token.as_deref().unwrap(),
+    )
+    .await;
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_curve_comes_as_a_range_thinned_to_a_number_of_points() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    let job: JobInfo = territory_tests::post_ok(
+        &s.url(""),
+        "/api/jobs",
+        json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 40, "seed": 2}),
+    )
+    .await;
+    territory_tests::wait_for_job(&s.url(""), &job.id, 30, |j| j.status.is_final()).await;
+    let curve = |q: &str| {
+        let url = s.url(&format!("/api/jobs/{}/curve{q}", job.id));
+        async move { reqwest::get(url).await.unwrap() }
+    };
+    let whole: proto::api::JobCurve = curve("").await.json().await.unwrap();
+    assert_eq!(
+        (whole.mean.len(), whole.first, whole.stride, whole.epochs),
+        (40, 0, 1, 40)
+    );
+    let part: proto::api::JobCurve = curve("?from=10&to=30&points=5").await.json().await.unwrap();
+    assert_eq!((part.first, part.stride, part.epochs), (10, 4, 40));
+    assert_eq!(part.mean, [10, 14, 18, 22, 26].map(|k| whole.mean[k]));
+    for q in ["?points=0x", "?from=-1", "?points=10001"] {
+        let (status, e, _) = error_of(curve(q).await).await;
+        assert_eq!((status, e.code.as_str()), (400, "bad_query"), "{q}");
+    }
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn games_are_kept_by_bytes_and_long_recordings_at_a_bounded_size() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.sessions.max_recording_points = 3000;
+        c.sessions.machine_games_per_minute = 100;
+        c.retention.max_bytes = 200_000;
+        c.prune_every = Duration::from_millis(100);
+    })
+    .await;
+    // Machine games of the paper at speed 100: each stored at most 1000 frames of 3 players.
+    let mut ids = Vec::new();
+    for _ in 0..6 {
+        let c = fast_bot_session(&s).await;
+        ids.push(c.session.id);
+    }
+    for id in &ids {
+        ended(&s, id, 1).await;
+    }
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    let games: Vec<proto::api::GameInfo> = reqwest::get(s.url("/api/games?limit=100"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let mut bytes = 0;
+    for g in &games {
+        let r = reqwest::get(s.url(&format!("/api/games/{}", g.id)))
+            .await
+            .unwrap();
+        let text = r.text().await.unwrap();
+        bytes += text.len();
+        let rec: proto::api::GameRecord = serde_json::from_str(&text).unwrap();
+        let frames = rec.trajectory.frames.len();
+        assert!(frames * 3 <= 3000 + 3, "{frames} frames");
+        // The replay's step says how far apart they are: the game's length is kept.
+        let span = (frames - 1) as f64 * rec.trajectory.dt;
+        assert!(
+            (span - rec.info.time).abs() <= rec.trajectory.dt + 1e-9,
+            "{frames} frames of {} s for a game of {} s",
+            rec.trajectory.dt,
+            rec.info.time
+        );
+    }
+    assert!(!games.is_empty());
+    assert!(
+        games.len() < ids.len(),
+        "{} of {} games kept",
+        games.len(),
+        ids.len()
+    );
+    assert!(bytes <= 200_000 + 20_000, "{bytes} bytes kept");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_says_degraded_while_writes_are_refused_and_deletes_still_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    let sc = territory::game::Scenario::new(territory::game::builtin("paper-two-guards").unwrap())
+        .unwrap();
+    let p = territory::facl::FaclPolicy::zeros(&sc, 0).to_proto(0);
+    let file = json!({"format": "territory-policy", "version": 1, "scenario": "paper-two-guards", "players": [p]});
+    let up: proto::api::PoliciesCreated = s
+        .post("/api/policies", file.clone())
+        .await
+        .json()
+        .await
+        .unwrap();
+    let h: Health = reqwest::get(s.url("/health"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!((h.status.as_str(), h.reason.as_deref()), ("ok", None));
+    // As if the disk were full: the same data directory with a reserve beyond every byte free.
+    s.stop().await;
+    let s = TestServer::start_with(dir.path(), |c| c.min_free = u64::MAX / 2).await;
+    let h: Health = reqwest::get(s.url("/health"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(h.status, "degraded");
+    assert!(
+        h.reason.as_deref().is_some_and(|r| r.contains("refused")),
+        "{h:?}"
+    );
+    let (status, e, _) = error_of(s.post("/api/policies", file).await).await;
+    assert_eq!((status, e.code.as_str()), (507, "insufficient_storage"));
+    // Deleting is how space comes back: it still works.
+    let r = s
+        .delete_as(
+            &format!("/api/policies/{}", up.policies[0].id),
+            &up.owner_token,
+        )
+        .await;
+    assert_eq!(r.status(), 204);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_foreign_host_is_refused_for_rest_and_websocket_alike() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.http.allowed_hosts = territory::http::hosts::AllowedHosts::from_config(
+            &[],
+            None,
+            "127.0.0.1:0".parse().unwrap(),
+        );
+    })
+    .await;
+    let created = fast_bot_session(&s).await;
+    let port = s.addr.port();
+    // A page of evil.example whose name points at 127.0.0.1 (DNS rebinding) sends its own Host,
+    // and an Origin that matches it.
+    let (text, _) = raw(
+        s.addr,
+        format!(
+            "GET /api/sessions HTTP/1.1\r\nHost: evil.example:{port}\r\nConnection: close\r\n\r\n"
+        )
+        .as_bytes(),
+        Duration::from_secs(2),
+    )
+    .await;
+    assert!(text.starts_with("HTTP/1.1 403"), "{text}");
+    assert!(text.contains("host_not_allowed"), "{text}");
+    assert!(
+        text.to_ascii_lowercase()
+            .contains("x-content-type-options: nosniff"),
+        "{text}"
+    );
+    let mut req = tokio_tungstenite::tungstenite::client::IntoClientRequest::into_client_request(
+        s.ws_url(&created.ws_path),
+    )
+    .unwrap();
+    req.headers_mut()
+        .insert("host", format!("evil.example:{port}").parse().unwrap());
+    req.headers_mut().insert(
+        "origin",
+        format!("http://evil.example:{port}").parse().unwrap(),
+    );
+    let (status, code) = territory_tests::ws_refusal(req).await;
+    assert_eq!((status, code.as_str()), (403, "host_not_allowed"));
+    // The names a browser may use for this server are answered.
+    for host in [format!("127.0.0.1:{port}"), format!("localhost:{port}")] {
+        let (text, _) = raw(
+            s.addr,
+            format!("GET /health HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n").as_bytes(),
+            Duration::from_secs(2),
+        )
+        .await;
+        assert!(text.starts_with("HTTP/1.1 200"), "{host}: {text}");
+    }
+    s.stop().await;
 }

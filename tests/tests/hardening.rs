@@ -298,14 +298,18 @@ async fn kill_9_loses_nothing_reported_stored() {
     })
     .await;
     assert_eq!(j.status, JobStatus::Running);
+    // The owner token the job's creation answered still counts after the restart of the node.
+    let token = running.owner_token.clone().unwrap();
     let r = http
         .post(format!("{base}/api/jobs/{}/cancel", running.id))
+        .bearer_auth(&token)
         .send()
         .await
         .unwrap();
     assert_eq!(r.status(), 200);
     let r = http
         .post(format!("{base}/api/jobs/{}/restart", running.id))
+        .bearer_auth(&token)
         .send()
         .await
         .unwrap();
@@ -479,16 +483,17 @@ async fn a_job_that_fails_is_reported_failed_and_the_server_carries_on() {
         .unwrap();
     let doomed: JobInfo = s.post("/api/jobs", json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 10, "guards": format!("policy:{id}")})).await.json().await.unwrap();
     assert_eq!(
-        reqwest::Client::new()
-            .delete(s.url(&format!("/api/policies/{id}")))
-            .send()
+        s.delete_as(&format!("/api/policies/{id}"), &up.owner_token)
             .await
-            .unwrap()
             .status(),
         204
     );
-    s.post(&format!("/api/jobs/{}/cancel", long.id), json!({}))
-        .await;
+    s.post_as(
+        &format!("/api/jobs/{}/cancel", long.id),
+        json!({}),
+        long.owner_token.as_deref().unwrap(),
+    )
+    .await;
     let base = s.url("");
     let j = territory_tests::wait_for_job(&base, &doomed.id, 20, |j| j.status == JobStatus::Failed)
         .await;

@@ -593,11 +593,12 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
         .await;
     assert_eq!(up.status(), 201);
     let up: proto::api::PoliciesCreated = up.json().await.unwrap();
-    let r = reqwest::Client::new()
-        .delete(s.url(&format!("/api/policies/{}", up.policies[0].id)))
-        .send()
-        .await
-        .unwrap();
+    let r = s
+        .delete_as(
+            &format!("/api/policies/{}", up.policies[0].id),
+            &up.owner_token,
+        )
+        .await;
     assert_eq!(r.status(), 204);
     // Learned guards against an optimal invader, faster than real time.
     let r = s.post("/api/sessions", json!({"scenario": "paper-two-guards", "speed": 20.0, "slots": [
@@ -614,18 +615,20 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
     let game = ended.game.unwrap();
     // The learning slot's policy can be kept.
     let r = s
-        .post(
+        .post_as(
             &format!("/api/sessions/{}/slots/1/policy", created.session.id),
             json!({}),
+            &created.owner_token,
         )
         .await;
     assert_eq!(r.status(), 201);
     let saved: proto::api::SavedPolicy = r.json().await.unwrap();
     assert_eq!(saved.policy.parent.as_deref(), Some(guards[1].id.as_str()));
     let r = s
-        .post(
+        .post_as(
             &format!("/api/sessions/{}/slots/2/policy", created.session.id),
             json!({}),
+            &created.owner_token,
         )
         .await;
     assert_eq!(error_of(r).await.1.code, "not_facl");
@@ -647,7 +650,11 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     let r = s
-        .post(&format!("/api/jobs/{}/cancel", long.id), json!({}))
+        .post_as(
+            &format!("/api/jobs/{}/cancel", long.id),
+            json!({}),
+            long.owner_token.as_deref().unwrap(),
+        )
         .await;
     assert_eq!(r.status(), 200);
     let deadline = Instant::now() + Duration::from_secs(10);
@@ -705,14 +712,29 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
         .unwrap();
     assert_eq!(png.status(), 200);
     // Cancelled, it can be restarted.
+    let token = running.owner_token.clone().unwrap();
     let r = s
-        .post(&format!("/api/jobs/{}/cancel", running.id), json!({}))
+        .post_as(
+            &format!("/api/jobs/{}/cancel", running.id),
+            json!({}),
+            &token,
+        )
         .await;
     assert_eq!(r.status(), 200);
     let r = s
-        .post(&format!("/api/jobs/{}/restart", running.id), json!({}))
+        .post_as(
+            &format!("/api/jobs/{}/restart", running.id),
+            json!({}),
+            &token,
+        )
         .await;
     assert_eq!(r.status(), 201);
+    let restarted: JobInfo = r.json().await.unwrap();
+    assert_eq!(
+        restarted.owner_token.as_deref(),
+        Some(token.as_str()),
+        "the restart belongs to the same owner"
+    );
     s.stop().await;
 }
 
@@ -858,11 +880,12 @@ async fn deleting_a_session_closes_its_sockets_with_1001_only() {
     for ws in [&mut watcher, &mut bystander] {
         assert!(matches!(next(ws).await, Some(ServerMessage::Welcome(_))));
     }
-    let r = reqwest::Client::new()
-        .delete(s.url(&format!("/api/sessions/{}", doomed.session.id)))
-        .send()
-        .await
-        .unwrap();
+    let r = s
+        .delete_as(
+            &format!("/api/sessions/{}", doomed.session.id),
+            &doomed.owner_token,
+        )
+        .await;
     assert_eq!(r.status(), 204);
     for ws in [&mut player, &mut watcher] {
         assert_eq!(

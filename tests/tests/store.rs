@@ -37,6 +37,7 @@ fn policy(job: &str, trial: usize) -> (PolicyInfo, proto::PlayerPolicy) {
             payoff: None,
             source: proto::api::PolicySource::Job,
             parent: None,
+            claimed: false,
             rules: 1,
             created_ms: 1,
         },
@@ -113,11 +114,7 @@ async fn eight_claimers_take_each_trial_once_and_the_assembly_waits_for_all() {
         info.status = JobStatus::Succeeded;
         info.finished_ms = Some(5);
         let policies: Vec<_> = (0..6).map(|t| policy("j-1", t)).collect();
-        let curve = JobCurve {
-            mean: vec![1.0],
-            stderr: vec![0.0],
-            optimal: Some(5.0),
-        };
+        let curve = JobCurve::new(vec![1.0], vec![0.0], Some(5.0));
         assert!(
             store
                 .finish_job(&a, &info, &curve, &[("payoff.png", vec![1, 2])], &policies)
@@ -301,6 +298,8 @@ fn session(id: &str, node: &str) -> SessionRow {
             created_ms: 1,
             node: node.into(),
             ws_url: String::new(),
+            cpu_us_per_tick: 0.0,
+            pace: 1.0,
         },
         url: format!("http://{node}.example"),
     }

@@ -1,6 +1,7 @@
 //! Speaks the server's protocol (docs/protocol.md): REST calls under `/api`, the live session's
-//! WebSocket with reconnection, and a training job's Server-Sent Events. It knows the wire
-//! shapes of `proto` and nothing of the page: callers get parsed messages through callbacks.
+//! WebSocket with reconnection, a training job's Server-Sent Events and the merge of their curve
+//! patches, and the owner tokens of what this browser created. It knows the wire shapes of
+//! `proto` and nothing of the page: callers get parsed messages through callbacks.
 
 import { decodeState } from './frame.js';
 
@@ -16,13 +17,18 @@ export class ApiError extends Error {
   }
 }
 
-/** One REST call; resolves to the parsed JSON body (null for an empty one), rejects with ApiError. */
-export async function api(method, path, body) {
+/**
+ * One REST call; resolves to the parsed JSON body (null for an empty one), rejects with ApiError.
+ * `owner` is the owner token of the thing the call destroys or changes (cancel, restart, delete,
+ * saving a slot's policy): it goes as `Authorization: Bearer`, which the server asks for there.
+ */
+export async function api(method, path, body, { owner } = {}) {
   const init = { method, headers: { Accept: 'application/json' } };
   if (body !== undefined) {
     init.headers['Content-Type'] = 'application/json';
     init.body = JSON.stringify(body);
   }
+  if (owner) init.headers.Authorization = `Bearer ${owner}`;
   let res;
   try {
     res = await fetch(path, init);
@@ -47,7 +53,19 @@ export async function api(method, path, body) {
 }
 
 export const get = (path) => api('GET', path);
-export const post = (path, body) => api('POST', path, body ?? {});
+export const post = (path, body, opts) => api('POST', path, body ?? {}, opts);
+export const del = (path, opts) => api('DELETE', path, undefined, opts);
+
+/**
+ * What to tell a person whose call was refused: for 403 `not_owner` a sentence that says why
+ * (this browser does not hold `what`'s owner token), otherwise the server's own message.
+ */
+export function refusalText(e, what) {
+  if (e?.code === 'not_owner') {
+    return `This browser does not hold the owner token of ${what}: only the browser that created it (or the server's operator) may do this.`;
+  }
+  return e?.message ?? String(e);
+}
 
 /** The WebSocket URL of a session, on the page's own host. */
 export function wsUrl(wsPath, token, loc = globalThis.location) {
@@ -213,10 +231,12 @@ export class LiveConnection {
 }
 
 /**
- * Follows a training job's events (`GET /api/jobs/{id}/events`): `onJob(JobInfo)` and
- * `onCurve(JobCurve)`. The server ends the stream once the job is final; an `EventSource`
- * would reconnect by itself, so it is closed here as soon as a final status is seen.
- * Returns a function that stops following.
+ * Follows a training job's events (`GET /api/jobs/{id}/events`): `onJob(JobInfo)` when the job
+ * changed, and `onCurve(JobCurve)` with a curve patch: the first holds the whole curve so far,
+ * each later one only the epochs that changed since (merge them with `mergeCurve`). The server
+ * ends the stream once the job is final; an `EventSource` would reconnect by itself, so it is
+ * closed here as soon as a final status is seen (a reconnected stream starts over with the whole
+ * curve, so no patch is lost in between). Returns a function that stops following.
  */
 export function followJob(id, { onJob, onCurve, onTrouble }) {
   const es = new EventSource(`/api/jobs/${encodeURIComponent(id)}/events`);
@@ -242,6 +262,43 @@ export function isFinalJob(status) {
   return !['queued', 'running'].includes(status);
 }
 
+/**
+ * A `JobCurve` patch merged into the whole curve the page keeps: `patch.mean[i]` (and stderr) is
+ * epoch index `first + i` of a curve `epochs` long, so it is written there and the copy is cut or
+ * extended to `epochs`. The result is a new stride-1 curve from epoch 0; `base` is not changed.
+ * A patch from epoch 0 that covers the whole curve replaces whatever was kept. A thinned patch
+ * (stride above 1), or a partial one on top of no stride-1 curve, cannot give a stride-1 copy:
+ * the answer is null and the caller fetches the curve again. Epochs no patch has given yet (a
+ * patch that starts past the end of the copy) are NaN, which the drawing leaves out.
+ */
+export function mergeCurve(base, patch) {
+  const first = patch.first ?? 0;
+  if ((patch.stride ?? 1) !== 1) return null;
+  const mean = patch.mean ?? [];
+  const se = patch.stderr ?? [];
+  // A server without patches sent no `epochs`: its curves were whole.
+  const epochs = patch.epochs ?? first + mean.length;
+  const whole = first === 0 && mean.length >= epochs;
+  const usable = base && (base.stride ?? 1) === 1 && (base.first ?? 0) === 0;
+  if (!whole && !usable) return null;
+  const out = {
+    mean: whole ? [] : base.mean.slice(0, epochs),
+    stderr: whole ? [] : (base.stderr ?? []).slice(0, epochs),
+    optimal: patch.optimal ?? base?.optimal,
+    first: 0,
+    stride: 1,
+    epochs,
+  };
+  if (!Number.isFinite(out.optimal)) delete out.optimal;
+  for (let k = out.mean.length; k < epochs; k++) out.mean.push(NaN);
+  for (let k = out.stderr.length; k < epochs; k++) out.stderr.push(NaN);
+  for (let i = 0; i < mean.length && first + i < epochs; i++) {
+    out.mean[first + i] = mean[i];
+    out.stderr[first + i] = se[i] ?? NaN;
+  }
+  return out;
+}
+
 /** Saving a human slot's token so a reload or a reconnect reclaims the slot (per browser tab). */
 export const tokens = {
   key: (sessionId) => `territory.tokens.${sessionId}`,
@@ -265,3 +322,67 @@ export const tokens = {
     return slots.length ? { slot: slots[0], token: all[slots[0]] } : null;
   },
 };
+
+/** What this browser can own: the kinds of thing whose creation answers an owner token. */
+export const OWNED_KINDS = ['session', 'job', 'policy'];
+
+/**
+ * The owner tokens of what this browser created (sessions, jobs, uploaded policies), kept in
+ * localStorage so a reload, another tab or tomorrow may still cancel or delete them: the server
+ * shows a token only in the creation answer and keeps only its hash. One JSON list under one
+ * key, oldest first, at most `limit` entries: past that the oldest are dropped, since a browser
+ * that created hundreds of things cares least about the first ones. `store` is injectable for
+ * tests; a browser that refuses storage (private mode, quota) just holds no token, and the
+ * controls that need one stay hidden.
+ */
+export const owned = {
+  key: 'territory.owned',
+  limit: 300,
+  all(store = localStore()) {
+    try {
+      const list = JSON.parse(store?.getItem(this.key) ?? '[]');
+      return Array.isArray(list) ? list.filter((e) => e && OWNED_KINDS.includes(e.kind) && typeof e.id === 'string' && typeof e.token === 'string') : [];
+    } catch {
+      return [];
+    }
+  },
+  write(list, store) {
+    try {
+      store?.setItem(this.key, JSON.stringify(list));
+    } catch {
+      // Storage full or refused: the token is lost, which only hides a control.
+    }
+  },
+  save(kind, id, token, store = localStore()) {
+    checkKind(kind);
+    if (!id || !token) return;
+    const list = this.all(store).filter((e) => !(e.kind === kind && e.id === id));
+    list.push({ kind, id, token });
+    this.write(list.slice(-this.limit), store);
+  },
+  /** The owner token of `kind` `id`, or null when this browser did not create it. */
+  get(kind, id, store = localStore()) {
+    checkKind(kind);
+    return this.all(store).find((e) => e.kind === kind && e.id === id)?.token ?? null;
+  },
+  forget(kind, id, store = localStore()) {
+    checkKind(kind);
+    const list = this.all(store);
+    const kept = list.filter((e) => !(e.kind === kind && e.id === id));
+    if (kept.length !== list.length) this.write(kept, store);
+  },
+};
+
+function checkKind(kind) {
+  // A misspelt kind would silently hold nothing; it is a mistake in the page, said at once.
+  if (!OWNED_KINDS.includes(kind)) throw new TypeError(`unknown owned kind ${kind}`);
+}
+
+// Reading `localStorage` itself throws where the browser refuses storage to the page.
+function localStore() {
+  try {
+    return globalThis.localStorage ?? null;
+  } catch {
+    return null;
+  }
+}

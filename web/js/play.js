@@ -1,7 +1,8 @@
 //! Starting a live session from any page: creates it over REST, keeps its human slots' tokens in
-//! this tab's sessionStorage and opens the page that plays (or watches) it.
+//! this tab's sessionStorage and its owner token in this browser's localStorage, and opens the
+//! page that plays (or watches) it.
 
-import { post, get, tokens } from './net.js';
+import { post, get, tokens, owned } from './net.js';
 import { href } from './route.js';
 import { slotsFor, slotsOfRole } from './state.js';
 
@@ -25,6 +26,8 @@ export async function createAndOpen(body) {
   const created = await post('/api/sessions', body);
   const id = created.session.id;
   for (const t of created.tokens) tokens.save(id, t.slot, t.token);
+  // Shown only in this answer: without it nobody here could delete the session later.
+  if (created.owner_token) owned.save('session', id, created.owner_token);
   if (created.tokens.length) {
     const first = created.tokens[0].slot;
     location.hash = `${href('game', id)}?slot=${first}`;

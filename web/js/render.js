@@ -303,10 +303,17 @@ export function withAlpha(hex, alpha) {
   return `rgba(${(n >> 16) & 255}, ${(n >> 8) & 255}, ${n & 255}, ${alpha.toFixed(3)})`;
 }
 
+/** The epoch number (1-based) of point `i` of a `JobCurve`, which may be a thinned range. */
+export function curveEpoch(curve, i) {
+  return (curve.first ?? 0) + i * (curve.stride ?? 1) + 1;
+}
+
 /**
  * Draws a training curve: the mean test payoff per epoch with a band of one standard error,
- * and the optimal payoff as a dashed line. `curve` is a `JobCurve`; `epochs` fixes the x range
- * (the job's planned epochs), so the curve visibly grows toward the right edge.
+ * and the optimal payoff as a dashed line. `curve` is a `JobCurve`: `mean[i]` is epoch
+ * `curveEpoch(curve, i)`, so a range or a thinned curve lands where its epochs are. `epochs`
+ * fixes the x range (the job's planned epochs), so the curve visibly grows toward the right
+ * edge. Points without a value (NaN: epochs not received yet) are left out.
  */
 export function drawCurve(ctx, cssW, cssH, curve, epochs) {
   ctx.fillStyle = '#ffffff';
@@ -316,9 +323,12 @@ export function drawCurve(ctx, cssW, cssH, curve, epochs) {
   const h = cssH - m.t - m.b;
   const mean = curve?.mean ?? [];
   const se = curve?.stderr ?? [];
+  const epochOf = (k) => curveEpoch(curve, k);
+  // The last epoch drawn: of a thinned curve, the epoch of its last point, not its length.
+  const done = mean.length ? epochOf(mean.length - 1) : 0;
   // The x axis spans the planned epochs while the curve fills most of it; for a long job it
   // spans a little more than the epochs done, so the curve stays readable as it grows.
-  const n = Math.max(2, mean.length, Math.min(epochs || 0, Math.ceil(Math.max(20, mean.length * 1.25))));
+  const n = Math.max(2, done, Math.min(epochs || 0, Math.ceil(Math.max(20, done * 1.25))));
   // A loop, not Math.min(...values): a long job's curve has more points than a call takes
   // arguments. The y axis starts at 0, the payoff's floor.
   let lo = 0;
@@ -375,16 +385,18 @@ export function drawCurve(ctx, cssW, cssH, curve, epochs) {
     const ks = [];
     for (let k = 0; k < mean.length; k += stride) ks.push(k);
     if (ks[ks.length - 1] !== mean.length - 1) ks.push(mean.length - 1);
+    // A point without a value would make the whole path invalid; the line bridges it instead.
+    const shown = ks.filter((k) => Number.isFinite(mean[k]));
     ctx.fillStyle = 'rgba(28, 100, 200, 0.15)';
     ctx.beginPath();
-    for (const k of ks) ctx.lineTo(px(k + 1), py(mean[k] + (se[k] || 0)));
-    for (let j = ks.length - 1; j >= 0; j--) ctx.lineTo(px(ks[j] + 1), py(mean[ks[j]] - (se[ks[j]] || 0)));
+    for (const k of shown) ctx.lineTo(px(epochOf(k)), py(mean[k] + (se[k] || 0)));
+    for (let j = shown.length - 1; j >= 0; j--) ctx.lineTo(px(epochOf(shown[j])), py(mean[shown[j]] - (se[shown[j]] || 0)));
     ctx.closePath();
     ctx.fill();
     ctx.strokeStyle = COLORS.guards[0];
     ctx.lineWidth = 2;
     ctx.beginPath();
-    for (const k of ks) ctx.lineTo(px(k + 1), py(mean[k]));
+    for (const k of shown) ctx.lineTo(px(epochOf(k)), py(mean[k]));
     ctx.stroke();
   }
   if (Number.isFinite(curve?.optimal)) {

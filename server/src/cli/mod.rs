@@ -42,7 +42,7 @@ impl Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Run the game server and the browser client (the default).
-    Serve(serve::ServeArgs),
+    Serve(Box<serve::ServeArgs>),
     /// Run training trials from the store shared with the nodes (serves /health and /metrics
     /// only).
     Worker(serve::WorkerArgs),
@@ -149,7 +149,7 @@ pub fn run(command: Command) -> Result<()> {
         Command::Panel(args) => panel::run(args),
         Command::Train(args) => train::run(args),
         Command::Bench(args) => bench::run(args),
-        Command::Serve(args) => serve::serve(args),
+        Command::Serve(args) => serve::serve(*args),
         Command::Worker(args) => serve::worker(args),
         Command::Healthcheck(args) => serve::healthcheck(args),
     }

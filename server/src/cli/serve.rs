@@ -144,6 +144,78 @@ pub struct ServeArgs {
     /// Seconds a request (head, body and answer) may take, at most.
     #[arg(long, env = "TERRITORY_REQUEST_TIMEOUT", default_value_t = 30.0)]
     pub request_timeout_secs: f64,
+    /// The operator's token (at least 16 characters): as `Authorization: Bearer` it may delete
+    /// and cancel what anyone created, and what the server made itself. Prefer
+    /// --admin-token-file, which keeps it out of the process list.
+    #[arg(long, env = "TERRITORY_ADMIN_TOKEN", hide_env_values = true)]
+    pub admin_token: Option<String>,
+    /// A file holding the operator's token (its first line).
+    #[arg(
+        long,
+        env = "TERRITORY_ADMIN_TOKEN_FILE",
+        conflicts_with = "admin_token"
+    )]
+    pub admin_token_file: Option<PathBuf>,
+    /// Host names this server answers for besides IP addresses, localhost and the host of
+    /// --public-url (`*` for any); repeat or separate with commas. A request for another Host
+    /// is refused (403), against DNS rebinding. A server bound to a non-loopback address with
+    /// neither this nor --public-url answers any host.
+    #[arg(
+        long = "allowed-host",
+        env = "TERRITORY_ALLOWED_HOSTS",
+        value_delimiter = ','
+    )]
+    pub allowed_hosts: Vec<String>,
+    /// Rules of one player's rule base (scenarios, jobs, uploaded policies), at most.
+    #[arg(long, env = "TERRITORY_MAX_RULES", default_value_t = 100_000)]
+    pub max_rules: usize,
+    /// Live sessions one address may hold.
+    #[arg(long, env = "TERRITORY_MAX_SESSIONS_PER_ADDRESS", default_value_t = 64)]
+    pub max_sessions_per_address: usize,
+    /// Player-steps a second that sessions faster than real time (machines only) may take in
+    /// all; past it they are slowed. Sessions with a person are never slowed.
+    #[arg(long, env = "TERRITORY_MACHINE_STEPS", default_value_t = 400_000)]
+    pub machine_steps_per_second: u64,
+    /// The same, for the sessions of one address.
+    #[arg(
+        long,
+        env = "TERRITORY_MACHINE_STEPS_PER_ADDRESS",
+        default_value_t = 200_000
+    )]
+    pub machine_steps_per_second_per_address: u64,
+    /// Job event streams one address may hold open.
+    #[arg(
+        long,
+        env = "TERRITORY_MAX_EVENT_STREAMS_PER_ADDRESS",
+        default_value_t = 8
+    )]
+    pub max_event_streams_per_address: usize,
+    /// MiB of finished games kept, at most (the oldest go first).
+    #[arg(long, env = "TERRITORY_GAMES_MAX_MB", default_value_t = 1024)]
+    pub games_max_mb: u64,
+    /// Player-frames (frames x players) of one stored recording, at most: a longer game is
+    /// stored at a coarser step.
+    #[arg(long, env = "TERRITORY_MAX_RECORDING_POINTS", default_value_t = 60_000)]
+    pub max_recording_points: usize,
+}
+
+/// The operator's token from the flag or its file, refused when short.
+fn admin_token(flag: Option<&str>, file: Option<&std::path::Path>) -> Result<Option<String>> {
+    let token = match (flag, file) {
+        (Some(t), _) => t.trim().to_owned(),
+        (None, Some(path)) => std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read --admin-token-file {}", path.display()))?
+            .lines()
+            .next()
+            .unwrap_or("")
+            .trim()
+            .to_owned(),
+        (None, None) => return Ok(None),
+    };
+    if token.chars().count() < 16 {
+        bail!("the operator's token must have at least 16 characters");
+    }
+    Ok(Some(token))
 }
 
 /// Seconds from a flag, refused unless positive and finite.
@@ -197,7 +269,27 @@ impl ServeArgs {
         let budget = crate::budget::ScenarioBudget {
             max_episode_steps: self.max_episode_steps,
             max_players: self.max_players,
+            max_rules: self.max_rules,
         };
+        cfg.http.max_rules = self.max_rules;
+        cfg.http.admin_token_hash = admin_token(
+            self.admin_token.as_deref(),
+            self.admin_token_file.as_deref(),
+        )?
+        .map(|t| crate::owner::hash(&t));
+        cfg.http.allowed_hosts = crate::http::hosts::AllowedHosts::from_config(
+            &self.allowed_hosts,
+            self.public_url.as_deref(),
+            self.bind
+                .parse()
+                .unwrap_or_else(|_| std::net::SocketAddr::from(([0, 0, 0, 0], 0))),
+        );
+        cfg.sessions.max_sessions_per_address = self.max_sessions_per_address;
+        cfg.sessions.machine_steps_per_second = self.machine_steps_per_second;
+        cfg.sessions.machine_steps_per_second_per_address =
+            self.machine_steps_per_second_per_address;
+        cfg.sessions.max_recording_points = self.max_recording_points.max(1000);
+        cfg.http.max_event_streams_per_address = self.max_event_streams_per_address;
         cfg.sessions.budget = budget;
         cfg.jobs.budget = budget;
         cfg.jobs.max_player_steps = self.max_job_player_steps;
@@ -210,6 +302,7 @@ impl ServeArgs {
         cfg.retention = crate::storage::Retention {
             keep: self.games_keep,
             max_age_ms: (self.games_max_age_days * 86_400_000.0).min(i64::MAX as f64) as i64,
+            max_bytes: self.games_max_mb.saturating_mul(1024 * 1024),
         };
         cfg.prune_every = secs("games-prune-secs", self.games_prune_secs)?;
         cfg.sessions.machine_games_per_minute = self.machine_games_per_minute;

@@ -20,11 +20,13 @@ use proto::{PolicyFile, Role, ScenarioSpec};
 use serde::Deserialize;
 
 use super::AppState;
-use super::error::{ApiError, ApiJson, ApiPath as Path, ApiQuery as Query, ClientIp};
+use super::error::{ApiError, ApiJson, ApiPath as Path, ApiQuery as Query, Bearer, ClientIp};
 use crate::facl::FaclPolicy;
 use crate::game::{BUILTIN, Scenario, builtin};
 use crate::ids::{new_id, now_ms};
+use crate::owner::Who;
 use crate::sessions::NewSession;
+use crate::storage::Owned;
 
 fn resolve_scenario(r: &ScenarioRef) -> Result<Scenario, ApiError> {
     let spec = match r {
@@ -51,17 +53,26 @@ fn resolve_scenario(r: &ScenarioRef) -> Result<Scenario, ApiError> {
 pub async fn health(State(s): State<AppState>) -> Result<Json<Health>, ApiError> {
     let totals = s.storage.totals().await?;
     // The reading is the same one the writes are checked against.
-    let free = match s.storage.check_space() {
-        Ok(f) => f,
-        Err(crate::storage::StorageError::LowSpace { free, .. }) => free,
+    let (free, low) = match s.storage.check_space() {
+        Ok(f) => (f, None),
+        Err(e @ crate::storage::StorageError::LowSpace { free, .. }) => {
+            (free, Some(format!("writes are refused: {e}")))
+        }
         Err(e) => return Err(e.into()),
     };
+    let failed = s
+        .sessions
+        .writer()
+        .recent_failure(std::time::Instant::now(), Duration::from_secs(60))
+        .map(|why| format!("a write failed within the last minute: {why}"));
+    let reason = low.or(failed);
     Ok(Json(Health {
-        status: "ok".into(),
+        status: if reason.is_some() { "degraded" } else { "ok" }.into(),
+        reason,
         version: env!("CARGO_PKG_VERSION").into(),
         sessions: s.sessions.len(),
         jobs_running: s.jobs.running(),
-        jobs_queued: 0,
+        jobs_queued: totals.queued as usize,
         stored: proto::api::StoredTotals {
             jobs: totals.jobs,
             policies: totals.policies,
@@ -74,24 +85,48 @@ pub async fn health(State(s): State<AppState>) -> Result<Json<Health>, ApiError>
     }))
 }
 
-/// Takes `n` places of `ip`'s hourly policy quota, or refuses with 429 naming it.
+/// Takes `n` places of `ip`'s hourly policy quota, all or none, or refuses with 429 naming it.
 fn take_policy_quota(s: &AppState, ip: std::net::IpAddr, n: usize) -> Result<(), ApiError> {
     let mut q = s.policy_quota.lock().unwrap_or_else(|e| e.into_inner());
-    let now = std::time::Instant::now();
-    for _ in 0..n {
-        if let Err(wait) = q.take(&ip, now) {
-            return Err(ApiError::new(
-                StatusCode::TOO_MANY_REQUESTS,
-                ErrorCode::PolicyQuota,
-                format!(
-                    "one address may store at most {} policies an hour",
-                    s.cfg.policies_per_hour
-                ),
-            )
-            .retry_after(wait.as_secs_f64().ceil() as u64));
-        }
+    if let Err(wait) = q.take_n(&ip, n, std::time::Instant::now()) {
+        return Err(ApiError::new(
+            StatusCode::TOO_MANY_REQUESTS,
+            ErrorCode::PolicyQuota,
+            format!(
+                "this would store {n} policies; one address may store at most {} policies an hour (uploads, saved session slots and what its jobs learn)",
+                s.cfg.policies_per_hour
+            ),
+        )
+        .retry_after(wait.as_secs_f64().ceil().min(3600.0) as u64));
     }
     Ok(())
+}
+
+/// Whether the bearer may destroy or change `what`, owned by `owner` (a token hash; `None`: the
+/// server's own): its owner and the operator may; anyone else gets 403 `not_owner`.
+fn authorize(
+    s: &AppState,
+    what: &str,
+    owner: Option<&str>,
+    bearer: &Bearer,
+) -> Result<Who, ApiError> {
+    Ok(crate::owner::authorize(
+        what,
+        owner,
+        bearer.0.as_deref(),
+        s.cfg.admin_token_hash.as_deref(),
+    )?)
+}
+
+/// The owner of a stored policy: its own (an upload, a saved slot), else its job's.
+async fn policy_owner(s: &AppState, info: &PolicyInfo) -> Result<Option<String>, ApiError> {
+    if let Some(o) = s.storage.owner(Owned::Policy, &info.id).await? {
+        return Ok(Some(o));
+    }
+    match (&info.source, &info.job) {
+        (proto::api::PolicySource::Job, Some(job)) => Ok(s.storage.owner(Owned::Job, job).await?),
+        _ => Ok(None),
+    }
 }
 
 /// The built-in scenarios.
@@ -141,10 +176,11 @@ pub async fn list_sessions(State(s): State<AppState>) -> Result<Json<Vec<Session
 /// Creates a live session; returns one token per human slot.
 #[utoipa::path(post, path = "/api/sessions", tag = "sessions", request_body = CreateSession,
     responses((status = 201, body = SessionCreated), (status = 400, body = proto::api::ErrorBody), (status = 404, body = proto::api::ErrorBody),
-              (status = 422, body = proto::api::ErrorBody), (status = 429, body = proto::api::ErrorBody, description = "`rate_limited`, with Retry-After"),
+              (status = 422, body = proto::api::ErrorBody), (status = 429, body = proto::api::ErrorBody, description = "`rate_limited` or `too_many_sessions_from_address`, with Retry-After"),
               (status = 503, body = proto::api::ErrorBody, description = "`too_many_sessions`, with Retry-After")))]
 pub async fn create_session(
     State(s): State<AppState>,
+    ClientIp(ip): ClientIp,
     ApiJson(req): ApiJson<CreateSession>,
 ) -> Result<(StatusCode, Json<SessionCreated>), ApiError> {
     let scenario = resolve_scenario(&req.scenario)?;
@@ -158,11 +194,14 @@ pub async fn create_session(
             })
             .collect()
     });
+    let (owner_token, owner) = crate::owner::new_token();
     let new = NewSession {
         scenario,
         slots,
         speed: req.speed.unwrap_or(1.0),
         countdown: req.countdown,
+        owner,
+        address: ip,
     };
     let (handle, tokens) = s.sessions.create(new).await?;
     // Published at once (the node's beat renews it every second): a GET that the front door
@@ -191,6 +230,7 @@ pub async fn create_session(
                 .collect(),
             ws_path,
             ws_url: handle.ws_url.clone(),
+            owner_token,
         }),
     ))
 }
@@ -214,18 +254,22 @@ pub async fn get_session(
     }
 }
 
-/// Ends a session and closes its sockets.
+/// Ends a session and closes its sockets: its owner's (or the operator's) token only.
 #[utoipa::path(delete, path = "/api/sessions/{id}", tag = "sessions", params(("id" = String, Path)),
-    responses((status = 204), (status = 404, body = proto::api::ErrorBody)))]
+    security(("owner_token" = [])),
+    responses((status = 204), (status = 403, body = proto::api::ErrorBody, description = "`not_owner`"), (status = 404, body = proto::api::ErrorBody)))]
 pub async fn delete_session(
     State(s): State<AppState>,
+    bearer: Bearer,
     Path(id): Path<String>,
 ) -> Result<StatusCode, ApiError> {
-    if s.sessions.remove(&id) {
-        Ok(StatusCode::NO_CONTENT)
-    } else {
-        Err(ApiError::not_found(format!("no live session {id}")))
-    }
+    let h = s
+        .sessions
+        .get(&id)
+        .ok_or_else(|| ApiError::not_found(format!("no live session {id} on this node")))?;
+    authorize(&s, &format!("session {id}"), Some(&h.owner), &bearer)?;
+    s.sessions.remove(&id);
+    Ok(StatusCode::NO_CONTENT)
 }
 
 /// Starts an ended game again from the test starts.
@@ -247,38 +291,117 @@ pub async fn rematch(
 /// Stores the current policy of a `facl` slot (with what it learned while playing).
 #[utoipa::path(post, path = "/api/sessions/{id}/slots/{slot}/policy", tag = "sessions", params(("id" = String, Path), ("slot" = usize, Path)),
     responses((status = 201, body = SavedPolicy), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody),
+              (status = 403, body = proto::api::ErrorBody, description = "`not_owner`"),
               (status = 429, body = proto::api::ErrorBody, description = "`policy_quota`, with Retry-After"),
-              (status = 507, body = proto::api::ErrorBody, description = "`insufficient_storage`, with Retry-After")))]
+              (status = 507, body = proto::api::ErrorBody, description = "`insufficient_storage`, with Retry-After")),
+    security(("owner_token" = [])))]
 pub async fn save_slot_policy(
     State(s): State<AppState>,
     ClientIp(ip): ClientIp,
+    bearer: Bearer,
     Path((id, slot)): Path<(String, usize)>,
 ) -> Result<(StatusCode, Json<SavedPolicy>), ApiError> {
     let h = s
         .sessions
         .get(&id)
         .ok_or_else(|| ApiError::not_found(format!("no live session {id}")))?;
+    authorize(&s, &format!("session {id}"), Some(&h.owner), &bearer)?;
     take_policy_quota(&s, ip, 1)?;
     let policy = h.save_policy(slot).await?;
+    // The saved policy belongs to the session's owner: the same token deletes it.
+    s.storage
+        .set_owner(Owned::Policy, std::slice::from_ref(&policy.id), &h.owner)
+        .await?;
     Ok((StatusCode::CREATED, Json(SavedPolicy { policy })))
 }
 
-/// Training jobs, newest first.
-#[utoipa::path(get, path = "/api/jobs", tag = "jobs", responses((status = 200, body = Vec<JobInfo>)))]
-pub async fn list_jobs(State(s): State<AppState>) -> Result<Json<Vec<JobInfo>>, ApiError> {
-    Ok(Json(s.jobs.list().await?))
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+pub struct PageQuery {
+    /// How many, newest first (default 50, at most 1000).
+    limit: Option<String>,
+    /// The id of the last entry of the previous page: this page starts after it (the `next`
+    /// link of the previous answer's `Link` header carries it).
+    before: Option<String>,
 }
 
-/// Queues a training job.
+impl PageQuery {
+    /// The page size; 400 `bad_query` unless a whole number from 1 to 1000.
+    fn limit(&self) -> Result<usize, ApiError> {
+        match self.limit.as_deref() {
+            None => Ok(50),
+            Some(l) => match l.parse::<usize>() {
+                Ok(n @ 1..=1000) => Ok(n),
+                _ => Err(ApiError::new(
+                    StatusCode::BAD_REQUEST,
+                    ErrorCode::BadQuery,
+                    format!("limit must be a whole number from 1 to 1000, got {l:?}"),
+                )),
+            },
+        }
+    }
+}
+
+/// A page of a listing with, when it is full, the `Link` to the next one (RFC 8288).
+fn paged<T: serde::Serialize>(
+    path: &str,
+    limit: usize,
+    items: Vec<T>,
+    id: impl Fn(&T) -> &str,
+) -> Response {
+    let next = (items.len() == limit)
+        .then(|| items.last().map(|l| id(l).to_owned()))
+        .flatten();
+    let mut r = Json(items).into_response();
+    if let Some(last) = next
+        && let Ok(v) = header::HeaderValue::from_str(&format!(
+            "<{path}?limit={limit}&before={last}>; rel=\"next\""
+        ))
+    {
+        r.headers_mut().insert(header::LINK, v);
+    }
+    r
+}
+
+/// Training jobs, newest first, a page at a time (`limit`, `before`; the `Link` header names
+/// the next page).
+#[utoipa::path(get, path = "/api/jobs", tag = "jobs", params(PageQuery),
+    responses((status = 200, body = Vec<JobInfo>, headers(("link" = String, description = "`<...>; rel=\"next\"` when more follow"))),
+              (status = 400, body = proto::api::ErrorBody, description = "`bad_query`")))]
+pub async fn list_jobs(
+    State(s): State<AppState>,
+    Query(q): Query<PageQuery>,
+) -> Result<Response, ApiError> {
+    let limit = q.limit()?;
+    if let Some(b) = &q.before
+        && s.storage.job(b).await?.is_none()
+    {
+        return Err(ApiError::new(
+            StatusCode::BAD_REQUEST,
+            ErrorCode::BadQuery,
+            format!("before: no job {b:.80?}"),
+        ));
+    }
+    let jobs = s.storage.jobs_page(limit, q.before.as_deref()).await?;
+    Ok(paged("/api/jobs", limit, jobs, |j| &j.id))
+}
+
+/// Queues a training job; the answer carries its owner token (`owner_token`, shown once). The
+/// policies it will store count against the address's hourly policy quota.
 #[utoipa::path(post, path = "/api/jobs", tag = "jobs", request_body = CreateJob,
-    responses((status = 201, body = JobInfo), (status = 400, body = proto::api::ErrorBody), (status = 422, body = proto::api::ErrorBody),
-              (status = 429, body = proto::api::ErrorBody, description = "`queue_full` or `rate_limited`, with Retry-After"),
+    responses((status = 201, body = JobInfo), (status = 400, body = proto::api::ErrorBody), (status = 404, body = proto::api::ErrorBody, description = "an unknown scenario or policy"),
+              (status = 422, body = proto::api::ErrorBody),
+              (status = 429, body = proto::api::ErrorBody, description = "`queue_full`, `policy_quota` or `rate_limited`, with Retry-After"),
               (status = 507, body = proto::api::ErrorBody, description = "`insufficient_storage`, with Retry-After")))]
 pub async fn create_job(
     State(s): State<AppState>,
+    ClientIp(ip): ClientIp,
     ApiJson(req): ApiJson<CreateJob>,
 ) -> Result<(StatusCode, Json<JobInfo>), ApiError> {
-    let info = s.jobs.submit(&req).await?;
+    let row = s.jobs.prepare(&req).await?;
+    take_policy_quota(&s, ip, crate::jobs::Jobs::policies_stored(&row))?;
+    let (token, owner) = crate::owner::new_token();
+    let mut info = s.jobs.enqueue(row, Some(&owner)).await?;
+    info.owner_token = Some(token);
     Ok((StatusCode::CREATED, Json(info)))
 }
 
@@ -301,11 +424,14 @@ pub async fn get_job(
 /// stopped: `cancelled`, or `succeeded` when the job finished first (within 5 s; a job still
 /// stopping then is answered as it is).
 #[utoipa::path(post, path = "/api/jobs/{id}/cancel", tag = "jobs", params(("id" = String, Path)),
-    responses((status = 200, body = JobInfo), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody)))]
+    security(("owner_token" = [])),
+    responses((status = 200, body = JobInfo), (status = 403, body = proto::api::ErrorBody, description = "`not_owner`"), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody)))]
 pub async fn cancel_job(
     State(s): State<AppState>,
+    bearer: Bearer,
     Path(id): Path<String>,
 ) -> Result<Json<JobInfo>, ApiError> {
+    authorize_job(&s, &id, &bearer).await?;
     let info = s.jobs.cancel(&id).await?;
     if info.status.is_final() {
         return Ok(Json(info));
@@ -313,13 +439,34 @@ pub async fn cancel_job(
     Ok(Json(s.jobs.settled(&id).await?.unwrap_or(info)))
 }
 
-/// Queues a new job with the same request as a finished, failed, cancelled or interrupted one.
+/// 404 for an unknown job, else whether the bearer may cancel or restart it (and who it is).
+async fn authorize_job(
+    s: &AppState,
+    id: &str,
+    bearer: &Bearer,
+) -> Result<(Who, Option<String>), ApiError> {
+    if s.storage.job(id).await?.is_none() {
+        return Err(ApiError::not_found(format!("no job {id}")));
+    }
+    let owner = s.storage.owner(Owned::Job, id).await?;
+    let what = format!("job {id}");
+    let who = authorize(s, &what, owner.as_deref(), bearer)?;
+    Ok((who, owner))
+}
+
+/// Queues a new job with the same request as a finished, failed, cancelled or interrupted one,
+/// owned by the same owner (the same token cancels it).
 #[utoipa::path(post, path = "/api/jobs/{id}/restart", tag = "jobs", params(("id" = String, Path)),
-    responses((status = 201, body = JobInfo), (status = 404, body = proto::api::ErrorBody), (status = 429, body = proto::api::ErrorBody)))]
+    security(("owner_token" = [])),
+    responses((status = 201, body = JobInfo), (status = 403, body = proto::api::ErrorBody, description = "`not_owner`"), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody),
+              (status = 429, body = proto::api::ErrorBody, description = "`queue_full` or `policy_quota`, with Retry-After")))]
 pub async fn restart_job(
     State(s): State<AppState>,
+    ClientIp(ip): ClientIp,
+    bearer: Bearer,
     Path(id): Path<String>,
 ) -> Result<(StatusCode, Json<JobInfo>), ApiError> {
+    let (who, owner) = authorize_job(&s, &id, &bearer).await?;
     let row = s
         .storage
         .job(&id)
@@ -332,30 +479,74 @@ pub async fn restart_job(
             format!("job {id} is {}", row.info.status.as_str()),
         ));
     }
-    let info = s.jobs.submit(&row.request).await?;
+    let next = s.jobs.prepare(&row.request).await?;
+    take_policy_quota(&s, ip, crate::jobs::Jobs::policies_stored(&next))?;
+    let mut info = s.jobs.enqueue(next, owner.as_deref()).await?;
+    if who == Who::Owner {
+        info.owner_token = bearer.0;
+    }
     Ok((StatusCode::CREATED, Json(info)))
 }
 
-/// The mean test payoff per epoch so far.
-#[utoipa::path(get, path = "/api/jobs/{id}/curve", tag = "jobs", params(("id" = String, Path)),
-    responses((status = 200, body = JobCurve), (status = 404, body = proto::api::ErrorBody)))]
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+pub struct CurveQuery {
+    /// The first epoch (0-based) of the range (default 0).
+    from: Option<String>,
+    /// The epoch after the last of the range (default: the end).
+    to: Option<String>,
+    /// Points at most (default 1000, at most 10000): a longer range is thinned to every k-th
+    /// epoch (`stride` in the answer).
+    points: Option<String>,
+}
+
+/// Points of a curve answer by default, and at most.
+const CURVE_POINTS: usize = 1000;
+const MAX_CURVE_POINTS: usize = 10_000;
+
+fn query_number(name: &str, v: Option<&str>, max: usize) -> Result<Option<usize>, ApiError> {
+    v.map(|t| match t.parse::<usize>() {
+        Ok(n) if n <= max => Ok(n),
+        _ => Err(ApiError::new(
+            StatusCode::BAD_REQUEST,
+            ErrorCode::BadQuery,
+            format!("{name} must be a whole number from 0 to {max}, got {t:.40?}"),
+        )),
+    })
+    .transpose()
+}
+
+/// The mean test payoff per epoch so far: a range of it (`from`, `to`), thinned to at most
+/// `points` points.
+#[utoipa::path(get, path = "/api/jobs/{id}/curve", tag = "jobs", params(("id" = String, Path), CurveQuery),
+    responses((status = 200, body = JobCurve), (status = 400, body = proto::api::ErrorBody, description = "`bad_query`"), (status = 404, body = proto::api::ErrorBody)))]
 pub async fn job_curve(
     State(s): State<AppState>,
     Path(id): Path<String>,
+    Query(q): Query<CurveQuery>,
 ) -> Result<Json<JobCurve>, ApiError> {
-    s.jobs.curve(&id).await?.map(Json).ok_or_else(|| {
+    let from = query_number("from", q.from.as_deref(), usize::MAX / 2)?.unwrap_or(0);
+    let to = query_number("to", q.to.as_deref(), usize::MAX / 2)?.unwrap_or(usize::MAX);
+    let points = query_number("points", q.points.as_deref(), MAX_CURVE_POINTS)?
+        .unwrap_or(CURVE_POINTS)
+        .max(1);
+    let curve = s.jobs.curve(&id).await?.ok_or_else(|| {
         ApiError::not_found(format!("job {id} has no curve (unknown, or it never ran)"))
-    })
+    })?;
+    let span = to.min(curve.mean.len()).saturating_sub(from);
+    Ok(Json(curve.range(from, to, span.div_ceil(points).max(1))))
 }
 
-/// Server-sent events: `job` (a JobInfo) and `curve` (a JobCurve) on every change, at most four
-/// per second; the stream ends after the job's final state. Any node streams any job: the
-/// stream polls the store every 250 ms (the trials' owners write their progress there twice a
-/// second).
+/// Server-sent events: `job` (a JobInfo) on every change, and `curve` (a JobCurve holding only
+/// the epochs that changed since the last `curve` event, from `first`; the first event holds
+/// the curve so far), at most four per second; the stream ends after the job's final state.
+/// Any node streams any job: the stream polls the store every 250 ms (the trials' owners write
+/// their progress there twice a second). One address may hold a few streams at once.
 #[utoipa::path(get, path = "/api/jobs/{id}/events", tag = "jobs", params(("id" = String, Path)),
-    responses((status = 200, description = "text/event-stream of `job` and `curve` events"), (status = 404, body = proto::api::ErrorBody)))]
+    responses((status = 200, description = "text/event-stream of `job` and `curve` events"), (status = 404, body = proto::api::ErrorBody),
+              (status = 429, body = proto::api::ErrorBody, description = "`too_many_event_streams`, with Retry-After")))]
 pub async fn job_events(
     State(s): State<AppState>,
+    ClientIp(ip): ClientIp,
     Path(id): Path<String>,
 ) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
     let first = s
@@ -363,18 +554,32 @@ pub async fn job_events(
         .get(&id)
         .await?
         .ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
+    let max = s.cfg.max_event_streams_per_address;
+    let held = s.event_streams.hold(ip, max).ok_or_else(|| {
+        ApiError::new(
+            StatusCode::TOO_MANY_REQUESTS,
+            ErrorCode::TooManyEventStreams,
+            format!(
+                "{ip} already follows {max} job event streams, the most one address may; close one"
+            ),
+        )
+        .retry_after(5)
+    })?;
     let curve = s.jobs.curve(&id).await?;
-    let stream = job_stream(s.jobs.clone(), id, first, curve, s.shutdown.clone());
+    let stream = job_stream(s.jobs.clone(), id, first, curve, s.shutdown.clone(), held);
     Ok(Sse::new(stream).keep_alive(KeepAlive::new().interval(Duration::from_secs(10))))
 }
 
-fn job_events_of(info: &JobInfo, curve: Option<&JobCurve>) -> Vec<Event> {
-    let mut v = vec![
-        Event::default()
-            .event("job")
-            .json_data(info)
-            .unwrap_or_default(),
-    ];
+fn job_events_of(info: Option<&JobInfo>, curve: Option<&JobCurve>) -> Vec<Event> {
+    let mut v = Vec::new();
+    if let Some(info) = info {
+        v.push(
+            Event::default()
+                .event("job")
+                .json_data(info)
+                .unwrap_or_default(),
+        );
+    }
     if let Some(c) = curve {
         v.push(
             Event::default()
@@ -392,19 +597,25 @@ fn job_stream(
     first: JobInfo,
     curve: Option<JobCurve>,
     shutdown: tokio_util::sync::CancellationToken,
+    held: super::EventStreamHold,
 ) -> impl Stream<Item = Result<Event, Infallible>> {
     use futures_util::StreamExt;
     struct St {
         last: (JobInfo, Option<JobCurve>),
         done: bool,
+        _held: super::EventStreamHold,
     }
-    let head =
-        futures_util::stream::iter(job_events_of(&first, curve.as_ref()).into_iter().map(Ok));
+    let head = futures_util::stream::iter(
+        job_events_of(Some(&first), curve.as_ref())
+            .into_iter()
+            .map(Ok),
+    );
     let done = first.status.is_final();
     let tail = futures_util::stream::unfold(
         St {
             last: (first, curve),
             done,
+            _held: held,
         },
         move |mut st| {
             let (jobs, id, shutdown) = (jobs.clone(), id.clone(), shutdown.clone());
@@ -421,12 +632,21 @@ fn job_stream(
                         continue;
                     };
                     let curve = jobs.curve(&id).await.ok().flatten();
-                    if (&info, &curve) == (&st.last.0, &st.last.1) {
+                    let info_changed = info != st.last.0;
+                    // Only the epochs that changed since the last curve event go out.
+                    let patch = match (&curve, &st.last.1) {
+                        (Some(c), Some(before)) => {
+                            Some(c.changes_since(before)).filter(|p| !p.mean.is_empty())
+                        }
+                        (Some(c), None) => Some(c.clone()),
+                        (None, _) => None,
+                    };
+                    if !info_changed && patch.is_none() {
                         continue;
                     }
                     st.done = info.status.is_final();
-                    let events = job_events_of(&info, curve.as_ref());
-                    st.last = (info, curve);
+                    let events = job_events_of(info_changed.then_some(&info), patch.as_ref());
+                    st.last = (info, curve.or(st.last.1.take()));
                     return Some((events, st));
                 }
             }
@@ -522,7 +742,28 @@ pub async fn upload_policy(
     if file.players.is_empty() {
         return Err(ApiError::bad_request("the file holds no player policy"));
     }
+    crate::budget::check_name(&file.scenario)
+        .map_err(|e| ApiError::bad_request(format!("scenario: {e}")))?;
+    for (k, p) in file.players.iter().enumerate() {
+        if p.actor.len() > s.cfg.max_rules || p.critic.len() > s.cfg.max_rules {
+            return Err(ApiError::new(
+                StatusCode::BAD_REQUEST,
+                ErrorCode::TooManyRules,
+                format!(
+                    "players[{k}].actor: {} rules; this server takes policies of at most {} rules",
+                    p.actor.len().max(p.critic.len()),
+                    s.cfg.max_rules
+                ),
+            ));
+        }
+    }
     let scenario = builtin(&file.scenario).and_then(|s| Scenario::new(s).ok());
+    // What the file says of where it came from is its claim: a job id is kept only when that
+    // job exists here, and the policy is marked `claimed`.
+    let claimed_job = match file.origin.as_ref().and_then(|o| o.job.as_deref()) {
+        Some(j) if s.storage.job(j).await?.is_some() => Some(j.to_owned()),
+        _ => None,
+    };
     let now = now_ms();
     let mut items = Vec::new();
     for (k, p) in file.players.iter().enumerate() {
@@ -546,7 +787,7 @@ pub async fn upload_policy(
                 role: p.role,
                 slot: p.slot,
                 scenario: file.scenario.clone(),
-                job: file.origin.as_ref().and_then(|o| o.job.clone()),
+                job: claimed_job.clone(),
                 trial: file.origin.as_ref().map(|o| o.trial),
                 payoff: file
                     .origin
@@ -555,6 +796,7 @@ pub async fn upload_policy(
                     .filter(|p| p.is_finite()),
                 source: proto::api::PolicySource::Upload,
                 parent: None,
+                claimed: file.origin.is_some(),
                 rules: p.actor.len(),
                 created_ms: now,
             },
@@ -565,19 +807,55 @@ pub async fn upload_policy(
     let infos: Vec<PolicyInfo> = items.iter().map(|(i, _)| i.clone()).collect();
     s.storage.check_space()?;
     s.storage.put_policies(&items).await?;
+    let (owner_token, owner) = crate::owner::new_token();
+    let ids: Vec<String> = infos.iter().map(|i| i.id.clone()).collect();
+    s.storage.set_owner(Owned::Policy, &ids, &owner).await?;
     Ok((
         StatusCode::CREATED,
-        Json(PoliciesCreated { policies: infos }),
+        Json(PoliciesCreated {
+            policies: infos,
+            owner_token,
+        }),
     ))
 }
 
-/// Deletes a policy.
+/// Deletes a policy: its owner's token (the upload's, the session's that saved it, the job's
+/// that learned it) or the operator's. Deleting one of the default guards (the operator only)
+/// makes the server choose or train new ones at once.
 #[utoipa::path(delete, path = "/api/policies/{id}", tag = "policies", params(("id" = String, Path)),
-    responses((status = 204), (status = 404, body = proto::api::ErrorBody)))]
+    security(("owner_token" = [])),
+    responses((status = 204), (status = 403, body = proto::api::ErrorBody, description = "`not_owner`"), (status = 404, body = proto::api::ErrorBody)))]
 pub async fn delete_policy(
     State(s): State<AppState>,
+    bearer: Bearer,
     Path(id): Path<String>,
 ) -> Result<StatusCode, ApiError> {
+    let (info, _) = s
+        .storage
+        .policy(&id)
+        .await?
+        .ok_or_else(|| ApiError::not_found(format!("no policy {id}")))?;
+    let defaults = s.storage.default_guards().await?;
+    let is_default = defaults.as_ref().is_some_and(|d| d.policies.contains(&id));
+    let owner = if is_default {
+        None
+    } else {
+        policy_owner(&s, &info).await?
+    };
+    let what = if is_default {
+        format!("policy {id} (one of the default guards)")
+    } else {
+        format!("policy {id}")
+    };
+    authorize(&s, &what, owner.as_deref(), &bearer)?;
+    if let Some(mut d) = defaults.filter(|_| is_default) {
+        // No session may be made from a guard that is gone: the default pair goes with it, and
+        // the bootstrap picks another pair of the same job or trains one.
+        d.policies.clear();
+        d.panel = None;
+        s.storage.set_default_guards(&d).await?;
+        s.bootstrap.notify_one();
+    }
     if s.storage.delete_policy(&id).await? {
         Ok(StatusCode::NO_CONTENT)
     } else {

@@ -161,6 +161,12 @@ impl From<SessionError> for ApiError {
                 msg,
             )
             .retry_after(5),
+            SessionError::FullForAddress { .. } => Self::new(
+                StatusCode::TOO_MANY_REQUESTS,
+                ErrorCode::TooManySessionsFromAddress,
+                msg,
+            )
+            .retry_after(5),
             SessionError::Gone => Self::not_found(msg),
             SessionError::NotFacl(_) => Self::new(StatusCode::CONFLICT, ErrorCode::NotFacl, msg),
             SessionError::NoSlot(_) => Self::not_found(msg),
@@ -204,6 +210,12 @@ impl From<JobError> for ApiError {
             JobError::Final(..) => Self::new(StatusCode::CONFLICT, ErrorCode::JobFinal, msg),
             JobError::Storage(s) => s.into(),
         }
+    }
+}
+
+impl From<crate::owner::Refused> for ApiError {
+    fn from(e: crate::owner::Refused) -> Self {
+        Self::new(StatusCode::FORBIDDEN, ErrorCode::NotOwner, e.to_string())
     }
 }
 
@@ -308,6 +320,30 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequestParts<S> for ApiQuery<T> {
                 e.body_text(),
             )),
         }
+    }
+}
+
+/// The `Authorization: Bearer` token of a request, if it sent one (any other scheme counts as
+/// none: the refusal then says what to send).
+pub struct Bearer(pub Option<String>);
+
+impl<S: Send + Sync> FromRequestParts<S> for Bearer {
+    type Rejection = std::convert::Infallible;
+
+    async fn from_request_parts(parts: &mut Parts, _: &S) -> Result<Self, Self::Rejection> {
+        Ok(Bearer(
+            parts
+                .headers
+                .get(header::AUTHORIZATION)
+                .and_then(|v| v.to_str().ok())
+                .and_then(|v| {
+                    let (scheme, token) = v.trim().split_once(' ')?;
+                    scheme
+                        .eq_ignore_ascii_case("bearer")
+                        .then(|| token.trim().to_owned())
+                })
+                .filter(|t| !t.is_empty() && t.len() <= 256),
+        ))
     }
 }
 

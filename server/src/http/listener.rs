@@ -130,8 +130,12 @@ fn refusal(over: OverCap, ip: IpAddr) -> Vec<u8> {
         owner_url: None,
     })
     .unwrap_or_default();
+    let security: String = super::middleware::SECURITY_HEADERS
+        .iter()
+        .map(|(name, value)| format!("{name}: {value}\r\n"))
+        .collect();
     format!(
-        "HTTP/1.1 {status}\r\ncontent-type: application/json\r\ncontent-length: {}\r\nretry-after: {}\r\nconnection: close\r\n\r\n{body}",
+        "HTTP/1.1 {status}\r\ncontent-type: application/json\r\ncontent-length: {}\r\nretry-after: {}\r\n{security}connection: close\r\n\r\n{body}",
         body.len(),
         super::error::DEFAULT_RETRY_AFTER
     )

@@ -249,3 +249,35 @@ pub async fn security_headers(req: Request, next: Next) -> Response {
     }
     r
 }
+
+/// Refuses (403 `host_not_allowed`) a request whose `Host` this server does not answer for
+/// (`hosts`: its allow-list), before it is routed: REST, WebSocket upgrades and the browser
+/// client's files alike.
+pub async fn allowed_host(
+    hosts: Arc<super::hosts::AllowedHosts>,
+    req: Request,
+    next: Next,
+) -> Response {
+    let host = req
+        .headers()
+        .get(header::HOST)
+        .map(|h| h.to_str().unwrap_or("\u{fffd}"))
+        .or_else(|| req.uri().authority().map(|a| a.as_str()));
+    if hosts.allows(host) {
+        return next.run(req).await;
+    }
+    let names = if hosts.names().is_empty() {
+        "IP addresses and localhost only".to_owned()
+    } else {
+        format!("IP addresses, localhost and {}", hosts.names().join(", "))
+    };
+    ApiError::new(
+        StatusCode::FORBIDDEN,
+        ErrorCode::HostNotAllowed,
+        format!(
+            "this server does not answer for the host {:?} ({names}); an operator adds names with --allowed-host or --public-url",
+            host.unwrap_or("")
+        ),
+    )
+    .into_response()
+}

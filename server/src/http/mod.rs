@@ -3,6 +3,7 @@
 
 mod api;
 mod error;
+pub mod hosts;
 pub mod listener;
 mod middleware;
 mod panel;
@@ -68,8 +69,18 @@ pub struct HttpConfig {
     pub rest_burst: u32,
     /// Player policies in one uploaded file, at most.
     pub max_policy_players: usize,
-    /// Policies one address may store (uploads and saved session slots) an hour.
+    /// Policies one address may store (uploads, saved session slots and what its jobs learn)
+    /// an hour.
     pub policies_per_hour: u32,
+    /// Rules of one uploaded player policy, at most.
+    pub max_rules: usize,
+    /// The SHA-256 of the operator's token (`--admin-token`): it may delete and cancel what
+    /// anyone created, and what the server made itself. Only the hash is kept.
+    pub admin_token_hash: Option<String>,
+    /// The `Host` values this server answers (REST and WebSocket alike); `None`: any.
+    pub allowed_hosts: Option<hosts::AllowedHosts>,
+    /// Job event streams one address may hold open.
+    pub max_event_streams_per_address: usize,
 }
 
 impl Default for HttpConfig {
@@ -95,6 +106,10 @@ impl Default for HttpConfig {
             rest_burst: 200,
             max_policy_players: 16,
             policies_per_hour: 200,
+            max_rules: crate::budget::ScenarioBudget::default().max_rules,
+            admin_token_hash: None,
+            allowed_hosts: None,
+            max_event_streams_per_address: 8,
         }
     }
 }
@@ -126,6 +141,58 @@ pub struct AppState {
     pub limits: Arc<proto::api::Limits>,
     /// A node is alive while its heartbeat is younger than this (the sessions' lease).
     pub session_lease: std::time::Duration,
+    /// Job event streams open, per address.
+    pub event_streams: Arc<EventStreams>,
+    /// Wakes the default guards' keeper (a default guard was deleted).
+    pub bootstrap: Arc<tokio::sync::Notify>,
+}
+
+/// Open job event streams per address, each held by an [`EventStreamHold`] that gives its
+/// place back when the stream ends.
+#[derive(Debug, Default)]
+pub struct EventStreams {
+    open: std::sync::Mutex<std::collections::HashMap<std::net::IpAddr, usize>>,
+}
+
+impl EventStreams {
+    /// A place for one more stream of `ip`, unless it holds `max` already.
+    pub fn hold(self: &Arc<Self>, ip: std::net::IpAddr, max: usize) -> Option<EventStreamHold> {
+        let mut open = self.open.lock().unwrap_or_else(|e| e.into_inner());
+        let n = open.entry(ip).or_default();
+        if *n >= max {
+            return None;
+        }
+        *n += 1;
+        Some(EventStreamHold {
+            streams: self.clone(),
+            ip,
+        })
+    }
+
+    /// Streams `ip` holds now.
+    pub fn held(&self, ip: std::net::IpAddr) -> usize {
+        let open = self.open.lock().unwrap_or_else(|e| e.into_inner());
+        open.get(&ip).copied().unwrap_or(0)
+    }
+}
+
+/// One open event stream's place.
+#[derive(Debug)]
+pub struct EventStreamHold {
+    streams: Arc<EventStreams>,
+    ip: std::net::IpAddr,
+}
+
+impl Drop for EventStreamHold {
+    fn drop(&mut self) {
+        let mut open = self.streams.open.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(n) = open.get_mut(&self.ip) {
+            *n -= 1;
+            if *n == 0 {
+                open.remove(&self.ip);
+            }
+        }
+    }
 }
 
 impl AppState {
@@ -146,9 +213,34 @@ impl AppState {
         (name = "games", description = "Finished games, for replay"),
         (name = "scenarios", description = "Built-in scenarios"),
         (name = "nodes", description = "The nodes and workers sharing the store"),
-    )
+    ),
+    modifiers(&OwnerTokenScheme)
 )]
 struct ApiDoc;
+
+/// The security scheme of the calls that destroy or change what a client created.
+struct OwnerTokenScheme;
+
+impl utoipa::Modify for OwnerTokenScheme {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
+        let components = openapi.components.get_or_insert_with(Default::default);
+        components.add_security_scheme(
+            "owner_token",
+            SecurityScheme::Http(
+                HttpBuilder::new()
+                    .scheme(HttpAuthScheme::Bearer)
+                    .description(Some(
+                        "The owner token the creation of a session, job or policy answered (once), \
+                         or the operator's token (--admin-token). Reading and spectating need none; \
+                         deleting, cancelling, restarting and saving a slot's policy need one, else \
+                         403 `not_owner`.",
+                    ))
+                    .build(),
+            ),
+        );
+    }
+}
 
 /// The OpenAPI document of the API.
 pub fn openapi() -> utoipa::openapi::OpenApi {
@@ -254,9 +346,16 @@ pub fn app(state: AppState) -> Router {
     // The layers below see every request before it is routed (a `Router::layer` runs inside
     // each route, after the method is chosen), so they can answer OPTIONS and reshape axum's
     // own rejections.
-    Router::new()
+    let mut outer = Router::new()
         .fallback_service(router)
-        .layer(from_fn(middleware::json_errors))
+        .layer(from_fn(middleware::json_errors));
+    if let Some(hosts) = cfg.allowed_hosts.clone() {
+        let hosts = Arc::new(hosts);
+        outer = outer.layer(from_fn(move |r, n| {
+            middleware::allowed_host(hosts.clone(), r, n)
+        }));
+    }
+    outer
         .layer(from_fn(middleware::security_headers))
         // Failures are logged where they are made (`ApiError`); refusals under a budget are not
         // failures of the server and must not be logged as errors.

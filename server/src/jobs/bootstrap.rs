@@ -43,68 +43,133 @@ pub fn bootstrap_request() -> CreateJob {
     }
 }
 
-/// Makes sure `GET /api/policies/default` has a learned guard pair: reuse a finished bootstrap
-/// job, else (on a first start, or after one failed) train one. In a cluster every node runs
-/// this, but the store lets exactly one of them queue the training (`Store::once`, keyed by the
-/// attempt it follows); every node then waits for it and adopts the same pair.
-pub(crate) async fn ensure_default_guards(
+/// How often the keeper checks that the default guards are there (and their policies exist).
+pub const KEEP_EVERY: std::time::Duration = std::time::Duration::from_secs(30);
+
+/// Keeps `GET /api/policies/default` a learned guard pair for as long as the node runs: on a
+/// first start, and whenever the pair is gone (its job failed or was cancelled by the operator,
+/// or one of its policies was deleted), it reuses a finished bootstrap job's best complete pair,
+/// else trains one. It checks every [`KEEP_EVERY`], and at once when `wake` fires. In a cluster
+/// every node runs this, but the store lets exactly one of them queue each training
+/// (`Store::once`, keyed by the attempt it follows); every node then adopts the same pair.
+pub(crate) async fn keep_default_guards(
     store: Arc<dyn Store>,
     jobs: Arc<Jobs>,
     first_start: bool,
+    wake: Arc<tokio::sync::Notify>,
     shutdown: CancellationToken,
 ) {
-    if let Err(e) = ensure(&*store, &jobs, first_start, &shutdown).await {
-        tracing::error!(error = %e, "no default guards");
+    let mut quiet = first_start;
+    loop {
+        if let Err(e) = ensure(&*store, &jobs, quiet, &shutdown).await {
+            tracing::error!(error = %e, "no default guards yet; trying again");
+        }
+        quiet = false;
+        tokio::select! {
+            _ = shutdown.cancelled() => return,
+            _ = wake.notified() => {}
+            _ = tokio::time::sleep(KEEP_EVERY) => {}
+        }
     }
 }
 
+/// Whether the default guards are set and every one of their policies is stored.
+async fn present(store: &dyn Store) -> anyhow::Result<bool> {
+    let Some(d) = store.default_guards().await? else {
+        return Ok(false);
+    };
+    if d.policies.is_empty() {
+        return Ok(false);
+    }
+    for id in &d.policies {
+        if store.policy(id).await?.is_none() {
+            return Ok(false);
+        }
+    }
+    Ok(true)
+}
+
+/// Until the default guards are there: follows the newest bootstrap job (queues one when
+/// there is none, or when the newest failed, was cancelled or interrupted, or has no complete
+/// guard pair left) and adopts its best pair once it succeeds.
 async fn ensure(
     store: &dyn Store,
     jobs: &Jobs,
     first_start: bool,
     shutdown: &CancellationToken,
 ) -> anyhow::Result<()> {
-    if store
-        .default_guards()
-        .await?
-        .is_some_and(|d| !d.policies.is_empty())
-    {
-        return Ok(());
-    }
-    // Bootstrap jobs, newest first.
-    let tries: Vec<_> = store
-        .jobs()
-        .await?
-        .into_iter()
-        .filter(|j| j.label.as_deref() == Some(BOOTSTRAP_LABEL))
-        .collect();
-    let job_id = match tries.iter().find(|j| {
-        !matches!(
-            j.status,
-            JobStatus::Failed | JobStatus::Cancelled | JobStatus::Interrupted
-        )
-    }) {
-        Some(j) => j.id.clone(),
-        None => {
-            let after = tries.first().map_or("none", |j| j.id.as_str());
-            if !store
-                .once(&format!("default-guards-after:{after}"), jobs.node())
-                .await?
-            {
-                // Another node queued it: wait for it to appear.
-                tokio::time::sleep(std::time::Duration::from_secs(1)).await;
-                return Box::pin(ensure(store, jobs, first_start, shutdown)).await;
-            }
-            if !first_start {
-                tracing::info!("no default guards yet: training them");
-            }
-            jobs.submit(&bootstrap_request()).await?.id
+    let mut spent: Option<String> = None;
+    while !present(store).await? {
+        if shutdown.is_cancelled() {
+            return Ok(());
         }
-    };
-    let Some(_) = jobs.final_state(&job_id, shutdown).await else {
-        return Ok(());
-    };
-    adopt(store, &job_id).await
+        // Bootstrap jobs, newest first.
+        let newest = store
+            .jobs()
+            .await?
+            .into_iter()
+            .find(|j| j.label.as_deref() == Some(BOOTSTRAP_LABEL));
+        let usable = newest.as_ref().filter(|j| {
+            Some(&j.id) != spent.as_ref()
+                && !matches!(
+                    j.status,
+                    JobStatus::Failed | JobStatus::Cancelled | JobStatus::Interrupted
+                )
+        });
+        let job_id = match usable {
+            Some(j) => j.id.clone(),
+            None => {
+                let after = newest.as_ref().map(|j| j.id.as_str());
+                if after.is_some() {
+                    // Not in a tight loop when trainings keep failing.
+                    tokio::time::sleep(std::time::Duration::from_secs(1)).await;
+                }
+                queue(store, jobs, after, first_start).await?
+            }
+        };
+        let Some(done) = jobs.final_state(&job_id, shutdown).await else {
+            return Ok(());
+        };
+        if done.status != JobStatus::Succeeded {
+            tracing::warn!(job = job_id, status = done.status.as_str(), error = ?done.error, "the default guards' training did not succeed: training again");
+            continue;
+        }
+        if !adopt(store, &job_id).await? {
+            spent = Some(job_id);
+        }
+    }
+    Ok(())
+}
+
+/// Queues a bootstrap job after the try `after` (none: the first), unless another node of the
+/// cluster already did.
+async fn queue(
+    store: &dyn Store,
+    jobs: &Jobs,
+    after: Option<&str>,
+    first_start: bool,
+) -> anyhow::Result<String> {
+    let key = format!("default-guards-after:{}", after.unwrap_or("none"));
+    if !store.once(&key, jobs.node()).await? {
+        // Another node queued it: wait for it to appear, then follow it.
+        for _ in 0..30 {
+            tokio::time::sleep(std::time::Duration::from_secs(1)).await;
+            if let Some(j) = store
+                .jobs()
+                .await?
+                .into_iter()
+                .find(|j| j.label.as_deref() == Some(BOOTSTRAP_LABEL))
+                .filter(|j| Some(j.id.as_str()) != after)
+            {
+                return Ok(j.id);
+            }
+        }
+        anyhow::bail!("another node took the default guards' training but queued no job");
+    }
+    if !first_start {
+        tracing::info!("no default guards: training them");
+    }
+    Ok(jobs.submit(&bootstrap_request()).await?.id)
 }
 
 /// Starts every candidate pair of the default guards is measured from (seeded: every node, and
@@ -112,21 +177,18 @@ async fn ensure(
 pub const PANEL_STARTS: usize = 100;
 pub const PANEL_SEED: u64 = 1;
 
-/// Makes the most robust guard pair of the finished job the default guards: each trial's pair
-/// plays the panel of fixed invaders (Apollonius, straight) from the test start and from
-/// [`PANEL_STARTS`] seeded starts of the training regions; the pair whose smaller ratio to
+/// Makes the most robust complete guard pair of the finished job the default guards: each
+/// trial's pair plays the panel of fixed invaders (Apollonius, straight) from the test start and
+/// from [`PANEL_STARTS`] seeded starts of the training regions; the pair whose smaller ratio to
 /// optimal over the seeded starts is largest wins (ties: the higher training payoff). Its panel
-/// is recorded with it.
-async fn adopt(s: &dyn Store, job_id: &str) -> anyhow::Result<()> {
+/// is recorded with it. False when no trial has a complete pair left (its policies were
+/// deleted).
+async fn adopt(s: &dyn Store, job_id: &str) -> anyhow::Result<bool> {
     let Some(row) = s.job(job_id).await? else {
-        return Ok(());
+        return Ok(false);
     };
     if row.info.status != JobStatus::Succeeded {
-        anyhow::bail!(
-            "the default guards' training ended {}: {:?}",
-            row.info.status.as_str(),
-            row.info.error
-        );
+        return Ok(false);
     }
     let scenario = Scenario::new(row.scenario.clone())?;
     let policies: Vec<_> = s
@@ -145,6 +207,9 @@ async fn adopt(s: &dyn Store, job_id: &str) -> anyhow::Result<()> {
             .filter(|p| p.trial == Some(t))
             .cloned()
             .collect();
+        if pair.len() != scenario.guards().len() {
+            continue;
+        }
         pair.sort_by_key(|p| p.slot);
         let measured = measure(s, &scenario, &pair).await?;
         // Chosen on the seeded starts: the test start is one start, and from it every pair of
@@ -161,8 +226,20 @@ async fn adopt(s: &dyn Store, job_id: &str) -> anyhow::Result<()> {
         }
     }
     let Some((_, _, pair, measured)) = best else {
-        anyhow::bail!("the default guards' job stored no guard policies");
+        tracing::warn!(
+            job = job_id,
+            "the default guards' job has no complete guard pair left"
+        );
+        return Ok(false);
     };
+    // The panel took a while: with a policy deleted meanwhile, choose again among what is
+    // left (were one deleted right after this check, the keeper's loop finds the pair
+    // incomplete and adopts again).
+    for p in &pair {
+        if s.policy(&p.id).await?.is_none() {
+            return Box::pin(adopt(s, job_id)).await;
+        }
+    }
     let d = DefaultGuards {
         scenario: row.info.scenario,
         policies: pair.into_iter().map(|p| p.id).collect(),
@@ -171,7 +248,7 @@ async fn adopt(s: &dyn Store, job_id: &str) -> anyhow::Result<()> {
     };
     s.set_default_guards(&d).await?;
     tracing::info!(policies = ?d.policies, robustness = ?d.panel.as_ref().and_then(|p| p.robustness), "default guards ready");
-    Ok(())
+    Ok(true)
 }
 
 /// A guard pair against Apollonius and straight invaders (on the blocking pool: a few hundred

@@ -37,6 +37,10 @@ pub struct JobConfig {
     pub max_player_steps: u64,
     /// Steps per episode and players a job's scenario may have.
     pub budget: crate::budget::ScenarioBudget,
+    /// Characters of a job's label, and overrides (each at most [`MAX_OVERRIDE_CHARS`]) of one
+    /// job, at most.
+    pub max_label_chars: usize,
+    pub max_overrides: usize,
     /// How long `cancel` waits for a running job to stop before answering.
     pub cancel_wait: Duration,
     /// A claim's lease; renewed every third of it (and with the progress, twice a second).
@@ -71,6 +75,8 @@ impl Default for JobConfig {
             max_epochs_total: 200_000,
             max_player_steps: 1_000_000_000,
             budget: Default::default(),
+            max_label_chars: 200,
+            max_overrides: 64,
             cancel_wait: Duration::from_secs(5),
             lease: Duration::from_secs(15),
             poll: Duration::from_millis(500),
@@ -78,6 +84,9 @@ impl Default for JobConfig {
         }
     }
 }
+
+/// Characters of one override (`path=value`), at most.
+pub const MAX_OVERRIDE_CHARS: usize = 256;
 
 /// Why a job request was refused.
 #[derive(Debug, thiserror::Error)]
@@ -162,7 +171,8 @@ impl Jobs {
 
     /// Resolves the scenario, applies the overrides, checks the controllers: every refusal here is
     /// the client's to fix.
-    async fn prepare(&self, req: &CreateJob) -> Result<JobRow, JobError> {
+    pub(crate) async fn prepare(&self, req: &CreateJob) -> Result<JobRow, JobError> {
+        self.check_words(req)?;
         if req.trials == 0 || req.trials > 64 {
             return Err(JobError::Invalid(format!(
                 "trials must be 1 to 64, got {}",
@@ -216,6 +226,7 @@ impl Jobs {
             summary: None,
             policies: vec![],
             trial_states: vec![],
+            owner_token: None,
         };
         Ok(JobRow {
             info,
@@ -244,9 +255,62 @@ impl Jobs {
         Ok(crate::slots::setups(&*self.store, scenario, &controllers, false).await?)
     }
 
-    /// Validates, stores and queues a job (its trials become claimable by every node).
+    /// Refuses a label or overrides past their bounds, naming the field.
+    fn check_words(&self, req: &CreateJob) -> Result<(), JobError> {
+        if let Some(label) = &req.label {
+            crate::budget::check_text("label", label, self.cfg.max_label_chars)
+                .map_err(JobError::Invalid)?;
+        }
+        if req.overrides.len() > self.cfg.max_overrides {
+            return Err(JobError::Invalid(format!(
+                "overrides: {} given; a job takes at most {}",
+                req.overrides.len(),
+                self.cfg.max_overrides
+            )));
+        }
+        for (k, o) in req.overrides.iter().enumerate() {
+            crate::budget::check_text(&format!("overrides[{k}]"), o, MAX_OVERRIDE_CHARS)
+                .map_err(JobError::Invalid)?;
+        }
+        Ok(())
+    }
+
+    /// The policies a job will store: one per learning slot and trial. They count against the
+    /// hourly policy quota of the address that asks for the job.
+    pub(crate) fn policies_stored(row: &JobRow) -> usize {
+        let learners = row
+            .request
+            .slots
+            .as_ref()
+            .map(|s| s.iter().filter(|c| c.learns()).count())
+            .unwrap_or_else(|| {
+                let learns = |c: Option<&proto::api::Controller>| c.is_none_or(|c| c.learns());
+                row.scenario
+                    .players
+                    .iter()
+                    .filter(|p| match p.role {
+                        proto::Role::Guard => learns(row.request.guards.as_ref()),
+                        proto::Role::Invader => learns(row.request.invader.as_ref()),
+                    })
+                    .count()
+            });
+        learners * row.info.trials
+    }
+
+    /// Validates, stores and queues a job that the server asks for itself (no owner: only the
+    /// operator may cancel it).
     pub async fn submit(&self, req: &CreateJob) -> Result<JobInfo, JobError> {
         let row = self.prepare(req).await?;
+        self.enqueue(row, None).await
+    }
+
+    /// Stores and queues a prepared job (its trials become claimable by every node), owned by
+    /// the token whose hash is `owner`.
+    pub(crate) async fn enqueue(
+        &self,
+        row: JobRow,
+        owner: Option<&str>,
+    ) -> Result<JobInfo, JobError> {
         let waiting = self
             .store
             .jobs()
@@ -258,6 +322,17 @@ impl Jobs {
             return Err(JobError::QueueFull(self.cfg.queue));
         }
         self.store.put_job(&row).await?;
+        if let Some(hash) = owner {
+            // A crash between the two leaves a job without an owner: only the operator may
+            // cancel it, never anyone else.
+            self.store
+                .set_owner(
+                    crate::storage::Owned::Job,
+                    std::slice::from_ref(&row.info.id),
+                    hash,
+                )
+                .await?;
+        }
         self.wake.notify_one();
         Ok(self
             .store

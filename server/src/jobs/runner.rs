@@ -481,11 +481,11 @@ fn assemble(
         .map_or(0.0, |s| (now - s).max(0) as f64 / 1000.0);
     let mut summary = summarize(&cfg, &result, 100, wall, threads);
     summary.controllers = labels;
-    let curve = JobCurve {
-        mean: result.mean_curve(),
-        stderr: result.stderr_curve(),
-        optimal: Some(result.optimal.payoff),
-    };
+    let curve = JobCurve::new(
+        result.mean_curve(),
+        result.stderr_curve(),
+        Some(result.optimal.payoff),
+    );
     let finals = result.trial_finals(100);
     let mut policies = Vec::new();
     for (t, bodies) in policies_by_trial.into_iter().enumerate() {
@@ -501,6 +501,7 @@ fn assemble(
                     payoff: Some(finals[t]),
                     source: proto::api::PolicySource::Job,
                     parent: None,
+                    claimed: false,
                     rules: body.actor.len(),
                     created_ms: now,
                 },

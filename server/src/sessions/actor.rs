@@ -20,27 +20,60 @@ pub(super) struct Ending {
 /// frames rather than one growing vector: a vector that doubles into hundreds of kilobytes
 /// takes fresh memory each time (the kernel zeroing a huge page for it), which at 1000
 /// sessions was 6% of the server's CPU; blocks of a few kilobytes are reused as games end.
+///
+/// A recording holds at most `max_points` player-frames: when a long game fills it, every
+/// other frame is dropped and from then on only every `stride`-th step is recorded (the
+/// replay's step is `dt x stride`), so what a game stores is bounded whatever its length. The
+/// last frame is always kept.
 #[derive(Debug, Default)]
 pub(super) struct Recording {
     blocks: Vec<Vec<[f32; 4]>>,
     /// Players per frame.
     slots: usize,
+    /// Frames kept at most (`max_points / slots`, at least 2).
+    max_frames: usize,
+    frames: usize,
+    /// Steps between two recorded frames, and steps offered since the last recorded one.
+    stride: usize,
+    skipped: usize,
+    /// The newest frame offered and not recorded (the game's end must be in the replay).
+    pending: Vec<[f32; 4]>,
 }
 
 impl Recording {
     /// Frames per block.
     const BLOCK: usize = 256;
 
-    pub(super) fn new(slots: usize) -> Self {
+    pub(super) fn new(slots: usize, max_points: usize) -> Self {
         Self {
             blocks: Vec::new(),
             slots,
+            max_frames: (max_points / slots.max(1)).max(2),
+            frames: 0,
+            stride: 1,
+            skipped: 0,
+            pending: Vec::new(),
         }
     }
 
-    /// Appends one frame: a row per slot.
+    /// Offers one frame (a row per slot): recorded when it falls on the stride.
     pub(super) fn frame(&mut self, rows: impl ExactSizeIterator<Item = [f32; 4]>) {
         debug_assert_eq!(rows.len(), self.slots);
+        if self.frames > 0 && self.skipped + 1 < self.stride {
+            self.skipped += 1;
+            self.pending.clear();
+            self.pending.extend(rows);
+            return;
+        }
+        self.skipped = 0;
+        self.pending.clear();
+        self.push(rows);
+        if self.frames >= self.max_frames {
+            self.halve();
+        }
+    }
+
+    fn push(&mut self, rows: impl ExactSizeIterator<Item = [f32; 4]>) {
         let cap = Self::BLOCK * self.slots;
         match self.blocks.last_mut() {
             Some(b) if b.len() + rows.len() <= cap => b.extend(rows),
@@ -50,25 +83,59 @@ impl Recording {
                 self.blocks.push(b);
             }
         }
+        self.frames += 1;
+    }
+
+    /// Keeps every other frame (the first among them) and doubles the stride. When the newest
+    /// frame is among those dropped, it waits as the pending last frame, and the next frame is
+    /// recorded one old stride later, so that the frames stay evenly spaced.
+    fn halve(&mut self) {
+        let slots = self.slots.max(1);
+        let all: Vec<[f32; 4]> = self.blocks.iter().flatten().copied().collect();
+        let dropped_newest = self.frames.is_multiple_of(2);
+        if dropped_newest {
+            self.pending = all[all.len() - slots..].to_vec();
+        }
+        self.blocks.clear();
+        self.frames = 0;
+        for frame in all.chunks(slots).step_by(2) {
+            self.push(frame.iter().copied());
+        }
+        self.skipped = if dropped_newest { self.stride } else { 0 };
+        self.stride *= 2;
     }
 
     pub(super) fn clear(&mut self) {
         self.blocks.clear();
+        self.frames = 0;
+        self.stride = 1;
+        self.skipped = 0;
+        self.pending.clear();
     }
 
-    /// The frames, each a row per slot.
+    /// Steps of the game between two frames of [`Recording::frames`].
+    pub(super) fn stride(&self) -> usize {
+        self.stride
+    }
+
+    /// The frames, each a row per slot (the last offered frame last).
     pub(super) fn frames(&self) -> Vec<Vec<[f32; 4]>> {
-        self.blocks
+        let mut out: Vec<Vec<[f32; 4]>> = self
+            .blocks
             .iter()
             .flat_map(|b| b.chunks(self.slots.max(1)))
             .map(<[[f32; 4]]>::to_vec)
-            .collect()
+            .collect();
+        if !self.pending.is_empty() {
+            out.push(self.pending.clone());
+        }
+        out
     }
 
     /// An empty recording of the same game, this one moved out.
     pub(super) fn take(&mut self) -> Self {
-        let slots = self.slots;
-        std::mem::replace(self, Self::new(slots))
+        let fresh = Self::new(self.slots, self.max_frames * self.slots);
+        std::mem::replace(self, fresh)
     }
 }
 
@@ -95,6 +162,9 @@ pub(super) struct Actor {
     pub(super) planner: Planner,
     /// Fractional steps owed at speeds that are not whole numbers.
     pub(super) carry: f64,
+    /// The share of its speed it runs at: 1, or less while the machine budget slows it (set
+    /// by its shard before each tick).
+    pub(super) pace: f64,
     /// Commands from the HTTP layer, taken at each tick.
     pub(super) cmd_rx: mpsc::Receiver<Command>,
 }
@@ -114,6 +184,44 @@ impl Actor {
         if self.handle.removed.load(Ordering::Relaxed) {
             return false;
         }
+        let started = Instant::now();
+        let alive = self.take_and_tick();
+        // A moving average over about a hundred ticks (a second at 100 Hz).
+        let us = started.elapsed().as_secs_f64() * 1e6;
+        let before = f64::from_bits(self.handle.cpu_us.load(Ordering::Relaxed));
+        let avg = if before == 0.0 {
+            us
+        } else {
+            before + (us - before) / 100.0
+        };
+        self.handle.cpu_us.store(avg.to_bits(), Ordering::Relaxed);
+        alive
+    }
+
+    /// Whether it runs faster than real time with machines only: such a session ticks on the
+    /// machine shard, under the machine budget.
+    pub(super) fn is_fast_machine(&self) -> bool {
+        self.store_budget.is_some() && self.handle.speed > 1.0
+    }
+
+    /// Player-steps a tick it asks for now (none unless running).
+    pub(super) fn demand(&self) -> f64 {
+        if self.life.status() == SessionStatus::Running {
+            self.handle.speed * self.handle.slots.len() as f64
+        } else {
+            0.0
+        }
+    }
+
+    /// Sets the share of its speed it may run at from the next tick on.
+    pub(super) fn set_pace(&mut self, pace: f64) {
+        if pace != self.pace {
+            self.pace = pace;
+            self.handle.pace.store(pace.to_bits(), Ordering::Relaxed);
+        }
+    }
+
+    fn take_and_tick(&mut self) -> bool {
         while let Ok(c) = self.cmd_rx.try_recv() {
             self.command(c);
         }
@@ -244,6 +352,7 @@ impl Actor {
             payoff: None,
             source: proto::api::PolicySource::Session,
             parent: meta.policy(),
+            claimed: false,
             rules: body.actor.len(),
             created_ms: now_ms(),
         };
@@ -271,7 +380,7 @@ impl Actor {
 
     /// The steps this tick owes at the session's speed, then the state.
     fn run_steps(&mut self) {
-        self.carry += self.handle.speed;
+        self.carry += self.handle.speed * self.pace;
         while self.carry >= 1.0 && self.life.status() == SessionStatus::Running {
             self.carry -= 1.0;
             self.step();
@@ -419,7 +528,7 @@ impl Actor {
             info: info.clone(),
             scenario: self.handle.scenario.spec().clone(),
             trajectory: TrajectoryData {
-                dt: self.handle.scenario.spec().dt,
+                dt: self.handle.scenario.spec().dt * frames.stride() as f64,
                 frames: frames.frames(),
             },
         };
@@ -476,7 +585,7 @@ mod tests {
     /// Frames come back whole and in order across blocks, and a taken recording starts afresh.
     #[test]
     fn a_recording_keeps_every_frame_across_blocks() {
-        let mut r = Recording::new(3);
+        let mut r = Recording::new(3, 60_000);
         let n = 2 * Recording::BLOCK + 7;
         for k in 0..n {
             r.frame((0..3).map(|s| [k as f32, s as f32, 0.0, 1.0]));
@@ -488,5 +597,42 @@ mod tests {
             assert_eq!(f, &want, "frame {k}");
         }
         assert!(r.frames().is_empty());
+    }
+
+    /// A game longer than the recording's bound is kept at a coarser step: never more than the
+    /// bound, evenly spaced, the first and the last frame always there.
+    #[test]
+    fn a_long_game_is_recorded_at_a_coarser_step_within_the_bound() {
+        let slots = 16;
+        let max_points = 16 * 1000;
+        let mut r = Recording::new(slots, max_points);
+        // 10^5 steps (the probe's 16-player game) plus the start frame.
+        let n = 100_001;
+        for k in 0..n {
+            r.frame((0..slots).map(|s| [k as f32, s as f32, 0.0, 1.0]));
+        }
+        let stride = r.stride();
+        let frames = r.frames();
+        assert!(
+            frames.len() * slots <= max_points + slots,
+            "{}",
+            frames.len()
+        );
+        assert!(frames.len() >= 1000 / 2, "at least half the bound is used");
+        // Kept frames are every stride-th step from the first, then the last step.
+        let (last, kept) = frames.split_last().unwrap();
+        for (i, f) in kept.iter().enumerate() {
+            assert_eq!(f[0][0], (i * stride) as f32, "frame {i}, stride {stride}");
+            assert_eq!(f.len(), slots);
+        }
+        assert_eq!(last[0][0], (n - 1) as f32);
+        // 100,001 steps in at most 1000 frames: a stride of 128 (a power of two).
+        assert_eq!(stride, 128);
+        // A game within the bound keeps every step.
+        let mut short = Recording::new(3, 60_000);
+        for k in 0..6001 {
+            short.frame((0..3).map(|s| [k as f32, s as f32, 0.0, 1.0]));
+        }
+        assert_eq!((short.stride(), short.frames().len()), (1, 6001));
     }
 }

@@ -56,6 +56,16 @@ use keys::SlotKeys;
 pub struct SessionConfig {
     /// At most this many live sessions.
     pub max_sessions: usize,
+    /// At most this many live sessions created by one address.
+    pub max_sessions_per_address: usize,
+    /// Player-steps a second the sessions faster than real time (machines only) may take: in
+    /// all, and those of one address. Past it each is slowed in proportion; a session with a
+    /// person in it is never slowed, and never shares a tick loop with them.
+    pub machine_steps_per_second: u64,
+    pub machine_steps_per_second_per_address: u64,
+    /// A stored recording holds at most this many player-frames (frames x players): a longer
+    /// game is stored at a coarser step.
+    pub max_recording_points: usize,
     /// A session with no connection that is not running is removed after this long.
     pub idle_timeout: Duration,
     /// Real time per tick at speed 1 (the scenario's dt; 10 ms for the paper).
@@ -87,6 +97,10 @@ impl Default for SessionConfig {
     fn default() -> Self {
         Self {
             max_sessions: 2000,
+            max_sessions_per_address: 64,
+            machine_steps_per_second: 400_000,
+            machine_steps_per_second_per_address: 200_000,
+            max_recording_points: 60_000,
             idle_timeout: Duration::from_secs(300),
             tick: Duration::from_millis(10),
             max_speed: 100.0,
@@ -128,6 +142,14 @@ pub enum SessionError {
     /// The server already hosts its maximum number of sessions.
     #[error("the server already hosts {0} sessions; try again later")]
     Full(usize),
+    /// The address already holds as many sessions as one address may.
+    #[error(
+        "{address} already holds {max} live sessions, the most one address may; delete one (DELETE /api/sessions/ID with its owner token) or wait for one to end"
+    )]
+    FullForAddress {
+        address: std::net::IpAddr,
+        max: usize,
+    },
     /// The session ended (or is ending).
     #[error("the session is gone")]
     Gone,
@@ -308,6 +330,13 @@ pub struct SessionHandle {
     pub slots: Vec<SlotMeta>,
     pub speed: f64,
     pub created_ms: i64,
+    /// The hash of its owner token (`crate::owner`), and the address that created it.
+    pub owner: String,
+    pub address: std::net::IpAddr,
+    /// The actor's CPU per tick in microseconds (a moving average, f64 bits), and the share of
+    /// its speed it may run at now (f64 bits; below 1 while the machine budget slows it).
+    cpu_us: AtomicU64,
+    pace: AtomicU64,
     keys: Mutex<SlotKeys>,
     inputs: Vec<AtomicU64>,
     /// How many connections want each [`View`] (by its bits; the default view is not counted).
@@ -477,6 +506,8 @@ impl SessionHandle {
             created_ms: self.created_ms,
             node: self.node.clone(),
             ws_url: self.ws_url.clone(),
+            cpu_us_per_tick: f64::from_bits(self.cpu_us.load(Ordering::Relaxed)),
+            pace: self.speed * f64::from_bits(self.pace.load(Ordering::Relaxed)),
         }
     }
 

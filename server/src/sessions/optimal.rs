@@ -2,7 +2,10 @@
 //! `ended` reports beside the payoff played. It is computed off the request path and off the
 //! async workers: on the blocking pool, a few at a time, cancelled when its session ends first,
 //! and cached per scenario (a session always starts from its scenario's test starts), so the
-//! lobby's scenarios cost one episode per server lifetime.
+//! lobby's scenarios cost one episode per server lifetime. The sessions faster than real time
+//! with machines only have theirs computed on a thread of their own at the lowest priority
+//! ([`Lane::Machines`]), one at a time, so that they never take a core from a game with a
+//! person in it.
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -19,19 +22,91 @@ use crate::train::test_starts;
 /// Scenarios whose payoff is remembered, at most (the oldest is forgotten first).
 const CACHE: usize = 256;
 
-/// The cache and the workers' permits.
+/// The cache, the workers' permits, and the machine lane's queue.
 pub struct OptimalPayoffs {
     cache: Mutex<(HashMap<String, f64>, VecDeque<String>)>,
     permits: Arc<Semaphore>,
+    machines: Mutex<Option<std::sync::mpsc::Sender<Queued>>>,
+}
+
+/// Where an episode is computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Lane {
+    /// The blocking pool, a few at a time: sessions that play in real time.
+    Live,
+    /// One thread at the lowest priority: sessions faster than real time, machines only.
+    Machines,
+}
+
+/// An episode waiting for the machine lane.
+struct Queued {
+    scenario: Scenario,
+    key: String,
+    cancel: CancellationToken,
+    stop: Arc<AtomicBool>,
+    tx: oneshot::Sender<f64>,
 }
 
 impl OptimalPayoffs {
-    /// At most `workers` episodes are computed at once.
+    /// At most `workers` episodes are computed at once on the blocking pool.
     pub fn new(workers: usize) -> Arc<Self> {
         Arc::new(Self {
             cache: Mutex::new((HashMap::new(), VecDeque::new())),
             permits: Arc::new(Semaphore::new(workers.max(1))),
+            machines: Mutex::new(None),
         })
+    }
+
+    /// Queues an episode on the machine lane, starting its thread on first use (again if it
+    /// ended).
+    fn queue_machine(self: &Arc<Self>, q: Queued) {
+        let mut lane = self.machines.lock().unwrap_or_else(|e| e.into_inner());
+        let q = match lane.as_ref() {
+            Some(tx) => match tx.send(q) {
+                Ok(()) => return,
+                Err(std::sync::mpsc::SendError(q)) => q,
+            },
+            None => q,
+        };
+        let (tx, rx) = std::sync::mpsc::channel::<Queued>();
+        let me = Arc::downgrade(self);
+        let started = std::thread::Builder::new()
+            .name("territory-optimal".into())
+            .spawn(move || {
+                super::shard::lower_priority();
+                while let Ok(q) = rx.recv() {
+                    if q.cancel.is_cancelled() {
+                        continue;
+                    }
+                    let Some(me) = me.upgrade() else { return };
+                    if let Some(v) = me.cached(&q.key) {
+                        let _ = q.tx.send(v);
+                        continue;
+                    }
+                    let game = Game::new(q.scenario);
+                    let payoff = optimal_episode_cancellable(
+                        &game,
+                        &test_starts(game.scenario()),
+                        None,
+                        &q.stop,
+                    )
+                    .ok()
+                    .map(|s| s.payoff);
+                    if let Some(v) = payoff {
+                        me.remember(q.key, v);
+                        let _ = q.tx.send(v);
+                    }
+                }
+            });
+        match started {
+            Ok(_) => {
+                let _ = tx.send(q);
+                *lane = Some(tx);
+            }
+            Err(e) => {
+                tracing::error!(error = %e, "the optimal payoffs' machine lane could not start")
+            }
+        }
     }
 
     fn key(scenario: &Scenario) -> String {
@@ -65,6 +140,7 @@ impl OptimalPayoffs {
     pub fn compute(
         self: &Arc<Self>,
         scenario: &Scenario,
+        lane: Lane,
         cancel: CancellationToken,
         tracker: &TaskTracker,
     ) -> oneshot::Receiver<f64> {
@@ -72,6 +148,24 @@ impl OptimalPayoffs {
         let key = Self::key(scenario);
         if let Some(v) = self.cached(&key) {
             let _ = tx.send(v);
+            return rx;
+        }
+        if lane == Lane::Machines {
+            let stop = Arc::new(AtomicBool::new(false));
+            let flag = stop.clone();
+            let watch = cancel.clone();
+            // The episode stops within a thousand steps of its session's end.
+            tracker.spawn(async move {
+                watch.cancelled().await;
+                flag.store(true, Ordering::Relaxed);
+            });
+            self.queue_machine(Queued {
+                scenario: scenario.clone(),
+                key,
+                cancel,
+                stop,
+                tx,
+            });
             return rx;
         }
         let me = self.clone();
@@ -126,14 +220,19 @@ mod tests {
         let tracker = TaskTracker::new();
         let s = Scenario::new(builtin("paper-two-guards").unwrap()).unwrap();
         let v = o
-            .compute(&s, CancellationToken::new(), &tracker)
+            .compute(&s, Lane::Live, CancellationToken::new(), &tracker)
             .await
             .unwrap();
         assert!((v - 5.17).abs() < 0.05, "{v}");
         // Cached: answered at once, even with a cancelled token.
         let cancelled = CancellationToken::new();
         cancelled.cancel();
-        assert_eq!(o.compute(&s, cancelled.clone(), &tracker).await.unwrap(), v);
+        assert_eq!(
+            o.compute(&s, Lane::Live, cancelled.clone(), &tracker)
+                .await
+                .unwrap(),
+            v
+        );
         // Not cached and cancelled: nothing arrives, and the worker is free again.
         let mut long = s.spec().clone();
         long.time_limit = 1000.0;
@@ -142,10 +241,47 @@ mod tests {
             p.speed = 1e-3;
         }
         let long = Scenario::new(long).unwrap();
-        assert!(o.compute(&long, cancelled, &tracker).await.is_err());
+        for lane in [Lane::Live, Lane::Machines] {
+            assert!(
+                o.compute(&long, lane, cancelled.clone(), &tracker)
+                    .await
+                    .is_err()
+            );
+        }
         let other = Scenario::new(builtin("paper-one-guard").unwrap()).unwrap();
         assert!(
-            o.compute(&other, CancellationToken::new(), &tracker)
+            o.compute(&other, Lane::Live, CancellationToken::new(), &tracker)
+                .await
+                .is_ok()
+        );
+    }
+
+    #[tokio::test]
+    async fn the_machine_lane_computes_the_same_payoff_and_stops_when_cancelled() {
+        let o = OptimalPayoffs::new(1);
+        let tracker = TaskTracker::new();
+        let s = Scenario::new(builtin("paper-two-guards").unwrap()).unwrap();
+        let v = o
+            .compute(&s, Lane::Machines, CancellationToken::new(), &tracker)
+            .await
+            .unwrap();
+        assert!((v - 5.17).abs() < 0.05, "{v}");
+        // A long episode cancelled while it runs gives nothing, and the lane goes on.
+        let mut long = s.spec().clone();
+        long.time_limit = 1000.0;
+        long.capture_radius = 0.0;
+        for p in &mut long.players {
+            p.speed = 1e-3;
+        }
+        let long = Scenario::new(long).unwrap();
+        let cancel = CancellationToken::new();
+        let rx = o.compute(&long, Lane::Machines, cancel.clone(), &tracker);
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+        cancel.cancel();
+        assert!(rx.await.is_err());
+        let other = Scenario::new(builtin("paper-one-guard").unwrap()).unwrap();
+        assert!(
+            o.compute(&other, Lane::Machines, CancellationToken::new(), &tracker)
                 .await
                 .is_ok()
         );

@@ -10,6 +10,10 @@ pub struct NewSession {
     pub slots: Vec<ProtoController>,
     pub speed: f64,
     pub countdown: Option<f64>,
+    /// The hash of the owner token the creation answers.
+    pub owner: String,
+    /// Who asked for it (counted against the per-address cap).
+    pub address: std::net::IpAddr,
 }
 
 /// `(slot, token)` for each human slot.
@@ -43,7 +47,16 @@ impl Sessions {
             node,
             writer,
             optimal: optimal::OptimalPayoffs::new(cfg.optimal_workers),
-            shards: shard::Shards::start(cfg.shards, cfg.tick, shutdown.clone(), &tracker),
+            shards: shard::Shards::start(
+                cfg.shards,
+                cfg.tick,
+                shard::MachineBudget {
+                    per_second: cfg.machine_steps_per_second,
+                    per_address: cfg.machine_steps_per_second_per_address,
+                },
+                shutdown.clone(),
+                &tracker,
+            ),
             cfg,
             shutdown,
             tracker,
@@ -134,6 +147,13 @@ impl Sessions {
             if map.len() >= self.cfg.max_sessions {
                 return Err(SessionError::Full(self.cfg.max_sessions));
             }
+            let max = self.cfg.max_sessions_per_address;
+            if map.values().filter(|h| h.address == new.address).count() >= max {
+                return Err(SessionError::FullForAddress {
+                    address: new.address,
+                    max,
+                });
+            }
             let (handle, tokens) = self.handle(&new, life.status(), cmd);
             map.insert(handle.id.clone(), handle.clone());
             (handle, tokens)
@@ -213,6 +233,10 @@ impl Sessions {
             scenario: new.scenario.clone(),
             speed: new.speed,
             created_ms: now_ms(),
+            owner: new.owner.clone(),
+            address: new.address,
+            cpu_us: AtomicU64::new(0),
+            pace: AtomicU64::new(1f64.to_bits()),
             keys: Mutex::new(keys),
             views: Default::default(),
             connections: AtomicUsize::new(0),
@@ -247,9 +271,14 @@ impl Sessions {
         machines_only: bool,
         cmd_rx: mpsc::Receiver<Command>,
     ) -> Actor {
+        let lane = if machines_only && handle.speed > 1.0 {
+            optimal::Lane::Machines
+        } else {
+            optimal::Lane::Live
+        };
         let optimal_rx = self
             .optimal
-            .compute(scenario, handle.closed.clone(), &self.tracker);
+            .compute(scenario, lane, handle.closed.clone(), &self.tracker);
         let cfg = &self.cfg;
         Actor {
             handle: handle.clone(),
@@ -266,7 +295,11 @@ impl Sessions {
             rematches: TokenBucket::new(cfg.rematch_rate, cfg.rematch_burst, Instant::now()),
             rematch_limits: (cfg.rematch_rate, cfg.rematch_burst),
             games: 0,
-            trajectory: super::actor::Recording::new(scenario.players().len()),
+            trajectory: super::actor::Recording::new(
+                scenario.players().len(),
+                cfg.max_recording_points,
+            ),
+            pace: 1.0,
             planner: Planner::new(),
             carry: 0.0,
             cmd_rx,

@@ -86,13 +86,36 @@ pub struct Totals {
     pub jobs: u64,
     pub policies: u64,
     pub games: u64,
+    /// Jobs none of whose trials has been claimed yet.
+    pub queued: u64,
 }
 
-/// How long finished games are kept: the newest `keep` at most, none older than `max_age_ms`.
+/// The totals' query (the same on both engines).
+const TOTALS: &str = "SELECT (SELECT COUNT(*) FROM jobs), (SELECT COUNT(*) FROM policies), (SELECT COUNT(*) FROM games), (SELECT COUNT(*) FROM jobs WHERE status = 'queued')";
+
+/// How long finished games are kept: the newest `keep` at most, none older than `max_age_ms`,
+/// and the newest that fit in `max_bytes` (their JSON, as stored).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Retention {
     pub keep: u64,
     pub max_age_ms: i64,
+    pub max_bytes: u64,
+}
+
+/// What an owner token may be recorded for (sessions keep theirs in memory, with the session).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Owned {
+    Job,
+    Policy,
+}
+
+impl Owned {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Owned::Job => "job",
+            Owned::Policy => "policy",
+        }
+    }
 }
 
 /// A job row: its API view, the request that made it (to run or restart it) and its scenario.
@@ -131,6 +154,7 @@ impl JobRow {
                 summary: None,
                 policies: vec![],
                 trial_states: vec![],
+                owner_token: None,
             },
             request: CreateJob {
                 scenario: ScenarioRef::Name("paper-two-guards".into()),
@@ -252,6 +276,9 @@ pub trait Store: Send + Sync + 'static {
     /// Every job, newest first, with its live state.
     async fn jobs(&self) -> Result<Vec<JobInfo>>;
 
+    /// At most `limit` jobs after the job `before` (none: from the newest), newest first.
+    async fn jobs_page(&self, limit: usize, before: Option<&str>) -> Result<Vec<JobInfo>>;
+
     /// The curve: the stored one of a finished job, else the trials' progress so far.
     async fn job_curve(&self, id: &str) -> Result<Option<JobCurve>>;
 
@@ -311,8 +338,16 @@ pub trait Store: Send + Sync + 'static {
     async fn policy(&self, id: &str) -> Result<Option<(PolicyInfo, PlayerPolicy)>>;
     /// Every policy, newest first.
     async fn policies(&self) -> Result<Vec<PolicyInfo>>;
-    /// Deletes a policy; false if there was none.
+    /// Deletes a policy (and its owner); false if there was none. Never refused for lack of
+    /// space.
     async fn delete_policy(&self, id: &str) -> Result<bool>;
+
+    // ---- ownership ----
+
+    /// Records `hash` (of an owner token) as the owner of each of `ids`.
+    async fn set_owner(&self, kind: Owned, ids: &[String], hash: &str) -> Result<()>;
+    /// The owner token's hash of a thing; `None`: the server's own (or unknown).
+    async fn owner(&self, kind: Owned, id: &str) -> Result<Option<String>>;
 
     // ---- games ----
 
@@ -460,9 +495,5 @@ pub(crate) fn curve_of(payoffs: &[Vec<f64>], optimal: Option<f64>) -> JobCurve {
         mean.push(m);
         stderr.push(s);
     }
-    JobCurve {
-        mean,
-        stderr,
-        optimal,
-    }
+    JobCurve::new(mean, stderr, optimal)
 }

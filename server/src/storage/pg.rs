@@ -20,13 +20,14 @@ use tokio_postgres::{NoTls, Row, Transaction};
 
 use super::sqlite::{JobColumns, refuse_all};
 use super::{
-    Claim, JobRow, MAX_ATTEMPTS, NodeBeat, NodeRow, Renewal, Result, Retention, SessionRow,
+    Claim, JobRow, MAX_ATTEMPTS, NodeBeat, NodeRow, Owned, Renewal, Result, Retention, SessionRow,
     StorageError, Store, Totals, TrialEnd, curve_of, expired_reason, live_view, settle,
     trial_state,
 };
 
 /// The schema, one migration per entry; `territory_schema.version` counts those applied.
-const MIGRATIONS: &[&str] = &["
+const MIGRATIONS: &[&str] = &[
+    "
 CREATE TABLE jobs (
     id TEXT PRIMARY KEY,
     status TEXT NOT NULL,
@@ -100,7 +101,18 @@ CREATE TABLE live_sessions (
     lease_until_ms BIGINT NOT NULL
 );
 CREATE INDEX live_sessions_node ON live_sessions(node);
-"];
+",
+    "
+CREATE TABLE owners (
+    kind TEXT NOT NULL,
+    id TEXT NOT NULL,
+    token_hash TEXT NOT NULL,
+    PRIMARY KEY (kind, id)
+);
+ALTER TABLE games ADD COLUMN bytes BIGINT NOT NULL DEFAULT 0;
+UPDATE games SET bytes = octet_length(record);
+",
+];
 
 /// The key of the advisory lock that serializes migrations across nodes starting together.
 const MIGRATION_LOCK: i64 = 0x7e44_1709;
@@ -374,16 +386,10 @@ impl Store for PgStore {
     }
 
     async fn totals(&self) -> Result<Totals> {
-        let r = self
-            .client()
-            .await?
-            .query_one(
-                "SELECT (SELECT COUNT(*) FROM jobs), (SELECT COUNT(*) FROM policies), (SELECT COUNT(*) FROM games)",
-                &[],
-            )
-            .await?;
+        let r = self.client().await?.query_one(super::TOTALS, &[]).await?;
         Ok(Totals {
             jobs: r.get::<_, i64>(0) as u64,
+            queued: r.get::<_, i64>(3) as u64,
             policies: r.get::<_, i64>(1) as u64,
             games: r.get::<_, i64>(2) as u64,
         })
@@ -417,8 +423,14 @@ impl Store for PgStore {
                 &[&(rule.keep as i64)],
             )
             .await?;
+        let heavy = tx
+            .execute(
+                super::sqlite::PRUNE_BY_BYTES,
+                &[&i64::try_from(rule.max_bytes).unwrap_or(i64::MAX)],
+            )
+            .await?;
         tx.commit().await?;
-        Ok((old + over) as usize)
+        Ok((old + over + heavy) as usize)
     }
 
     async fn put_job(&self, row: &JobRow) -> Result<()> {
@@ -469,17 +481,20 @@ impl Store for PgStore {
     }
 
     async fn jobs(&self) -> Result<Vec<JobInfo>> {
+        self.jobs_page(usize::MAX, None).await
+    }
+
+    async fn jobs_page(&self, limit: usize, before: Option<&str>) -> Result<Vec<JobInfo>> {
         let c = self.client().await?;
+        let limit = i64::try_from(limit).unwrap_or(i64::MAX);
         let rows = c
-            .query(
-                "SELECT info, status, error, started_ms, finished_ms FROM jobs ORDER BY created_ms DESC, id",
-                &[],
-            )
+            .query(super::sqlite::JOBS_PAGE, &[&before, &limit])
             .await?;
+        let ids: Vec<String> = rows.iter().map(|r| r.get(5)).collect();
         let items = c
             .query(
-                "SELECT job, item, status, owner, attempt, progress FROM work ORDER BY job, item",
-                &[],
+                "SELECT job, item, status, owner, attempt, progress FROM work WHERE job = ANY($1) ORDER BY job, item",
+                &[&ids],
             )
             .await?;
         let mut by_job: std::collections::HashMap<String, Vec<(TrialState, Vec<f64>)>> =
@@ -844,12 +859,42 @@ impl Store for PgStore {
     }
 
     async fn delete_policy(&self, id: &str) -> Result<bool> {
+        let mut c = self.client().await?;
+        let tx = c.transaction().await?;
+        let n = tx
+            .execute("DELETE FROM policies WHERE id = $1", &[&id])
+            .await?;
+        tx.execute(
+            "DELETE FROM owners WHERE kind = 'policy' AND id = $1",
+            &[&id],
+        )
+        .await?;
+        tx.commit().await?;
+        Ok(n > 0)
+    }
+
+    async fn set_owner(&self, kind: Owned, ids: &[String], hash: &str) -> Result<()> {
+        self.client()
+            .await?
+            .execute(
+                "INSERT INTO owners (kind, id, token_hash) SELECT $1, unnest($2::text[]), $3
+                 ON CONFLICT (kind, id) DO UPDATE SET token_hash = excluded.token_hash",
+                &[&kind.as_str(), &ids, &hash],
+            )
+            .await?;
+        Ok(())
+    }
+
+    async fn owner(&self, kind: Owned, id: &str) -> Result<Option<String>> {
         Ok(self
             .client()
             .await?
-            .execute("DELETE FROM policies WHERE id = $1", &[&id])
+            .query_opt(
+                "SELECT token_hash FROM owners WHERE kind = $1 AND id = $2",
+                &[&kind.as_str(), &id],
+            )
             .await?
-            > 0)
+            .map(|r| r.get(0)))
     }
 
     async fn put_games(&self, records: Vec<Arc<GameRecord>>) -> Vec<Result<()>> {
@@ -886,8 +931,8 @@ impl Store for PgStore {
                     let _ = tx.batch_execute(&format!("SAVEPOINT {sp}")).await;
                     match tx
                         .execute(
-                            "INSERT INTO games (id, finished_ms, info, record) VALUES ($1, $2, $3, $4)",
-                            &[&g.info.id, &g.info.finished_ms, &info, &record],
+                            "INSERT INTO games (id, finished_ms, info, record, bytes) VALUES ($1, $2, $3, $4, $5)",
+                            &[&g.info.id, &g.info.finished_ms, &info, &record, &((info.len() + record.len()) as i64)],
                         )
                         .await
                     {

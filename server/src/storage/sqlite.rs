@@ -18,7 +18,7 @@ use proto::api::{
 use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
 
 use super::{
-    Claim, JobRow, MAX_ATTEMPTS, NodeBeat, NodeRow, Renewal, Result, Retention, SessionRow,
+    Claim, JobRow, MAX_ATTEMPTS, NodeBeat, NodeRow, Owned, Renewal, Result, Retention, SessionRow,
     StorageError, Store, Totals, TrialEnd, curve_of, expired_reason, live_view, settle,
     trial_state,
 };
@@ -114,6 +114,18 @@ CREATE TABLE live_sessions (
 );
 CREATE INDEX live_sessions_node ON live_sessions(node);
 ",
+    // Ownership (the hash of each thing's owner token), and the size of each game, which
+    // retention by bytes sums.
+    "
+CREATE TABLE owners (
+    kind TEXT NOT NULL,
+    id TEXT NOT NULL,
+    token_hash TEXT NOT NULL,
+    PRIMARY KEY (kind, id)
+);
+ALTER TABLE games ADD COLUMN bytes INTEGER NOT NULL DEFAULT 0;
+UPDATE games SET bytes = length(CAST(record AS BLOB));
+",
 ];
 
 /// The database, with blocking calls.
@@ -130,6 +142,12 @@ struct GameRow {
     finished_ms: i64,
     info: String,
     record: String,
+}
+
+impl GameRow {
+    fn bytes(&self) -> i64 {
+        (self.info.len() + self.record.len()) as i64
+    }
 }
 
 impl GameRow {
@@ -169,6 +187,19 @@ impl JobColumns {
 }
 
 const JOB_COLUMNS: &str = "info, status, error, started_ms, finished_ms";
+
+/// Deletes the oldest games past the newest that fit in `?1` bytes (the same SQL on both
+/// engines).
+pub(super) const PRUNE_BY_BYTES: &str = "DELETE FROM games WHERE id IN (SELECT id FROM (SELECT id, SUM(bytes) OVER (ORDER BY finished_ms DESC, id ROWS UNBOUNDED PRECEDING) AS total FROM games) t WHERE total > $1)";
+
+/// Jobs after the cursor `$1` (a job id; none: from the newest), newest first, at most `$2` (the
+/// same SQL on both engines).
+pub(super) const JOBS_PAGE: &str =
+    "SELECT info, status, error, started_ms, finished_ms, id FROM jobs
+     WHERE $1::text IS NULL
+        OR created_ms < (SELECT created_ms FROM jobs WHERE id = $1)
+        OR (created_ms = (SELECT created_ms FROM jobs WHERE id = $1) AND id > $1)
+     ORDER BY created_ms DESC, id LIMIT $2";
 
 fn job_columns(r: &rusqlite::Row<'_>) -> rusqlite::Result<JobColumns> {
     Ok(JobColumns {
@@ -253,15 +284,15 @@ impl SqliteDb {
     }
 
     pub fn totals(&self) -> Result<Totals> {
-        let (jobs, policies, games): (i64, i64, i64) = self.conn().query_row(
-            "SELECT (SELECT COUNT(*) FROM jobs), (SELECT COUNT(*) FROM policies), (SELECT COUNT(*) FROM games)",
-            [],
-            |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
-        )?;
+        let (jobs, policies, games, queued): (i64, i64, i64, i64) =
+            self.conn().query_row(super::TOTALS, [], |r| {
+                Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?))
+            })?;
         Ok(Totals {
             jobs: jobs as u64,
             policies: policies as u64,
             games: games as u64,
+            queued: queued as u64,
         })
     }
 
@@ -284,7 +315,11 @@ impl SqliteDb {
             "DELETE FROM games WHERE id NOT IN (SELECT id FROM games ORDER BY finished_ms DESC, id LIMIT ?1)",
             [rule.keep as i64],
         )?;
-        Ok(old + over)
+        let heavy = c.execute(
+            PRUNE_BY_BYTES,
+            [i64::try_from(rule.max_bytes).unwrap_or(i64::MAX)],
+        )?;
+        Ok(old + over + heavy)
     }
 
     // ---- jobs ----
@@ -376,12 +411,16 @@ impl SqliteDb {
     }
 
     pub fn jobs(&self) -> Result<Vec<JobInfo>> {
+        self.jobs_page(usize::MAX, None)
+    }
+
+    pub fn jobs_page(&self, limit: usize, before: Option<&str>) -> Result<Vec<JobInfo>> {
         let c = self.conn();
-        let mut st = c.prepare(&format!(
-            "SELECT {JOB_COLUMNS} FROM jobs ORDER BY created_ms DESC, id"
-        ))?;
+        // SQLite reads `$1::text` as a column named `text`: the cast is PostgreSQL's.
+        let mut st = c.prepare_cached(&JOBS_PAGE.replace("$1::text", "$1"))?;
+        let limit = i64::try_from(limit).unwrap_or(i64::MAX);
         let rows: Vec<JobColumns> = st
-            .query_map([], job_columns)?
+            .query_map(params![before, limit], job_columns)?
             .collect::<std::result::Result<_, _>>()?;
         rows.into_iter()
             .map(|cols| {
@@ -773,11 +812,39 @@ impl SqliteDb {
         rows.map(|r| Ok(serde_json::from_str(&r?)?)).collect()
     }
 
+    /// Deletes a policy and its owner row. Never refused for lack of space: deleting is how
+    /// space comes back.
     pub fn delete_policy(&self, id: &str) -> Result<bool> {
+        let mut c = self.conn();
+        let tx = c.transaction()?;
+        let n = tx.execute("DELETE FROM policies WHERE id = ?1", [id])?;
+        tx.execute("DELETE FROM owners WHERE kind = 'policy' AND id = ?1", [id])?;
+        tx.commit()?;
+        Ok(n > 0)
+    }
+
+    pub fn set_owner(&self, kind: Owned, ids: &[String], hash: &str) -> Result<()> {
+        let mut c = self.conn();
+        let tx = c.transaction()?;
+        for id in ids {
+            tx.execute(
+                "INSERT INTO owners (kind, id, token_hash) VALUES (?1, ?2, ?3) ON CONFLICT (kind, id) DO UPDATE SET token_hash = excluded.token_hash",
+                params![kind.as_str(), id, hash],
+            )?;
+        }
+        tx.commit()?;
+        Ok(())
+    }
+
+    pub fn owner(&self, kind: Owned, id: &str) -> Result<Option<String>> {
         Ok(self
             .conn()
-            .execute("DELETE FROM policies WHERE id = ?1", [id])?
-            > 0)
+            .query_row(
+                "SELECT token_hash FROM owners WHERE kind = ?1 AND id = ?2",
+                params![kind.as_str(), id],
+                |r| r.get(0),
+            )
+            .optional()?)
     }
 
     // ---- games ----
@@ -1029,8 +1096,8 @@ fn write_games(
         .iter()
         .map(|(_, g)| {
             tx.execute(
-                "INSERT INTO games (id, finished_ms, info, record) VALUES (?1, ?2, ?3, ?4)",
-                params![g.id, g.finished_ms, g.info, g.record],
+                "INSERT INTO games (id, finished_ms, info, record, bytes) VALUES (?1, ?2, ?3, ?4, ?5)",
+                params![g.id, g.finished_ms, g.info, g.record, g.bytes()],
             )
             .map(|_| ())
             .map_err(|e| e.to_string())
@@ -1116,6 +1183,22 @@ impl Store for SqliteStore {
 
     async fn jobs(&self) -> Result<Vec<JobInfo>> {
         self.run(|d| d.jobs()).await
+    }
+
+    async fn jobs_page(&self, limit: usize, before: Option<&str>) -> Result<Vec<JobInfo>> {
+        let before = before.map(str::to_owned);
+        self.run(move |d| d.jobs_page(limit, before.as_deref()))
+            .await
+    }
+
+    async fn set_owner(&self, kind: Owned, ids: &[String], hash: &str) -> Result<()> {
+        let (ids, hash) = (ids.to_vec(), hash.to_owned());
+        self.run(move |d| d.set_owner(kind, &ids, &hash)).await
+    }
+
+    async fn owner(&self, kind: Owned, id: &str) -> Result<Option<String>> {
+        let id = id.to_owned();
+        self.run(move |d| d.owner(kind, &id)).await
     }
 
     async fn job_curve(&self, id: &str) -> Result<Option<JobCurve>> {
@@ -1322,6 +1405,7 @@ mod tests {
                 payoff: None,
                 source: proto::api::PolicySource::Upload,
                 parent: None,
+                claimed: false,
                 rules: 2,
                 created_ms: 5,
             };
@@ -1436,11 +1520,36 @@ mod tests {
         let rule = Retention {
             keep: 4,
             max_age_ms: 5,
+            max_bytes: u64::MAX,
         };
         assert_eq!(s.prune_games(rule, 1009).unwrap(), 6);
         let ids: Vec<String> = s.games(100).unwrap().into_iter().map(|g| g.id).collect();
         assert_eq!(ids, ["g-9", "g-8", "g-7", "g-6"]);
         assert_eq!(s.totals().unwrap().games, 4);
+        assert_eq!(s.prune_games(rule, 1009).unwrap(), 0);
+    }
+
+    #[test]
+    fn retention_by_bytes_keeps_the_newest_games_that_fit() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = SqliteDb::open(dir.path()).unwrap();
+        for k in 0..10 {
+            s.put_game(&game(&format!("g-{k}"), 1000 + k)).unwrap();
+        }
+        let one: i64 = s
+            .conn()
+            .query_row("SELECT bytes FROM games WHERE id = 'g-0'", [], |r| r.get(0))
+            .unwrap();
+        assert!(one > 100, "a game's bytes are counted: {one}");
+        // Room for three games and a half: the newest three stay.
+        let rule = Retention {
+            keep: 100,
+            max_age_ms: i64::MAX,
+            max_bytes: (one as u64) * 7 / 2,
+        };
+        assert_eq!(s.prune_games(rule, 1009).unwrap(), 7);
+        let ids: Vec<String> = s.games(100).unwrap().into_iter().map(|g| g.id).collect();
+        assert_eq!(ids, ["g-9", "g-8", "g-7"]);
         assert_eq!(s.prune_games(rule, 1009).unwrap(), 0);
     }
 
@@ -1462,7 +1571,8 @@ mod tests {
             Totals {
                 jobs: 0,
                 policies: 0,
-                games: 1
+                games: 1,
+                queued: 0,
             }
         );
         s.set_min_free(0);

@@ -34,7 +34,12 @@ pub struct StoreWriter {
     tx: mpsc::Sender<Write>,
     capacity: usize,
     full: AtomicU64,
+    /// The last write that failed: when, and why (for `/health`).
+    failed: Arc<LastFailure>,
 }
+
+/// The last failed write of the writer.
+pub type LastFailure = std::sync::Mutex<Option<(std::time::Instant, String)>>;
 
 /// At most this many writes are handed to one blocking call (games among them share one
 /// transaction, [`Store::put_games`]).
@@ -51,11 +56,13 @@ impl StoreWriter {
         tracker: &TaskTracker,
     ) -> Arc<Self> {
         let (tx, rx) = mpsc::channel(capacity.max(1));
-        tracker.spawn(run(storage, rx, delay, shutdown));
+        let failed = Arc::new(LastFailure::default());
+        tracker.spawn(run(storage, rx, delay, shutdown, failed.clone()));
         Arc::new(Self {
             tx,
             capacity: capacity.max(1),
             full: AtomicU64::new(0),
+            failed,
         })
     }
 
@@ -96,6 +103,21 @@ impl StoreWriter {
     pub fn waiting(&self) -> usize {
         self.capacity - self.tx.capacity()
     }
+
+    /// Why the last write failed, when it failed within `within` of `now`.
+    pub fn recent_failure(&self, now: std::time::Instant, within: Duration) -> Option<String> {
+        let f = self.failed.lock().unwrap_or_else(|e| e.into_inner());
+        f.as_ref()
+            .filter(|(at, _)| now.saturating_duration_since(*at) < within)
+            .map(|(_, why)| why.clone())
+    }
+}
+
+fn note_failure(failed: &LastFailure, outcome: &Result<(), StorageError>) {
+    if let Err(e) = outcome {
+        *failed.lock().unwrap_or_else(|e| e.into_inner()) =
+            Some((std::time::Instant::now(), e.to_string()));
+    }
 }
 
 async fn run(
@@ -103,6 +125,7 @@ async fn run(
     mut rx: mpsc::Receiver<Write>,
     delay: Option<Duration>,
     shutdown: CancellationToken,
+    failed: Arc<LastFailure>,
 ) {
     let mut batch = Vec::with_capacity(BATCH);
     loop {
@@ -129,12 +152,15 @@ async fn run(
                     replies.push(reply);
                 }
                 Write::Policy(item, reply) => {
-                    let _ = reply.send(storage.put_policies(std::slice::from_ref(&*item)).await);
+                    let outcome = storage.put_policies(std::slice::from_ref(&*item)).await;
+                    note_failure(&failed, &outcome);
+                    let _ = reply.send(outcome);
                 }
             }
         }
         if !games.is_empty() {
             for (reply, outcome) in replies.into_iter().zip(storage.put_games(games).await) {
+                note_failure(&failed, &outcome);
                 let _ = reply.send(outcome);
             }
         }

@@ -201,10 +201,11 @@ async fn failover(kills: usize, lease: f64) -> anyhow::Result<()> {
             took.as_secs_f64()
         );
         times.push(took.as_secs_f64());
-        let _ = territory_tests::post_to(
+        let _ = territory_tests::post_as(
             &base,
             &format!("/api/jobs/{}/cancel", j.id),
             serde_json::json!({}),
+            j.owner_token.as_deref().unwrap_or_default(),
         )
         .await;
     }

@@ -10,6 +10,11 @@
 //! reports its own gaps: the machine's floor, what no server can beat on it (`--floor-only` runs
 //! just that).
 //!
+//! With `--heavy H`, H of the hostile probe's sessions run beside them from another address
+//! (127.0.0.2): 8 Apollonius guards against 8 Apollonius invaders at speed 100 that never end,
+//! the most a client may ask for; the report then shows what the clients of a person's game
+//! feel beside them, and `/health`'s latency (asked every 20 ms through the window).
+//!
 //! The sessions play a scenario that lasts: the paper's arena and territory, a time limit of an
 //! hour, and guards (`--guards`) that never end the game within the run unless asked to:
 //! `still` guards are `straight` guards of speed 1e-6; `apollonius`, `straight` or `facl` guards
@@ -44,6 +49,8 @@ struct Args {
     /// 1: JSON states; 2: binary state frames (asked for with `hello`).
     protocol: u32,
     send_floor: bool,
+    /// Heavy machine sessions from another address beside the clients' games.
+    heavy: usize,
     /// The hidden writer half of `--send-floor`: N connections to accept.
     send_floor_writer: Option<usize>,
 }
@@ -75,6 +82,7 @@ fn parse_args() -> Args {
         overlay: false,
         protocol: 1,
         send_floor: false,
+        heavy: 0,
         send_floor_writer: None,
     };
     let mut it = std::env::args().skip(1);
@@ -95,6 +103,7 @@ fn parse_args() -> Args {
             "--overlay" => a.overlay = true,
             "--protocol" => a.protocol = v().parse().unwrap_or_else(|_| usage()),
             "--send-floor" => a.send_floor = true,
+            "--heavy" => a.heavy = v().parse().unwrap_or_else(|_| usage()),
             "--send-floor-writer" => {
                 a.send_floor_writer = Some(v().parse().unwrap_or_else(|_| usage()))
             }
@@ -109,6 +118,7 @@ fn parse_args() -> Args {
         || !(1.0..=3600.0).contains(&a.seconds)
         || !(1..=8).contains(&a.guard_count)
         || !(1..=2).contains(&a.protocol)
+        || a.heavy > 64
     {
         eprintln!("bounds: 1 to 5000 sessions, 1 to 3600 seconds, 1 to 8 guards, protocol 1 or 2");
         std::process::exit(2);
@@ -222,8 +232,10 @@ async fn start_server(
             "127.0.0.1:0",
             "--no-bootstrap",
             "--max-sessions",
-            &(args.sessions + 16).to_string(),
+            &(args.sessions + args.heavy + 16).to_string(),
             // Every client comes from 127.0.0.1.
+            "--max-sessions-per-address",
+            &(args.sessions.max(args.heavy) + 16).to_string(),
             "--max-connections-per-address",
             &(args.sessions + 16).to_string(),
             "--max-http-connections-per-address",
@@ -403,6 +415,22 @@ async fn run(args: Args) -> Result<()> {
         connected.load(Ordering::Relaxed),
         setup_start.elapsed().as_secs_f64()
     );
+    if args.heavy > 0 {
+        let hostile = reqwest::Client::builder()
+            .local_address(std::net::IpAddr::from([127, 0, 0, 2]))
+            .build()?;
+        for _ in 0..args.heavy {
+            let r = hostile
+                .post(format!("{base}/api/sessions"))
+                .json(&heavy_session())
+                .send()
+                .await?;
+            if r.status() != 201 {
+                bail!("a heavy session was refused: {}", r.text().await?);
+            }
+        }
+        println!("  {} heavy machine sessions from 127.0.0.2", args.heavy);
+    }
     // Let every session settle, then measure.
     tokio::time::sleep(Duration::from_secs(2)).await;
     let (cpu0, self0, t0) = (
@@ -414,6 +442,11 @@ async fn run(args: Args) -> Result<()> {
     measuring.store(true, Ordering::SeqCst);
     let floor_stop = Arc::new(AtomicBool::new(false));
     let floor = timer_floor(floor_stop.clone());
+    let health = tokio::spawn(health_latency(
+        http.clone(),
+        format!("{base}/health"),
+        Duration::from_secs_f64(args.seconds),
+    ));
     if args.train {
         // A training job runs through the measurement, on the server's job threads.
         let r = http
@@ -497,6 +530,15 @@ async fn run(args: Args) -> Result<()> {
         all_gaps.len()
     );
     print_floor(&floor.join().expect("the floor thread ends"));
+    let mut health = health.await?;
+    health.sort_by(f64::total_cmp);
+    println!(
+        "  /health every 20 ms: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms over {} calls",
+        percentile(&health, 0.5),
+        percentile(&health, 0.99),
+        health.last().copied().unwrap_or(f64::NAN),
+        health.len()
+    );
     println!(
         "  input to first state reflecting it: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms over {} probes",
         percentile(&all_lat, 0.5),
@@ -515,6 +557,39 @@ async fn run(args: Args) -> Result<()> {
         rss1 * 1024.0 / args.sessions as f64
     );
     Ok(())
+}
+
+/// Milliseconds of each `GET url`, one every 20 ms for `d`.
+async fn health_latency(http: reqwest::Client, url: String, d: Duration) -> Vec<f64> {
+    let end = Instant::now() + d;
+    let mut took = Vec::new();
+    while Instant::now() < end {
+        let t0 = Instant::now();
+        if let Ok(r) = http.get(&url).send().await
+            && r.bytes().await.is_ok()
+        {
+            took.push(t0.elapsed().as_secs_f64() * 1000.0);
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    took
+}
+
+/// The hostile probe's session: 8 Apollonius guards and 8 Apollonius invaders of speed 0.01,
+/// speed 100, a time limit of 1000 s and no capture radius: a game that never ends.
+fn heavy_session() -> Value {
+    let mut guards = Vec::new();
+    for k in 0..8 {
+        guards.push(json!({"role": "guard", "speed": 1.0,
+            "start": {"x": 2.0 + 3.0 * k as f64, "y": 3.0, "heading": 0.0},
+            "training_region": {"x": [0.0, 10.0], "y": [0.0, 10.0]}}));
+        guards.push(json!({"role": "invader", "speed": 0.01,
+            "start": {"x": 2.0 + 3.0 * k as f64, "y": 27.0, "heading": 0.0},
+            "training_region": {"x": [0.0, 10.0], "y": [20.0, 30.0]}}));
+    }
+    let scenario =
+        json!({"name": "heavy", "time_limit": 1000.0, "capture_radius": 0.0, "players": guards});
+    json!({"scenario": scenario, "speed": 100.0, "slots": vec![json!({"kind": "apollonius"}); 16]})
 }
 
 /// One client: reads every message, records gaps while measuring; a probe client also turns its

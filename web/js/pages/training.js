@@ -1,9 +1,10 @@
 //! Training: a form that starts a job, the list of jobs and of stored policies (`#/training`),
 //! and one job's live view (`#/job/ID`): progress, the mean payoff curve growing as the epochs
-//! finish, Cancel, the finished job's plots, and playing against the guards it learned.
+//! finish, Cancel (for a job this browser started: it holds the job's owner token), the
+//! finished job's plots, and playing against the guards it learned.
 
 import { h, replace, setText, fmt, fmtDate, errorBox } from '../dom.js';
-import { get, post, followJob, isFinalJob } from '../net.js';
+import { get, post, followJob, isFinalJob, mergeCurve, owned, refusalText } from '../net.js';
 import { href } from '../route.js';
 import { drawCurve, sizeCanvas } from '../render.js';
 import { playAgainstGuards, playAgainstPolicy } from '../play.js';
@@ -11,6 +12,27 @@ import { policyLabel } from './lobby.js';
 import { panelLine } from '../state.js';
 
 const REFRESH_MS = 2000;
+
+// The most points the server answers for one `/curve` call; a longer range comes thinned.
+const CURVE_CHUNK = 10000;
+
+/**
+ * A job's whole curve at one point per epoch. The page keeps a stride-1 copy because the event
+ * stream's patches are per epoch and must merge into it, and a thinned curve would drop epochs
+ * a patch later changes. So a curve longer than the server's 10000 points a call is asked for
+ * in ranges of 10000 epochs (a job has at most 200000 epochs: 20 calls at worst, when the page
+ * opens and once at the end), each merged in as a patch. Rejects with the ApiError of a call.
+ */
+export async function fetchCurve(id) {
+  let curve = { mean: [], stderr: [], first: 0, stride: 1, epochs: 0 };
+  for (let from = 0; from === 0 || from < curve.epochs; from += CURVE_CHUNK) {
+    const part = await get(`/api/jobs/${encodeURIComponent(id)}/curve?from=${from}&to=${from + CURVE_CHUNK}&points=${CURVE_CHUNK}`);
+    const merged = mergeCurve(curve, part);
+    if (!merged) throw new Error(`the server thinned epochs ${from} to ${from + CURVE_CHUNK} of the curve (stride ${part.stride})`);
+    curve = merged;
+  }
+  return curve;
+}
 
 // Progress counts trial-epochs: a 2 x 100 job is done at 200, so say what is counted.
 function progressText(job) {
@@ -71,6 +93,8 @@ export function mountTraining(root, _route, app) {
       const body = { scenario: scenarioSelect.value, trials: Number(trials.value), epochs: Number(epochs.value), seed: Number(seed.value) };
       if (label.value.trim()) body.label = label.value.trim();
       const job = await post('/api/jobs', body);
+      // The answer is the only one that shows the owner token, which cancelling asks for.
+      if (job.owner_token) owned.save('job', job.id, job.owner_token);
       location.hash = href('job', job.id);
     } catch (e) {
       replace(formError, errorBox(`The job could not be started: ${e.message}`));
@@ -132,7 +156,10 @@ export function mountTraining(root, _route, app) {
           row = { tr, cells };
           jobRows.set(job.id, row);
         }
-        setText(row.cells.name, job.label ? `${job.label} (${job.id})` : job.id);
+        // Jobs this browser started (it holds their owner tokens): the ones it may cancel.
+        const mine = owned.get('job', job.id) !== null;
+        row.tr.toggleAttribute('data-yours', mine);
+        setText(row.cells.name, `${job.label ? `${job.label} (${job.id})` : job.id}${mine ? ' · yours' : ''}`);
         setText(row.cells.scenario, job.scenario);
         setText(row.cells.status, job.status);
         replace(row.cells.progress, progressBar(job), ' ', progressText(job));
@@ -217,7 +244,11 @@ export function mountJob(root, route, app) {
   const progressEl = h('dd', { id: 'job-progress' }, '–');
   const payoffEl = h('dd', { id: 'job-payoff' }, '–');
   const optimalEl = h('dd', { id: 'job-optimal' }, '–');
+  // Cancel is offered only with the job's owner token, which only the browser that started the
+  // job holds; anyone else would only get the server's 403.
+  let ownerToken = owned.get('job', id);
   const cancel = h('button', { type: 'button', id: 'job-cancel', hidden: true }, 'Cancel');
+  const ownerNote = h('p', { class: 'hint', id: 'job-owner-note', hidden: true }, 'This browser did not start this job, so it cannot cancel it.');
   const message = h('div', { 'aria-live': 'polite' });
   const canvas = h('canvas', { id: 'job-curve', role: 'img', 'aria-label': 'Mean test payoff per epoch, with the optimal payoff as a dashed line' });
   const curveBox = h('div', { class: 'curve' }, canvas);
@@ -243,6 +274,7 @@ export function mountJob(root, route, app) {
         optimalEl,
       ),
       cancel,
+      ownerNote,
       message,
     ),
     h('section', { class: 'card' }, h('h2', {}, 'Mean test payoff per epoch'), h('p', { class: 'hint' }, 'The mean over trials of each epoch’s test payoff, with one standard error as a band; the dashed line is the optimal payoff (every player Apollonius).'), curveBox),
@@ -254,11 +286,18 @@ export function mountJob(root, route, app) {
   cancel.addEventListener('click', async () => {
     cancel.disabled = true;
     try {
-      const j = await post(`/api/jobs/${encodeURIComponent(id)}/cancel`);
+      const j = await post(`/api/jobs/${encodeURIComponent(id)}/cancel`, {}, { owner: ownerToken });
       if (j && j.id) showJob(j);
     } catch (e) {
-      replace(message, errorBox(`The job could not be cancelled: ${e.message}`));
+      replace(message, errorBox(`The job could not be cancelled: ${refusalText(e, `job ${id}`)}`));
       cancel.disabled = false;
+      if (e.code === 'not_owner') {
+        // The server refused the token kept here: it can never cancel this job, so it is
+        // dropped and the button that cannot work goes.
+        owned.forget('job', id);
+        ownerToken = null;
+        if (job) showJob(job);
+      }
     }
   });
 
@@ -274,7 +313,8 @@ export function mountJob(root, route, app) {
     setText(payoffEl, fmt(j.progress.mean_payoff));
     const optimal = j.summary?.optimal_payoff ?? curve?.optimal;
     setText(optimalEl, fmt(optimal));
-    cancel.hidden = isFinalJob(j.status);
+    cancel.hidden = isFinalJob(j.status) || !ownerToken;
+    ownerNote.hidden = isFinalJob(j.status) || Boolean(ownerToken);
     if (isFinalJob(j.status) && !shownFinal) {
       shownFinal = true;
       showFinal(j);
@@ -284,12 +324,8 @@ export function mountJob(root, route, app) {
 
   async function showFinal(j) {
     // The final curve, in case the stream ended before its last curve event.
-    get(`/api/jobs/${encodeURIComponent(id)}/curve`)
-      .then((c) => {
-        curve = c;
-        app.debug.curve = c;
-        dirty = true;
-      })
+    fetchCurve(id)
+      .then(setCurve)
       .catch(() => {});
     if (j.status === 'succeeded') {
       const s = j.summary;
@@ -397,17 +433,33 @@ export function mountJob(root, route, app) {
     );
   }
 
-  function onCurve(c) {
+  function setCurve(c) {
+    if (!alive) return;
     curve = c;
     app.debug.curve = c;
     if (Number.isFinite(c.optimal)) setText(optimalEl, fmt(c.optimal));
     dirty = true;
   }
 
-  Promise.all([get(`/api/jobs/${encodeURIComponent(id)}`), get(`/api/jobs/${encodeURIComponent(id)}/curve`).catch(() => null)])
+  /** A `curve` event: a patch of the epochs that changed, merged into the copy kept here. */
+  function onCurve(patch) {
+    // How many patches came (the tests look: after the first, each holds only what changed).
+    app.debug.curvePatches = (app.debug.curvePatches ?? 0) + 1;
+    const merged = mergeCurve(curve, patch);
+    if (merged) {
+      setCurve(merged);
+      return;
+    }
+    // Nothing to merge into (the page's fetch failed, say): the whole curve again.
+    fetchCurve(id)
+      .then(setCurve)
+      .catch(() => {});
+  }
+
+  Promise.all([get(`/api/jobs/${encodeURIComponent(id)}`), fetchCurve(id).catch(() => null)])
     .then(([j, c]) => {
       if (!alive) return;
-      if (c) onCurve(c);
+      if (c) setCurve(c);
       showJob(j);
       if (!isFinalJob(j.status)) {
         stopFollowing = followJob(id, {

@@ -123,6 +123,34 @@ impl Scenario {
         Ok(())
     }
 
+    /// The largest rule base a FACL player of this scenario has (its actor and its critic hold
+    /// one weight per rule).
+    pub fn max_rule_base(&self) -> usize {
+        let (guard, invader) = rule_bases(&self.spec);
+        let has = |r: Role| self.spec.players.iter().any(|p| p.role == r);
+        let g = if has(Role::Guard) { guard } else { 0.0 };
+        let i = if has(Role::Invader) { invader } else { 0.0 };
+        g.max(i) as usize
+    }
+
+    /// Refuses the scenario when a player's rule base would have more than `max` rules (a
+    /// server's bound on the memory, disk and time one request may ask for), naming
+    /// `facl.offset_sets`.
+    pub fn check_rules(&self, max: usize) -> Result<(), InvalidScenario> {
+        let rules = self.max_rule_base();
+        if rules > max {
+            let f = &self.spec.facl;
+            return Err(bad(
+                "facl.offset_sets",
+                format!(
+                    "with {} offset sets and {} angle sets a player's rule base has {rules} rules; this server allows at most {max}",
+                    f.offset_sets, f.angle_sets
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// How many guards an invader observes in this scenario (K, capped by the guards present).
     pub fn observed_guards(&self) -> usize {
         self.spec
@@ -333,24 +361,32 @@ fn validate(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
             ),
         ));
     }
-    let guards = s.players.iter().filter(|p| p.role == Role::Guard).count();
-    let k = f.invader_observed_guards.min(guards);
-    let rules = (f.offset_sets as f64).powi(2 * k as i32) * f.angle_sets as f64;
-    if rules > MAX_RULES as f64 {
+    let (guard, invader) = rule_bases(s);
+    if invader > MAX_RULES as f64 {
         return Err(bad(
             "facl",
-            format!("the invader's rule base would have {rules:.0} rules; at most {MAX_RULES}"),
+            format!("the invader's rule base would have {invader:.0} rules; at most {MAX_RULES}"),
         ));
     }
-    let distance = i32::from(f.guard_inputs == proto::GuardInputs::Distance);
-    let rules = (f.offset_sets as f64).powi(2 + distance) * f.angle_sets as f64;
-    if rules > MAX_RULES as f64 {
+    if guard > MAX_RULES as f64 {
         return Err(bad(
             "facl",
-            format!("a guard's rule base would have {rules:.0} rules; at most {MAX_RULES}"),
+            format!("a guard's rule base would have {guard:.0} rules; at most {MAX_RULES}"),
         ));
     }
     Ok(())
+}
+
+/// The rules of a guard's and of an invader's rule base (as f64: a hostile spec may ask for
+/// more than any integer holds): one set of each input's partition per rule.
+fn rule_bases(s: &ScenarioSpec) -> (f64, f64) {
+    let f = &s.facl;
+    let guards = s.players.iter().filter(|p| p.role == Role::Guard).count();
+    let k = f.invader_observed_guards.min(guards);
+    let invader = (f.offset_sets as f64).powi(2 * k as i32) * f.angle_sets as f64;
+    let distance = i32::from(f.guard_inputs == proto::GuardInputs::Distance);
+    let guard = (f.offset_sets as f64).powi(2 + distance) * f.angle_sets as f64;
+    (guard, invader)
 }
 
 fn validate_player(s: &ScenarioSpec, i: usize, p: &PlayerSpec) -> Result<(), InvalidScenario> {

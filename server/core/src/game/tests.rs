@@ -417,3 +417,28 @@ fn a_server_bounds_the_steps_of_an_episode_and_the_players_naming_the_field() {
     assert!(sc.check_players(3).is_ok());
     assert_eq!(sc.check_players(2).unwrap_err().field, "players");
 }
+
+#[test]
+fn the_rule_base_a_scenario_asks_for_is_counted_and_bounded() {
+    // The paper's: 10 angle sets and 7 offset sets; its invader 10 x 7^4, a guard 10 x 7^2.
+    let paper = Scenario::new(spec("paper-two-guards")).unwrap();
+    assert_eq!(paper.max_rule_base(), 24_010);
+    assert!(paper.check_rules(24_010).is_ok());
+    let e = paper.check_rules(24_009).unwrap_err();
+    assert_eq!(e.field, "facl.offset_sets");
+    assert!(e.reason.contains("24010"), "{e}");
+    // One guard: the invader observes one guard, 10 x 7^2.
+    assert_eq!(
+        Scenario::new(spec("paper-one-guard"))
+            .unwrap()
+            .max_rule_base(),
+        490
+    );
+    // The probe's 35 offset sets: 10 x 35^4 = 15,006,250 rules, under the core's ceiling but far
+    // over a server's 100,000.
+    let mut s = spec("paper-two-guards");
+    s.facl.offset_sets = 35;
+    let big = Scenario::new(s).unwrap();
+    assert_eq!(big.max_rule_base(), 15_006_250);
+    assert!(big.check_rules(100_000).is_err());
+}
