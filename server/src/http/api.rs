@@ -254,19 +254,28 @@ pub async fn get_session(
     }
 }
 
+/// The session `id` of this node; for one another node owns, 421 `wrong_node` naming it (410
+/// once lost, 404 when unknown).
+async fn local_session(
+    s: &AppState,
+    id: &str,
+) -> Result<std::sync::Arc<crate::sessions::SessionHandle>, ApiError> {
+    match s.sessions.get(id) {
+        Some(h) => Ok(h),
+        None => Err(super::ws::elsewhere(s, id).await),
+    }
+}
+
 /// Ends a session and closes its sockets: its owner's (or the operator's) token only.
 #[utoipa::path(delete, path = "/api/sessions/{id}", tag = "sessions", params(("id" = String, Path)),
     security(("owner_token" = [])),
-    responses((status = 204), (status = 403, body = proto::api::ErrorBody, description = "`not_owner`"), (status = 404, body = proto::api::ErrorBody)))]
+    responses((status = 204), (status = 403, body = proto::api::ErrorBody, description = "`not_owner`"), (status = 404, body = proto::api::ErrorBody), (status = 410, body = proto::api::ErrorBody, description = "the session was lost with its node"), (status = 421, body = proto::api::ErrorBody, description = "`wrong_node`: another node owns it (`owner_url`)")))]
 pub async fn delete_session(
     State(s): State<AppState>,
     bearer: Bearer,
     Path(id): Path<String>,
 ) -> Result<StatusCode, ApiError> {
-    let h = s
-        .sessions
-        .get(&id)
-        .ok_or_else(|| ApiError::not_found(format!("no live session {id} on this node")))?;
+    let h = local_session(&s, &id).await?;
     authorize(&s, &format!("session {id}"), Some(&h.owner), &bearer)?;
     s.sessions.remove(&id);
     Ok(StatusCode::NO_CONTENT)
@@ -274,16 +283,13 @@ pub async fn delete_session(
 
 /// Starts an ended game again from the test starts.
 #[utoipa::path(post, path = "/api/sessions/{id}/rematch", tag = "sessions", params(("id" = String, Path)),
-    responses((status = 200, body = SessionInfo), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody),
+    responses((status = 200, body = SessionInfo), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody), (status = 410, body = proto::api::ErrorBody, description = "the session was lost with its node"), (status = 421, body = proto::api::ErrorBody, description = "`wrong_node`: another node owns it (`owner_url`)"),
               (status = 429, body = proto::api::ErrorBody, description = "`rematch_rate`, with Retry-After")))]
 pub async fn rematch(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<SessionInfo>, ApiError> {
-    let h = s
-        .sessions
-        .get(&id)
-        .ok_or_else(|| ApiError::not_found(format!("no live session {id}")))?;
+    let h = local_session(&s, &id).await?;
     h.rematch().await?;
     Ok(Json(h.info()))
 }
@@ -291,7 +297,7 @@ pub async fn rematch(
 /// Stores the current policy of a `facl` slot (with what it learned while playing).
 #[utoipa::path(post, path = "/api/sessions/{id}/slots/{slot}/policy", tag = "sessions", params(("id" = String, Path), ("slot" = usize, Path)),
     responses((status = 201, body = SavedPolicy), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody),
-              (status = 403, body = proto::api::ErrorBody, description = "`not_owner`"),
+              (status = 403, body = proto::api::ErrorBody, description = "`not_owner`"), (status = 410, body = proto::api::ErrorBody, description = "the session was lost with its node"), (status = 421, body = proto::api::ErrorBody, description = "`wrong_node`: another node owns it (`owner_url`)"),
               (status = 429, body = proto::api::ErrorBody, description = "`policy_quota`, with Retry-After"),
               (status = 507, body = proto::api::ErrorBody, description = "`insufficient_storage`, with Retry-After")),
     security(("owner_token" = [])))]
@@ -301,10 +307,7 @@ pub async fn save_slot_policy(
     bearer: Bearer,
     Path((id, slot)): Path<(String, usize)>,
 ) -> Result<(StatusCode, Json<SavedPolicy>), ApiError> {
-    let h = s
-        .sessions
-        .get(&id)
-        .ok_or_else(|| ApiError::not_found(format!("no live session {id}")))?;
+    let h = local_session(&s, &id).await?;
     authorize(&s, &format!("session {id}"), Some(&h.owner), &bearer)?;
     take_policy_quota(&s, ip, 1)?;
     let policy = h.save_policy(slot).await?;
@@ -325,19 +328,23 @@ pub struct PageQuery {
 }
 
 impl PageQuery {
-    /// The page size; 400 `bad_query` unless a whole number from 1 to 1000.
     fn limit(&self) -> Result<usize, ApiError> {
-        match self.limit.as_deref() {
-            None => Ok(50),
-            Some(l) => match l.parse::<usize>() {
-                Ok(n @ 1..=1000) => Ok(n),
-                _ => Err(ApiError::new(
-                    StatusCode::BAD_REQUEST,
-                    ErrorCode::BadQuery,
-                    format!("limit must be a whole number from 1 to 1000, got {l:?}"),
-                )),
-            },
-        }
+        page_limit(self.limit.as_deref())
+    }
+}
+
+/// A listing's page size: 50 by default; 400 `bad_query` unless a whole number from 1 to 1000.
+fn page_limit(limit: Option<&str>) -> Result<usize, ApiError> {
+    match limit {
+        None => Ok(50),
+        Some(l) => match l.parse::<usize>() {
+            Ok(n @ 1..=1000) => Ok(n),
+            _ => Err(ApiError::new(
+                StatusCode::BAD_REQUEST,
+                ErrorCode::BadQuery,
+                format!("limit must be a whole number from 1 to 1000, got {l:.40?}"),
+            )),
+        },
     }
 }
 
@@ -870,22 +877,12 @@ pub struct GamesQuery {
 }
 
 /// Finished games, newest first.
-#[utoipa::path(get, path = "/api/games", tag = "games", params(GamesQuery), responses((status = 200, body = Vec<GameInfo>), (status = 400, body = proto::api::ErrorBody)))]
+#[utoipa::path(get, path = "/api/games", tag = "games", params(GamesQuery), responses((status = 200, body = Vec<GameInfo>), (status = 400, body = proto::api::ErrorBody, description = "`bad_query`")))]
 pub async fn list_games(
     State(s): State<AppState>,
     Query(q): Query<GamesQuery>,
 ) -> Result<Json<Vec<GameInfo>>, ApiError> {
-    let limit = match q.limit.as_deref() {
-        None => 50,
-        Some(l) => match l.parse::<usize>() {
-            Ok(n @ 1..=1000) => n,
-            _ => {
-                return Err(ApiError::bad_request(format!(
-                    "limit must be a whole number from 1 to 1000, got {l:?}"
-                )));
-            }
-        },
-    };
+    let limit = page_limit(q.limit.as_deref())?;
     Ok(Json(s.storage.games(limit).await?))
 }
 

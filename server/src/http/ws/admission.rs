@@ -72,10 +72,10 @@ pub(super) fn admit(
         })
 }
 
-/// The answer to an upgrade for a session this node does not hold: 421 `wrong_node` with the
-/// owner's URL when another node publishes it (browsers do not follow redirects on upgrades),
-/// else 404.
-pub(super) async fn elsewhere(app: &AppState, id: &str) -> ApiError {
+/// The answer to a request (an upgrade, a delete, a slot save, a rematch) for a session this
+/// node does not hold: 421 `wrong_node` with the owner's URL when another node publishes it
+/// (browsers do not follow redirects on upgrades), 410 once it is lost, else 404.
+pub(crate) async fn elsewhere(app: &AppState, id: &str) -> ApiError {
     let missing = || ApiError::not_found(format!("no live session {id}"));
     match app.storage.session(id).await {
         Ok(Some((row, false))) if row.info.node != app.sessions.node().name => {

@@ -3,6 +3,7 @@
 //! the other is stopped and the slot is released.
 
 mod admission;
+pub(crate) use admission::elsewhere;
 mod reader;
 mod writer;
 
