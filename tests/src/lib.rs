@@ -111,6 +111,10 @@ impl TestServer {
         cfg.sessions.max_sessions_per_address = usize::MAX;
         cfg.sessions.machine_steps_per_second = u64::MAX;
         cfg.sessions.machine_steps_per_second_per_address = u64::MAX;
+        // Machine sessions at the normal priority: at the lowest, the machine-only games of a
+        // test wait for whatever else the machine runs (other tests, a build), and a test that
+        // waits for them to end would be at its mercy. tests/heavy.rs runs them as served.
+        cfg.sessions.machine_nice = 0;
         cfg.http.max_event_streams_per_address = usize::MAX;
         tune(&mut cfg);
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
@@ -191,6 +195,44 @@ pub async fn post_to(base: &str, path: &str, body: serde_json::Value) -> reqwest
         .send()
         .await
         .expect("the server answers")
+}
+
+/// A client whose requests come from `ip` (an address of 127.0.0.0/8, all of which are this
+/// machine's): another client as the server's per-address budgets see it.
+pub fn client_from(ip: [u8; 4]) -> reqwest::Client {
+    reqwest::Client::builder()
+        .local_address(std::net::IpAddr::from(ip))
+        .build()
+        .expect("a client bound to a loopback address")
+}
+
+/// `GET /api/sessions/{id}` of `s`.
+pub async fn session_info(s: &TestServer, id: &str) -> proto::api::SessionInfo {
+    reqwest::get(s.url(&format!("/api/sessions/{id}")))
+        .await
+        .expect("the server answers")
+        .json()
+        .await
+        .expect("a SessionInfo")
+}
+
+/// The status, JSON error body and `Retry-After` of an error answer; panics unless the body is
+/// JSON.
+pub async fn error_of(r: reqwest::Response) -> (u16, proto::api::ErrorBody, Option<String>) {
+    let status = r.status().as_u16();
+    let retry = r
+        .headers()
+        .get("retry-after")
+        .and_then(|v| v.to_str().ok())
+        .map(str::to_owned);
+    let ct = r
+        .headers()
+        .get("content-type")
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("")
+        .to_owned();
+    assert!(ct.starts_with("application/json"), "an error as {ct}");
+    (status, r.json().await.expect("a JSON error"), retry)
 }
 
 /// `POST {base}{path}` with a JSON body and `Authorization: Bearer token`.

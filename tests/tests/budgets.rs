@@ -4,11 +4,9 @@
 use std::time::{Duration, Instant};
 
 use futures_util::StreamExt;
-use proto::api::{
-    ErrorBody, Health, JobInfo, JobStatus, SessionCreated, SessionInfo, SessionStatus,
-};
+use proto::api::{Health, JobInfo, JobStatus, SessionCreated, SessionInfo, SessionStatus};
 use serde_json::{Value, json};
-use territory_tests::TestServer;
+use territory_tests::{TestServer, client_from, error_of};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio_tungstenite::tungstenite::Message;
 
@@ -42,23 +40,6 @@ fn bots(n: usize) -> Value {
     json!(vec![json!({"kind": "apollonius"}); n])
 }
 
-async fn error_of(r: reqwest::Response) -> (u16, ErrorBody, Option<String>) {
-    let status = r.status().as_u16();
-    let retry = r
-        .headers()
-        .get("retry-after")
-        .and_then(|v| v.to_str().ok())
-        .map(str::to_owned);
-    let ct = r
-        .headers()
-        .get("content-type")
-        .and_then(|v| v.to_str().ok())
-        .unwrap_or("")
-        .to_owned();
-    assert!(ct.starts_with("application/json"), "error as {ct}");
-    (status, r.json().await.expect("a JSON error"), retry)
-}
-
 /// Sends `bytes` on a fresh connection and reads what comes back until the server closes it or
 /// `wait` passes; the text, and whether the server closed.
 async fn raw(addr: std::net::SocketAddr, bytes: &[u8], wait: Duration) -> (String, bool) {
@@ -84,12 +65,7 @@ async fn read_until_closed(c: &mut tokio::net::TcpStream, wait: Duration) -> (St
 }
 
 async fn session(s: &TestServer, id: &str) -> SessionInfo {
-    reqwest::get(s.url(&format!("/api/sessions/{id}")))
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap()
+    territory_tests::session_info(s, id).await
 }
 
 /// Waits until the machine-only session `id` has played `games` games and ended.
@@ -1058,14 +1034,6 @@ async fn two_hundred_games_stored_at_once_leave_other_sessions_ticking() {
 
 // ---- the budgets of ownership's round: sessions per address, the machine budget, rules,
 // listings, event streams, disk by bytes, hosts ----
-
-/// A client whose requests come from `ip` (an address of 127.0.0.0/8).
-fn client_from(ip: [u8; 4]) -> reqwest::Client {
-    reqwest::Client::builder()
-        .local_address(std::net::IpAddr::from(ip))
-        .build()
-        .unwrap()
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn one_address_may_hold_only_so_many_sessions() {

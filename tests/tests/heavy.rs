@@ -6,9 +6,9 @@
 use std::time::{Duration, Instant};
 
 use futures_util::StreamExt;
-use proto::api::{SessionCreated, SessionInfo};
+use proto::api::SessionCreated;
 use serde_json::{Value, json};
-use territory_tests::TestServer;
+use territory_tests::{TestServer, client_from, session_info as session};
 use tokio_tungstenite::tungstenite::Message;
 
 type Ws =
@@ -16,23 +16,6 @@ type Ws =
 
 fn bots(n: usize) -> Value {
     json!(vec![json!({"kind": "apollonius"}); n])
-}
-
-/// A client whose requests come from `ip` (an address of 127.0.0.0/8).
-fn client_from(ip: [u8; 4]) -> reqwest::Client {
-    reqwest::Client::builder()
-        .local_address(std::net::IpAddr::from(ip))
-        .build()
-        .unwrap()
-}
-
-async fn session(s: &TestServer, id: &str) -> SessionInfo {
-    reqwest::get(s.url(&format!("/api/sessions/{id}")))
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap()
 }
 
 /// The paper's game with guards that hardly move and no capture: the person's game lasts.
@@ -112,6 +95,7 @@ async fn twenty_heavy_machine_sessions_leave_a_human_game_on_time_and_health_qui
         c.sessions.machine_steps_per_second = defaults.machine_steps_per_second;
         c.sessions.machine_steps_per_second_per_address =
             defaults.machine_steps_per_second_per_address;
+        c.sessions.machine_nice = defaults.machine_nice;
     })
     .await;
     // A person's long game: Apollonius guards, the player invader, no countdown.

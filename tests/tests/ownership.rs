@@ -24,15 +24,8 @@ async fn start(dir: &std::path::Path) -> TestServer {
 
 /// The status and error body of a refusal, asserting it is JSON.
 async fn refusal(r: reqwest::Response) -> (u16, ErrorBody) {
-    let status = r.status().as_u16();
-    let ct = r
-        .headers()
-        .get("content-type")
-        .and_then(|v| v.to_str().ok())
-        .unwrap_or("")
-        .to_owned();
-    assert!(ct.starts_with("application/json"), "a refusal as {ct}");
-    (status, r.json().await.expect("a JSON error"))
+    let (status, e, _) = territory_tests::error_of(r).await;
+    (status, e)
 }
 
 /// 403 `not_owner`, with a message that says what would be accepted.

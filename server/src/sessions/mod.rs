@@ -63,6 +63,10 @@ pub struct SessionConfig {
     /// person in it is never slowed, and never shares a tick loop with them.
     pub machine_steps_per_second: u64,
     pub machine_steps_per_second_per_address: u64,
+    /// The scheduling priority (nice, 0 to 19) of the machine shard's thread and of the thread
+    /// that computes those sessions' optimal payoffs: 19, the lowest, so that they take only
+    /// what every other thread leaves; 0 leaves them at the normal priority.
+    pub machine_nice: i32,
     /// A stored recording holds at most this many player-frames (frames x players): a longer
     /// game is stored at a coarser step.
     pub max_recording_points: usize,
@@ -100,6 +104,7 @@ impl Default for SessionConfig {
             max_sessions_per_address: 64,
             machine_steps_per_second: 400_000,
             machine_steps_per_second_per_address: 200_000,
+            machine_nice: 19,
             max_recording_points: 60_000,
             idle_timeout: Duration::from_secs(300),
             tick: Duration::from_millis(10),

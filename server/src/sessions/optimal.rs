@@ -27,6 +27,8 @@ pub struct OptimalPayoffs {
     cache: Mutex<(HashMap<String, f64>, VecDeque<String>)>,
     permits: Arc<Semaphore>,
     machines: Mutex<Option<std::sync::mpsc::Sender<Queued>>>,
+    /// The machine lane's priority (nice).
+    nice: i32,
 }
 
 /// Where an episode is computed.
@@ -48,12 +50,14 @@ struct Queued {
 }
 
 impl OptimalPayoffs {
-    /// At most `workers` episodes are computed at once on the blocking pool.
-    pub fn new(workers: usize) -> Arc<Self> {
+    /// At most `workers` episodes are computed at once on the blocking pool; the machine lane
+    /// runs at `nice`.
+    pub fn new(workers: usize, nice: i32) -> Arc<Self> {
         Arc::new(Self {
             cache: Mutex::new((HashMap::new(), VecDeque::new())),
             permits: Arc::new(Semaphore::new(workers.max(1))),
             machines: Mutex::new(None),
+            nice,
         })
     }
 
@@ -70,10 +74,11 @@ impl OptimalPayoffs {
         };
         let (tx, rx) = std::sync::mpsc::channel::<Queued>();
         let me = Arc::downgrade(self);
+        let nice = self.nice;
         let started = std::thread::Builder::new()
             .name("territory-optimal".into())
             .spawn(move || {
-                super::shard::lower_priority();
+                super::shard::lower_priority(nice);
                 while let Ok(q) = rx.recv() {
                     if q.cancel.is_cancelled() {
                         continue;
@@ -214,9 +219,20 @@ mod tests {
     use super::*;
     use crate::game::builtin;
 
+    /// `s` with players that hardly move and no capture: an episode of 10^5 steps.
+    fn endless(s: &Scenario) -> Scenario {
+        let mut long = s.spec().clone();
+        long.time_limit = 1000.0;
+        long.capture_radius = 0.0;
+        for p in &mut long.players {
+            p.speed = 1e-3;
+        }
+        Scenario::new(long).unwrap()
+    }
+
     #[tokio::test]
     async fn computed_once_then_cached_and_cancellable() {
-        let o = OptimalPayoffs::new(1);
+        let o = OptimalPayoffs::new(1, 19);
         let tracker = TaskTracker::new();
         let s = Scenario::new(builtin("paper-two-guards").unwrap()).unwrap();
         let v = o
@@ -234,13 +250,7 @@ mod tests {
             v
         );
         // Not cached and cancelled: nothing arrives, and the worker is free again.
-        let mut long = s.spec().clone();
-        long.time_limit = 1000.0;
-        long.capture_radius = 0.0;
-        for p in &mut long.players {
-            p.speed = 1e-3;
-        }
-        let long = Scenario::new(long).unwrap();
+        let long = endless(&s);
         for lane in [Lane::Live, Lane::Machines] {
             assert!(
                 o.compute(&long, lane, cancelled.clone(), &tracker)
@@ -258,7 +268,7 @@ mod tests {
 
     #[tokio::test]
     async fn the_machine_lane_computes_the_same_payoff_and_stops_when_cancelled() {
-        let o = OptimalPayoffs::new(1);
+        let o = OptimalPayoffs::new(1, 19);
         let tracker = TaskTracker::new();
         let s = Scenario::new(builtin("paper-two-guards").unwrap()).unwrap();
         let v = o
@@ -267,13 +277,7 @@ mod tests {
             .unwrap();
         assert!((v - 5.17).abs() < 0.05, "{v}");
         // A long episode cancelled while it runs gives nothing, and the lane goes on.
-        let mut long = s.spec().clone();
-        long.time_limit = 1000.0;
-        long.capture_radius = 0.0;
-        for p in &mut long.players {
-            p.speed = 1e-3;
-        }
-        let long = Scenario::new(long).unwrap();
+        let long = endless(&s);
         let cancel = CancellationToken::new();
         let rx = o.compute(&long, Lane::Machines, cancel.clone(), &tracker);
         tokio::time::sleep(std::time::Duration::from_millis(50)).await;

@@ -46,13 +46,14 @@ impl Sessions {
             storage,
             node,
             writer,
-            optimal: optimal::OptimalPayoffs::new(cfg.optimal_workers),
+            optimal: optimal::OptimalPayoffs::new(cfg.optimal_workers, cfg.machine_nice),
             shards: shard::Shards::start(
                 cfg.shards,
                 cfg.tick,
                 shard::MachineBudget {
                     per_second: cfg.machine_steps_per_second,
                     per_address: cfg.machine_steps_per_second_per_address,
+                    nice: cfg.machine_nice,
                 },
                 shutdown.clone(),
                 &tracker,

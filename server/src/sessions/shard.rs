@@ -27,11 +27,13 @@ pub(super) struct Shards {
     next: AtomicUsize,
 }
 
-/// Player-steps a second the machine shard's sessions may take: in all, and per address.
+/// Player-steps a second the machine shard's sessions may take: in all, and per address; and
+/// the priority its thread runs at.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct MachineBudget {
     pub per_second: u64,
     pub per_address: u64,
+    pub nice: i32,
 }
 
 impl Shards {
@@ -64,7 +66,7 @@ impl Shards {
         let spawned = std::thread::Builder::new()
             .name("territory-machines".into())
             .spawn(move || {
-                lower_priority();
+                lower_priority(budget.nice);
                 match tokio::runtime::Builder::new_current_thread()
                     .enable_all()
                     .build()
@@ -100,13 +102,19 @@ impl Shards {
     }
 }
 
-/// The machine shard's thread yields the cores to every other thread of the process: the
-/// lowest priority (nice 19), where the operating system allows it.
-pub(super) fn lower_priority() {
+/// The calling thread yields the cores to every other thread of the process: `nice` (19, the
+/// lowest priority, for the machine shard), where the operating system allows it; 0 leaves it
+/// as it is.
+pub(super) fn lower_priority(nice: i32) {
     #[cfg(target_os = "linux")]
-    if let Err(e) = rustix::process::setpriority_process(Some(rustix::thread::gettid()), 19) {
-        tracing::warn!(error = %e, "the machine shard runs at the normal priority");
+    if nice > 0
+        && let Err(e) =
+            rustix::process::setpriority_process(Some(rustix::thread::gettid()), nice.min(19))
+    {
+        tracing::warn!(error = %e, "the machine sessions run at the normal priority");
     }
+    #[cfg(not(target_os = "linux"))]
+    let _ = nice;
 }
 
 /// The share of its speed each session of the machine shard may run at this tick: with
@@ -215,6 +223,7 @@ mod tests {
         let budget = MachineBudget {
             per_second: 400_000,
             per_address: 200_000,
+            nice: 19,
         };
         // Two sessions of 3 players at speed 100: 600 player-steps a tick, 60,000 a second.
         let p = paces(&[(300.0, ip(1)), (300.0, ip(2))], budget, 100.0);
@@ -226,6 +235,7 @@ mod tests {
         let budget = MachineBudget {
             per_second: 400_000,
             per_address: 200_000,
+            nice: 19,
         };
         // The probe: 20 sessions of 16 players at speed 100 from one address (1600 player-steps
         // a tick each, 3.2 million a second), beside one small session of another address.
@@ -248,6 +258,7 @@ mod tests {
         let budget = MachineBudget {
             per_second: 1,
             per_address: 1,
+            nice: 19,
         };
         assert_eq!(paces(&[(0.0, ip(1))], budget, 100.0), [1.0]);
         assert!(paces(&[], budget, 100.0).is_empty());
