@@ -321,6 +321,7 @@ pub async fn save_slot_policy(
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 pub struct PageQuery {
     /// How many, newest first (default 50, at most 1000).
+    #[param(value_type = Option<u32>, minimum = 1, maximum = 1000)]
     limit: Option<String>,
     /// The id of the last entry of the previous page: this page starts after it (the `next`
     /// link of the previous answer's `Link` header carries it).
@@ -498,11 +499,14 @@ pub async fn restart_job(
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 pub struct CurveQuery {
     /// The first epoch (0-based) of the range (default 0).
+    #[param(value_type = Option<u32>, minimum = 0)]
     from: Option<String>,
     /// The epoch after the last of the range (default: the end).
+    #[param(value_type = Option<u32>, minimum = 0)]
     to: Option<String>,
     /// Points at most (default 1000, at most 10000): a longer range is thinned to every k-th
     /// epoch (`stride` in the answer).
+    #[param(value_type = Option<u32>, minimum = 0, maximum = 10000)]
     points: Option<String>,
 }
 
@@ -873,6 +877,7 @@ pub async fn delete_policy(
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 pub struct GamesQuery {
     /// How many, newest first (default 50, at most 1000).
+    #[param(value_type = Option<u32>, minimum = 1, maximum = 1000)]
     limit: Option<String>,
 }
 
