@@ -46,6 +46,9 @@ pub fn bootstrap_request() -> CreateJob {
 /// How often the keeper checks that the default guards are there (and their policies exist).
 pub const KEEP_EVERY: std::time::Duration = std::time::Duration::from_secs(30);
 
+/// How soon the keeper tries again after an error (the store failing, say).
+pub const RETRY_AFTER: std::time::Duration = std::time::Duration::from_secs(2);
+
 /// Keeps `GET /api/policies/default` a learned guard pair for as long as the node runs: on a
 /// first start, and whenever the pair is gone (its job failed or was cancelled by the operator,
 /// or one of its policies was deleted), it reuses a finished bootstrap job's best complete pair,
@@ -61,14 +64,18 @@ pub(crate) async fn keep_default_guards(
 ) {
     let mut quiet = first_start;
     loop {
-        if let Err(e) = ensure(&*store, &jobs, quiet, &shutdown).await {
-            tracing::error!(error = %e, "no default guards yet; trying again");
-        }
+        let next = match ensure(&*store, &jobs, quiet, &shutdown).await {
+            Ok(()) => KEEP_EVERY,
+            Err(e) => {
+                tracing::error!(error = %e, "no default guards yet; trying again");
+                RETRY_AFTER
+            }
+        };
         quiet = false;
         tokio::select! {
             _ = shutdown.cancelled() => return,
             _ = wake.notified() => {}
-            _ = tokio::time::sleep(KEEP_EVERY) => {}
+            _ = tokio::time::sleep(next) => {}
         }
     }
 }
@@ -211,7 +218,9 @@ async fn adopt(s: &dyn Store, job_id: &str) -> anyhow::Result<bool> {
             continue;
         }
         pair.sort_by_key(|p| p.slot);
-        let measured = measure(s, &scenario, &pair).await?;
+        let Some(measured) = measure(s, &scenario, &pair).await? else {
+            continue;
+        };
         // Chosen on the seeded starts: the test start is one start, and from it every pair of
         // a small job may let the optimal invader in (a tie at 0 that would say nothing).
         let key = (
@@ -257,7 +266,7 @@ async fn measure(
     s: &dyn Store,
     scenario: &Scenario,
     pair: &[PolicyInfo],
-) -> anyhow::Result<GuardsPanel> {
+) -> anyhow::Result<Option<GuardsPanel>> {
     let mut ids = pair.iter();
     let choice: Vec<Controller> = scenario
         .players()
@@ -272,8 +281,13 @@ async fn measure(
             _ => Controller::Apollonius,
         })
         .collect();
-    let guards: Vec<Core> = crate::slots::setups(s, scenario, &choice, false)
-        .await?
+    let setups = match crate::slots::setups(s, scenario, &choice, false).await {
+        Ok(x) => x,
+        // Deleted since the pairs were listed: not a candidate any more.
+        Err(crate::slots::SlotsError::UnknownPolicy { .. }) => return Ok(None),
+        Err(e) => return Err(e.into()),
+    };
+    let guards: Vec<Core> = setups
         .iter()
         .enumerate()
         .map(|(slot, x)| x.controller(scenario, slot))
@@ -301,7 +315,7 @@ async fn measure(
     .await?;
     let row = |name: &str| report.rows.iter().find(|r| r.invader == name);
     let (opt, straight) = (row("apollonius"), row("straight"));
-    Ok(GuardsPanel {
+    Ok(Some(GuardsPanel {
         starts: PANEL_STARTS,
         seed: PANEL_SEED,
         test_vs_optimal: opt.and_then(|r| r.test_ratio),
@@ -309,7 +323,7 @@ async fn measure(
         test_vs_straight: straight.and_then(|r| r.test_ratio),
         vs_straight: straight.and_then(|r| r.starts.as_ref().and_then(|s| s.ratio)),
         robustness: report.robustness,
-    })
+    }))
 }
 
 /// The smaller of a pair's two ratios to optimal over the seeded starts (the test start left
