@@ -8,6 +8,7 @@ robustness. Used by docs/exploitability.sh and docs/robust.sh.
 Usage: docs/panel-summary.py DIR [LABEL]
 """
 import json
+import os
 import statistics as st
 import sys
 
@@ -15,7 +16,9 @@ run = sys.argv[1]
 label = sys.argv[2] if len(sys.argv) > 2 else run
 for frm in ["regions", "arena"]:
     rows = []
-    for t in range(10):
+    for t in range(100):
+        if not os.path.exists(f"{run}/panel-{t:02d}-{frm}.json"):
+            break
         with open(f"{run}/panel-{t:02d}-{frm}.json") as f:
             p = json.load(f)
         r = {x["invader"]: x for x in p["rows"]}

@@ -138,6 +138,40 @@ pub struct CreateSession {
     /// Default 3 with a human slot, 0 without.
     #[serde(default)]
     pub countdown: Option<f64>,
+    /// Where each game of the session starts: the scenario's test start (the default), or a
+    /// start drawn for each game, rematches included, from the training regions or across the
+    /// arena (as `territory eval --starts-from`).
+    #[serde(default)]
+    pub start: SessionStart,
+    /// The seed of the drawn starts: the same seed draws the same starts, game after game.
+    /// Without one the server picks one (the session's info says which).
+    #[serde(default)]
+    pub start_seed: Option<u64>,
+}
+
+/// Where a session's games start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum SessionStart {
+    /// The scenario's test start (the paper's), every game.
+    #[default]
+    Scenario,
+    /// A new start each game, every player in its training region.
+    Regions,
+    /// A new start each game across the whole arena: invaders far out, guards between the
+    /// territory and them.
+    Arena,
+}
+
+impl SessionStart {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SessionStart::Scenario => "scenario",
+            SessionStart::Regions => "regions",
+            SessionStart::Arena => "arena",
+        }
+    }
 }
 
 /// A slot of a session as reported by the API.
@@ -229,6 +263,15 @@ pub struct SessionInfo {
     /// without a person take more player-steps than the server's budget gives them.
     #[serde(default)]
     pub pace: f64,
+    /// Where its games start.
+    #[serde(default)]
+    pub start: SessionStart,
+    /// The seed its starts are drawn from (absent for `scenario` starts).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_seed: Option<u64>,
+    /// The current game's start, one per player in slot order (as a scenario's `start`).
+    #[serde(default)]
+    pub starts: Vec<crate::Pose>,
 }
 
 /// `POST /api/sessions/{id}/slots/{slot}/policy` answer: the slot's current policy, stored.
@@ -636,6 +679,12 @@ pub struct GuardsPanel {
     pub vs_straight: Option<f64>,
     /// The smallest of the four: the pair's robustness.
     pub robustness: Option<f64>,
+    /// Ratios to optimal over as many seeded starts across the arena (same seed), against the
+    /// Apollonius and the straight invader: how the pair holds from anywhere.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arena_vs_optimal: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arena_vs_straight: Option<f64>,
 }
 
 /// One player of a finished game.

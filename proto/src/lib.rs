@@ -21,8 +21,8 @@ pub use codes::ErrorCode;
 pub use eval::{EvalReport, PanelReport, PanelRow, StartResult, StartsFrom, Unstoppable};
 pub use policy::{InputPartition, PlayerPolicy, PolicyFile, PolicyOrigin};
 pub use scenario::{
-    AnglePartition, ApolloniusBoundary, ApolloniusSpec, ArenaRule, ArenaSpec, FaclSpec,
-    GuardInputs, PlayerSpec, Pose, RegionSpec, RewardSpec, Role, ScenarioSpec, TerminalValue,
-    TerritorySpec,
+    AnglePartition, ApolloniusBoundary, ApolloniusSpec, ArenaRule, ArenaSpec, FaclSpec, Frame,
+    FrameLengths, GuardInputs, PlayerSpec, Pose, RegionSpec, RewardSpec, Role, ScenarioSpec,
+    TerminalValue, TerritoryFrame, TerritorySpec,
 };
 pub use train::{Opponent, Outcome, OutcomeCounts, TrainPlan, TrainStarts, TrainSummary};

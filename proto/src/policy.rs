@@ -7,7 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::scenario::{AnglePartition, Role};
+use crate::scenario::{AnglePartition, Role, TerritoryFrame};
 
 /// The value of [`PolicyFile::format`].
 pub const POLICY_FORMAT: &str = "territory-policy";
@@ -60,6 +60,14 @@ pub struct PlayerPolicy {
     pub role: Role,
     /// The fuzzy partitions of the inputs, in input order.
     pub inputs: Vec<InputPartition>,
+    /// The frame it observes and steers in: absent, the paper's world frame; present, the
+    /// territory's, with what it observes there (its inputs then play in any scenario).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame: Option<TerritoryFrame>,
+    /// Trained with a teacher: the initial weight of the Apollonius heading blended into its
+    /// actions (decayed to zero over the run; the policy plays alone).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub teacher: Option<f64>,
     /// Actor consequents W, one per rule (mixed radix over the inputs, first input slowest).
     pub actor: Vec<f64>,
     /// Critic consequents zeta, one per rule.
@@ -77,4 +85,7 @@ pub enum InputPartition {
     Offset { sets: usize, range: f64 },
     /// A distance on [0, range], clamped outside.
     Distance { sets: usize, range: f64 },
+    /// An unsigned angle on [0, pi] (the territory frame's angle from the invader's bearing),
+    /// with sets at both ends.
+    Bearing { sets: usize },
 }

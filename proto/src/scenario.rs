@@ -278,6 +278,51 @@ pub enum GuardInputs {
     Distance,
 }
 
+/// In which frame a fuzzy controller observes the game and steers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum Frame {
+    /// The paper's: world-frame angles and offsets, and a world-frame heading.
+    #[default]
+    World,
+    /// The territory's: centred on the territory, its x-axis toward the invader the player
+    /// guards against (for an invader: toward itself), reflected so that the observing guard
+    /// (for an invader: the first guard it observes) lies on the positive side. The inputs are
+    /// distances to the territory and angles from the invader's bearing; the heading the
+    /// controller chooses is in that frame and is turned (and reflected) back before it is
+    /// applied. The game is the same under rotation about the territory and under reflection
+    /// across the territory-invader line, and so is such a player (walls aside).
+    Territory,
+}
+
+/// How the territory frame gives the guards' distances.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum FrameLengths {
+    /// As they are, on [0, the farthest corner of the arena from the territory's centre].
+    #[default]
+    Raw,
+    /// Divided by the invader's distance to the territory, on [0, 2]; the invader's own
+    /// distance stays raw.
+    Scaled,
+}
+
+/// What a controller in the territory frame observes, as a policy file records it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct TerritoryFrame {
+    /// Whether guards' distances are raw or scaled by the invader's.
+    #[serde(default)]
+    pub lengths: FrameLengths,
+    /// Whether a guard also observes its nearest fellow guard (its distance to the territory
+    /// and its signed angle from the invader's bearing), to coordinate.
+    #[serde(default)]
+    pub mates: bool,
+}
+
 /// What the TD target uses for the value of the next state when a step ends the episode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -329,9 +374,18 @@ pub struct FaclSpec {
     /// Offsets are fuzzified on [-offset_range, offset_range]; values outside are clamped.
     #[serde(default = "default_offset_range")]
     pub offset_range: f64,
-    /// What a guard observes.
+    /// What a guard observes in the world frame (the territory frame has its own inputs).
     #[serde(default)]
     pub guard_inputs: GuardInputs,
+    /// The frame every new controller observes and steers in.
+    #[serde(default)]
+    pub frame: Frame,
+    /// In the territory frame: raw or scaled distances.
+    #[serde(default)]
+    pub frame_lengths: FrameLengths,
+    /// In the territory frame: whether a guard observes its nearest fellow guard too.
+    #[serde(default)]
+    pub frame_mates: bool,
     /// How many of the nearest guards an invader observes (2 for the paper's 5-input invader).
     #[serde(default = "default_observed_guards")]
     pub invader_observed_guards: usize,
@@ -389,6 +443,9 @@ impl Default for FaclSpec {
             offset_sets: default_offset_sets(),
             offset_range: default_offset_range(),
             guard_inputs: GuardInputs::default(),
+            frame: Frame::default(),
+            frame_lengths: FrameLengths::default(),
+            frame_mates: false,
             invader_observed_guards: default_observed_guards(),
             terminal_value: TerminalValue::default(),
         }

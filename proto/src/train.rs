@@ -150,7 +150,7 @@ impl std::str::FromStr for TrainStarts {
 
 /// How the training episodes of a run are set up beyond the slots' controllers. The default is
 /// the paper's: every slot plays its own setup, from starts in the training regions.
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct TrainPlan {
@@ -162,6 +162,17 @@ pub struct TrainPlan {
     /// Where the training episodes start (the test episodes start from the test starts).
     #[serde(default)]
     pub starts_from: TrainStarts,
+    /// A teacher: the initial weight, in [0, 1], of the Apollonius heading blended into every
+    /// learning player's action in its training episodes, decayed linearly to zero over the
+    /// run (epoch e of E: teacher * (1 - e / E)), so that the final policy plays alone. 0 (the
+    /// default): none, as in the paper. Test episodes never have one.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    #[cfg_attr(feature = "openapi", schema(minimum = 0.0, maximum = 1.0))]
+    pub teacher: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 impl TrainPlan {
@@ -193,6 +204,7 @@ mod tests {
         let want = TrainPlan {
             opponents: vec![Opponent::Learner, Opponent::Apollonius, Opponent::Straight],
             starts_from: TrainStarts::Arena,
+            teacher: 0.0,
         };
         assert_eq!(job.plan, want);
         let back: CreateJob = serde_json::from_str(&serde_json::to_string(&job).unwrap()).unwrap();

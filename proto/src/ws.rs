@@ -82,6 +82,10 @@ pub struct Welcome {
     /// presented is used up).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reconnect: Option<String>,
+    /// The current game's start, one per player in slot order (the scenario's own test start
+    /// unless the session draws its starts; `scenario` says the same in its players' `start`).
+    #[serde(default)]
+    pub starts: Vec<crate::Pose>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -91,6 +95,9 @@ pub struct StatusMessage {
     /// Seconds left of the countdown, while counting down.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub countdown: Option<f64>,
+    /// A new game's start (after a rematch), one per player in slot order.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub starts: Option<Vec<crate::Pose>>,
 }
 
 /// One player in a `state`.

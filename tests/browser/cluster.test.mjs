@@ -86,6 +86,8 @@ describe('a game through the proxy of a cluster', { timeout: 240000 }, () => {
     page.on('websocket', (ws) => sockets.push(ws.url()));
     // The default guards are trained once for the cluster, by one of the nodes.
     await until(page, () => !document.querySelector('#play-invader').disabled, null, { timeout: 90000, what: 'the learned guards (about 20 s of training on a first start)' });
+    // The paper's start, from which down and right lead to the territory.
+    await page.check('#play-start-scenario');
     await page.click('#play-invader');
     await page.waitForURL(/#\/game\//);
     const welcome = await until(page, () => window.__territory.welcome, null, { what: 'the welcome message' });

@@ -35,6 +35,8 @@ test('firefox: the lobby, a game that moves, keys that steer', { skip: !existsSy
     const play = await page.waitForSelector('#play-invader:not([disabled])', { timeout: 90000 });
     mkdirSync(screenshotDir, { recursive: true });
     writeFileSync(join(screenshotDir, 'firefox-lobby.png'), await page.screenshot());
+    // The paper's start, where the invader's heading is 0 (a drawn start's is anything).
+    await page.click('#play-start-scenario');
     await play.click();
     await page.waitForFunction(() => window.__territory?.state?.status === 'running', { timeout: 20000 });
     const a = await page.$eval('#arena', (c) => c.toDataURL());

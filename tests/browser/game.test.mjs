@@ -31,8 +31,21 @@ describe('playing the invader', { timeout: 240000 }, () => {
     const defaults = await player.evaluate(() => window.__territory.defaultGuards);
     assert.equal(defaults.scenario, 'paper-two-guards');
     assert.equal(defaults.policies.length, 2);
-    // The lobby says how these guards fare against optimal and straight play.
-    assert.match(await player.textContent('#play-status'), /How they fare \(100 seeded starts\): an optimal invader is caught at \d+% .* straight for the territory at \d+%/);
+    // The lobby says how these guards fare against optimal and straight play, from the training
+    // regions and, when the server measured it, from anywhere in the arena.
+    const fare = await player.textContent('#play-status');
+    assert.match(fare, /How they fare \(100 seeded starts\): an optimal invader is caught at \d+% .* straight for the territory at \d+% \(from the training regions\)/);
+    if (defaults.panel.arena_vs_optimal != null && defaults.panel.arena_vs_straight != null) {
+      assert.match(fare, /, and at \d+% and \d+% from anywhere in the arena\./);
+    }
+    // Beside the button, where the game starts: three radio buttons, a new start each game first.
+    const choices = await player.$$eval('#play-start input[type="radio"]', (els) => els.map((e) => [e.value, e.checked, e.labels[0]?.textContent]));
+    assert.deepEqual(choices, [
+      ['scenario', false, 'the paper’s start'],
+      ['regions', true, 'a new start each game'],
+      ['arena', false, 'anywhere'],
+    ]);
+    assert.equal(await player.textContent('#play-start legend'), 'Where the game starts');
     // The scenario list and the sessions table are there too.
     await until(player, () => document.querySelectorAll('#custom-scenario option').length >= 2, null, { what: 'the scenarios' });
     await until(player, () => document.querySelectorAll('#custom-slots select').length === 3, null, { what: 'the slot controllers' });
@@ -41,6 +54,8 @@ describe('playing the invader', { timeout: 240000 }, () => {
   });
 
   test('"Play the invader" starts a game that moves on the canvas', async () => {
+    // The paper's start, where the tests below know the invader is: (5, 25), heading 0.
+    await player.check('#play-start-scenario');
     await player.click('#play-invader');
     await player.waitForURL(/#\/game\//);
     const welcome = await until(player, () => window.__territory.welcome, null, { what: 'the welcome message' });
@@ -50,6 +65,11 @@ describe('playing the invader', { timeout: 240000 }, () => {
     slot = welcome.you.slot;
     const slots = welcome.slots.map((s) => s.controller);
     assert.deepEqual(slots, ['facl', 'facl', 'human']);
+    const info = await (await fetch(`${server.base}/api/sessions/${sessionId}`)).json();
+    assert.equal(info.start, 'scenario');
+    assert.equal(info.start_seed, undefined);
+    assert.deepEqual(info.starts[slot], { x: 5, y: 25, heading: 0 });
+    assert.deepEqual(welcome.starts, info.starts);
     // The session's owner token, shown only in the creation answer, is kept in this browser.
     const kept = await player.evaluate(() => JSON.parse(localStorage.getItem('territory.owned') ?? '[]'));
     assert.deepEqual(kept.map((e) => [e.kind, e.id, /^[0-9a-f]{32}$/.test(e.token)]), [['session', sessionId, true]]);
@@ -187,7 +207,7 @@ describe('playing the invader', { timeout: 240000 }, () => {
     const ended = await player.evaluate(() => window.__territory.ended);
     assert.ok(['captured', 'reached'].includes(ended.outcome), ended.outcome);
     const text = await player.textContent('#outcome');
-    assert.match(text, new RegExp(`you reached ${ended.payoff.toFixed(2)}; optimal play reaches ${ended.optimal_payoff.toFixed(2)}`));
+    assert.match(text, new RegExp(`you reached ${ended.payoff.toFixed(2)}; optimal play from this start reaches ${ended.optimal_payoff.toFixed(2)}`));
     assert.equal(await player.textContent('#payoff'), ended.payoff.toFixed(2));
     assert.ok(ended.optimal_payoff > 4 && ended.optimal_payoff < 6.5, `optimal ${ended.optimal_payoff}`);
     await player.waitForSelector('#play-again');
@@ -272,5 +292,79 @@ describe('playing the invader', { timeout: 240000 }, () => {
     await until(player, () => ['countdown', 'running'].includes(window.__territory.status) && !window.__territory.ended, null, { what: 'the rematch' });
     assert.equal(await player.isHidden('#end'), true);
     assert.deepEqual(player.errors, []);
+  });
+
+  test('a game from anywhere in the arena is stored with its start and the optimal payoff from there', async () => {
+    // A start the server does not know is refused, naming the field.
+    const bad = await fetch(`${server.base}/api/sessions`, {
+      method: 'POST',
+      headers: { 'Content-Type': 'application/json' },
+      body: JSON.stringify({ scenario: 'paper-one-guard', start: 'nowhere' }),
+    });
+    assert.ok([400, 422].includes(bad.status), `status ${bad.status}`);
+    assert.match((await bad.json()).message, /start/);
+
+    const page = await openPage(browser, `${server.base}/`);
+    await until(page, () => !document.querySelector('#play-invader').disabled, null, { what: 'the learned guards' });
+    assert.equal(await page.isChecked('#play-start-regions'), true, 'a new start each game is the default');
+    await page.check('#play-start-arena');
+    await page.click('#play-invader');
+    await page.waitForURL(/#\/game\//);
+    const welcome = await until(page, () => window.__territory.welcome, null, { what: 'the welcome message' });
+    const id = welcome.session;
+    const me = welcome.you.slot;
+    const info = await (await fetch(`${server.base}/api/sessions/${id}`)).json();
+    assert.equal(info.start, 'arena');
+    assert.equal(typeof info.start_seed, 'number');
+    assert.equal(info.starts.length, 3);
+    // The welcome says the same start, in its own field and in its scenario's players.
+    assert.deepEqual(welcome.starts, info.starts);
+    assert.deepEqual(welcome.scenario.players.map((p) => p.start), info.starts);
+    assert.deepEqual(await page.evaluate(() => window.__territory.starts), info.starts);
+    const paper = await (await fetch(`${server.base}/api/scenarios/paper-two-guards`)).json();
+    assert.notDeepEqual(info.starts, paper.players.map((p) => p.start), 'not the paper\'s start');
+    assert.notDeepEqual(info.starts[me], paper.players[me].start, 'the invader starts elsewhere');
+    // The state sent on connect, before the countdown ends, stands there (32-bit floats).
+    const first = await until(page, () => window.__territory.state, null, { what: 'the first state' });
+    assert.equal(first.time, 0);
+    first.players.forEach((p, k) => {
+      assert.ok(Math.abs(p.x - info.starts[k].x) < 1e-4 && Math.abs(p.y - info.starts[k].y) < 1e-4, `slot ${k} at ${p.x}, ${p.y}, starts ${JSON.stringify(info.starts[k])}`);
+    });
+
+    // The pointer on the territory's centre: the invader heads straight there until it is caught
+    // or arrives. It starts at least 17 units from the centre (halfway from the territory's edge
+    // to the farthest corner), so arriving takes about 11 to 22 s at speed 1.3; a capture is sooner.
+    await until(page, () => window.__territory.status === 'running' && window.__territory.view, null, { timeout: 10000, what: 'the game to run' });
+    const [x, y] = await worldToPage(page, 22, 8);
+    await page.mouse.move(x, y);
+    await page.waitForSelector('#outcome', { timeout: 40000 });
+    const ended = await page.evaluate(() => window.__territory.ended);
+    assert.ok(['captured', 'reached'].includes(ended.outcome), ended.outcome);
+    const shownPayoff = await page.textContent('#payoff');
+    const shownOptimal = await page.textContent('#optimal-payoff');
+    assert.match(await page.textContent('#end'), /Optimal payoff from this start/);
+    assert.match(await page.textContent('#outcome'), new RegExp(`optimal play from this start reaches ${shownOptimal}`));
+    await screenshot(page, 'game-ended-arena');
+
+    // The stored game: the same payoffs, played from the session's start.
+    assert.ok(ended.game, `not stored: ${ended.not_stored}`);
+    const record = await (await fetch(`${server.base}/api/games/${ended.game}`)).json();
+    assert.equal(record.info.session, id);
+    assert.equal(record.info.optimal_payoff.toFixed(2), shownOptimal);
+    assert.equal(record.info.payoff.toFixed(2), shownPayoff);
+    assert.deepEqual(record.scenario.players.map((p) => p.start), info.starts);
+    record.trajectory.frames[0].forEach(([x, y], k) => {
+      assert.ok(Math.abs(x - info.starts[k].x) < 1e-4 && Math.abs(y - info.starts[k].y) < 1e-4, `frame 0, slot ${k}`);
+    });
+
+    // Play again: the rematch's status brings the next start, which the session reports too.
+    await page.click('#play-again');
+    const next = await until(page, (old) => (JSON.stringify(window.__territory.starts) !== old ? window.__territory.starts : false), JSON.stringify(info.starts), { what: 'the new game\'s start' });
+    const again = await (await fetch(`${server.base}/api/sessions/${id}`)).json();
+    assert.deepEqual(again.starts, next);
+    assert.equal(again.start_seed, info.start_seed);
+    assert.notDeepEqual(next, info.starts);
+    assert.deepEqual(page.errors, []);
+    await page.context().close();
   });
 });

@@ -742,8 +742,9 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
 async fn a_first_start_trains_the_default_guards() {
     let dir = tempfile::tempdir().unwrap();
     let s = TestServer::start_with(dir.path(), |c| c.bootstrap = true).await;
-    // About 10 s of one core (4 x 2000 epochs, guards with the distance input) and the panel of the
-    // four pairs; the other tests share the two cores meanwhile.
+    // About 32 s of one core (4 x 2000 epochs in the territory's frame with a teacher, from
+    // arena starts), 16 s on the two job threads, and the panels of the four pairs; the other
+    // tests share the two cores meanwhile.
     let deadline = Instant::now() + Duration::from_secs(150);
     let d = loop {
         let d: proto::api::DefaultGuards = get_json(&s, "/api/policies/default").await;
@@ -755,7 +756,8 @@ async fn a_first_start_trains_the_default_guards() {
     };
     assert_eq!(d.policies.len(), 2);
     // The pair chosen is the most robust of the job's trials on the panel (Apollonius and
-    // straight invaders, 100 seeded starts): the same numbers GET /api/policies/panel gives.
+    // straight invaders, 100 seeded starts from the training regions and 100 across the
+    // arena): the same numbers GET /api/policies/panel gives.
     let panel = d
         .panel
         .clone()
@@ -772,6 +774,17 @@ async fn a_first_start_trains_the_default_guards() {
         .copied()
         .fold(f64::INFINITY, f64::min);
     assert_eq!(panel.robustness, Some(least));
+    let (Some(arena_a), Some(arena_s)) = (panel.arena_vs_optimal, panel.arena_vs_straight) else {
+        panic!("the panel has the arena's figures: {panel:?}");
+    };
+    let chosen = [
+        panel.vs_optimal.unwrap(),
+        panel.vs_straight.unwrap(),
+        arena_a,
+        arena_s,
+    ]
+    .into_iter()
+    .fold(f64::INFINITY, f64::min);
     let policies: Vec<PolicyInfo> = get_json(&s, "/api/policies").await;
     let mut trials: Vec<usize> = policies
         .iter()
@@ -788,24 +801,29 @@ async fn a_first_start_trains_the_default_guards() {
             .collect();
         pair.sort_by_key(|p| p.slot);
         let ids: Vec<&str> = pair.iter().map(|p| p.id.as_str()).collect();
-        let url = format!(
-            "/api/policies/panel?guards={}&starts=100&seed=1",
-            ids.join(",")
-        );
-        let report: proto::PanelReport = get_json(&s, &url).await;
-        // Chosen on the seeded starts: the smaller of the two invaders' ratios there.
-        let over_starts = report
-            .rows
-            .iter()
-            .filter_map(|r| r.starts.as_ref().and_then(|s| s.ratio))
-            .fold(f64::INFINITY, f64::min);
-        let chosen = panel.vs_optimal.unwrap().min(panel.vs_straight.unwrap());
-        if ids == d.policies.iter().map(String::as_str).collect::<Vec<_>>() {
-            assert_eq!(
-                report.robustness, panel.robustness,
-                "trial {t}: the recorded panel"
+        let mut over_starts = f64::INFINITY;
+        for from in ["regions", "arena"] {
+            let url = format!(
+                "/api/policies/panel?guards={}&starts=100&seed=1&from={from}",
+                ids.join(",")
             );
-            assert_eq!(over_starts, chosen);
+            let report: proto::PanelReport = get_json(&s, &url).await;
+            if from == "regions" && ids == d.policies.iter().map(String::as_str).collect::<Vec<_>>()
+            {
+                assert_eq!(
+                    report.robustness, panel.robustness,
+                    "trial {t}: the recorded panel"
+                );
+            }
+            // Chosen on the seeded starts: the smallest of the invaders' ratios there.
+            over_starts = report
+                .rows
+                .iter()
+                .filter_map(|r| r.starts.as_ref().and_then(|s| s.ratio))
+                .fold(over_starts, f64::min);
+        }
+        if ids == d.policies.iter().map(String::as_str).collect::<Vec<_>>() {
+            assert_eq!(over_starts, chosen, "trial {t}");
         } else {
             assert!(
                 over_starts <= chosen,

@@ -45,6 +45,8 @@ fn policy(job: &str, trial: usize) -> (PolicyInfo, proto::PlayerPolicy) {
             slot: 0,
             role: Role::Guard,
             inputs: vec![],
+            frame: None,
+            teacher: None,
             actor: vec![0.0],
             critic: vec![0.0],
         },
@@ -300,6 +302,9 @@ fn session(id: &str, node: &str) -> SessionRow {
             ws_url: String::new(),
             cpu_us_per_tick: 0.0,
             pace: 1.0,
+            start: Default::default(),
+            start_seed: None,
+            starts: vec![],
         },
         url: format!("http://{node}.example"),
     }

@@ -4,7 +4,7 @@
 
 import { post, get, tokens, owned } from './net.js';
 import { href } from './route.js';
-import { slotsFor, slotsOfRole } from './state.js';
+import { slotsFor, slotsOfRole, withStart } from './state.js';
 
 const scenarioCache = new Map();
 
@@ -40,13 +40,15 @@ export async function createAndOpen(body) {
 /**
  * Plays against stored guard policies: `policies` are `PolicyInfo`s of one scenario, each
  * played in its own slot; every invader slot is human and any guard slot left over plays the
- * Apollonius policy. `scenario` is a name or a whole scenario document.
+ * Apollonius policy. `scenario` is a name or a whole scenario document. `options.start` says
+ * where each game starts (`scenario`, `regions` or `arena`; without it the server's default,
+ * the scenario's test start) and `options.startSeed` seeds the drawn starts.
  */
-export async function playAgainstGuards(scenario, policies) {
+export async function playAgainstGuards(scenario, policies, options = {}) {
   const spec = typeof scenario === 'string' ? await scenarioSpec(scenario) : scenario;
   const bySlot = Object.fromEntries(policies.map((p) => [p.slot, p.id]));
   const humans = new Set(slotsOfRole(spec.players, 'invader'));
-  return createAndOpen({ scenario, slots: slotsFor(spec.players, bySlot, humans) });
+  return createAndOpen(withStart({ scenario, slots: slotsFor(spec.players, bySlot, humans) }, options));
 }
 
 /**

@@ -438,9 +438,11 @@ export function outcomeSentence(ended, role) {
     mixed: 'Some invaders were captured, others reached the territory',
     timeout: 'Time ran out',
   }[ended.outcome] ?? `The game ended (${ended.outcome})`;
-  let versus = `the payoff was ${pay}; optimal play reaches ${opt}`;
-  if (role === 'invader') versus = `you reached ${pay}; optimal play reaches ${opt}`;
-  if (role === 'guard') versus = `you kept the invader at ${pay}; optimal play reaches ${opt}`;
+  // Optimal play is measured from the start this very game had, drawn or the paper's.
+  const optimal = `optimal play from this start reaches ${opt}`;
+  let versus = `the payoff was ${pay}; ${optimal}`;
+  if (role === 'invader') versus = `you reached ${pay}; ${optimal}`;
+  if (role === 'guard') versus = `you kept the invader at ${pay}; ${optimal}`;
   let verdict = '';
   const diff = ended.payoff - ended.optimal_payoff;
   if (role && Math.abs(diff) >= 0.005) {
@@ -474,10 +476,49 @@ export function slotsOfRole(players, role) {
 }
 
 /**
- * A live game as the page knows it, before any message: no welcome, watching.
+ * Where a session's games may start (`CreateSession.start`), in the lobby's order: the
+ * scenario's test start (the paper's, and the server's default), a start drawn for each game
+ * from the training regions, or one drawn across the whole arena.
+ */
+export const START_CHOICES = [
+  { value: 'scenario', label: 'the paper’s start' },
+  { value: 'regions', label: 'a new start each game' },
+  { value: 'arena', label: 'anywhere' },
+];
+
+/** The lobby's choice before anyone picks one: a new start each game. */
+export const DEFAULT_START = 'regions';
+
+/**
+ * A `CreateSession` body with where its games start: `start` (one of START_CHOICES' values)
+ * and `startSeed` (the seed of drawn starts) go in when given; without them the body is left
+ * as it is, and the server starts every game from the scenario's test start.
+ */
+export function withStart(body, { start, startSeed } = {}) {
+  const out = { ...body };
+  if (start) out.start = start;
+  if (startSeed !== undefined && startSeed !== null) out.start_seed = startSeed;
+  return out;
+}
+
+/**
+ * The players to draw before a game's first state: at `starts` (one `{x, y, heading}` per slot,
+ * the welcome's or a rematch's status's, for a start drawn each game), else at the scenario's own
+ * starts.
+ */
+export function startPlayers(scenario, starts) {
+  return scenario.players.map((p, slot) => {
+    const s = starts?.[slot] ?? p.start;
+    return { slot, role: p.role, x: s.x, y: s.y, heading: s.heading, active: true };
+  });
+}
+
+/**
+ * A live game as the page knows it, before any message: no welcome, watching. `starts` is the
+ * current game's start, one pose per slot, once a message said it.
  */
 export function initialGame() {
-  return { welcome: null, scenario: null, you: { kind: 'spectator' }, status: null, countdown: null, ended: null, overlay: null, error: null, reset: null, end: false };
+  return { welcome: null, scenario: null, starts: null, you: { kind: 'spectator' }, status: null, countdown: null, ended: null, overlay: null, error: null, reset: null, end: false };
 }
 
 function withStatus(g, s) {
@@ -503,9 +544,13 @@ export function apply(g, msg, now) {
   const next = { ...g, reset: null, end: false };
   switch (msg.type) {
     case 'welcome':
+      // A server before drawn starts sent none: its scenario's starts are the game's.
+      next.starts = msg.starts?.length ? msg.starts : null;
       return withStatus({ ...next, welcome: msg, scenario: msg.scenario, you: msg.you, reset: 'connection' }, msg.status);
     case 'status':
       if (msg.status === 'countdown') next.countdown = { value: msg.countdown ?? 0, at: now };
+      // A rematch's status says where the new game starts.
+      if (msg.starts?.length) next.starts = msg.starts;
       return withStatus(next, msg.status);
     case 'state':
       next.overlay = msg.overlay ?? null;
@@ -522,12 +567,15 @@ export function apply(g, msg, now) {
 /**
  * One line on how the default guards fare, from the panel the server measured when it chose
  * them (`DefaultGuards.panel`); '' when it did not. A ratio is the guards' payoff over optimal
- * guards' from the same starts: 100% is as good as optimal, 0% lets the invader in.
+ * guards' from the same starts: 100% is as good as optimal, 0% lets the invader in. The starts
+ * are drawn in the training regions and, when the panel has them (`arena_vs_*`), as many across
+ * the whole arena.
  */
 export function guardsFare(panel) {
   if (!panel || panel.vs_optimal == null || panel.vs_straight == null) return '';
   const pct = (r) => `${Math.round(100 * r)}%`;
-  return `How they fare (${panel.starts} seeded starts): an optimal invader is caught at ${pct(panel.vs_optimal)} of the distance optimal guards would keep it at, one running straight for the territory at ${pct(panel.vs_straight)}.`;
+  const arena = panel.arena_vs_optimal != null && panel.arena_vs_straight != null ? `, and at ${pct(panel.arena_vs_optimal)} and ${pct(panel.arena_vs_straight)} from anywhere in the arena` : '';
+  return `How they fare (${panel.starts} seeded starts): an optimal invader is caught at ${pct(panel.vs_optimal)} of the distance optimal guards would keep it at, one running straight for the territory at ${pct(panel.vs_straight)} (from the training regions)${arena}.`;
 }
 
 /**

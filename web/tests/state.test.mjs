@@ -24,6 +24,10 @@ import {
   outcomeSentence,
   slotsFor,
   slotsOfRole,
+  START_CHOICES,
+  DEFAULT_START,
+  withStart,
+  startPlayers,
 } from '../js/state.js';
 
 const { PI } = Math;
@@ -337,7 +341,7 @@ test('outcome sentences compare the payoff with optimal play', () => {
   const ended = { outcome: 'captured', payoff: 6.1, optimal_payoff: 5.17, time: 12.4 };
   const inv = outcomeSentence(ended, 'invader');
   assert.match(inv, /^The invader was captured after 12\.4 s/);
-  assert.match(inv, /you reached 6\.10; optimal play reaches 5\.17/);
+  assert.match(inv, /you reached 6\.10; optimal play from this start reaches 5\.17/);
   assert.match(inv, /0\.93 worse than optimal play/);
   assert.match(outcomeSentence(ended, 'guard'), /Better than optimal play/);
   assert.match(outcomeSentence({ ...ended, outcome: 'reached', payoff: 0 }, null), /reached the territory.*payoff was 0\.00/);
@@ -385,6 +389,59 @@ test('the live game: welcome, countdown, running, ended, rematch, as a pure redu
   assert.equal(g.status, 'countdown');
 });
 
+test('the live game: the start poses of the welcome and of a rematch\'s status', () => {
+  const a = [{ x: 5, y: 5, heading: 0 }, { x: 25, y: 25, heading: 1 }];
+  const b = [{ x: 7, y: 3, heading: -1 }, { x: 2, y: 28, heading: 2 }];
+  const welcome = { type: 'welcome', status: 'running', scenario: { name: 'paper-one-guard' }, you: { kind: 'spectator' }, starts: a };
+  let g = apply(initialGame(), welcome, 0);
+  assert.equal(initialGame().starts, null);
+  assert.deepEqual(g.starts, a);
+  // Statuses and states without starts keep them.
+  g = apply(g, { type: 'state', status: 'running', time: 0, players: [] }, 1);
+  g = apply(g, { type: 'ended', outcome: 'captured', payoff: 6.1, optimal_payoff: 5.17, time: 12.4 }, 2);
+  g = apply(g, { type: 'status', status: 'ended' }, 3);
+  assert.deepEqual(g.starts, a);
+  // The rematch's status carries the new game's start.
+  g = apply(g, { type: 'status', status: 'countdown', countdown: 3, starts: b }, 4);
+  assert.equal(g.reset, 'game');
+  assert.deepEqual(g.starts, b);
+  g = apply(g, { type: 'status', status: 'running' }, 7);
+  assert.deepEqual(g.starts, b);
+  // A welcome from a server that sends no starts leaves the scenario's.
+  assert.equal(apply(g, { ...welcome, starts: undefined }, 8).starts, null);
+  assert.equal(apply(g, { ...welcome, starts: [] }, 8).starts, null);
+});
+
+test('players before the first state stand at the game\'s start, else the scenario\'s', () => {
+  const scenario = {
+    players: [
+      { role: 'guard', start: { x: 5, y: 5, heading: 0 } },
+      { role: 'invader', start: { x: 5, y: 25, heading: 0 } },
+    ],
+  };
+  assert.deepEqual(startPlayers(scenario, null), [
+    { slot: 0, role: 'guard', x: 5, y: 5, heading: 0, active: true },
+    { slot: 1, role: 'invader', x: 5, y: 25, heading: 0, active: true },
+  ]);
+  assert.deepEqual(startPlayers(scenario, [{ x: 12, y: 9, heading: -2 }, { x: 28.5, y: 1, heading: 3 }]), [
+    { slot: 0, role: 'guard', x: 12, y: 9, heading: -2, active: true },
+    { slot: 1, role: 'invader', x: 28.5, y: 1, heading: 3, active: true },
+  ]);
+});
+
+test('where a quick game starts goes into the CreateSession body', () => {
+  assert.deepEqual(START_CHOICES.map((c) => c.value), ['scenario', 'regions', 'arena']);
+  assert.deepEqual(START_CHOICES.map((c) => c.label), ['the paper’s start', 'a new start each game', 'anywhere']);
+  assert.ok(START_CHOICES.some((c) => c.value === DEFAULT_START));
+  assert.equal(DEFAULT_START, 'regions');
+  const body = { scenario: 'paper-two-guards', slots: [{ kind: 'human' }] };
+  assert.deepEqual(withStart(body), body);
+  assert.deepEqual(withStart(body, {}), body);
+  assert.deepEqual(withStart(body, { start: 'arena' }), { ...body, start: 'arena' });
+  assert.deepEqual(withStart(body, { start: 'regions', startSeed: 0 }), { ...body, start: 'regions', start_seed: 0 });
+  assert.equal(body.start, undefined, 'the body given is not changed');
+});
+
 test('the live game: a status of ended without its ended message still shows the end', () => {
   let g = apply(initialGame(), { type: 'status', status: 'ended' }, 0);
   assert.equal(g.end, true);
@@ -401,9 +458,18 @@ test('the lobby says how the default guards fare, and nothing when it was not me
   assert.equal(guardsFare(undefined), '');
   assert.equal(guardsFare({ starts: 100, vs_optimal: null, vs_straight: 0.5 }), '');
   const line = guardsFare({ starts: 100, seed: 1, vs_optimal: 0.3149, vs_straight: 0.625, robustness: 0 });
-  assert.match(line, /100 seeded starts/);
-  assert.match(line, /optimal invader is caught at 31% /);
-  assert.match(line, /straight for the territory at 63%/);
+  assert.equal(
+    line,
+    'How they fare (100 seeded starts): an optimal invader is caught at 31% of the distance optimal guards would keep it at, one running straight for the territory at 63% (from the training regions).',
+  );
+  // With the arena's starts measured too, both figures.
+  const both = guardsFare({ starts: 100, seed: 1, vs_optimal: 0.72, vs_straight: 0.625, robustness: 0, arena_vs_optimal: 0.3149, arena_vs_straight: 0.5 });
+  assert.equal(
+    both,
+    'How they fare (100 seeded starts): an optimal invader is caught at 72% of the distance optimal guards would keep it at, one running straight for the territory at 63% (from the training regions), and at 31% and 50% from anywhere in the arena.',
+  );
+  // Half of the arena's figures is none of them.
+  assert.equal(guardsFare({ starts: 100, vs_optimal: 0.3149, vs_straight: 0.625, arena_vs_optimal: 0.2, arena_vs_straight: null }), line);
 });
 
 test('a pair\'s panel reads as one line, each invader over the starts and from the test start', async () => {

@@ -55,6 +55,11 @@ pub struct TrainArgs {
     /// start).
     #[arg(long, default_value = "regions")]
     pub train_starts_from: proto::TrainStarts,
+    /// A teacher in the training episodes: the initial weight (0 to 1) of the Apollonius
+    /// heading blended into every learning player's action, decayed linearly to zero over the
+    /// run. Default 0: none, as in the paper.
+    #[arg(long, default_value_t = 0.0)]
+    pub teacher: f64,
     /// Epochs averaged for the final payoff.
     #[arg(long, default_value_t = 100)]
     pub window: usize,
@@ -71,6 +76,11 @@ pub fn run(args: TrainArgs) -> Result<()> {
         args.trials > 0 && args.epochs > 0,
         "--trials and --epochs must be at least 1"
     );
+    anyhow::ensure!(
+        (0.0..=1.0).contains(&args.teacher),
+        "--teacher must be a weight from 0 to 1, got {}",
+        args.teacher
+    );
     let scenario = args.scenario.load()?;
     let choice = resolve(&scenario, &args.guards, &args.invader, &args.player)?;
     let slots = PolicyLoader::default().setups(&scenario, &choice, true)?;
@@ -83,6 +93,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         plan: proto::TrainPlan {
             opponents: args.opponents.clone(),
             starts_from: args.train_starts_from,
+            teacher: args.teacher,
         },
     };
     let threads = args

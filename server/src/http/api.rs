@@ -200,6 +200,8 @@ pub async fn create_session(
         slots,
         speed: req.speed.unwrap_or(1.0),
         countdown: req.countdown,
+        start: req.start,
+        start_seed: req.start_seed,
         owner,
         address: ip,
     };

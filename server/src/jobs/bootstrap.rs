@@ -19,10 +19,11 @@ use crate::train::eval::{PanelInvader, PanelStarts, panel};
 pub const BOOTSTRAP_LABEL: &str = "default guards";
 
 /// The bootstrap job: the paper's two-guard game and a fixed seed, with the training setting
-/// that gave the most robust guards (docs/reproduction.md, "Guards that hold"): guards that
-/// observe their distance to the territory too, over 2000 epochs with the learning rates
-/// decayed four times more slowly, against the learning invader as in the paper. About 15 s of
-/// one core here.
+/// that gave the guards that hold best from anywhere (docs/reproduction.md, "Guards that hold
+/// from any start"): every player observes and steers in the territory's frame, trains from
+/// starts across the arena with the Apollonius heading as a teacher (weight 0.5 decayed to zero
+/// over the run), over 2000 epochs with the learning rates decayed four times more slowly.
+/// About 32 s of one core here.
 pub fn bootstrap_request() -> CreateJob {
     CreateJob {
         scenario: ScenarioRef::Name("paper-two-guards".into()),
@@ -33,13 +34,17 @@ pub fn bootstrap_request() -> CreateJob {
             "facl.alpha_decay=0.99975".into(),
             "facl.beta_decay=0.9985".into(),
             "facl.sigma_decay=0.9985".into(),
-            "facl.guard_inputs=distance".into(),
+            "facl.frame=territory".into(),
         ],
         guards: None,
         invader: None,
         slots: None,
         label: Some(BOOTSTRAP_LABEL.into()),
-        plan: proto::TrainPlan::default(),
+        plan: proto::TrainPlan {
+            opponents: vec![],
+            starts_from: proto::TrainStarts::Arena,
+            teacher: 0.5,
+        },
     }
 }
 
@@ -293,7 +298,7 @@ async fn measure(
         .map(|(slot, x)| x.controller(scenario, slot))
         .collect();
     let scenario = scenario.clone();
-    let report = tokio::task::spawn_blocking(move || {
+    let (report, arena) = tokio::task::spawn_blocking(move || {
         let n = scenario.players().len();
         let invaders = [
             PanelInvader {
@@ -305,33 +310,65 @@ async fn measure(
                 controllers: vec![Core::Straight; n],
             },
         ];
-        let starts = PanelStarts {
-            from: proto::StartsFrom::Regions,
+        let from = |from| PanelStarts {
+            from,
             n: PANEL_STARTS,
             seed: PANEL_SEED,
         };
-        panel(&scenario, &guards, &invaders, starts)
+        (
+            panel(
+                &scenario,
+                &guards,
+                &invaders,
+                from(proto::StartsFrom::Regions),
+            ),
+            panel(
+                &scenario,
+                &guards,
+                &invaders,
+                from(proto::StartsFrom::Arena),
+            ),
+        )
     })
     .await?;
-    let row = |name: &str| report.rows.iter().find(|r| r.invader == name);
-    let (opt, straight) = (row("apollonius"), row("straight"));
+    let ratio = |r: &proto::PanelReport, name: &str| {
+        r.rows
+            .iter()
+            .find(|r| r.invader == name)
+            .and_then(|r| r.starts.as_ref().and_then(|s| s.ratio))
+    };
+    let test = |name: &str| {
+        report
+            .rows
+            .iter()
+            .find(|r| r.invader == name)
+            .and_then(|r| r.test_ratio)
+    };
     Ok(Some(GuardsPanel {
         starts: PANEL_STARTS,
         seed: PANEL_SEED,
-        test_vs_optimal: opt.and_then(|r| r.test_ratio),
-        vs_optimal: opt.and_then(|r| r.starts.as_ref().and_then(|s| s.ratio)),
-        test_vs_straight: straight.and_then(|r| r.test_ratio),
-        vs_straight: straight.and_then(|r| r.starts.as_ref().and_then(|s| s.ratio)),
+        test_vs_optimal: test("apollonius"),
+        vs_optimal: ratio(&report, "apollonius"),
+        test_vs_straight: test("straight"),
+        vs_straight: ratio(&report, "straight"),
         robustness: report.robustness,
+        arena_vs_optimal: ratio(&arena, "apollonius"),
+        arena_vs_straight: ratio(&arena, "straight"),
     }))
 }
 
-/// The smaller of a pair's two ratios to optimal over the seeded starts (the test start left
-/// out); what the default pair is chosen by.
+/// The smallest of a pair's ratios to optimal over the seeded starts, from the training
+/// regions and across the arena, against either invader (the test start left out): what the
+/// default pair is chosen by, since a person may start anywhere.
 pub fn starts_robustness(p: &GuardsPanel) -> f64 {
-    match (p.vs_optimal, p.vs_straight) {
-        (Some(a), Some(b)) => a.min(b),
-        (Some(a), None) | (None, Some(a)) => a,
-        (None, None) => f64::MIN,
-    }
+    [
+        p.vs_optimal,
+        p.vs_straight,
+        p.arena_vs_optimal,
+        p.arena_vs_straight,
+    ]
+    .into_iter()
+    .flatten()
+    .reduce(f64::min)
+    .unwrap_or(f64::MIN)
 }

@@ -88,6 +88,9 @@ impl Default for JobConfig {
 /// Characters of one override (`path=value`), at most.
 pub const MAX_OVERRIDE_CHARS: usize = 256;
 
+/// Entries of a training plan's opponents (a turn each; repeat one to weight it).
+pub const MAX_PLAN_OPPONENTS: usize = 64;
+
 /// Why a job request was refused.
 #[derive(Debug, thiserror::Error)]
 pub enum JobError {
@@ -271,6 +274,18 @@ impl Jobs {
         for (k, o) in req.overrides.iter().enumerate() {
             crate::budget::check_text(&format!("overrides[{k}]"), o, MAX_OVERRIDE_CHARS)
                 .map_err(JobError::Invalid)?;
+        }
+        let t = req.plan.teacher;
+        if !(0.0..=1.0).contains(&t) {
+            return Err(JobError::Invalid(format!(
+                "plan.teacher: a weight from 0 to 1, got {t}"
+            )));
+        }
+        if req.plan.opponents.len() > MAX_PLAN_OPPONENTS {
+            return Err(JobError::Invalid(format!(
+                "plan.opponents: {} given; a plan takes at most {MAX_PLAN_OPPONENTS}",
+                req.plan.opponents.len()
+            )));
         }
         Ok(())
     }

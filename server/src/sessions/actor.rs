@@ -143,10 +143,16 @@ pub(super) struct Actor {
     pub(super) handle: Arc<SessionHandle>,
     pub(super) sessions: std::sync::Weak<Sessions>,
     pub(super) m: Match,
+    /// Where each game starts, and the scenario of the current game (its test start moved to
+    /// where this game started: what is stored and what optimal play is measured from).
+    pub(super) starts: super::starts::Starts,
+    pub(super) game_scenario: Scenario,
+    /// Where its optimal payoffs are computed.
+    pub(super) lane: super::optimal::Lane,
     pub(super) rng: ChaCha8Rng,
     /// Waiting, countdown, running, ended: the pure rules of [`lifecycle`].
     pub(super) life: lifecycle::Lifecycle,
-    /// The payoff of optimal play from the test starts, once computed.
+    /// The payoff of optimal play from the current game's start, once computed.
     pub(super) optimal: Option<f64>,
     pub(super) optimal_rx: Option<oneshot::Receiver<f64>>,
     /// The game that ended and whose `ended` message is not out yet.
@@ -260,8 +266,13 @@ impl Actor {
 
     /// Publishes `status` (the lifecycle's, or `ended` once the game's end is out).
     fn set_status(&mut self, status: SessionStatus) {
+        self.set_status_with(status, None);
+    }
+
+    /// Publishes `status` with a new game's start, when one began.
+    fn set_status_with(&mut self, status: SessionStatus, starts: Option<&[proto::Pose]>) {
         let countdown = (status == SessionStatus::Countdown).then(|| self.life.countdown_secs());
-        let msg = encode::status(status, countdown);
+        let msg = encode::status(status, countdown, starts);
         let live = self.live(status);
         {
             let mut snap = self.handle.snapshot();
@@ -295,10 +306,8 @@ impl Actor {
                     let _ = reply.send(Err(SessionError::RematchRate { rate, burst, retry }));
                     return;
                 }
-                self.m.reset_to_test_starts();
-                for (slot, p) in self.m.game().scenario().players().iter().enumerate() {
-                    self.handle.inputs[slot].store(p.start.heading.to_bits(), Ordering::Relaxed);
-                }
+                let starts = self.starts.next();
+                self.begin_game(&starts);
                 self.trajectory.clear();
                 self.handle.snapshot().ended = None;
                 self.record_frame();
@@ -306,7 +315,7 @@ impl Actor {
                     .life
                     .rematch(self.humans_ready())
                     .expect("the game has ended");
-                self.set_status(next);
+                self.set_status_with(next, Some(&starts));
                 self.publish_state();
                 let _ = reply.send(Ok(()));
             }
@@ -327,6 +336,26 @@ impl Actor {
                 }
             },
         }
+    }
+
+    /// A new game from `starts`: the match reset there, every slot's input its start heading,
+    /// and the optimal payoff from there asked for (at once when known: the cache).
+    fn begin_game(&mut self, starts: &[proto::Pose]) {
+        self.m.reset(starts);
+        for (input, p) in self.handle.inputs.iter().zip(starts) {
+            input.store(p.heading.to_bits(), Ordering::Relaxed);
+        }
+        self.game_scenario = self.handle.scenario.with_starts(starts);
+        self.handle.snapshot().starts = starts.to_vec();
+        self.optimal = None;
+        self.optimal_rx = self.sessions.upgrade().map(|s| {
+            s.optimal.compute(
+                &self.game_scenario,
+                self.lane,
+                self.handle.closed.clone(),
+                &s.tracker,
+            )
+        });
     }
 
     /// The slot's policy as it is now, handed to the storage writer.
@@ -526,7 +555,7 @@ impl Actor {
         let frames = ending.trajectory.take();
         let record = GameRecord {
             info: info.clone(),
-            scenario: self.handle.scenario.spec().clone(),
+            scenario: self.game_scenario.spec().clone(),
             trajectory: TrajectoryData {
                 dt: self.handle.scenario.spec().dt * frames.stride() as f64,
                 frames: frames.frames(),

@@ -189,8 +189,16 @@ pub(super) fn overlay(planner: &mut Planner, g: &Game) -> Overlay {
 }
 
 /// A status change (with the seconds of countdown left).
-pub(super) fn status(status: SessionStatus, countdown: Option<f64>) -> Utf8Bytes {
-    json(&ServerMessage::Status(StatusMessage { status, countdown }))
+pub(super) fn status(
+    status: SessionStatus,
+    countdown: Option<f64>,
+    starts: Option<&[proto::Pose]>,
+) -> Utf8Bytes {
+    json(&ServerMessage::Status(StatusMessage {
+        status,
+        countdown,
+        starts: starts.map(<[proto::Pose]>::to_vec),
+    }))
 }
 
 /// The end of a game: its outcome, payoffs, and where it is stored (or why not).
@@ -212,17 +220,19 @@ pub(super) fn ended(
 /// The first message of a connection: who it is, the session's scenario and slots, the status,
 /// and (for a player) the token that reclaims its slot after a drop.
 pub fn welcome(session: &SessionHandle, you: Identity, reconnect: Option<String>) -> Utf8Bytes {
+    let starts = session.starts();
     json(&ServerMessage::Welcome(Box::new(Welcome {
         protocol: PROTOCOL_VERSION,
         protocols: PROTOCOLS.to_vec(),
         session: session.id.clone(),
         you,
         status: session.status(),
-        scenario: session.scenario.spec().clone(),
+        scenario: session.scenario.with_starts(&starts).spec().clone(),
         slots: session.slot_infos(),
         dt: session.scenario.spec().dt,
         speed: session.speed,
         reconnect,
+        starts,
     })))
 }
 

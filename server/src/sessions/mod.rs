@@ -13,6 +13,7 @@ mod lifecycle;
 mod optimal;
 mod registry;
 mod shard;
+mod starts;
 
 pub use encode::welcome;
 pub use registry::{NewSession, Sessions, Tokens};
@@ -334,6 +335,9 @@ pub struct SessionHandle {
     pub scenario: Scenario,
     pub slots: Vec<SlotMeta>,
     pub speed: f64,
+    /// Where its games start, and the seed of the drawn starts (for `scenario`, none).
+    pub start: proto::api::SessionStart,
+    pub start_seed: Option<u64>,
     pub created_ms: i64,
     /// The hash of its owner token (`crate::owner`), and the address that created it.
     pub owner: String,
@@ -373,6 +377,8 @@ struct Snapshot {
     status: Option<Utf8Bytes>,
     /// The `ended` message of the last game while the session is ended, for late joiners.
     ended: Option<Utf8Bytes>,
+    /// The current game's start, one pose per player.
+    starts: Vec<proto::Pose>,
 }
 
 impl SessionHandle {
@@ -496,8 +502,16 @@ impl SessionHandle {
             .collect()
     }
 
+    /// The current game's start, one pose per player.
+    pub fn starts(&self) -> Vec<proto::Pose> {
+        self.snapshot().starts.clone()
+    }
+
     pub fn info(&self) -> SessionInfo {
-        let live = self.snapshot().live;
+        let (live, starts) = {
+            let s = self.snapshot();
+            (s.live, s.starts.clone())
+        };
         SessionInfo {
             id: self.id.clone(),
             scenario: self.scenario.name().to_owned(),
@@ -513,6 +527,9 @@ impl SessionHandle {
             ws_url: self.ws_url.clone(),
             cpu_us_per_tick: f64::from_bits(self.cpu_us.load(Ordering::Relaxed)),
             pace: self.speed * f64::from_bits(self.pace.load(Ordering::Relaxed)),
+            start: self.start,
+            start_seed: self.start_seed,
+            starts,
         }
     }
 

@@ -10,6 +10,9 @@ pub struct NewSession {
     pub slots: Vec<ProtoController>,
     pub speed: f64,
     pub countdown: Option<f64>,
+    /// Where its games start, and the seed of drawn starts (none: the server picks one).
+    pub start: proto::api::SessionStart,
+    pub start_seed: Option<u64>,
     /// The hash of the owner token the creation answers.
     pub owner: String,
     /// Who asked for it (counted against the per-address cap).
@@ -25,10 +28,10 @@ pub struct Sessions {
     storage: Arc<dyn Store>,
     node: crate::cluster::NodeId,
     writer: Arc<crate::storage::StoreWriter>,
-    optimal: Arc<optimal::OptimalPayoffs>,
+    pub(super) optimal: Arc<optimal::OptimalPayoffs>,
     cfg: SessionConfig,
     shutdown: CancellationToken,
-    tracker: TaskTracker,
+    pub(super) tracker: TaskTracker,
     shards: shard::Shards,
 }
 
@@ -143,6 +146,12 @@ impl Sessions {
             Instant::now(),
         );
         let (cmd, cmd_rx) = mpsc::channel(64);
+        let seed = match new.start {
+            proto::api::SessionStart::Scenario => None,
+            _ => Some(new.start_seed.unwrap_or_else(random_seed)),
+        };
+        let mut starts = starts::Starts::new(&new.scenario, new.start, seed.unwrap_or(0));
+        let first = starts.next();
         let (handle, tokens) = {
             let mut map = self.map.write().unwrap_or_else(|e| e.into_inner());
             if map.len() >= self.cfg.max_sessions {
@@ -155,7 +164,7 @@ impl Sessions {
                     max,
                 });
             }
-            let (handle, tokens) = self.handle(&new, life.status(), cmd);
+            let (handle, tokens) = self.handle(&new, seed, &first, life.status(), cmd);
             map.insert(handle.id.clone(), handle.clone());
             (handle, tokens)
         };
@@ -163,6 +172,7 @@ impl Sessions {
             &handle,
             &new.scenario,
             controllers,
+            (starts, first),
             life,
             humans == 0,
             cmd_rx,
@@ -203,6 +213,8 @@ impl Sessions {
     fn handle(
         &self,
         new: &NewSession,
+        start_seed: Option<u64>,
+        first: &[proto::Pose],
         status: SessionStatus,
         cmd: mpsc::Sender<Command>,
     ) -> (Arc<SessionHandle>, Tokens) {
@@ -227,12 +239,14 @@ impl Sessions {
                     controller: c.clone(),
                 })
                 .collect(),
-            inputs: players
+            inputs: first
                 .iter()
-                .map(|p| AtomicU64::new(p.start.heading.to_bits()))
+                .map(|p| AtomicU64::new(p.heading.to_bits()))
                 .collect(),
             scenario: new.scenario.clone(),
             speed: new.speed,
+            start: new.start,
+            start_seed,
             created_ms: now_ms(),
             owner: new.owner.clone(),
             address: new.address,
@@ -252,6 +266,7 @@ impl Sessions {
                 state: None,
                 status: None,
                 ended: None,
+                starts: first.to_vec(),
             }),
             cmd,
             outlets: Mutex::new(Vec::new()),
@@ -262,12 +277,15 @@ impl Sessions {
         (handle, tokens)
     }
 
-    /// The actor of a new session; its optimal payoff starts computing off this path.
+    /// The actor of a new session, at its first game's start; the optimal payoff from there
+    /// starts computing off this path.
+    #[allow(clippy::too_many_arguments)]
     fn actor(
         self: &Arc<Self>,
         handle: &Arc<SessionHandle>,
         scenario: &Scenario,
         controllers: Vec<Controller>,
+        (starts, first): (starts::Starts, Vec<proto::Pose>),
         life: lifecycle::Lifecycle,
         machines_only: bool,
         cmd_rx: mpsc::Receiver<Command>,
@@ -277,14 +295,20 @@ impl Sessions {
         } else {
             optimal::Lane::Live
         };
-        let optimal_rx = self
-            .optimal
-            .compute(scenario, lane, handle.closed.clone(), &self.tracker);
+        let game_scenario = scenario.with_starts(&first);
+        let optimal_rx =
+            self.optimal
+                .compute(&game_scenario, lane, handle.closed.clone(), &self.tracker);
         let cfg = &self.cfg;
+        let mut m = Match::new(Game::new(scenario.clone()), controllers);
+        m.reset(&first);
         Actor {
             handle: handle.clone(),
             sessions: Arc::downgrade(self),
-            m: Match::new(Game::new(scenario.clone()), controllers),
+            m,
+            starts,
+            game_scenario,
+            lane,
             rng: ChaCha8Rng::seed_from_u64(random_seed()),
             life,
             optimal: None,

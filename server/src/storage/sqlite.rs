@@ -1413,6 +1413,8 @@ mod tests {
                 slot: 0,
                 role: Role::Guard,
                 inputs: vec![],
+                frame: None,
+                teacher: None,
                 actor: vec![1.0, 2.0],
                 critic: vec![0.0, 0.0],
             };

@@ -21,6 +21,7 @@ import {
   fitAspect,
   countdownLabel,
   outcomeSentence,
+  startPlayers,
 } from '../state.js';
 
 const TRAIL_SECONDS = 8;
@@ -46,14 +47,14 @@ export function mount(root, route, app) {
   let clock = new GameClock(1);
   // The game's lifecycle is state.js's pure `apply`; these are views of its state for drawing.
   let game = initialGame();
-  let { welcome, scenario, you, status, countdown, ended, overlay } = game;
+  let { welcome, scenario, starts, you, status, countdown, ended, overlay } = game;
   let overlayOn = false;
   const steer = { mode: 'none', keyHeading: null, aim: null };
   let view = null;
   let size = null;
 
   const debug = app.debug;
-  Object.assign(debug, { session: id, state: null, welcome: null, status: null, ended: null, sentHeading: null, connection: 'connecting', view: null });
+  Object.assign(debug, { session: id, state: null, welcome: null, status: null, ended: null, starts: null, sentHeading: null, connection: 'connecting', view: null });
 
   // --- The page ---------------------------------------------------------------------------
   const canvas = h('canvas', { id: 'arena', tabindex: 0, role: 'img', 'aria-label': 'The arena: territory, guards and invader' });
@@ -174,7 +175,7 @@ export function mount(root, route, app) {
     const now = performance.now() / 1000;
     const before = game;
     game = apply(game, msg, now);
-    ({ welcome, scenario, you, status, countdown, ended, overlay } = game);
+    ({ welcome, scenario, starts, you, status, countdown, ended, overlay } = game);
     if (game.reset === 'connection') clock = new GameClock(msg.speed || 1);
     if (game.reset) {
       buffer.clear();
@@ -198,7 +199,7 @@ export function mount(root, route, app) {
       // How many states came as protocol 2's binary frames (the tests look).
       debug.binaryStates = conn.binaryStates;
     }
-    Object.assign(debug, { status, ended });
+    Object.assign(debug, { status, ended, starts });
     setText(statusEl, statusWords(status));
     if (game.end) showEnd();
   }
@@ -237,7 +238,7 @@ export function mount(root, route, app) {
     if (ended) {
       children.push(h('p', { class: 'outcome', id: 'outcome', 'data-outcome': ended.outcome }, outcomeSentence(ended, role)));
       children.push(
-        h('dl', { class: 'facts' }, h('dt', {}, 'Payoff'), h('dd', { id: 'payoff' }, fmt(ended.payoff)), h('dt', {}, 'Optimal payoff'), h('dd', { id: 'optimal-payoff' }, fmt(ended.optimal_payoff))),
+        h('dl', { class: 'facts' }, h('dt', {}, 'Payoff'), h('dd', { id: 'payoff' }, fmt(ended.payoff)), h('dt', {}, 'Optimal payoff from this start'), h('dd', { id: 'optimal-payoff' }, fmt(ended.optimal_payoff))),
       );
     } else {
       children.push(h('p', { class: 'outcome', id: 'outcome' }, 'This game is over.'));
@@ -308,11 +309,6 @@ export function mount(root, route, app) {
   };
   window.addEventListener('resize', onResize);
 
-  /** The players to draw before any state arrived: the scenario's starts. */
-  function startPlayers() {
-    return scenario.players.map((p, slot) => ({ slot, role: p.role, x: p.start.x, y: p.start.y, heading: p.start.heading, active: true }));
-  }
-
   function desiredHeading(me) {
     if (steer.mode === 'keys') return steer.keyHeading;
     if (steer.mode === 'pointer' && steer.aim) {
@@ -333,7 +329,9 @@ export function mount(root, route, app) {
     const ctx = canvas.getContext('2d');
     const t = clock.renderTime(nowMs / 1000);
     const sample = buffer.sample(t);
-    const players = sample?.players ?? startPlayers();
+    // Before the game's first state: where it starts (a rematch's status says where, for
+    // starts drawn each game), else the scenario's starts.
+    const players = sample?.players ?? startPlayers(scenario, starts);
     const time = sample?.time ?? 0;
     const me = you.kind === 'player' ? players[you.slot] : null;
 

@@ -1,11 +1,12 @@
-//! The lobby: one button to play the invader against the learned guards, a form for any other
-//! game, and the live sessions (refreshed every 2 s) to watch or rejoin.
+//! The lobby: one button to play the invader against the learned guards (with a choice of where
+//! its games start), a form for any other game, and the live sessions (refreshed every 2 s) to
+//! watch or rejoin.
 
 import { h, replace, setText, fmt, errorBox } from '../dom.js';
 import { get, tokens } from '../net.js';
 import { href } from '../route.js';
 import { scenarioSpec, createAndOpen, playAgainstGuards } from '../play.js';
-import { guardsFare } from '../state.js';
+import { guardsFare, START_CHOICES, DEFAULT_START } from '../state.js';
 
 const REFRESH_MS = 2000;
 
@@ -22,6 +23,22 @@ export function mount(root, _route, app) {
 
   // --- Quick play -----------------------------------------------------------------------------
   const playButton = h('button', { class: 'primary big', type: 'button', disabled: true, id: 'play-invader' }, 'Play the invader against learned guards');
+  // Where the quick game starts: a choice beside the button, sent as `CreateSession.start`.
+  const startChoice = h(
+    'fieldset',
+    { class: 'starts', id: 'play-start', 'aria-describedby': 'play-start-hint' },
+    h('legend', {}, 'Where the game starts'),
+    START_CHOICES.map((c) =>
+      h(
+        'div',
+        { class: 'check' },
+        h('input', { type: 'radio', name: 'play-start', id: `play-start-${c.value}`, value: c.value, checked: c.value === DEFAULT_START }),
+        h('label', { for: `play-start-${c.value}` }, c.label),
+      ),
+    ),
+    h('p', { class: 'hint', id: 'play-start-hint' }, 'The paper’s start is the one its figures show; a new start each game is drawn where the guards trained; anywhere is drawn across the whole arena, mostly where they never trained.'),
+  );
+  const chosenStart = () => startChoice.querySelector('input[name="play-start"]:checked')?.value ?? DEFAULT_START;
   const playStatus = h('p', { class: 'hint', id: 'play-status', 'aria-live': 'polite' }, 'Asking the server for its learned guards…');
   const playError = h('div');
   let defaults = null;
@@ -75,7 +92,7 @@ export function mount(root, _route, app) {
       const spec = await scenarioSpec(defaults.scenario);
       const guards = spec.players.flatMap((p, slot) => (p.role === 'guard' ? [slot] : []));
       const policies = defaults.policies.slice(0, guards.length).map((id, k) => ({ id, slot: guards[k] }));
-      await playAgainstGuards(defaults.scenario, policies);
+      await playAgainstGuards(defaults.scenario, policies, { start: chosenStart() });
     } catch (e) {
       replace(playError, errorBox(`The game could not be started: ${e.message}`));
       playButton.disabled = false;
@@ -250,7 +267,7 @@ export function mount(root, _route, app) {
       { class: 'card hero' },
       h('h1', {}, 'Guarding a territory'),
       h('p', {}, 'A fast invader tries to reach the green territory; slower guards try to capture it as far from the territory as they can. Play the invader: get as close as you can before you are caught.'),
-      playButton,
+      h('div', { class: 'quick-play' }, playButton, startChoice),
       playStatus,
       playError,
     ),

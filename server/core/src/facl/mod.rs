@@ -14,12 +14,13 @@
 //!
 //! Pure code: randomness comes in as `&mut impl Rng`; no I/O, no clock.
 
-use proto::{GuardInputs, InputPartition, PlayerPolicy, Role, TerminalValue};
+use proto::{AnglePartition, FrameLengths, InputPartition, PlayerPolicy, Role, TerminalValue};
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use crate::fuzzy::{Activation, Partition, RuleBase};
 use crate::game::Scenario;
+use crate::game::observe::{SCALED_RANGE, Sight};
 
 /// The learning rates and exploration of one epoch.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -110,38 +111,95 @@ pub enum PolicyMismatch {
     /// The inputs define more rules than any scenario may have.
     #[error("the policy's inputs define more than {max} rules")]
     TooLarge { max: usize },
+    /// An input's partition cannot be: too few sets, or a range that is not a positive number.
+    #[error("the policy's input {input} has too few sets or a range that is not positive")]
+    Partition { input: usize },
+    /// The teacher's weight is not in [0, 1].
+    #[error("the policy's teacher weight must be from 0 to 1")]
+    Teacher,
 }
 
 /// The inputs of a new controller of a player in a scenario, as a policy file records them.
 pub fn input_layout(scenario: &Scenario, slot: usize) -> Vec<InputPartition> {
-    let distance = scenario.spec().facl.guard_inputs == GuardInputs::Distance;
-    layout_with(scenario, slot, distance)
+    let role = scenario.players()[slot].role;
+    layout_for(scenario, slot, Sight::of_scenario(scenario, role))
 }
 
-/// The inputs of a controller of `slot`, a guard's with or without its distance to the
-/// territory.
-fn layout_with(scenario: &Scenario, slot: usize, guard_distance: bool) -> Vec<InputPartition> {
+/// The inputs of a controller of `slot` that observes as `sight` says, partitioned with the
+/// scenario's settings (see `game::observe` for what each input is).
+fn layout_for(scenario: &Scenario, slot: usize, sight: Sight) -> Vec<InputPartition> {
     let f = &scenario.spec().facl;
+    let role = scenario.players()[slot].role;
     let angle = InputPartition::Angle {
         sets: f.angle_sets,
         layout: f.angle_partition,
     };
-    let offset = InputPartition::Offset {
-        sets: f.offset_sets,
-        range: f.offset_range,
-    };
-    let (distance, offsets) = match scenario.players()[slot].role {
-        Role::Guard => (guard_distance, 1),
-        Role::Invader => (false, scenario.observed_guards()),
-    };
-    let distance = distance.then_some(InputPartition::Distance {
-        sets: f.offset_sets,
-        range: f.offset_range,
-    });
-    std::iter::once(angle)
-        .chain(distance)
-        .chain(std::iter::repeat_n(offset, 2 * offsets))
-        .collect()
+    match sight {
+        Sight::World { distance } => {
+            let offset = InputPartition::Offset {
+                sets: f.offset_sets,
+                range: f.offset_range,
+            };
+            let (distance, offsets) = match role {
+                Role::Guard => (distance, 1),
+                Role::Invader => (false, scenario.observed_guards()),
+            };
+            let distance = distance.then_some(InputPartition::Distance {
+                sets: f.offset_sets,
+                range: f.offset_range,
+            });
+            std::iter::once(angle)
+                .chain(distance)
+                .chain(std::iter::repeat_n(offset, 2 * offsets))
+                .collect()
+        }
+        Sight::Territory(t) => {
+            // Distances cover the whole arena: up to its farthest corner from the territory.
+            let far = InputPartition::Distance {
+                sets: f.offset_sets,
+                range: scenario.farthest_from_territory(),
+            };
+            let length = match t.lengths {
+                FrameLengths::Raw => far,
+                FrameLengths::Scaled => InputPartition::Distance {
+                    sets: f.offset_sets,
+                    range: SCALED_RANGE,
+                },
+            };
+            // The unsigned angle at the same resolution as the signed one.
+            let bearing = InputPartition::Bearing {
+                sets: f.angle_sets / 2 + 1,
+            };
+            let signed = InputPartition::Angle {
+                sets: f.angle_sets,
+                layout: AnglePartition::Wrapping,
+            };
+            match role {
+                Role::Guard => {
+                    let mut v = vec![length, bearing, far];
+                    if t.mates {
+                        v.extend([length, signed]);
+                    }
+                    v
+                }
+                Role::Invader => std::iter::once(far)
+                    .chain(
+                        (0..scenario.observed_guards())
+                            .flat_map(|j| [length, if j == 0 { bearing } else { signed }]),
+                    )
+                    .collect(),
+            }
+        }
+    }
+}
+
+/// Whether two layouts have the same kinds of input in the same order, whatever their sets and
+/// ranges (a territory-frame policy brings its own partitions).
+fn same_kinds(a: &[InputPartition], b: &[InputPartition]) -> bool {
+    a.len() == b.len()
+        && a.iter()
+            .zip(b)
+            .all(|(x, y)| std::mem::discriminant(x) == std::mem::discriminant(y))
 }
 
 /// A fuzzy controller's learned parameters: the rule base, the actor W and the critic zeta.
@@ -152,25 +210,32 @@ fn layout_with(scenario: &Scenario, slot: usize, guard_distance: bool) -> Vec<In
 #[derive(Debug, Clone, PartialEq)]
 pub struct FaclPolicy {
     role: Role,
+    sight: Sight,
     layout: Vec<InputPartition>,
     rules: RuleBase,
     params: Vec<[f64; 2]>,
+    /// The initial weight of the teacher it was trained with, if any.
+    teacher: Option<f64>,
 }
 
 impl FaclPolicy {
     /// W = 0 and zeta = 0 for the controller of `slot` (Algorithm 2, line 3).
     pub fn zeros(scenario: &Scenario, slot: usize) -> Self {
-        Self::zeros_with(scenario, slot, input_layout(scenario, slot))
+        let role = scenario.players()[slot].role;
+        let sight = Sight::of_scenario(scenario, role);
+        Self::zeros_with(role, sight, layout_for(scenario, slot, sight))
     }
 
-    fn zeros_with(scenario: &Scenario, slot: usize, layout: Vec<InputPartition>) -> Self {
+    fn zeros_with(role: Role, sight: Sight, layout: Vec<InputPartition>) -> Self {
         let rules = RuleBase::new(layout.iter().map(|&p| Partition::from_proto(p)).collect());
         let n = rules.rules();
         Self {
-            role: scenario.players()[slot].role,
+            role,
+            sight,
             layout,
             rules,
             params: vec![[0.0; 2]; n],
+            teacher: None,
         }
     }
 
@@ -185,7 +250,8 @@ impl FaclPolicy {
             .map(|i| match i {
                 InputPartition::Angle { sets, .. }
                 | InputPartition::Offset { sets, .. }
-                | InputPartition::Distance { sets, .. } => *sets,
+                | InputPartition::Distance { sets, .. }
+                | InputPartition::Bearing { sets } => *sets,
             })
             .try_fold(1usize, |n, k| n.checked_mul(k))
             .filter(|&n| n <= crate::game::MAX_RULES)
@@ -202,46 +268,81 @@ impl FaclPolicy {
         if !p.actor.iter().chain(&p.critic).all(|w| w.is_finite()) {
             return Err(PolicyMismatch::NonFinite);
         }
+        for (k, i) in p.inputs.iter().enumerate() {
+            let fits = match *i {
+                InputPartition::Angle {
+                    sets,
+                    layout: AnglePartition::Wrapping,
+                } => sets >= 1,
+                InputPartition::Angle { sets, .. } | InputPartition::Bearing { sets } => sets >= 2,
+                InputPartition::Offset { sets, range }
+                | InputPartition::Distance { sets, range } => {
+                    sets >= 2 && range.is_finite() && range > 0.0
+                }
+            };
+            if !fits {
+                return Err(PolicyMismatch::Partition { input: k });
+            }
+        }
+        if p.teacher.is_some_and(|w| !(0.0..=1.0).contains(&w)) {
+            return Err(PolicyMismatch::Teacher);
+        }
         Ok(())
     }
 
-    /// A policy read from a file, checked against the controller of `slot`. A guard's policy
-    /// may have the distance input or not, whatever the scenario gives new learners: the game
-    /// observes for it what it takes ([`crate::policies::Match`]).
+    /// A policy read from a file, checked against the controller of `slot`. A guard's
+    /// world-frame policy may have the distance input or not, whatever the scenario gives new
+    /// learners; a territory-frame policy plays in any scenario whose slot has its kinds of
+    /// input (an invader's, as many observed guards), with its own partitions. The game observes
+    /// for each what it takes ([`crate::policies::Match`]).
     pub fn from_proto(
         scenario: &Scenario,
         slot: usize,
         p: &PlayerPolicy,
     ) -> Result<Self, PolicyMismatch> {
-        let mut policy = Self::zeros(scenario, slot);
-        if policy.role == Role::Guard && p.role == Role::Guard {
-            let distance = p
-                .inputs
-                .iter()
-                .any(|i| matches!(i, InputPartition::Distance { .. }));
-            let layout = layout_with(scenario, slot, distance);
-            if same_layout(&p.inputs, &layout) && !same_layout(&layout, &policy.layout) {
-                policy = Self::zeros_with(scenario, slot, layout);
-            }
-        }
-        if p.role != policy.role {
+        let role = scenario.players()[slot].role;
+        if p.role != role {
             return Err(PolicyMismatch::Role {
                 slot,
-                wanted: policy.role.as_str(),
+                wanted: role.as_str(),
                 found: p.role.as_str(),
             });
         }
-        if !same_layout(&p.inputs, &policy.layout) {
-            return Err(PolicyMismatch::Inputs {
-                wanted: policy.layout,
-                found: p.inputs.clone(),
-            });
-        }
-        // The layout is the scenario's: the body's own checks are the rest.
-        Self::check_body(p)?;
+        let mut policy = match p.frame {
+            Some(t) => {
+                let sight = Sight::Territory(t);
+                let wanted = layout_for(scenario, slot, sight);
+                if !same_kinds(&p.inputs, &wanted) {
+                    return Err(PolicyMismatch::Inputs {
+                        wanted,
+                        found: p.inputs.clone(),
+                    });
+                }
+                Self::check_body(p)?;
+                Self::zeros_with(role, sight, p.inputs.clone())
+            }
+            None => {
+                let distance = role == Role::Guard
+                    && p.inputs
+                        .iter()
+                        .any(|i| matches!(i, InputPartition::Distance { .. }));
+                let sight = Sight::World { distance };
+                let layout = layout_for(scenario, slot, sight);
+                if !same_layout(&p.inputs, &layout) {
+                    return Err(PolicyMismatch::Inputs {
+                        wanted: input_layout(scenario, slot),
+                        found: p.inputs.clone(),
+                    });
+                }
+                // The layout is the scenario's: the body's own checks are the rest.
+                Self::check_body(p)?;
+                Self::zeros_with(role, sight, layout)
+            }
+        };
         for (q, (&w, &z)) in policy.params.iter_mut().zip(p.actor.iter().zip(&p.critic)) {
             *q = [w, z];
         }
+        policy.teacher = p.teacher;
         Ok(policy)
     }
 
@@ -251,20 +352,28 @@ impl FaclPolicy {
             slot,
             role: self.role,
             inputs: self.layout.clone(),
+            frame: match self.sight {
+                Sight::Territory(t) => Some(t),
+                Sight::World { .. } => None,
+            },
+            teacher: self.teacher,
             actor: self.params.iter().map(|p| p[0]).collect(),
             critic: self.params.iter().map(|p| p[1]).collect(),
         }
+    }
+
+    /// Records that it was trained with a teacher of initial weight `w`.
+    pub fn set_teacher(&mut self, w: Option<f64>) {
+        self.teacher = w;
     }
 
     pub fn role(&self) -> Role {
         self.role
     }
 
-    /// Whether its inputs include the distance to the territory (a guard's, `facl.guard_inputs`).
-    pub fn observes_distance(&self) -> bool {
-        self.layout
-            .iter()
-            .any(|i| matches!(i, InputPartition::Distance { .. }))
+    /// What it observes, and in which frame it steers.
+    pub fn sight(&self) -> Sight {
+        self.sight
     }
 
     pub fn rule_base(&self) -> &RuleBase {
@@ -308,6 +417,7 @@ fn same_layout(a: &[InputPartition], b: &[InputPartition]) -> bool {
                 InputPartition::Distance { sets: s, range: r },
                 InputPartition::Distance { sets: t, range: q },
             ) => s == t && (r - q).abs() <= 1e-12 * r.abs().max(1.0),
+            (InputPartition::Bearing { sets: s }, InputPartition::Bearing { sets: t }) => s == t,
             _ => false,
         })
 }
@@ -361,6 +471,16 @@ impl FaclAgent {
             0.0
         };
         u + self.noise
+    }
+
+    /// A teacher's step: moves the actor's output U(x) toward the heading `a` (the shortest
+    /// way round), W^l += rate * wrap(a - U) * phi^l over the firing rules. The exploration
+    /// the actor-critic update uses stays its own noise.
+    #[inline]
+    pub fn imitate(&mut self, a: f64, rate: f64) {
+        let (u, _) = self.acts[self.cur].dot_pair(&self.policy.params);
+        let step = rate * crate::game::wrap_angle(a - u);
+        self.acts[self.cur].add_scaled_pair(&mut self.policy.params, [step, 0.0]);
     }
 
     /// Learns from the step just taken (Algorithm 1, lines 7-10) and moves to `next_obs`.

@@ -52,6 +52,11 @@ impl Partition {
                 lo: 0.0,
                 hi: range,
             },
+            InputPartition::Bearing { sets } => Partition::Clamped {
+                sets,
+                lo: 0.0,
+                hi: PI,
+            },
         }
     }
 

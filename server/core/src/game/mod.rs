@@ -305,11 +305,25 @@ impl Game {
         })
     }
 
-    /// Whether the guard in `slot` observes its distance to the territory (as its controller's
-    /// inputs say: see [`observe`]); its observation is recomputed at once.
-    pub fn observe_distance(&mut self, slot: usize, on: bool) {
-        self.obs.observe_distance(&self.scenario, slot, on);
-        self.obs.refresh(&self.scenario, &self.players);
+    /// What `slot` observes from now on, as its controller's inputs say (see [`observe`]); its
+    /// observation is recomputed at once.
+    pub fn observe_as(&mut self, slot: usize, sight: observe::Sight) {
+        if self.obs.sight(slot) != sight {
+            self.obs.observe_as(&self.scenario, slot, sight);
+            self.obs.refresh(&self.scenario, &self.players);
+        }
+    }
+
+    /// The world heading of a heading chosen in `slot`'s frame (see [`observe::Sight`]).
+    #[inline]
+    pub fn to_world(&self, slot: usize, u: f64) -> f64 {
+        self.obs.to_world(slot, u)
+    }
+
+    /// A world heading in `slot`'s frame.
+    #[inline]
+    pub fn to_frame(&self, slot: usize, heading: f64) -> f64 {
+        self.obs.to_frame(slot, heading)
     }
 
     /// The observation of `slot` at the current step (see [`observe`]).

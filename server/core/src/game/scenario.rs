@@ -151,6 +151,23 @@ impl Scenario {
         Ok(())
     }
 
+    /// The same scenario with its test start moved to `starts` (one per player, in slot
+    /// order; the poses a draw of [`crate::train::eval`] gives, inside the arena): a session's
+    /// drawn start, recorded as a scenario records its own.
+    pub fn with_starts(&self, starts: &[proto::Pose]) -> Self {
+        let mut s = self.clone();
+        for (p, start) in s.spec.players.iter_mut().zip(starts) {
+            p.start = *start;
+        }
+        s
+    }
+
+    /// The distance from the territory's centre to the arena's farthest corner: the range of
+    /// the territory frame's distances, which then cover the whole arena.
+    pub fn farthest_from_territory(&self) -> f64 {
+        farthest_corner(&self.spec)
+    }
+
     /// How many guards an invader observes in this scenario (K, capped by the guards present).
     pub fn observed_guards(&self) -> usize {
         self.spec
@@ -352,6 +369,12 @@ fn validate(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
             ),
         ));
     }
+    if f.frame == proto::Frame::Territory && f.guard_inputs != proto::GuardInputs::Paper {
+        return Err(bad(
+            "facl.guard_inputs",
+            "applies to the world frame only: in the territory frame a guard always observes its distance to the territory",
+        ));
+    }
     if f.invader_observed_guards > MAX_OBSERVED_GUARDS {
         return Err(bad(
             "facl.invader_observed_guards",
@@ -382,11 +405,38 @@ fn validate(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
 fn rule_bases(s: &ScenarioSpec) -> (f64, f64) {
     let f = &s.facl;
     let guards = s.players.iter().filter(|p| p.role == Role::Guard).count();
-    let k = f.invader_observed_guards.min(guards);
-    let invader = (f.offset_sets as f64).powi(2 * k as i32) * f.angle_sets as f64;
-    let distance = i32::from(f.guard_inputs == proto::GuardInputs::Distance);
-    let guard = (f.offset_sets as f64).powi(2 + distance) * f.angle_sets as f64;
-    (guard, invader)
+    let k = f.invader_observed_guards.min(guards) as i32;
+    let (offset, angle) = (f.offset_sets as f64, f.angle_sets as f64);
+    match f.frame {
+        proto::Frame::World => {
+            let invader = offset.powi(2 * k) * angle;
+            let distance = i32::from(f.guard_inputs == proto::GuardInputs::Distance);
+            let guard = offset.powi(2 + distance) * angle;
+            (guard, invader)
+        }
+        proto::Frame::Territory => {
+            // See `facl::layout_for`: distances have offset_sets sets, the unsigned angle
+            // angle_sets / 2 + 1, the signed one angle_sets.
+            let bearing = (f.angle_sets / 2 + 1) as f64;
+            let mates = if f.frame_mates { offset * angle } else { 1.0 };
+            let guard = offset * bearing * offset * mates;
+            let invader = if k == 0 {
+                offset
+            } else {
+                offset.powi(1 + k) * bearing * angle.powi(k - 1)
+            };
+            (guard, invader)
+        }
+    }
+}
+
+fn farthest_corner(s: &ScenarioSpec) -> f64 {
+    let [cx, cy] = s.territory.center;
+    let a = &s.arena;
+    (cx - a.x_min)
+        .abs()
+        .max((a.x_max - cx).abs())
+        .hypot((cy - a.y_min).abs().max((a.y_max - cy).abs()))
 }
 
 fn validate_player(s: &ScenarioSpec, i: usize, p: &PlayerSpec) -> Result<(), InvalidScenario> {

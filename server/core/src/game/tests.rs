@@ -271,7 +271,10 @@ fn a_guard_policy_brings_its_own_inputs() {
     for (trained, played, len) in [(&distance, &paper, 4), (&paper, &distance, 3)] {
         let file = FaclPolicy::zeros(trained, 0).to_proto(0);
         let policy = FaclPolicy::from_proto(played, 0, &file).unwrap();
-        assert_eq!(policy.observes_distance(), len == 4);
+        assert_eq!(
+            policy.sight() == crate::game::observe::Sight::World { distance: true },
+            len == 4
+        );
         let controllers = vec![
             Controller::facl(FaclAgent::new(policy), false),
             Controller::Apollonius,
@@ -284,6 +287,139 @@ fn a_guard_policy_brings_its_own_inputs() {
     // An invader's policy does not fit a guard's slot, whatever its inputs.
     let invader = FaclPolicy::zeros(&paper, 2).to_proto(2);
     assert!(FaclPolicy::from_proto(&distance, 0, &invader).is_err());
+}
+
+/// In the territory frame a guard observes its distance to the centre, its unsigned angle
+/// from the invader's bearing and the invader's distance; an invader its distance and each
+/// guard's distance and angle (the first unsigned); the action is turned back.
+#[test]
+fn the_territory_frame_observes_distances_and_angles_from_the_invader_s_bearing() {
+    let mut s = spec("paper-two-guards");
+    s.facl.frame = proto::Frame::Territory;
+    s.facl.frame_mates = true;
+    let scenario = Scenario::new(s).unwrap();
+    let g = Game::new(scenario.clone());
+    // Territory centre C (22, 8); guard 1 at (5, 5), guard 2 at (25, 25), invader at (5, 25).
+    let c = Vec2::new(22.0, 8.0);
+    let (g1, g2, i) = (
+        Vec2::new(5.0, 5.0),
+        Vec2::new(25.0, 25.0),
+        Vec2::new(5.0, 25.0),
+    );
+    let psi = (i - c).y.atan2((i - c).x);
+    let angle = |p: Vec2| wrap_angle((p - c).y.atan2((p - c).x) - psi);
+    // Guard 1 lies counter-clockwise of the invader's bearing, guard 2 clockwise.
+    assert!(angle(g1) > 0.0 && angle(g2) < 0.0);
+    let want = [
+        (g1 - c).norm(),
+        angle(g1),
+        (i - c).norm(),
+        (g2 - c).norm(),
+        angle(g2),
+    ];
+    let o = g.observation(0);
+    assert_eq!(o.len(), 5);
+    for (a, b) in o.iter().zip(want) {
+        assert!((a - b).abs() < 1e-12, "{o:?} against {want:?}");
+    }
+    // Guard 2's frame is reflected: its mate, guard 1, is on its negative side.
+    let o = g.observation(1);
+    let want = [
+        (g2 - c).norm(),
+        -angle(g2),
+        (i - c).norm(),
+        (g1 - c).norm(),
+        -angle(g1),
+    ];
+    for (a, b) in o.iter().zip(want) {
+        assert!((a - b).abs() < 1e-12, "{o:?} against {want:?}");
+    }
+    // A frame heading 0 is the invader's bearing; in guard 2's reflected frame +0.5 turns
+    // clockwise.
+    assert!((g.to_world(0, 0.5) - (psi + 0.5)).abs() < 1e-12);
+    assert!((g.to_world(1, 0.5) - (psi - 0.5)).abs() < 1e-12);
+    assert!((g.to_frame(1, g.to_world(1, 0.5)) - 0.5).abs() < 1e-12);
+    // The invader: guard 1, the first it observes, is on the positive side.
+    let o = g.observation(2);
+    let want = [
+        (i - c).norm(),
+        (g1 - c).norm(),
+        angle(g1),
+        (g2 - c).norm(),
+        angle(g2),
+    ];
+    for (a, b) in o.iter().zip(want) {
+        assert!((a - b).abs() < 1e-12, "{o:?} against {want:?}");
+    }
+    // Distances cover the arena: up to its farthest corner from C, (0, 30).
+    let layout = crate::facl::input_layout(&scenario, 0);
+    assert!(matches!(
+        layout[0],
+        proto::InputPartition::Distance { sets: 7, range } if (range - 968f64.sqrt()).abs() < 1e-12
+    ));
+    assert_eq!(layout[1], proto::InputPartition::Bearing { sets: 6 });
+    // 7 x 6 x 7, times 7 x 10 for the mate; the invader 7 x (7 x 6) x (7 x 10).
+    let rules = |slot| {
+        crate::facl::FaclPolicy::zeros(&scenario, slot)
+            .rule_base()
+            .rules()
+    };
+    assert_eq!(rules(0), 7 * 6 * 7 * 7 * 10);
+    assert_eq!(rules(2), 7 * 7 * 6 * 7 * 10);
+    assert_eq!(scenario.max_rule_base(), 7 * 6 * 7 * 7 * 10);
+}
+
+/// A territory-frame guard policy plays in every built-in scenario, with its own partitions,
+/// and its file says its frame; an invader's needs as many observed guards.
+#[test]
+fn a_territory_frame_policy_plays_in_every_built_in_scenario() {
+    use crate::facl::{FaclAgent, FaclPolicy};
+    use crate::policies::{Controller, Match};
+    let mut s = spec("paper-two-guards");
+    s.facl.frame = proto::Frame::Territory;
+    s.facl.frame_lengths = proto::FrameLengths::Scaled;
+    let trained = Scenario::new(s).unwrap();
+    let file = FaclPolicy::zeros(&trained, 0).to_proto(0);
+    assert_eq!(
+        file.frame,
+        Some(proto::TerritoryFrame {
+            lengths: proto::FrameLengths::Scaled,
+            mates: false
+        })
+    );
+    let text = serde_json::to_string(&file).unwrap();
+    assert_eq!(
+        serde_json::from_str::<proto::PlayerPolicy>(&text).unwrap(),
+        file
+    );
+    for (name, _) in crate::game::BUILTIN {
+        let played = Scenario::new(spec(name)).unwrap();
+        let slot = played.guards()[0];
+        let policy = FaclPolicy::from_proto(&played, slot, &file).unwrap();
+        let mut controllers: Vec<Controller> = vec![Controller::Apollonius; played.players().len()];
+        controllers[slot] = Controller::facl(FaclAgent::new(policy), false);
+        let mut m = Match::new(Game::new(played), controllers);
+        assert_eq!(m.game().observation(slot).len(), 3, "{name}");
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
+        let r = m.run(&crate::facl::Rates::frozen(), false, &mut rng, None);
+        assert!(r.payoff.is_finite(), "{name}");
+    }
+    let invader = FaclPolicy::zeros(&trained, 2).to_proto(2);
+    let one = Scenario::new(spec("paper-one-guard")).unwrap();
+    assert!(matches!(
+        FaclPolicy::from_proto(&one, 1, &invader),
+        Err(crate::facl::PolicyMismatch::Inputs { .. })
+    ));
+    // A partition that cannot be is refused, not played.
+    let mut bad = file.clone();
+    bad.inputs[1] = proto::InputPartition::Bearing { sets: 1 };
+    assert!(FaclPolicy::from_proto(&trained, 0, &bad).is_err());
+    // guard_inputs is the world frame's setting.
+    let mut s = spec("paper-two-guards");
+    s.facl.frame = proto::Frame::Territory;
+    s.facl.guard_inputs = proto::GuardInputs::Distance;
+    let e = Scenario::new(s).unwrap_err();
+    assert!(e.to_string().contains("facl.guard_inputs"), "{e}");
 }
 
 #[test]

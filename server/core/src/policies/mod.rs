@@ -125,6 +125,8 @@ pub struct Match {
     headings: Vec<f64>,
     was_active: Vec<bool>,
     scratch: Activation,
+    /// The teacher's weight in learning steps (0: none).
+    teacher: f64,
 }
 
 impl Match {
@@ -148,6 +150,7 @@ impl Match {
             headings: vec![0.0; n],
             was_active: vec![true; n],
             scratch: Activation::default(),
+            teacher: 0.0,
         };
         for slot in 0..n {
             m.fit_inputs(slot);
@@ -157,12 +160,24 @@ impl Match {
     }
 
     /// The game observes for `slot` what its controller takes as inputs (a FACL guard's policy
-    /// may or may not have the distance input, whatever the scenario's default).
+    /// may or may not have the distance input, or observe in the territory's frame, whatever
+    /// the scenario's default).
     fn fit_inputs(&mut self, slot: usize) {
         if let Controller::Facl { agent, .. } = &self.controllers[slot] {
-            let on = agent.policy().observes_distance();
-            self.game.observe_distance(slot, on);
+            let sight = agent.policy().sight();
+            self.game.observe_as(slot, sight);
         }
+    }
+
+    /// Blends the Apollonius heading into every learning FACL slot's action with weight `w`
+    /// from the next step on (0: none). See [`proto::TrainPlan::teacher`].
+    pub fn set_teacher(&mut self, w: f64) {
+        self.teacher = w;
+        self.uses_planner = w > 0.0
+            || self
+                .controllers
+                .iter()
+                .any(|c| matches!(c, Controller::Apollonius));
     }
 
     /// The same match with `planner` for its Apollonius slots (for example
@@ -190,10 +205,7 @@ impl Match {
     pub fn replace_controller(&mut self, slot: usize, controller: Controller) -> Controller {
         let old = std::mem::replace(&mut self.controllers[slot], controller);
         self.fit_inputs(slot);
-        self.uses_planner = self
-            .controllers
-            .iter()
-            .any(|c| matches!(c, Controller::Apollonius));
+        self.set_teacher(self.teacher);
         old
     }
 
@@ -243,8 +255,19 @@ impl Match {
             }
             self.headings[slot] = match &mut self.controllers[slot] {
                 Controller::Facl { agent, learn } => {
-                    let sigma = if learning && *learn { rates.sigma } else { 0.0 };
-                    agent.act(sigma, rng)
+                    let taught = learning && *learn;
+                    let sigma = if taught { rates.sigma } else { 0.0 };
+                    let mut u = agent.act(sigma, rng);
+                    if taught && self.teacher > 0.0 {
+                        // In the slot's own frame: the played heading moves toward the
+                        // teacher's, and the actor is pulled toward it by the same weight.
+                        let a = self
+                            .game
+                            .to_frame(slot, self.planner.heading(&self.game, slot));
+                        u += self.teacher * wrap_angle(a - u);
+                        agent.imitate(a, rates.beta * self.teacher);
+                    }
+                    self.game.to_world(slot, u)
                 }
                 Controller::Apollonius => self.planner.heading(&self.game, slot),
                 Controller::Straight => straight_heading(&self.game, slot),

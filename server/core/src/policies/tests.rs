@@ -1,4 +1,4 @@
-use rand::SeedableRng;
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::*;
@@ -101,4 +101,112 @@ fn a_cancelled_episode_stops_within_the_check_interval() {
     let r = optimal_episode_cancellable(&g, &test_starts(g.scenario()), None, &cancel).unwrap();
     assert_eq!(r.outcome, Outcome::Timeout);
     assert_eq!(r.steps, 3000);
+}
+
+/// The paper's two-guard game in an arena so large that no wall is reached, every FACL slot in
+/// the given frame with seeded random weights (headings anywhere on the circle).
+fn open_field(frame: proto::Frame, lengths: proto::FrameLengths, mates: bool) -> Match {
+    let mut spec = builtin("paper-two-guards").unwrap();
+    spec.arena = proto::ArenaSpec {
+        x_min: -400.0,
+        x_max: 400.0,
+        y_min: -400.0,
+        y_max: 400.0,
+    };
+    spec.facl.frame = frame;
+    spec.facl.frame_lengths = lengths;
+    spec.facl.frame_mates = mates;
+    let scenario = Scenario::new(spec).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let controllers = (0..scenario.players().len())
+        .map(|slot| {
+            let mut p = crate::facl::FaclPolicy::zeros(&scenario, slot).to_proto(slot);
+            for w in &mut p.actor {
+                *w = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+            }
+            let policy = crate::facl::FaclPolicy::from_proto(&scenario, slot, &p).unwrap();
+            Controller::facl(crate::facl::FaclAgent::new(policy), false)
+        })
+        .collect();
+    Match::new(Game::new(scenario), controllers)
+}
+
+/// The starts turned by `angle` about the territory's centre, first reflected across the
+/// horizontal line through it when `mirror`.
+fn turned(starts: &[Pose], c: [f64; 2], angle: f64, mirror: bool) -> Vec<Pose> {
+    let (s, co) = angle.sin_cos();
+    starts
+        .iter()
+        .map(|p| {
+            let (mut x, mut y, mut h) = (p.x - c[0], p.y - c[1], p.heading);
+            if mirror {
+                y = -y;
+                h = -h;
+            }
+            Pose {
+                x: c[0] + co * x - s * y,
+                y: c[1] + s * x + co * y,
+                heading: {
+                    x = h + angle;
+                    x
+                },
+            }
+        })
+        .collect()
+}
+
+/// Plays the match from `starts`: the first step's headings and the payoff.
+fn play_from(m: &mut Match, starts: &[Pose]) -> (Vec<f64>, f64) {
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    m.reset(starts);
+    m.step(&Rates::frozen(), false, &mut rng);
+    let first = m.last_headings().to_vec();
+    let s = m.run(&Rates::frozen(), false, &mut rng, None);
+    (first, s.payoff)
+}
+
+#[test]
+fn in_the_territory_frame_a_turned_or_mirrored_game_plays_the_same() {
+    use proto::{Frame, FrameLengths};
+    let settings = [
+        (FrameLengths::Raw, false),
+        (FrameLengths::Scaled, false),
+        (FrameLengths::Raw, true),
+    ];
+    for (lengths, mates) in settings {
+        let mut m = open_field(Frame::Territory, lengths, mates);
+        let c = m.game().scenario().spec().territory.center;
+        let start = test_starts(m.game().scenario());
+        let (h0, payoff) = play_from(&mut m, &start);
+        for k in 0..8 {
+            for mirror in [false, true] {
+                let angle = k as f64 * std::f64::consts::FRAC_PI_4 + 0.3;
+                let (h, p) = play_from(&mut m, &turned(&start, c, angle, mirror));
+                for (a, b) in h0.iter().zip(&h) {
+                    // The turned (mirrored) game's first action is the turned (mirrored) one.
+                    let want = if mirror { angle - a } else { angle + a };
+                    assert!(
+                        crate::game::wrap_angle(b - want).abs() < 1e-9,
+                        "{lengths:?} mates {mates}: turned by {angle}, mirror {mirror}: {b} != {want}"
+                    );
+                }
+                // Rounding differs between the turned games; over a whole game it stays far
+                // below 1e-9 (the controllers are piecewise smooth in the positions).
+                assert!(
+                    (p - payoff).abs() < 1e-9,
+                    "{lengths:?} mates {mates}: turned by {angle}, mirror {mirror}: {p} != {payoff}"
+                );
+            }
+        }
+    }
+    // The paper's world frame is not so: the same game turned a quarter plays otherwise.
+    let mut m = open_field(Frame::World, FrameLengths::Raw, false);
+    let c = m.game().scenario().spec().territory.center;
+    let start = test_starts(m.game().scenario());
+    let (_, payoff) = play_from(&mut m, &start);
+    let (_, p) = play_from(
+        &mut m,
+        &turned(&start, c, std::f64::consts::FRAC_PI_2, false),
+    );
+    assert!((p - payoff).abs() > 1e-3, "{p} == {payoff}");
 }

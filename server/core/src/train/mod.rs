@@ -345,7 +345,11 @@ pub fn run_trial(
         .enumerate()
         .filter_map(|(slot, c)| match (c, &cfg.slots[slot]) {
             (Controller::Facl { agent, .. }, SlotSetup::Learn { .. }) => {
-                Some((slot, agent.into_policy()))
+                let mut policy = agent.into_policy();
+                if cfg.plan.teacher > 0.0 {
+                    policy.set_teacher(Some(cfg.plan.teacher));
+                }
+                Some((slot, policy))
             }
             _ => None,
         })
@@ -401,7 +405,10 @@ fn train_episode(
             .collect(),
     };
     m.reset(starts);
+    // The teacher's weight decays linearly to zero over the run; test episodes have none.
+    m.set_teacher(cfg.plan.teacher * (1.0 - epoch as f64 / cfg.epochs.max(1) as f64));
     let played = m.run_cancellable(rates, true, rng, None, cancel);
+    m.set_teacher(0.0);
     for (&slot, c) in invaders.iter().zip(benched) {
         m.replace_controller(slot, c);
     }

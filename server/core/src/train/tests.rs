@@ -162,6 +162,7 @@ fn a_plan_is_deterministic_and_differs_from_the_paper() {
         cfg.plan = TrainPlan {
             opponents: vec![Opponent::Learner, Opponent::Apollonius, Opponent::Straight],
             starts_from,
+            teacher: 0.0,
         };
         let (a, b) = (run_on(1, &cfg), run_on(2, &cfg));
         for (x, y) in a.trials.iter().zip(&b.trials) {
@@ -170,6 +171,44 @@ fn a_plan_is_deterministic_and_differs_from_the_paper() {
         }
         assert_ne!(a.trials[0].payoffs, paper.trials[0].payoffs);
     }
+}
+
+#[test]
+fn the_territory_frame_and_the_teacher_are_deterministic_for_a_seed() {
+    use proto::{Frame, FrameLengths};
+    let base = config("paper-two-guards", 3, 12, 42);
+    let paper = run_on(2, &base);
+    let settings = [
+        (FrameLengths::Raw, false, 0.0),
+        (FrameLengths::Scaled, false, 0.0),
+        (FrameLengths::Raw, true, 0.0),
+        (FrameLengths::Raw, false, 0.5),
+    ];
+    for (lengths, mates, teacher) in settings {
+        let mut cfg = base.clone();
+        let mut spec = cfg.scenario.spec().clone();
+        spec.facl.frame = Frame::Territory;
+        spec.facl.frame_lengths = lengths;
+        spec.facl.frame_mates = mates;
+        cfg.scenario = Scenario::new(spec).unwrap();
+        cfg.plan.teacher = teacher;
+        let (a, b) = (run_on(1, &cfg), run_on(2, &cfg));
+        for (x, y) in a.trials.iter().zip(&b.trials) {
+            assert_eq!(x.payoffs, y.payoffs);
+            assert_eq!(x.policies, y.policies);
+        }
+        assert_ne!(a.trials[0].payoffs, paper.trials[0].payoffs);
+        // The policies say how they were trained.
+        let (_, p) = &a.trials[0].policies[0];
+        let file = p.to_proto(0);
+        assert!(file.frame.is_some());
+        assert_eq!(file.teacher, (teacher > 0.0).then_some(teacher));
+    }
+    // The teacher pulls the played heading toward the Apollonius one: a run with it is not the
+    // run without it.
+    let mut with = base.clone();
+    with.plan.teacher = 0.5;
+    assert_ne!(run_on(1, &with).trials[0].payoffs, paper.trials[0].payoffs);
 }
 
 // Learning tests. Each runs the paper's full 10 x 500 (about 3 s per scenario in release) with
@@ -251,6 +290,11 @@ fn cancel_stops_inside_an_epoch() {
 /// Each trial's guard pair of `r` against the Apollonius and the straight invader, from 100
 /// region starts (seed 1): the two ratios to optimal, as `territory panel --starts 100 --seed 1`.
 fn panel_ratios(cfg: &TrainConfig, r: &TrainResult) -> Vec<(f64, f64)> {
+    panel_ratios_from(cfg, r, StartsFrom::Regions)
+}
+
+/// As [`panel_ratios`], from 100 starts drawn from `from`.
+fn panel_ratios_from(cfg: &TrainConfig, r: &TrainResult, from: StartsFrom) -> Vec<(f64, f64)> {
     use crate::facl::FaclAgent;
     use eval::{PanelInvader, PanelStarts};
     let s = &cfg.scenario;
@@ -267,7 +311,7 @@ fn panel_ratios(cfg: &TrainConfig, r: &TrainResult) -> Vec<(f64, f64)> {
         ],
     });
     let starts = PanelStarts {
-        from: StartsFrom::Regions,
+        from,
         n: 100,
         seed: 1,
     };
@@ -324,4 +368,46 @@ fn guards_that_see_their_distance_to_the_territory_hold_better_than_the_paper_s(
     assert!(gain > 0.15, "gain {gain:.3}: {figures}");
     // It gained against each invader at every seed (by 0.21 to 0.29 and 0.13 to 0.23).
     assert!(chosen_a > paper_a && chosen_s > paper_s, "{figures}");
+}
+
+/// The first-start bootstrap's setting (docs/reproduction.md, "Guards that hold from any
+/// start"): every player in the territory's frame, training from arena starts with the
+/// Apollonius heading as a teacher (0.5, decayed to zero over the run), the slow decay.
+fn anywhere_config(trials: usize, seed: u64) -> TrainConfig {
+    let mut cfg = chosen_config(seed);
+    cfg.trials = trials;
+    let mut spec = cfg.scenario.spec().clone();
+    spec.facl.guard_inputs = proto::GuardInputs::Paper;
+    spec.facl.frame = proto::Frame::Territory;
+    cfg.scenario = Scenario::new(spec).unwrap();
+    cfg.plan = TrainPlan {
+        opponents: vec![],
+        starts_from: TrainStarts::Arena,
+        teacher: 0.5,
+    };
+    cfg
+}
+
+#[test]
+fn guards_in_the_territory_s_frame_taught_from_anywhere_hold_across_the_arena() {
+    let mut distance_cfg = chosen_config(1);
+    distance_cfg.trials = 4;
+    let anywhere_cfg = anywhere_config(4, 1);
+    let mean = |xs: &[(f64, f64)], f: fn(&(f64, f64)) -> f64| {
+        xs.iter().map(f).sum::<f64>() / xs.len() as f64
+    };
+    let distance = panel_ratios_from(&distance_cfg, &run_on(2, &distance_cfg), StartsFrom::Arena);
+    let anywhere = panel_ratios_from(&anywhere_cfg, &run_on(2, &anywhere_cfg), StartsFrom::Arena);
+    let (d_a, d_s) = (mean(&distance, |r| r.0), mean(&distance, |r| r.1));
+    let (w_a, w_s) = (mean(&anywhere, |r| r.0), mean(&anywhere, |r| r.1));
+    let figures = format!("apollonius {w_a:.3} vs {d_a:.3}, straight {w_s:.3} vs {d_s:.3}");
+    // Means over four pairs of `territory panel --starts 100 --seed 1 --starts-from arena`, for
+    // training seeds 1 to 4 (docs/reproduction.md): against the Apollonius invader this setting
+    // 0.70, 0.73, 0.69, 0.70 (each a mean of four pairs with a standard error of 0.01 to 0.02),
+    // distance with slow decay 0.10, 0.08, 0.10, 0.09; against the straight one 1.13, 1.14,
+    // 1.13, 1.13 and 0.24, 0.24, 0.24, 0.23. The gains (0.59 to 0.65 and 0.89 to 0.90) are
+    // thirty standard errors of a seed's mean; half of them still separates the two by fifteen,
+    // and a setting no better than the other (the same runs on both sides) gains exactly 0.
+    assert!(w_a - d_a > 0.3, "{figures}");
+    assert!(w_s - d_s > 0.45, "{figures}");
 }

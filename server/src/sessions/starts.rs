@@ -1,0 +1,72 @@
+//! Where each game of a session starts: the scenario's test start, or a start drawn for each
+//! game (rematches included) from the training regions or across the arena, by the rules
+//! `territory eval --starts-from` uses (`train::eval`). Pure: a seeded generator, no clock.
+
+use proto::Pose;
+use proto::api::SessionStart;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::game::{Game, Scenario};
+use crate::train::eval::{arena_starts, region_starts};
+
+/// The draws of one session.
+#[derive(Debug, Clone)]
+pub struct Starts {
+    from: SessionStart,
+    rng: ChaCha8Rng,
+    /// A game to draw on (the draws redraw a start whose game would be over at once).
+    scratch: Game,
+}
+
+impl Starts {
+    pub fn new(scenario: &Scenario, from: SessionStart, seed: u64) -> Self {
+        Self {
+            from,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            scratch: Game::new(scenario.clone()),
+        }
+    }
+
+    /// The next game's start, one pose per player in slot order.
+    pub fn next(&mut self) -> Vec<Pose> {
+        let mut out = Vec::with_capacity(self.scratch.players().len());
+        match self.from {
+            SessionStart::Scenario => {
+                out.extend(self.scratch.scenario().players().iter().map(|p| p.start))
+            }
+            SessionStart::Regions => region_starts(&mut self.scratch, &mut self.rng, &mut out),
+            SessionStart::Arena => arena_starts(&mut self.scratch, &mut self.rng, &mut out),
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::game::builtin;
+
+    fn paper() -> Scenario {
+        Scenario::new(builtin("paper-two-guards").unwrap()).unwrap()
+    }
+
+    #[test]
+    fn drawn_starts_differ_game_to_game_and_a_seed_repeats_them() {
+        let s = paper();
+        for from in [SessionStart::Regions, SessionStart::Arena] {
+            let mut a = Starts::new(&s, from, 5);
+            let mut b = Starts::new(&s, from, 5);
+            let (a1, a2) = (a.next(), a.next());
+            assert_ne!(a1, a2, "{from:?}");
+            assert_eq!((a1, a2), (b.next(), b.next()), "{from:?}");
+            assert_ne!(
+                Starts::new(&s, from, 6).next(),
+                Starts::new(&s, from, 5).next()
+            );
+        }
+        let mut test = Starts::new(&s, SessionStart::Scenario, 5);
+        let want: Vec<Pose> = s.players().iter().map(|p| p.start).collect();
+        assert_eq!((test.next(), test.next()), (want.clone(), want));
+    }
+}
