@@ -89,6 +89,11 @@ pub struct EvalReport {
     pub unstoppable: Unstoppable,
     /// The counted start with the lowest payoff / optimal payoff, to replay.
     pub worst: Option<StartResult>,
+    /// The mean of payoff / optimal payoff over the worst tenth of the counted starts (the
+    /// tenth, rounded up, with the lowest such ratios): how the guards fare where they fare
+    /// worst (null when no start counts).
+    #[serde(default)]
+    pub worst_tenth: Option<f64>,
 }
 
 /// One invader of a panel against the guards under test.

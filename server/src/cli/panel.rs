@@ -175,7 +175,7 @@ fn table(r: &PanelReport, starts: PanelStarts) -> String {
         starts.seed
     );
     out.push_str(&format!(
-        "{:width$}  {:>8} {:>8} {:>7} {:>9}  |  {:>8} {:>8} {:>7}  {:>13}  {:>11}\n",
+        "{:width$}  {:>8} {:>8} {:>7} {:>9}  |  {:>8} {:>8} {:>7} {:>11}  {:>13}  {:>11}\n",
         "invader",
         "test",
         "optimal",
@@ -184,6 +184,7 @@ fn table(r: &PanelReport, starts: PanelStarts) -> String {
         "mean",
         "optimal",
         "ratio",
+        "worst tenth",
         "capt/reach/to",
         "unstoppable"
     ));
@@ -211,10 +212,11 @@ fn row_line(row: &PanelRow, width: usize) -> String {
         let o = s.outcomes;
         let counts = format!("{}/{}/{}", o.captured, o.reached, o.timeout + o.mixed);
         line.push_str(&format!(
-            "  {:>8} {:>8} {:>7}  {:>13}  {:>11}",
+            "  {:>8} {:>8} {:>7} {:>11}  {:>13}  {:>11}",
             fmt(s.mean_payoff),
             fmt(s.mean_optimal_payoff),
             fmt(s.ratio),
+            fmt(s.worst_tenth),
             counts,
             s.unstoppable.n
         ));

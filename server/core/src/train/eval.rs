@@ -265,6 +265,13 @@ pub fn report(
             ra.total_cmp(&rb).then(a.index.cmp(&b.index))
         })
         .map(|r| (*r).clone());
+    let mut ratios: Vec<f64> = counted
+        .iter()
+        .map(|r| r.payoff / r.optimal_payoff)
+        .collect();
+    ratios.sort_by(f64::total_cmp);
+    let tenth = ratios.len().div_ceil(10);
+    let worst_tenth = (tenth > 0).then(|| ratios[..tenth].iter().sum::<f64>() / tenth as f64);
     EvalReport {
         scenario: scenario.name().to_owned(),
         starts_from: from,
@@ -281,6 +288,7 @@ pub fn report(
             outcomes: counts(&apart),
         },
         worst,
+        worst_tenth,
     }
 }
 
@@ -542,8 +550,24 @@ mod tests {
         assert_eq!(rep.ratio, Some(1.0));
         assert_eq!(rep.unstoppable.mean_payoff, Some(1.75));
         assert_eq!(rep.worst.unwrap().payoff, 2.0);
+        // Two counted starts: their worst tenth is the worse one, 2 / 4.
+        assert_eq!(rep.worst_tenth, Some(0.5));
         let none = report(&s, StartsFrom::Regions, 0, &results[1..3]);
-        assert_eq!((none.ratio, none.worst), (None, None));
+        assert_eq!(
+            (none.ratio, none.worst, none.worst_tenth),
+            (None, None, None)
+        );
+        // Twenty-one counted starts at ratios 0.0, 0.05, ..., 1.0: the worst tenth is the
+        // three lowest (21 / 10 rounded up), mean 0.05.
+        let many: Vec<StartResult> = (0..21)
+            .map(|k| r(k as f64 / 5.0, 4.0, Outcome::Captured))
+            .collect();
+        let rep = report(&s, StartsFrom::Regions, 0, &many);
+        assert!(
+            (rep.worst_tenth.unwrap() - 0.05).abs() < 1e-12,
+            "{:?}",
+            rep.worst_tenth
+        );
     }
 
     #[test]
