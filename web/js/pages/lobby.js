@@ -36,7 +36,7 @@ export function mount(root, _route, app) {
         h('label', { for: `play-start-${c.value}` }, c.label),
       ),
     ),
-    h('p', { class: 'hint', id: 'play-start-hint' }, 'The paper’s start is the one its figures show; a new start each game is drawn where the guards trained; anywhere is drawn across the whole arena, mostly where they never trained.'),
+    h('p', { class: 'hint', id: 'play-start-hint' }, 'The paper’s start is the one its figures show; a new start each game puts every player somewhere in its training region; anywhere puts the invader far out on any side of the territory and the guards between it and the territory.'),
   );
   const chosenStart = () => startChoice.querySelector('input[name="play-start"]:checked')?.value ?? DEFAULT_START;
   const playStatus = h('p', { class: 'hint', id: 'play-status', 'aria-live': 'polite' }, 'Asking the server for its learned guards…');
