@@ -139,14 +139,11 @@ impl Match {
             "one controller per slot"
         );
         let n = controllers.len();
-        let uses_planner = controllers
-            .iter()
-            .any(|c| matches!(c, Controller::Apollonius));
         let mut m = Self {
             game,
             controllers,
             planner: Planner::new(),
-            uses_planner,
+            uses_planner: false,
             headings: vec![0.0; n],
             was_active: vec![true; n],
             scratch: Activation::default(),
@@ -155,6 +152,7 @@ impl Match {
         for slot in 0..n {
             m.fit_inputs(slot);
         }
+        m.plan_if_needed();
         m.begin_agents();
         m
     }
@@ -173,7 +171,13 @@ impl Match {
     /// from the next step on (0: none). See [`proto::TrainPlan::teacher`].
     pub fn set_teacher(&mut self, w: f64) {
         self.teacher = w;
-        self.uses_planner = w > 0.0
+        self.plan_if_needed();
+    }
+
+    /// The planner runs each step while some slot plays the Apollonius policy or a teacher
+    /// blends its heading in.
+    fn plan_if_needed(&mut self) {
+        self.uses_planner = self.teacher > 0.0
             || self
                 .controllers
                 .iter()
@@ -205,7 +209,7 @@ impl Match {
     pub fn replace_controller(&mut self, slot: usize, controller: Controller) -> Controller {
         let old = std::mem::replace(&mut self.controllers[slot], controller);
         self.fit_inputs(slot);
-        self.set_teacher(self.teacher);
+        self.plan_if_needed();
         old
     }
 
