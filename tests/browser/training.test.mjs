@@ -24,8 +24,9 @@ describe('training from the browser', { timeout: 120000 }, () => {
 
   before(async () => {
     // No default guards: this file trains its own, and the bootstrap job would only compete
-    // for the two cores.
-    server = await startServer('training', ['--no-bootstrap']);
+    // for the two cores. A step budget that admits one trial of 200000 epochs of the paper's
+    // game (2 x 6000 steps x 3 players each), for the job that must outlast its test.
+    server = await startServer('training', ['--no-bootstrap', '--max-job-player-steps', '8000000000']);
     browser = await launchBrowser();
     page = await openPage(browser, `${server.base}/#/training`);
   });
@@ -57,8 +58,11 @@ describe('training from the browser', { timeout: 120000 }, () => {
 
   test('a running job shows its progress and curve growing, and Cancel stops it', async () => {
     // One trial, so the mean curve (over epochs every trial has finished) grows from the start.
-    const job = await startJob(page, { trials: 1, epochs: 20000, seed: 5, label: 'long' });
-    assert.equal(job.epochs, 20000);
+    // 200000 epochs (the server below allows the step budget they need): minutes of training on
+    // any machine, so the job is still running when this test cancels it (20000 epochs finished
+    // on CI's machine before the test reached Cancel).
+    const job = await startJob(page, { trials: 1, epochs: 200000, seed: 5, label: 'long' });
+    assert.equal(job.epochs, 200000);
     await until(page, () => window.__territory.job?.status === 'running', null, { what: 'the job to run' });
     const first = await until(page, () => (window.__territory.curve?.mean.length > 0 ? { done: window.__territory.job.progress.epochs_done, points: window.__territory.curve.mean.length } : false), null, { timeout: 15000, what: 'a first curve point' });
     const later = await until(
@@ -81,7 +85,7 @@ describe('training from the browser', { timeout: 120000 }, () => {
     assert.ok(held.mean.length > 0 && held.mean.length <= whole.mean.length, `${held.mean.length} of ${whole.mean.length} epochs`);
     assert.deepEqual(held.mean, whole.mean.slice(0, held.mean.length));
     const bar = await page.$eval('#job-progress-bar', (el) => [Number(el.value), Number(el.max)]);
-    assert.equal(bar[1], 20000);
+    assert.equal(bar[1], 200000);
     assert.ok(bar[0] > 0);
     await screenshot(page, 'training-running');
     // Another browser (a fresh context, with its own localStorage) holds no owner token of the
