@@ -266,10 +266,11 @@ fn bench_prints_its_figures() {
     assert_eq!(v["scaling"].as_array().unwrap().len(), 11);
 }
 
-/// What the Docker image runs: `territory` (serve) with the image's environment, and its
-/// HEALTHCHECK, `territory healthcheck`. The image binds 0.0.0.0:8080; tests stay on loopback.
+/// `territory healthcheck` (the image's HEALTHCHECK) passes against a server started with the
+/// image's environment, and fails once the server is gone. The image itself is built and run by
+/// tests/container.rs; here it binds loopback instead of the image's 0.0.0.0:8080.
 #[test]
-fn the_image_entrypoint_serves_and_its_healthcheck_passes() {
+fn the_healthcheck_passes_on_a_serving_server_and_fails_without_one() {
     use std::process::Command;
     let dir = tempfile::tempdir().unwrap();
     let web = concat!(env!("CARGO_MANIFEST_DIR"), "/../web");
