@@ -1,6 +1,7 @@
 //! REST bodies of the server's API (`/api/...`), documented in the served OpenAPI document.
 
 use serde::{Deserialize, Serialize};
+use strum::{EnumString, IntoStaticStr, VariantArray};
 
 use crate::scenario::{Role, ScenarioSpec};
 use crate::train::{TrainPlan, TrainSummary};
@@ -79,16 +80,89 @@ impl Controller {
         }
     }
 
-    /// `human`, `apollonius`, `straight`, `facl` or `facl-learning`.
-    pub fn label(&self) -> &'static str {
+    /// What plays the slot, in one word.
+    pub fn label(&self) -> ControllerLabel {
         match self {
-            Controller::Human => "human",
-            Controller::Apollonius => "apollonius",
-            Controller::Straight => "straight",
-            Controller::Facl { .. } if self.learns() => "facl-learning",
-            Controller::Facl { .. } => "facl",
+            Controller::Human => ControllerLabel::Human,
+            Controller::Apollonius => ControllerLabel::Apollonius,
+            Controller::Straight => ControllerLabel::Straight,
+            Controller::Facl { .. } if self.learns() => ControllerLabel::FaclLearning,
+            Controller::Facl { .. } => ControllerLabel::FaclFrozen,
         }
     }
+}
+
+/// What plays a slot, in one word: how training summaries, sessions, stored games, the CLI's
+/// results and the browser name a slot's controller. A FACL controller is `facl-learning` while
+/// it learns (from zero weights or from a policy) and `facl-frozen` when it only plays its
+/// policy.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Serialize,
+    Deserialize,
+    IntoStaticStr,
+    EnumString,
+    VariantArray,
+)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "kebab-case")]
+#[strum(serialize_all = "kebab-case")]
+pub enum ControllerLabel {
+    Human,
+    Apollonius,
+    Straight,
+    /// Records written before the labels were one vocabulary said `facl (continued)`.
+    #[serde(alias = "facl (continued)")]
+    FaclLearning,
+    #[serde(alias = "facl (frozen)")]
+    FaclFrozen,
+}
+
+impl ControllerLabel {
+    /// The label as the wire writes it.
+    pub fn as_str(self) -> &'static str {
+        self.into()
+    }
+
+    /// A stored label, where the bare word `facl` of older records means `bare`: a learner in
+    /// training summaries, a frozen policy in sessions and games.
+    fn stored(word: &str, bare: Self) -> Result<Self, String> {
+        match word {
+            "facl" => Ok(bare),
+            "facl (continued)" => Ok(Self::FaclLearning),
+            "facl (frozen)" => Ok(Self::FaclFrozen),
+            _ => word.parse().map_err(|_| {
+                let words: Vec<&str> = Self::VARIANTS.iter().map(|l| l.as_str()).collect();
+                format!(
+                    "unknown controller label {word:?}: one of {}",
+                    words.join(", ")
+                )
+            }),
+        }
+    }
+}
+
+/// Reads a label where an older record's `facl` meant a frozen policy (sessions, games).
+pub(crate) fn label_or_frozen<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<ControllerLabel, D::Error> {
+    let word = String::deserialize(d)?;
+    ControllerLabel::stored(&word, ControllerLabel::FaclFrozen).map_err(serde::de::Error::custom)
+}
+
+/// Reads labels where an older record's `facl` meant a learner (training summaries).
+pub(crate) fn labels_or_learning<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<Vec<ControllerLabel>, D::Error> {
+    Vec::<String>::deserialize(d)?
+        .iter()
+        .map(|w| ControllerLabel::stored(w, ControllerLabel::FaclLearning))
+        .collect::<Result<_, _>>()
+        .map_err(serde::de::Error::custom)
 }
 
 impl std::str::FromStr for Controller {
@@ -150,9 +224,22 @@ pub struct CreateSession {
 }
 
 /// Where a session's games start.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    Serialize,
+    Deserialize,
+    IntoStaticStr,
+    EnumString,
+    VariantArray,
+)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum SessionStart {
     /// The scenario's test start (the paper's), every game.
     #[default]
@@ -165,12 +252,16 @@ pub enum SessionStart {
 }
 
 impl SessionStart {
+    /// The start as the wire writes it.
     pub fn as_str(self) -> &'static str {
-        match self {
-            SessionStart::Scenario => "scenario",
-            SessionStart::Regions => "regions",
-            SessionStart::Arena => "arena",
-        }
+        self.into()
+    }
+}
+
+impl SessionStatus {
+    /// The status as the wire writes it.
+    pub fn as_str(self) -> &'static str {
+        self.into()
     }
 }
 
@@ -180,8 +271,8 @@ impl SessionStart {
 pub struct SlotInfo {
     pub slot: usize,
     pub role: Role,
-    /// `human`, `apollonius`, `straight`, `facl` or `facl-learning`.
-    pub controller: String,
+    #[serde(deserialize_with = "label_or_frozen")]
+    pub controller: ControllerLabel,
     /// For `facl` slots, the policy it started from.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub policy: Option<String>,
@@ -218,9 +309,21 @@ pub struct SessionCreated {
 }
 
 /// A session's lifecycle.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Serialize,
+    Deserialize,
+    IntoStaticStr,
+    EnumString,
+    VariantArray,
+)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum SessionStatus {
     /// Waiting for every human slot to connect.
     Waiting,
@@ -358,9 +461,21 @@ fn default_seed() -> u64 {
 }
 
 /// A training job's lifecycle.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Serialize,
+    Deserialize,
+    IntoStaticStr,
+    EnumString,
+    VariantArray,
+)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum JobStatus {
     Queued,
     Running,
@@ -372,27 +487,14 @@ pub enum JobStatus {
 }
 
 impl JobStatus {
+    /// The status as the wire writes it.
     pub fn as_str(self) -> &'static str {
-        match self {
-            JobStatus::Queued => "queued",
-            JobStatus::Running => "running",
-            JobStatus::Succeeded => "succeeded",
-            JobStatus::Failed => "failed",
-            JobStatus::Cancelled => "cancelled",
-            JobStatus::Interrupted => "interrupted",
-        }
+        self.into()
     }
 
+    /// The status [`as_str`](Self::as_str) writes; `None` for any other word.
     pub fn parse(s: &str) -> Option<Self> {
-        Some(match s {
-            "queued" => JobStatus::Queued,
-            "running" => JobStatus::Running,
-            "succeeded" => JobStatus::Succeeded,
-            "failed" => JobStatus::Failed,
-            "cancelled" => JobStatus::Cancelled,
-            "interrupted" => JobStatus::Interrupted,
-            _ => return None,
-        })
+        s.parse().ok()
     }
 
     /// Whether the job will change no more.
@@ -466,9 +568,21 @@ pub struct TrialState {
 }
 
 /// A trial's state.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Serialize,
+    Deserialize,
+    IntoStaticStr,
+    EnumString,
+    VariantArray,
+)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum TrialStatus {
     Queued,
     Running,
@@ -478,25 +592,14 @@ pub enum TrialStatus {
 }
 
 impl TrialStatus {
+    /// The status as the wire writes it.
     pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Queued => "queued",
-            Self::Running => "running",
-            Self::Succeeded => "succeeded",
-            Self::Failed => "failed",
-            Self::Cancelled => "cancelled",
-        }
+        self.into()
     }
 
+    /// The status [`as_str`](Self::as_str) writes; `None` for any other word.
     pub fn parse(s: &str) -> Option<Self> {
-        Some(match s {
-            "queued" => Self::Queued,
-            "running" => Self::Running,
-            "succeeded" => Self::Succeeded,
-            "failed" => Self::Failed,
-            "cancelled" => Self::Cancelled,
-            _ => return None,
-        })
+        s.parse().ok()
     }
 }
 
@@ -693,7 +796,8 @@ pub struct GuardsPanel {
 pub struct GamePlayer {
     pub slot: usize,
     pub role: Role,
-    pub controller: String,
+    #[serde(deserialize_with = "label_or_frozen")]
+    pub controller: ControllerLabel,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub policy: Option<String>,
 }

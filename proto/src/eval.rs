@@ -3,13 +3,82 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::scenario::Pose;
+use crate::api::ControllerLabel;
+use crate::scenario::{Pose, Role};
 use crate::train::{Outcome, OutcomeCounts};
 
+/// `territory eval`'s result: one episode from the test starts beside optimal play.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeResult {
+    pub scenario: String,
+    pub outcome: Outcome,
+    pub payoff: f64,
+    /// Game seconds.
+    pub time: f64,
+    pub steps: u64,
+    /// The payoff when every slot plays optimally from the same starts.
+    pub optimal_payoff: f64,
+    /// payoff - optimal_payoff: positive is good for the guards.
+    pub gap_to_optimal: f64,
+    pub players: Vec<FinalPlayer>,
+}
+
+/// One player's state at the end of an episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FinalPlayer {
+    pub slot: usize,
+    pub role: Role,
+    pub controller: ControllerLabel,
+    pub x: f64,
+    pub y: f64,
+    pub heading: f64,
+    pub active: bool,
+    /// For invaders.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fate: Option<Fate>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub captured_by: Option<usize>,
+}
+
+/// Where an invader is at the end of an episode.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::EnumString,
+    strum::VariantArray,
+)]
+#[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
+pub enum Fate {
+    /// Still in play (the time limit came first).
+    Active,
+    Reached,
+    /// Captured, by the guard `captured_by`.
+    Captured,
+}
+
 /// Where the evaluation starts are drawn.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum StartsFrom {
     /// Each player uniformly in its training region (the starts training draws).
     #[default]
@@ -20,11 +89,9 @@ pub enum StartsFrom {
 }
 
 impl StartsFrom {
+    /// The word as the wire writes it.
     pub fn as_str(self) -> &'static str {
-        match self {
-            StartsFrom::Regions => "regions",
-            StartsFrom::Arena => "arena",
-        }
+        self.into()
     }
 }
 
@@ -32,11 +99,12 @@ impl std::str::FromStr for StartsFrom {
     type Err = String;
 
     fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "regions" => Ok(StartsFrom::Regions),
-            "arena" => Ok(StartsFrom::Arena),
-            _ => Err(format!("expected regions or arena, got {s:?}")),
-        }
+        use strum::VariantArray;
+        Self::VARIANTS
+            .iter()
+            .copied()
+            .find(|v| v.as_str() == s)
+            .ok_or_else(|| format!("expected regions or arena, got {s:?}"))
     }
 }
 

@@ -18,7 +18,10 @@ pub mod train;
 pub mod ws;
 
 pub use codes::ErrorCode;
-pub use eval::{EvalReport, PanelReport, PanelRow, StartResult, StartsFrom, Unstoppable};
+pub use eval::{
+    EpisodeResult, EvalReport, Fate, FinalPlayer, PanelReport, PanelRow, StartResult, StartsFrom,
+    Unstoppable,
+};
 pub use policy::{InputPartition, PlayerPolicy, PolicyFile, PolicyOrigin};
 pub use scenario::{
     AnglePartition, ApolloniusBoundary, ApolloniusSpec, ArenaRule, ArenaSpec, FaclSpec, Frame,
@@ -26,3 +29,81 @@ pub use scenario::{
     TerminalValue, TerritoryFrame, TerritorySpec,
 };
 pub use train::{Opponent, Outcome, OutcomeCounts, TrainPlan, TrainStarts, TrainSummary};
+
+#[cfg(test)]
+mod words {
+    //! Every enum's words come from one rule: serde's and strum's renames must agree, for every
+    //! variant, in both directions.
+    use strum::VariantArray;
+
+    fn agree<T>(what: &str)
+    where
+        T: VariantArray
+            + serde::Serialize
+            + serde::de::DeserializeOwned
+            + PartialEq
+            + std::fmt::Debug,
+        for<'a> &'static str: From<T>,
+        T: Copy,
+    {
+        for &v in T::VARIANTS {
+            let word: &'static str = v.into();
+            assert_eq!(serde_json::to_value(v).unwrap(), word, "{what} {v:?}");
+            assert_eq!(
+                serde_json::from_value::<T>(serde_json::Value::from(word)).unwrap(),
+                v,
+                "{what} {word}"
+            );
+        }
+    }
+
+    #[test]
+    fn serde_and_as_str_say_the_same_word() {
+        agree::<crate::api::JobStatus>("JobStatus");
+        agree::<crate::api::TrialStatus>("TrialStatus");
+        agree::<crate::api::SessionStatus>("SessionStatus");
+        agree::<crate::api::SessionStart>("SessionStart");
+        agree::<crate::api::ControllerLabel>("ControllerLabel");
+        agree::<crate::Outcome>("Outcome");
+        agree::<crate::Role>("Role");
+        agree::<crate::StartsFrom>("StartsFrom");
+        agree::<crate::Fate>("Fate");
+    }
+
+    #[test]
+    fn older_records_keep_their_meaning() {
+        use crate::api::ControllerLabel as L;
+        #[derive(serde::Deserialize)]
+        struct Summary {
+            #[serde(deserialize_with = "crate::api::labels_or_learning")]
+            controllers: Vec<L>,
+        }
+        let summary = serde_json::from_value::<Summary>(serde_json::json!(
+            {"controllers": ["facl", "facl (continued)", "facl (frozen)", "apollonius"]}
+        ))
+        .unwrap()
+        .controllers;
+        assert_eq!(
+            summary,
+            [
+                L::FaclLearning,
+                L::FaclLearning,
+                L::FaclFrozen,
+                L::Apollonius
+            ]
+        );
+        let player: crate::api::GamePlayer = serde_json::from_value(
+            serde_json::json!({"slot": 0, "role": "guard", "controller": "facl", "policy": "p-1"}),
+        )
+        .unwrap();
+        assert_eq!(player.controller, L::FaclFrozen);
+        let refused = serde_json::from_value::<crate::api::GamePlayer>(
+            serde_json::json!({"slot": 0, "role": "guard", "controller": "facl-lerning"}),
+        )
+        .unwrap_err();
+        assert!(
+            refused.to_string().contains("facl-learning, facl-frozen"),
+            "{refused}"
+        );
+    }
+}

@@ -122,20 +122,31 @@ impl Default for TerritorySpec {
 }
 
 /// Whether a player defends or attacks the territory.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::EnumString,
+    strum::VariantArray,
+)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum Role {
     Guard,
     Invader,
 }
 
 impl Role {
+    /// The role as the wire writes it.
     pub fn as_str(self) -> &'static str {
-        match self {
-            Role::Guard => "guard",
-            Role::Invader => "invader",
-        }
+        self.into()
     }
 }
 

@@ -11,8 +11,9 @@ use crate::scenario::ScenarioSpec;
 pub struct TrainSummary {
     /// The scenario exactly as trained (overrides applied).
     pub scenario: ScenarioSpec,
-    /// Controller of each slot: `facl` (learning), `facl (frozen)`, `apollonius`, `straight`.
-    pub controllers: Vec<String>,
+    /// Controller of each slot.
+    #[serde(deserialize_with = "crate::api::labels_or_learning")]
+    pub controllers: Vec<crate::api::ControllerLabel>,
     pub trials: usize,
     pub epochs: usize,
     pub seed: u64,
@@ -54,9 +55,22 @@ pub struct OutcomeCounts {
 }
 
 /// How a game ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::EnumString,
+    strum::VariantArray,
+)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum Outcome {
     /// Every invader was captured.
     Captured,
@@ -69,13 +83,9 @@ pub enum Outcome {
 }
 
 impl Outcome {
+    /// The outcome as the wire writes it.
     pub fn as_str(self) -> &'static str {
-        match self {
-            Outcome::Captured => "captured",
-            Outcome::Reached => "reached",
-            Outcome::Mixed => "mixed",
-            Outcome::Timeout => "timeout",
-        }
+        self.into()
     }
 }
 

@@ -40,18 +40,13 @@ pub fn gauges(sessions: usize, connections: usize, jobs: &[proto::api::JobInfo])
     metrics::gauge!("territory_ws_connections").set(connections as f64);
     let mut by_job = std::collections::BTreeMap::<&str, u64>::new();
     let mut by_trial = std::collections::BTreeMap::<&str, u64>::new();
-    for s in [
-        "queued",
-        "running",
-        "succeeded",
-        "failed",
-        "cancelled",
-        "interrupted",
-    ] {
-        by_job.insert(s, 0);
-        by_trial.insert(s, 0);
+    // Every status is a series, zero or not, so a dashboard sees a status fall to zero.
+    for s in <proto::api::JobStatus as strum::VariantArray>::VARIANTS {
+        by_job.insert(s.as_str(), 0);
     }
-    by_trial.remove("interrupted");
+    for s in <proto::api::TrialStatus as strum::VariantArray>::VARIANTS {
+        by_trial.insert(s.as_str(), 0);
+    }
     for j in jobs {
         *by_job.entry(j.status.as_str()).or_default() += 1;
         for t in &j.trial_states {

@@ -64,7 +64,7 @@ describe('playing the invader', { timeout: 240000 }, () => {
     sessionId = welcome.session;
     slot = welcome.you.slot;
     const slots = welcome.slots.map((s) => s.controller);
-    assert.deepEqual(slots, ['facl', 'facl', 'human']);
+    assert.deepEqual(slots, ['facl-frozen', 'facl-frozen', 'human']);
     const info = await (await fetch(`${server.base}/api/sessions/${sessionId}`)).json();
     assert.equal(info.start, 'scenario');
     assert.equal(info.start_seed, undefined);

@@ -238,7 +238,7 @@ fn a_learned_policy_loads_in_eval_and_against_fixed_opponents() {
     );
     let inv = format!("facl:{}", pol.display());
     let v: Value = serde_json::from_str(&territory_ok(&["eval", "--invader", &inv])).unwrap();
-    assert_eq!(v["players"][2]["controller"], "facl");
+    assert_eq!(v["players"][2]["controller"], "facl-frozen");
     // The invader's policy cannot steer a guard.
     let out = territory(&["eval", "--guards", &inv]);
     assert!(!out.status.success());

@@ -34,8 +34,17 @@ async fn a_rest_job_trains_guards_against_a_stored_invader_and_refuses_the_wrong
     let done =
         territory_tests::wait_for_job(&s.url(""), &job.id, 60, |j| j.status.is_final()).await;
     assert_eq!(done.status, JobStatus::Succeeded, "{:?}", done.error);
-    let controllers = done.summary.unwrap().controllers;
-    assert_eq!(controllers, ["facl", "facl", "facl (frozen)"]);
+    let controllers: Vec<&str> = done
+        .summary
+        .unwrap()
+        .controllers
+        .iter()
+        .map(|c| c.as_str())
+        .collect();
+    assert_eq!(
+        controllers,
+        ["facl-learning", "facl-learning", "facl-frozen"]
+    );
     // Only the guards learned: two new policies, both guards.
     assert_eq!(done.policies.len(), 2);
     // A guard policy as the invader, and an invader policy as the guards: 400 at the door,
@@ -143,6 +152,25 @@ async fn sessions_and_jobs_accept_and_refuse_the_same_controller_documents() {
         body["message"].as_str().unwrap().contains("slot 2"),
         "{body}"
     );
+    // Uploading a policy for a slot it does not fit is the same answer as naming it for one:
+    // the guard's policy as the invader's, or for a slot the scenario does not have.
+    let file: Value = reqwest::get(s.url(&format!("/api/policies/{}", guard.id)))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    for (slot, says) in [(2, "slot 2"), (9, "not a slot")] {
+        let mut wrong = file.clone();
+        wrong["players"][0]["slot"] = json!(slot);
+        let (status, body) = answer(s.post("/api/policies", wrong).await).await;
+        assert_eq!(
+            (status, body["code"].as_str()),
+            (400, Some("policy_mismatch")),
+            "{body}"
+        );
+        assert!(body["message"].as_str().unwrap().contains(says), "{body}");
+    }
     // An unknown scenario is the same answer wherever it is named.
     for path in ["/api/sessions", "/api/jobs"] {
         let (status, body) = answer(s.post(path, json!({"scenario": "nope"})).await).await;
@@ -189,7 +217,7 @@ async fn the_cli_trains_against_an_invader_file_and_refuses_a_guard_file_as_the_
     let summary: Value = serde_json::from_str(stdout.trim()).unwrap();
     assert_eq!(
         summary["controllers"],
-        json!(["facl", "facl", "facl (frozen)"]),
+        json!(["facl-learning", "facl-learning", "facl-frozen"]),
         "{summary}"
     );
     let wrong = format!("frozen:{guard_file}");

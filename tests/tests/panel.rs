@@ -82,21 +82,28 @@ async fn the_panel_of_a_stored_pair_matches_the_cli_and_is_bounded() {
         (
             format!("guards={pair}&starts=101"),
             400,
-            "bad_request",
+            "bad_query",
             "at most 100",
         ),
         (
             format!("guards={pair}&invaders={many}"),
             400,
-            "bad_request",
+            "bad_query",
             "at most 10",
         ),
         (
             format!("guards={pair}&from=nowhere"),
             400,
-            "bad_request",
+            "bad_query",
             "regions or arena",
         ),
+        (
+            format!("guards={pair}&starts=many"),
+            400,
+            "bad_query",
+            "starts",
+        ),
+        (format!("guards={pair}&seed=-1"), 400, "bad_query", "seed"),
         (
             format!("guards={},{}", g0.id, inv.id),
             400,

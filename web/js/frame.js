@@ -2,8 +2,11 @@
 //! DataView into the very object a JSON `state` message parses to, numbers rounded to f32 as
 //! sent. Pure: no DOM, no socket.
 
-const STATUS = ['waiting', 'countdown', 'running', 'ended', 'lost'];
-const ROLE = ['guard', 'invader'];
+import { SESSION_STATUSES, ROLES, ServerMessage } from './words.js';
+
+// The status and role bytes index the schemas' lists, in their order.
+const STATUS = SESSION_STATUSES;
+const ROLE = ROLES;
 const HEADER = 16;
 const PLAYER = 16;
 const CIRCLE = 24;
@@ -34,7 +37,7 @@ export function decodeState(buffer) {
   if (kind !== 1 && kind !== 2) throw new FrameError(`unknown frame kind ${kind}`);
   const status = code(STATUS, v.getUint8(1), 'status');
   const n = v.getUint16(2, true);
-  const msg = { type: 'state', tick: v.getUint32(4, true), time: v.getFloat64(8, true), status, players: [] };
+  const msg = { type: ServerMessage.State, tick: v.getUint32(4, true), time: v.getFloat64(8, true), status, players: [] };
   let at = HEADER;
   need(v, at + PLAYER * n);
   for (let k = 0; k < n; k++, at += PLAYER) {

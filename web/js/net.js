@@ -4,6 +4,7 @@
 //! `proto` and nothing of the page: callers get parsed messages through callbacks.
 
 import { decodeState } from './frame.js';
+import { ACTIVE_JOB_STATUSES, ClientMessage, ErrorCode, ServerMessage, SessionStatus } from './words.js';
 
 /** The protocol this client asks for in `hello`: 2, the JSON messages with binary state frames. */
 export const PROTOCOL_VERSION = 2;
@@ -61,7 +62,7 @@ export const del = (path, opts) => api('DELETE', path, undefined, opts);
  * (this browser does not hold `what`'s owner token), otherwise the server's own message.
  */
 export function refusalText(e, what) {
-  if (e?.code === 'not_owner') {
+  if (e?.code === ErrorCode.NotOwner) {
     return `This browser does not hold the owner token of ${what}: only the browser that created it (or the server's operator) may do this.`;
   }
   return e?.message ?? String(e);
@@ -138,7 +139,7 @@ export class LiveConnection {
     let opened = false;
     ws.onopen = () => {
       opened = true;
-      ws.send(JSON.stringify({ type: 'hello', protocol: PROTOCOL_VERSION }));
+      ws.send(JSON.stringify({ type: ClientMessage.Hello, protocol: PROTOCOL_VERSION }));
     };
     ws.onmessage = (ev) => {
       let msg;
@@ -149,7 +150,7 @@ export class LiveConnection {
         return;
       }
       this.binaryStates += typeof ev.data === 'string' ? 0 : 1;
-      if (msg.type === 'welcome') {
+      if (msg.type === ServerMessage.Welcome) {
         this.attempt = 0;
         if (msg.reconnect) this.token = msg.reconnect;
         this.onConnection('open', {});
@@ -186,7 +187,7 @@ export class LiveConnection {
   async diagnose(opened) {
     try {
       const info = await get(`/api/sessions/${encodeURIComponent(this.sessionId)}`);
-      if (info.status === 'lost') {
+      if (info.status === SessionStatus.Lost) {
         return { fatal: true, reason: 'The server that ran this game stopped: the game is lost.' };
       }
       if (!opened && this.token && this.slot !== undefined) {
@@ -258,8 +259,9 @@ export function followJob(id, { onJob, onCurve, onTrouble }) {
   return () => es.close();
 }
 
+/** Whether a job's status is its last word (any status but `queued` and `running`). */
 export function isFinalJob(status) {
-  return !['queued', 'running'].includes(status);
+  return !ACTIVE_JOB_STATUSES.includes(status);
 }
 
 /**

@@ -5,6 +5,7 @@
 import { post, get, tokens, owned } from './net.js';
 import { href } from './route.js';
 import { slotsFor, slotsOfRole, withStart } from './state.js';
+import { Role } from './words.js';
 
 const scenarioCache = new Map();
 
@@ -47,7 +48,7 @@ export async function createAndOpen(body) {
 export async function playAgainstGuards(scenario, policies, options = {}) {
   const spec = typeof scenario === 'string' ? await scenarioSpec(scenario) : scenario;
   const bySlot = Object.fromEntries(policies.map((p) => [p.slot, p.id]));
-  const humans = new Set(slotsOfRole(spec.players, 'invader'));
+  const humans = new Set(slotsOfRole(spec.players, Role.Invader));
   return createAndOpen(withStart({ scenario, slots: slotsFor(spec.players, bySlot, humans) }, options));
 }
 
@@ -58,7 +59,7 @@ export async function playAgainstGuards(scenario, policies, options = {}) {
 export async function playAgainstInvader(scenario, policies) {
   const spec = typeof scenario === 'string' ? await scenarioSpec(scenario) : scenario;
   const bySlot = Object.fromEntries(policies.map((p) => [p.slot, p.id]));
-  const guard = slotsOfRole(spec.players, 'guard').find((s) => !bySlot[s]);
+  const guard = slotsOfRole(spec.players, Role.Guard).find((s) => !bySlot[s]);
   return createAndOpen({ scenario, slots: slotsFor(spec.players, bySlot, new Set(guard === undefined ? [] : [guard])) });
 }
 
@@ -73,5 +74,5 @@ export async function playAgainstPolicy(policy, allPolicies) {
       p.id === policy.id ||
       (policy.job && p.job === policy.job && p.trial === policy.trial && p.role === policy.role && p.scenario === policy.scenario && p.slot !== policy.slot),
   );
-  return policy.role === 'guard' ? playAgainstGuards(policy.scenario, team) : playAgainstInvader(policy.scenario, team);
+  return policy.role === Role.Guard ? playAgainstGuards(policy.scenario, team) : playAgainstInvader(policy.scenario, team);
 }

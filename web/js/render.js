@@ -3,6 +3,7 @@
 //! the plain data state.js produces and never changes it, listens to nothing and sends nothing.
 
 import { makeView, worldToCanvas, niceScale } from './state.js';
+import { Role } from './words.js';
 
 export const COLORS = {
   background: '#f8f9fb',
@@ -23,7 +24,7 @@ export function playerColor(players, slot) {
   if (!p) return COLORS.inactive;
   const same = players.filter((q) => q.role === p.role);
   const k = same.findIndex((q) => q.slot === slot);
-  const list = p.role === 'guard' ? COLORS.guards : COLORS.invaders;
+  const list = p.role === Role.Guard ? COLORS.guards : COLORS.invaders;
   return list[k % list.length];
 }
 
@@ -33,7 +34,7 @@ export function playerLabel(players, slot) {
   if (!p) return '?';
   const same = players.filter((q) => q.role === p.role);
   const k = same.findIndex((q) => q.slot === slot);
-  if (p.role === 'guard') return `G${k + 1}`;
+  if (p.role === Role.Guard) return `G${k + 1}`;
   return same.length > 1 ? `I${k + 1}` : 'I';
 }
 
@@ -71,7 +72,7 @@ export function drawGame(ctx, scene) {
   drawTerritory(ctx, view, scenario.territory);
   const players = scene.players ?? [];
   for (const p of players) {
-    if (p.role === 'guard' && p.active) drawCaptureRadius(ctx, view, p, scenario.capture_radius, playerColor(players, p.slot));
+    if (p.role === Role.Guard && p.active) drawCaptureRadius(ctx, view, p, scenario.capture_radius, playerColor(players, p.slot));
   }
   if (scene.overlay) drawOverlay(ctx, view, scene.overlay, players);
   for (const p of players) {
@@ -193,7 +194,7 @@ function drawPlayer(ctx, view, p, players, isYou) {
   ctx.stroke();
   ctx.fillStyle = color;
   ctx.beginPath();
-  if (p.role === 'guard') {
+  if (p.role === Role.Guard) {
     ctx.arc(0, 0, size * 0.8, 0, 2 * Math.PI);
   } else {
     ctx.moveTo(size * 1.1, 0);

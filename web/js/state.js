@@ -2,6 +2,8 @@
 //! time, trails, replays, input throttling and the game's geometry. It must never touch the DOM,
 //! the clock or the network: every time is an argument, so `node --test` can check it all.
 
+import { ControllerKind, Identity, Outcome, Role, ServerMessage, SessionStart, SessionStatus } from './words.js';
+
 /** Wraps an angle to [-pi, pi), as the server does (`game::wrap_angle`). */
 export function wrapAngle(a) {
   const TAU = 2 * Math.PI;
@@ -433,21 +435,21 @@ export function outcomeSentence(ended, role) {
   const pay = ended.payoff.toFixed(2);
   const opt = ended.optimal_payoff.toFixed(2);
   const what = {
-    captured: 'The invader was captured',
-    reached: 'The invader reached the territory',
-    mixed: 'Some invaders were captured, others reached the territory',
-    timeout: 'Time ran out',
+    [Outcome.Captured]: 'The invader was captured',
+    [Outcome.Reached]: 'The invader reached the territory',
+    [Outcome.Mixed]: 'Some invaders were captured, others reached the territory',
+    [Outcome.Timeout]: 'Time ran out',
   }[ended.outcome] ?? `The game ended (${ended.outcome})`;
   // Optimal play is measured from the start this very game had, drawn or the paper's.
   const optimal = `optimal play from this start reaches ${opt}`;
   let versus = `the payoff was ${pay}; ${optimal}`;
-  if (role === 'invader') versus = `you reached ${pay}; ${optimal}`;
-  if (role === 'guard') versus = `you kept the invader at ${pay}; ${optimal}`;
+  if (role === Role.Invader) versus = `you reached ${pay}; ${optimal}`;
+  if (role === Role.Guard) versus = `you kept the invader at ${pay}; ${optimal}`;
   let verdict = '';
   const diff = ended.payoff - ended.optimal_payoff;
   if (role && Math.abs(diff) >= 0.005) {
     // The invader wants a small payoff, the guards a large one.
-    const better = role === 'invader' ? diff < 0 : diff > 0;
+    const better = role === Role.Invader ? diff < 0 : diff > 0;
     verdict = better ? ' Better than optimal play!' : ` ${Math.abs(diff).toFixed(2)} worse than optimal play.`;
   }
   return `${what} after ${ended.time.toFixed(1)} s: ${versus}.${verdict}`;
@@ -464,9 +466,9 @@ export function outcomeSentence(ended, role) {
 export function slotsFor(players, policyBySlot = {}, humanSlots = new Set(), learn = {}) {
   return players.map((p, slot) => {
     const policy = policyBySlot[slot];
-    if (policy) return learn[slot] ? { kind: 'facl', policy, learn: true } : { kind: 'facl', policy };
-    if (humanSlots.has(slot)) return { kind: 'human' };
-    return { kind: 'apollonius' };
+    if (policy) return learn[slot] ? { kind: ControllerKind.Facl, policy, learn: true } : { kind: ControllerKind.Facl, policy };
+    if (humanSlots.has(slot)) return { kind: ControllerKind.Human };
+    return { kind: ControllerKind.Apollonius };
   });
 }
 
@@ -481,13 +483,13 @@ export function slotsOfRole(players, role) {
  * from the training regions, or one drawn across the whole arena.
  */
 export const START_CHOICES = [
-  { value: 'scenario', label: 'the paper’s start' },
-  { value: 'regions', label: 'a new start each game' },
-  { value: 'arena', label: 'anywhere' },
+  { value: SessionStart.Scenario, label: 'the paper’s start' },
+  { value: SessionStart.Regions, label: 'a new start each game' },
+  { value: SessionStart.Arena, label: 'anywhere' },
 ];
 
 /** The lobby's choice before anyone picks one: a new start each game. */
-export const DEFAULT_START = 'regions';
+export const DEFAULT_START = SessionStart.Regions;
 
 /**
  * A `CreateSession` body with where its games start: `start` (one of START_CHOICES' values)
@@ -518,19 +520,19 @@ export function startPlayers(scenario, starts) {
  * current game's start, one pose per slot, once a message said it.
  */
 export function initialGame() {
-  return { welcome: null, scenario: null, starts: null, you: { kind: 'spectator' }, status: null, countdown: null, ended: null, overlay: null, error: null, reset: null, end: false };
+  return { welcome: null, scenario: null, starts: null, you: { kind: Identity.Spectator }, status: null, countdown: null, ended: null, overlay: null, error: null, reset: null, end: false };
 }
 
 function withStatus(g, s) {
   const next = { ...g, status: s };
-  if (s !== 'countdown') next.countdown = s === 'waiting' ? null : g.countdown;
-  if (g.status === 'ended' && (s === 'countdown' || s === 'running')) {
+  if (s !== SessionStatus.Countdown) next.countdown = s === SessionStatus.Waiting ? null : g.countdown;
+  if (g.status === SessionStatus.Ended && (s === SessionStatus.Countdown || s === SessionStatus.Running)) {
     // A rematch: the old game's picture, outcome and messages go.
     next.ended = null;
     next.error = null;
     next.reset = 'game';
   }
-  if (s === 'ended' && !next.ended) next.end = true;
+  if (s === SessionStatus.Ended && !next.ended) next.end = true;
   return next;
 }
 
@@ -543,21 +545,21 @@ function withStatus(g, s) {
 export function apply(g, msg, now) {
   const next = { ...g, reset: null, end: false };
   switch (msg.type) {
-    case 'welcome':
+    case ServerMessage.Welcome:
       // A server before drawn starts sent none: its scenario's starts are the game's.
       next.starts = msg.starts?.length ? msg.starts : null;
       return withStatus({ ...next, welcome: msg, scenario: msg.scenario, you: msg.you, reset: 'connection' }, msg.status);
-    case 'status':
-      if (msg.status === 'countdown') next.countdown = { value: msg.countdown ?? 0, at: now };
+    case ServerMessage.Status:
+      if (msg.status === SessionStatus.Countdown) next.countdown = { value: msg.countdown ?? 0, at: now };
       // A rematch's status says where the new game starts.
       if (msg.starts?.length) next.starts = msg.starts;
       return withStatus(next, msg.status);
-    case 'state':
+    case ServerMessage.State:
       next.overlay = msg.overlay ?? null;
       return msg.status !== g.status ? withStatus(next, msg.status) : next;
-    case 'ended':
-      return { ...withStatus({ ...next, ended: msg }, 'ended'), end: true };
-    case 'error':
+    case ServerMessage.Ended:
+      return { ...withStatus({ ...next, ended: msg }, SessionStatus.Ended), end: true };
+    case ServerMessage.Error:
       return { ...next, error: `${msg.message} (${msg.code})` };
     default:
       return next;

@@ -7,11 +7,10 @@ use anyhow::Result;
 use clap::Args;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
 
 use super::ScenarioArgs;
 use super::controllers::{ControllerArg, PolicyLoader, SlotArg, resolve};
-use super::output::{FinalPlayer, final_players, write_trajectory_csv};
+use super::output::{final_players, write_trajectory_csv};
 use crate::facl::Rates;
 use crate::game::Game;
 use crate::game::Scenario;
@@ -60,20 +59,6 @@ pub struct StartsArgs {
     pub starts_from: StartsFrom,
 }
 
-#[derive(Debug, Serialize)]
-struct EvalResult {
-    scenario: String,
-    outcome: &'static str,
-    payoff: f64,
-    time: f64,
-    steps: u64,
-    /// The payoff when every slot plays optimally from the same starts.
-    optimal_payoff: f64,
-    /// payoff - optimal_payoff: positive is good for the guards.
-    gap_to_optimal: f64,
-    players: Vec<FinalPlayer>,
-}
-
 /// The controller of every slot, from the role options and `--player`, policies read.
 pub fn controllers(
     scenario: &Scenario,
@@ -106,7 +91,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&report)?);
         return Ok(());
     }
-    let labels: Vec<String> = controllers.iter().map(|c| c.label().to_owned()).collect();
+    let labels: Vec<_> = controllers.iter().map(|c| c.label()).collect();
     let game = Game::new(scenario.clone());
     let mut m = Match::new(game.clone(), controllers);
     let mut trace = Trajectory::new(m.game());
@@ -137,9 +122,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
             },
         )?;
     }
-    let result = EvalResult {
+    let result = proto::EpisodeResult {
         scenario: scenario.name().to_owned(),
-        outcome: summary.outcome.as_str(),
+        outcome: summary.outcome,
         payoff: summary.payoff,
         time: summary.time,
         steps: summary.steps,

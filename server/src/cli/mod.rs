@@ -60,6 +60,8 @@ pub enum Command {
     Train(train::TrainArgs),
     /// Measure simulation and learning speed.
     Bench(bench::BenchArgs),
+    /// Print the OpenAPI document the server serves at /api/openapi.json.
+    Openapi,
 }
 
 #[derive(Debug, Subcommand)]
@@ -149,6 +151,10 @@ pub fn run(command: Command) -> Result<()> {
         Command::Panel(args) => panel::run(args),
         Command::Train(args) => train::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Openapi => {
+            println!("{}", crate::http::openapi().to_pretty_json()?);
+            Ok(())
+        }
         Command::Serve(args) => serve::serve(*args),
         Command::Worker(args) => serve::worker(args),
         Command::Healthcheck(args) => serve::healthcheck(args),

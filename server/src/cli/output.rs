@@ -4,7 +4,8 @@ use std::io::Write;
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use proto::{PolicyFile, PolicyOrigin};
+use proto::api::ControllerLabel;
+use proto::{Fate, FinalPlayer, PolicyFile, PolicyOrigin};
 use serde::Serialize;
 
 use crate::facl::FaclPolicy;
@@ -54,24 +55,8 @@ pub fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
     std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))
 }
 
-/// One player's final state, for results.
-#[derive(Debug, Serialize)]
-pub struct FinalPlayer {
-    pub slot: usize,
-    pub role: &'static str,
-    pub controller: String,
-    pub x: f64,
-    pub y: f64,
-    pub heading: f64,
-    pub active: bool,
-    /// For invaders: `reached`, `captured` (with `captured_by`) or `active`.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub fate: Option<&'static str>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub captured_by: Option<usize>,
-}
-
-pub fn final_players(game: &Game, labels: &[String]) -> Vec<FinalPlayer> {
+/// Every player's state at the end of `game`, `labels` naming their controllers.
+pub fn final_players(game: &Game, labels: &[ControllerLabel]) -> Vec<FinalPlayer> {
     game.players()
         .iter()
         .enumerate()
@@ -79,14 +64,14 @@ pub fn final_players(game: &Game, labels: &[String]) -> Vec<FinalPlayer> {
             let role = game.role(slot);
             let (fate, by) = match (role, game.fate(slot)) {
                 (proto::Role::Guard, _) => (None, None),
-                (_, InvaderFate::Active) => (Some("active"), None),
-                (_, InvaderFate::Reached { .. }) => (Some("reached"), None),
-                (_, InvaderFate::Captured { by, .. }) => (Some("captured"), Some(by)),
+                (_, InvaderFate::Active) => (Some(Fate::Active), None),
+                (_, InvaderFate::Reached { .. }) => (Some(Fate::Reached), None),
+                (_, InvaderFate::Captured { by, .. }) => (Some(Fate::Captured), Some(by)),
             };
             FinalPlayer {
                 slot,
-                role: role.as_str(),
-                controller: labels[slot].clone(),
+                role,
+                controller: labels[slot],
                 x: p.pos.x,
                 y: p.pos.y,
                 heading: p.heading,

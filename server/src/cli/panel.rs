@@ -132,7 +132,7 @@ fn text(c: &ControllerArg) -> String {
     match (c, c.policy()) {
         (ControllerArg::Facl { .. }, Some(p)) if c.learns() => format!("facl:{p}"),
         (ControllerArg::Facl { .. }, Some(p)) => format!("frozen:{p}"),
-        _ => c.label().to_owned(),
+        _ => c.label().as_str().to_owned(),
     }
 }
 

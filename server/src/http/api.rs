@@ -782,17 +782,17 @@ pub async fn upload_policy(
     for (k, p) in file.players.iter().enumerate() {
         if let Some(sc) = &scenario {
             if p.slot >= sc.players().len() {
-                return Err(ApiError::bad_request(format!(
+                return Err(ApiError::policy_mismatch(format!(
                     "players[{k}].slot {} is not a slot of {}",
                     p.slot,
                     sc.name()
                 )));
             }
             FaclPolicy::from_proto(sc, p.slot, p)
-                .map_err(|e| ApiError::bad_request(format!("players[{k}]: {e}")))?;
+                .map_err(|e| ApiError::policy_mismatch(format!("players[{k}]: {e}")))?;
         } else {
             FaclPolicy::check_body(p)
-                .map_err(|e| ApiError::bad_request(format!("players[{k}]: {e}")))?;
+                .map_err(|e| ApiError::policy_mismatch(format!("players[{k}]: {e}")))?;
         }
         items.push((
             PolicyInfo {

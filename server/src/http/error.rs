@@ -80,6 +80,17 @@ impl ApiError {
         Self::new(StatusCode::BAD_REQUEST, ErrorCode::BadRequest, message)
     }
 
+    /// A query string's value that does not parse or is out of its range.
+    pub fn bad_query(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::BAD_REQUEST, ErrorCode::BadQuery, message)
+    }
+
+    /// A policy that does not fit the slot (or scenario) it is given to: wherever a policy
+    /// meets a slot (upload, sessions, jobs, the panel), the same answer.
+    pub fn policy_mismatch(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::BAD_REQUEST, ErrorCode::PolicyMismatch, message)
+    }
+
     pub fn internal(message: impl Into<String>) -> Self {
         Self::new(
             StatusCode::INTERNAL_SERVER_ERROR,
@@ -186,9 +197,7 @@ impl From<SlotsError> for ApiError {
                 Self::new(StatusCode::BAD_REQUEST, ErrorCode::InvalidSlots, msg)
             }
             SlotsError::UnknownPolicy { .. } => Self::not_found(msg),
-            SlotsError::Mismatch(_) => {
-                Self::new(StatusCode::BAD_REQUEST, ErrorCode::PolicyMismatch, msg)
-            }
+            SlotsError::Mismatch(_) => Self::policy_mismatch(msg),
             SlotsError::Storage(s) => s.into(),
         }
     }

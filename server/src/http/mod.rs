@@ -244,7 +244,113 @@ impl utoipa::Modify for OwnerTokenScheme {
 
 /// The OpenAPI document of the API.
 pub fn openapi() -> utoipa::openapi::OpenApi {
-    api_router().split_for_parts().1
+    documented().1
+}
+
+/// The API's routes and their document, with the answers every operation can give besides its
+/// own ([`answers_of_the_door`]).
+fn documented() -> (Router<AppState>, utoipa::openapi::OpenApi) {
+    let (router, mut doc) = api_router().split_for_parts();
+    answers_of_the_door(&mut doc);
+    (router, doc)
+}
+
+/// Adds to every operation the refusals the layers in front of it give, so that the document
+/// lists every status an operation returns (schemathesis checks `status_code_conformance`):
+/// a `Host` not answered for (403), a request too slow (408), the per-address rate limit (429),
+/// the connection caps (503); a path parameter that does not parse (400 `bad_path`), a query
+/// that does not (400 `bad_query`); for a JSON body, one that is not JSON (400
+/// `malformed_json`), too large (413), of another media type (415) or of the wrong shape (422
+/// `invalid_body`). An operation's own description of a status is kept.
+fn answers_of_the_door(doc: &mut utoipa::openapi::OpenApi) {
+    use utoipa::openapi::path::{Operation, ParameterIn};
+    use utoipa::openapi::{Content, Ref, RefOr, Response};
+    fn add(op: &mut Operation, status: &str, description: &str) {
+        let error = Content::new(Some(Ref::from_schema_name("ErrorBody")));
+        op.responses
+            .responses
+            .entry(status.to_owned())
+            .or_insert_with(|| {
+                RefOr::T(
+                    Response::builder()
+                        .description(description)
+                        .content("application/json", error)
+                        .build(),
+                )
+            });
+    }
+    for item in doc.paths.paths.values_mut() {
+        let ops = [
+            &mut item.get,
+            &mut item.put,
+            &mut item.post,
+            &mut item.delete,
+            &mut item.patch,
+        ];
+        for op in ops.into_iter().flatten() {
+            let params = op.parameters.iter().flatten().filter_map(|p| match p {
+                RefOr::T(p) => Some(&p.parameter_in),
+                RefOr::Ref(_) => None,
+            });
+            let (mut path, mut query) = (false, false);
+            for at in params {
+                path |= matches!(at, ParameterIn::Path);
+                query |= matches!(at, ParameterIn::Query);
+            }
+            let body = op.request_body.is_some();
+            let bad = match (path, query, body) {
+                (false, false, false) => None,
+                _ => Some(
+                    [
+                        (path, "`bad_path`"),
+                        (query, "`bad_query`"),
+                        (body, "`malformed_json`"),
+                    ]
+                    .iter()
+                    .filter(|(on, _)| *on)
+                    .map(|(_, code)| *code)
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                ),
+            };
+            if let Some(codes) = bad {
+                add(op, "400", &codes);
+            }
+            if body {
+                add(op, "413", "`too_large`: the body is over its limit");
+                add(
+                    op,
+                    "415",
+                    "`unsupported_media_type`: the body is not application/json",
+                );
+                add(
+                    op,
+                    "422",
+                    "`invalid_body`: the JSON is not of the expected shape",
+                );
+            }
+            add(
+                op,
+                "403",
+                "`host_not_allowed`: a Host this server does not answer for",
+            );
+            add(
+                op,
+                "408",
+                "`request_timeout`: the request took too long to arrive",
+            );
+            add(
+                op,
+                "429",
+                "`rate_limited`: over the per-address rate, with Retry-After",
+            );
+            add(
+                op,
+                "503",
+                "`too_many_connections`: over the connection caps, with Retry-After",
+            );
+        }
+    }
 }
 
 fn api_router() -> OpenApiRouter<AppState> {
@@ -308,7 +414,7 @@ async fn fallback(
 /// The whole application.
 pub fn app(state: AppState) -> Router {
     use axum::middleware::from_fn;
-    let (router, doc) = api_router().split_for_parts();
+    let (router, doc) = documented();
     let doc = Arc::new(doc);
     let cfg = state.cfg.clone();
     let (max_policy_body, max_body) = (cfg.max_policy_body, cfg.max_body);

@@ -58,7 +58,7 @@ fn ids(list: &str) -> Vec<String> {
 fn parse<T: std::str::FromStr>(field: &str, v: Option<&str>, default: T) -> Result<T, ApiError> {
     v.map_or(Ok(default), |s| {
         s.parse()
-            .map_err(|_| ApiError::bad_request(format!("{field}: {s:?} is not valid")))
+            .map_err(|_| ApiError::bad_query(format!("{field}: {s:?} is not valid")))
     })
 }
 
@@ -66,13 +66,13 @@ fn parse<T: std::str::FromStr>(field: &str, v: Option<&str>, default: T) -> Resu
 fn starts(q: &PanelQuery) -> Result<PanelStarts, ApiError> {
     let n = parse("starts", q.starts.as_deref(), 100usize)?;
     if n > MAX_STARTS {
-        return Err(ApiError::bad_request(format!(
+        return Err(ApiError::bad_query(format!(
             "starts: at most {MAX_STARTS} starts per panel, got {n}"
         )));
     }
     let from = q.from.as_deref().map_or(Ok(StartsFrom::Regions), |s| {
         s.parse::<StartsFrom>()
-            .map_err(|e| ApiError::bad_request(format!("from: {e}")))
+            .map_err(|e| ApiError::bad_query(format!("from: {e}")))
     })?;
     Ok(PanelStarts {
         from,
@@ -85,7 +85,7 @@ fn starts(q: &PanelQuery) -> Result<PanelStarts, ApiError> {
 /// test start and N seeded starts; `robustness` is the smallest ratio to optimal.
 #[utoipa::path(get, path = "/api/policies/panel", tag = "policies", params(PanelQuery),
     responses((status = 200, body = PanelReport),
-              (status = 400, body = proto::api::ErrorBody, description = "a limit (starts at most 100, invaders at most 10), a policy of the wrong role or scenario"),
+              (status = 400, body = proto::api::ErrorBody, description = "`bad_query`: a value that does not parse, or over a limit (starts at most 100, invaders at most 10); `policy_mismatch`: a policy of the wrong role or scenario"),
               (status = 404, body = proto::api::ErrorBody, description = "an unknown policy id"),
               (status = 429, body = proto::api::ErrorBody, description = "`queue_full`: two panels are running, with Retry-After")))]
 pub async fn policy_panel(
@@ -96,14 +96,14 @@ pub async fn policy_panel(
     let guard_ids = ids(&q.guards);
     let invader_ids = ids(q.invaders.as_deref().unwrap_or(""));
     if invader_ids.len() > MAX_INVADERS {
-        return Err(ApiError::bad_request(format!(
+        return Err(ApiError::bad_query(format!(
             "invaders: at most {MAX_INVADERS} learned invaders per panel, got {}",
             invader_ids.len()
         )));
     }
     let first = guard_ids
         .first()
-        .ok_or_else(|| ApiError::bad_request("guards: name one policy per guard slot"))?;
+        .ok_or_else(|| ApiError::bad_query("guards: name one policy per guard slot"))?;
     let (info, _) = s
         .storage
         .policy(first)
@@ -112,7 +112,7 @@ pub async fn policy_panel(
     let scenario = builtin(&info.scenario)
         .and_then(|spec| Scenario::new(spec).ok())
         .ok_or_else(|| {
-            ApiError::bad_request(format!(
+            ApiError::policy_mismatch(format!(
                 "guards: policy {first} was learned in {:?}, not a built-in scenario",
                 info.scenario
             ))

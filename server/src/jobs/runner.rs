@@ -169,7 +169,7 @@ impl Jobs {
                 .map_err(|e| format!("a stored trial result does not parse: {e}"))?;
             // The controllers' labels for the summary (a policy deleted since does not fail it).
             let labels = match self.setups(&scenario, &row.request).await {
-                Ok(slots) => slots.iter().map(|s| s.label().to_owned()).collect(),
+                Ok(slots) => slots.iter().map(|s| s.label()).collect(),
                 Err(_) => vec![],
             };
             return Ok(Work::Assemble {
@@ -335,7 +335,7 @@ enum Work {
         row: Box<JobRow>,
         scenario: Box<Scenario>,
         records: Vec<TrialRecord>,
-        labels: Vec<String>,
+        labels: Vec<proto::api::ControllerLabel>,
     },
 }
 
@@ -428,7 +428,7 @@ fn assemble(
     row: &JobRow,
     scenario: &Scenario,
     records: Vec<TrialRecord>,
-    labels: Vec<String>,
+    labels: Vec<proto::api::ControllerLabel>,
     cancel: &AtomicBool,
     threads: usize,
 ) -> Result<Assembly, Short> {

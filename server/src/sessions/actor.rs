@@ -541,7 +541,7 @@ impl Actor {
                 .map(|(slot, s)| GamePlayer {
                     slot,
                     role: s.role,
-                    controller: s.label().to_owned(),
+                    controller: s.label(),
                     policy: s.policy(),
                 })
                 .collect(),

@@ -79,7 +79,7 @@ pub(super) fn state_json(st: &Plain) -> Utf8Bytes {
     let _ = write!(s, "{{\"type\":\"state\",\"tick\":{},\"time\":", st.tick);
     f(&mut s, st.time);
     s.push_str(",\"status\":\"");
-    s.push_str(status_str(st.status));
+    s.push_str(SessionStatus::as_str(st.status));
     s.push_str("\",\"players\":[");
     for (k, p) in players.iter().enumerate() {
         if k > 0 {
@@ -103,16 +103,6 @@ pub(super) fn state_json(st: &Plain) -> Utf8Bytes {
     }
     s.push_str("]}");
     Utf8Bytes::from(s)
-}
-
-fn status_str(s: SessionStatus) -> &'static str {
-    match s {
-        SessionStatus::Waiting => "waiting",
-        SessionStatus::Countdown => "countdown",
-        SessionStatus::Running => "running",
-        SessionStatus::Ended => "ended",
-        SessionStatus::Lost => "lost",
-    }
 }
 
 /// A tick's state as protocol 2's binary frame (`proto::frame`), with the overlay when given:

@@ -180,7 +180,7 @@ pub struct SlotMeta {
 }
 
 impl SlotMeta {
-    fn label(&self) -> &'static str {
+    fn label(&self) -> proto::api::ControllerLabel {
         self.controller.label()
     }
 
@@ -495,7 +495,7 @@ impl SessionHandle {
             .map(|(i, s)| SlotInfo {
                 slot: i,
                 role: s.role,
-                controller: s.label().to_owned(),
+                controller: s.label(),
                 policy: s.policy(),
                 connected: keys.held(i),
             })

@@ -23,6 +23,7 @@ import {
   outcomeSentence,
   startPlayers,
 } from '../state.js';
+import { ClientMessage, ControllerLabel, Identity, Role, ServerMessage, SessionStatus } from '../words.js';
 
 const TRAIL_SECONDS = 8;
 // A pointer this close to one's own player gives no direction worth following.
@@ -187,8 +188,8 @@ export function mount(root, route, app) {
       }
     }
     if (game.error !== before.error) setText(messageEl, game.error ? `The server said: ${game.error}` : '');
-    if (msg.type === 'welcome') welcomed(msg);
-    if (msg.type === 'state') {
+    if (msg.type === ServerMessage.Welcome) welcomed(msg);
+    if (msg.type === ServerMessage.State) {
       if (buffer.push(msg)) {
         trails.clear();
         clock.reset();
@@ -206,7 +207,7 @@ export function mount(root, route, app) {
 
   function welcomed(msg) {
     debug.welcome = msg;
-    if (you.kind === 'player') {
+    if (you.kind === Identity.Player) {
       // The token this connection presented is used up; the welcome's replaces it.
       held.token = conn.token;
       tokens.save(id, you.slot, held.token);
@@ -214,18 +215,18 @@ export function mount(root, route, app) {
       conn.slot = you.slot;
       if (route.query.token) history.replaceState(null, '', `${href('game', id)}?slot=${you.slot}`);
       setText(title, `Game: ${scenario.name}`);
-      setText(roleEl, `You are ${playerLabel(msg.scenario.players.map((p, slot) => ({ ...p, slot })), you.slot)}, the ${you.role}${you.role === 'invader' ? ': reach the green territory, or get as close as you can.' : ': capture the invader far from the territory.'}`);
+      setText(roleEl, `You are ${playerLabel(msg.scenario.players.map((p, slot) => ({ ...p, slot })), you.slot)}, the ${you.role}${you.role === Role.Invader ? ': reach the green territory, or get as close as you can.' : ': capture the invader far from the territory.'}`);
     } else {
       setText(title, `Watching: ${scenario.name}`);
       setText(roleEl, held ? 'Your seat could not be claimed, so you are watching.' : 'You are watching: nothing you do steers.');
     }
-    if (overlayOn) conn.send({ type: 'overlay', enabled: true });
+    if (overlayOn) conn.send({ type: ClientMessage.Overlay, enabled: true });
     size = null;
   }
 
   function statusWords(s) {
-    if (s === 'waiting') {
-      const open = (welcome?.slots ?? []).filter((x) => x.controller === 'human' && !x.connected).length;
+    if (s === SessionStatus.Waiting) {
+      const open = (welcome?.slots ?? []).filter((x) => x.controller === ControllerLabel.Human && !x.connected).length;
       return open > 1 ? `waiting for ${open} players` : 'waiting for the players';
     }
     return s ?? '–';
@@ -233,7 +234,7 @@ export function mount(root, route, app) {
 
   function showEnd() {
     endBox.hidden = false;
-    const role = you.kind === 'player' ? you.role : null;
+    const role = you.kind === Identity.Player ? you.role : null;
     const children = [h('h2', {}, 'Game over')];
     if (ended) {
       children.push(h('p', { class: 'outcome', id: 'outcome', 'data-outcome': ended.outcome }, outcomeSentence(ended, role)));
@@ -244,11 +245,11 @@ export function mount(root, route, app) {
       children.push(h('p', { class: 'outcome', id: 'outcome' }, 'This game is over.'));
     }
     const buttons = h('p', { class: 'buttons' });
-    if (you.kind === 'player') {
+    if (you.kind === Identity.Player) {
       const again = h('button', { type: 'button', class: 'primary', id: 'play-again' }, 'Play again');
       again.addEventListener('click', () => {
         again.disabled = true;
-        if (!conn.send({ type: 'rematch' })) {
+        if (!conn.send({ type: ClientMessage.Rematch })) {
           again.disabled = false;
           setText(messageEl, 'Not connected: try again in a moment.');
         }
@@ -267,7 +268,7 @@ export function mount(root, route, app) {
     overlayButton.setAttribute('aria-pressed', String(overlayOn));
     setText(overlayButton, overlayOn ? 'Hide optimal play (O)' : 'Show optimal play (O)');
     if (!overlayOn) overlay = null;
-    conn.send({ type: 'overlay', enabled: overlayOn });
+    conn.send({ type: ClientMessage.Overlay, enabled: overlayOn });
   }
 
   // --- Input ------------------------------------------------------------------------------
@@ -333,12 +334,12 @@ export function mount(root, route, app) {
     // starts drawn each game), else the scenario's starts.
     const players = sample?.players ?? startPlayers(scenario, starts);
     const time = sample?.time ?? 0;
-    const me = you.kind === 'player' ? players[you.slot] : null;
+    const me = you.kind === Identity.Player ? players[you.slot] : null;
 
     let desired = null;
-    if (me && me.active && (status === 'running' || status === 'countdown')) {
+    if (me && me.active && (status === SessionStatus.Running || status === SessionStatus.Countdown)) {
       desired = desiredHeading(me);
-      if (throttle.offer(desired, nowMs) && conn.send({ type: 'input', heading: desired })) debug.sentHeading = desired;
+      if (throttle.offer(desired, nowMs) && conn.send({ type: ClientMessage.Input, heading: desired })) debug.sentHeading = desired;
     }
 
     const devicePixelRatio = window.devicePixelRatio || 1;
@@ -361,7 +362,7 @@ export function mount(root, route, app) {
     });
 
     setText(clockEl, `${fmt(time, 1)} s of ${fmt(scenario.time_limit, 0)} s`);
-    const invaders = players.filter((p) => p.role === 'invader');
+    const invaders = players.filter((p) => p.role === Role.Invader);
     setText(
       distanceEl,
       invaders
@@ -372,13 +373,13 @@ export function mount(root, route, app) {
         .join(', '),
     );
 
-    countdownEl.classList.toggle('small', status === 'waiting');
-    if (status === 'countdown' && countdown) {
+    countdownEl.classList.toggle('small', status === SessionStatus.Waiting);
+    if (status === SessionStatus.Countdown && countdown) {
       countdownEl.hidden = false;
       setText(countdownEl, countdownLabel(countdown.value, nowMs / 1000 - countdown.at));
-    } else if (status === 'waiting') {
+    } else if (status === SessionStatus.Waiting) {
       countdownEl.hidden = false;
-      setText(countdownEl, you.kind === 'player' ? 'Waiting for the other players…' : 'Waiting for the players…');
+      setText(countdownEl, you.kind === Identity.Player ? 'Waiting for the other players…' : 'Waiting for the players…');
     } else {
       countdownEl.hidden = true;
     }

@@ -7,6 +7,7 @@ import { get, tokens } from '../net.js';
 import { href } from '../route.js';
 import { scenarioSpec, createAndOpen, playAgainstGuards } from '../play.js';
 import { guardsFare, START_CHOICES, DEFAULT_START } from '../state.js';
+import { ControllerKind, JobStatus, Role, playerPhrase } from '../words.js';
 
 const REFRESH_MS = 2000;
 
@@ -75,7 +76,7 @@ export function mount(root, _route, app) {
     } catch {
       // The progress is a nicety; the retry below still tells when the guards are ready.
     }
-    if (job && !['queued', 'running', 'succeeded'].includes(job.status)) {
+    if (job && ![JobStatus.Queued, JobStatus.Running, JobStatus.Succeeded].includes(job.status)) {
       setText(playStatus, `Training the learned guards ${job.status}${job.error ? ` (${job.error})` : ''}. Set up a game against the Apollonius guards below instead.`);
       later(loadDefaults, 5000);
       return;
@@ -90,7 +91,7 @@ export function mount(root, _route, app) {
     replace(playError);
     try {
       const spec = await scenarioSpec(defaults.scenario);
-      const guards = spec.players.flatMap((p, slot) => (p.role === 'guard' ? [slot] : []));
+      const guards = spec.players.flatMap((p, slot) => (p.role === Role.Guard ? [slot] : []));
       const policies = defaults.policies.slice(0, guards.length).map((id, k) => ({ id, slot: guards[k] }));
       await playAgainstGuards(defaults.scenario, policies, { start: chosenStart() });
     } catch (e) {
@@ -154,9 +155,9 @@ export function mount(root, _route, app) {
         const select = h(
           'select',
           { id, name: id, 'data-slot': slot },
-          h('option', { value: 'human', selected: p.role === 'invader' }, 'Human (you, or anyone with the link)'),
-          h('option', { value: 'apollonius', selected: p.role === 'guard' }, 'Apollonius (optimal)'),
-          h('option', { value: 'straight' }, p.role === 'guard' ? 'Straight at the nearest invader' : 'Straight for the territory'),
+          h('option', { value: ControllerKind.Human, selected: p.role === Role.Invader }, 'Human (you, or anyone with the link)'),
+          h('option', { value: ControllerKind.Apollonius, selected: p.role === Role.Guard }, 'Apollonius (optimal)'),
+          h('option', { value: ControllerKind.Straight }, p.role === Role.Guard ? 'Straight at the nearest invader' : 'Straight for the territory'),
           own.length
             ? h(
                 'optgroup',
@@ -189,7 +190,7 @@ export function mount(root, _route, app) {
       const v = form.querySelector(`#slot-${slot}`).value;
       if (v.startsWith('policy:')) {
         const learn = form.querySelector(`#slot-${slot}-learn`).checked;
-        return { kind: 'facl', policy: v.slice('policy:'.length), learn };
+        return { kind: ControllerKind.Facl, policy: v.slice('policy:'.length), learn };
       }
       return { kind: v };
     });
@@ -250,12 +251,7 @@ export function mount(root, _route, app) {
     setText(row.cells.scenario, s.scenario);
     setText(row.cells.status, s.status);
     setText(row.cells.time, `${fmt(s.time, 1)} s`);
-    setText(
-      row.cells.players,
-      s.slots
-        .map((x) => `${x.role} ${x.controller}${x.controller === 'human' ? (x.connected ? ' (connected)' : ' (open)') : ''}`)
-        .join(', '),
-    );
+    setText(row.cells.players, s.slots.map(playerPhrase).join(', '));
     setText(row.cells.watchers, String(s.spectators));
     setText(row.cells.games, String(s.games));
   }

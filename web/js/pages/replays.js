@@ -7,6 +7,7 @@ import { href } from '../route.js';
 import { bindInput } from '../input.js';
 import { drawGame, sizeCanvas } from '../render.js';
 import { Replay, distanceToTerritory, fitAspect } from '../state.js';
+import { Role, playerPhrase } from '../words.js';
 
 const TRAIL_SECONDS = 8;
 export const SPEEDS = [0.5, 1, 2, 4];
@@ -68,8 +69,9 @@ export function mountList(root, _route, app) {
   };
 }
 
+/** A game's players for a person: each one's role and what played it (words.js's `playerPhrase`). */
 function playersText(players) {
-  return players.map((p) => `${p.role} ${p.controller}${p.policy ? ` (${p.policy})` : ''}`).join(', ');
+  return players.map(playerPhrase).join(', ');
 }
 
 export function mountPlayback(root, route, app) {
@@ -200,7 +202,7 @@ export function mountPlayback(root, route, app) {
     });
     if (!dragging) slider.value = String(replay.t);
     setText(timeEl, `${fmt(replay.t, 1)} s of ${fmt(replay.duration, 1)} s`);
-    setText(distanceEl, players.filter((p) => p.role === 'invader').map((p) => fmt(distanceToTerritory(p.x, p.y, scenario.territory))).join(', '));
+    setText(distanceEl, players.filter((p) => p.role === Role.Invader).map((p) => fmt(distanceToTerritory(p.x, p.y, scenario.territory))).join(', '));
   }
 
   return {

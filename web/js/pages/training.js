@@ -10,6 +10,7 @@ import { drawCurve, sizeCanvas } from '../render.js';
 import { playAgainstGuards, playAgainstPolicy } from '../play.js';
 import { policyLabel } from './lobby.js';
 import { panelLine } from '../state.js';
+import { ErrorCode, JobStatus, Role } from '../words.js';
 
 const REFRESH_MS = 2000;
 
@@ -187,7 +188,7 @@ export function mountTraining(root, _route, app) {
         replace(
           policiesBody,
           policies.map((p) => {
-            const play = h('button', { type: 'button', 'data-policy': p.id }, p.role === 'guard' ? 'play the invader against it' : 'play a guard against it');
+            const play = h('button', { type: 'button', 'data-policy': p.id }, p.role === Role.Guard ? 'play the invader against it' : 'play a guard against it');
             play.addEventListener('click', async () => {
               play.disabled = true;
               replace(policiesError);
@@ -291,7 +292,7 @@ export function mountJob(root, route, app) {
     } catch (e) {
       replace(message, errorBox(`The job could not be cancelled: ${refusalText(e, `job ${id}`)}`));
       cancel.disabled = false;
-      if (e.code === 'not_owner') {
+      if (e.code === ErrorCode.NotOwner) {
         // The server refused the token kept here: it can never cancel this job, so it is
         // dropped and the button that cannot work goes.
         owned.forget('job', id);
@@ -327,7 +328,7 @@ export function mountJob(root, route, app) {
     fetchCurve(id)
       .then(setCurve)
       .catch(() => {});
-    if (j.status === 'succeeded') {
+    if (j.status === JobStatus.Succeeded) {
       const s = j.summary;
       const parts = [h('h2', {}, 'Results')];
       if (s) {
@@ -382,7 +383,7 @@ export function mountJob(root, route, app) {
       return;
     }
     const mine = all.filter((p) => j.policies.includes(p.id));
-    const guards = mine.filter((p) => p.role === 'guard');
+    const guards = mine.filter((p) => p.role === Role.Guard);
     if (!guards.length) {
       replace(play, h('section', { class: 'card' }, h('p', { class: 'hint' }, 'This job stored no guard policy to play against.')));
       return;
@@ -397,7 +398,7 @@ export function mountJob(root, route, app) {
     const err = h('div');
     const scenario = j.summary?.scenario ?? j.scenario;
     // This job's learned invaders join the panel (at most the 10 the server takes).
-    const invaders = mine.filter((p) => p.role === 'invader').slice(0, 10).map((p) => p.id);
+    const invaders = mine.filter((p) => p.role === Role.Invader).slice(0, 10).map((p) => p.id);
     const fares = [];
     const buttons = [...byTrial.entries()]
       .sort((a, b) => a[0] - b[0])

@@ -36,14 +36,16 @@ impl Controller {
         }
     }
 
-    /// A short label for reports: `facl`, `facl-learning`, `apollonius`, `straight`, `external`.
-    pub fn label(&self) -> &'static str {
+    /// What plays the slot, in the one vocabulary of proto (an external slot is steered by a
+    /// person or a bot: `human`).
+    pub fn label(&self) -> proto::api::ControllerLabel {
+        use proto::api::ControllerLabel as L;
         match self {
-            Controller::Facl { learn: true, .. } => "facl-learning",
-            Controller::Facl { learn: false, .. } => "facl",
-            Controller::Apollonius => "apollonius",
-            Controller::Straight => "straight",
-            Controller::External { .. } => "external",
+            Controller::Facl { learn: true, .. } => L::FaclLearning,
+            Controller::Facl { learn: false, .. } => L::FaclFrozen,
+            Controller::Apollonius => L::Apollonius,
+            Controller::Straight => L::Straight,
+            Controller::External { .. } => L::Human,
         }
     }
 }

@@ -361,7 +361,7 @@ pub fn panel(
         guards: scenario
             .guards()
             .iter()
-            .map(|&g| guards[g].label().to_owned())
+            .map(|&g| guards[g].label().as_str().to_owned())
             .collect(),
         rows,
         robustness,

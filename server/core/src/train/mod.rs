@@ -51,14 +51,16 @@ pub struct SlotMismatch {
 }
 
 impl SlotSetup {
-    pub fn label(&self) -> &'static str {
+    /// What plays the slot, in the one vocabulary of proto: a learner, from zero weights or
+    /// from a policy, is `facl-learning`; a policy that only plays is `facl-frozen`.
+    pub fn label(&self) -> proto::api::ControllerLabel {
+        use proto::api::ControllerLabel as L;
         match self {
-            SlotSetup::Learn { init: None } => "facl",
-            SlotSetup::Learn { init: Some(_) } => "facl (continued)",
-            SlotSetup::Frozen(_) => "facl (frozen)",
-            SlotSetup::Apollonius => "apollonius",
-            SlotSetup::Straight => "straight",
-            SlotSetup::Human => "human",
+            SlotSetup::Learn { .. } => L::FaclLearning,
+            SlotSetup::Frozen(_) => L::FaclFrozen,
+            SlotSetup::Apollonius => L::Apollonius,
+            SlotSetup::Straight => L::Straight,
+            SlotSetup::Human => L::Human,
         }
     }
 
@@ -473,7 +475,7 @@ pub fn summarize(
     let n = result.trials.len().max(1) as f64;
     TrainSummary {
         scenario: cfg.scenario.spec().clone(),
-        controllers: cfg.slots.iter().map(|s| s.label().to_owned()).collect(),
+        controllers: cfg.slots.iter().map(SlotSetup::label).collect(),
         trials: cfg.trials,
         epochs: cfg.epochs,
         seed: cfg.seed,
