@@ -11,9 +11,9 @@ use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
-use crate::cluster::NodeId;
 use crate::http::{AppState, HttpConfig, app};
 use crate::jobs::{JobConfig, Jobs};
+use crate::node::NodeId;
 use crate::sessions::{SessionConfig, Sessions};
 use crate::storage::{Retention, Store};
 

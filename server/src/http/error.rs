@@ -28,8 +28,7 @@ pub struct ApiError {
     pub owner_url: Option<String>,
 }
 
-/// The `Retry-After` of a 429 or 503 whose cause names no wait.
-pub const DEFAULT_RETRY_AFTER: u64 = 1;
+pub use super::listener::DEFAULT_RETRY_AFTER;
 
 impl ApiError {
     pub fn new(status: StatusCode, code: ErrorCode, message: impl Into<String>) -> Self {
@@ -103,7 +102,7 @@ impl ApiError {
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         if self.is_refusal() {
-            super::refusals::note(self.code, &self.message);
+            crate::refusals::note(self.code, &self.message);
         } else if self.status.is_server_error() {
             tracing::error!(code = self.code.as_str(), message = %self.message, "request failed");
         }

@@ -24,6 +24,10 @@ use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 use tower::ServiceExt;
 
+/// The `Retry-After` of a 429 or 503 whose cause names no wait (the connection caps here, and
+/// the API's refusals).
+pub const DEFAULT_RETRY_AFTER: u64 = 1;
+
 /// SO_SNDBUF of every accepted socket.
 pub const SEND_BUFFER: usize = 64 * 1024;
 
@@ -137,7 +141,7 @@ fn refusal(over: OverCap, ip: IpAddr) -> Vec<u8> {
     format!(
         "HTTP/1.1 {status}\r\ncontent-type: application/json\r\ncontent-length: {}\r\nretry-after: {}\r\n{security}connection: close\r\n\r\n{body}",
         body.len(),
-        super::error::DEFAULT_RETRY_AFTER
+        DEFAULT_RETRY_AFTER
     )
     .into_bytes()
 }
@@ -178,7 +182,7 @@ pub async fn serve(
         let admitted = match counter.admit(addr.ip(), limits.max_total, limits.max_per_address) {
             Ok(a) => a,
             Err(over) => {
-                super::refusals::note(
+                crate::refusals::note(
                     match over {
                         OverCap::Address(_) => ErrorCode::TooManyConnectionsFromAddress,
                         OverCap::Total(_) => ErrorCode::TooManyConnections,

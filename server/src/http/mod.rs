@@ -7,7 +7,6 @@ pub mod hosts;
 pub mod listener;
 mod middleware;
 mod panel;
-mod refusals;
 pub(crate) mod ws;
 
 use std::path::PathBuf;
@@ -23,7 +22,6 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 pub use error::ApiError;
-pub(crate) use refusals::note as note_refusal;
 
 use crate::jobs::Jobs;
 use crate::sessions::Sessions;

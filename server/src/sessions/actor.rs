@@ -563,7 +563,7 @@ impl Actor {
         };
         let queued = self.may_store().and_then(|()| {
             self.writer.game(record).map_err(|e| {
-                crate::http::note_refusal(ErrorCode::StoreBusy, &e.to_string());
+                crate::refusals::note(ErrorCode::StoreBusy, &e.to_string());
                 format!("not stored: {e}")
             })
         });

@@ -26,7 +26,7 @@ pub type Tokens = Vec<(usize, String)>;
 pub struct Sessions {
     map: RwLock<HashMap<String, Arc<SessionHandle>>>,
     storage: Arc<dyn Store>,
-    node: crate::cluster::NodeId,
+    node: crate::node::NodeId,
     writer: Arc<crate::storage::StoreWriter>,
     pub(super) optimal: Arc<optimal::OptimalPayoffs>,
     cfg: SessionConfig,
@@ -38,7 +38,7 @@ pub struct Sessions {
 impl Sessions {
     pub fn new(
         storage: Arc<dyn Store>,
-        node: crate::cluster::NodeId,
+        node: crate::node::NodeId,
         writer: Arc<crate::storage::StoreWriter>,
         cfg: SessionConfig,
         shutdown: CancellationToken,
@@ -68,7 +68,7 @@ impl Sessions {
     }
 
     /// This node's name and public URL.
-    pub fn node(&self) -> &crate::cluster::NodeId {
+    pub fn node(&self) -> &crate::node::NodeId {
         &self.node
     }
 
