@@ -603,6 +603,18 @@ impl TrialStatus {
     }
 }
 
+/// A worker's `GET /health` (it serves only that and `/metrics`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WorkerHealth {
+    /// `ok`.
+    pub status: String,
+    /// `worker`.
+    pub kind: String,
+    pub node: String,
+    /// Trials it is running now.
+    pub running_trials: usize,
+}
+
 /// `GET /api/nodes`: one entry per node (or worker) that has registered with the store.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]

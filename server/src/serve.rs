@@ -125,15 +125,14 @@ impl Server {
         listener: TcpListener,
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> anyhow::Result<Self> {
-        let Base {
-            addr,
-            node,
-            store: storage,
-            first_start,
-            token,
-            tracker,
-            jobs,
-        } = Base::start(&cfg, &listener).await?;
+        let base = Base::start(&cfg, &listener).await?;
+        let (node, storage, token, tracker, jobs) = (
+            base.node.clone(),
+            base.store.clone(),
+            base.token.clone(),
+            base.tracker.clone(),
+            base.jobs.clone(),
+        );
         let writer = crate::storage::StoreWriter::start(
             storage.clone(),
             cfg.sessions.store_queue,
@@ -162,15 +161,7 @@ impl Server {
             event_streams: Default::default(),
             bootstrap: Default::default(),
         };
-        tracker.spawn(crate::cluster::beat(
-            storage.clone(),
-            node.clone(),
-            "node",
-            Some(sessions),
-            jobs.clone(),
-            cfg.session_lease,
-            token.clone(),
-        ));
+        base.beat("node", Some(sessions), cfg.session_lease);
         tracker.spawn(prune_games(
             storage.clone(),
             cfg.retention,
@@ -181,7 +172,7 @@ impl Server {
             tracker.spawn(crate::jobs::bootstrap::keep_default_guards(
                 storage.clone(),
                 jobs,
-                first_start,
+                base.first_start,
                 state.bootstrap.clone(),
                 token.clone(),
             ));
@@ -193,32 +184,11 @@ impl Server {
             "node started"
         );
         let router = app(state.clone());
-        let stop = token.clone();
-        tokio::spawn({
-            let stop = stop.clone();
-            async move {
-                shutdown.await;
-                stop.cancel();
-            }
-        });
-        // Every accepted socket is counted against the connection caps and gets TCP_NODELAY and
-        // deadlines for its request heads.
-        let serving = tokio::spawn(crate::http::listener::serve(
-            listener,
-            router,
-            cfg.http.connection_limits(),
-            Default::default(),
-            stop,
-        ));
+        let (addr, _, running) = base.serve(listener, router, &cfg, shutdown);
         Ok(Self {
             addr,
             state,
-            running: Running {
-                shutdown: token,
-                tracker,
-                serving,
-                grace: cfg.grace,
-            },
+            running,
         })
     }
 
@@ -299,6 +269,51 @@ impl Base {
             jobs,
         })
     }
+
+    /// Beats in the store as a `kind` (`node` or `worker`), publishing `sessions` when it
+    /// hosts them, until the shutdown.
+    fn beat(&self, kind: &'static str, sessions: Option<Arc<Sessions>>, lease: Duration) {
+        self.tracker.spawn(crate::cluster::beat(
+            self.store.clone(),
+            self.node.clone(),
+            kind,
+            sessions,
+            self.jobs.clone(),
+            lease,
+            self.token.clone(),
+        ));
+    }
+
+    /// Serves `router` on `listener` until `shutdown` fires (or the token is cancelled): every
+    /// accepted socket is counted against the connection caps and gets TCP_NODELAY and
+    /// deadlines for its request heads. Returns the address, the node and what to wait on.
+    fn serve(
+        self,
+        listener: TcpListener,
+        router: axum::Router,
+        cfg: &ServerConfig,
+        shutdown: impl Future<Output = ()> + Send + 'static,
+    ) -> (SocketAddr, NodeId, Running) {
+        let stop = self.token.clone();
+        tokio::spawn(async move {
+            shutdown.await;
+            stop.cancel();
+        });
+        let serving = tokio::spawn(crate::http::listener::serve(
+            listener,
+            router,
+            cfg.http.connection_limits(),
+            Default::default(),
+            self.token.clone(),
+        ));
+        let running = Running {
+            shutdown: self.token,
+            tracker: self.tracker,
+            serving,
+            grace: cfg.grace,
+        };
+        (self.addr, self.node, running)
+    }
 }
 
 /// A worker: a trial runner on the shared store, serving `/health` and `/metrics` only.
@@ -315,27 +330,11 @@ impl Worker {
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> anyhow::Result<Self> {
         use axum::routing::get;
-        let Base {
-            addr,
-            node,
-            store,
-            token,
-            tracker,
-            jobs,
-            ..
-        } = Base::start(&cfg, &listener).await?;
-        tracker.spawn(crate::cluster::beat(
-            store.clone(),
-            node.clone(),
-            "worker",
-            None,
-            jobs.clone(),
-            cfg.session_lease,
-            token.clone(),
-        ));
+        let base = Base::start(&cfg, &listener).await?;
+        base.beat("worker", None, cfg.session_lease);
         tracing::info!(
-            node = node.name,
-            store = store.engine(),
+            node = base.node.name,
+            store = base.store.engine(),
             threads = cfg.jobs.threads,
             "worker started"
         );
@@ -344,12 +343,12 @@ impl Worker {
                 "/health",
                 get(
                     |axum::extract::State(j): axum::extract::State<Arc<Jobs>>| async move {
-                        axum::Json(serde_json::json!({
-                            "status": "ok",
-                            "kind": "worker",
-                            "node": j.node(),
-                            "running_trials": j.running(),
-                        }))
+                        axum::Json(proto::api::WorkerHealth {
+                            status: "ok".into(),
+                            kind: "worker".into(),
+                            node: j.node().to_owned(),
+                            running_trials: j.running(),
+                        })
                     },
                 ),
             )
@@ -363,30 +362,12 @@ impl Worker {
                     },
                 ),
             )
-            .with_state(jobs);
-        tokio::spawn({
-            let stop = token.clone();
-            async move {
-                shutdown.await;
-                stop.cancel();
-            }
-        });
-        let serving = tokio::spawn(crate::http::listener::serve(
-            listener,
-            router,
-            cfg.http.connection_limits(),
-            Default::default(),
-            token.clone(),
-        ));
+            .with_state(base.jobs.clone());
+        let (addr, node, running) = base.serve(listener, router, &cfg, shutdown);
         Ok(Self {
             addr,
             node: node.name,
-            running: Running {
-                shutdown: token,
-                tracker,
-                serving,
-                grace: cfg.grace,
-            },
+            running,
         })
     }
 

@@ -16,7 +16,7 @@ use tokio_util::task::TaskTracker;
 use super::{Fault, Jobs, scenario_of};
 use crate::game::{Game, Scenario};
 use crate::ids::{new_id, now_ms};
-use crate::plots::{CurvePlot, TrajectoryPlot, payoff_curve, trajectories};
+use crate::plots::{CurvePlot, TrajectoryPlot, payoff_curve_png, trajectories_png};
 use crate::policies::{Trajectory, optimal_episode_cancellable};
 use crate::storage::{Claim, JobRow, Renewal, TrialEnd};
 use crate::train::{Progress, TrainConfig, TrainResult, TrialResult, summarize, test_starts};
@@ -534,46 +534,29 @@ fn render_plots(
     result: &TrainResult,
     curve: &JobCurve,
 ) -> Result<Vec<(&'static str, Vec<u8>)>, String> {
-    let dir = std::env::temp_dir().join(new_id("territory-plots"));
-    std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
-    let a = dir.join("payoff.png");
-    let b = dir.join("trajectories.png");
     let title = format!(
         "{}: mean test payoff over {} trials",
         scenario.name(),
         result.trials.len()
     );
-    payoff_curve(
-        &a,
-        &CurvePlot {
-            title: &title,
-            mean: &curve.mean,
-            stderr: &curve.stderr,
-            optimal: curve.optimal,
-        },
-    )
+    let payoff = payoff_curve_png(&CurvePlot {
+        title: &title,
+        mean: &curve.mean,
+        stderr: &curve.stderr,
+        optimal: curve.optimal,
+    })
     .map_err(|e| e.to_string())?;
     let title = format!(
         "{}: trial 0, final epoch (dashed: optimal)",
         scenario.name()
     );
-    trajectories(
-        &b,
-        &TrajectoryPlot {
-            title: &title,
-            scenario: scenario.spec(),
-            trajectory: &result.trials[0].final_trajectory,
-            optimal: Some(&result.optimal_trajectory),
-        },
-    )
+    let paths = trajectories_png(&TrajectoryPlot {
+        title: &title,
+        scenario: scenario.spec(),
+        trajectory: &result.trials[0].final_trajectory,
+        optimal: Some(&result.optimal_trajectory),
+    })
     .map_err(|e| e.to_string())?;
-    let out = vec![
-        ("payoff.png", std::fs::read(&a).map_err(|e| e.to_string())?),
-        (
-            "trajectories.png",
-            std::fs::read(&b).map_err(|e| e.to_string())?,
-        ),
-    ];
-    let _ = std::fs::remove_dir_all(&dir);
+    let out = vec![("payoff.png", payoff), ("trajectories.png", paths)];
     Ok(out)
 }

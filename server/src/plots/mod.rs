@@ -66,6 +66,31 @@ fn render(
     })
 }
 
+/// Renders a PNG in memory: for figures that are stored rather than written (a job's plots).
+fn png(
+    size: (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> Result<(), String>,
+) -> Result<Vec<u8>, PlotError> {
+    use image::ImageEncoder;
+    register_font();
+    let failed = |message: String| PlotError::Draw {
+        path: "a figure in memory".into(),
+        message,
+    };
+    let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
+        draw(&root)
+            .and_then(|_| root.present().map_err(|e| e.to_string()))
+            .map_err(failed)?;
+    }
+    let mut out = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut out)
+        .write_image(&rgb, size.0, size.1, image::ColorType::Rgb8)
+        .map_err(|e| failed(e.to_string()))?;
+    Ok(out)
+}
+
 /// What a payoff figure shows.
 pub struct CurvePlot<'a> {
     pub title: &'a str,
@@ -85,6 +110,11 @@ pub fn payoff_curve(path: &Path, plot: &CurvePlot<'_>) -> Result<(), PlotError> 
         |r| draw_curve(r, plot),
         |r| draw_curve(r, plot),
     )
+}
+
+/// [`payoff_curve`] as PNG bytes.
+pub fn payoff_curve_png(plot: &CurvePlot<'_>) -> Result<Vec<u8>, PlotError> {
+    png((900, 560), |r| draw_curve(r, plot))
 }
 
 fn draw_curve<DB: DrawingBackend>(
@@ -181,6 +211,11 @@ pub fn trajectories(path: &Path, plot: &TrajectoryPlot<'_>) -> Result<(), PlotEr
         |r| draw_paths(r, plot),
         |r| draw_paths(r, plot),
     )
+}
+
+/// [`trajectories`] as PNG bytes.
+pub fn trajectories_png(plot: &TrajectoryPlot<'_>) -> Result<Vec<u8>, PlotError> {
+    png((760, 800), |r| draw_paths(r, plot))
 }
 
 fn circle(cx: f64, cy: f64, r: f64) -> Vec<(f64, f64)> {
@@ -300,4 +335,30 @@ fn path_of(t: &Trajectory, slot: usize) -> Vec<(f64, f64)> {
             (x, y)
         }))
         .collect()
+}
+
+#[cfg(test)]
+mod memory_tests {
+    use super::*;
+
+    /// A figure drawn in memory is a whole PNG of the figure's size, with the curve in it (not
+    /// one colour), as the file backend would write it.
+    #[test]
+    fn a_payoff_figure_in_memory_is_a_png_of_its_size() {
+        let mean: Vec<f64> = (0..50).map(|k| 10.0 - 0.1 * k as f64).collect();
+        let stderr = vec![0.5; 50];
+        let bytes = payoff_curve_png(&CurvePlot {
+            title: "test",
+            mean: &mean,
+            stderr: &stderr,
+            optimal: Some(5.17),
+        })
+        .unwrap();
+        let img = image::load_from_memory_with_format(&bytes, image::ImageFormat::Png)
+            .unwrap()
+            .to_rgb8();
+        assert_eq!(img.dimensions(), (900, 560));
+        let first = img.get_pixel(0, 0);
+        assert!(img.pixels().any(|p| p != first), "the figure is blank");
+    }
 }
