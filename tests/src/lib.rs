@@ -289,6 +289,19 @@ pub async fn post_ok<T: serde::de::DeserializeOwned>(
     r.json().await.expect("a JSON answer")
 }
 
+/// `territory serve` as the tests run it in a process of its own: on a free port of loopback,
+/// without the default guards, logging warnings only, its data under `data`; `extra` adds or
+/// overrides flags. Start it with [`spawn_serving`].
+pub fn serve_command(data: &std::path::Path, extra: &[&str]) -> Command {
+    let mut cmd = Command::new(territory_bin());
+    cmd.args(["serve", "--bind", "127.0.0.1:0", "--no-bootstrap"])
+        .args(extra)
+        .arg("--data")
+        .arg(data)
+        .env("RUST_LOG", "warn");
+    cmd
+}
+
 /// Spawns a `territory` command that serves (stdout piped) and waits for its ready line; returns
 /// the child and the base URL it printed.
 pub fn spawn_serving(mut cmd: Command) -> (std::process::Child, String) {

@@ -58,32 +58,29 @@ fn free_port() -> u16 {
 
 impl Cluster {
     fn start_node(&self, name: &str) -> Node {
-        let mut cmd = Command::new(territory_tests::territory_bin());
-        cmd.args([
-            "serve",
-            "--bind",
-            "127.0.0.1:0",
-            "--no-bootstrap",
-            "--rest-rate",
-            "0",
-        ])
-        .args(["--database", &self.database, "--node", name])
-        .args(["--public-url", &format!("{}/n/{name}", self.proxy_url)])
-        .args([
-            "--job-threads",
-            "1",
-            "--lease-secs",
-            &LEASE_SECS.to_string(),
-        ])
-        .args([
-            "--session-lease-secs",
-            "2",
-            "--claim-poll-ms",
-            &POLL_MS.to_string(),
-        ])
-        .arg("--data")
-        .arg(self.data.path().join(name))
-        .env("RUST_LOG", "warn");
+        let public = format!("{}/n/{name}", self.proxy_url);
+        let (lease, poll) = (LEASE_SECS.to_string(), POLL_MS.to_string());
+        let cmd = territory_tests::serve_command(
+            &self.data.path().join(name),
+            &[
+                "--rest-rate",
+                "0",
+                "--database",
+                &self.database,
+                "--node",
+                name,
+                "--public-url",
+                &public,
+                "--job-threads",
+                "1",
+                "--lease-secs",
+                &lease,
+                "--session-lease-secs",
+                "2",
+                "--claim-poll-ms",
+                &poll,
+            ],
+        );
         let (child, base) = territory_tests::spawn_serving(cmd);
         Node {
             name: name.into(),
@@ -184,26 +181,45 @@ async fn states_in_a_second(ws_url: &str) -> usize {
     states
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn three_nodes_share_sessions_and_trials_and_survive_a_kill() {
-    let mut c = Cluster::start(3).await;
-    c.start_proxy().await;
-    let proxy = c.proxy_url.clone();
+/// The two three-node tests run one after the other: each starts a cluster of its own, and
+/// their timing bounds (100 states a second, a lease's reclaim) are for one cluster on the
+/// machine at a time.
+static ONE_CLUSTER: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 
-    // Sessions created through the proxy land on several nodes; each streams its 100 Hz to a
-    // client that connects where ws_url says (through the proxy, to the owner).
+/// Six sessions with a human slot and one machine-only session, created through the proxy.
+async fn seven_sessions(proxy: &str) -> Vec<SessionCreated> {
     let mut created: Vec<SessionCreated> = vec![];
     for _ in 0..6 {
-        // Slow bots: the game lasts long enough to be watched.
         created.push(
             territory_tests::post_ok(
-                &proxy,
+                proxy,
                 "/api/sessions",
                 json!({"scenario": "paper-two-guards", "slots": [{"kind": "apollonius"}, {"kind": "apollonius"}, {"kind": "human"}]}),
             )
             .await,
         );
     }
+    created.push(
+        territory_tests::post_ok(
+            proxy,
+            "/api/sessions",
+            json!({"scenario": "paper-two-guards", "slots": [{"kind": "apollonius"}, {"kind": "apollonius"}, {"kind": "straight"}]}),
+        )
+        .await,
+    );
+    created
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sessions_land_on_several_nodes_and_stream_where_their_ws_url_says() {
+    let _one = ONE_CLUSTER.lock().await;
+    let mut c = Cluster::start(3).await;
+    c.start_proxy().await;
+    let proxy = c.proxy_url.clone();
+
+    // Sessions created through the proxy land on several nodes; each streams its 100 Hz to a
+    // client that connects where ws_url says (through the proxy, to the owner).
+    let created = seven_sessions(&proxy).await;
     let owners: HashSet<&str> = created.iter().map(|s| s.session.node.as_str()).collect();
     assert!(owners.len() >= 2, "sessions on {owners:?}");
     for s in &created {
@@ -215,21 +231,14 @@ async fn three_nodes_share_sessions_and_trials_and_survive_a_kill() {
         assert!(s.ws_url.starts_with(&prefix), "{} vs {prefix}", s.ws_url);
         assert!(s.session.id.ends_with(&format!(".{}", s.session.node)));
     }
-    // A human slot's session waits for its player; watch one that runs: a machine-only one.
-    let bot: SessionCreated = territory_tests::post_ok(
-        &proxy,
-        "/api/sessions",
-        json!({"scenario": "paper-two-guards", "slots": [{"kind": "apollonius"}, {"kind": "apollonius"}, {"kind": "straight"}]}),
-    )
-    .await;
-    let n = states_in_a_second(&bot.ws_url).await;
+    // A human slot's session waits for its player; watch one that runs: the machine-only one.
+    let n = states_in_a_second(&created[6].ws_url).await;
     // 100 Hz for one second; a connection's first state and the machine's scheduling give or
     // take a few.
     assert!(
         (85..=110).contains(&n),
         "{n} states in a second through the proxy"
     );
-    created.push(bot);
 
     // Any node lists every node's sessions, each with its owner and ws_url.
     tokio::time::sleep(Duration::from_millis(1500)).await;
@@ -264,6 +273,17 @@ async fn three_nodes_share_sessions_and_trials_and_survive_a_kill() {
     // GET of another node's session from any node says where it lives.
     let one: SessionInfo = get(&format!("{}/api/sessions/{}", other.base, s.session.id)).await;
     assert_eq!(one.ws_url, s.ws_url);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_node_loses_its_trials_within_the_lease_and_its_sessions_turn_lost() {
+    let _one = ONE_CLUSTER.lock().await;
+    let mut c = Cluster::start(3).await;
+    c.start_proxy().await;
+    let proxy = c.proxy_url.clone();
+    let created = seven_sessions(&proxy).await;
+    // Published within a beat: the kill below must find them in the store.
+    tokio::time::sleep(Duration::from_millis(1500)).await;
 
     // A 10-trial job is claimed by every node; one node is killed mid-job.
     let job: JobInfo = territory_tests::post_ok(

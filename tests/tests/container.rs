@@ -569,11 +569,10 @@ async fn the_image_serves_plays_trains_stops_cleanly_keeps_its_data_and_joins_a_
     let worker_url = line.rsplit(' ').next().unwrap().to_owned();
     healthy(&worker_url, Instant::now()).await;
     let host = tempfile::tempdir().unwrap();
-    let mut cmd = Command::new(territory_tests::territory_bin());
-    cmd.args(["serve", "--bind", "127.0.0.1:0", "--no-bootstrap"])
-        .args(["--node", "host-node", "--database", &database])
-        .arg("--data")
-        .arg(host.path());
+    let cmd = territory_tests::serve_command(
+        host.path(),
+        &["--node", "host-node", "--database", &database],
+    );
     let (child, host_url) = territory_tests::spawn_serving(cmd);
     made.host_node = Some(child);
     let deadline = Instant::now() + Duration::from_secs(20);

@@ -196,22 +196,11 @@ async fn a_full_job_queue_answers_429() {
 }
 
 fn spawn_server(data: &std::path::Path) -> (std::process::Child, String) {
-    let mut cmd = Command::new(territory_tests::territory_bin());
-    cmd.args([
-        "serve",
-        "--bind",
-        "127.0.0.1:0",
-        "--no-bootstrap",
-        "--job-threads",
-        "1",
-        // One name for every start: a restart frees what the killed process held at once.
-        "--node",
-        "hardening",
-    ])
-    .arg("--data")
-    .arg(data)
-    .env("RUST_LOG", "warn");
-    territory_tests::spawn_serving(cmd)
+    // One name for every start: a restart frees what the killed process held at once.
+    territory_tests::spawn_serving(territory_tests::serve_command(
+        data,
+        &["--job-threads", "1", "--node", "hardening"],
+    ))
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

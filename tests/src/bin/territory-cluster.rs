@@ -88,20 +88,9 @@ impl Drop for Proc {
 }
 
 fn node(database: &str, name: &str, data: &std::path::Path, extra: &[&str]) -> (Proc, String) {
-    let mut cmd = Command::new(territory_tests::territory_bin());
-    cmd.args([
-        "serve",
-        "--bind",
-        "127.0.0.1:0",
-        "--no-bootstrap",
-        "--rest-rate",
-        "0",
-    ])
-    .args(["--database", database, "--node", name])
-    .args(extra)
-    .arg("--data")
-    .arg(data.join(name))
-    .env("RUST_LOG", "warn");
+    let mut args = vec!["--rest-rate", "0", "--database", database, "--node", name];
+    args.extend(extra);
+    let cmd = territory_tests::serve_command(&data.join(name), &args);
     let (child, base) = territory_tests::spawn_serving(cmd);
     (Proc(child), base)
 }
