@@ -392,8 +392,46 @@ pub async fn trained_policies(
     }
 }
 
-/// A queued job row of `paper-two-guards` as the store keeps it, for the store's own tests and
-/// benchmarks (which talk to the store without a server): [`territory::storage::JobRow::queued`].
+/// A queued job row of `paper-two-guards`, seed 3, as the store keeps it, for the store's own
+/// tests and benchmarks (which talk to the store without a server).
 pub fn job_row(id: &str, trials: usize, epochs: usize) -> territory::storage::JobRow {
-    territory::storage::JobRow::queued(id, trials, epochs)
+    use proto::api::{CreateJob, JobInfo, JobProgress, JobStatus, ScenarioRef};
+    territory::storage::JobRow {
+        info: JobInfo {
+            id: id.into(),
+            label: None,
+            status: JobStatus::Queued,
+            scenario: "paper-two-guards".into(),
+            trials,
+            epochs,
+            seed: 3,
+            overrides: vec![],
+            progress: JobProgress {
+                epochs_done: 0,
+                epochs_total: trials * epochs,
+                mean_payoff: None,
+            },
+            error: None,
+            created_ms: 1,
+            started_ms: None,
+            finished_ms: None,
+            summary: None,
+            policies: vec![],
+            trial_states: vec![],
+            owner_token: None,
+        },
+        request: CreateJob {
+            scenario: ScenarioRef::Name("paper-two-guards".into()),
+            trials,
+            epochs,
+            seed: 3,
+            overrides: vec![],
+            guards: None,
+            invader: None,
+            slots: None,
+            label: None,
+            plan: Default::default(),
+        },
+        scenario: territory::game::builtin("paper-two-guards").expect("a built-in scenario"),
+    }
 }

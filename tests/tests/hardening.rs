@@ -263,8 +263,10 @@ async fn kill_9_loses_nothing_reported_stored() {
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
 
-    let storage = territory::storage::SqliteDb::open(dir.path()).unwrap();
-    assert_eq!(storage.integrity_check().unwrap(), "ok");
+    let storage = territory::storage::SqliteStore::open(dir.path())
+        .await
+        .unwrap();
+    assert_eq!(storage.integrity_check().await.unwrap(), "ok");
     drop(storage);
     let (mut child, base) = spawn_server(dir.path());
     for id in &done.policies {
@@ -372,8 +374,13 @@ async fn sigterm_closes_sockets_with_1001_and_exits() {
     assert!(status.success(), "{status}");
     // The running trial went back to the queue, its attempt not counted: the next node to
     // start (or any other node of a cluster) takes it up.
-    let storage = territory::storage::SqliteDb::open(dir.path()).unwrap();
-    let j = storage.job(&running.id).unwrap().unwrap();
+    let storage = territory::storage::SqliteStore::open(dir.path())
+        .await
+        .unwrap();
+    let j = territory::storage::Rows::job(&storage, &running.id)
+        .await
+        .unwrap()
+        .unwrap();
     assert_eq!(j.info.status, JobStatus::Running, "{:?}", j.info);
     let t = &j.info.trial_states[0];
     assert_eq!(

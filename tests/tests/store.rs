@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use proto::Role;
 use proto::api::{JobCurve, JobStatus, PolicyInfo, SessionInfo, SessionStatus, TrialStatus};
-use territory::storage::{Claim, NodeBeat, Renewal, SessionRow, Store, TrialEnd};
+use territory::storage::{Claim, NodeBeat, Renewal, Rows, SessionRow, Store, TrialEnd};
 
 /// Both engines, each fresh.
 async fn engines(name: &str) -> Vec<(Arc<dyn Store>, tempfile::TempDir)> {
@@ -433,4 +433,101 @@ async fn a_cancel_while_the_last_trial_finishes_ends_the_job() {
         assert_eq!(j.status, JobStatus::Cancelled, "{engine}");
         assert!(store.claim("b", LEASE).await.unwrap().is_none(), "{engine}");
     }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn totals_count_the_jobs_and_trials_waiting_for_a_claim() {
+    for (store, _dir) in engines("totals").await {
+        let engine = store.engine();
+        let waiting = |t: territory::storage::Totals| (t.queued_jobs, t.queued_trials);
+        store
+            .put_job(&territory_tests::job_row("j-t", 3, 2))
+            .await
+            .unwrap();
+        store
+            .put_job(&territory_tests::job_row("j-u", 1, 2))
+            .await
+            .unwrap();
+        assert_eq!(waiting(store.totals().await.unwrap()), (2, 4), "{engine}");
+        // The first claim starts the older job: it runs, two of its trials still wait.
+        let c = store.claim("a", LEASE).await.unwrap().unwrap();
+        assert_eq!(c.job, "j-t");
+        assert_eq!(waiting(store.totals().await.unwrap()), (1, 3), "{engine}");
+        // A released trial waits again.
+        assert!(store.end_trial(&c, &TrialEnd::Released).await.unwrap());
+        assert_eq!(waiting(store.totals().await.unwrap()), (1, 4), "{engine}");
+        // The trials done, the assembly waits for a claim, but it is no trial.
+        let mut claims = Vec::new();
+        while let Some(c) = store.claim("a", LEASE).await.unwrap() {
+            claims.push(c);
+        }
+        assert_eq!(claims.len(), 4, "{engine}");
+        for c in &claims {
+            assert!(store.finish_trial(c, "{}").await.unwrap());
+        }
+        assert_eq!(waiting(store.totals().await.unwrap()), (0, 0), "{engine}");
+        assert!(
+            store
+                .claim("b", LEASE)
+                .await
+                .unwrap()
+                .unwrap()
+                .is_assembly()
+        );
+    }
+}
+
+/// SQLite's readers do not wait for its writer: with the writer held inside an open write
+/// transaction (as by a long batch of games), listings and a job's view are answered, and a
+/// write waits its turn. Nothing here is timed: the hold is released only after the reads
+/// returned, so a read that waited for the writer would never return (the timeout only turns
+/// that hang into a failure), and the write is checked unfinished while the hold is held.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sqlite_answers_reads_while_its_writer_is_busy() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = territory::storage::SqliteStore::open(dir.path())
+        .await
+        .unwrap();
+    store
+        .put_job(&territory_tests::job_row("j-1", 2, 2))
+        .await
+        .unwrap();
+    store.put_policies(&[policy("j-1", 0)]).await.unwrap();
+    let hold = store.hold_writer().await.unwrap();
+    let write = tokio::spawn({
+        let store = store.clone();
+        async move { store.put_job(&territory_tests::job_row("j-2", 1, 2)).await }
+    });
+    let reads = async {
+        let job = store.job("j-1").await.unwrap();
+        let policies = store.policies().await.unwrap();
+        let games = store.games(10).await.unwrap();
+        let jobs = store.jobs().await.unwrap();
+        let totals = store.totals().await.unwrap();
+        (job, policies, games, jobs, totals)
+    };
+    // Several readers at once, too.
+    let ((job, policies, games, jobs, totals), others) = tokio::time::timeout(
+        Duration::from_secs(60),
+        futures_util::future::join(
+            reads,
+            futures_util::future::join_all((0..8).map(|_| store.job("j-1"))),
+        ),
+    )
+    .await
+    .expect("reads are answered while the writer is held");
+    assert_eq!(job.unwrap().info.trial_states.len(), 2);
+    assert_eq!(policies.len(), 1);
+    assert!(games.is_empty());
+    // The reads saw the last commit, not the write waiting for the writer.
+    assert_eq!(jobs.len(), 1);
+    assert_eq!(totals.jobs, 1);
+    assert!(others.into_iter().all(|j| j.unwrap().is_some()));
+    assert!(
+        !write.is_finished(),
+        "a write waits while the writer is held"
+    );
+    drop(hold);
+    write.await.unwrap().unwrap();
+    assert!(store.job("j-2").await.unwrap().is_some());
 }

@@ -72,7 +72,7 @@ pub async fn health(State(s): State<AppState>) -> Result<Json<Health>, ApiError>
         version: env!("CARGO_PKG_VERSION").into(),
         sessions: s.sessions.len(),
         jobs_running: s.jobs.running(),
-        jobs_queued: totals.queued as usize,
+        jobs_queued: totals.queued_jobs as usize,
         stored: proto::api::StoredTotals {
             jobs: totals.jobs,
             policies: totals.policies,

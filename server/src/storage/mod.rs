@@ -1,34 +1,39 @@
-//! The store: rows (jobs, policies, games, plots) *and* coordination (nodes, trials as leased
-//! work items, the sessions each node owns), behind one async trait with two engines:
+//! The store: rows (jobs, policies, games, owners, the default guards) *and* coordination
+//! (trials as leased work items, nodes, the sessions each node owns), behind three narrow async
+//! traits, [`Rows`], [`Work`] and [`Cluster`] (together [`Store`]), with two engines:
 //!
 //! - [`SqliteStore`]: rusqlite in WAL mode, one file under the data directory: the embedded
-//!   default, for one node.
+//!   default, for one node; one writer and a small pool of readers.
 //! - [`PgStore`]: PostgreSQL through tokio-postgres and deadpool-postgres, shared by any number
 //!   of nodes and workers.
 //!
-//! Both keep the same contract (the tests in `tests/tests/store.rs` run against both): what a
-//! call returned `Ok` for is committed; a trial's result, a job's policies and its final state
-//! are written only by the current holder of the item's lease (fenced by the attempt number);
-//! times that leases compare are the store's own clock (PostgreSQL's for [`PgStore`]), so nodes
-//! whose clocks disagree still agree on who holds what. Rows keep their API shape as JSON
-//! (`proto` types) beside the columns that queries need.
+//! What both must agree on is written once, engine-free, in `rules` (typed statuses, what a job
+//! becomes, fencing, the live view) and `sql` (the statements they run alike); the engines
+//! only say how to read and write. Both keep the same contract (the tests in
+//! `tests/tests/store.rs` run against both): what a call returned `Ok` for is committed; a
+//! trial's result, a job's policies and its final state are written only by the current holder
+//! of the item's lease (fenced by the attempt number); times that leases compare are the
+//! store's own clock (PostgreSQL's for [`PgStore`]), so nodes whose clocks disagree still agree
+//! on who holds what. Rows keep their API shape as JSON (`proto` types) beside the columns that
+//! queries need.
 
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
 use async_trait::async_trait;
-use proto::api::{
-    DefaultGuards, GameInfo, GameRecord, JobCurve, JobInfo, PolicyInfo, SessionInfo, TrialState,
-};
+use proto::api::{DefaultGuards, GameInfo, GameRecord, JobCurve, JobInfo, PolicyInfo, SessionInfo};
 use proto::{PlayerPolicy, ScenarioSpec};
 
 mod pg;
+mod rules;
+mod sql;
 mod sqlite;
 mod writer;
 
 pub use pg::PgStore;
-pub use sqlite::{SqliteDb, SqliteStore};
+pub use rules::WorkStatus;
+pub use sqlite::{SqliteStore, WriterHold};
 pub use writer::{QueueFull, StoreWriter};
 
 /// Free bytes the data directory keeps in reserve by default: writes that clients ask for are
@@ -70,6 +75,9 @@ pub enum StorageError {
     /// A job that is already final.
     #[error("job {0} is {1}")]
     Final(String, String),
+    /// A status column holds a value no mapping knows (a corrupt, or newer, database).
+    #[error("stored data is corrupt: {column} holds {value:?}, which this version does not know")]
+    Unknown { column: &'static str, value: String },
     /// A blocking task of the SQLite engine did not finish.
     #[error("storage task failed: {0}")]
     Task(String),
@@ -87,11 +95,11 @@ pub struct Totals {
     pub policies: u64,
     pub games: u64,
     /// Jobs none of whose trials has been claimed yet.
-    pub queued: u64,
+    pub queued_jobs: u64,
+    /// Trials waiting for a claim, of every job (a job's assembly, which waits for its trials,
+    /// is not one).
+    pub queued_trials: u64,
 }
-
-/// The totals' query (the same on both engines).
-const TOTALS: &str = "SELECT (SELECT COUNT(*) FROM jobs), (SELECT COUNT(*) FROM policies), (SELECT COUNT(*) FROM games), (SELECT COUNT(*) FROM jobs WHERE status = 'queued')";
 
 /// How long finished games are kept: the newest `keep` at most, none older than `max_age_ms`,
 /// and the newest that fit in `max_bytes` (their JSON, as stored).
@@ -124,53 +132,6 @@ pub struct JobRow {
     pub info: JobInfo,
     pub request: proto::api::CreateJob,
     pub scenario: ScenarioSpec,
-}
-
-impl JobRow {
-    /// A queued job of `paper-two-guards`, seed 3, as a fixture: the store's tests and
-    /// benchmarks talk to the store without a server.
-    #[doc(hidden)]
-    pub fn queued(id: &str, trials: usize, epochs: usize) -> Self {
-        use proto::api::{CreateJob, JobProgress, JobStatus, ScenarioRef};
-        Self {
-            info: JobInfo {
-                id: id.into(),
-                label: None,
-                status: JobStatus::Queued,
-                scenario: "paper-two-guards".into(),
-                trials,
-                epochs,
-                seed: 3,
-                overrides: vec![],
-                progress: JobProgress {
-                    epochs_done: 0,
-                    epochs_total: trials * epochs,
-                    mean_payoff: None,
-                },
-                error: None,
-                created_ms: 1,
-                started_ms: None,
-                finished_ms: None,
-                summary: None,
-                policies: vec![],
-                trial_states: vec![],
-                owner_token: None,
-            },
-            request: CreateJob {
-                scenario: ScenarioRef::Name("paper-two-guards".into()),
-                trials,
-                epochs,
-                seed: 3,
-                overrides: vec![],
-                guards: None,
-                invader: None,
-                slots: None,
-                label: None,
-                plan: Default::default(),
-            },
-            scenario: crate::game::builtin("paper-two-guards").expect("a built-in scenario"),
-        }
-    }
 }
 
 /// A node as it registers itself: who, where, and how busy.
@@ -243,9 +204,10 @@ pub struct SessionRow {
     pub url: String,
 }
 
-/// The store. Every method is one transaction.
+/// Rows: jobs, policies, games, owners and the default guards, and what is stored in all.
+/// Every method is one transaction.
 #[async_trait]
-pub trait Store: Send + Sync + 'static {
+pub trait Rows: Send + Sync + 'static {
     /// `sqlite` or `postgres`.
     fn engine(&self) -> &'static str;
 
@@ -274,7 +236,9 @@ pub trait Store: Send + Sync + 'static {
     async fn job(&self, id: &str) -> Result<Option<JobRow>>;
 
     /// Every job, newest first, with its live state.
-    async fn jobs(&self) -> Result<Vec<JobInfo>>;
+    async fn jobs(&self) -> Result<Vec<JobInfo>> {
+        self.jobs_page(usize::MAX, None).await
+    }
 
     /// At most `limit` jobs after the job `before` (none: from the newest), newest first.
     async fn jobs_page(&self, limit: usize, before: Option<&str>) -> Result<Vec<JobInfo>>;
@@ -291,8 +255,43 @@ pub trait Store: Send + Sync + 'static {
     /// Records that a job's runner could not start it at all (`failed`, with the reason).
     async fn fail_job(&self, id: &str, reason: &str) -> Result<()>;
 
-    // ---- work items ----
+    // ---- policies ----
 
+    /// Several policies in one transaction (refused while the data directory is low on space).
+    async fn put_policies(&self, items: &[(PolicyInfo, PlayerPolicy)]) -> Result<()>;
+    async fn policy(&self, id: &str) -> Result<Option<(PolicyInfo, PlayerPolicy)>>;
+    /// Every policy, newest first.
+    async fn policies(&self) -> Result<Vec<PolicyInfo>>;
+    /// Deletes a policy (and its owner); false if there was none. Never refused for lack of
+    /// space: deleting is how space comes back.
+    async fn delete_policy(&self, id: &str) -> Result<bool>;
+
+    // ---- ownership ----
+
+    /// Records `hash` (of an owner token) as the owner of each of `ids`.
+    async fn set_owner(&self, kind: Owned, ids: &[String], hash: &str) -> Result<()>;
+    /// The owner token's hash of a thing; `None`: the server's own (or unknown).
+    async fn owner(&self, kind: Owned, id: &str) -> Result<Option<String>>;
+
+    // ---- games ----
+
+    /// Stores several finished games in one transaction; one outcome per game, in order (a
+    /// failing row fails alone). Refused whole while space is low.
+    async fn put_games(&self, records: Vec<Arc<GameRecord>>) -> Vec<Result<()>>;
+    async fn game(&self, id: &str) -> Result<Option<GameRecord>>;
+    /// The newest `limit` games, newest first.
+    async fn games(&self, limit: usize) -> Result<Vec<GameInfo>>;
+
+    // ---- the default guards ----
+
+    async fn default_guards(&self) -> Result<Option<DefaultGuards>>;
+    async fn set_default_guards(&self, d: &DefaultGuards) -> Result<()>;
+}
+
+/// Work items under leases: trials and each job's assembly, claimed by any node, their writes
+/// fenced by the claim's attempt. Every method is one transaction.
+#[async_trait]
+pub trait Work: Send + Sync + 'static {
     /// Claims the oldest claimable item for `node` under a lease of `lease`: a queued one, or a
     /// running one whose lease expired (its holder is presumed dead). Items that expired
     /// [`MAX_ATTEMPTS`] times fail their job instead.
@@ -330,44 +329,11 @@ pub trait Store: Send + Sync + 'static {
     /// previous incarnation held is free to claim at once, and that incarnation's writes are
     /// fenced off); marks its sessions lost. Returns the items freed.
     async fn expire_node(&self, node: &str) -> Result<usize>;
+}
 
-    // ---- policies ----
-
-    /// Several policies in one transaction (refused while the data directory is low on space).
-    async fn put_policies(&self, items: &[(PolicyInfo, PlayerPolicy)]) -> Result<()>;
-    async fn policy(&self, id: &str) -> Result<Option<(PolicyInfo, PlayerPolicy)>>;
-    /// Every policy, newest first.
-    async fn policies(&self) -> Result<Vec<PolicyInfo>>;
-    /// Deletes a policy (and its owner); false if there was none. Never refused for lack of
-    /// space.
-    async fn delete_policy(&self, id: &str) -> Result<bool>;
-
-    // ---- ownership ----
-
-    /// Records `hash` (of an owner token) as the owner of each of `ids`.
-    async fn set_owner(&self, kind: Owned, ids: &[String], hash: &str) -> Result<()>;
-    /// The owner token's hash of a thing; `None`: the server's own (or unknown).
-    async fn owner(&self, kind: Owned, id: &str) -> Result<Option<String>>;
-
-    // ---- games ----
-
-    /// Stores several finished games in one transaction; one outcome per game, in order (a
-    /// failing row fails alone). Refused whole while space is low.
-    async fn put_games(&self, records: Vec<Arc<GameRecord>>) -> Vec<Result<()>>;
-    async fn game(&self, id: &str) -> Result<Option<GameRecord>>;
-    /// The newest `limit` games, newest first.
-    async fn games(&self, limit: usize) -> Result<Vec<GameInfo>>;
-
-    // ---- meta ----
-
-    async fn default_guards(&self) -> Result<Option<DefaultGuards>>;
-    async fn set_default_guards(&self, d: &DefaultGuards) -> Result<()>;
-    /// Takes the cluster-wide right to do `what` once (e.g. train the first-start guards):
-    /// true for exactly one caller ever.
-    async fn once(&self, what: &str, node: &str) -> Result<bool>;
-
-    // ---- nodes and sessions ----
-
+/// Nodes and the sessions they publish, and the once-per-cluster flag.
+#[async_trait]
+pub trait Cluster: Send + Sync + 'static {
     /// Registers or refreshes a node; the store stamps the heartbeat with its own clock.
     async fn heartbeat(&self, beat: &NodeBeat) -> Result<()>;
     /// Every registered node.
@@ -387,7 +353,17 @@ pub trait Store: Send + Sync + 'static {
     async fn session(&self, id: &str) -> Result<Option<(SessionRow, bool)>>;
     /// Deletes sessions reported lost for longer than `age`.
     async fn prune_sessions(&self, age: Duration) -> Result<usize>;
+
+    /// Takes the cluster-wide right to do `what` once (e.g. train the first-start guards):
+    /// true for exactly one caller ever.
+    async fn once(&self, what: &str, node: &str) -> Result<bool>;
 }
+
+/// The whole store, as a node holds it: every engine is one, and a caller that needs only a
+/// part takes that part's trait (an `Arc<dyn Store>` coerces to it).
+pub trait Store: Rows + Work + Cluster {}
+
+impl<T: Rows + Work + Cluster> Store for T {}
 
 /// Opens the store `database` names (`postgres://...`), or SQLite under `data` without one;
 /// applies the schema migrations either way. A bad URL or an unreachable database is an error
@@ -410,90 +386,51 @@ pub async fn open(
     }
 }
 
-/// A trial's live state as the store keeps it, turned into the API's view.
-pub(crate) fn trial_state(
-    trial: usize,
-    status: &str,
-    owner: Option<String>,
-    attempt: i64,
-) -> TrialState {
-    let status = match status {
-        "done" => proto::api::TrialStatus::Succeeded,
-        s => proto::api::TrialStatus::parse(s).unwrap_or(proto::api::TrialStatus::Queued),
-    };
-    TrialState {
-        trial,
-        status,
-        node: owner,
-        attempts: attempt.max(0) as u32,
-    }
-}
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::JobRow;
 
-/// What a job becomes after one of its items changed, from its trials' states (`(status,
-/// error)` of each item, the assembly last) and whether it was asked to stop: a failed item
-/// fails it; a stop request with nothing left running cancels it; else it stays as it is
-/// (success is written by the assembly itself).
-pub(crate) fn settle(
-    items: &[(String, Option<String>)],
-    cancel_requested: bool,
-) -> Option<(proto::api::JobStatus, String)> {
-    use proto::api::JobStatus;
-    if let Some((_, e)) = items.iter().find(|(s, _)| s == "failed") {
-        return Some((
-            JobStatus::Failed,
-            e.clone().unwrap_or_else(|| "a trial failed".into()),
-        ));
+    /// A queued job of `paper-two-guards`, seed 3, as the engines' own tests store it (the
+    /// tests crate has its own, `territory_tests::job_row`).
+    pub fn job_row(id: &str, trials: usize, epochs: usize) -> JobRow {
+        use proto::api::{CreateJob, JobInfo, JobProgress, JobStatus, ScenarioRef};
+        JobRow {
+            info: JobInfo {
+                id: id.into(),
+                label: None,
+                status: JobStatus::Queued,
+                scenario: "paper-two-guards".into(),
+                trials,
+                epochs,
+                seed: 3,
+                overrides: vec![],
+                progress: JobProgress {
+                    epochs_done: 0,
+                    epochs_total: trials * epochs,
+                    mean_payoff: None,
+                },
+                error: None,
+                created_ms: 1,
+                started_ms: None,
+                finished_ms: None,
+                summary: None,
+                policies: vec![],
+                trial_states: vec![],
+                owner_token: None,
+            },
+            request: CreateJob {
+                scenario: ScenarioRef::Name("paper-two-guards".into()),
+                trials,
+                epochs,
+                seed: 3,
+                overrides: vec![],
+                guards: None,
+                invader: None,
+                slots: None,
+                label: None,
+                plan: Default::default(),
+            },
+            scenario: crate::game::builtin("paper-two-guards").expect("a built-in scenario"),
+        }
     }
-    if cancel_requested && !items.iter().any(|(s, _)| s == "running") {
-        return Some((JobStatus::Cancelled, "cancelled".into()));
-    }
-    None
-}
-
-/// The reason a job fails when one of its trials lost its node too often.
-pub(crate) fn expired_reason(item: usize, trials: usize, owner: Option<&str>) -> String {
-    let what = if item == trials {
-        "the job's assembly".to_owned()
-    } else {
-        format!("trial {item}")
-    };
-    format!(
-        "{what} lost its node {MAX_ATTEMPTS} times (last: {}); its lease expired each time",
-        owner.unwrap_or("unknown")
-    )
-}
-
-/// Fills a job's live fields from its work items: the trials' states, and while it runs its
-/// progress (epochs done, the latest payoffs' mean).
-pub(crate) fn live_view(info: &mut JobInfo, items: Vec<(TrialState, Vec<f64>)>) {
-    let mut trials: Vec<(TrialState, Vec<f64>)> = items
-        .into_iter()
-        .filter(|(t, _)| t.trial < info.trials)
-        .collect();
-    trials.sort_by_key(|(t, _)| t.trial);
-    if !info.status.is_final() {
-        let done: usize = trials.iter().map(|(_, p)| p.len()).sum();
-        let latest: Vec<f64> = trials
-            .iter()
-            .filter_map(|(_, p)| p.last().copied())
-            .collect();
-        info.progress.epochs_done = done;
-        info.progress.mean_payoff =
-            (!latest.is_empty()).then(|| latest.iter().sum::<f64>() / latest.len() as f64);
-    }
-    info.trial_states = trials.into_iter().map(|(t, _)| t).collect();
-}
-
-/// The curve of a running job from its trials' payoffs so far: epoch k averages the trials
-/// that have finished it.
-pub(crate) fn curve_of(payoffs: &[Vec<f64>], optimal: Option<f64>) -> JobCurve {
-    let done = payoffs.iter().map(Vec::len).max().unwrap_or(0);
-    let (mut mean, mut stderr) = (Vec::with_capacity(done), Vec::with_capacity(done));
-    for e in 0..done {
-        let xs: Vec<f64> = payoffs.iter().filter_map(|t| t.get(e).copied()).collect();
-        let (m, s) = crate::train::mean_stderr(&xs);
-        mean.push(m);
-        stderr.push(s);
-    }
-    JobCurve::new(mean, stderr, optimal)
 }

@@ -13,16 +13,17 @@ use async_trait::async_trait;
 use deadpool_postgres::{Manager, ManagerConfig, Pool, RecyclingMethod};
 use proto::PlayerPolicy;
 use proto::api::{
-    DefaultGuards, GameInfo, GameRecord, JobCurve, JobInfo, JobStatus, PolicyInfo, SessionInfo,
-    TrialState,
+    DefaultGuards, GameInfo, GameRecord, JobCurve, JobInfo, PolicyInfo, SessionInfo, TrialState,
 };
 use tokio_postgres::{NoTls, Row, Transaction};
 
-use super::sqlite::{JobColumns, refuse_all};
+use super::rules::{
+    Expiry, JobColumns, Transition, WorkStatus, claim_of, curve_of, fail_all, job_status,
+    live_view, on_expiry, refuse_all, settle, trial_state,
+};
 use super::{
-    Claim, JobRow, MAX_ATTEMPTS, NodeBeat, NodeRow, Owned, Renewal, Result, Retention, SessionRow,
-    StorageError, Store, Totals, TrialEnd, curve_of, expired_reason, live_view, settle,
-    trial_state,
+    Claim, Cluster, JobRow, NodeBeat, NodeRow, Owned, Renewal, Result, Retention, Rows, SessionRow,
+    StorageError, Totals, TrialEnd, Work, sql,
 };
 
 /// The schema, one migration per entry; `territory_schema.version` counts those applied.
@@ -189,12 +190,7 @@ impl PgStore {
         c: &impl tokio_postgres::GenericClient,
         job: &str,
     ) -> Result<Vec<(TrialState, Vec<f64>)>> {
-        let rows = c
-            .query(
-                "SELECT item, status, owner, attempt, progress FROM work WHERE job = $1 ORDER BY item",
-                &[&job],
-            )
-            .await?;
+        let rows = c.query(sql::ITEMS, &[&job]).await?;
         rows.iter()
             .map(|r| {
                 let progress: Option<String> = r.get(4);
@@ -203,9 +199,9 @@ impl PgStore {
                     None => Vec::new(),
                 };
                 let item: i64 = r.get(0);
-                let status: String = r.get(1);
+                let status = WorkStatus::from_column(r.get(1))?;
                 Ok((
-                    trial_state(item as usize, &status, r.get(2), r.get(3)),
+                    trial_state(item as usize, status, r.get(2), r.get(3)),
                     payoffs,
                 ))
             })
@@ -226,43 +222,34 @@ impl PgStore {
             .await?;
         let status: String = row.get(0);
         let cancel: i64 = row.get(1);
-        if JobStatus::parse(&status).is_some_and(JobStatus::is_final) {
+        if job_status(&status)?.is_final() {
             return Ok(());
         }
-        let items: Vec<(String, Option<String>)> = tx
+        let items: Vec<(WorkStatus, Option<String>)> = tx
             .query("SELECT status, error FROM work WHERE job = $1", &[&job])
             .await?
             .iter()
-            .map(|r| (r.get(0), r.get(1)))
-            .collect();
+            .map(|r| Ok((WorkStatus::from_column(r.get(0))?, r.get(1))))
+            .collect::<Result<_>>()?;
         if let Some((status, error)) = settle(&items, cancel != 0) {
-            tx.execute(
-                "UPDATE jobs SET status = $2, error = $3, finished_ms = $4, cancel_requested = 1 WHERE id = $1",
-                &[&job, &status.as_str(), &error, &now],
-            )
-            .await?;
-            tx.execute(
-                "UPDATE work SET status = 'cancelled' WHERE job = $1 AND status = 'queued'",
-                &[&job],
-            )
-            .await?;
+            tx.execute(sql::END_JOB, &[&job, &status.as_str(), &error, &now])
+                .await?;
+            tx.execute(sql::CANCEL_QUEUED, &[&job]).await?;
         }
         Ok(())
     }
 
-    /// Moves `claim`'s item with `set` if the claim still holds it (`$5` is `a`).
+    /// Moves `claim`'s item by `t` if the claim still holds it; `a` is the result or the
+    /// reason.
     async fn fenced(
         tx: &Transaction<'_>,
         claim: &Claim,
-        set: &str,
+        t: Transition,
         a: Option<&str>,
     ) -> Result<bool> {
         let n = tx
             .execute(
-                &format!(
-                    "UPDATE work SET {set}
-                     WHERE job = $1 AND item = $2 AND attempt = $3 AND owner = $4 AND status = 'running'"
-                ),
+                &sql::fenced(t),
                 &[
                     &claim.job,
                     &(claim.item as i64),
@@ -277,14 +264,11 @@ impl PgStore {
 
     /// The first running item whose lease ran out and that may be claimed again (locked for
     /// this transaction); on the way, items of stopped jobs are cancelled and items that
-    /// expired [`MAX_ATTEMPTS`] times fail their job.
+    /// expired too often fail their job.
     async fn expired(tx: &Transaction<'_>, now: i64) -> Result<Option<(String, i64, i64, i64)>> {
         let rows = tx
             .query(
-                "SELECT w.job, w.item, w.trials, w.attempt, w.owner, j.cancel_requested
-                 FROM work w JOIN jobs j ON j.id = w.job
-                 WHERE w.status = 'running' AND w.lease_until_ms < $1
-                 ORDER BY w.lease_until_ms LIMIT 16 FOR UPDATE OF w SKIP LOCKED",
+                &format!("{} FOR UPDATE OF w SKIP LOCKED", sql::EXPIRED),
                 &[&now],
             )
             .await?;
@@ -297,21 +281,25 @@ impl PgStore {
                 Option<String>,
                 i64,
             ) = (r.get(0), r.get(1), r.get(2), r.get(3), r.get(4), r.get(5));
-            if cancel != 0 {
-                tx.execute(
-                    "UPDATE work SET status = 'cancelled' WHERE job = $1 AND item = $2",
-                    &[&job, &item],
-                )
-                .await?;
-            } else if attempt >= i64::from(MAX_ATTEMPTS) {
-                let reason = expired_reason(item as usize, trials as usize, owner.as_deref());
-                tx.execute(
-                    "UPDATE work SET status = 'failed', error = $3 WHERE job = $1 AND item = $2",
-                    &[&job, &item, &reason],
-                )
-                .await?;
-            } else {
-                return Ok(Some((job, item, trials, attempt)));
+            match on_expiry(
+                item as usize,
+                trials as usize,
+                attempt,
+                owner.as_deref(),
+                cancel != 0,
+            ) {
+                Expiry::Reclaim => return Ok(Some((job, item, trials, attempt))),
+                Expiry::Cancel => {
+                    tx.execute(
+                        &sql::expire(WorkStatus::Cancelled),
+                        &[&job, &item, &None::<String>],
+                    )
+                    .await?;
+                }
+                Expiry::Fail(reason) => {
+                    tx.execute(&sql::expire(WorkStatus::Failed), &[&job, &item, &reason])
+                        .await?;
+                }
             }
             Self::settle_job(tx, &job, now).await?;
         }
@@ -372,7 +360,7 @@ async fn insert_policies(tx: &Transaction<'_>, items: &[(PolicyInfo, PlayerPolic
 }
 
 #[async_trait]
-impl Store for PgStore {
+impl Rows for PgStore {
     fn engine(&self) -> &'static str {
         "postgres"
     }
@@ -386,24 +374,18 @@ impl Store for PgStore {
     }
 
     async fn totals(&self) -> Result<Totals> {
-        let r = self.client().await?.query_one(super::TOTALS, &[]).await?;
+        let r = self.client().await?.query_one(sql::TOTALS, &[]).await?;
         Ok(Totals {
             jobs: r.get::<_, i64>(0) as u64,
-            queued: r.get::<_, i64>(3) as u64,
             policies: r.get::<_, i64>(1) as u64,
             games: r.get::<_, i64>(2) as u64,
+            queued_jobs: r.get::<_, i64>(3) as u64,
+            queued_trials: r.get::<_, i64>(4) as u64,
         })
     }
 
     async fn is_empty(&self) -> Result<bool> {
-        let r = self
-            .client()
-            .await?
-            .query_one(
-                "SELECT (SELECT COUNT(*) FROM jobs) + (SELECT COUNT(*) FROM policies) + (SELECT COUNT(*) FROM games) + (SELECT COUNT(*) FROM meta)",
-                &[],
-            )
-            .await?;
+        let r = self.client().await?.query_one(sql::STORED, &[]).await?;
         Ok(r.get::<_, i64>(0) == 0)
     }
 
@@ -425,7 +407,7 @@ impl Store for PgStore {
             .await?;
         let heavy = tx
             .execute(
-                super::sqlite::PRUNE_BY_BYTES,
+                sql::PRUNE_BY_BYTES,
                 &[&i64::try_from(rule.max_bytes).unwrap_or(i64::MAX)],
             )
             .await?;
@@ -451,8 +433,13 @@ impl Store for PgStore {
         .await?;
         tx.execute(
             "INSERT INTO work (job, item, trials, created_ms, ready, status)
-             SELECT $1, g, $2, $3, CASE WHEN g < $2 THEN 1 ELSE 0 END, 'queued' FROM generate_series(0, $2::bigint) g",
-            &[&row.info.id, &(row.info.trials as i64), &row.info.created_ms],
+             SELECT $1, g, $2, $3, CASE WHEN g < $2 THEN 1 ELSE 0 END, $4 FROM generate_series(0, $2::bigint) g",
+            &[
+                &row.info.id,
+                &(row.info.trials as i64),
+                &row.info.created_ms,
+                &WorkStatus::Queued.column(),
+            ],
         )
         .await?;
         tx.commit().await?;
@@ -480,16 +467,10 @@ impl Store for PgStore {
         }))
     }
 
-    async fn jobs(&self) -> Result<Vec<JobInfo>> {
-        self.jobs_page(usize::MAX, None).await
-    }
-
     async fn jobs_page(&self, limit: usize, before: Option<&str>) -> Result<Vec<JobInfo>> {
         let c = self.client().await?;
         let limit = i64::try_from(limit).unwrap_or(i64::MAX);
-        let rows = c
-            .query(super::sqlite::JOBS_PAGE, &[&before, &limit])
-            .await?;
+        let rows = c.query(sql::JOBS_PAGE, &[&before, &limit]).await?;
         let ids: Vec<String> = rows.iter().map(|r| r.get(5)).collect();
         let items = c
             .query(
@@ -506,9 +487,9 @@ impl Store for PgStore {
                 None => Vec::new(),
             };
             let item: i64 = r.get(1);
-            let status: String = r.get(2);
+            let status = WorkStatus::from_column(r.get(2))?;
             by_job.entry(r.get(0)).or_default().push((
-                trial_state(item as usize, &status, r.get(3), r.get(4)),
+                trial_state(item as usize, status, r.get(3), r.get(4)),
                 payoffs,
             ));
         }
@@ -538,8 +519,7 @@ impl Store for PgStore {
             .into_iter()
             .map(|(_, p)| p)
             .collect();
-        let n = payoffs.len().saturating_sub(1);
-        Ok(Some(curve_of(&payoffs[..n], None)))
+        Ok(Some(curve_of(&payoffs, None)))
     }
 
     async fn job_plot(&self, id: &str, name: &str) -> Result<Option<Vec<u8>>> {
@@ -564,17 +544,16 @@ impl Store for PgStore {
             else {
                 return Ok(None);
             };
-            let status: String = r.get(0);
-            if JobStatus::parse(&status).is_some_and(JobStatus::is_final) {
-                return Err(StorageError::Final(id.to_owned(), status));
+            let status = job_status(r.get(0))?;
+            if status.is_final() {
+                return Err(StorageError::Final(
+                    id.to_owned(),
+                    status.as_str().to_owned(),
+                ));
             }
             let now = Self::now(&tx).await?;
             // Work rows first, then the job's: the order every transaction takes them in.
-            tx.execute(
-                "UPDATE work SET status = 'cancelled' WHERE job = $1 AND status = 'queued'",
-                &[&id],
-            )
-            .await?;
+            tx.execute(sql::CANCEL_QUEUED, &[&id]).await?;
             tx.execute("UPDATE jobs SET cancel_requested = 1 WHERE id = $1", &[&id])
                 .await?;
             Self::settle_job(&tx, id, now).await?;
@@ -595,233 +574,6 @@ impl Store for PgStore {
             )
             .await?;
         Ok(())
-    }
-
-    async fn claim(&self, node: &str, lease: Duration) -> Result<Option<Claim>> {
-        let mut c = self.client().await?;
-        let tx = c.transaction().await?;
-        let now = Self::now(&tx).await?;
-        // First an item whose holder's lease ran out, else the oldest ready queued one; both
-        // through partial indexes, skipping rows other claimers hold.
-        let found = match Self::expired(&tx, now).await? {
-            Some(f) => Some(f),
-            None => tx
-                .query_opt(
-                    "SELECT job, item, trials, attempt FROM work WHERE status = 'queued' AND ready = 1
-                     ORDER BY created_ms, job, item LIMIT 1 FOR UPDATE SKIP LOCKED",
-                    &[],
-                )
-                .await?
-                .map(|r| (r.get(0), r.get(1), r.get(2), r.get(3))),
-        };
-        let claim = match found {
-            None => None,
-            Some((job, item, trials, attempt)) => {
-                let until = now + lease.as_millis() as i64;
-                tx.execute(
-                    "UPDATE work SET status = 'running', owner = $3, attempt = $4, lease_until_ms = $5, progress = NULL
-                     WHERE job = $1 AND item = $2",
-                    &[&job, &item, &node, &(attempt + 1), &until],
-                )
-                .await?;
-                tx.execute(
-                    "UPDATE jobs SET status = 'running', started_ms = COALESCE(started_ms, $2)
-                     WHERE id = $1 AND status = 'queued'",
-                    &[&job, &now],
-                )
-                .await?;
-                Some(Claim {
-                    job,
-                    item: item as usize,
-                    trials: trials as usize,
-                    attempt: (attempt + 1) as u32,
-                    node: node.to_owned(),
-                })
-            }
-        };
-        tx.commit().await?;
-        Ok(claim)
-    }
-
-    async fn renew(
-        &self,
-        claim: &Claim,
-        lease: Duration,
-        progress: Option<&[f64]>,
-    ) -> Result<Renewal> {
-        let progress = progress.map(serde_json::to_string).transpose()?;
-        let row = self
-            .client()
-            .await?
-            .query_opt(
-                &format!(
-                    "UPDATE work SET lease_until_ms = ({NOW}) + $5, progress = COALESCE($6, progress)
-                     WHERE job = $1 AND item = $2 AND attempt = $3 AND owner = $4 AND status = 'running'
-                     RETURNING (SELECT cancel_requested FROM jobs WHERE id = $1)"
-                ),
-                &[
-                    &claim.job,
-                    &(claim.item as i64),
-                    &i64::from(claim.attempt),
-                    &claim.node,
-                    &(lease.as_millis() as i64),
-                    &progress,
-                ],
-            )
-            .await?;
-        Ok(match row {
-            None => Renewal::Lost,
-            Some(r) => Renewal::Held {
-                cancel: r.get::<_, i64>(0) != 0,
-            },
-        })
-    }
-
-    async fn finish_trial(&self, claim: &Claim, result: &str) -> Result<bool> {
-        let mut c = self.client().await?;
-        let tx = c.transaction().await?;
-        let ok = Self::fenced(
-            &tx,
-            claim,
-            "status = 'done', result = $5, lease_until_ms = NULL",
-            Some(result),
-        )
-        .await?;
-        if ok {
-            // Finishers of one job take its row lock in turn, so the last of them sees every
-            // other's commit and makes the assembly claimable.
-            tx.execute("SELECT 1 FROM jobs WHERE id = $1 FOR UPDATE", &[&claim.job])
-                .await?;
-            tx.execute(
-                "UPDATE work SET ready = 1 WHERE job = $1 AND item = trials AND status = 'queued' AND NOT EXISTS (
-                     SELECT 1 FROM work d WHERE d.job = $1 AND d.item < d.trials AND d.status <> 'done')",
-                &[&claim.job],
-            )
-            .await?;
-            // A job asked to stop meanwhile (its assembly cancelled) ends here.
-            let now = Self::now(&tx).await?;
-            Self::settle_job(&tx, &claim.job, now).await?;
-        }
-        tx.commit().await?;
-        Ok(ok)
-    }
-
-    async fn end_trial(&self, claim: &Claim, end: &TrialEnd) -> Result<bool> {
-        let mut c = self.client().await?;
-        let tx = c.transaction().await?;
-        let ok = match end {
-            TrialEnd::Cancelled => {
-                Self::fenced(
-                    &tx,
-                    claim,
-                    "status = 'cancelled', lease_until_ms = NULL, error = $5",
-                    None,
-                )
-                .await?
-            }
-            TrialEnd::Failed(reason) => {
-                Self::fenced(
-                    &tx,
-                    claim,
-                    "status = 'failed', lease_until_ms = NULL, error = $5",
-                    Some(reason),
-                )
-                .await?
-            }
-            TrialEnd::Released => {
-                Self::fenced(
-                    &tx,
-                    claim,
-                    "status = 'queued', owner = NULL, lease_until_ms = NULL, progress = NULL, attempt = attempt - 1, error = $5",
-                    None,
-                )
-                .await?
-            }
-        };
-        if ok {
-            let now = Self::now(&tx).await?;
-            Self::settle_job(&tx, &claim.job, now).await?;
-        }
-        tx.commit().await?;
-        Ok(ok)
-    }
-
-    async fn trial_results(&self, job: &str) -> Result<Vec<String>> {
-        Ok(self
-            .client()
-            .await?
-            .query(
-                "SELECT w.result FROM work w JOIN jobs j ON j.id = w.job
-                 WHERE w.job = $1 AND w.item < j.trials AND w.status = 'done' ORDER BY w.item",
-                &[&job],
-            )
-            .await?
-            .iter()
-            .map(|r| r.get(0))
-            .collect())
-    }
-
-    async fn finish_job(
-        &self,
-        claim: &Claim,
-        info: &JobInfo,
-        curve: &JobCurve,
-        plots: &[(&str, Vec<u8>)],
-        policies: &[(PolicyInfo, PlayerPolicy)],
-    ) -> Result<bool> {
-        let mut c = self.client().await?;
-        let tx = c.transaction().await?;
-        if !Self::fenced(
-            &tx,
-            claim,
-            "status = 'done', lease_until_ms = NULL, error = $5",
-            None,
-        )
-        .await?
-        {
-            return Ok(false);
-        }
-        insert_policies(&tx, policies).await?;
-        for (name, png) in plots {
-            tx.execute(
-                "INSERT INTO job_plots (job, name, png) VALUES ($1, $2, $3)
-                 ON CONFLICT (job, name) DO UPDATE SET png = excluded.png",
-                &[&info.id, name, png],
-            )
-            .await?;
-        }
-        tx.execute(
-            "UPDATE jobs SET status = $2, info = $3, curve = $4, error = $5, finished_ms = $6 WHERE id = $1",
-            &[
-                &info.id,
-                &info.status.as_str(),
-                &serde_json::to_string(info)?,
-                &serde_json::to_string(curve)?,
-                &info.error,
-                &info.finished_ms,
-            ],
-        )
-        .await?;
-        tx.commit().await?;
-        Ok(true)
-    }
-
-    async fn expire_node(&self, node: &str) -> Result<usize> {
-        let mut c = self.client().await?;
-        let tx = c.transaction().await?;
-        let n = tx
-            .execute(
-                "UPDATE work SET lease_until_ms = 0 WHERE owner = $1 AND status = 'running'",
-                &[&node],
-            )
-            .await?;
-        tx.execute(
-            "UPDATE live_sessions SET lease_until_ms = 0 WHERE node = $1",
-            &[&node],
-        )
-        .await?;
-        tx.commit().await?;
-        Ok(n as usize)
     }
 
     async fn put_policies(&self, items: &[(PolicyInfo, PlayerPolicy)]) -> Result<()> {
@@ -865,8 +617,8 @@ impl Store for PgStore {
             .execute("DELETE FROM policies WHERE id = $1", &[&id])
             .await?;
         tx.execute(
-            "DELETE FROM owners WHERE kind = 'policy' AND id = $1",
-            &[&id],
+            "DELETE FROM owners WHERE kind = $1 AND id = $2",
+            &[&Owned::Policy.as_str(), &id],
         )
         .await?;
         tx.commit().await?;
@@ -901,12 +653,7 @@ impl Store for PgStore {
         if let Err(e) = self.check_space() {
             return refuse_all(e, records.len());
         }
-        let all = |e: StorageError| -> Vec<Result<()>> {
-            let msg = e.to_string();
-            (0..records.len())
-                .map(|_| Err(StorageError::Grouped(msg.clone())))
-                .collect()
-        };
+        let all = |e: StorageError| fail_all(&e, records.len());
         let mut c = match self.client().await {
             Ok(c) => c,
             Err(e) => return all(e),
@@ -994,19 +741,183 @@ impl Store for PgStore {
             .await?;
         Ok(())
     }
+}
 
-    async fn once(&self, what: &str, node: &str) -> Result<bool> {
-        let n = self
-            .client()
-            .await?
-            .execute(
-                "INSERT INTO meta (key, value) VALUES ($1, $2) ON CONFLICT (key) DO NOTHING",
-                &[&format!("once:{what}"), &node],
-            )
-            .await?;
-        Ok(n == 1)
+#[async_trait]
+impl Work for PgStore {
+    async fn claim(&self, node: &str, lease: Duration) -> Result<Option<Claim>> {
+        let mut c = self.client().await?;
+        let tx = c.transaction().await?;
+        let now = Self::now(&tx).await?;
+        // First an item whose holder's lease ran out, else the oldest ready queued one; both
+        // through partial indexes, skipping rows other claimers hold.
+        let found = match Self::expired(&tx, now).await? {
+            Some(f) => Some(f),
+            None => tx
+                .query_opt(
+                    &format!("{} LIMIT 1 FOR UPDATE SKIP LOCKED", sql::NEXT_QUEUED),
+                    &[],
+                )
+                .await?
+                .map(|r| (r.get(0), r.get(1), r.get(2), r.get(3))),
+        };
+        let claim = match found {
+            None => None,
+            Some((job, item, trials, attempt)) => {
+                let claim = claim_of(job, item, trials, attempt, node);
+                let until = now + lease.as_millis() as i64;
+                tx.execute(
+                    sql::TAKE,
+                    &[&claim.job, &item, &node, &i64::from(claim.attempt), &until],
+                )
+                .await?;
+                tx.execute(sql::START_JOB, &[&claim.job, &now]).await?;
+                Some(claim)
+            }
+        };
+        tx.commit().await?;
+        Ok(claim)
     }
 
+    async fn renew(
+        &self,
+        claim: &Claim,
+        lease: Duration,
+        progress: Option<&[f64]>,
+    ) -> Result<Renewal> {
+        let progress = progress.map(serde_json::to_string).transpose()?;
+        let row = self
+            .client()
+            .await?
+            .query_opt(
+                &format!(
+                    "UPDATE work SET lease_until_ms = ({NOW}) + $5, progress = COALESCE($6, progress)
+                     WHERE {}
+                     RETURNING (SELECT cancel_requested FROM jobs WHERE id = $1)",
+                    sql::FENCE
+                ),
+                &[
+                    &claim.job,
+                    &(claim.item as i64),
+                    &i64::from(claim.attempt),
+                    &claim.node,
+                    &(lease.as_millis() as i64),
+                    &progress,
+                ],
+            )
+            .await?;
+        Ok(match row {
+            None => Renewal::Lost,
+            Some(r) => Renewal::Held {
+                cancel: r.get::<_, i64>(0) != 0,
+            },
+        })
+    }
+
+    async fn finish_trial(&self, claim: &Claim, result: &str) -> Result<bool> {
+        let mut c = self.client().await?;
+        let tx = c.transaction().await?;
+        let ok = Self::fenced(&tx, claim, Transition::Finish, Some(result)).await?;
+        if ok {
+            // Finishers of one job take its row lock in turn, so the last of them sees every
+            // other's commit and makes the assembly claimable.
+            tx.execute("SELECT 1 FROM jobs WHERE id = $1 FOR UPDATE", &[&claim.job])
+                .await?;
+            tx.execute(sql::READY_ASSEMBLY, &[&claim.job]).await?;
+            // A job asked to stop meanwhile (its assembly cancelled) ends here.
+            let now = Self::now(&tx).await?;
+            Self::settle_job(&tx, &claim.job, now).await?;
+        }
+        tx.commit().await?;
+        Ok(ok)
+    }
+
+    async fn end_trial(&self, claim: &Claim, end: &TrialEnd) -> Result<bool> {
+        let mut c = self.client().await?;
+        let tx = c.transaction().await?;
+        let reason = match end {
+            TrialEnd::Failed(reason) => Some(reason.as_str()),
+            TrialEnd::Cancelled | TrialEnd::Released => None,
+        };
+        let ok = Self::fenced(&tx, claim, Transition::of(end), reason).await?;
+        if ok {
+            let now = Self::now(&tx).await?;
+            Self::settle_job(&tx, &claim.job, now).await?;
+        }
+        tx.commit().await?;
+        Ok(ok)
+    }
+
+    async fn trial_results(&self, job: &str) -> Result<Vec<String>> {
+        Ok(self
+            .client()
+            .await?
+            .query(sql::TRIAL_RESULTS, &[&job])
+            .await?
+            .iter()
+            .map(|r| r.get(0))
+            .collect())
+    }
+
+    async fn finish_job(
+        &self,
+        claim: &Claim,
+        info: &JobInfo,
+        curve: &JobCurve,
+        plots: &[(&str, Vec<u8>)],
+        policies: &[(PolicyInfo, PlayerPolicy)],
+    ) -> Result<bool> {
+        let mut c = self.client().await?;
+        let tx = c.transaction().await?;
+        if !Self::fenced(&tx, claim, Transition::Finish, None).await? {
+            return Ok(false);
+        }
+        insert_policies(&tx, policies).await?;
+        for (name, png) in plots {
+            tx.execute(
+                "INSERT INTO job_plots (job, name, png) VALUES ($1, $2, $3)
+                 ON CONFLICT (job, name) DO UPDATE SET png = excluded.png",
+                &[&info.id, name, png],
+            )
+            .await?;
+        }
+        tx.execute(
+            sql::FINISH_JOB,
+            &[
+                &info.id,
+                &info.status.as_str(),
+                &serde_json::to_string(info)?,
+                &serde_json::to_string(curve)?,
+                &info.error,
+                &info.finished_ms,
+            ],
+        )
+        .await?;
+        tx.commit().await?;
+        Ok(true)
+    }
+
+    async fn expire_node(&self, node: &str) -> Result<usize> {
+        let mut c = self.client().await?;
+        let tx = c.transaction().await?;
+        let n = tx
+            .execute(
+                "UPDATE work SET lease_until_ms = 0 WHERE owner = $1 AND status = 'running'",
+                &[&node],
+            )
+            .await?;
+        tx.execute(
+            "UPDATE live_sessions SET lease_until_ms = 0 WHERE node = $1",
+            &[&node],
+        )
+        .await?;
+        tx.commit().await?;
+        Ok(n as usize)
+    }
+}
+
+#[async_trait]
+impl Cluster for PgStore {
     async fn heartbeat(&self, b: &NodeBeat) -> Result<()> {
         self.client()
             .await?
@@ -1115,5 +1026,17 @@ impl Store for PgStore {
                 &[&(age.as_millis() as i64)],
             )
             .await? as usize)
+    }
+
+    async fn once(&self, what: &str, node: &str) -> Result<bool> {
+        let n = self
+            .client()
+            .await?
+            .execute(
+                "INSERT INTO meta (key, value) VALUES ($1, $2) ON CONFLICT (key) DO NOTHING",
+                &[&format!("once:{what}"), &node],
+            )
+            .await?;
+        Ok(n == 1)
     }
 }
