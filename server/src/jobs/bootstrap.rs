@@ -59,7 +59,7 @@ pub const RETRY_AFTER: std::time::Duration = std::time::Duration::from_secs(2);
 /// or one of its policies was deleted), it reuses a finished bootstrap job's best complete pair,
 /// else trains one. It checks every [`KEEP_EVERY`], and at once when `wake` fires. In a cluster
 /// every node runs this, but the store lets exactly one of them queue each training
-/// (`Store::once`, keyed by the attempt it follows); every node then adopts the same pair.
+/// (`Cluster::once`, keyed by the attempt it follows); every node then adopts the same pair.
 pub(crate) async fn keep_default_guards(
     store: Arc<dyn Store>,
     jobs: Arc<Jobs>,
