@@ -862,7 +862,10 @@ pub struct Health {
     pub version: String,
     pub sessions: usize,
     pub jobs_running: usize,
+    /// Jobs none of whose trials has been claimed yet, on every node.
     pub jobs_queued: usize,
+    /// Trials waiting for a node or worker to claim them, on every node.
+    pub trials_queued: usize,
     /// Rows stored now.
     pub stored: StoredTotals,
     /// Free bytes in the data directory (client writes are refused under `limits.min_free_bytes`).

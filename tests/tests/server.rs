@@ -923,3 +923,37 @@ async fn deleting_a_session_closes_its_sockets_with_1001_only() {
     assert_eq!(&pong[..], &[7]);
     s.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_counts_the_jobs_and_trials_waiting_for_a_claim() {
+    let dir = tempfile::tempdir().unwrap();
+    // A node that runs no trials itself (as when workers do): what it is given waits.
+    let s = TestServer::start_with(dir.path(), |c| c.jobs.threads = 0).await;
+    let health: Value = get_json(&s, "/health").await;
+    assert_eq!(
+        (
+            health["jobs_queued"].as_u64(),
+            health["trials_queued"].as_u64()
+        ),
+        (Some(0), Some(0))
+    );
+    for trials in [3, 2] {
+        let r = s
+            .post(
+                "/api/jobs",
+                json!({"scenario": "paper-two-guards", "trials": trials, "epochs": 5}),
+            )
+            .await;
+        assert_eq!(r.status(), 201);
+    }
+    let health: Value = get_json(&s, "/health").await;
+    assert_eq!(
+        (
+            health["jobs_queued"].as_u64(),
+            health["trials_queued"].as_u64()
+        ),
+        (Some(2), Some(5)),
+        "{health}"
+    );
+    s.stop().await;
+}

@@ -73,6 +73,7 @@ pub async fn health(State(s): State<AppState>) -> Result<Json<Health>, ApiError>
         sessions: s.sessions.len(),
         jobs_running: s.jobs.running(),
         jobs_queued: totals.queued_jobs as usize,
+        trials_queued: totals.queued_trials as usize,
         stored: proto::api::StoredTotals {
             jobs: totals.jobs,
             policies: totals.policies,
