@@ -967,14 +967,18 @@ async fn saving_a_policy_does_not_stop_the_session_while_storage_is_slow() {
 async fn two_hundred_games_stored_at_once_leave_other_sessions_ticking() {
     // Two servers doing the same work, 200 fast games ending within about a second, one storing
     // them and one not (its machine-only sessions may store none): a spectator of a long game on
-    // each. The storing side must deliver every state, with a largest gap within 5 ticks of the
-    // largest the other side sees in the same rounds (the machine's own jitter is in both).
+    // each. The storing side must deliver every state, and the median over five alternating
+    // rounds of its largest gap must be within 5 ticks of the other side's median. One round's
+    // largest gap is at the mercy of whatever else the machine runs at that moment (a round of
+    // 699 ms beside one of 288 ms was seen with another process on a core); storing in the tick
+    // path would slow every round, so the medians tell it and the noise of one round does not.
     let (da, db) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     let storing = TestServer::start(da.path()).await;
     let not_storing =
         TestServer::start_with(db.path(), |c| c.sessions.machine_games_per_minute = 0).await;
     let mut gaps = [Vec::new(), Vec::new()];
-    for round in 0..2 {
+    const ROUNDS: usize = 5;
+    for round in 0..ROUNDS {
         for (k, s) in [&storing, &not_storing].into_iter().enumerate() {
             let mut ws = watched(s).await;
             watch(&mut ws, Duration::from_millis(300)).await;
@@ -1002,15 +1006,19 @@ async fn two_hundred_games_stored_at_once_leave_other_sessions_ticking() {
             gaps[k].push(gap);
         }
     }
-    let worst = |g: &[Duration]| g.iter().copied().max().unwrap();
-    let (with, without) = (worst(&gaps[0]), worst(&gaps[1]));
+    let median = |g: &[Duration]| {
+        let mut g = g.to_vec();
+        g.sort();
+        g[g.len() / 2]
+    };
+    let (with, without) = (median(&gaps[0]), median(&gaps[1]));
     eprintln!(
         "largest gaps per round: storing {:?}, not storing {:?}",
         gaps[0], gaps[1]
     );
     assert!(
         with <= without + Duration::from_millis(50),
-        "largest gap {with:?} storing, {without:?} not ({gaps:?})"
+        "median largest gap {with:?} storing, {without:?} not ({gaps:?})"
     );
     // Every game of the storing side is there.
     let deadline = Instant::now() + Duration::from_secs(20);
@@ -1021,7 +1029,7 @@ async fn two_hundred_games_stored_at_once_leave_other_sessions_ticking() {
             .json()
             .await
             .unwrap();
-        if h.stored.games >= 400 {
+        if h.stored.games >= 200 * ROUNDS as u64 {
             assert_eq!(h.store_refused, 0);
             break;
         }
