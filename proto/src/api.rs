@@ -1,7 +1,7 @@
 //! REST bodies of the server's API (`/api/...`), documented in the served OpenAPI document.
 
 use serde::{Deserialize, Serialize};
-use strum::{EnumString, IntoStaticStr, VariantArray};
+use strum::VariantArray;
 
 use crate::scenario::{Role, ScenarioSpec};
 use crate::train::{TrainPlan, TrainSummary};
@@ -92,26 +92,12 @@ impl Controller {
     }
 }
 
+wire_words! {
 /// What plays a slot, in one word: how training summaries, sessions, stored games, the CLI's
 /// results and the browser name a slot's controller. A FACL controller is `facl-learning` while
 /// it learns (from zero weights or from a policy) and `facl-frozen` when it only plays its
 /// policy.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Eq,
-    Serialize,
-    Deserialize,
-    IntoStaticStr,
-    EnumString,
-    VariantArray,
-)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(rename_all = "kebab-case")]
-#[strum(serialize_all = "kebab-case")]
-pub enum ControllerLabel {
+pub enum ControllerLabel as "kebab-case" {
     Human,
     Apollonius,
     Straight,
@@ -121,13 +107,9 @@ pub enum ControllerLabel {
     #[serde(alias = "facl (frozen)")]
     FaclFrozen,
 }
+}
 
 impl ControllerLabel {
-    /// The label as the wire writes it.
-    pub fn as_str(self) -> &'static str {
-        self.into()
-    }
-
     /// A stored label, where the bare word `facl` of older records means `bare`: a learner in
     /// training summaries, a frozen policy in sessions and games.
     fn stored(word: &str, bare: Self) -> Result<Self, String> {
@@ -223,24 +205,10 @@ pub struct CreateSession {
     pub start_seed: Option<u64>,
 }
 
+wire_words! {
 /// Where a session's games start.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Eq,
-    Default,
-    Serialize,
-    Deserialize,
-    IntoStaticStr,
-    EnumString,
-    VariantArray,
-)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(rename_all = "snake_case")]
-#[strum(serialize_all = "snake_case")]
-pub enum SessionStart {
+#[derive(Default)]
+pub enum SessionStart as "snake_case" {
     /// The scenario's test start (the paper's), every game.
     #[default]
     Scenario,
@@ -250,19 +218,6 @@ pub enum SessionStart {
     /// territory and them.
     Arena,
 }
-
-impl SessionStart {
-    /// The start as the wire writes it.
-    pub fn as_str(self) -> &'static str {
-        self.into()
-    }
-}
-
-impl SessionStatus {
-    /// The status as the wire writes it.
-    pub fn as_str(self) -> &'static str {
-        self.into()
-    }
 }
 
 /// A slot of a session as reported by the API.
@@ -308,23 +263,9 @@ pub struct SessionCreated {
     pub owner_token: String,
 }
 
+wire_words! {
 /// A session's lifecycle.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Eq,
-    Serialize,
-    Deserialize,
-    IntoStaticStr,
-    EnumString,
-    VariantArray,
-)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(rename_all = "snake_case")]
-#[strum(serialize_all = "snake_case")]
-pub enum SessionStatus {
+pub enum SessionStatus as "snake_case" {
     /// Waiting for every human slot to connect.
     Waiting,
     /// Every human slot is connected; the game starts when the countdown ends.
@@ -335,6 +276,7 @@ pub enum SessionStatus {
     /// The node that owned it stopped renewing its lease (it died or lost the database): the
     /// session is gone.
     Lost,
+}
 }
 
 /// `GET /api/sessions/{id}` and the entries of `GET /api/sessions`.
@@ -460,23 +402,9 @@ fn default_seed() -> u64 {
     1
 }
 
+wire_words! {
 /// A training job's lifecycle.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Eq,
-    Serialize,
-    Deserialize,
-    IntoStaticStr,
-    EnumString,
-    VariantArray,
-)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(rename_all = "snake_case")]
-#[strum(serialize_all = "snake_case")]
-pub enum JobStatus {
+pub enum JobStatus as "snake_case" {
     Queued,
     Running,
     Succeeded,
@@ -485,13 +413,9 @@ pub enum JobStatus {
     /// The server stopped while the job ran.
     Interrupted,
 }
+}
 
 impl JobStatus {
-    /// The status as the wire writes it.
-    pub fn as_str(self) -> &'static str {
-        self.into()
-    }
-
     /// The status [`as_str`](Self::as_str) writes; `None` for any other word.
     pub fn parse(s: &str) -> Option<Self> {
         s.parse().ok()
@@ -567,36 +491,18 @@ pub struct TrialState {
     pub attempts: u32,
 }
 
+wire_words! {
 /// A trial's state.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Eq,
-    Serialize,
-    Deserialize,
-    IntoStaticStr,
-    EnumString,
-    VariantArray,
-)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(rename_all = "snake_case")]
-#[strum(serialize_all = "snake_case")]
-pub enum TrialStatus {
+pub enum TrialStatus as "snake_case" {
     Queued,
     Running,
     Succeeded,
     Failed,
     Cancelled,
 }
+}
 
 impl TrialStatus {
-    /// The status as the wire writes it.
-    pub fn as_str(self) -> &'static str {
-        self.into()
-    }
-
     /// The status [`as_str`](Self::as_str) writes; `None` for any other word.
     pub fn parse(s: &str) -> Option<Self> {
         s.parse().ok()

@@ -40,27 +40,15 @@ pub struct FinalPlayer {
     pub captured_by: Option<usize>,
 }
 
+wire_words! {
 /// Where an invader is at the end of an episode.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Eq,
-    Serialize,
-    Deserialize,
-    strum::IntoStaticStr,
-    strum::EnumString,
-    strum::VariantArray,
-)]
-#[serde(rename_all = "snake_case")]
-#[strum(serialize_all = "snake_case")]
-pub enum Fate {
+pub enum Fate as "snake_case" {
     /// Still in play (the time limit came first).
     Active,
     Reached,
     /// Captured, by the guard `captured_by`.
     Captured,
+}
 }
 
 /// Where the evaluation starts are drawn.

@@ -6,6 +6,31 @@
 //! (`game::scenario` for scenarios, `facl` for policy files, `train` for controllers and
 //! summaries).
 
+/// An enum whose variants are words on the wire: serde and strum rename them by the one rule
+/// given (`"snake_case"`, `"kebab-case"`), and `as_str`, `parse` (strum's `FromStr`) and
+/// `VARIANTS` come with it; the `words` tests check that serde and strum agree. Extra
+/// derives (`Default`) go among the attributes.
+macro_rules! wire_words {
+    ($(#[$meta:meta])* $vis:vis enum $name:ident as $case:tt { $($body:tt)* }) => {
+        $(#[$meta])*
+        #[derive(
+            Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
+            strum::IntoStaticStr, strum::EnumString, strum::VariantArray,
+        )]
+        #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+        #[serde(rename_all = $case)]
+        #[strum(serialize_all = $case)]
+        $vis enum $name { $($body)* }
+
+        impl $name {
+            /// The word as the wire writes it.
+            pub fn as_str(self) -> &'static str {
+                self.into()
+            }
+        }
+    };
+}
+
 pub mod api;
 pub mod codes;
 pub mod eval;

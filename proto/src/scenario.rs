@@ -121,33 +121,12 @@ impl Default for TerritorySpec {
     }
 }
 
+wire_words! {
 /// Whether a player defends or attacks the territory.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Eq,
-    Hash,
-    Serialize,
-    Deserialize,
-    strum::IntoStaticStr,
-    strum::EnumString,
-    strum::VariantArray,
-)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(rename_all = "snake_case")]
-#[strum(serialize_all = "snake_case")]
-pub enum Role {
+pub enum Role as "snake_case" {
     Guard,
     Invader,
 }
-
-impl Role {
-    /// The role as the wire writes it.
-    pub fn as_str(self) -> &'static str {
-        self.into()
-    }
 }
 
 /// A position and heading (radians from the global x axis).

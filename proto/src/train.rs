@@ -54,24 +54,9 @@ pub struct OutcomeCounts {
     pub timeout: usize,
 }
 
+wire_words! {
 /// How a game ended.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Eq,
-    Hash,
-    Serialize,
-    Deserialize,
-    strum::IntoStaticStr,
-    strum::EnumString,
-    strum::VariantArray,
-)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(rename_all = "snake_case")]
-#[strum(serialize_all = "snake_case")]
-pub enum Outcome {
+pub enum Outcome as "snake_case" {
     /// Every invader was captured.
     Captured,
     /// Every invader reached the territory.
@@ -81,12 +66,6 @@ pub enum Outcome {
     /// The time limit came first.
     Timeout,
 }
-
-impl Outcome {
-    /// The outcome as the wire writes it.
-    pub fn as_str(self) -> &'static str {
-        self.into()
-    }
 }
 
 /// Who plays the invaders in a training episode (`territory train --opponents`, a job's
