@@ -99,18 +99,8 @@ async fn main() -> Result<()> {
         .to_owned();
     let http = reqwest::Client::new();
     seed(&http, &base).await?;
-    let games: Vec<Value> = http
-        .get(format!("{base}/api/games"))
-        .send()
-        .await?
-        .json()
-        .await?;
-    let policies: Vec<Value> = http
-        .get(format!("{base}/api/policies"))
-        .send()
-        .await?
-        .json()
-        .await?;
+    let games: Vec<Value> = get_json(&http, &format!("{base}/api/games")).await?;
+    let policies: Vec<Value> = get_json(&http, &format!("{base}/api/policies")).await?;
     println!(
         "territory-rest: {} ({}), {} connections, {} s per path; {} games and {} policies listed{}",
         args.binary.display(),
@@ -148,12 +138,7 @@ async fn main() -> Result<()> {
         );
     }
     if let Some(id) = training {
-        let j: Value = http
-            .get(format!("{base}/api/jobs/{id}"))
-            .send()
-            .await?
-            .json()
-            .await?;
+        let j: Value = get_json(&http, &format!("{base}/api/jobs/{id}")).await?;
         let done = j["trial_states"].as_array().map_or(0, |t| {
             t.iter().filter(|t| t["status"] == "succeeded").count()
         });
@@ -187,18 +172,8 @@ async fn seed(http: &reqwest::Client, base: &str) -> Result<()> {
     let id = job["id"].as_str().context("a job id")?;
     let deadline = Instant::now() + Duration::from_secs(120);
     loop {
-        let j: Value = http
-            .get(format!("{base}/api/jobs/{id}"))
-            .send()
-            .await?
-            .json()
-            .await?;
-        let h: Value = http
-            .get(format!("{base}/health"))
-            .send()
-            .await?
-            .json()
-            .await?;
+        let j: Value = get_json(http, &format!("{base}/api/jobs/{id}")).await?;
+        let h: Value = get_json(http, &format!("{base}/health")).await?;
         if j["status"] == "succeeded" && h["stored"]["games"].as_u64() >= Some(50) {
             return Ok(());
         }
@@ -207,6 +182,11 @@ async fn seed(http: &reqwest::Client, base: &str) -> Result<()> {
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
+}
+
+/// `GET url`, its JSON body.
+async fn get_json<T: serde::de::DeserializeOwned>(http: &reqwest::Client, url: &str) -> Result<T> {
+    Ok(http.get(url).send().await?.json().await?)
 }
 
 struct Measured {
