@@ -104,6 +104,10 @@ describe('training from the browser', { timeout: 120000 }, () => {
     assert.match(await other.textContent('#main .error'), /could not be cancelled: This browser does not hold the owner token of job/);
     assert.equal(await other.isHidden('#job-cancel'), true);
     assert.equal(await other.evaluate(() => localStorage.getItem('territory.owned')), '[]');
+    // The refusal stays said while the job's live events go on (each used to clear it).
+    const seen = await other.evaluate(() => window.__territory.job.progress.epochs_done);
+    await until(other, (n) => window.__territory.job.progress.epochs_done > n, seen, { what: 'a job event after the refusal' });
+    assert.match(await other.textContent('#main .error'), /could not be cancelled/);
     // Chromium logs the refused request itself; that line is expected here and nothing else.
     assert.equal(other.errors.length, 1, other.errors.join('\n'));
     assert.match(other.errors[0], /status of 403/);

@@ -251,6 +251,9 @@ export function mountJob(root, route, app) {
   const cancel = h('button', { type: 'button', id: 'job-cancel', hidden: true }, 'Cancel');
   const ownerNote = h('p', { class: 'hint', id: 'job-owner-note', hidden: true }, 'This browser did not start this job, so it cannot cancel it.');
   const message = h('div', { 'aria-live': 'polite' });
+  // The live stream's own state, apart from `message`: a job event clears this note, never
+  // an error a click was answered with (a refused Cancel must stay said).
+  const liveNote = h('div', { 'aria-live': 'polite' });
   const canvas = h('canvas', { id: 'job-curve', role: 'img', 'aria-label': 'Mean test payoff per epoch, with the optimal payoff as a dashed line' });
   const curveBox = h('div', { class: 'curve' }, canvas);
   const results = h('div', { id: 'job-results' });
@@ -277,6 +280,7 @@ export function mountJob(root, route, app) {
       cancel,
       ownerNote,
       message,
+      liveNote,
     ),
     h('section', { class: 'card' }, h('h2', {}, 'Mean test payoff per epoch'), h('p', { class: 'hint' }, 'The mean over trials of each epoch’s test payoff, with one standard error as a band; the dashed line is the optimal payoff (every player Apollonius).'), curveBox),
     play,
@@ -466,11 +470,11 @@ export function mountJob(root, route, app) {
         stopFollowing = followJob(id, {
           onJob: (x) => {
             if (!alive) return;
-            replace(message);
+            replace(liveNote);
             showJob(x);
           },
           onCurve: (x) => alive && onCurve(x),
-          onTrouble: () => alive && replace(message, h('p', { class: 'hint' }, 'The live updates were interrupted; reconnecting…')),
+          onTrouble: () => alive && replace(liveNote, h('p', { class: 'hint' }, 'The live updates were interrupted; reconnecting…')),
         });
       }
     })
