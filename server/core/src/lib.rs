@@ -6,6 +6,7 @@
 //! `proto` and pure libraries, so the compiler keeps it that way. See ARCHITECTURE.md.
 
 pub mod apollonius;
+pub mod env;
 pub mod facl;
 pub mod fuzzy;
 pub mod game;

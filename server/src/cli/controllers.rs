@@ -123,34 +123,9 @@ impl PolicyLoader {
                 .with_context(|| format!("reading policy file {}", path.display()))?;
             let file: PolicyFile = proto::json::from_json_str(&text)
                 .with_context(|| format!("{} is not a policy file", path.display()))?;
-            if file.format != proto::policy::POLICY_FORMAT
-                || file.version != proto::policy::POLICY_VERSION
-            {
-                bail!(
-                    "{} has format {:?} version {}; this build reads {:?} version {}",
-                    path.display(),
-                    file.format,
-                    file.version,
-                    proto::policy::POLICY_FORMAT,
-                    proto::policy::POLICY_VERSION
-                );
-            }
             self.files.insert(path.to_owned(), file);
         }
-        let file = &self.files[path];
-        let role = scenario.players()[slot].role;
-        let entries: Vec<_> = file.players.iter().filter(|p| p.role == role).collect();
-        if entries.is_empty() {
-            bail!(
-                "{} holds no {} policy for slot {slot}",
-                path.display(),
-                role.as_str()
-            );
-        }
-        let k = scenario.players()[..slot]
-            .iter()
-            .filter(|p| p.role == role)
-            .count();
-        Ok(entries[k % entries.len()])
+        crate::facl::entry_for_slot(&self.files[path], scenario, slot)
+            .with_context(|| path.display().to_string())
     }
 }

@@ -17,13 +17,15 @@ pub fn write_trajectory_csv(path: &Path, scenario: &Scenario, t: &Trajectory) ->
     let file =
         std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
     let mut w = std::io::BufWriter::new(file);
+    // Positions and headings at full precision: the shortest decimal that reads back as the
+    // same double, so a trajectory can be compared bit for bit (the Python package's tests do).
     writeln!(w, "step,t,slot,role,x,y,heading,active")?;
     for f in 0..t.frames() {
         for (slot, p) in scenario.players().iter().enumerate() {
             let (x, y, h, a) = t.at(f, slot);
             writeln!(
                 w,
-                "{f},{:.4},{slot},{},{x:.6},{y:.6},{h:.6},{}",
+                "{f},{:.4},{slot},{},{x},{y},{h},{}",
                 f as f64 * t.dt,
                 p.role.as_str(),
                 a as u8

@@ -145,7 +145,7 @@ pub(super) struct Actor {
     pub(super) m: Match,
     /// Where each game starts, and the scenario of the current game (its test start moved to
     /// where this game started: what is stored and what optimal play is measured from).
-    pub(super) starts: super::starts::Starts,
+    pub(super) starts: crate::train::starts::Starts,
     pub(super) game_scenario: Scenario,
     /// Where its optimal payoffs are computed.
     pub(super) lane: super::optimal::Lane,
@@ -306,7 +306,7 @@ impl Actor {
                     let _ = reply.send(Err(SessionError::RematchRate { rate, burst, retry }));
                     return;
                 }
-                let starts = self.starts.next();
+                let starts = self.starts.draw();
                 self.begin_game(&starts);
                 self.trajectory.clear();
                 self.handle.snapshot().ended = None;

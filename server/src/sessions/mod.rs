@@ -13,7 +13,6 @@ mod lifecycle;
 mod optimal;
 mod registry;
 mod shard;
-mod starts;
 
 pub use encode::welcome;
 pub use registry::{NewSession, Sessions, Tokens};

@@ -2,6 +2,7 @@
 //! creation of a session (its controllers checked, its actor started).
 
 use super::*;
+use crate::train::starts::Starts;
 use actor::Actor;
 
 /// A session to create: validated scenario, one controller per slot, the policies they load.
@@ -150,8 +151,8 @@ impl Sessions {
             proto::api::SessionStart::Scenario => None,
             _ => Some(new.start_seed.unwrap_or_else(random_seed)),
         };
-        let mut starts = starts::Starts::new(&new.scenario, new.start, seed.unwrap_or(0));
-        let first = starts.next();
+        let mut starts = Starts::new(&new.scenario, new.start, seed.unwrap_or(0));
+        let first = starts.draw();
         let (handle, tokens) = {
             let mut map = self.map.write().unwrap_or_else(|e| e.into_inner());
             if map.len() >= self.cfg.max_sessions {
@@ -285,7 +286,7 @@ impl Sessions {
         handle: &Arc<SessionHandle>,
         scenario: &Scenario,
         controllers: Vec<Controller>,
-        (starts, first): (starts::Starts, Vec<proto::Pose>),
+        (starts, first): (Starts, Vec<proto::Pose>),
         life: lifecycle::Lifecycle,
         machines_only: bool,
         cmd_rx: mpsc::Receiver<Command>,

@@ -119,6 +119,51 @@ pub enum PolicyMismatch {
     Teacher,
 }
 
+/// A policy file that has no policy for a slot, or is not a policy file this build reads.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum NoPolicyFor {
+    /// The file is of another format or version.
+    #[error(
+        "the file has format {format:?} version {version}; this build reads {:?} version {}",
+        proto::policy::POLICY_FORMAT,
+        proto::policy::POLICY_VERSION
+    )]
+    Format { format: String, version: u32 },
+    /// The file holds no policy of the slot's role.
+    #[error("the file holds no {role} policy for slot {slot}")]
+    Role { slot: usize, role: &'static str },
+}
+
+/// The entry of a policy file that plays `slot`: the k-th player of a role gets the file's k-th
+/// policy of that role, cycling, so that one learned guard can play every guard slot. The one
+/// rule for the CLI's files and the Python package's.
+pub fn entry_for_slot<'a>(
+    file: &'a proto::PolicyFile,
+    scenario: &Scenario,
+    slot: usize,
+) -> Result<&'a proto::PlayerPolicy, NoPolicyFor> {
+    if file.format != proto::policy::POLICY_FORMAT || file.version != proto::policy::POLICY_VERSION
+    {
+        return Err(NoPolicyFor::Format {
+            format: file.format.clone(),
+            version: file.version,
+        });
+    }
+    let role = scenario.players()[slot].role;
+    let entries: Vec<_> = file.players.iter().filter(|p| p.role == role).collect();
+    if entries.is_empty() {
+        return Err(NoPolicyFor::Role {
+            slot,
+            role: role.as_str(),
+        });
+    }
+    let k = scenario.players()[..slot]
+        .iter()
+        .filter(|p| p.role == role)
+        .count();
+    Ok(entries[k % entries.len()])
+}
+
 /// The inputs of a new controller of a player in a scenario, as a policy file records them.
 pub fn input_layout(scenario: &Scenario, slot: usize) -> Vec<InputPartition> {
     let role = scenario.players()[slot].role;

@@ -68,6 +68,58 @@ impl Sight {
     }
 }
 
+/// The range of each input a controller of `role` observes with `sight` in `scenario`, as
+/// `(low, high)`: what an observation space declares. Every player stays in the arena (its
+/// start is inside and a step never leaves it), so an offset is bounded by the arena's sides and
+/// a distance to the territory's centre by its farthest corner; angles are on [-pi, pi] (an
+/// unsigned one on [0, pi]). A scaled length (over the invader's distance, which tends to 0 at
+/// the territory) and the mate of a guard alone (infinitely far) are unbounded.
+pub fn input_bounds(scenario: &Scenario, role: Role, sight: Sight) -> (Vec<f64>, Vec<f64>) {
+    use std::f64::consts::PI;
+    let a = scenario.spec().arena;
+    let (w, h) = (a.x_max - a.x_min, a.y_max - a.y_min);
+    let far = scenario.farthest_from_territory();
+    let k = scenario.observed_guards();
+    let mut b: Vec<(f64, f64)> = Vec::with_capacity(MAX_INPUTS);
+    match (sight, role) {
+        (Sight::World { distance }, Role::Guard) => {
+            b.push((-PI, PI));
+            if distance {
+                b.push((0.0, far));
+            }
+            b.extend([(-w, w), (-h, h)]);
+        }
+        (Sight::World { .. }, Role::Invader) => {
+            b.push((-PI, PI));
+            for _ in 0..k {
+                b.extend([(-w, w), (-h, h)]);
+            }
+        }
+        (Sight::Territory(t), role) => {
+            let length = match t.lengths {
+                FrameLengths::Raw => far,
+                FrameLengths::Scaled => f64::INFINITY,
+            };
+            match role {
+                Role::Guard => {
+                    b.extend([(0.0, length), (0.0, PI), (0.0, far)]);
+                    if t.mates {
+                        b.extend([(0.0, f64::INFINITY), (-PI, PI)]);
+                    }
+                }
+                Role::Invader => {
+                    b.push((0.0, far));
+                    for _ in 0..k {
+                        b.extend([(0.0, length), (-PI, PI)]);
+                    }
+                }
+            }
+        }
+    }
+    debug_assert_eq!(b.len(), sight.inputs(role, k));
+    b.into_iter().unzip()
+}
+
 #[derive(Debug, Clone, Copy, Default)]
 struct Targets {
     slots: [usize; MAX_OBSERVED_GUARDS],

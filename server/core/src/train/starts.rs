@@ -1,14 +1,14 @@
 //! Where each game of a session starts: the scenario's test start, or a start drawn for each
 //! game (rematches included) from the training regions or across the arena, by the rules
-//! `territory eval --starts-from` uses (`train::eval`). Pure: a seeded generator, no clock.
+//! `territory eval --starts-from` uses ([`super::eval`]); sessions and the Python environments draw with it. Pure: a seeded generator, no clock.
 
 use proto::Pose;
 use proto::api::SessionStart;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use super::eval::{arena_starts, region_starts};
 use crate::game::{Game, Scenario};
-use crate::train::eval::{arena_starts, region_starts};
 
 /// The draws of one session.
 #[derive(Debug, Clone)]
@@ -28,8 +28,13 @@ impl Starts {
         }
     }
 
+    /// Draws the next starts from `from`, on the same generator.
+    pub fn draw_from(&mut self, from: SessionStart) {
+        self.from = from;
+    }
+
     /// The next game's start, one pose per player in slot order.
-    pub fn next(&mut self) -> Vec<Pose> {
+    pub fn draw(&mut self) -> Vec<Pose> {
         let mut out = Vec::with_capacity(self.scratch.players().len());
         match self.from {
             SessionStart::Scenario => {
@@ -57,16 +62,16 @@ mod tests {
         for from in [SessionStart::Regions, SessionStart::Arena] {
             let mut a = Starts::new(&s, from, 5);
             let mut b = Starts::new(&s, from, 5);
-            let (a1, a2) = (a.next(), a.next());
+            let (a1, a2) = (a.draw(), a.draw());
             assert_ne!(a1, a2, "{from:?}");
-            assert_eq!((a1, a2), (b.next(), b.next()), "{from:?}");
+            assert_eq!((a1, a2), (b.draw(), b.draw()), "{from:?}");
             assert_ne!(
-                Starts::new(&s, from, 6).next(),
-                Starts::new(&s, from, 5).next()
+                Starts::new(&s, from, 6).draw(),
+                Starts::new(&s, from, 5).draw()
             );
         }
         let mut test = Starts::new(&s, SessionStart::Scenario, 5);
         let want: Vec<Pose> = s.players().iter().map(|p| p.start).collect();
-        assert_eq!((test.next(), test.next()), (want.clone(), want));
+        assert_eq!((test.draw(), test.draw()), (want.clone(), want));
     }
 }

@@ -1,0 +1,534 @@
+//! The game as a learning environment, in the shape of Gymnasium's and PettingZoo's APIs: the
+//! caller steers some slots (the learners) with one heading each, the core's controllers steer
+//! the others, and each step answers observations, rewards, termination and truncation.
+//!
+//! This is what the Python package (`python/`) binds: it owns the conversion to numpy and the
+//! GIL, and nothing of the game. A [`Batch`] steps many games in one call, on rayon's pool,
+//! resetting each game that ends.
+//!
+//! ## Actions
+//! One desired heading per learner, in radians, in the learner's frame: the world frame for the
+//! paper's inputs and the whole state, the territory's frame (turned back by
+//! [`Game::to_world`]) when the scenario's `facl.frame` is `territory`. A heading that is NaN or
+//! infinite is refused ([`EnvError::NonFinite`]) before anything moves.
+//!
+//! ## Observations
+//! [`Observation::Inputs`]: each learner's controller inputs as the scenario's `facl` settings
+//! define them (the paper's eqs. 4-6 by default; [`observe`](crate::game::observe)).
+//! [`Observation::State`]: the whole state, `x, y, heading, active` of every slot in slot
+//! order, the same for every learner.
+//!
+//! ## Rewards
+//! [`Rewards::Paper`]: the instantaneous rewards of eqs. (23) and (26)-(27). [`Rewards::Payoff`]:
+//! nothing until an end; then an invader gets minus its payoff when it ends, and every guard the
+//! team payoff when the game ends (guards maximise it, invaders minimise it).
+//!
+//! ## Starts
+//! Each reset draws the next start from the [`Starts`] of the environment ([`SessionStart`]:
+//! the scenario's test start, the training regions as training draws them, or across the arena
+//! as `territory eval --starts-from arena` does); a seed restarts the draws.
+
+use proto::Pose;
+use proto::api::SessionStart;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use crate::apollonius::Planner;
+use crate::facl::Rates;
+use crate::game::observe::{Sight, input_bounds};
+use crate::game::{Game, Outcome, Scenario, StepResult};
+use crate::policies::{Controller, Match};
+use crate::train::starts::Starts;
+
+/// What a learner observes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Observation {
+    /// Its controller's inputs (the scenario's `facl` settings; the paper's by default).
+    Inputs,
+    /// The whole state: `x, y, heading, active` of every slot.
+    State,
+}
+
+/// What a learner is rewarded with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rewards {
+    /// The paper's shaped rewards, every step (eqs. 23, 26-27).
+    Paper,
+    /// The payoff at the end only.
+    Payoff,
+}
+
+/// How an environment is set up: who learns, what they observe, how they are rewarded, where
+/// games start.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct EnvConfig {
+    /// The slots the caller steers, in the order of its action arrays.
+    pub learners: Vec<usize>,
+    pub observation: Observation,
+    pub rewards: Rewards,
+    pub start: SessionStart,
+}
+
+/// An environment that cannot be made, or a step that cannot be taken.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EnvError {
+    /// A learner slot the scenario does not have, or named twice.
+    #[error("learner slot {slot}: {reason}")]
+    Learner { slot: usize, reason: String },
+    /// Not one controller per slot.
+    #[error("{given} controllers for {slots} slots")]
+    Controllers { given: usize, slots: usize },
+    /// Not one action per learner.
+    #[error("{given} actions for {learners} learners")]
+    Actions { given: usize, learners: usize },
+    /// A heading that is NaN or infinite.
+    #[error("the heading of learner {learner} (slot {slot}) is {value}, not a finite number")]
+    NonFinite {
+        learner: usize,
+        slot: usize,
+        value: f64,
+    },
+}
+
+/// How one game of an environment ended: what [`Env::step`] reports once it is over.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ending {
+    pub outcome: Outcome,
+    pub payoff: f64,
+    pub steps: u64,
+}
+
+/// One game with learners and the core's controllers.
+#[derive(Debug, Clone)]
+pub struct Env {
+    m: Match,
+    config: EnvConfig,
+    starts: Starts,
+    start: Vec<Pose>,
+    /// The planner of [`Env::optimal_actions`] (the match has its own for Apollonius slots).
+    planner: Planner,
+    rates: Rates,
+    /// Never drawn from: nothing explores outside training.
+    rng: ChaCha8Rng,
+    /// Whether each slot was active before the last step.
+    was_active: Vec<bool>,
+}
+
+impl Env {
+    /// An environment over `scenario` with one controller per slot; the learners' controllers
+    /// are replaced by headings the caller sets. Its first game starts at the first draw of
+    /// `seed`.
+    pub fn new(
+        scenario: Scenario,
+        mut controllers: Vec<Controller>,
+        config: EnvConfig,
+        seed: u64,
+    ) -> Result<Self, EnvError> {
+        let n = scenario.players().len();
+        if controllers.len() != n {
+            return Err(EnvError::Controllers {
+                given: controllers.len(),
+                slots: n,
+            });
+        }
+        for (k, &slot) in config.learners.iter().enumerate() {
+            let reason = if slot >= n {
+                format!("the scenario has slots 0 to {}", n - 1)
+            } else if config.learners[..k].contains(&slot) {
+                "named twice".to_owned()
+            } else {
+                continue;
+            };
+            return Err(EnvError::Learner { slot, reason });
+        }
+        for &slot in &config.learners {
+            controllers[slot] = Controller::External {
+                heading: scenario.players()[slot].start.heading,
+            };
+        }
+        let starts = Starts::new(&scenario, config.start, seed);
+        let rates = Rates::frozen();
+        let m = Match::new(Game::new(scenario), controllers);
+        let mut env = Self {
+            m,
+            config,
+            starts,
+            start: Vec::new(),
+            planner: Planner::new(),
+            rates,
+            rng: ChaCha8Rng::seed_from_u64(0),
+            was_active: vec![true; n],
+        };
+        env.reset(None);
+        Ok(env)
+    }
+
+    pub fn game(&self) -> &Game {
+        self.m.game()
+    }
+
+    pub fn config(&self) -> &EnvConfig {
+        &self.config
+    }
+
+    pub fn learners(&self) -> &[usize] {
+        &self.config.learners
+    }
+
+    /// The current game's start, one pose per slot.
+    pub fn start(&self) -> &[Pose] {
+        &self.start
+    }
+
+    /// Starts the next game: the next draw of the starts, or the first draw of `seed`.
+    pub fn reset(&mut self, seed: Option<u64>) {
+        if let Some(seed) = seed {
+            self.starts = Starts::new(self.m.game().scenario(), self.config.start, seed);
+        }
+        self.start = self.starts.draw();
+        self.m.reset(&self.start);
+        self.planner = Planner::new();
+        self.was_active.iter_mut().for_each(|a| *a = true);
+    }
+
+    /// Where the next games start; the draws go on from where they were (a seed at the next
+    /// reset restarts them).
+    pub fn set_start(&mut self, start: SessionStart) {
+        self.config.start = start;
+        self.starts.draw_from(start);
+    }
+
+    /// Puts the game at `poses`, one per slot, every player active (a live game's state, say,
+    /// to observe it as a learner would); an invader already inside the territory or within
+    /// capture range ends at once.
+    pub fn place(&mut self, poses: &[Pose]) {
+        self.m.reset(poses);
+        self.was_active.iter_mut().for_each(|a| *a = true);
+    }
+
+    /// One step with one heading per learner (in its frame). Refuses, before anything moves, a
+    /// heading that is not a finite number. A game that is over does not move.
+    pub fn step(&mut self, actions: &[f64]) -> Result<StepResult, EnvError> {
+        let learners = &self.config.learners;
+        if actions.len() != learners.len() {
+            return Err(EnvError::Actions {
+                given: actions.len(),
+                learners: learners.len(),
+            });
+        }
+        if let Some((k, &value)) = actions.iter().enumerate().find(|(_, a)| !a.is_finite()) {
+            return Err(EnvError::NonFinite {
+                learner: k,
+                slot: learners[k],
+                value,
+            });
+        }
+        for (&slot, &a) in learners.iter().zip(actions) {
+            let heading = self.heading_to_world(slot, a);
+            *self.m.controller_mut(slot) = Controller::External { heading };
+        }
+        for (slot, p) in self.m.game().players().iter().enumerate() {
+            self.was_active[slot] = p.active;
+        }
+        Ok(self.m.step(&self.rates, false, &mut self.rng))
+    }
+
+    /// How the game ended, once it is over.
+    pub fn ending(&self) -> Option<Ending> {
+        let s = self.m.summary()?;
+        Some(Ending {
+            outcome: s.outcome,
+            payoff: s.payoff,
+            steps: s.steps,
+        })
+    }
+
+    /// Whether the learner `k` plays on (an invader stops when it ends; everyone when the game
+    /// is over).
+    pub fn is_live(&self, k: usize) -> bool {
+        let g = self.m.game();
+        !g.is_over() && g.player(self.config.learners[k]).active
+    }
+
+    /// How many numbers learner `k` observes.
+    pub fn observation_len(&self, k: usize) -> usize {
+        let g = self.m.game();
+        match self.config.observation {
+            Observation::Inputs => g.observation(self.config.learners[k]).len(),
+            Observation::State => 4 * g.players().len(),
+        }
+    }
+
+    /// The range of each number learner `k` observes, `(low, high)`.
+    pub fn observation_bounds(&self, k: usize) -> (Vec<f64>, Vec<f64>) {
+        use std::f64::consts::PI;
+        let g = self.m.game();
+        match self.config.observation {
+            Observation::Inputs => {
+                let slot = self.config.learners[k];
+                let sight = self.sight(slot);
+                input_bounds(g.scenario(), g.role(slot), sight)
+            }
+            Observation::State => {
+                let a = g.scenario().spec().arena;
+                let (mut lo, mut hi) = (Vec::new(), Vec::new());
+                for _ in g.players() {
+                    lo.extend([a.x_min, a.y_min, -PI, 0.0]);
+                    hi.extend([a.x_max, a.y_max, PI, 1.0]);
+                }
+                (lo, hi)
+            }
+        }
+    }
+
+    fn sight(&self, slot: usize) -> Sight {
+        let g = self.m.game();
+        Sight::of_scenario(g.scenario(), g.role(slot))
+    }
+
+    /// Writes what learner `k` observes now into `out` (at least [`Env::observation_len`] long).
+    pub fn observe(&self, k: usize, out: &mut [f64]) {
+        let g = self.m.game();
+        match self.config.observation {
+            Observation::Inputs => {
+                let obs = g.observation(self.config.learners[k]);
+                out[..obs.len()].copy_from_slice(obs);
+            }
+            Observation::State => {
+                for (chunk, p) in out.chunks_exact_mut(4).zip(g.players()) {
+                    chunk.copy_from_slice(&[
+                        p.pos.x,
+                        p.pos.y,
+                        p.heading,
+                        if p.active { 1.0 } else { 0.0 },
+                    ]);
+                }
+            }
+        }
+    }
+
+    /// The reward of learner `k` for the last step (0 for a learner that had already ended).
+    pub fn reward(&self, k: usize) -> f64 {
+        let slot = self.config.learners[k];
+        if !self.was_active[slot] {
+            return 0.0;
+        }
+        let g = self.m.game();
+        match self.config.rewards {
+            Rewards::Paper => g.reward(slot),
+            Rewards::Payoff => match g.role(slot) {
+                proto::Role::Invader if !g.player(slot).active || g.is_over() => {
+                    -g.invader_payoff(slot)
+                }
+                proto::Role::Guard if g.is_over() => g.payoff(),
+                _ => 0.0,
+            },
+        }
+    }
+
+    /// The Apollonius heading of every learner, in its frame (an inactive learner's: its
+    /// heading), into `out`: the action optimal play takes now.
+    pub fn optimal_actions(&mut self, out: &mut [f64]) {
+        let g = self.m.game();
+        self.planner.plan(g);
+        for (o, &slot) in out.iter_mut().zip(&self.config.learners) {
+            let p = g.player(slot);
+            let world = if p.active {
+                self.planner.heading(g, slot)
+            } else {
+                p.heading
+            };
+            *o = self.heading_to_frame(slot, world);
+        }
+    }
+
+    fn heading_to_world(&self, slot: usize, a: f64) -> f64 {
+        match self.config.observation {
+            Observation::Inputs => self.m.game().to_world(slot, a),
+            Observation::State => a,
+        }
+    }
+
+    fn heading_to_frame(&self, slot: usize, heading: f64) -> f64 {
+        match self.config.observation {
+            Observation::Inputs if matches!(self.sight(slot), Sight::Territory(_)) => {
+                self.m.game().to_frame(slot, heading)
+            }
+            _ => heading,
+        }
+    }
+}
+
+/// What a [`Batch`] step writes, one row per game: observations (`learners x width` numbers a
+/// game, an observation shorter than the widest padded with zeros), one reward per learner, and
+/// per game whether it terminated or was truncated; for a game that ended at this step, its last
+/// observations (before the reset) and its payoff and outcome (NaN and `None` otherwise).
+pub struct BatchOut<'a> {
+    pub observations: &'a mut [f64],
+    pub rewards: &'a mut [f64],
+    pub terminated: &'a mut [bool],
+    pub truncated: &'a mut [bool],
+    pub final_observations: &'a mut [f64],
+    pub payoffs: &'a mut [f64],
+    pub outcomes: &'a mut [Option<Outcome>],
+}
+
+/// Many games of one environment, stepped together, each reset as soon as it ends (Gymnasium's
+/// same-step auto-reset: the observation returned for an ended game is its next game's first).
+#[derive(Debug, Clone)]
+pub struct Batch {
+    envs: Vec<Env>,
+    width: usize,
+}
+
+impl Batch {
+    /// `n` games; game `i`'s starts are drawn from `seed + i`.
+    pub fn new(
+        n: usize,
+        scenario: Scenario,
+        controllers: Vec<Controller>,
+        config: EnvConfig,
+        seed: u64,
+    ) -> Result<Self, EnvError> {
+        let first = Env::new(scenario, controllers, config, seed)?;
+        let width = (0..first.learners().len())
+            .map(|k| first.observation_len(k))
+            .max()
+            .unwrap_or(0);
+        let mut envs = Vec::with_capacity(n);
+        for i in 0..n as u64 {
+            let mut e = first.clone();
+            e.reset(Some(seed.wrapping_add(i)));
+            envs.push(e);
+        }
+        Ok(Self { envs, width })
+    }
+
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+
+    /// The numbers of one learner's observation row (the widest learner's).
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    pub fn learners(&self) -> usize {
+        self.envs.first().map_or(0, |e| e.learners().len())
+    }
+
+    pub fn env(&self, i: usize) -> &Env {
+        &self.envs[i]
+    }
+
+    /// Resets every game, game `i` at the first draw of `seed + i` (without a seed, at its next
+    /// draw), and writes the observations.
+    pub fn reset(&mut self, seed: Option<u64>, observations: &mut [f64]) {
+        let row = self.learners() * self.width;
+        let width = self.width;
+        self.envs
+            .par_iter_mut()
+            .zip(observations.par_chunks_mut(row.max(1)))
+            .enumerate()
+            .for_each(|(i, (e, obs))| {
+                e.reset(seed.map(|s| s.wrapping_add(i as u64)));
+                write_observations(e, width, obs);
+            });
+    }
+
+    /// Checks every game's actions (`learners` a game, row after row), then steps every game in
+    /// parallel on the current rayon pool and writes `out`.
+    pub fn step(&mut self, actions: &[f64], out: BatchOut<'_>) -> Result<(), (usize, EnvError)> {
+        let l = self.learners();
+        if actions.len() != l * self.envs.len() {
+            return Err((
+                0,
+                EnvError::Actions {
+                    given: actions.len(),
+                    learners: l * self.envs.len(),
+                },
+            ));
+        }
+        if let Some(i) = actions.iter().position(|a| !a.is_finite()) {
+            let (game, k) = (i / l.max(1), i % l.max(1));
+            return Err((
+                game,
+                EnvError::NonFinite {
+                    learner: k,
+                    slot: self.envs[game].learners()[k],
+                    value: actions[i],
+                },
+            ));
+        }
+        let (width, row) = (self.width, l * self.width);
+        // Games are small (a step is some hundreds of nanoseconds): hand rayon chunks of them,
+        // not one game a task.
+        let chunk = 64;
+        self.envs
+            .par_chunks_mut(chunk)
+            .zip(actions.par_chunks(chunk * l.max(1)))
+            .zip(out.observations.par_chunks_mut(chunk * row.max(1)))
+            .zip(out.rewards.par_chunks_mut(chunk * l.max(1)))
+            .zip(out.terminated.par_chunks_mut(chunk))
+            .zip(out.truncated.par_chunks_mut(chunk))
+            .zip(out.final_observations.par_chunks_mut(chunk * row.max(1)))
+            .zip(out.payoffs.par_chunks_mut(chunk))
+            .zip(out.outcomes.par_chunks_mut(chunk))
+            .for_each(
+                |((((((((envs, a), obs), rew), term), trunc), fin), pay), outc)| {
+                    for (j, e) in envs.iter_mut().enumerate() {
+                        let r = e
+                            .step(&a[j * l..(j + 1) * l])
+                            .expect("actions were checked");
+                        for k in 0..l {
+                            rew[j * l + k] = e.reward(k);
+                        }
+                        term[j] = r.terminated;
+                        trunc[j] = r.truncated;
+                        let obs = &mut obs[j * row..(j + 1) * row];
+                        match e.ending() {
+                            Some(end) => {
+                                write_observations(e, width, &mut fin[j * row..(j + 1) * row]);
+                                pay[j] = end.payoff;
+                                outc[j] = Some(end.outcome);
+                                e.reset(None);
+                            }
+                            None => {
+                                pay[j] = f64::NAN;
+                                outc[j] = None;
+                            }
+                        }
+                        write_observations(e, width, obs);
+                    }
+                },
+            );
+        Ok(())
+    }
+
+    /// The Apollonius action of every learner of every game, row after row.
+    pub fn optimal_actions(&mut self, out: &mut [f64]) {
+        let l = self.learners().max(1);
+        self.envs
+            .par_iter_mut()
+            .zip(out.par_chunks_mut(l))
+            .for_each(|(e, o)| e.optimal_actions(o));
+    }
+}
+
+/// One game's observation rows, each `width` long, zero-padded.
+fn write_observations(e: &Env, width: usize, out: &mut [f64]) {
+    out.iter_mut().for_each(|x| *x = 0.0);
+    for (k, row) in out.chunks_exact_mut(width.max(1)).enumerate() {
+        if k < e.learners().len() {
+            e.observe(k, row);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,337 @@
+use proto::api::SessionStart;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::*;
+use crate::game::builtin;
+use crate::policies::{Trajectory, optimal_episode};
+use crate::train::test_starts;
+
+fn scenario(name: &str) -> Scenario {
+    Scenario::new(builtin(name).unwrap()).unwrap()
+}
+
+/// A wire word of one of the scenario's enums.
+fn word<T: serde::de::DeserializeOwned>(w: &str) -> T {
+    serde_json::from_value(serde_json::Value::from(w)).unwrap()
+}
+
+fn everyone_learns(s: &Scenario, observation: Observation, start: SessionStart) -> Env {
+    let n = s.players().len();
+    let config = EnvConfig {
+        learners: (0..n).collect(),
+        observation,
+        rewards: Rewards::Paper,
+        start,
+    };
+    Env::new(s.clone(), vec![Controller::Straight; n], config, 1).unwrap()
+}
+
+#[test]
+fn every_learner_taking_the_optimal_actions_is_optimal_play_step_for_step() {
+    for frame in ["world", "territory"] {
+        let mut spec = builtin("paper-two-guards").unwrap();
+        spec.facl.frame = word(frame);
+        let s = Scenario::new(spec).unwrap();
+        let mut env = everyone_learns(&s, Observation::Inputs, SessionStart::Scenario);
+        let mut trace = Trajectory::new(env.game());
+        let mut a = vec![0.0; 3];
+        while env.ending().is_none() {
+            env.optimal_actions(&mut a);
+            env.step(&a).unwrap();
+            trace.push(env.game());
+        }
+        let game = Game::new(s.clone());
+        let mut optimal = Trajectory::new(&game);
+        let o = optimal_episode(&game, &test_starts(&s), Some(&mut optimal));
+        let end = env.ending().unwrap();
+        assert_eq!((end.outcome, end.steps), (o.outcome, o.steps), "{frame}");
+        // The world frame hands the planner's headings through untouched; the territory frame
+        // turns them there and back, one rounding each way.
+        let tol = if frame == "world" { 0.0 } else { 1e-9 };
+        assert!(
+            (end.payoff - o.payoff).abs() <= tol,
+            "{frame}: {end:?} vs {o:?}"
+        );
+        assert_eq!(trace.data.len(), optimal.data.len());
+        for (x, y) in trace.data.iter().zip(&optimal.data) {
+            assert!((x - y).abs() <= tol, "{frame}: {x} vs {y}");
+        }
+    }
+}
+
+#[test]
+fn opponents_play_in_rust_as_they_would_in_a_match() {
+    // The invader learns and takes the straight line's heading; the guards are Apollonius: the
+    // same game as a match of Apollonius guards against the straight invader.
+    let s = scenario("paper-two-guards");
+    let config = EnvConfig {
+        learners: vec![2],
+        observation: Observation::State,
+        rewards: Rewards::Paper,
+        start: SessionStart::Scenario,
+    };
+    let mut env = Env::new(s.clone(), vec![Controller::Apollonius; 3], config, 0).unwrap();
+    while env.ending().is_none() {
+        let h = crate::apollonius::straight_heading(env.game(), 2);
+        env.step(&[h]).unwrap();
+    }
+    let mut m = Match::new(
+        Game::new(s.clone()),
+        vec![
+            Controller::Apollonius,
+            Controller::Apollonius,
+            Controller::Straight,
+        ],
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let want = m.run(&Rates::frozen(), false, &mut rng, None);
+    assert_eq!(env.ending().unwrap().payoff, want.payoff);
+    assert_eq!(env.ending().unwrap().steps, want.steps);
+}
+
+#[test]
+fn a_heading_that_is_not_a_number_is_refused_and_nothing_moves() {
+    let s = scenario("paper-two-guards");
+    let mut env = everyone_learns(&s, Observation::Inputs, SessionStart::Scenario);
+    let before = env.game().players().to_vec();
+    let err = env.step(&[0.0, f64::NAN, 0.0]).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            EnvError::NonFinite {
+                learner: 1,
+                slot: 1,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert_eq!(env.game().players(), &before[..]);
+    assert_eq!(env.game().steps(), 0);
+    assert!(matches!(
+        env.step(&[0.0]),
+        Err(EnvError::Actions {
+            given: 1,
+            learners: 3
+        })
+    ));
+}
+
+#[test]
+fn bad_learners_are_named() {
+    let s = scenario("paper-two-guards");
+    let config = |learners| EnvConfig {
+        learners,
+        observation: Observation::Inputs,
+        rewards: Rewards::Paper,
+        start: SessionStart::Scenario,
+    };
+    let c = vec![Controller::Apollonius; 3];
+    let e = Env::new(s.clone(), c.clone(), config(vec![3]), 0).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "learner slot 3: the scenario has slots 0 to 2"
+    );
+    let e = Env::new(s.clone(), c.clone(), config(vec![2, 2]), 0).unwrap_err();
+    assert_eq!(e.to_string(), "learner slot 2: named twice");
+    let e = Env::new(s, c[..2].to_vec(), config(vec![2]), 0).unwrap_err();
+    assert!(matches!(e, EnvError::Controllers { given: 2, slots: 3 }));
+}
+
+#[test]
+fn observations_stay_inside_their_declared_bounds_whatever_is_played() {
+    // Random headings from starts across the arena, in every sight, until every game has ended
+    // many times: each observation is inside the bounds an observation space declares (what
+    // Gymnasium's and PettingZoo's checkers assert).
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    for name in ["paper-two-guards", "four-guards-two-invaders"] {
+        for (frame, lengths, mates, distance) in [
+            ("world", "raw", false, false),
+            ("world", "raw", false, true),
+            ("territory", "raw", false, false),
+            ("territory", "scaled", false, false),
+            ("territory", "raw", true, false),
+        ] {
+            let mut spec = builtin(name).unwrap();
+            spec.facl.frame = word(frame);
+            spec.facl.frame_lengths = word(lengths);
+            spec.facl.frame_mates = mates;
+            if distance {
+                spec.facl.guard_inputs = proto::GuardInputs::Distance;
+            }
+            let s = Scenario::new(spec).unwrap();
+            for observation in [Observation::Inputs, Observation::State] {
+                let mut env = everyone_learns(&s, observation, SessionStart::Arena);
+                let l = env.learners().len();
+                let bounds: Vec<_> = (0..l).map(|k| env.observation_bounds(k)).collect();
+                let mut obs = vec![0.0; 64];
+                for _ in 0..20 {
+                    env.reset(None);
+                    while env.ending().is_none() {
+                        for (k, (lo, hi)) in bounds.iter().enumerate() {
+                            let len = env.observation_len(k);
+                            assert_eq!((lo.len(), hi.len()), (len, len));
+                            env.observe(k, &mut obs);
+                            for (i, x) in obs[..len].iter().enumerate() {
+                                assert!(
+                                    lo[i] <= *x && *x <= hi[i],
+                                    "{name} {frame} {lengths} mates={mates}: learner {k} input {i} = {x} outside [{}, {}]",
+                                    lo[i],
+                                    hi[i]
+                                );
+                            }
+                        }
+                        let a: Vec<f64> = (0..l).map(|_| rng.random_range(-4.0..4.0)).collect();
+                        env.step(&a).unwrap();
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn the_payoff_rewards_sum_to_each_side_s_payoff() {
+    let s = scenario("four-guards-two-invaders");
+    let n = s.players().len();
+    let config = EnvConfig {
+        learners: (0..n).collect(),
+        observation: Observation::Inputs,
+        rewards: Rewards::Payoff,
+        start: SessionStart::Regions,
+    };
+    let mut env = Env::new(s.clone(), vec![Controller::Straight; n], config, 3).unwrap();
+    let mut sums = vec![0.0; n];
+    let mut a = vec![0.0; n];
+    while env.ending().is_none() {
+        env.optimal_actions(&mut a);
+        env.step(&a).unwrap();
+        for (k, sum) in sums.iter_mut().enumerate() {
+            *sum += env.reward(k);
+        }
+    }
+    let payoff = env.ending().unwrap().payoff;
+    let g = env.game();
+    for (slot, sum) in sums.iter().enumerate() {
+        match g.role(slot) {
+            proto::Role::Guard => assert_eq!(*sum, payoff),
+            proto::Role::Invader => assert_eq!(*sum, -g.invader_payoff(slot)),
+        }
+    }
+    let team: f64 = s.invaders().iter().map(|&i| -sums[i]).sum::<f64>() / 2.0;
+    assert!((team - payoff).abs() < 1e-12);
+}
+
+/// Steps a batch of `n` games with seeded random actions for `steps` steps; returns everything
+/// it wrote.
+fn run_batch(n: usize, steps: usize, threads: usize) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let s = scenario("paper-two-guards");
+    let config = EnvConfig {
+        learners: vec![2],
+        observation: Observation::Inputs,
+        rewards: Rewards::Paper,
+        start: SessionStart::Regions,
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    let mut b = Batch::new(n, s, vec![Controller::Apollonius; 3], config, 11).unwrap();
+    let w = b.width();
+    let mut obs = vec![0.0; n * w];
+    b.reset(Some(11), &mut obs);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let (mut all_obs, mut all_rew, mut all_pay) = (obs.clone(), Vec::new(), Vec::new());
+    for _ in 0..steps {
+        let a: Vec<f64> = (0..n).map(|_| rng.random_range(-3.0..3.0)).collect();
+        let (mut rew, mut term, mut trunc) = (vec![0.0; n], vec![false; n], vec![false; n]);
+        let (mut fin, mut pay, mut out) = (vec![0.0; n * w], vec![0.0; n], vec![None; n]);
+        pool.install(|| {
+            b.step(
+                &a,
+                BatchOut {
+                    observations: &mut obs,
+                    rewards: &mut rew,
+                    terminated: &mut term,
+                    truncated: &mut trunc,
+                    final_observations: &mut fin,
+                    payoffs: &mut pay,
+                    outcomes: &mut out,
+                },
+            )
+            .unwrap()
+        });
+        for i in 0..n {
+            assert_eq!(term[i] || trunc[i], out[i].is_some());
+            assert_eq!(out[i].is_some(), !pay[i].is_nan());
+        }
+        all_obs.extend_from_slice(&obs);
+        all_rew.extend_from_slice(&rew);
+        all_pay.extend(pay.iter().filter(|p| !p.is_nan()));
+    }
+    (all_obs, all_rew, all_pay)
+}
+
+#[test]
+fn a_batch_gives_the_same_numbers_on_one_thread_and_on_two() {
+    let one = run_batch(130, 900, 1);
+    let two = run_batch(130, 900, 2);
+    assert!(!one.2.is_empty(), "some games ended and were reset");
+    assert_eq!(one, two);
+}
+
+#[test]
+fn a_batch_game_is_the_lone_game_of_its_seed_and_resets_itself() {
+    // Game i of a batch seeded s plays as an Env seeded s + i: the same starts, and after an
+    // end, the same next start.
+    let s = scenario("paper-two-guards");
+    let config = EnvConfig {
+        learners: vec![2],
+        observation: Observation::Inputs,
+        rewards: Rewards::Paper,
+        start: SessionStart::Arena,
+    };
+    let c = vec![Controller::Apollonius; 3];
+    let mut b = Batch::new(3, s.clone(), c.clone(), config.clone(), 40).unwrap();
+    let mut lone = Env::new(s, c, config, 42).unwrap();
+    assert_eq!(b.env(2).start(), lone.start());
+    let w = b.width();
+    let (mut obs, mut rew, mut term, mut trunc) = (
+        vec![0.0; 3 * w],
+        vec![0.0; 3],
+        vec![false; 3],
+        vec![false; 3],
+    );
+    let (mut fin, mut pay, mut out) = (vec![0.0; 3 * w], vec![0.0; 3], vec![None; 3]);
+    let mut ended = 0;
+    let mut mine = vec![0.0; w];
+    for _ in 0..6000 {
+        b.step(
+            &[0.5, 0.5, 0.5],
+            BatchOut {
+                observations: &mut obs,
+                rewards: &mut rew,
+                terminated: &mut term,
+                truncated: &mut trunc,
+                final_observations: &mut fin,
+                payoffs: &mut pay,
+                outcomes: &mut out,
+            },
+        )
+        .unwrap();
+        lone.step(&[0.5]).unwrap();
+        assert_eq!(rew[2], lone.reward(0));
+        if let Some(end) = lone.ending() {
+            assert_eq!(pay[2], end.payoff);
+            lone.observe(0, &mut mine);
+            assert_eq!(&fin[2 * w..], &mine[..]);
+            lone.reset(None);
+            ended += 1;
+        }
+        lone.observe(0, &mut mine);
+        assert_eq!(&obs[2 * w..], &mine[..]);
+        assert_eq!(b.env(2).start(), lone.start());
+    }
+    assert!(ended >= 2, "{ended} games ended");
+}
