@@ -1,0 +1,601 @@
+//! `territory_env._core`: the binding of the core's environments (`territory_core::env`) for
+//! Python. It converts (scenario and policy JSON in, numpy arrays in and out) and releases the
+//! GIL while a batch steps; the game, the opponents, the starts and the optimal play are the
+//! core's. The Python modules of `territory_env` build PettingZoo and Gymnasium APIs on it.
+
+use numpy::{
+    PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
+    PyUntypedArrayMethods,
+};
+use proto::api::SessionStart;
+use proto::{Outcome, PolicyFile, ScenarioSpec};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use strum::VariantArray;
+use territory_core::env::{self, Batch, BatchOut, EnvConfig, Observation, Rewards};
+use territory_core::facl::{FaclPolicy, entry_for_slot};
+use territory_core::fuzzy::Activation;
+use territory_core::game::observe::Sight;
+use territory_core::game::{BUILTIN, Scenario, builtin};
+use territory_core::policies::Controller;
+use territory_core::train::SlotSetup;
+
+fn value_error(e: impl std::fmt::Display) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+/// The built-in scenarios: `(name, description)`.
+#[pyfunction]
+fn builtin_scenarios() -> Vec<(&'static str, &'static str)> {
+    BUILTIN.to_vec()
+}
+
+/// A scenario checked field by field: a built-in name or a scenario document (JSON text), with
+/// `path=value` overrides (the CLI's `--set`). Answers the checked document as JSON.
+#[pyfunction]
+#[pyo3(signature = (name_or_json, overrides = Vec::new()))]
+fn load_scenario(name_or_json: &str, overrides: Vec<String>) -> PyResult<String> {
+    let spec = spec_of(name_or_json)?;
+    let edits = overrides
+        .iter()
+        .map(|o| proto::overrides::parse_override(o))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(value_error)?;
+    let spec = proto::overrides::apply_overrides(&spec, &edits).map_err(value_error)?;
+    let scenario = Scenario::new(spec).map_err(value_error)?;
+    serde_json::to_string(scenario.spec()).map_err(value_error)
+}
+
+fn spec_of(name_or_json: &str) -> PyResult<ScenarioSpec> {
+    if let Some(spec) = builtin(name_or_json) {
+        return Ok(spec);
+    }
+    if !name_or_json.trim_start().starts_with('{') {
+        let names: Vec<&str> = BUILTIN.iter().map(|(n, _)| *n).collect();
+        return Err(value_error(format!(
+            "no built-in scenario called {name_or_json:?}; built-in: {}",
+            names.join(", ")
+        )));
+    }
+    proto::json::from_json_str(name_or_json)
+        .map_err(|e| value_error(format!("not a scenario: {e}")))
+}
+
+fn scenario_of(json: &str) -> PyResult<Scenario> {
+    Scenario::new(spec_of(json)?).map_err(value_error)
+}
+
+/// One slot's controller from Python: `"apollonius"`, `"straight"`, or `"policy"` with a policy
+/// file's JSON (its entry for the slot plays, frozen). A learner's slot is `None`.
+fn controllers_of(
+    scenario: &Scenario,
+    given: Vec<Option<(String, Option<String>)>>,
+) -> PyResult<Vec<Controller>> {
+    let n = scenario.players().len();
+    if given.len() != n {
+        return Err(value_error(format!(
+            "{} controllers for the scenario's {n} slots",
+            given.len()
+        )));
+    }
+    given
+        .into_iter()
+        .enumerate()
+        .map(|(slot, c)| {
+            Ok(match c {
+                None => Controller::External { heading: 0.0 },
+                Some((kind, policy)) => match (kind.as_str(), policy) {
+                    ("apollonius", _) => Controller::Apollonius,
+                    ("straight", _) => Controller::Straight,
+                    ("policy", Some(json)) => {
+                        let policy = policy_for(scenario, slot, &json)?;
+                        SlotSetup::Frozen(policy).controller(scenario, slot)
+                    }
+                    (other, _) => {
+                        return Err(value_error(format!(
+                            "slot {slot}: unknown controller {other:?}: apollonius, straight, or a policy file"
+                        )));
+                    }
+                },
+            })
+        })
+        .collect()
+}
+
+/// The entry of a policy file (JSON) that plays `slot`, checked against it.
+fn policy_for(scenario: &Scenario, slot: usize, json: &str) -> PyResult<FaclPolicy> {
+    let file: PolicyFile = proto::json::from_json_str(json)
+        .map_err(|e| value_error(format!("not a policy file: {e}")))?;
+    let entry = entry_for_slot(&file, scenario, slot).map_err(value_error)?;
+    FaclPolicy::from_proto(scenario, slot, entry)
+        .map_err(|e| value_error(format!("the policy does not fit slot {slot}: {e}")))
+}
+
+fn config_of(
+    learners: Vec<usize>,
+    observation: &str,
+    rewards: &str,
+    start: &str,
+) -> PyResult<EnvConfig> {
+    let observation = match observation {
+        "inputs" => Observation::Inputs,
+        "state" => Observation::State,
+        o => return Err(value_error(format!("observation {o:?}: inputs or state"))),
+    };
+    let rewards = match rewards {
+        "paper" => Rewards::Paper,
+        "payoff" => Rewards::Payoff,
+        r => return Err(value_error(format!("rewards {r:?}: paper or payoff"))),
+    };
+    let start: SessionStart = start
+        .parse()
+        .map_err(|_| value_error(format!("start {start:?}: scenario, regions or arena")))?;
+    Ok(EnvConfig {
+        learners,
+        observation,
+        rewards,
+        start,
+    })
+}
+
+/// The index of an outcome in [`outcomes`], -1 for a game not over.
+fn outcome_code(o: Option<Outcome>) -> i8 {
+    o.and_then(|o| Outcome::VARIANTS.iter().position(|v| *v == o))
+        .map_or(-1, |i| i as i8)
+}
+
+/// The words of the outcomes, in the order of the codes a batch answers.
+#[pyfunction]
+fn outcomes() -> Vec<&'static str> {
+    Outcome::VARIANTS.iter().map(|o| o.as_str()).collect()
+}
+
+/// A step's observations, rewards, and whether the game terminated or was truncated.
+type OneStep<'py> = (
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    bool,
+    bool,
+);
+
+/// An observation's lower and upper bounds.
+type Bounds<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>);
+
+/// One game: the learners' observations, the core's controllers for the other slots.
+#[pyclass(module = "territory_env._core")]
+struct Env {
+    env: env::Env,
+}
+
+#[pymethods]
+impl Env {
+    #[new]
+    #[pyo3(signature = (scenario, controllers, learners, observation = "inputs", rewards = "paper", start = "regions", seed = 0))]
+    fn new(
+        scenario: &str,
+        controllers: Vec<Option<(String, Option<String>)>>,
+        learners: Vec<usize>,
+        observation: &str,
+        rewards: &str,
+        start: &str,
+        seed: u64,
+    ) -> PyResult<Self> {
+        let scenario = scenario_of(scenario)?;
+        let controllers = controllers_of(&scenario, controllers)?;
+        let config = config_of(learners, observation, rewards, start)?;
+        let env = env::Env::new(scenario, controllers, config, seed).map_err(value_error)?;
+        Ok(Self { env })
+    }
+
+    /// The next game (or the first draw of `seed`); answers the learners' observations.
+    #[pyo3(signature = (seed = None))]
+    fn reset<'py>(&mut self, py: Python<'py>, seed: Option<u64>) -> Bound<'py, PyArray2<f64>> {
+        self.env.reset(seed);
+        self.observations(py)
+    }
+
+    /// One step with one heading per learner: `(observations, rewards, terminated, truncated)`.
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        actions: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<OneStep<'py>> {
+        let r = self.env.step(actions.as_slice()?).map_err(value_error)?;
+        let l = self.env.learners().len();
+        let rewards: Vec<f64> = (0..l).map(|k| self.env.reward(k)).collect();
+        Ok((
+            self.observations(py),
+            PyArray1::from_vec(py, rewards),
+            r.terminated,
+            r.truncated,
+        ))
+    }
+
+    /// Where the next games start: `scenario`, `regions` or `arena`.
+    fn set_start(&mut self, start: &str) -> PyResult<()> {
+        let start: SessionStart = start
+            .parse()
+            .map_err(|_| value_error(format!("start {start:?}: scenario, regions or arena")))?;
+        self.env.set_start(start);
+        Ok(())
+    }
+
+    /// Every learner's observation, one row each (zero-padded to the widest).
+    fn observations<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let (l, w) = (self.env.learners().len(), self.width());
+        let out = PyArray2::<f64>::zeros(py, [l, w], false);
+        {
+            let mut rw = out.readwrite();
+            let buf = rw.as_slice_mut().expect("a new array is contiguous");
+            for (k, row) in buf.chunks_exact_mut(w.max(1)).enumerate() {
+                self.env.observe(k, row);
+            }
+        }
+        out
+    }
+
+    /// The widest learner's observation length.
+    #[getter]
+    fn width(&self) -> usize {
+        (0..self.env.learners().len())
+            .map(|k| self.env.observation_len(k))
+            .max()
+            .unwrap_or(0)
+    }
+
+    fn observation_len(&self, k: usize) -> PyResult<usize> {
+        self.check_learner(k)?;
+        Ok(self.env.observation_len(k))
+    }
+
+    /// The range of learner `k`'s observation: `(low, high)`.
+    fn bounds<'py>(&self, py: Python<'py>, k: usize) -> PyResult<Bounds<'py>> {
+        self.check_learner(k)?;
+        let (lo, hi) = self.env.observation_bounds(k);
+        Ok((PyArray1::from_vec(py, lo), PyArray1::from_vec(py, hi)))
+    }
+
+    /// Whether each learner plays on.
+    fn live(&self) -> Vec<bool> {
+        (0..self.env.learners().len())
+            .map(|k| self.env.is_live(k))
+            .collect()
+    }
+
+    /// `(outcome, payoff, steps)` once the game is over, else `None`.
+    fn ending(&self) -> Option<(&'static str, f64, u64)> {
+        self.env
+            .ending()
+            .map(|e| (e.outcome.as_str(), e.payoff, e.steps))
+    }
+
+    /// The Apollonius action of every learner, in its frame.
+    fn optimal_actions<'py>(&mut self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        let mut out = vec![0.0; self.env.learners().len()];
+        self.env.optimal_actions(&mut out);
+        PyArray1::from_vec(py, out)
+    }
+
+    /// `x, y, heading, active` of every slot, flat.
+    fn state<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        let mut out = Vec::with_capacity(4 * self.env.game().players().len());
+        for p in self.env.game().players() {
+            out.extend([
+                p.pos.x,
+                p.pos.y,
+                p.heading,
+                if p.active { 1.0 } else { 0.0 },
+            ]);
+        }
+        PyArray1::from_vec(py, out)
+    }
+
+    /// This game's start: `(x, y, heading)` per slot.
+    fn start(&self) -> Vec<(f64, f64, f64)> {
+        self.env
+            .start()
+            .iter()
+            .map(|p| (p.x, p.y, p.heading))
+            .collect()
+    }
+
+    /// Puts the game at `poses`, `(x, y, heading)` per slot, every player active (a live game's
+    /// state, for one; an invader already inside the territory or caught ends at once), and
+    /// answers the learners' observations there.
+    fn place<'py>(
+        &mut self,
+        py: Python<'py>,
+        poses: Vec<(f64, f64, f64)>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let n = self.env.game().players().len();
+        if poses.len() != n {
+            return Err(value_error(format!("{} poses for {n} slots", poses.len())));
+        }
+        if let Some(i) = poses
+            .iter()
+            .position(|(x, y, h)| !(x.is_finite() && y.is_finite() && h.is_finite()))
+        {
+            return Err(value_error(format!(
+                "slot {i}: a pose is not finite numbers"
+            )));
+        }
+        let poses: Vec<proto::Pose> = poses
+            .into_iter()
+            .map(|(x, y, heading)| proto::Pose { x, y, heading })
+            .collect();
+        self.env.place(&poses);
+        Ok(self.observations(py))
+    }
+
+    #[getter]
+    fn steps(&self) -> u64 {
+        self.env.game().steps()
+    }
+
+    #[getter]
+    fn time(&self) -> f64 {
+        self.env.game().time()
+    }
+
+    /// The team payoff now (final once the game is over).
+    #[getter]
+    fn payoff(&self) -> f64 {
+        self.env.game().payoff()
+    }
+}
+
+impl Env {
+    fn check_learner(&self, k: usize) -> PyResult<()> {
+        let l = self.env.learners().len();
+        if k >= l {
+            return Err(value_error(format!("learner {k}: there are {l}")));
+        }
+        Ok(())
+    }
+}
+
+/// Many games stepped together in Rust: numpy arrays in and out, the GIL released while they
+/// step, on `threads` threads.
+#[pyclass(module = "territory_env._core")]
+struct VecCore {
+    batch: Batch,
+    pool: rayon::ThreadPool,
+}
+
+type StepArrays<'py> = (
+    Bound<'py, PyArray3<f64>>,
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray1<bool>>,
+    Bound<'py, PyArray1<bool>>,
+    Bound<'py, PyArray3<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<i8>>,
+);
+
+#[pymethods]
+impl VecCore {
+    #[new]
+    #[pyo3(signature = (n, scenario, controllers, learners, observation = "inputs", rewards = "paper", start = "regions", seed = 0, threads = 1))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        n: usize,
+        scenario: &str,
+        controllers: Vec<Option<(String, Option<String>)>>,
+        learners: Vec<usize>,
+        observation: &str,
+        rewards: &str,
+        start: &str,
+        seed: u64,
+        threads: usize,
+    ) -> PyResult<Self> {
+        if n == 0 {
+            return Err(value_error("n: at least one game"));
+        }
+        if threads == 0 {
+            return Err(value_error("threads: at least one"));
+        }
+        let scenario = scenario_of(scenario)?;
+        let controllers = controllers_of(&scenario, controllers)?;
+        let config = config_of(learners, observation, rewards, start)?;
+        let batch = Batch::new(n, scenario, controllers, config, seed).map_err(value_error)?;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("territory-env-{i}"))
+            .build()
+            .map_err(value_error)?;
+        Ok(Self { batch, pool })
+    }
+
+    #[getter]
+    fn width(&self) -> usize {
+        self.batch.width()
+    }
+
+    /// Resets every game (game i at the first draw of `seed + i`): observations `(n, L, W)`.
+    #[pyo3(signature = (seed = None))]
+    fn reset<'py>(&mut self, py: Python<'py>, seed: Option<u64>) -> Bound<'py, PyArray3<f64>> {
+        let obs = self.obs_array(py);
+        {
+            let mut rw = obs.readwrite();
+            let buf = rw.as_slice_mut().expect("a new array is contiguous");
+            let (batch, pool) = (&mut self.batch, &self.pool);
+            py.detach(|| pool.install(|| batch.reset(seed, buf)));
+        }
+        obs
+    }
+
+    /// One step of every game with actions `(n, L)`: observations, rewards `(n, L)`,
+    /// terminated, truncated, the last observations of the games that ended (reset since),
+    /// their payoffs (NaN for the others) and outcome codes (-1 for the others).
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        actions: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<StepArrays<'py>> {
+        let (n, l) = (self.batch.len(), self.batch.learners());
+        if actions.shape() != [n, l] {
+            return Err(value_error(format!(
+                "actions of shape {:?}, expected ({n}, {l}): one heading per learner per game",
+                actions.shape()
+            )));
+        }
+        let a = actions.as_slice()?;
+        let obs = self.obs_array(py);
+        let fin = self.obs_array(py);
+        let rewards = PyArray2::<f64>::zeros(py, [n, l], false);
+        let term = PyArray1::<bool>::zeros(py, n, false);
+        let trunc = PyArray1::<bool>::zeros(py, n, false);
+        let payoffs = PyArray1::<f64>::zeros(py, n, false);
+        let codes = PyArray1::<i8>::zeros(py, n, false);
+        {
+            let (mut o, mut f, mut r) = (obs.readwrite(), fin.readwrite(), rewards.readwrite());
+            let (mut te, mut tr, mut p) =
+                (term.readwrite(), trunc.readwrite(), payoffs.readwrite());
+            let mut c = codes.readwrite();
+            let contiguous = "a new array is contiguous";
+            let mut ends = vec![None; n];
+            let out = BatchOut {
+                observations: o.as_slice_mut().expect(contiguous),
+                rewards: r.as_slice_mut().expect(contiguous),
+                terminated: te.as_slice_mut().expect(contiguous),
+                truncated: tr.as_slice_mut().expect(contiguous),
+                final_observations: f.as_slice_mut().expect(contiguous),
+                payoffs: p.as_slice_mut().expect(contiguous),
+                outcomes: &mut ends,
+            };
+            let (batch, pool) = (&mut self.batch, &self.pool);
+            py.detach(|| pool.install(|| batch.step(a, out)))
+                .map_err(|(game, e)| value_error(format!("game {game}: {e}")))?;
+            for (code, end) in c.as_slice_mut().expect(contiguous).iter_mut().zip(ends) {
+                *code = outcome_code(end);
+            }
+        }
+        Ok((obs, rewards, term, trunc, fin, payoffs, codes))
+    }
+
+    /// The Apollonius action of every learner of every game: `(n, L)`.
+    fn optimal_actions<'py>(&mut self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let (n, l) = (self.batch.len(), self.batch.learners());
+        let out = PyArray2::<f64>::zeros(py, [n, l], false);
+        {
+            let mut rw = out.readwrite();
+            let buf = rw.as_slice_mut().expect("a new array is contiguous");
+            let (batch, pool) = (&mut self.batch, &self.pool);
+            py.detach(|| pool.install(|| batch.optimal_actions(buf)));
+        }
+        out
+    }
+
+    /// Game `i`'s `x, y, heading, active` of every slot, flat.
+    fn state<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        if i >= self.batch.len() {
+            return Err(value_error(format!(
+                "game {i}: there are {}",
+                self.batch.len()
+            )));
+        }
+        let mut out = Vec::new();
+        for p in self.batch.env(i).game().players() {
+            out.extend([
+                p.pos.x,
+                p.pos.y,
+                p.heading,
+                if p.active { 1.0 } else { 0.0 },
+            ]);
+        }
+        Ok(PyArray1::from_vec(py, out))
+    }
+}
+
+impl VecCore {
+    fn obs_array<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray3<f64>> {
+        PyArray3::<f64>::zeros(
+            py,
+            [self.batch.len(), self.batch.learners(), self.batch.width()],
+            false,
+        )
+    }
+}
+
+/// A stored FACL policy's entry for one slot, playing greedily (as test episodes do).
+#[pyclass(module = "territory_env._core")]
+struct Policy {
+    policy: FaclPolicy,
+    scratch: Activation,
+}
+
+#[pymethods]
+impl Policy {
+    /// The entry of the policy file `policy_json` that would play `slot` of `scenario`.
+    #[new]
+    fn new(policy_json: &str, scenario: &str, slot: usize) -> PyResult<Self> {
+        let scenario = scenario_of(scenario)?;
+        if slot >= scenario.players().len() {
+            return Err(value_error(format!(
+                "slot {slot}: the scenario has {} slots",
+                scenario.players().len()
+            )));
+        }
+        Ok(Self {
+            policy: policy_for(&scenario, slot, policy_json)?,
+            scratch: Activation::default(),
+        })
+    }
+
+    /// The greedy heading for an observation of the policy's inputs, in its frame.
+    fn heading(&mut self, obs: PyReadonlyArray1<'_, f64>) -> PyResult<f64> {
+        let obs = obs.as_slice()?;
+        let want = self.policy.rule_base().partitions().len();
+        if obs.len() < want {
+            return Err(value_error(format!(
+                "an observation of {} numbers; the policy has {want} inputs",
+                obs.len()
+            )));
+        }
+        if obs[..want].iter().any(|x| x.is_nan()) {
+            return Err(value_error("the observation has a NaN"));
+        }
+        Ok(self.policy.heading(&obs[..want], &mut self.scratch))
+    }
+
+    /// The scenario overrides (`path=value`) under which an environment observes what this
+    /// policy takes as inputs.
+    fn settings(&self) -> Vec<String> {
+        match self.policy.sight() {
+            Sight::World { distance } => vec![
+                "facl.frame=world".into(),
+                format!(
+                    "facl.guard_inputs={}",
+                    if distance { "distance" } else { "paper" }
+                ),
+            ],
+            Sight::Territory(t) => vec![
+                "facl.frame=territory".into(),
+                format!(
+                    "facl.frame_lengths={}",
+                    serde_json::to_value(t.lengths)
+                        .ok()
+                        .and_then(|v| v.as_str().map(str::to_owned))
+                        .unwrap_or_default()
+                ),
+                format!("facl.frame_mates={}", t.mates),
+            ],
+        }
+    }
+
+    #[getter]
+    fn role(&self) -> &'static str {
+        self.policy.role().as_str()
+    }
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(builtin_scenarios, m)?)?;
+    m.add_function(wrap_pyfunction!(load_scenario, m)?)?;
+    m.add_function(wrap_pyfunction!(outcomes, m)?)?;
+    m.add_class::<Env>()?;
+    m.add_class::<VecCore>()?;
+    m.add_class::<Policy>()?;
+    Ok(())
+}

@@ -1,0 +1,44 @@
+"""The guarding-a-territory game (Territory's Rust core) as Python multi-agent environments.
+
+- `parallel_env(scenario, **settings)`: PettingZoo `ParallelEnv`, every player an agent.
+- `InvaderEnv(guards=...)`, `GuardsEnv(invader=...)`: Gymnasium envs for one learner against
+  controllers of the core (the Apollonius policy, the straight line, a stored FACL policy).
+- `VecEnv(n, ...)`: n games stepped in Rust per call, numpy in and out (Gymnasium's vector API).
+- `optimal_actions()` on each: the Apollonius action, from the core.
+- `Policy`: a stored FACL policy, played from Python.
+- `protocol`: the live server's WebSocket protocol, for bots.
+
+See docs/python.md.
+"""
+
+from ._common import OUTCOMES, STARTS, load_scenario, scenarios
+from .parallel import TerritoryParallelEnv, env, parallel_env
+from .policy import Policy
+from .protocol import Observer, decode_state
+from .single import GuardsEnv, InvaderEnv
+from .vector import VecEnv
+
+# `gymnasium.make("territory_env/Invader-v0", guards=...)` and `make("territory_env/Guards-v0")`,
+# for libraries that take an environment id. The core truncates at the scenario's time limit.
+import gymnasium as _gym
+
+for _id, _entry in (("territory_env/Invader-v0", "territory_env.single:InvaderEnv"),
+                    ("territory_env/Guards-v0", "territory_env.single:GuardsEnv")):
+    if _id not in _gym.registry:
+        _gym.register(id=_id, entry_point=_entry, disable_env_checker=True)
+
+__all__ = [
+    "OUTCOMES",
+    "STARTS",
+    "GuardsEnv",
+    "InvaderEnv",
+    "Observer",
+    "Policy",
+    "TerritoryParallelEnv",
+    "VecEnv",
+    "decode_state",
+    "env",
+    "load_scenario",
+    "parallel_env",
+    "scenarios",
+]

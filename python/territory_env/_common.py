@@ -1,0 +1,106 @@
+"""What the environments share: scenarios, controllers, agents and spaces.
+
+Nothing of the game is here: the core (`territory_env._core`, Rust) simulates, draws the starts
+and plays the opponents and the optimal policy; this module only turns Python arguments into its
+inputs.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+from gymnasium import spaces
+
+from . import _core
+
+#: The words of a game's outcome, in the order of the codes `VecEnv` reports.
+OUTCOMES: tuple[str, ...] = tuple(_core.outcomes())
+
+#: The starts a reset can draw: the scenario's test start, the training regions, the arena.
+STARTS = ("scenario", "regions", "arena")
+
+
+def scenarios() -> list[tuple[str, str]]:
+    """The built-in scenarios: `(name, description)`."""
+    return list(_core.builtin_scenarios())
+
+
+def load_scenario(scenario: Any = "paper-two-guards", set: Mapping[str, Any] | Iterable[str] | None = None) -> dict:
+    """A checked scenario document.
+
+    `scenario` is a built-in name, a path to a scenario JSON file, the JSON text itself, or the
+    document as a dict. `set` edits fields by path, as the CLI's `--set` does:
+    `{"facl.frame": "territory", "time_limit": 60}` or `["facl.frame=territory"]`.
+    """
+    return json.loads(_scenario_json(scenario, set))
+
+
+def _scenario_json(scenario: Any, set: Mapping[str, Any] | Iterable[str] | None) -> str:
+    if isinstance(scenario, Mapping):
+        text = json.dumps(scenario)
+    elif isinstance(scenario, (str, os.PathLike)) and os.path.isfile(scenario):
+        with open(scenario, encoding="utf-8") as f:
+            text = f.read()
+    elif isinstance(scenario, str):
+        text = scenario
+    else:
+        raise TypeError(f"scenario: a built-in name, a file, JSON text or a dict, not {type(scenario).__name__}")
+    return _core.load_scenario(text, _overrides(set))
+
+
+def _overrides(set: Mapping[str, Any] | Iterable[str] | None) -> list[str]:
+    if set is None:
+        return []
+    if isinstance(set, Mapping):
+        return [f"{k}={v if isinstance(v, str) else json.dumps(v)}" for k, v in set.items()]
+    return [str(s) for s in set]
+
+
+def controller(c: Any) -> tuple[str, str | None]:
+    """One slot's controller for the core: `"apollonius"`, `"straight"`, a path to a policy file
+    (its entry for the slot plays, frozen), or a `Policy`."""
+    from .policy import Policy
+
+    if isinstance(c, Policy):
+        return ("policy", c.file_json)
+    if c in ("apollonius", "straight"):
+        return (c, None)
+    if isinstance(c, (str, os.PathLike)) and os.path.isfile(c):
+        with open(c, encoding="utf-8") as f:
+            return ("policy", f.read())
+    raise ValueError(f"controller {c!r}: apollonius, straight, or a path to a policy file")
+
+
+def agent_names(spec: dict) -> list[str]:
+    """Agents are named by role and slot: `guard_0`, `guard_1`, `invader_2`."""
+    return [f"{p['role']}_{i}" for i, p in enumerate(spec["players"])]
+
+
+def check_start(start: str) -> str:
+    if start not in STARTS:
+        raise ValueError(f"start {start!r}: one of {', '.join(STARTS)}")
+    return start
+
+
+def observation_box(core: Any, k: int) -> spaces.Box:
+    low, high = core.bounds(k)
+    return spaces.Box(low=low, high=high, dtype=np.float64)
+
+
+def heading_box(shape: tuple[int, ...]) -> spaces.Box:
+    """Headings in radians. The game takes any real number (only the heading's angle counts);
+    the space samples one turn."""
+    return spaces.Box(low=-math.pi, high=math.pi, shape=shape, dtype=np.float64)
+
+
+def as_headings(action: Any, n: int, what: str) -> np.ndarray:
+    a = np.asarray(action, dtype=np.float64).reshape(-1)
+    if a.shape != (n,):
+        raise ValueError(f"{what}: {n} heading(s) expected, got shape {np.shape(action)}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{what}: a heading must be a finite number, got {a.tolist()}")
+    return np.ascontiguousarray(a)

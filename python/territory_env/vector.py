@@ -1,0 +1,144 @@
+"""Many games stepped in Rust in one call: a Gymnasium `VectorEnv`.
+
+`VecEnv(n, ...)` holds n games of one scenario. Each `step` takes the actions of every game as
+one numpy array, steps all of them in Rust with the GIL released (on `threads` threads), resets
+each game that ended, and answers numpy arrays: no Python object per game or per agent per
+step. Autoreset is Gymnasium's `SAME_STEP`: the observation answered for a game that ended is
+its next game's first; its last one is in `infos["final_obs"]`, masked by
+`infos["_final_obs"]`, and its payoff and outcome in `infos["final_info"]`.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Sequence
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv as _GymVectorEnv
+from gymnasium.vector.utils import batch_space
+
+from . import _core
+from ._common import OUTCOMES, _scenario_json, check_start, controller, heading_box
+
+
+def _learner_slots(learners: str | Sequence[int], roles: list[str]) -> list[int]:
+    if isinstance(learners, str):
+        if learners == "invader":
+            return [roles.index("invader")]
+        if learners == "invaders":
+            return [i for i, r in enumerate(roles) if r == "invader"]
+        if learners == "guards":
+            return [i for i, r in enumerate(roles) if r == "guard"]
+        if learners == "all":
+            return list(range(len(roles)))
+        raise ValueError(f"learners {learners!r}: invader, invaders, guards, all, or a list of slots")
+    return [int(s) for s in learners]
+
+
+class VecEnv(_GymVectorEnv):
+    """`n` games of `scenario`; the caller steers the `learners` (`"invader"`: the first
+    invader, the default, which makes this the vector form of `InvaderEnv`; `"invaders"`;
+    `"guards"`: the vector form of `GuardsEnv`; `"all"`; or a list of slots) and the core the
+    others (`guards`, `invaders`: `"apollonius"`, `"straight"`, or a policy file).
+
+    With one learner a game's observation is that learner's `(D,)` inputs and its action shape
+    `(1,)`, as in `InvaderEnv`; with L learners `(L, W)` rows (zero-padded to the widest) and
+    `(L,)` headings, rewards `(n, L)`. Game i's starts are drawn from `seed + i`
+    (`reset(seed=...)`).
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(
+        self,
+        n: int,
+        scenario: Any = "paper-two-guards",
+        *,
+        learners: str | Sequence[int] = "invader",
+        guards: Any = "apollonius",
+        invaders: Any = "apollonius",
+        observation: str = "inputs",
+        rewards: str = "paper",
+        start: str = "regions",
+        set: Any = None,
+        threads: int = 1,
+        seed: int = 0,
+    ):
+        self._scenario = _scenario_json(scenario, set)
+        self.scenario = json.loads(self._scenario)
+        roles = [p["role"] for p in self.scenario["players"]]
+        self.learners = _learner_slots(learners, roles)
+        opponents = {"guard": guards, "invader": invaders}
+        controllers = [None if i in self.learners else controller(opponents[r]) for i, r in enumerate(roles)]
+        self._core = _core.VecCore(
+            n, self._scenario, controllers, self.learners, observation, rewards, check_start(start), seed, threads
+        )
+        self.num_envs = n
+        self.threads = threads
+        l = len(self.learners)
+        self._one = l == 1
+        # The bounds of one game's observation, from a lone game of the same setup.
+        lone = _core.Env(self._scenario, controllers, self.learners, observation, rewards, start, seed)
+        width = self._core.width
+        low = np.zeros((l, width))
+        high = np.zeros((l, width))
+        for k in range(l):
+            lo, hi = lone.bounds(k)
+            low[k, : len(lo)] = lo
+            high[k, : len(hi)] = hi
+        if self._one:
+            low, high = low[0], high[0]
+        self.single_observation_space = spaces.Box(low=low, high=high, dtype=np.float64)
+        self.single_action_space = heading_box((l,))
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self.action_space = batch_space(self.single_action_space, n)
+        self.render_mode = None
+
+    def _shape(self, obs: np.ndarray) -> np.ndarray:
+        return obs[:, 0, :] if self._one else obs
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Resets every game; with `seed`, game i at the first draw of `seed + i`."""
+        if options:
+            raise ValueError("VecEnv takes its start at construction (start=...)")
+        if seed is not None:
+            self._np_random, self._np_random_seed = np.random.default_rng(seed), seed
+            self.action_space.seed(seed)
+        return self._shape(self._core.reset(seed)), {}
+
+    def step(self, actions):
+        a = np.asarray(actions, dtype=np.float64)
+        n, l = self.num_envs, len(self.learners)
+        if a.shape == (n,) and l == 1:
+            a = a.reshape(n, 1)
+        if a.shape != (n, l):
+            raise ValueError(f"actions of shape {a.shape}, expected ({n}, {l}): one heading per learner per game")
+        a = np.ascontiguousarray(a)
+        obs, rewards, terminated, truncated, final, payoffs, codes = self._core.step(a)
+        infos: dict[str, Any] = {}
+        ended = codes >= 0
+        if ended.any():
+            infos = {
+                "final_obs": self._shape(final),
+                "_final_obs": ended,
+                "final_info": {"payoff": payoffs, "_payoff": ended, "outcome": codes, "_outcome": ended},
+                "_final_info": ended,
+            }
+        return self._shape(obs), rewards[:, 0] if self._one else rewards, terminated, truncated, infos
+
+    def optimal_actions(self) -> np.ndarray:
+        """The Apollonius action of every learner of every game, shaped as `action_space`."""
+        return self._core.optimal_actions()
+
+    def state(self, i: int) -> np.ndarray:
+        """Game i's `x, y, heading, active` of every slot."""
+        return self._core.state(i)
+
+    @staticmethod
+    def outcome(code: int) -> str:
+        """The word of an outcome code of `final_info["outcome"]`."""
+        return OUTCOMES[code]
+
+    def close_extras(self, **kwargs):
+        pass

@@ -1,0 +1,70 @@
+"""docs/python.md's code runs as printed: the bot learns in Python and plays a live session of
+`territory serve` over the WebSocket protocol; the package's decoder is docs/protocol.md's."""
+
+import inspect
+import json
+import os
+import pathlib
+import re
+import subprocess
+import sys
+import urllib.request
+
+import territory_env
+from territory_env import protocol
+
+DOCS = pathlib.Path(__file__).resolve().parents[2] / "docs"
+
+
+def python_blocks(text: str) -> list[str]:
+    return re.findall(r"```python\n(.*?)```", text, flags=re.S)
+
+
+def test_the_bot_of_docs_python_md_learns_and_plays_a_live_session(server, tmp_path):
+    page = (DOCS / "python.md").read_text()
+    section = page.split("## A policy learned in Python, playing on the server", 1)[1].split("\n## ", 1)[0]
+    blocks = python_blocks(section)
+    assert len(blocks) == 2, "the learning and the bot"
+    script = tmp_path / "bot.py"
+    script.write_text("\n".join(blocks))
+    run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "TERRITORY_URL": server}, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    m = re.fullmatch(r"(captured|reached|timeout) at payoff (\d+\.\d\d); optimal play: (\d+\.\d\d)\n", run.stdout)
+    assert m, run.stdout
+    # The session's game is from the paper's test start: optimal play there is 5.17.
+    assert m.group(3) == "5.17"
+    # The server stored the bot's game, with the payoff the bot was told.
+    games = json.load(urllib.request.urlopen(f"{server}/api/games"))
+    mine = [g for g in games if f"{g['payoff']:.2f}" == m.group(2) and g["outcome"] == m.group(1)]
+    assert mine, games
+    assert [p["controller"] for p in mine[0]["players"]] == ["apollonius", "apollonius", "human"]
+
+
+def test_the_other_code_of_docs_python_md_runs(tmp_path):
+    page = (DOCS / "python.md").read_text()
+    head = page.split("## A policy learned in Python, playing on the server", 1)[0]
+    for i, block in enumerate(python_blocks(head)):
+        if "policies/invader.json" in block:
+            block = block.replace('"policies/invader.json"', '"straight"')
+        run = subprocess.run([sys.executable, "-c", block], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+        assert run.returncode == 0, f"block {i}:\n{block}\n{run.stderr}"
+
+
+def test_the_package_s_decoder_is_docs_protocol_md_s():
+    page = (DOCS / "protocol.md").read_text()
+    printed = next(b for b in python_blocks(page) if "def decode_state" in b)
+    printed = printed[printed.index("def decode_state"):]
+    assert inspect.getsource(protocol.decode_state).strip() == printed.strip()
+
+
+def test_the_server_binary_does_not_link_pyo3(territory):
+    # Line tables name every crate compiled in: the server's binary names rayon's sources
+    # (it links rayon) and never PyO3's, which the package's extension does.
+    server = pathlib.Path(territory).read_bytes()
+    assert re.search(rb"/rayon-core-[0-9.]+/", server)
+    assert not re.search(rb"/pyo3-[0-9.]+/", server)
+    # One build for every CPython from 3.10 on: the stable ABI's extension.
+    assert territory_env._core.__file__.endswith(".abi3.so"), territory_env._core.__file__
+    extension = pathlib.Path(territory_env._core.__file__).read_bytes()
+    assert re.search(rb"/pyo3-[0-9.]+/", extension)

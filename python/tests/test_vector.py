@@ -1,0 +1,131 @@
+"""VecEnv: Gymnasium's vector conventions, autoreset, threads, the GIL."""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import territory_env as te
+
+
+def test_spaces_follow_gymnasium_s_vector_conventions():
+    env = te.VecEnv(8)
+    assert env.num_envs == 8
+    assert env.single_observation_space.shape == (5,)
+    assert env.single_action_space.shape == (1,)
+    assert env.action_space.sample().shape == (8, 1)
+    assert env.observation_space.shape == (8, 5)
+    obs, info = env.reset(seed=3)
+    assert obs.shape == (8, 5) and obs in env.observation_space
+    obs, rew, term, trunc, info = env.step(env.action_space.sample())
+    assert rew.shape == term.shape == trunc.shape == (8,)
+    guards = te.VecEnv(4, learners="guards")
+    assert guards.single_observation_space.shape == (2, 3)
+    assert guards.action_space.sample().shape == (4, 2)
+    every = te.VecEnv(4, learners="all")
+    assert every.single_observation_space.shape == (3, 5)
+    obs, _ = every.reset(seed=0)
+    assert obs in every.observation_space
+    assert (obs[:, :2, 3:] == 0).all(), "a guard's three inputs are padded to the invader's five"
+    _, rew, *_ = every.step(every.action_space.sample())
+    assert rew.shape == (4, 3)
+
+
+def test_game_i_is_the_lone_invader_env_of_seed_plus_i_and_resets_itself():
+    n, seed = 5, 20
+    vec = te.VecEnv(n, start="arena")
+    lone = [te.InvaderEnv(start="arena") for _ in range(n)]
+    obs, _ = vec.reset(seed=seed)
+    for i, e in enumerate(lone):
+        o, _ = e.reset(seed=seed + i)
+        np.testing.assert_array_equal(obs[i], o)
+    ends = 0
+    for t in range(3000):
+        a = np.full((n, 1), 0.3 + 0.01 * (t % 50))
+        obs, rew, term, trunc, info = vec.step(a)
+        for i, e in enumerate(lone):
+            o, r, te_, tr, inf = e.step(a[i])
+            assert rew[i] == r
+            assert (term[i], trunc[i]) == (te_, tr)
+            if te_ or tr:
+                ends += 1
+                assert info["_final_obs"][i]
+                np.testing.assert_array_equal(info["final_obs"][i], o)
+                assert info["final_info"]["payoff"][i] == inf["payoff"]
+                assert vec.outcome(info["final_info"]["outcome"][i]) == inf["outcome"]
+                o, _ = e.reset()
+            elif info:
+                assert not info["_final_obs"][i] and np.isnan(info["final_info"]["payoff"][i])
+            np.testing.assert_array_equal(obs[i], o)
+    assert ends >= n, f"only {ends} games ended"
+
+
+def test_one_thread_and_two_give_the_same_numbers():
+    def run(threads):
+        env = te.VecEnv(300, learners="all", threads=threads, start="arena")
+        out = [env.reset(seed=4)[0]]
+        rng = np.random.default_rng(0)
+        for _ in range(400):
+            obs, rew, term, trunc, info = env.step(rng.uniform(-4, 4, (300, 3)))
+            out += [obs, rew, term, trunc]
+        return out
+
+    for a, b in zip(run(1), run(2)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_optimal_actions_everywhere_give_optimal_play():
+    env = te.VecEnv(3, learners="all", start="scenario")
+    env.reset(seed=0)
+    for _ in range(5000):
+        obs, rew, term, trunc, info = env.step(env.optimal_actions())
+        if info:
+            np.testing.assert_allclose(info["final_info"]["payoff"], 5.173443932931987, atol=1e-9)
+            return
+    pytest.fail("no game ended")
+
+
+def test_the_gil_is_released_while_the_games_step():
+    # A Python thread counts while the main thread steps a big batch. If a step held the GIL,
+    # the counter could not move during it; released, it moves about as fast as when idle.
+    env = te.VecEnv(40_000, learners="all")
+    env.reset(seed=0)
+    actions = env.action_space.sample()
+    count, running = [0], [True]
+
+    def counter():
+        while running[0]:
+            count[0] += 1
+
+    t = threading.Thread(target=counter)
+    t.start()
+    moved, took = 0, 0.0
+    try:
+        for _ in range(10):
+            before, t0 = count[0], time.perf_counter()
+            env.step(actions)
+            moved += count[0] - before
+            took += time.perf_counter() - t0
+    finally:
+        running[0] = False
+        t.join()
+    assert took > 0.05, f"steps took {took:.3f} s: too little to tell"
+    # A thread that held the GIL through the call would let the counter move only in the few
+    # bytecodes around it: a handful of counts, not thousands.
+    assert moved > 10_000, f"the counter moved {moved} times in {took:.3f} s of stepping"
+
+
+def test_bad_batches_are_refused_with_the_game_named():
+    env = te.VecEnv(4)
+    env.reset(seed=0)
+    a = np.zeros((4, 1))
+    a[2, 0] = np.nan
+    with pytest.raises(ValueError, match=r"game 2: the heading of learner 0 \(slot 2\) is NaN"):
+        env.step(a)
+    with pytest.raises(ValueError, match=r"expected \(4, 1\)"):
+        env.step(np.zeros((3, 1)))
+    with pytest.raises(ValueError, match="learners 'cats'"):
+        te.VecEnv(2, learners="cats")
+    with pytest.raises(ValueError, match="at least one game"):
+        te.VecEnv(0)
