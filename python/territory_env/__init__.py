@@ -11,6 +11,8 @@
 See docs/python.md.
 """
 
+import gymnasium as _gym
+
 from ._common import OUTCOMES, STARTS, load_scenario, scenarios
 from .parallel import TerritoryParallelEnv, env, parallel_env
 from .policy import Policy
@@ -20,8 +22,6 @@ from .vector import VecEnv
 
 # `gymnasium.make("territory_env/Invader-v0", guards=...)` and `make("territory_env/Guards-v0")`,
 # for libraries that take an environment id. The core truncates at the scenario's time limit.
-import gymnasium as _gym
-
 for _id, _entry in (("territory_env/Invader-v0", "territory_env.single:InvaderEnv"),
                     ("territory_env/Guards-v0", "territory_env.single:GuardsEnv")):
     if _id not in _gym.registry:

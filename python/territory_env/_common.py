@@ -10,7 +10,8 @@ from __future__ import annotations
 import json
 import math
 import os
-from typing import Any, Iterable, Mapping
+from collections.abc import Iterable, Mapping
+from typing import Any
 
 import numpy as np
 from gymnasium import spaces
@@ -104,3 +105,37 @@ def as_headings(action: Any, n: int, what: str) -> np.ndarray:
     if not np.isfinite(a).all():
         raise ValueError(f"{what}: a heading must be a finite number, got {a.tolist()}")
     return np.ascontiguousarray(a)
+
+
+def padded_box(core: Any, learners: int, one: bool = False) -> spaces.Box:
+    """The observation space of `learners` rows, each zero-padded to the widest learner's
+    (`core.width`); with `one`, the single learner's row alone."""
+    low = np.zeros((learners, core.width))
+    high = np.zeros((learners, core.width))
+    for k in range(learners):
+        lo, hi = core.bounds(k)
+        low[k, : len(lo)] = lo
+        high[k, : len(hi)] = hi
+    if one:
+        low, high = low[0], high[0]
+    return spaces.Box(low=low, high=high, dtype=np.float64)
+
+
+class GameViews:
+    """What every environment tells of its current game (`self._core` is a core `Env`)."""
+
+    _core: Any
+
+    def state(self) -> np.ndarray:
+        """`x, y, heading, active` of every slot (a centralised critic's input)."""
+        return self._core.state()
+
+    @property
+    def payoff(self) -> float:
+        """The team payoff now: the invaders' mean distance to the territory's edge."""
+        return self._core.payoff
+
+    @property
+    def start(self) -> list[tuple[float, float, float]]:
+        """This game's start: `(x, y, heading)` per slot."""
+        return self._core.start()

@@ -7,7 +7,7 @@ An invader leaves `agents` when it is captured or arrives; everyone leaves when 
 
 from __future__ import annotations
 
-import functools
+import json
 from typing import Any
 
 import numpy as np
@@ -16,10 +16,10 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from . import _core
-from ._common import _scenario_json, agent_names, as_headings, check_start, heading_box, observation_box
+from ._common import GameViews, _scenario_json, agent_names, as_headings, check_start, heading_box, observation_box
 
 
-class TerritoryParallelEnv(ParallelEnv):
+class TerritoryParallelEnv(GameViews, ParallelEnv):
     """Every slot of `scenario` is a learning agent.
 
     - `observation`: `"inputs"` (each agent's controller inputs: the paper's eqs. 4-6 unless the
@@ -47,8 +47,6 @@ class TerritoryParallelEnv(ParallelEnv):
         set: Any = None,
     ):
         self._scenario = _scenario_json(scenario, set)
-        import json
-
         self.scenario = json.loads(self._scenario)
         self.possible_agents = agent_names(self.scenario)
         n = len(self.possible_agents)
@@ -147,20 +145,6 @@ class TerritoryParallelEnv(ParallelEnv):
         """The Apollonius action of every live agent, in its frame: what optimal play does now."""
         h = self._core.optimal_actions()
         return {a: h[self._index[a] : self._index[a] + 1] for a in self.agents}
-
-    def state(self) -> np.ndarray:
-        """`x, y, heading, active` of every slot (a centralised critic's input)."""
-        return self._core.state()
-
-    @property
-    def payoff(self) -> float:
-        """The team payoff now: the invaders' mean distance to the territory's edge."""
-        return self._core.payoff
-
-    @property
-    def start(self) -> list[tuple[float, float, float]]:
-        """This game's start: `(x, y, heading)` per slot."""
-        return self._core.start()
 
     def render(self):
         return None

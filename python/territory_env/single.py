@@ -10,13 +10,12 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
 from . import _core
-from ._common import _scenario_json, as_headings, check_start, controller, heading_box
+from ._common import GameViews, _scenario_json, as_headings, check_start, controller, heading_box, padded_box
 
 
-class _OneLearner(gym.Env):
+class _OneLearner(GameViews, gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, scenario, learners_of, opponents, observation, rewards, start, set):
@@ -45,17 +44,6 @@ class _OneLearner(gym.Env):
         outcome, payoff, steps = ending
         return {"outcome": outcome, "payoff": payoff, "steps": steps}
 
-    def state(self) -> np.ndarray:
-        """`x, y, heading, active` of every slot."""
-        return self._core.state()
-
-    @property
-    def payoff(self) -> float:
-        return self._core.payoff
-
-    @property
-    def start(self) -> list[tuple[float, float, float]]:
-        return self._core.start()
 
 
 class InvaderEnv(_OneLearner):
@@ -88,7 +76,7 @@ class InvaderEnv(_OneLearner):
             start,
             set,
         )
-        self.observation_space = spaces.Box(*self._core.bounds(0), dtype=np.float64)
+        self.observation_space = padded_box(self._core, 1, one=True)
         self.action_space = heading_box((1,))
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -135,16 +123,8 @@ class GuardsEnv(_OneLearner):
             start,
             set,
         )
-        g = len(self.learners)
-        bounds = [self._core.bounds(k) for k in range(g)]
-        width = self._core.width
-        low = np.zeros((g, width))
-        high = np.zeros((g, width))
-        for k, (lo, hi) in enumerate(bounds):
-            low[k, : len(lo)] = lo
-            high[k, : len(hi)] = hi
-        self.observation_space = spaces.Box(low=low, high=high, dtype=np.float64)
-        self.action_space = heading_box((g,))
+        self.observation_space = padded_box(self._core, len(self.learners))
+        self.action_space = heading_box((len(self.learners),))
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         return self._reset(seed, options), {}

@@ -11,15 +11,16 @@ its next game's first; its last one is in `infos["final_obs"]`, masked by
 from __future__ import annotations
 
 import json
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
-from gymnasium import spaces
-from gymnasium.vector import AutoresetMode, VectorEnv as _GymVectorEnv
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector import VectorEnv as _GymVectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import _core
-from ._common import OUTCOMES, _scenario_json, check_start, controller, heading_box
+from ._common import OUTCOMES, _scenario_json, check_start, controller, heading_box, padded_box
 
 
 def _learner_slots(learners: str | Sequence[int], roles: list[str]) -> list[int]:
@@ -80,16 +81,7 @@ class VecEnv(_GymVectorEnv):
         self._one = l == 1
         # The bounds of one game's observation, from a lone game of the same setup.
         lone = _core.Env(self._scenario, controllers, self.learners, observation, rewards, start, seed)
-        width = self._core.width
-        low = np.zeros((l, width))
-        high = np.zeros((l, width))
-        for k in range(l):
-            lo, hi = lone.bounds(k)
-            low[k, : len(lo)] = lo
-            high[k, : len(hi)] = hi
-        if self._one:
-            low, high = low[0], high[0]
-        self.single_observation_space = spaces.Box(low=low, high=high, dtype=np.float64)
+        self.single_observation_space = padded_box(lone, l, one=self._one)
         self.single_action_space = heading_box((l,))
         self.observation_space = batch_space(self.single_observation_space, n)
         self.action_space = batch_space(self.single_action_space, n)

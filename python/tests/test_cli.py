@@ -5,9 +5,9 @@ import csv
 
 import numpy as np
 import pytest
+from conftest import run_json
 
 import territory_env as te
-from conftest import run_json
 
 # The tolerance: the same double-precision arithmetic in the same order gives the same bits;
 # 1e-9 leaves room only for a heading turned into a frame and back (a rounding or two), never

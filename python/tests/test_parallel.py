@@ -61,7 +61,7 @@ def test_starts_come_from_the_regions_the_test_start_or_the_arena():
     assert env.start == [(p["start"]["x"], p["start"]["y"], p["start"]["heading"]) for p in spec["players"]]
     for seed in range(20):
         env.reset(seed=seed, options={"start": "regions"})
-        for (x, y, h), p in zip(env.start, spec["players"]):
+        for (x, y, _), p in zip(env.start, spec["players"], strict=True):
             r = p["training_region"]
             assert r["x"][0] <= x <= r["x"][1] and r["y"][0] <= y <= r["y"][1], (x, y, r)
     # Across the arena the invader starts far out: at least halfway from the territory's edge
