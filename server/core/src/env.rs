@@ -208,7 +208,8 @@ impl Env {
     }
 
     /// One step with one heading per learner (in its frame). Refuses, before anything moves, a
-    /// heading that is not a finite number. A game that is over does not move.
+    /// heading that is not a finite number. A game that is over does not move, and rewards
+    /// nothing.
     pub fn step(&mut self, actions: &[f64]) -> Result<StepResult, EnvError> {
         let learners = &self.config.learners;
         if actions.len() != learners.len() {
@@ -222,6 +223,14 @@ impl Env {
                 learner: k,
                 slot: learners[k],
                 value,
+            });
+        }
+        if let Some(outcome) = self.m.game().outcome() {
+            self.was_active.iter_mut().for_each(|a| *a = false);
+            let truncated = outcome == Outcome::Timeout;
+            return Ok(StepResult {
+                terminated: !truncated,
+                truncated,
             });
         }
         for (&slot, &a) in learners.iter().zip(actions) {

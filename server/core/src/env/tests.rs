@@ -119,6 +119,27 @@ fn a_heading_that_is_not_a_number_is_refused_and_nothing_moves() {
 }
 
 #[test]
+fn a_game_that_is_over_neither_moves_nor_rewards() {
+    let s = scenario("paper-two-guards");
+    let mut env = everyone_learns(&s, Observation::Inputs, SessionStart::Scenario);
+    let mut a = vec![0.0; 3];
+    let mut last = StepResult::default();
+    while env.ending().is_none() {
+        env.optimal_actions(&mut a);
+        last = env.step(&a).unwrap();
+    }
+    assert!(last.terminated && (0..3).any(|k| env.reward(k) != 0.0));
+    let (players, steps) = (env.game().players().to_vec(), env.game().steps());
+    let again = env.step(&a).unwrap();
+    assert_eq!(again, last);
+    assert_eq!(
+        (env.game().players(), env.game().steps()),
+        (&players[..], steps)
+    );
+    assert!((0..3).all(|k| env.reward(k) == 0.0));
+}
+
+#[test]
 fn bad_learners_are_named() {
     let s = scenario("paper-two-guards");
     let config = |learners| EnvConfig {
