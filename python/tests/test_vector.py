@@ -1,5 +1,6 @@
 """VecEnv: Gymnasium's vector conventions, autoreset, threads, the GIL."""
 
+import sys
 import threading
 import time
 
@@ -87,34 +88,38 @@ def test_optimal_actions_everywhere_give_optimal_play():
 
 
 def test_the_gil_is_released_while_the_games_step():
-    # A Python thread counts while the main thread steps a big batch. If a step held the GIL,
-    # the counter could not move during it; released, it moves about as fast as when idle.
-    env = te.VecEnv(40_000, learners="all")
+    # A Python thread notes the time every few hundred counts while the main thread steps a big
+    # batch (the guards plan in Rust: some 5 us a game). Python code runs only with the GIL, so
+    # a note dated inside a step proves the step released it. The GIL can change hands for a
+    # switch interval (5 ms) on either side of the call, so only notes well inside count.
+    env = te.VecEnv(20_000, learners="invader", guards="apollonius")
     env.reset(seed=0)
     actions = env.action_space.sample()
-    count, running = [0], [True]
+    notes, running = [], [True]
 
-    def counter():
+    def noter():
+        k = 0
         while running[0]:
-            count[0] += 1
+            k += 1
+            if k % 256 == 0:
+                notes.append(time.perf_counter())
 
-    t = threading.Thread(target=counter)
+    t = threading.Thread(target=noter)
     t.start()
-    moved, took = 0, 0.0
+    calls = []
     try:
-        for _ in range(10):
-            before, t0 = count[0], time.perf_counter()
+        for _ in range(6):
+            t0 = time.perf_counter()
             env.step(actions)
-            moved += count[0] - before
-            took += time.perf_counter() - t0
+            calls.append((t0, time.perf_counter()))
     finally:
         running[0] = False
         t.join()
-    assert took > 0.05, f"steps took {took:.3f} s: too little to tell"
-    # A thread that held the GIL through the call would let the counter move only in the few
-    # bytecodes around it: a handful of counts, not thousands.
-    assert moved > 10_000, f"the counter moved {moved} times in {took:.3f} s of stepping"
-
+    margin = 2 * sys.getswitchinterval() + 0.002
+    middles = [(a + margin, b - margin) for a, b in calls if b - a > 3 * margin]
+    assert len(middles) >= 3, f"steps of {[round(b - a, 4) for a, b in calls]} s: too short to tell"
+    noted = [sum(lo < n < hi for n in notes) for lo, hi in middles]
+    assert all(k > 0 for k in noted), f"notes inside each step's middle: {noted}"
 
 def test_bad_batches_are_refused_with_the_game_named():
     env = te.VecEnv(4)
