@@ -127,15 +127,40 @@ fn config_of(
         "payoff" => Rewards::Payoff,
         r => return Err(value_error(format!("rewards {r:?}: paper or payoff"))),
     };
-    let start: SessionStart = start
-        .parse()
-        .map_err(|_| value_error(format!("start {start:?}: scenario, regions or arena")))?;
     Ok(EnvConfig {
         learners,
         observation,
         rewards,
-        start,
+        start: start_of(start)?,
     })
+}
+
+fn start_of(start: &str) -> PyResult<SessionStart> {
+    start
+        .parse()
+        .map_err(|_| value_error(format!("start {start:?}: scenario, regions or arena")))
+}
+
+/// The scenario, controllers and setup of an environment, each checked.
+fn setup_of(
+    scenario: &str,
+    controllers: Vec<Option<(String, Option<String>)>>,
+    learners: Vec<usize>,
+    observation: &str,
+    rewards: &str,
+    start: &str,
+) -> PyResult<(Scenario, Vec<Controller>, EnvConfig)> {
+    let scenario = scenario_of(scenario)?;
+    let controllers = controllers_of(&scenario, controllers)?;
+    let config = config_of(learners, observation, rewards, start)?;
+    Ok((scenario, controllers, config))
+}
+
+/// `x, y, heading, active` of every slot of `env`'s game, flat.
+fn state_array<'py>(py: Python<'py>, env: &env::Env) -> Bound<'py, PyArray1<f64>> {
+    let mut out = vec![0.0; 4 * env.game().players().len()];
+    env.write_state(&mut out);
+    PyArray1::from_vec(py, out)
 }
 
 /// The index of an outcome in [`outcomes`], -1 for a game not over.
@@ -180,9 +205,8 @@ impl Env {
         start: &str,
         seed: u64,
     ) -> PyResult<Self> {
-        let scenario = scenario_of(scenario)?;
-        let controllers = controllers_of(&scenario, controllers)?;
-        let config = config_of(learners, observation, rewards, start)?;
+        let (scenario, controllers, config) =
+            setup_of(scenario, controllers, learners, observation, rewards, start)?;
         let env = env::Env::new(scenario, controllers, config, seed).map_err(value_error)?;
         Ok(Self { env })
     }
@@ -213,10 +237,7 @@ impl Env {
 
     /// Where the next games start: `scenario`, `regions` or `arena`.
     fn set_start(&mut self, start: &str) -> PyResult<()> {
-        let start: SessionStart = start
-            .parse()
-            .map_err(|_| value_error(format!("start {start:?}: scenario, regions or arena")))?;
-        self.env.set_start(start);
+        self.env.set_start(start_of(start)?);
         Ok(())
     }
 
@@ -227,9 +248,7 @@ impl Env {
         {
             let mut rw = out.readwrite();
             let buf = rw.as_slice_mut().expect("a new array is contiguous");
-            for (k, row) in buf.chunks_exact_mut(w.max(1)).enumerate() {
-                self.env.observe(k, row);
-            }
+            self.env.observe_all(w, buf);
         }
         out
     }
@@ -278,16 +297,7 @@ impl Env {
 
     /// `x, y, heading, active` of every slot, flat.
     fn state<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        let mut out = Vec::with_capacity(4 * self.env.game().players().len());
-        for p in self.env.game().players() {
-            out.extend([
-                p.pos.x,
-                p.pos.y,
-                p.heading,
-                if p.active { 1.0 } else { 0.0 },
-            ]);
-        }
-        PyArray1::from_vec(py, out)
+        state_array(py, &self.env)
     }
 
     /// This game's start: `(x, y, heading)` per slot.
@@ -394,9 +404,8 @@ impl VecCore {
         if threads == 0 {
             return Err(value_error("threads: at least one"));
         }
-        let scenario = scenario_of(scenario)?;
-        let controllers = controllers_of(&scenario, controllers)?;
-        let config = config_of(learners, observation, rewards, start)?;
+        let (scenario, controllers, config) =
+            setup_of(scenario, controllers, learners, observation, rewards, start)?;
         let batch = Batch::new(n, scenario, controllers, config, seed).map_err(value_error)?;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -409,6 +418,18 @@ impl VecCore {
     #[getter]
     fn width(&self) -> usize {
         self.batch.width()
+    }
+
+    /// The range of learner `k`'s observation in every game: `(low, high)`.
+    fn bounds<'py>(&self, py: Python<'py>, k: usize) -> PyResult<Bounds<'py>> {
+        if k >= self.batch.learners() {
+            return Err(value_error(format!(
+                "learner {k}: there are {}",
+                self.batch.learners()
+            )));
+        }
+        let (lo, hi) = self.batch.env(0).observation_bounds(k);
+        Ok((PyArray1::from_vec(py, lo), PyArray1::from_vec(py, hi)))
     }
 
     /// Resets every game (game i at the first draw of `seed + i`): observations `(n, L, W)`.
@@ -494,16 +515,7 @@ impl VecCore {
                 self.batch.len()
             )));
         }
-        let mut out = Vec::new();
-        for p in self.batch.env(i).game().players() {
-            out.extend([
-                p.pos.x,
-                p.pos.y,
-                p.heading,
-                if p.active { 1.0 } else { 0.0 },
-            ]);
-        }
-        Ok(PyArray1::from_vec(py, out))
+        Ok(state_array(py, self.batch.env(i)))
     }
 }
 

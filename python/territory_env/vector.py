@@ -79,9 +79,7 @@ class VecEnv(_GymVectorEnv):
         self.threads = threads
         l = len(self.learners)
         self._one = l == 1
-        # The bounds of one game's observation, from a lone game of the same setup.
-        lone = _core.Env(self._scenario, controllers, self.learners, observation, rewards, start, seed)
-        self.single_observation_space = padded_box(lone, l, one=self._one)
+        self.single_observation_space = padded_box(self._core, l, one=self._one)
         self.single_action_space = heading_box((l,))
         self.observation_space = batch_space(self.single_observation_space, n)
         self.action_space = batch_space(self.single_action_space, n)

@@ -304,16 +304,30 @@ impl Env {
                 let obs = g.observation(self.config.learners[k]);
                 out[..obs.len()].copy_from_slice(obs);
             }
-            Observation::State => {
-                for (chunk, p) in out.chunks_exact_mut(4).zip(g.players()) {
-                    chunk.copy_from_slice(&[
-                        p.pos.x,
-                        p.pos.y,
-                        p.heading,
-                        if p.active { 1.0 } else { 0.0 },
-                    ]);
-                }
+            Observation::State => self.write_state(out),
+        }
+    }
+
+    /// Every learner's observation into `out`, one row of `width` numbers each, zero-padded.
+    pub fn observe_all(&self, width: usize, out: &mut [f64]) {
+        out.iter_mut().for_each(|x| *x = 0.0);
+        for (k, row) in out.chunks_exact_mut(width.max(1)).enumerate() {
+            if k < self.learners().len() {
+                self.observe(k, row);
             }
+        }
+    }
+
+    /// The whole state into `out` (at least 4 numbers a slot): `x, y, heading, active` of every
+    /// slot in slot order.
+    pub fn write_state(&self, out: &mut [f64]) {
+        for (chunk, p) in out.chunks_exact_mut(4).zip(self.m.game().players()) {
+            chunk.copy_from_slice(&[
+                p.pos.x,
+                p.pos.y,
+                p.heading,
+                if p.active { 1.0 } else { 0.0 },
+            ]);
         }
     }
 
@@ -446,7 +460,7 @@ impl Batch {
             .enumerate()
             .for_each(|(i, (e, obs))| {
                 e.reset(seed.map(|s| s.wrapping_add(i as u64)));
-                write_observations(e, width, obs);
+                e.observe_all(width, obs);
             });
     }
 
@@ -502,7 +516,7 @@ impl Batch {
                         let obs = &mut obs[j * row..(j + 1) * row];
                         match e.ending() {
                             Some(end) => {
-                                write_observations(e, width, &mut fin[j * row..(j + 1) * row]);
+                                e.observe_all(width, &mut fin[j * row..(j + 1) * row]);
                                 pay[j] = end.payoff;
                                 outc[j] = Some(end.outcome);
                                 e.reset(None);
@@ -512,7 +526,7 @@ impl Batch {
                                 outc[j] = None;
                             }
                         }
-                        write_observations(e, width, obs);
+                        e.observe_all(width, obs);
                     }
                 },
             );
@@ -526,16 +540,6 @@ impl Batch {
             .par_iter_mut()
             .zip(out.par_chunks_mut(l))
             .for_each(|(e, o)| e.optimal_actions(o));
-    }
-}
-
-/// One game's observation rows, each `width` long, zero-padded.
-fn write_observations(e: &Env, width: usize, out: &mut [f64]) {
-    out.iter_mut().for_each(|x| *x = 0.0);
-    for (k, row) in out.chunks_exact_mut(width.max(1)).enumerate() {
-        if k < e.learners().len() {
-            e.observe(k, row);
-        }
     }
 }
 
