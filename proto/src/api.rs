@@ -476,6 +476,10 @@ pub struct JobInfo {
     /// policies it learned.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub owner_token: Option<String>,
+    /// Run by the server itself: its default guards' training, or a job the operator submitted
+    /// (or restarted) with its token. Only such a job's policies may become the default guards.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub by_server: bool,
 }
 
 /// One trial of a job, as a unit of work any node may claim.
@@ -781,6 +785,11 @@ pub struct Health {
     /// The sessions' storage writer: writes waiting, and refused because its queue was full.
     pub store_waiting: usize,
     pub store_refused: u64,
+    /// Bytes this node's live sessions hold, as counted at their admission (against
+    /// `limits.session_memory_bytes` in all, `limits.session_memory_per_address_bytes` an
+    /// address).
+    #[serde(default)]
+    pub session_memory_used_bytes: u64,
 }
 
 /// Rows stored, by kind.
@@ -864,6 +873,14 @@ pub struct Limits {
     /// Whether an operator token is configured (it may delete and cancel anything).
     #[serde(default)]
     pub operator_token: bool,
+    /// Jobs one address may have waiting, at most.
+    #[serde(default)]
+    pub job_queue_per_address: usize,
+    /// Bytes a node's live sessions may hold, in all and those of one address.
+    #[serde(default)]
+    pub session_memory_bytes: u64,
+    #[serde(default)]
+    pub session_memory_per_address_bytes: u64,
 }
 
 /// Where a stored policy came from.

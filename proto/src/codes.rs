@@ -52,6 +52,8 @@ codes! {
     JobFinal = "job_final",
     JobRunning = "job_running",
     QueueFull = "queue_full",
+    /// One address already has its share of the job queue waiting (HTTP 429).
+    QueueShare = "queue_share",
     TooManySessions = "too_many_sessions",
     StoreBusy = "store_busy",
     PolicyQuota = "policy_quota",
@@ -79,8 +81,14 @@ codes! {
     NotOwner = "not_owner",
     /// A `Host` this server does not answer for (HTTP 403; DNS rebinding).
     HostNotAllowed = "host_not_allowed",
+    /// A `Host` header that is not a host and port (HTTP 400).
+    BadHost = "bad_host",
     /// One address holds as many live sessions as it may (HTTP 429).
     TooManySessionsFromAddress = "too_many_sessions_from_address",
+    /// A session would take its address past its share of the sessions' memory (HTTP 429).
+    MemoryPerAddress = "memory_per_address",
+    /// The live sessions hold as much memory as the server gives them (HTTP 503).
+    MemoryFull = "memory_full",
     /// One address holds as many job event streams as it may (HTTP 429).
     TooManyEventStreams = "too_many_event_streams",
     /// An uploaded policy whose rule base is over the server's budget (HTTP 400).

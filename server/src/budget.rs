@@ -61,15 +61,27 @@ pub fn check_name(name: &str) -> Result<(), String> {
     Ok(())
 }
 
-/// A free text the server stores and shows (a label, an override): at most `max` characters
-/// and no control characters; the refusal names `field`.
+/// A free text the server stores and shows (a label, an override): at most `max` characters,
+/// no control characters and no format characters (Unicode's category Cf: the bidi controls
+/// such as U+202E, which make a page show text in another order than it is, and the zero-width
+/// characters, which make two texts that look alike differ); the refusal names `field`.
 pub fn check_text(field: &str, text: &str, max: usize) -> Result<(), String> {
+    use unicode_properties::{GeneralCategory, UnicodeGeneralCategory};
     let n = text.chars().count();
     if n > max {
         return Err(format!("{field}: {n} characters; at most {max}"));
     }
     if text.chars().any(char::is_control) {
         return Err(format!("{field}: control characters are not allowed"));
+    }
+    if let Some(c) = text
+        .chars()
+        .find(|c| c.general_category() == GeneralCategory::Format)
+    {
+        return Err(format!(
+            "{field}: format characters (bidi controls, zero-width characters) are not allowed: U+{:04X}",
+            c as u32
+        ));
     }
     Ok(())
 }
@@ -259,6 +271,36 @@ impl FreeSpace {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_shown_text_refuses_controls_and_format_characters() {
+        assert_eq!(
+            check_text("label", "Guards, try 3 (\u{e9}t\u{e9})", 200),
+            Ok(())
+        );
+        assert!(
+            check_text("label", "abc", 2)
+                .unwrap_err()
+                .contains("at most 2")
+        );
+        assert!(
+            check_text("label", "a\nb", 200)
+                .unwrap_err()
+                .contains("control")
+        );
+        for (c, code) in [
+            ('\u{202e}', "U+202E"),
+            ('\u{200b}', "U+200B"),
+            ('\u{2066}', "U+2066"),
+            ('\u{feff}', "U+FEFF"),
+        ] {
+            let e = check_text("label", &format!("ok{c}gnp.exe"), 200).unwrap_err();
+            assert!(
+                e.starts_with("label: format characters") && e.ends_with(code),
+                "{e}"
+            );
+        }
+    }
 
     #[test]
     fn a_bucket_gives_its_burst_then_one_token_per_period_and_says_how_long_to_wait() {

@@ -11,6 +11,7 @@ mod fuzz_tests;
 pub mod budget;
 pub mod cli;
 pub mod cluster;
+pub mod host;
 pub mod http;
 pub mod ids;
 pub mod jobs;

@@ -106,6 +106,9 @@ impl ServerConfig {
             max_label_chars: j.max_label_chars,
             max_overrides: j.max_overrides,
             operator_token: h.admin_token_hash.is_some(),
+            job_queue_per_address: j.queue_per_address,
+            session_memory_bytes: s.memory.total,
+            session_memory_per_address_bytes: s.memory.per_address,
         }
     }
 }

@@ -2,8 +2,8 @@
 //! `slots`, or per role), the policies they name loaded from storage, each converted by the
 //! core's one conversion ([`SlotSetup::from_proto`]), which checks it against its slot.
 
-use proto::Role;
 use proto::api::Controller;
+use proto::{PlayerPolicy, Role};
 
 use crate::game::Scenario;
 use crate::storage::{StorageError, Store};
@@ -69,24 +69,31 @@ pub async fn setups(
         });
     }
     let mut out = Vec::with_capacity(n);
+    // Each policy read once, however many slots play it: thirteen slots of one 100,000-rule
+    // policy are one read and one parse of its 3.6 MB, not thirteen.
+    let mut read: std::collections::HashMap<&str, PlayerPolicy> = Default::default();
     for (slot, c) in controllers.iter().enumerate() {
         if !allow_human && *c == Controller::Human {
             return Err(SlotsError::Human(slot));
         }
         let body = match c.policy() {
-            Some(id) => Some(
-                storage
-                    .policy(id)
-                    .await?
-                    .ok_or_else(|| SlotsError::UnknownPolicy {
-                        slot,
-                        id: id.to_owned(),
-                    })?
-                    .1,
-            ),
+            Some(id) => {
+                if !read.contains_key(id) {
+                    let (_, body) =
+                        storage
+                            .policy(id)
+                            .await?
+                            .ok_or_else(|| SlotsError::UnknownPolicy {
+                                slot,
+                                id: id.to_owned(),
+                            })?;
+                    read.insert(id, body);
+                }
+                read.get(id)
+            }
             None => None,
         };
-        out.push(SlotSetup::from_proto(scenario, slot, c, body.as_ref())?);
+        out.push(SlotSetup::from_proto(scenario, slot, c, body)?);
     }
     Ok(out)
 }

@@ -109,6 +109,8 @@ impl TestServer {
         // Every test client comes from 127.0.0.1, as many clients: the per-address budgets
         // are each tested on their own (tests/budgets.rs, tests/ownership.rs).
         cfg.sessions.max_sessions_per_address = usize::MAX;
+        cfg.sessions.memory.per_address = u64::MAX;
+        cfg.jobs.queue_per_address = usize::MAX;
         cfg.sessions.machine_steps_per_second = u64::MAX;
         cfg.sessions.machine_steps_per_second_per_address = u64::MAX;
         // Machine sessions at the normal priority: at the lowest, the machine-only games of a
@@ -432,6 +434,7 @@ pub fn job_row(id: &str, trials: usize, epochs: usize) -> territory::storage::Jo
             policies: vec![],
             trial_states: vec![],
             owner_token: None,
+            by_server: false,
         },
         request: CreateJob {
             scenario: ScenarioRef::Name("paper-two-guards".into()),
@@ -446,5 +449,6 @@ pub fn job_row(id: &str, trials: usize, epochs: usize) -> territory::storage::Jo
             plan: Default::default(),
         },
         scenario: territory::game::builtin("paper-two-guards").expect("a built-in scenario"),
+        address: None,
     }
 }

@@ -94,9 +94,14 @@ async fn next_ended(ws: &mut Ws) -> Value {
     }
 }
 
-async fn rematch(s: &TestServer, id: &str) -> reqwest::Response {
-    s.post(&format!("/api/sessions/{id}/rematch"), json!({}))
-        .await
+async fn rematch(s: &TestServer, created: &SessionCreated) -> reqwest::Response {
+    let id = &created.session.id;
+    s.post_as(
+        &format!("/api/sessions/{id}/rematch"),
+        json!({}),
+        &created.owner_token,
+    )
+    .await
 }
 
 async fn fast_bot_session(s: &TestServer) -> SessionCreated {
@@ -339,7 +344,7 @@ async fn machine_only_sessions_store_a_bounded_number_of_games_a_minute() {
     for g in 1..=5 {
         ended(&s, &id, g).await;
         if g < 5 {
-            assert_eq!(rematch(&s, &id).await.status(), 200);
+            assert_eq!(rematch(&s, &created).await.status(), 200);
         }
     }
     while endings.len() < 5 {
@@ -374,13 +379,14 @@ async fn rematches_are_rate_limited_with_retry_after() {
         c.sessions.rematch_burst = 2.0;
     })
     .await;
-    let id = fast_bot_session(&s).await.session.id;
+    let created = fast_bot_session(&s).await;
+    let id = created.session.id.clone();
     for g in 1..=2 {
         ended(&s, &id, g).await;
-        assert_eq!(rematch(&s, &id).await.status(), 200);
+        assert_eq!(rematch(&s, &created).await.status(), 200);
     }
     ended(&s, &id, 3).await;
-    let (status, e, retry) = error_of(rematch(&s, &id).await).await;
+    let (status, e, retry) = error_of(rematch(&s, &created).await).await;
     assert_eq!((status, e.code.as_str()), (429, "rematch_rate"));
     let retry: u64 = retry.expect("Retry-After").parse().unwrap();
     assert!((1..=10).contains(&retry), "Retry-After {retry}");
@@ -396,11 +402,12 @@ async fn old_games_are_pruned_in_the_background() {
         c.sessions.rematch_burst = 100.0;
     })
     .await;
-    let id = fast_bot_session(&s).await.session.id;
+    let created = fast_bot_session(&s).await;
+    let id = created.session.id.clone();
     for g in 1..=5 {
         ended(&s, &id, g).await;
         if g < 5 {
-            assert_eq!(rematch(&s, &id).await.status(), 200);
+            assert_eq!(rematch(&s, &created).await.status(), 200);
         }
     }
     let deadline = Instant::now() + Duration::from_secs(5);
@@ -516,6 +523,102 @@ async fn writes_are_refused_with_507_while_the_data_directory_is_low_on_space() 
         .unwrap();
     assert_eq!(h.stored.games + h.stored.jobs + h.stored.policies, 0);
     assert!(h.free_bytes < h.limits.min_free_bytes);
+    s.stop().await;
+}
+
+// ---- Memory ----
+
+/// The paper's game with 10 offset sets: the invader's rule base is the 100,000 rules the server
+/// allows, 1.6 MB of actor and critic.
+fn big_invader() -> Value {
+    let mut spec: Value =
+        serde_json::to_value(territory::game::builtin("paper-two-guards").unwrap()).unwrap();
+    spec["facl"]["offset_sets"] = json!(10);
+    spec
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sessions_are_admitted_by_the_bytes_they_hold_per_address_and_in_all() {
+    let dir = tempfile::tempdir().unwrap();
+    const MIB: u64 = 1 << 20;
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.sessions.memory.per_address = 8 * MIB;
+        c.sessions.memory.total = 11 * MIB;
+    })
+    .await;
+    // A person's slot nobody joins, an optimal guard and a learning invader of 100,000 rules:
+    // 2.3 MiB (its rule base, the bound on its recording, the rest).
+    let body = json!({"scenario": big_invader(), "slots": [
+        {"kind": "human"}, {"kind": "apollonius"}, {"kind": "facl"}]});
+    let create = |c: &reqwest::Client| c.post(s.url("/api/sessions")).json(&body).send();
+    let (a, b) = (client_from([127, 0, 0, 2]), client_from([127, 0, 0, 3]));
+    let mut mine = Vec::new();
+    for _ in 0..3 {
+        let r = create(&a).await.unwrap();
+        assert_eq!(r.status(), 201);
+        mine.push(r.json::<SessionCreated>().await.unwrap());
+    }
+    let (status, e, retry) = error_of(create(&a).await.unwrap()).await;
+    assert_eq!(
+        (status, e.code.as_str()),
+        (429, "memory_per_address"),
+        "{}",
+        e.message
+    );
+    // 100,000 rules of 16 bytes (1.53 MiB), the bound on a 3-player recording (0.69 MiB) and
+    // the base: 2.3 MiB.
+    assert!(
+        e.message.contains("needs 2.3 MiB")
+            && e.message.contains("127.0.0.2 already holds ")
+            && e.message.contains(" of its 8.0 MiB share"),
+        "{}",
+        e.message
+    );
+    assert!(retry.is_some());
+    // Another address is admitted while the node has room; then the node is full for it.
+    assert_eq!(create(&b).await.unwrap().status(), 201);
+    let (status, e, retry) = error_of(create(&b).await.unwrap()).await;
+    assert_eq!(
+        (status, e.code.as_str()),
+        (503, "memory_full"),
+        "{}",
+        e.message
+    );
+    // Four sessions hold 9.1 MiB: a fifth would take the node past its 11.
+    assert!(
+        e.message.contains(" of the server's 11.0 MiB"),
+        "{}",
+        e.message
+    );
+    assert!(retry.is_some());
+    let h: Health = reqwest::get(s.url("/health"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(
+        (
+            h.limits.session_memory_bytes,
+            h.limits.session_memory_per_address_bytes
+        ),
+        (11 * MIB, 8 * MIB)
+    );
+    let used = h.session_memory_used_bytes;
+    assert!(
+        (4 * 2 * MIB..=4 * 3 * MIB).contains(&used),
+        "four sessions of about 2.4 MiB: {used}"
+    );
+    // Ending a session frees its bytes for its address.
+    let gone = &mine[0];
+    let r = s
+        .delete_as(
+            &format!("/api/sessions/{}", gone.session.id),
+            &gone.owner_token,
+        )
+        .await;
+    assert_eq!(r.status(), 204);
+    assert_eq!(create(&a).await.unwrap().status(), 201);
     s.stop().await;
 }
 
@@ -1179,6 +1282,18 @@ async fn labels_overrides_and_names_are_bounded() {
             "label",
         ),
         (
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 1, "label": "gnp\u{202e}exe"}),
+            "label: format characters",
+        ),
+        (
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 1, "label": "de\u{200b}fault guards"}),
+            "label: format characters",
+        ),
+        (
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 1, "overrides": ["facl.frame=\u{2066}territory"]}),
+            "overrides[0]: format characters",
+        ),
+        (
             json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 1, "overrides": many}),
             "overrides",
         ),
@@ -1205,6 +1320,56 @@ async fn labels_overrides_and_names_are_bounded() {
     .await;
     assert_eq!((status, e.code.as_str()), (400, "invalid_scenario"));
     assert!(e.message.contains("name"), "{}", e.message);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_address_holds_at_most_its_share_of_the_job_queue() {
+    let dir = tempfile::tempdir().unwrap();
+    // No trial runs here, so every job stays queued; the queue holds 16, an address 4.
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.jobs.threads = 0;
+        c.jobs.queue = 16;
+        c.jobs.queue_per_address = 4;
+    })
+    .await;
+    let (hog, other) = (client_from([127, 0, 0, 2]), client_from([127, 0, 0, 3]));
+    let job = json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 1});
+    let post = |c: &reqwest::Client| c.post(s.url("/api/jobs")).json(&job).send();
+    for _ in 0..4 {
+        assert_eq!(post(&hog).await.unwrap().status(), 201);
+    }
+    let (status, e, retry) = error_of(post(&hog).await.unwrap()).await;
+    assert_eq!(
+        (status, e.code.as_str()),
+        (429, "queue_share"),
+        "{}",
+        e.message
+    );
+    assert!(e.message.contains("4 jobs waiting"), "{}", e.message);
+    assert!(retry.is_some());
+    // Another client still queues, up to its own share.
+    for _ in 0..4 {
+        assert_eq!(post(&other).await.unwrap().status(), 201);
+    }
+    assert_eq!(error_of(post(&other).await.unwrap()).await.0, 429);
+    // Many at once from one address: the count and the insert are one transaction, so no
+    // burst gets past the share.
+    let third = client_from([127, 0, 0, 4]);
+    let burst: Vec<_> = (0..12).map(|_| post(&third)).collect();
+    let admitted = futures_util::future::join_all(burst)
+        .await
+        .into_iter()
+        .filter(|r| r.as_ref().unwrap().status() == 201)
+        .count();
+    assert_eq!(admitted, 4);
+    let h: Health = reqwest::get(s.url("/health"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(h.stored.jobs, 12);
     s.stop().await;
 }
 
@@ -1613,5 +1778,37 @@ async fn a_foreign_host_is_refused_for_rest_and_websocket_alike() {
         .await;
         assert!(text.starts_with("HTTP/1.1 200"), "{host}: {text}");
     }
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_host_that_is_no_host_and_port_is_400_even_where_any_host_is_answered() {
+    let dir = tempfile::tempdir().unwrap();
+    // No allow-list: every well-formed Host is answered.
+    let s = TestServer::start_with(dir.path(), |c| c.http.allowed_hosts = None).await;
+    for (host, says) in [
+        ("[::1", "close with ']'"),
+        ("localhost:99999", "not a port"),
+        ("a b", "not a host name"),
+    ] {
+        let (text, _) = raw(
+            s.addr,
+            format!("GET /health HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n").as_bytes(),
+            Duration::from_secs(2),
+        )
+        .await;
+        assert!(text.starts_with("HTTP/1.1 400"), "{host}: {text}");
+        assert!(
+            text.contains("bad_host") && text.contains(says),
+            "{host}: {text}"
+        );
+    }
+    let (text, _) = raw(
+        s.addr,
+        b"GET /health HTTP/1.1\r\nHost: games.example.org:8443\r\nConnection: close\r\n\r\n",
+        Duration::from_secs(2),
+    )
+    .await;
+    assert!(text.starts_with("HTTP/1.1 200"), "{text}");
     s.stop().await;
 }

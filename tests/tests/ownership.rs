@@ -126,6 +126,13 @@ async fn another_client_cannot_delete_a_live_game_or_save_its_policy() {
         &mine.owner_token,
     )
     .await;
+    refused_three_ways(
+        &s,
+        reqwest::Method::POST,
+        &format!("/api/sessions/{id}/rematch"),
+        &mine.owner_token,
+    )
+    .await;
     // A slot's token is not the owner's.
     assert_not_owner(
         s.delete_as(&format!("/api/sessions/{id}"), &game.tokens[0].token)
@@ -133,6 +140,33 @@ async fn another_client_cannot_delete_a_live_game_or_save_its_policy() {
         "a slot token",
     )
     .await;
+    // A rematch is a player's to ask for too, with its slot's current token (the welcome's),
+    // never with one already used; this game is not over, so an allowed ask is 409.
+    let welcome = loop {
+        match tokio::time::timeout(Duration::from_secs(5), player.next()).await {
+            Ok(Some(Ok(Message::Text(t)))) if t.as_str().contains("\"type\":\"welcome\"") => {
+                break serde_json::from_str::<Value>(t.as_str()).unwrap();
+            }
+            Ok(Some(Ok(_))) => {}
+            other => panic!("no welcome: {other:?}"),
+        }
+    };
+    let current = welcome["reconnect"].as_str().unwrap();
+    let rematch = format!("/api/sessions/{id}/rematch");
+    assert_not_owner(
+        s.post_as(&rematch, json!({}), &game.tokens[0].token).await,
+        "a used slot token",
+    )
+    .await;
+    for token in [current, game.owner_token.as_str()] {
+        let (status, e) = refusal(s.post_as(&rematch, json!({}), token).await).await;
+        assert_eq!(
+            (status, e.code.as_str()),
+            (409, "not_ended"),
+            "{}",
+            e.message
+        );
+    }
     // The player's game went on through all of it: states keep coming.
     let deadline = Instant::now() + Duration::from_secs(2);
     let mut states = 0;
@@ -366,6 +400,38 @@ async fn the_default_guards_survive_hostile_clients_and_come_back_by_themselves(
     }
     let now: DefaultGuards = get(&s, "/api/policies/default").await;
     assert_eq!(now.policies, defaults.policies, "nothing changed");
+    // A hostile client uploads copies of the default pair whose origin claims the bootstrap
+    // job's id, a trial of its own and a payoff no pair reaches, and queues a job of its own
+    // labelled as the default guards' training. Neither may ever become the default guards.
+    let mut players = Vec::new();
+    for id in &defaults.policies {
+        let f: Value = get(&s, &format!("/api/policies/{id}")).await;
+        players.push(f["players"][0].clone());
+    }
+    let forged = json!({
+        "format": "territory-policy", "version": 1, "scenario": "paper-two-guards",
+        "origin": {"job": job, "trial": 9, "seed": 2017, "epochs": 2000, "final_payoff": 1e9},
+        "players": players,
+    });
+    let r = s.post("/api/policies", forged).await;
+    assert_eq!(r.status(), 201);
+    let forged: Vec<String> = r.json::<Value>().await.unwrap()["policies"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["id"].as_str().unwrap().to_owned())
+        .collect();
+    let r = s
+        .post(
+            "/api/jobs",
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 1, "seed": 5,
+                   "label": "default guards"}),
+        )
+        .await;
+    assert_eq!(r.status(), 201);
+    let theirs: JobInfo = r.json().await.unwrap();
+    assert!(!theirs.by_server, "a client's job is not the server's");
+    territory_tests::wait_for_job(&s.url(""), &theirs.id, 60, |j| j.status.is_final()).await;
     // The operator deletes a default guard: the default pair goes with it at once (no session is
     // made from a guard that is gone), and another complete pair of the same job replaces it.
     let gone = defaults.policies[0].clone();
@@ -378,6 +444,10 @@ async fn the_default_guards_survive_hostile_clients_and_come_back_by_themselves(
         next.job.as_deref(),
         Some(job.as_str()),
         "a pair of the same job"
+    );
+    assert!(
+        next.policies.iter().all(|p| !forged.contains(p)),
+        "an upload claiming the job became a default guard: {next:?}"
     );
     for id in &next.policies {
         assert_eq!(
@@ -393,7 +463,7 @@ async fn the_default_guards_survive_hostile_clients_and_come_back_by_themselves(
     let mut deleted = vec![gone];
     for p in all
         .iter()
-        .filter(|p| p.job.as_deref() == Some(job.as_str()))
+        .filter(|p| p.job.as_deref() == Some(job.as_str()) && !forged.contains(&p.id))
     {
         let _ = s
             .delete_as(&format!("/api/policies/{}", p.id), OPERATOR)
@@ -417,6 +487,7 @@ async fn the_default_guards_survive_hostile_clients_and_come_back_by_themselves(
     let third = bootstrap_job_after(&s, &retrained, 30).await;
     let back = wait_for_defaults(&s, &deleted, 120).await;
     assert_eq!(back.job.as_deref(), Some(third.as_str()));
+    assert!(back.policies.iter().all(|p| !forged.contains(p)));
     s.stop().await;
 }
 
@@ -447,7 +518,7 @@ async fn bootstrap_job_after(s: &TestServer, after: &str, secs: u64) -> String {
         let jobs: Vec<JobInfo> = get(s, "/api/jobs").await;
         let newest = jobs
             .iter()
-            .find(|j| j.label.as_deref() == Some("default guards"));
+            .find(|j| j.by_server && j.label.as_deref() == Some("default guards"));
         if let Some(j) = newest.filter(|j| j.id != after) {
             return j.id.clone();
         }

@@ -112,7 +112,11 @@ async fn two_games(s: &TestServer, start: Value) -> (SessionInfo, Vec<Vec<Pose>>
         if game == 0 {
             wait_ended(s, &id).await;
             let r = s
-                .post(&format!("/api/sessions/{id}/rematch"), json!({}))
+                .post_as(
+                    &format!("/api/sessions/{id}/rematch"),
+                    json!({}),
+                    &created.owner_token,
+                )
                 .await;
             assert_eq!(r.status(), 200);
             let status = loop {

@@ -58,7 +58,7 @@ async fn eight_claimers_take_each_trial_once_and_the_assembly_waits_for_all() {
     for (store, _dir) in engines("claims").await {
         let engine = store.engine();
         store
-            .put_job(&territory_tests::job_row("j-1", 6, 2))
+            .put_job(&territory_tests::job_row("j-1", 6, 2), None)
             .await
             .unwrap();
         // Eight claimers at once: six trials, each claimed by exactly one.
@@ -140,7 +140,7 @@ async fn an_expired_lease_is_claimed_again_and_the_old_holder_is_fenced_off() {
     for (store, _dir) in engines("fence").await {
         let engine = store.engine();
         store
-            .put_job(&territory_tests::job_row("j-2", 1, 2))
+            .put_job(&territory_tests::job_row("j-2", 1, 2), None)
             .await
             .unwrap();
         let short = Duration::from_millis(150);
@@ -178,7 +178,7 @@ async fn a_trial_whose_node_dies_three_times_fails_its_job_with_the_reason() {
     for (store, _dir) in engines("attempts").await {
         let engine = store.engine();
         store
-            .put_job(&territory_tests::job_row("j-3", 2, 2))
+            .put_job(&territory_tests::job_row("j-3", 2, 2), None)
             .await
             .unwrap();
         let short = Duration::from_millis(50);
@@ -216,7 +216,7 @@ async fn cancel_reaches_running_trials_through_their_renewal() {
         let engine = store.engine();
         // A queued job is cancelled at once.
         store
-            .put_job(&territory_tests::job_row("j-q", 2, 2))
+            .put_job(&territory_tests::job_row("j-q", 2, 2), None)
             .await
             .unwrap();
         let j = store.cancel_job("j-q").await.unwrap().unwrap();
@@ -228,7 +228,7 @@ async fn cancel_reaches_running_trials_through_their_renewal() {
         assert!(store.cancel_job("j-none").await.unwrap().is_none());
         // A running one: its holder hears it when it renews, stops, and the job is cancelled.
         store
-            .put_job(&territory_tests::job_row("j-r", 2, 2))
+            .put_job(&territory_tests::job_row("j-r", 2, 2), None)
             .await
             .unwrap();
         let c = store.claim("a", LEASE).await.unwrap().unwrap();
@@ -250,7 +250,7 @@ async fn a_released_trial_goes_back_uncounted_and_a_restarted_node_frees_its_lea
     for (store, _dir) in engines("release").await {
         let engine = store.engine();
         store
-            .put_job(&territory_tests::job_row("j-4", 2, 2))
+            .put_job(&territory_tests::job_row("j-4", 2, 2), None)
             .await
             .unwrap();
         let c = store.claim("a", LEASE).await.unwrap().unwrap();
@@ -420,7 +420,7 @@ async fn a_cancel_while_the_last_trial_finishes_ends_the_job() {
     for (store, _dir) in engines("cancel-finish").await {
         let engine = store.engine();
         store
-            .put_job(&territory_tests::job_row("j-c", 1, 2))
+            .put_job(&territory_tests::job_row("j-c", 1, 2), None)
             .await
             .unwrap();
         let c = store.claim("a", LEASE).await.unwrap().unwrap();
@@ -441,11 +441,11 @@ async fn totals_count_the_jobs_and_trials_waiting_for_a_claim() {
         let engine = store.engine();
         let waiting = |t: territory::storage::Totals| (t.queued_jobs, t.queued_trials);
         store
-            .put_job(&territory_tests::job_row("j-t", 3, 2))
+            .put_job(&territory_tests::job_row("j-t", 3, 2), None)
             .await
             .unwrap();
         store
-            .put_job(&territory_tests::job_row("j-u", 1, 2))
+            .put_job(&territory_tests::job_row("j-u", 1, 2), None)
             .await
             .unwrap();
         assert_eq!(waiting(store.totals().await.unwrap()), (2, 4), "{engine}");
@@ -483,20 +483,77 @@ async fn totals_count_the_jobs_and_trials_waiting_for_a_claim() {
 /// returned, so a read that waited for the writer would never return (the timeout only turns
 /// that hang into a failure), and the write is checked unfinished while the hold is held.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_queue_admits_each_address_its_share_however_many_ask_at_once() {
+    use territory::storage::{QueueLimits, QueueOver, StorageError};
+    let limits = QueueLimits {
+        total: 6,
+        per_address: 4,
+    };
+    for (store, _dir) in engines("queue").await {
+        let engine = store.engine();
+        let row = |id: String, address: Option<&str>| {
+            let mut r = territory_tests::job_row(&id, 1, 1);
+            r.address = address.map(str::to_owned);
+            r
+        };
+        // Twelve jobs of one address asked for at once: its four, and no more.
+        let burst = (0..12).map(|k| {
+            let store = store.clone();
+            let r = row(format!("j-a{k}"), Some("127.0.0.2"));
+            async move { store.put_job(&r, Some(limits)).await }
+        });
+        let results = futures_util::future::join_all(burst).await;
+        let stored = results.iter().filter(|r| r.is_ok()).count();
+        assert_eq!(stored, 4, "{engine}: {results:?}");
+        for r in results.iter().filter_map(|r| r.as_ref().err()) {
+            assert!(
+                matches!(r, StorageError::Queue(QueueOver::Share(4))),
+                "{engine}: {r}"
+            );
+        }
+        // Another address queues up to the total; then everyone is refused, the server too.
+        for k in 0..2 {
+            store
+                .put_job(&row(format!("j-b{k}"), Some("127.0.0.3")), Some(limits))
+                .await
+                .unwrap();
+        }
+        for address in [Some("127.0.0.3"), None] {
+            let e = store
+                .put_job(&row(format!("j-c{address:?}"), address), Some(limits))
+                .await
+                .unwrap_err();
+            assert!(
+                matches!(e, StorageError::Queue(QueueOver::Full(6))),
+                "{engine}: {e}"
+            );
+        }
+        // Who queued it is kept with the job.
+        let kept = store.job("j-b0").await.unwrap().unwrap();
+        assert_eq!(kept.address.as_deref(), Some("127.0.0.3"), "{engine}");
+        assert_eq!(store.totals().await.unwrap().queued_jobs, 6, "{engine}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sqlite_answers_reads_while_its_writer_is_busy() {
     let dir = tempfile::tempdir().unwrap();
     let store = territory::storage::SqliteStore::open(dir.path())
         .await
         .unwrap();
     store
-        .put_job(&territory_tests::job_row("j-1", 2, 2))
+        .put_job(&territory_tests::job_row("j-1", 2, 2), None)
         .await
         .unwrap();
     store.put_policies(&[policy("j-1", 0)]).await.unwrap();
     let hold = store.hold_writer().await.unwrap();
     let write = tokio::spawn({
         let store = store.clone();
-        async move { store.put_job(&territory_tests::job_row("j-2", 1, 2)).await }
+        async move {
+            store
+                .put_job(&territory_tests::job_row("j-2", 1, 2), None)
+                .await
+        }
     });
     let reads = async {
         let job = store.job("j-1").await.unwrap();

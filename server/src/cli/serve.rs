@@ -55,6 +55,10 @@ pub struct ServeArgs {
     /// Training jobs waiting to run, at most (more are refused with 429).
     #[arg(long, env = "TERRITORY_JOB_QUEUE", default_value_t = 16)]
     pub job_queue: usize,
+    /// Of those, queued by one client address, at most (more are refused with 429
+    /// `queue_share` while other clients still queue).
+    #[arg(long, env = "TERRITORY_JOB_QUEUE_PER_ADDRESS", default_value_t = 4)]
+    pub job_queue_per_address: usize,
     /// Trials this node runs at once, one thread each (default: all cores but one, at least
     /// one; 0: this node runs none, leaving them to workers).
     #[arg(long, env = "TERRITORY_JOB_THREADS")]
@@ -172,6 +176,18 @@ pub struct ServeArgs {
     /// Live sessions one address may hold.
     #[arg(long, env = "TERRITORY_MAX_SESSIONS_PER_ADDRESS", default_value_t = 64)]
     pub max_sessions_per_address: usize,
+    /// MiB of memory this node's live sessions may hold (each counted at its admission by its
+    /// rule bases and recording; default: a quarter of the machine's memory, or of its
+    /// container's limit).
+    #[arg(long, env = "TERRITORY_SESSION_MEMORY_MB")]
+    pub session_memory_mb: Option<u64>,
+    /// MiB of that one client address's sessions may hold.
+    #[arg(
+        long,
+        env = "TERRITORY_SESSION_MEMORY_PER_ADDRESS_MB",
+        default_value_t = 256
+    )]
+    pub session_memory_per_address_mb: u64,
     /// Player-steps a second that sessions faster than real time (machines only) may take in
     /// all; past it they are slowed. Sessions with a person are never slowed.
     #[arg(long, env = "TERRITORY_MACHINE_STEPS", default_value_t = 400_000)]
@@ -256,6 +272,12 @@ impl ServeArgs {
         cfg.sessions.idle_timeout = Duration::from_secs(self.session_idle);
         cfg.sessions.reclaim = Duration::from_secs(self.reclaim_secs);
         cfg.jobs.queue = self.job_queue;
+        cfg.jobs.queue_per_address = self.job_queue_per_address;
+        if let Some(mb) = self.session_memory_mb {
+            cfg.sessions.memory.total = mb.saturating_mul(1 << 20);
+        }
+        cfg.sessions.memory.per_address =
+            self.session_memory_per_address_mb.saturating_mul(1 << 20);
         if let Some(t) = self.job_threads {
             cfg.jobs.threads = t;
         }

@@ -83,6 +83,7 @@ pub async fn health(State(s): State<AppState>) -> Result<Json<Health>, ApiError>
         limits: (*s.limits).clone(),
         store_waiting: s.sessions.writer().waiting(),
         store_refused: s.sessions.writer().refused(),
+        session_memory_used_bytes: s.sessions.memory_used(),
     }))
 }
 
@@ -117,6 +118,14 @@ fn authorize(
         bearer.0.as_deref(),
         s.cfg.admin_token_hash.as_deref(),
     )?)
+}
+
+/// Whether the bearer is the operator (`--admin-token`): a job it submits is the server's own.
+fn is_operator(s: &AppState, bearer: &Bearer) -> bool {
+    let (Some(token), Some(op)) = (bearer.0.as_deref(), s.cfg.admin_token_hash.as_deref()) else {
+        return false;
+    };
+    crate::ids::secrets_equal(&crate::owner::hash(token), op)
 }
 
 /// The owner of a stored policy: its own (an upload, a saved slot), else its job's.
@@ -284,15 +293,28 @@ pub async fn delete_session(
     Ok(StatusCode::NO_CONTENT)
 }
 
-/// Starts an ended game again from the test starts.
+/// Starts an ended game again from the test starts: the session's owner token, or a player's
+/// current slot token, as `Authorization: Bearer`.
 #[utoipa::path(post, path = "/api/sessions/{id}/rematch", tag = "sessions", params(("id" = String, Path)),
-    responses((status = 200, body = SessionInfo), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody), (status = 410, body = proto::api::ErrorBody, description = "the session was lost with its node"), (status = 421, body = proto::api::ErrorBody, description = "`wrong_node`: another node owns it (`owner_url`)"),
+    security(("owner_token" = [])),
+    responses((status = 200, body = SessionInfo), (status = 403, body = proto::api::ErrorBody, description = "`not_owner`"), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody), (status = 410, body = proto::api::ErrorBody, description = "the session was lost with its node"), (status = 421, body = proto::api::ErrorBody, description = "`wrong_node`: another node owns it (`owner_url`)"),
               (status = 429, body = proto::api::ErrorBody, description = "`rematch_rate`, with Retry-After")))]
 pub async fn rematch(
     State(s): State<AppState>,
+    bearer: Bearer,
     Path(id): Path<String>,
 ) -> Result<Json<SessionInfo>, ApiError> {
     let h = local_session(&s, &id).await?;
+    // A player may ask over REST what it may ask over its socket: its slot's current token
+    // (the one its last welcome carried) is as good as the owner's.
+    if !bearer.0.as_deref().is_some_and(|t| h.is_player_token(t)) {
+        authorize(
+            &s,
+            &format!("a rematch of session {id} (a player's current slot token will also do)"),
+            Some(&h.owner),
+            &bearer,
+        )?;
+    }
     h.rematch().await?;
     Ok(Json(h.info()))
 }
@@ -401,14 +423,17 @@ pub async fn list_jobs(
 #[utoipa::path(post, path = "/api/jobs", tag = "jobs", request_body = CreateJob,
     responses((status = 201, body = JobInfo), (status = 400, body = proto::api::ErrorBody), (status = 404, body = proto::api::ErrorBody, description = "an unknown scenario or policy"),
               (status = 422, body = proto::api::ErrorBody),
-              (status = 429, body = proto::api::ErrorBody, description = "`queue_full`, `policy_quota` or `rate_limited`, with Retry-After"),
+              (status = 429, body = proto::api::ErrorBody, description = "`queue_full`, `queue_share`, `policy_quota` or `rate_limited`, with Retry-After"),
               (status = 507, body = proto::api::ErrorBody, description = "`insufficient_storage`, with Retry-After")))]
 pub async fn create_job(
     State(s): State<AppState>,
     ClientIp(ip): ClientIp,
+    bearer: Bearer,
     ApiJson(req): ApiJson<CreateJob>,
 ) -> Result<(StatusCode, Json<JobInfo>), ApiError> {
-    let row = s.jobs.prepare(&req).await?;
+    let mut row = s.jobs.prepare(&req).await?;
+    row.info.by_server = is_operator(&s, &bearer);
+    row.address = Some(ip.to_string());
     take_policy_quota(&s, ip, crate::jobs::Jobs::policies_stored(&row))?;
     let (token, owner) = crate::owner::new_token();
     let mut info = s.jobs.enqueue(row, Some(&owner)).await?;
@@ -470,7 +495,7 @@ async fn authorize_job(
 #[utoipa::path(post, path = "/api/jobs/{id}/restart", tag = "jobs", params(("id" = String, Path)),
     security(("owner_token" = [])),
     responses((status = 201, body = JobInfo), (status = 403, body = proto::api::ErrorBody, description = "`not_owner`"), (status = 404, body = proto::api::ErrorBody), (status = 409, body = proto::api::ErrorBody),
-              (status = 429, body = proto::api::ErrorBody, description = "`queue_full` or `policy_quota`, with Retry-After")))]
+              (status = 429, body = proto::api::ErrorBody, description = "`queue_full`, `queue_share` or `policy_quota`, with Retry-After")))]
 pub async fn restart_job(
     State(s): State<AppState>,
     ClientIp(ip): ClientIp,
@@ -490,7 +515,9 @@ pub async fn restart_job(
             format!("job {id} is {}", row.info.status.as_str()),
         ));
     }
-    let next = s.jobs.prepare(&row.request).await?;
+    let mut next = s.jobs.prepare(&row.request).await?;
+    next.info.by_server = who == Who::Operator;
+    next.address = Some(ip.to_string());
     take_policy_quota(&s, ip, crate::jobs::Jobs::policies_stored(&next))?;
     let mut info = s.jobs.enqueue(next, owner.as_deref()).await?;
     if who == Who::Owner {

@@ -177,6 +177,16 @@ impl From<SessionError> for ApiError {
                 msg,
             )
             .retry_after(5),
+            SessionError::MemoryPerAddress { .. } => Self::new(
+                StatusCode::TOO_MANY_REQUESTS,
+                ErrorCode::MemoryPerAddress,
+                msg,
+            )
+            .retry_after(5),
+            SessionError::MemoryFull { .. } => {
+                Self::new(StatusCode::SERVICE_UNAVAILABLE, ErrorCode::MemoryFull, msg)
+                    .retry_after(5)
+            }
             SessionError::Gone => Self::not_found(msg),
             SessionError::NotFacl(_) => Self::new(StatusCode::CONFLICT, ErrorCode::NotFacl, msg),
             SessionError::NoSlot(_) => Self::not_found(msg),
@@ -210,8 +220,13 @@ impl From<JobError> for ApiError {
             JobError::Scenario(_) => {
                 Self::new(StatusCode::BAD_REQUEST, ErrorCode::InvalidScenario, msg)
             }
-            JobError::QueueFull(_) => {
-                Self::new(StatusCode::TOO_MANY_REQUESTS, ErrorCode::QueueFull, msg).retry_after(10)
+            // A job waits for a free trial thread: seconds to minutes.
+            JobError::Queue(over) => {
+                let code = match over {
+                    crate::storage::QueueOver::Full(_) => ErrorCode::QueueFull,
+                    crate::storage::QueueOver::Share(_) => ErrorCode::QueueShare,
+                };
+                Self::new(StatusCode::TOO_MANY_REQUESTS, code, msg).retry_after(10)
             }
             JobError::NotFound(_) | JobError::UnknownScenario(_) => Self::not_found(msg),
             JobError::Slots(e) => e.into(),

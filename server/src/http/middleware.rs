@@ -250,11 +250,12 @@ pub async fn security_headers(req: Request, next: Next) -> Response {
     r
 }
 
-/// Refuses (403 `host_not_allowed`) a request whose `Host` this server does not answer for
-/// (`hosts`: its allow-list), before it is routed: REST, WebSocket upgrades and the browser
-/// client's files alike.
-pub async fn allowed_host(
-    hosts: Arc<super::hosts::AllowedHosts>,
+/// Checks the `Host` of every request before it is routed (REST, WebSocket upgrades and the
+/// browser client's files alike): one that is not a host and port is refused (400 `bad_host`),
+/// and, with an allow-list (`hosts`), one this server does not answer for (403
+/// `host_not_allowed`).
+pub async fn check_host(
+    hosts: Option<Arc<super::hosts::AllowedHosts>>,
     req: Request,
     next: Next,
 ) -> Response {
@@ -263,6 +264,19 @@ pub async fn allowed_host(
         .get(header::HOST)
         .map(|h| h.to_str().unwrap_or("\u{fffd}"))
         .or_else(|| req.uri().authority().map(|a| a.as_str()));
+    if let Some(h) = host
+        && let Err(why) = super::hosts::check_authority(h)
+    {
+        return ApiError::new(
+            StatusCode::BAD_REQUEST,
+            ErrorCode::BadHost,
+            format!("the Host header {h:.80?} is not a host and port: {why}"),
+        )
+        .into_response();
+    }
+    let Some(hosts) = hosts else {
+        return next.run(req).await;
+    };
     if hosts.allows(host) {
         return next.run(req).await;
     }

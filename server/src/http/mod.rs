@@ -255,7 +255,8 @@ fn documented() -> (Router<AppState>, utoipa::openapi::OpenApi) {
 
 /// Adds to every operation the refusals the layers in front of it give, so that the document
 /// lists every status an operation returns (schemathesis checks `status_code_conformance`):
-/// a `Host` not answered for (403), a request too slow (408), the per-address rate limit (429),
+/// a `Host` that is not a host and port (400 `bad_host`) or not answered for (403), a request
+/// too slow (408), the per-address rate limit (429),
 /// the connection caps (503); a path parameter that does not parse (400 `bad_path`), a query
 /// that does not (400 `bad_query`); for a JSON body, one that is not JSON (400
 /// `malformed_json`), too large (413), of another media type (415) or of the wrong shape (422
@@ -296,24 +297,18 @@ fn answers_of_the_door(doc: &mut utoipa::openapi::OpenApi) {
                 query |= matches!(at, ParameterIn::Query);
             }
             let body = op.request_body.is_some();
-            let bad = match (path, query, body) {
-                (false, false, false) => None,
-                _ => Some(
-                    [
-                        (path, "`bad_path`"),
-                        (query, "`bad_query`"),
-                        (body, "`malformed_json`"),
-                    ]
-                    .iter()
-                    .filter(|(on, _)| *on)
-                    .map(|(_, code)| *code)
-                    .collect::<Vec<_>>()
-                    .join(", "),
-                ),
-            };
-            if let Some(codes) = bad {
-                add(op, "400", &codes);
-            }
+            // Every request may carry a `Host` that is no host and port.
+            let bad: Vec<&str> = [
+                (true, "`bad_host`"),
+                (path, "`bad_path`"),
+                (query, "`bad_query`"),
+                (body, "`malformed_json`"),
+            ]
+            .iter()
+            .filter(|(on, _)| *on)
+            .map(|(_, code)| *code)
+            .collect();
+            add(op, "400", &bad.join(", "));
             if body {
                 add(op, "413", "`too_large`: the body is over its limit");
                 add(
@@ -450,16 +445,13 @@ pub fn app(state: AppState) -> Router {
     // The layers below see every request before it is routed (a `Router::layer` runs inside
     // each route, after the method is chosen), so they can answer OPTIONS and reshape axum's
     // own rejections.
-    let mut outer = Router::new()
+    let hosts = cfg.allowed_hosts.clone().map(Arc::new);
+    Router::new()
         .fallback_service(router)
-        .layer(from_fn(middleware::json_errors));
-    if let Some(hosts) = cfg.allowed_hosts.clone() {
-        let hosts = Arc::new(hosts);
-        outer = outer.layer(from_fn(move |r, n| {
-            middleware::allowed_host(hosts.clone(), r, n)
-        }));
-    }
-    outer
+        .layer(from_fn(middleware::json_errors))
+        .layer(from_fn(move |r, n| {
+            middleware::check_host(hosts.clone(), r, n)
+        }))
         .layer(from_fn(middleware::security_headers))
         // Failures are logged where they are made (`ApiError`); refusals under a budget are not
         // failures of the server and must not be logged as errors.

@@ -18,6 +18,22 @@ use crate::train::eval::{PanelInvader, PanelStarts, panel};
 /// The label of the job that trains the default guards.
 pub const BOOTSTRAP_LABEL: &str = "default guards";
 
+/// Whether `job` is a training of the default guards this server may follow: labelled so and
+/// run by the server itself (its own bootstrap, or the operator's). Anyone may label a job so;
+/// only the server's count.
+fn is_bootstrap(job: &proto::api::JobInfo) -> bool {
+    job.by_server && job.label.as_deref() == Some(BOOTSTRAP_LABEL)
+}
+
+/// Whether `p` may be one of the default guards learned by `job_id`: a guard that job learned
+/// and stored itself. An upload naming the job in its `origin` is a claim, never a candidate.
+fn is_candidate(p: &PolicyInfo, job_id: &str) -> bool {
+    p.source == proto::api::PolicySource::Job
+        && !p.claimed
+        && p.job.as_deref() == Some(job_id)
+        && p.role == proto::Role::Guard
+}
+
 /// The bootstrap job: the paper's two-guard game and a fixed seed, with the training setting
 /// that gave the guards that hold best from anywhere (docs/reproduction.md, "Guards that hold
 /// from any start"): every player observes and steers in the territory's frame, trains from
@@ -116,11 +132,7 @@ async fn ensure(
             return Ok(());
         }
         // Bootstrap jobs, newest first.
-        let newest = store
-            .jobs()
-            .await?
-            .into_iter()
-            .find(|j| j.label.as_deref() == Some(BOOTSTRAP_LABEL));
+        let newest = store.jobs().await?.into_iter().find(is_bootstrap);
         let usable = newest.as_ref().filter(|j| {
             Some(&j.id) != spent.as_ref()
                 && !matches!(
@@ -170,7 +182,7 @@ async fn queue(
                 .jobs()
                 .await?
                 .into_iter()
-                .find(|j| j.label.as_deref() == Some(BOOTSTRAP_LABEL))
+                .find(is_bootstrap)
                 .filter(|j| Some(j.id.as_str()) != after)
             {
                 return Ok(j.id);
@@ -199,7 +211,7 @@ async fn adopt(s: &dyn Store, job_id: &str) -> anyhow::Result<bool> {
     let Some(row) = s.job(job_id).await? else {
         return Ok(false);
     };
-    if row.info.status != JobStatus::Succeeded {
+    if row.info.status != JobStatus::Succeeded || !row.info.by_server {
         return Ok(false);
     }
     let scenario = Scenario::new(row.scenario.clone())?;
@@ -207,7 +219,7 @@ async fn adopt(s: &dyn Store, job_id: &str) -> anyhow::Result<bool> {
         .policies()
         .await?
         .into_iter()
-        .filter(|p| p.job.as_deref() == Some(job_id) && p.role == proto::Role::Guard)
+        .filter(|p| is_candidate(p, job_id))
         .collect();
     let mut trials: Vec<usize> = policies.iter().filter_map(|p| p.trial).collect();
     trials.sort_unstable();

@@ -28,6 +28,9 @@ use crate::train::SlotSetup;
 pub struct JobConfig {
     /// Jobs waiting for their first trial to be claimed (in the whole cluster), at most.
     pub queue: usize,
+    /// Of those, queued by one address, at most: a quarter of the queue by default, so that
+    /// one client cannot keep every other out.
+    pub queue_per_address: usize,
     /// Trials this node runs at once, each on its own blocking thread; 0: this node runs none.
     pub threads: usize,
     /// trials x epochs of one job, at most.
@@ -71,6 +74,7 @@ impl Default for JobConfig {
         // Leave a core to the live sessions' async workers.
         Self {
             queue: 16,
+            queue_per_address: 4,
             threads: cores.saturating_sub(1).max(1),
             max_epochs_total: 200_000,
             max_player_steps: 1_000_000_000,
@@ -98,8 +102,9 @@ pub enum JobError {
     Invalid(String),
     #[error("the scenario is not valid: {0}")]
     Scenario(#[from] crate::game::InvalidScenario),
-    #[error("the job queue is full ({0} jobs waiting); try again when one has started")]
-    QueueFull(usize),
+    /// No place in the queue: it is full, or the address has its share waiting.
+    #[error(transparent)]
+    Queue(#[from] crate::storage::QueueOver),
     #[error("no job {0}")]
     NotFound(String),
     /// A built-in scenario name that does not exist.
@@ -230,11 +235,13 @@ impl Jobs {
             policies: vec![],
             trial_states: vec![],
             owner_token: None,
+            by_server: false,
         };
         Ok(JobRow {
             info,
             request: req.clone(),
             scenario: scenario.spec().clone(),
+            address: None,
         })
     }
 
@@ -315,7 +322,8 @@ impl Jobs {
     /// Validates, stores and queues a job that the server asks for itself (no owner: only the
     /// operator may cancel it).
     pub async fn submit(&self, req: &CreateJob) -> Result<JobInfo, JobError> {
-        let row = self.prepare(req).await?;
+        let mut row = self.prepare(req).await?;
+        row.info.by_server = true;
         self.enqueue(row, None).await
     }
 
@@ -326,17 +334,17 @@ impl Jobs {
         row: JobRow,
         owner: Option<&str>,
     ) -> Result<JobInfo, JobError> {
-        let waiting = self
-            .store
-            .jobs()
-            .await?
-            .iter()
-            .filter(|j| j.status == JobStatus::Queued)
-            .count();
-        if waiting >= self.cfg.queue {
-            return Err(JobError::QueueFull(self.cfg.queue));
-        }
-        self.store.put_job(&row).await?;
+        let limits = crate::storage::QueueLimits {
+            total: self.cfg.queue,
+            per_address: self.cfg.queue_per_address,
+        };
+        self.store
+            .put_job(&row, Some(limits))
+            .await
+            .map_err(|e| match e {
+                crate::storage::StorageError::Queue(over) => JobError::Queue(over),
+                e => e.into(),
+            })?;
         if let Some(hash) = owner {
             // A crash between the two leaves a job without an owner: only the operator may
             // cancel it, never anyone else.

@@ -44,6 +44,20 @@ impl Recording {
     /// Frames per block.
     const BLOCK: usize = 256;
 
+    /// The most bytes the recording of a game of `slots` players and at most `steps` steps
+    /// holds with `max_points` player-frames (its blocks, each of [`Self::BLOCK`] frames, are
+    /// never more than full), and the game's record that its ending hands to the storage
+    /// writer (a frame as a row per slot), which lives until it is committed.
+    pub(super) fn max_bytes(slots: usize, max_points: usize, steps: u64) -> u64 {
+        let slots = slots.max(1) as u64;
+        let max_frames = (max_points as u64 / slots).max(2);
+        let frames = (steps + 1).min(max_frames);
+        let row = std::mem::size_of::<[f32; 4]>() as u64 * slots;
+        let held = frames.div_ceil(Self::BLOCK as u64) * Self::BLOCK as u64 * row;
+        let record = frames * (std::mem::size_of::<Vec<[f32; 4]>>() as u64 + row);
+        held + record
+    }
+
     pub(super) fn new(slots: usize, max_points: usize) -> Self {
         Self {
             blocks: Vec::new(),

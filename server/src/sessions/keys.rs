@@ -107,6 +107,15 @@ impl SlotKeys {
         self.slots.get(slot)?.as_ref().map(|k| k.held)
     }
 
+    /// Whether `token` is the current token of a slot (without claiming it): a player's proof,
+    /// for what a player may ask outside its socket (a rematch).
+    pub fn is_current(&self, token: &str) -> bool {
+        self.slots
+            .iter()
+            .flatten()
+            .any(|k| secrets_equal(&k.current, token))
+    }
+
     /// Whether every human slot is controlled.
     pub fn all_held(&self) -> bool {
         self.slots.iter().flatten().all(|k| k.held)
@@ -124,6 +133,16 @@ mod tests {
         assert_eq!(first.len(), 1);
         assert_eq!(first[0].0, 2);
         (k, first[0].1.clone())
+    }
+
+    #[test]
+    fn only_a_slot_s_current_token_is_current() {
+        let (mut k, first) = keys();
+        assert!(k.is_current(&first));
+        let (_, next) = k.claim(&first, Instant::now()).unwrap();
+        assert!(!k.is_current(&first), "a used token proves nothing");
+        assert!(k.is_current(&next));
+        assert!(!k.is_current("nope"));
     }
 
     #[test]

@@ -10,6 +10,7 @@ mod actor;
 mod encode;
 mod keys;
 mod lifecycle;
+pub mod memory;
 mod optimal;
 mod registry;
 mod shard;
@@ -70,6 +71,9 @@ pub struct SessionConfig {
     /// A stored recording holds at most this many player-frames (frames x players): a longer
     /// game is stored at a coarser step.
     pub max_recording_points: usize,
+    /// Bytes the live sessions may hold ([`memory::session_bytes`], counted at admission): in
+    /// all, and those of one address.
+    pub memory: memory::MemoryBudget,
     /// A session with no connection that is not running is removed after this long.
     pub idle_timeout: Duration,
     /// Real time per tick at speed 1 (the scenario's dt; 10 ms for the paper).
@@ -106,6 +110,12 @@ impl Default for SessionConfig {
             machine_steps_per_second_per_address: 200_000,
             machine_nice: 19,
             max_recording_points: 60_000,
+            // A quarter of the machine's memory in all, 256 MiB (about 180 of the paper's
+            // learning sessions) an address.
+            memory: memory::MemoryBudget {
+                total: crate::host::memory_bytes() / 4,
+                per_address: 256 << 20,
+            },
             idle_timeout: Duration::from_secs(300),
             tick: Duration::from_millis(10),
             max_speed: 100.0,
@@ -155,6 +165,23 @@ pub enum SessionError {
         address: std::net::IpAddr,
         max: usize,
     },
+    /// The session would hold more memory than its address's share leaves.
+    #[error(
+        "this session needs {} of memory; {address} already holds {} of its {} share; delete a session (DELETE /api/sessions/ID with its owner token), or ask for smaller rule bases",
+        memory::mib(*.cost), memory::mib(*.used), memory::mib(*.limit)
+    )]
+    MemoryPerAddress {
+        address: std::net::IpAddr,
+        cost: u64,
+        used: u64,
+        limit: u64,
+    },
+    /// The node's sessions hold as much memory as they may.
+    #[error(
+        "this session needs {} of memory; the live sessions hold {} of the server's {}; try again later",
+        memory::mib(*.cost), memory::mib(*.used), memory::mib(*.limit)
+    )]
+    MemoryFull { cost: u64, used: u64, limit: u64 },
     /// The session ended (or is ending).
     #[error("the session is gone")]
     Gone,
@@ -341,6 +368,9 @@ pub struct SessionHandle {
     /// The hash of its owner token (`crate::owner`), and the address that created it.
     pub owner: String,
     pub address: std::net::IpAddr,
+    /// The bytes it holds at most ([`memory::session_bytes`]), counted against its address's
+    /// share and the node's total while it lives.
+    pub memory: u64,
     /// The actor's CPU per tick in microseconds (a moving average, f64 bits), and the share of
     /// its speed it may run at now (f64 bits; below 1 while the machine budget slows it).
     cpu_us: AtomicU64,
@@ -401,6 +431,11 @@ impl SessionHandle {
             },
             next,
         ))
+    }
+
+    /// Whether `token` is a player's: the current token of one of its human slots.
+    pub fn is_player_token(&self, token: &str) -> bool {
+        self.keys().is_current(token)
     }
 
     /// Counts a new connection (player or spectator) until the guard drops.

@@ -20,12 +20,44 @@ pub struct NewSession {
     pub address: std::net::IpAddr,
 }
 
+/// Bytes reserved at the door for a session being created, given back when dropped.
+struct Reservation {
+    sessions: Arc<Sessions>,
+    address: std::net::IpAddr,
+    cost: u64,
+}
+
+impl Drop for Reservation {
+    fn drop(&mut self) {
+        let mut reserved = self
+            .sessions
+            .reserved
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        if let Some(r) = reserved.get_mut(&self.address) {
+            *r = r.saturating_sub(self.cost);
+            if *r == 0 {
+                reserved.remove(&self.address);
+            }
+        }
+    }
+}
+
+/// Sessions whose policies are read and converted at once, at most.
+const BUILDING: usize = 2;
+
 /// `(slot, token)` for each human slot.
 pub type Tokens = Vec<(usize, String)>;
 
 /// All live sessions.
 pub struct Sessions {
     map: RwLock<HashMap<String, Arc<SessionHandle>>>,
+    /// The bytes of the sessions being created (admitted at the door, their policies being
+    /// read), by address: counted beside the live ones, so that a burst of requests cannot all
+    /// pass the door before any of them is a session. Locked after `map`, never before.
+    reserved: Mutex<HashMap<std::net::IpAddr, u64>>,
+    /// Creations reading and converting their policies at once, at most [`BUILDING`].
+    building: tokio::sync::Semaphore,
     storage: Arc<dyn Store>,
     node: crate::node::NodeId,
     writer: Arc<crate::storage::StoreWriter>,
@@ -47,6 +79,8 @@ impl Sessions {
     ) -> Arc<Self> {
         Arc::new(Self {
             map: RwLock::new(HashMap::new()),
+            reserved: Mutex::new(HashMap::new()),
+            building: tokio::sync::Semaphore::new(BUILDING),
             storage,
             node,
             writer,
@@ -102,6 +136,12 @@ impl Sessions {
         v
     }
 
+    /// The bytes the live sessions hold ([`memory::session_bytes`]).
+    pub fn memory_used(&self) -> u64 {
+        let map = self.map.read().unwrap_or_else(|e| e.into_inner());
+        map.values().map(|h| h.memory).sum()
+    }
+
     pub fn len(&self) -> usize {
         self.map.read().unwrap_or_else(|e| e.into_inner()).len()
     }
@@ -131,13 +171,30 @@ impl Sessions {
         new: NewSession,
     ) -> Result<(Arc<SessionHandle>, Tokens), SessionError> {
         let (humans, countdown) = self.check(&new)?;
+        // At the door, before any policy is read, the estimate is reserved; once they are
+        // read, the exact count replaces it.
+        let door = memory::door_bytes(&new.scenario, &new.slots, self.cfg.max_recording_points);
+        let _reservation = self.reserve(new.address, door)?;
+        // Reading and converting policies holds their text, their parse and their rule bases
+        // for a moment: two creations at a time (as many as the cores that do the work), so
+        // that a burst's transient memory is two creations' worth, not the burst's.
+        let _building = self
+            .building
+            .acquire()
+            .await
+            .map_err(|_| SessionError::Gone)?;
         let controllers: Vec<Controller> =
             crate::slots::setups(&*self.storage, &new.scenario, &new.slots, true)
                 .await?
-                .iter()
+                .into_iter()
                 .enumerate()
-                .map(|(slot, s)| s.controller(&new.scenario, slot))
+                .map(|(slot, s)| s.into_controller(&new.scenario, slot))
                 .collect();
+        let memory = memory::session_bytes(
+            &controllers,
+            new.scenario.max_steps(),
+            self.cfg.max_recording_points,
+        );
         let dt = new.scenario.spec().dt;
         let life = lifecycle::Lifecycle::new(
             humans > 0,
@@ -165,7 +222,8 @@ impl Sessions {
                     max,
                 });
             }
-            let (handle, tokens) = self.handle(&new, seed, &first, life.status(), cmd);
+            self.memory_fits(&map, new.address, memory, door)?;
+            let (handle, tokens) = self.handle(&new, seed, &first, life.status(), cmd, memory);
             map.insert(handle.id.clone(), handle.clone());
             (handle, tokens)
         };
@@ -180,6 +238,67 @@ impl Sessions {
         );
         self.shards.place(actor);
         Ok((handle, tokens))
+    }
+
+    /// Reserves `cost` bytes for a session of `address` while it is being created, if they fit;
+    /// the reservation ends when the guard drops (the session then counts on its own).
+    fn reserve(
+        self: &Arc<Self>,
+        address: std::net::IpAddr,
+        cost: u64,
+    ) -> Result<Reservation, SessionError> {
+        let map = self.map.read().unwrap_or_else(|e| e.into_inner());
+        self.memory_fits(&map, address, cost, 0)?;
+        *self
+            .reserved
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .entry(address)
+            .or_default() += cost;
+        Ok(Reservation {
+            sessions: self.clone(),
+            address,
+            cost,
+        })
+    }
+
+    /// Whether a session of `address` costing `cost` bytes fits beside the sessions of `map` and
+    /// the reservations, of which `own` bytes of `address`'s are this session's own.
+    fn memory_fits(
+        &self,
+        map: &HashMap<String, Arc<SessionHandle>>,
+        address: std::net::IpAddr,
+        cost: u64,
+        own: u64,
+    ) -> Result<(), SessionError> {
+        let (mut of_address, mut total) = (0u64, 0u64);
+        for h in map.values() {
+            total += h.memory;
+            if h.address == address {
+                of_address += h.memory;
+            }
+        }
+        {
+            let reserved = self.reserved.lock().unwrap_or_else(|e| e.into_inner());
+            for (a, r) in reserved.iter() {
+                total += r;
+                if *a == address {
+                    of_address += r;
+                }
+            }
+        }
+        let (of_address, total) = (of_address.saturating_sub(own), total.saturating_sub(own));
+        memory::admit(cost, of_address, total, self.cfg.memory).map_err(|over| match over {
+            memory::MemoryOver::Address { used, limit } => SessionError::MemoryPerAddress {
+                address,
+                cost,
+                used,
+                limit,
+            },
+            memory::MemoryOver::Total { used, limit } => {
+                SessionError::MemoryFull { cost, used, limit }
+            }
+        })
     }
 
     /// Refuses what the session may not ask for; the number of human slots and the countdown.
@@ -218,6 +337,7 @@ impl Sessions {
         first: &[proto::Pose],
         status: SessionStatus,
         cmd: mpsc::Sender<Command>,
+        memory: u64,
     ) -> (Arc<SessionHandle>, Tokens) {
         let human: Vec<bool> = new
             .slots
@@ -251,6 +371,7 @@ impl Sessions {
             created_ms: now_ms(),
             owner: new.owner.clone(),
             address: new.address,
+            memory,
             cpu_us: AtomicU64::new(0),
             pace: AtomicU64::new(1f64.to_bits()),
             keys: Mutex::new(keys),

@@ -32,7 +32,7 @@ mod sqlite;
 mod writer;
 
 pub use pg::PgStore;
-pub use rules::WorkStatus;
+pub use rules::{QueueLimits, QueueOver, WorkStatus};
 pub use sqlite::{SqliteStore, WriterHold};
 pub use writer::{QueueFull, StoreWriter};
 
@@ -75,6 +75,9 @@ pub enum StorageError {
     /// A job that is already final.
     #[error("job {0} is {1}")]
     Final(String, String),
+    /// A job the queue has no place for (`Rows::put_job` with limits).
+    #[error(transparent)]
+    Queue(#[from] rules::QueueOver),
     /// A status column holds a value no mapping knows (a corrupt, or newer, database).
     #[error("stored data is corrupt: {column} holds {value:?}, which this version does not know")]
     Unknown { column: &'static str, value: String },
@@ -132,6 +135,9 @@ pub struct JobRow {
     pub info: JobInfo,
     pub request: proto::api::CreateJob,
     pub scenario: ScenarioSpec,
+    /// The client that queued it (its budget key, `crate::http` says which); none for the
+    /// server's own jobs. Kept out of the public `info`.
+    pub address: Option<String>,
 }
 
 /// A node as it registers itself: who, where, and how busy.
@@ -229,8 +235,10 @@ pub trait Rows: Send + Sync + 'static {
     // ---- jobs ----
 
     /// Stores a new job with its work items: one per trial and its assembly, all queued
-    /// (refused while the data directory is low on space).
-    async fn put_job(&self, row: &JobRow) -> Result<()>;
+    /// (refused while the data directory is low on space). With `queue`, in the same
+    /// transaction, only while [`rules::admit_job`] admits it (else `StorageError::Queue`): the
+    /// count and the insert cannot be split by another client's job.
+    async fn put_job(&self, row: &JobRow, queue: Option<rules::QueueLimits>) -> Result<()>;
 
     /// A job with its live state: status, progress and each trial's state.
     async fn job(&self, id: &str) -> Result<Option<JobRow>>;
@@ -417,6 +425,7 @@ pub(crate) mod tests {
                 policies: vec![],
                 trial_states: vec![],
                 owner_token: None,
+                by_server: false,
             },
             request: CreateJob {
                 scenario: ScenarioRef::Name("paper-two-guards".into()),
@@ -431,6 +440,7 @@ pub(crate) mod tests {
                 plan: Default::default(),
             },
             scenario: crate::game::builtin("paper-two-guards").expect("a built-in scenario"),
+            address: None,
         }
     }
 }

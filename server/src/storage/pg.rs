@@ -18,8 +18,8 @@ use proto::api::{
 use tokio_postgres::{NoTls, Row, Transaction};
 
 use super::rules::{
-    Expiry, JobColumns, Transition, WorkStatus, claim_of, curve_of, fail_all, job_status,
-    live_view, on_expiry, refuse_all, settle, trial_state,
+    self, Expiry, JobColumns, QueueLimits, Transition, WorkStatus, claim_of, curve_of, fail_all,
+    job_status, live_view, on_expiry, refuse_all, settle, trial_state,
 };
 use super::{
     Claim, Cluster, JobRow, NodeBeat, NodeRow, Owned, Renewal, Result, Retention, Rows, SessionRow,
@@ -113,7 +113,14 @@ CREATE TABLE owners (
 ALTER TABLE games ADD COLUMN bytes BIGINT NOT NULL DEFAULT 0;
 UPDATE games SET bytes = octet_length(record);
 ",
+    // Who queued a job, for its share of the queue.
+    "
+ALTER TABLE jobs ADD COLUMN address TEXT;
+",
 ];
+
+/// The key of the advisory lock that serializes the queue's count and insert across nodes.
+const QUEUE_LOCK: i64 = 0x7e44_1710;
 
 /// The key of the advisory lock that serializes migrations across nodes starting together.
 const MIGRATION_LOCK: i64 = 0x7e44_1709;
@@ -415,11 +422,24 @@ impl Rows for PgStore {
         Ok((old + over + heavy) as usize)
     }
 
-    async fn put_job(&self, row: &JobRow) -> Result<()> {
+    async fn put_job(&self, row: &JobRow, queue: Option<QueueLimits>) -> Result<()> {
         let mut c = self.client().await?;
         let tx = c.transaction().await?;
+        if let Some(limits) = queue {
+            // Under READ COMMITTED two nodes' transactions would both count the queue before
+            // either inserts: the lock, held to the commit, puts them one after the other.
+            tx.execute("SELECT pg_advisory_xact_lock($1)", &[&QUEUE_LOCK])
+                .await?;
+            let r = tx.query_one(sql::QUEUED_JOBS, &[&row.address]).await?;
+            rules::admit_job(
+                r.get::<_, i64>(0) as u64,
+                r.get::<_, i64>(1) as u64,
+                row.address.as_deref(),
+                limits,
+            )?;
+        }
         tx.execute(
-            "INSERT INTO jobs (id, status, created_ms, info, request, scenario, trials) VALUES ($1, $2, $3, $4, $5, $6, $7)",
+            sql::INSERT_JOB,
             &[
                 &row.info.id,
                 &row.info.status.as_str(),
@@ -428,6 +448,7 @@ impl Rows for PgStore {
                 &serde_json::to_string(&row.request)?,
                 &serde_json::to_string(&row.scenario)?,
                 &(row.info.trials as i64),
+                &row.address,
             ],
         )
         .await?;
@@ -450,7 +471,7 @@ impl Rows for PgStore {
         let c = self.client().await?;
         let Some(r) = c
             .query_opt(
-                "SELECT info, status, error, started_ms, finished_ms, request, scenario FROM jobs WHERE id = $1",
+                "SELECT info, status, error, started_ms, finished_ms, request, scenario, address FROM jobs WHERE id = $1",
                 &[&id],
             )
             .await?
@@ -464,6 +485,7 @@ impl Rows for PgStore {
             info,
             request: serde_json::from_str(&request)?,
             scenario: serde_json::from_str(&scenario)?,
+            address: r.get(7),
         }))
     }
 

@@ -8,6 +8,44 @@ use proto::api::{JobCurve, JobInfo, JobStatus, TrialState, TrialStatus};
 
 use super::{Claim, MAX_ATTEMPTS, Result, StorageError, TrialEnd};
 
+/// How many jobs may wait for their first claim: in all, and queued by one address.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct QueueLimits {
+    pub total: usize,
+    pub per_address: usize,
+}
+
+/// Why a job may not be queued now.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum QueueOver {
+    /// The queue holds its `total`.
+    #[error("the job queue is full ({0} jobs waiting); try again when one has started")]
+    Full(usize),
+    /// The job's address already has its share of the queue waiting.
+    #[error(
+        "this address already has {0} jobs waiting, its share of the queue; try again when one of them has started"
+    )]
+    Share(usize),
+}
+
+/// Whether a job of `address` (none: the server's own, which has no share) may join a queue
+/// where `waiting` jobs wait, `of_address` of them that address's. An address at its share
+/// is told so even when the queue is full as well: waiting for the queue would not help it.
+pub fn admit_job(
+    waiting: u64,
+    of_address: u64,
+    address: Option<&str>,
+    limits: QueueLimits,
+) -> std::result::Result<(), QueueOver> {
+    if address.is_some() && of_address >= limits.per_address as u64 {
+        return Err(QueueOver::Share(limits.per_address));
+    }
+    if waiting >= limits.total as u64 {
+        return Err(QueueOver::Full(limits.total));
+    }
+    Ok(())
+}
+
 /// A work item's status, as the `work.status` column holds it. The column predates the API's
 /// names: a finished item is `done` there (the API says `succeeded`), and existing databases
 /// keep that value. [`WorkStatus::column`] and [`WorkStatus::from_column`] are the one mapping
@@ -291,6 +329,25 @@ pub fn fail_all(e: &StorageError, n: usize) -> Vec<Result<()>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn one_address_holds_at_most_its_share_of_the_queue_and_others_still_queue() {
+        let limits = QueueLimits {
+            total: 16,
+            per_address: 4,
+        };
+        let a = Some("127.0.0.2");
+        assert_eq!(admit_job(3, 3, a, limits), Ok(()));
+        assert_eq!(admit_job(4, 4, a, limits), Err(QueueOver::Share(4)));
+        // Another address queues beside the first one's four.
+        assert_eq!(admit_job(4, 0, Some("127.0.0.3"), limits), Ok(()));
+        // A full queue refuses everyone, the address at its share with its own reason.
+        assert_eq!(admit_job(16, 1, a, limits), Err(QueueOver::Full(16)));
+        assert_eq!(admit_job(16, 4, a, limits), Err(QueueOver::Share(4)));
+        // The server's own jobs have no share, only the total.
+        assert_eq!(admit_job(15, 15, None, limits), Ok(()));
+        assert_eq!(admit_job(16, 0, None, limits), Err(QueueOver::Full(16)));
+    }
 
     fn items(s: &[WorkStatus]) -> Vec<(WorkStatus, Option<String>)> {
         s.iter().map(|s| (*s, None)).collect()

@@ -11,6 +11,13 @@ pub const TOTALS: &str = "SELECT (SELECT COUNT(*) FROM jobs), (SELECT COUNT(*) F
     (SELECT COUNT(*) FROM jobs WHERE status = 'queued'),
     (SELECT COUNT(*) FROM work WHERE status = 'queued' AND ready = 1 AND item < trials)";
 
+/// Jobs waiting for their first claim: in all, and queued by the address `$1`.
+pub const QUEUED_JOBS: &str =
+    "SELECT COUNT(*), COUNT(*) FILTER (WHERE address = $1) FROM jobs WHERE status = 'queued'";
+
+/// A new job's row.
+pub const INSERT_JOB: &str = "INSERT INTO jobs (id, status, created_ms, info, request, scenario, trials, address) VALUES ($1, $2, $3, $4, $5, $6, $7, $8)";
+
 /// Whether nothing has ever been stored.
 pub const STORED: &str = "SELECT (SELECT COUNT(*) FROM jobs) + (SELECT COUNT(*) FROM policies) + (SELECT COUNT(*) FROM games) + (SELECT COUNT(*) FROM meta)";
 

@@ -23,8 +23,8 @@ use r2d2_sqlite::SqliteConnectionManager;
 use rusqlite::{Connection, OptionalExtension, Transaction, TransactionBehavior, params};
 
 use super::rules::{
-    Expiry, JobColumns, Transition, WorkStatus, claim_of, curve_of, fail_all, job_status,
-    live_view, on_expiry, refuse_all, settle, trial_state,
+    self, Expiry, JobColumns, QueueLimits, Transition, WorkStatus, claim_of, curve_of, fail_all,
+    job_status, live_view, on_expiry, refuse_all, settle, trial_state,
 };
 use super::{
     Claim, Cluster, JobRow, NodeBeat, NodeRow, Owned, Renewal, Result, Retention, Rows, SessionRow,
@@ -137,6 +137,10 @@ CREATE TABLE owners (
 );
 ALTER TABLE games ADD COLUMN bytes INTEGER NOT NULL DEFAULT 0;
 UPDATE games SET bytes = length(CAST(record AS BLOB));
+",
+    // Who queued a job, for its share of the queue.
+    "
+ALTER TABLE jobs ADD COLUMN address TEXT;
 ",
 ];
 
@@ -376,7 +380,7 @@ fn job_row(c: &Connection, id: &str) -> Result<Option<JobRow>> {
     let row = c
         .query_row(
             &format!(
-                "SELECT {}, request, scenario FROM jobs WHERE id = ?1",
+                "SELECT {}, request, scenario, address FROM jobs WHERE id = ?1",
                 sql::JOB_COLUMNS
             ),
             [id],
@@ -385,11 +389,12 @@ fn job_row(c: &Connection, id: &str) -> Result<Option<JobRow>> {
                     job_columns(r)?,
                     r.get::<_, String>(5)?,
                     r.get::<_, String>(6)?,
+                    r.get::<_, Option<String>>(7)?,
                 ))
             },
         )
         .optional()?;
-    let Some((cols, request, scenario)) = row else {
+    let Some((cols, request, scenario, address)) = row else {
         return Ok(None);
     };
     let mut info = cols.view()?;
@@ -398,6 +403,7 @@ fn job_row(c: &Connection, id: &str) -> Result<Option<JobRow>> {
         info,
         request: serde_json::from_str(&request)?,
         scenario: serde_json::from_str(&scenario)?,
+        address,
     }))
 }
 
@@ -638,12 +644,26 @@ impl Rows for SqliteStore {
         self.write(move |tx| prune_games(tx, rule, now_ms())).await
     }
 
-    async fn put_job(&self, row: &JobRow) -> Result<()> {
+    async fn put_job(&self, row: &JobRow, queue: Option<QueueLimits>) -> Result<()> {
         self.check_space()?;
         let row = row.clone();
         self.write(move |tx| {
+            // The one writer's transaction: no other job is queued between the count and the
+            // insert.
+            if let Some(limits) = queue {
+                let (waiting, of_address): (i64, i64) =
+                    tx.query_row(&q(sql::QUEUED_JOBS), [&row.address], |r| {
+                        Ok((r.get(0)?, r.get(1)?))
+                    })?;
+                rules::admit_job(
+                    waiting as u64,
+                    of_address as u64,
+                    row.address.as_deref(),
+                    limits,
+                )?;
+            }
             tx.execute(
-                "INSERT INTO jobs (id, status, created_ms, info, request, scenario, trials) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+                &q(sql::INSERT_JOB),
                 params![
                     row.info.id,
                     row.info.status.as_str(),
@@ -652,6 +672,7 @@ impl Rows for SqliteStore {
                     serde_json::to_string(&row.request)?,
                     serde_json::to_string(&row.scenario)?,
                     row.info.trials as i64,
+                    row.address,
                 ],
             )?;
             // One item per trial, ready at once, and the assembly (item = trials), ready once
@@ -1224,7 +1245,9 @@ mod tests {
         {
             let s = SqliteStore::open(dir.path()).await.unwrap();
             assert!(s.is_empty().await.unwrap());
-            s.put_job(&job("j-1", JobStatus::Queued)).await.unwrap();
+            s.put_job(&job("j-1", JobStatus::Queued), None)
+                .await
+                .unwrap();
             let info = PolicyInfo {
                 id: "p-1".into(),
                 role: Role::Guard,
@@ -1304,7 +1327,9 @@ mod tests {
     async fn a_work_item_whose_status_no_mapping_knows_is_an_error_not_a_queued_trial() {
         let dir = tempfile::tempdir().unwrap();
         let s = SqliteStore::open(dir.path()).await.unwrap();
-        s.put_job(&job("j-1", JobStatus::Queued)).await.unwrap();
+        s.put_job(&job("j-1", JobStatus::Queued), None)
+            .await
+            .unwrap();
         s.write(|tx| {
             tx.execute("UPDATE work SET status = 'paused' WHERE item = 0", [])?;
             Ok(())
@@ -1445,7 +1470,9 @@ mod tests {
         let e = put_game(&s, game("g-2", 2)).await.unwrap_err();
         assert!(matches!(e, StorageError::LowSpace { .. }), "{e}");
         assert!(matches!(
-            s.put_job(&job("j-1", JobStatus::Queued)).await.unwrap_err(),
+            s.put_job(&job("j-1", JobStatus::Queued), None)
+                .await
+                .unwrap_err(),
             StorageError::LowSpace { .. }
         ));
         assert_eq!(

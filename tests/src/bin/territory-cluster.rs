@@ -38,7 +38,7 @@ async fn claims(claimers: usize) -> anyhow::Result<()> {
     let jobs = 200;
     for k in 0..jobs {
         store
-            .put_job(&territory_tests::job_row(&format!("j-{k}"), 50, 1))
+            .put_job(&territory_tests::job_row(&format!("j-{k}"), 50, 1), None)
             .await?;
     }
     let items = jobs * 50;

@@ -170,6 +170,28 @@ pub fn input_layout(scenario: &Scenario, slot: usize) -> Vec<InputPartition> {
     layout_for(scenario, slot, Sight::of_scenario(scenario, role))
 }
 
+/// The rules of a rule base over `inputs`: the product of their sets (`None` past `usize`).
+pub fn rules_of(inputs: &[InputPartition]) -> Option<usize> {
+    inputs
+        .iter()
+        .map(|i| match i {
+            InputPartition::Angle { sets, .. }
+            | InputPartition::Offset { sets, .. }
+            | InputPartition::Distance { sets, .. }
+            | InputPartition::Bearing { sets } => *sets,
+        })
+        .try_fold(1usize, |n, k| n.checked_mul(k))
+}
+
+/// What [`FaclPolicy::heap_bytes`] of a new controller of `slot` is, without making it.
+pub fn new_heap_bytes(scenario: &Scenario, slot: usize) -> usize {
+    let layout = input_layout(scenario, slot);
+    let rules = rules_of(&layout).unwrap_or(usize::MAX);
+    rules
+        .saturating_mul(std::mem::size_of::<[f64; 2]>())
+        .saturating_add(std::mem::size_of_val(layout.as_slice()))
+}
+
 /// The inputs of a controller of `slot` that observes as `sight` says, partitioned with the
 /// scenario's settings (see `game::observe` for what each input is).
 fn layout_for(scenario: &Scenario, slot: usize, sight: Sight) -> Vec<InputPartition> {
@@ -284,21 +306,19 @@ impl FaclPolicy {
         }
     }
 
+    /// Bytes it holds on the heap: its actor and critic (16 bytes a rule) and its input layout
+    /// (the rule base's few precomputed constants per input are left out).
+    pub fn heap_bytes(&self) -> usize {
+        std::mem::size_of_val(self.params.as_slice())
+            + std::mem::size_of_val(self.layout.as_slice())
+    }
+
     /// The checks a policy passes whatever it is played in: one actor and one critic weight per
     /// rule its inputs define (at most [`crate::game::MAX_RULES`]), every weight finite. An
     /// upload for a scenario this server does not know is held to these; [`Self::from_proto`]
     /// adds the slot's role and the scenario's partitions.
     pub fn check_body(p: &PlayerPolicy) -> Result<(), PolicyMismatch> {
-        let rules = p
-            .inputs
-            .iter()
-            .map(|i| match i {
-                InputPartition::Angle { sets, .. }
-                | InputPartition::Offset { sets, .. }
-                | InputPartition::Distance { sets, .. }
-                | InputPartition::Bearing { sets } => *sets,
-            })
-            .try_fold(1usize, |n, k| n.checked_mul(k))
+        let rules = rules_of(&p.inputs)
             .filter(|&n| n <= crate::game::MAX_RULES)
             .ok_or(PolicyMismatch::TooLarge {
                 max: crate::game::MAX_RULES,
@@ -576,6 +596,19 @@ mod tests {
 
     use super::*;
     use crate::game::{Scenario, builtin};
+
+    #[test]
+    fn a_new_controller_s_bytes_are_known_before_it_is_made() {
+        let s = Scenario::new(builtin("paper-two-guards").unwrap()).unwrap();
+        for slot in 0..3 {
+            assert_eq!(
+                new_heap_bytes(&s, slot),
+                FaclPolicy::zeros(&s, slot).heap_bytes()
+            );
+        }
+        // The paper's invader: 24,010 rules of an actor and a critic weight each.
+        assert!(new_heap_bytes(&s, 2) >= 24_010 * 16);
+    }
 
     #[test]
     fn upload_and_load_refuse_a_body_the_same_way() {

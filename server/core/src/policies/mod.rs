@@ -36,6 +36,17 @@ impl Controller {
         }
     }
 
+    /// Bytes the controller holds on the heap: a FACL controller's agent and its policy's
+    /// parameters; nothing for the others.
+    pub fn heap_bytes(&self) -> usize {
+        match self {
+            Controller::Facl { agent, .. } => {
+                std::mem::size_of::<FaclAgent>() + agent.policy().heap_bytes()
+            }
+            _ => 0,
+        }
+    }
+
     /// What plays the slot, in the one vocabulary of proto (an external slot is steered by a
     /// person or a bot: `human`).
     pub fn label(&self) -> proto::api::ControllerLabel {

@@ -114,14 +114,18 @@ impl SlotSetup {
     /// The controller that plays this setup (a human slot holds its start heading until the
     /// shell sets one).
     pub fn controller(&self, scenario: &Scenario, slot: usize) -> Controller {
+        self.clone().into_controller(scenario, slot)
+    }
+
+    /// [`Self::controller`], keeping the policy it holds instead of a copy: where the setup
+    /// serves once (a live session), its rule base is not held twice.
+    pub fn into_controller(self, scenario: &Scenario, slot: usize) -> Controller {
         match self {
             SlotSetup::Learn { init } => {
-                let policy = init
-                    .clone()
-                    .unwrap_or_else(|| FaclPolicy::zeros(scenario, slot));
+                let policy = init.unwrap_or_else(|| FaclPolicy::zeros(scenario, slot));
                 Controller::facl(FaclAgent::new(policy), true)
             }
-            SlotSetup::Frozen(p) => Controller::facl(FaclAgent::new(p.clone()), false),
+            SlotSetup::Frozen(p) => Controller::facl(FaclAgent::new(p), false),
             SlotSetup::Apollonius => Controller::Apollonius,
             SlotSetup::Straight => Controller::Straight,
             SlotSetup::Human => Controller::External {
