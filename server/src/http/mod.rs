@@ -2,11 +2,13 @@
 //! and the browser client's static files, in one axum [`Router`] built by [`app`].
 
 mod api;
+pub mod clients;
 mod error;
 pub mod hosts;
 pub mod listener;
 mod middleware;
 mod panel;
+pub mod proxy_protocol;
 pub(crate) mod ws;
 
 use std::path::PathBuf;
