@@ -85,6 +85,9 @@ codes! {
     TooManyEventStreams = "too_many_event_streams",
     /// An uploaded policy whose rule base is over the server's budget (HTTP 400).
     TooManyRules = "too_many_rules",
+    /// A connection refused before HTTP for its PROXY protocol header: missing from a trusted
+    /// proxy, malformed, or sent by a peer not trusted to send one (closed, never answered).
+    ProxyHeader = "proxy_header",
     /// An error answer without a more precise code.
     Error = "error",
     /// WebSocket: a frame that is not a client message.

@@ -303,6 +303,7 @@ impl Base {
             listener,
             router,
             cfg.http.connection_limits(),
+            Arc::new(cfg.http.clients.clone()),
             Default::default(),
             self.token.clone(),
         ));

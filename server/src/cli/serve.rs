@@ -197,6 +197,47 @@ pub struct ServeArgs {
     /// stored at a coarser step.
     #[arg(long, env = "TERRITORY_MAX_RECORDING_POINTS", default_value_t = 60_000)]
     pub max_recording_points: usize,
+    #[command(flatten)]
+    pub clients: ClientArgs,
+}
+
+/// Who a client is, for every per-address budget (`serve` and `worker` alike: both listen).
+#[derive(Debug, Clone, Args)]
+pub struct ClientArgs {
+    /// A proxy (address or CIDR, e.g. 10.0.0.0/8) whose connections start with a PROXY
+    /// protocol v2 header naming the client; repeat or separate with commas. Such a peer
+    /// without the header, and anyone else with one, is refused.
+    #[arg(
+        long = "trusted-proxy",
+        env = "TERRITORY_TRUSTED_PROXIES",
+        value_delimiter = ','
+    )]
+    pub trusted_proxies: Vec<String>,
+    /// Leading bits of a client's IPv6 address its budgets key on (the rest may change
+    /// freely within one network); IPv4 addresses are keyed whole.
+    #[arg(
+        long,
+        env = "TERRITORY_IPV6_PREFIX",
+        default_value_t = crate::http::clients::DEFAULT_IPV6_PREFIX,
+        value_parser = clap::value_parser!(u8).range(0..=128)
+    )]
+    pub ipv6_prefix: u8,
+}
+
+impl ClientArgs {
+    pub fn config(&self) -> Result<crate::http::clients::Clients> {
+        let trusted = self
+            .trusted_proxies
+            .iter()
+            .map(|s| s.trim())
+            .filter(|s| !s.is_empty())
+            .map(|s| s.parse().context("--trusted-proxy"))
+            .collect::<Result<_>>()?;
+        Ok(crate::http::clients::Clients {
+            trusted,
+            ipv6_prefix: self.ipv6_prefix,
+        })
+    }
 }
 
 /// The operator's token from the flag or its file, refused when short.
@@ -328,6 +369,7 @@ impl ServeArgs {
         cfg.http.head_timeout = secs("head-timeout-secs", self.head_timeout_secs)?;
         cfg.http.keepalive_timeout = secs("keepalive-secs", self.keepalive_secs)?;
         cfg.http.request_timeout = secs("request-timeout-secs", self.request_timeout_secs)?;
+        cfg.http.clients = self.clients.config()?;
         Ok(cfg)
     }
 }
@@ -436,6 +478,8 @@ pub struct WorkerArgs {
     /// Milliseconds an idle runner waits before it looks for work again.
     #[arg(long, env = "TERRITORY_CLAIM_POLL_MS", default_value_t = 500)]
     pub claim_poll_ms: u64,
+    #[command(flatten)]
+    pub clients: ClientArgs,
 }
 
 /// `territory worker`: runs trials from the store until SIGTERM, serving `/health` and
@@ -452,6 +496,7 @@ pub fn worker(args: WorkerArgs) -> Result<()> {
         .max(1);
     cfg.jobs.lease = secs("lease-secs", args.lease_secs)?;
     cfg.jobs.poll = Duration::from_millis(args.claim_poll_ms.clamp(10, 60_000));
+    cfg.http.clients = args.clients.config()?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
@@ -467,4 +512,44 @@ pub fn worker(args: WorkerArgs) -> Result<()> {
         worker.wait().await;
         Ok(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Only {
+        #[command(flatten)]
+        clients: ClientArgs,
+    }
+
+    #[test]
+    fn trusted_proxies_repeat_or_split_on_commas_and_the_prefix_is_range_checked() {
+        let a = Only::try_parse_from([
+            "t",
+            "--trusted-proxy",
+            "127.0.0.1/32, 10.0.0.0/8,",
+            "--trusted-proxy",
+            "fd00::/8",
+            "--ipv6-prefix",
+            "56",
+        ])
+        .unwrap();
+        let c = a.clients.config().unwrap();
+        let shown: Vec<String> = c.trusted.iter().map(|n| n.to_string()).collect();
+        assert_eq!(shown, ["127.0.0.1/32", "10.0.0.0/8", "fd00::/8"]);
+        assert_eq!(c.ipv6_prefix, 56);
+        let none = Only::try_parse_from(["t"])
+            .unwrap()
+            .clients
+            .config()
+            .unwrap();
+        assert_eq!(none, crate::http::clients::Clients::default());
+        assert!(Only::try_parse_from(["t", "--ipv6-prefix", "129"]).is_err());
+        let bad = Only::try_parse_from(["t", "--trusted-proxy", "10.0.0.1/8"]).unwrap();
+        assert!(bad.clients.config().is_err());
+    }
 }

@@ -355,8 +355,9 @@ impl<S: Send + Sync> FromRequestParts<S> for Bearer {
     }
 }
 
-/// The client's address (the unspecified address for a request that did not come through the
-/// listener, as in a test that drives the router directly).
+/// The client's key, what its per-address budgets count under (`clients::client_key`: the
+/// address, or its IPv6 prefix); the unspecified address for a request that did not come
+/// through the listener, as in a test that drives the router directly.
 pub struct ClientIp(pub std::net::IpAddr);
 
 impl<S: Send + Sync> FromRequestParts<S> for ClientIp {
@@ -368,7 +369,7 @@ impl<S: Send + Sync> FromRequestParts<S> for ClientIp {
                 .extensions
                 .get::<ConnectInfo<super::listener::Peer>>()
                 .map_or(std::net::IpAddr::V4(std::net::Ipv4Addr::UNSPECIFIED), |c| {
-                    c.0.0.ip()
+                    c.0.key
                 }),
         ))
     }

@@ -2,7 +2,9 @@
 //! global and a per-address cap (refused over it with a short JSON answer and `Retry-After`),
 //! gets TCP_NODELAY, a bounded send buffer and a deadline for its first request head, and is
 //! served by hyper's HTTP/1 with a timeout for every later head (which bounds how long an idle
-//! keep-alive connection is held). Upgrades (WebSockets) leave the head timeouts behind.
+//! keep-alive connection is held). Upgrades (WebSockets) leave the head timeouts behind. Who
+//! the client is comes first: the socket's peer, or the client a trusted proxy's PROXY header
+//! names (`preface`), and every cap counts under that client's key.
 
 use std::collections::HashMap;
 use std::io;
@@ -19,10 +21,13 @@ use hyper_util::rt::{TokioIo, TokioTimer};
 use proto::ErrorCode;
 use tokio::io::{AsyncRead, AsyncWrite, AsyncWriteExt, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
-use tokio::time::Sleep;
+use tokio::time::{Instant, Sleep};
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 use tower::ServiceExt;
+
+use super::clients::Clients;
+use super::preface::{self, Prefixed};
 
 /// The `Retry-After` of a 429 or 503 whose cause names no wait (the connection caps here, and
 /// the API's refusals).
@@ -158,14 +163,28 @@ fn tune(stream: &TcpStream) {
 
 /// Serves `router` on `listener` until `stop` fires, then lets open connections finish their
 /// current request (WebSockets are closed by their sessions) and returns once all have ended.
+///
+/// A peer in `clients.trusted` is a proxy: its PROXY header is read first, within the head
+/// deadline, and the connection is counted and served as the client the header names. Any
+/// other peer is its own client, counted at once as it is accepted; while some proxy is
+/// trusted, such a peer whose first bytes are the PROXY signature is refused (one peek each).
+/// With no proxy trusted nothing is read or peeked before HTTP: the path is the one without
+/// the feature, plus one check of an empty replay buffer per read.
 pub async fn serve(
     listener: TcpListener,
     router: Router,
     limits: ConnectionLimits,
+    clients: Arc<Clients>,
     counter: Arc<Counter>,
     stop: CancellationToken,
 ) {
     let tracker = TaskTracker::new();
+    let conns = Connections {
+        router,
+        limits,
+        counter,
+        stop: stop.clone(),
+    };
     loop {
         let (stream, addr) = tokio::select! {
             _ = stop.cancelled() => break,
@@ -179,79 +198,164 @@ pub async fn serve(
                 }
             },
         };
-        let admitted = match counter.admit(addr.ip(), limits.max_total, limits.max_per_address) {
+        // The PROXY header and the first request head share one deadline.
+        let deadline = Instant::now() + limits.head_timeout;
+        if clients.trusts(addr.ip()) {
+            // Counted only once it is known whom for: the caps see the client, not the proxy.
+            // Only a trusted proxy's connections wait so, each for the deadline at most.
+            let (conns, clients) = (conns.clone(), clients.clone());
+            tracker.spawn(async move {
+                let mut stream = stream;
+                let client = match preface::proxied(&mut stream, addr, deadline).await {
+                    Ok(client) => client,
+                    Err(e) => return refused_before_http(e),
+                };
+                let peer = Peer::new(client, &clients);
+                match conns.count(peer) {
+                    Ok(admitted) => {
+                        conns
+                            .serve(Prefixed::new(stream), peer, admitted, deadline)
+                            .await
+                    }
+                    Err(over) => refuse(stream, over, peer).await,
+                }
+            });
+            continue;
+        }
+        let peer = Peer::new(addr, &clients);
+        // Counted here, in the order of acceptance, before any task runs.
+        let admitted = match conns.count(peer) {
             Ok(a) => a,
             Err(over) => {
-                crate::refusals::note(
-                    match over {
-                        OverCap::Address(_) => ErrorCode::TooManyConnectionsFromAddress,
-                        OverCap::Total(_) => ErrorCode::TooManyConnections,
-                    },
-                    &addr.ip().to_string(),
-                );
-                // The answer fits any send buffer; a peer that does not read it is dropped.
-                tracker.spawn(async move {
-                    let mut stream = stream;
-                    let _ = tokio::time::timeout(Duration::from_secs(1), async {
-                        stream.write_all(&refusal(over, addr.ip())).await?;
-                        stream.shutdown().await
-                    })
-                    .await;
-                });
+                tracker.spawn(refuse(stream, over, peer));
                 continue;
             }
         };
-        tune(&stream);
-        let io = TokioIo::new(HeadDeadline::new(stream, limits.head_timeout));
-        let router = router.clone();
-        let service = hyper::service::service_fn(move |mut req: hyper::Request<_>| {
-            req.extensions_mut().insert(ConnectInfo(Peer(addr)));
-            router.clone().oneshot(req.map(axum::body::Body::new))
-        });
-        let stop = stop.clone();
+        let conns = conns.clone();
+        if clients.trusted.is_empty() {
+            tracker.spawn(conns.serve(Prefixed::new(stream), peer, admitted, deadline));
+            continue;
+        }
         tracker.spawn(async move {
-            let _admitted = admitted;
-            let conn = hyper::server::conn::http1::Builder::new()
-                .timer(TokioTimer::new())
-                .header_read_timeout(limits.keepalive_timeout)
-                .keep_alive(true)
-                .serve_connection(io, service)
-                .with_upgrades();
-            let mut conn = std::pin::pin!(conn);
-            tokio::select! {
-                r = conn.as_mut() => {
-                    if let Err(e) = r {
-                        tracing::trace!(error = %e, "connection ended");
-                    }
-                    return;
-                }
-                _ = stop.cancelled() => conn.as_mut().graceful_shutdown(),
+            match preface::unproxied(stream, addr, deadline).await {
+                Ok(io) => conns.serve(io, peer, admitted, deadline).await,
+                Err(e) => refused_before_http(e),
             }
-            let _ = conn.await;
         });
     }
     tracker.close();
     tracker.wait().await;
 }
 
-/// The peer's address, as handlers see it (`ConnectInfo<Peer>`).
+/// Logs a connection closed before HTTP: a peer speaking the wrong protocol at WARN (through
+/// the refusals' interval, so a flood cannot flood the log), a silent or vanished one quietly,
+/// as the head deadline drops those.
+fn refused_before_http(e: preface::Refused) {
+    if e.is_protocol() {
+        crate::refusals::note(ErrorCode::ProxyHeader, &e.to_string());
+    } else {
+        tracing::trace!(error = %e, "connection closed before HTTP");
+    }
+}
+
+/// Answers a connection over a cap and closes it. The answer fits any send buffer; a peer that
+/// does not read it is dropped after a second.
+async fn refuse(mut stream: TcpStream, over: OverCap, peer: Peer) {
+    let _ = tokio::time::timeout(Duration::from_secs(1), async {
+        stream.write_all(&refusal(over, peer.addr.ip())).await?;
+        stream.shutdown().await
+    })
+    .await;
+}
+
+/// What serving a connection needs.
+#[derive(Clone)]
+struct Connections {
+    router: Router,
+    limits: ConnectionLimits,
+    counter: Arc<Counter>,
+    stop: CancellationToken,
+}
+
+impl Connections {
+    /// Counts a connection of `peer` against the caps, or notes the refusal and names the cap.
+    fn count(&self, peer: Peer) -> Result<Admitted, OverCap> {
+        self.counter
+            .admit(peer.key, self.limits.max_total, self.limits.max_per_address)
+            .inspect_err(|over| {
+                crate::refusals::note(
+                    match over {
+                        OverCap::Address(_) => ErrorCode::TooManyConnectionsFromAddress,
+                        OverCap::Total(_) => ErrorCode::TooManyConnections,
+                    },
+                    &peer.addr.ip().to_string(),
+                );
+            })
+    }
+
+    /// Serves HTTP/1 on an admitted connection until it ends or `stop` fires (then its
+    /// current request is finished).
+    async fn serve(self, io: Prefixed, peer: Peer, admitted: Admitted, deadline: Instant) {
+        let _admitted = admitted;
+        tune(io.get_ref());
+        let io = TokioIo::new(HeadDeadline::new(io, deadline));
+        let router = self.router;
+        let service = hyper::service::service_fn(move |mut req: hyper::Request<_>| {
+            req.extensions_mut().insert(ConnectInfo(peer));
+            router.clone().oneshot(req.map(axum::body::Body::new))
+        });
+        let conn = hyper::server::conn::http1::Builder::new()
+            .timer(TokioTimer::new())
+            .header_read_timeout(self.limits.keepalive_timeout)
+            .keep_alive(true)
+            .serve_connection(io, service)
+            .with_upgrades();
+        let mut conn = std::pin::pin!(conn);
+        tokio::select! {
+            r = conn.as_mut() => {
+                if let Err(e) = r {
+                    tracing::trace!(error = %e, "connection ended");
+                }
+                return;
+            }
+            _ = self.stop.cancelled() => conn.as_mut().graceful_shutdown(),
+        }
+        let _ = conn.await;
+    }
+}
+
+/// Who is at the other end, as handlers see it (`ConnectInfo<Peer>`): the client's address
+/// (the socket's, or the one a trusted proxy's header named), for logs, and the key every
+/// per-address budget counts it under (`clients::client_key`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Peer(pub SocketAddr);
+pub struct Peer {
+    pub addr: SocketAddr,
+    pub key: IpAddr,
+}
+
+impl Peer {
+    pub fn new(addr: SocketAddr, clients: &Clients) -> Self {
+        Self {
+            addr,
+            key: clients.key(addr.ip()),
+        }
+    }
+}
 
 /// A stream that fails its reads with `TimedOut` unless the first request head (up to the
 /// blank line) arrives before the deadline; after that it is a plain stream.
 pub struct HeadDeadline {
-    inner: TcpStream,
+    inner: Prefixed,
     deadline: Option<Pin<Box<Sleep>>>,
     /// How much of "\r\n\r\n" the bytes read so far end with.
     matched: usize,
 }
 
 impl HeadDeadline {
-    fn new(inner: TcpStream, timeout: Duration) -> Self {
+    fn new(inner: Prefixed, deadline: Instant) -> Self {
         Self {
             inner,
-            deadline: Some(Box::pin(tokio::time::sleep(timeout))),
+            deadline: Some(Box::pin(tokio::time::sleep_until(deadline))),
             matched: 0,
         }
     }
@@ -345,7 +449,10 @@ mod tests {
         let (stream, peer) = inner.accept().await.unwrap();
         assert_eq!(peer, client.local_addr().unwrap());
         tune(&stream);
-        (HeadDeadline::new(stream, head_timeout), client)
+        (
+            HeadDeadline::new(Prefixed::new(stream), Instant::now() + head_timeout),
+            client,
+        )
     }
 
     #[test]
@@ -378,9 +485,9 @@ mod tests {
     #[tokio::test]
     async fn every_accepted_socket_has_nodelay_and_a_bounded_send_buffer() {
         let (io, _client) = accepted(Duration::from_secs(5)).await;
-        assert!(io.inner.nodelay().unwrap(), "TCP_NODELAY is set");
+        assert!(io.inner.get_ref().nodelay().unwrap(), "TCP_NODELAY is set");
         // Linux reports twice the size asked for (it counts its bookkeeping).
-        let sndbuf = socket2::SockRef::from(&io.inner)
+        let sndbuf = socket2::SockRef::from(io.inner.get_ref())
             .send_buffer_size()
             .unwrap();
         assert!(

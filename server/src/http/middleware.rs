@@ -18,8 +18,8 @@ use tower_governor::key_extractor::KeyExtractor;
 use super::ApiError;
 use super::listener::Peer;
 
-/// The rate limiter's key: the peer's address (a request without one, from a test driving the
-/// router directly, shares one key).
+/// The rate limiter's key: the client's key (`Peer::key`; a request without one, from a test
+/// driving the router directly, shares one key).
 #[derive(Debug, Clone, Copy)]
 pub struct PeerAddress;
 
@@ -30,7 +30,7 @@ impl KeyExtractor for PeerAddress {
         Ok(req
             .extensions()
             .get::<ConnectInfo<Peer>>()
-            .map_or(IpAddr::V4(Ipv4Addr::UNSPECIFIED), |c| c.0.0.ip()))
+            .map_or(IpAddr::V4(Ipv4Addr::UNSPECIFIED), |c| c.0.key))
     }
 }
 

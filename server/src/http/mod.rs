@@ -8,6 +8,7 @@ pub mod hosts;
 pub mod listener;
 mod middleware;
 mod panel;
+mod preface;
 pub mod proxy_protocol;
 pub(crate) mod ws;
 
@@ -81,6 +82,9 @@ pub struct HttpConfig {
     pub allowed_hosts: Option<hosts::AllowedHosts>,
     /// Job event streams one address may hold open.
     pub max_event_streams_per_address: usize,
+    /// Who a client is: the trusted proxies, and the IPv6 prefix every per-address budget
+    /// keys on.
+    pub clients: clients::Clients,
 }
 
 impl Default for HttpConfig {
@@ -110,6 +114,7 @@ impl Default for HttpConfig {
             admin_token_hash: None,
             allowed_hosts: None,
             max_event_streams_per_address: 8,
+            clients: clients::Clients::default(),
         }
     }
 }

@@ -52,7 +52,7 @@ pub async fn session_ws(
     let Some(session) = app.sessions.get(&id) else {
         return Err(admission::elsewhere(&app, &id).await);
     };
-    let slot_in_caps = admission::admit(&app.connections, peer.0.ip(), &app.cfg)?;
+    let slot_in_caps = admission::admit(&app.connections, peer.key, &app.cfg)?;
     // An empty token is a token that opens nothing, not a request to watch.
     let claim = match q.token.as_deref() {
         None => None,
