@@ -11,6 +11,9 @@ name: territory
 x-node-env: &node-env
   TERRITORY_DATABASE: postgres://territory:${POSTGRES_PASSWORD:-territory}@postgres:5432/territory
   TERRITORY_BIND: 0.0.0.0:8080
+  # The proxy's fixed address below: its connections name the client in a PROXY protocol v2
+  # header (haproxy.cfg's send-proxy-v2), so every per-address budget counts the client.
+  TERRITORY_TRUSTED_PROXIES: 172.31.80.10/32
   RUST_LOG: ${RUST_LOG:-info}
 
 x-node: &node
@@ -75,6 +78,10 @@ services:
 
   proxy:
     image: haproxy:2.6
+    # Fixed, so the nodes can trust this one address and nothing else on the network.
+    networks:
+      default:
+        ipv4_address: 172.31.80.10
     volumes:
       - ./haproxy.cfg:/usr/local/etc/haproxy/haproxy.cfg:ro
     environment:
@@ -94,6 +101,14 @@ services:
       node3:
         condition: service_started
     restart: unless-stopped
+
+# The project's one network, with a subnet named so that the proxy's address is fixed (change
+# both if 172.31.80.0/24 is taken on your machine).
+networks:
+  default:
+    ipam:
+      config:
+        - subnet: 172.31.80.0/24
 
 volumes:
   pgdata:

@@ -64,29 +64,36 @@ spec:
               value: 0.0.0.0:8080
             - name: TERRITORY_DATA
               value: /data
+            # The proxy pods' connections name the client in a PROXY protocol v2 header, which a
+            # node reads only from these networks: set it to your cluster's pod CIDR (here
+            # kubeadm's and flannel's default), or narrower if your proxy pods' addresses are.
+            - name: TERRITORY_TRUSTED_PROXIES
+              value: 10.244.0.0/16
             - name: RUST_LOG
               value: info
           ports:
             - name: http
               containerPort: 8080
           # The first start may train the default guards for a few seconds before /health is up.
+          # The probes run `territory healthcheck` in the pod, which asks over loopback: the
+          # kubelet's own HTTP probes come from an address that some networks (a bridge's gateway)
+          # take from the pod CIDR, which TERRITORY_TRUSTED_PROXIES trusts, and a trusted peer
+          # without a PROXY header is refused.
           startupProbe:
-            httpGet:
-              path: /health
-              port: http
+            exec:
+              command: ["territory", "healthcheck", "--timeout", "2"]
             periodSeconds: 2
+            timeoutSeconds: 3
             failureThreshold: 30
           readinessProbe:
-            httpGet:
-              path: /health
-              port: http
+            exec:
+              command: ["territory", "healthcheck", "--timeout", "2"]
             periodSeconds: 5
             timeoutSeconds: 3
             failureThreshold: 2
           livenessProbe:
-            httpGet:
-              path: /health
-              port: http
+            exec:
+              command: ["territory", "healthcheck", "--timeout", "4"]
             periodSeconds: 10
             timeoutSeconds: 5
             failureThreshold: 3

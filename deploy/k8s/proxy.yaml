@@ -27,6 +27,11 @@ data:
     #
     # A pod that is not ready has no DNS record: its pinned requests get 503, which is right, since
     # no other pod has its sessions.
+    #
+    # Who the client is: both server lines have send-proxy-v2, so each connection to a pod starts
+    # with a PROXY protocol v2 header naming the client; the pods trust it from
+    # TERRITORY_TRUSTED_PROXIES (node.yaml: the pod network) and refuse it from anyone else. The
+    # health checks carry the header too, with the LOCAL command (the proxy itself).
 
     global
         log stdout format raw local0 info
@@ -90,7 +95,7 @@ data:
         balance roundrobin
         option httpchk GET /health
         http-check expect status 200
-        server-template pod 16 territory-node-headless.territory.svc.cluster.local:8080 resolvers k8s resolve-prefer ipv4 init-addr none check inter 2s fall 3 rise 2
+        server-template pod 16 territory-node-headless.territory.svc.cluster.local:8080 resolvers k8s resolve-prefer ipv4 init-addr none check inter 2s fall 3 rise 2 send-proxy-v2
 
     # The destination is the address do-resolve found; the 0.0.0.0 server takes it from set-dst.
     # replace-path rewrites only the path; the query string (the WebSocket token) is kept.
@@ -98,7 +103,7 @@ data:
         http-request set-header X-Forwarded-Prefix /n/%[var(txn.pod)]
         http-request replace-path ^/n/[^/]+(/.*)$ \1
         http-request set-dst var(txn.podip)
-        server pod 0.0.0.0:8080
+        server pod 0.0.0.0:8080 send-proxy-v2
 ---
 apiVersion: apps/v1
 kind: Deployment

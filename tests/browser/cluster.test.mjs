@@ -52,9 +52,12 @@ describe('a game through the proxy of a cluster', { timeout: 240000 }, () => {
   before(async () => {
     const database = freshDatabase();
     proxyUrl = `http://127.0.0.1:${await freePort()}`;
+    // The nodes trust the proxy's address (127.0.0.1), from which HAProxy sends each
+    // connection's client in a PROXY protocol header (deploy/haproxy.cfg's send-proxy-v2); a
+    // plain request from this test, also on 127.0.0.1, goes through the proxy.
     for (const name of ['node1', 'node2']) {
       nodes.push(
-        await startServer(`cluster-${name}`, ['--database', database, '--node', name, '--public-url', `${proxyUrl}/n/${name}`, '--rest-rate', '0', '--job-threads', '1']),
+        await startServer(`cluster-${name}`, ['--database', database, '--node', name, '--public-url', `${proxyUrl}/n/${name}`, '--rest-rate', '0', '--job-threads', '1', '--trusted-proxy', '127.0.0.1/32']),
       );
     }
     const haproxy = ['/usr/sbin/haproxy', '/usr/local/sbin/haproxy'].find((p) => existsSync(p)) ?? 'haproxy';
@@ -104,9 +107,9 @@ describe('a game through the proxy of a cluster', { timeout: 240000 }, () => {
     const ended = await page.evaluate(() => window.__territory.ended);
     assert.ok(['captured', 'reached'].includes(ended.outcome), ended.outcome);
     // The finished game is in the shared store: either node serves its replay.
-    for (const n of nodes) {
-      const r = await fetch(`${n.base}/api/games/${ended.game}`);
-      assert.equal(r.status, 200, `${n.base} has the game`);
+    for (const name of ['node1', 'node2']) {
+      const r = await fetch(`${proxyUrl}/n/${name}/api/games/${ended.game}`);
+      assert.equal(r.status, 200, `${name} has the game`);
     }
     await screenshot(page, 'cluster-game-ended');
     assert.deepEqual(page.errors, []);

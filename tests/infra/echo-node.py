@@ -8,6 +8,11 @@ line, `node=NAME path=PATH`, so a test can see which node a request reached and 
 node was given. /health answers 200 like the real node. A request with `Upgrade: websocket` gets a
 101 and then an echo of whatever bytes follow, which is enough to see that the proxy tunnels an
 upgraded connection (the framing is the client's business, not the proxy's).
+
+Like a node started with --trusted-proxy, it reads a PROXY protocol v2 header first and closes a
+connection that does not start with one, so the routing test also proves that the proxy sends
+the header on requests and on health checks. Only the fixed part and the length are read; the
+addresses are skipped, since the stand-in has no budgets to key.
 """
 
 import base64
@@ -17,6 +22,16 @@ import os
 import sys
 
 WS_GUID = "258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
+PROXY_V2_SIGNATURE = b"\r\n\r\n\x00\r\nQUIT\n"
+
+
+def read_proxy_header(rfile):
+    """Consumes a PROXY v2 header; False if the connection does not start with one."""
+    fixed = rfile.read(16)
+    if len(fixed) < 16 or fixed[:12] != PROXY_V2_SIGNATURE or fixed[12] >> 4 != 2:
+        return False
+    length = int.from_bytes(fixed[14:16], "big")
+    return len(rfile.read(length)) == length
 
 
 def main():
@@ -26,6 +41,10 @@ def main():
 
     class Handler(http.server.BaseHTTPRequestHandler):
         protocol_version = "HTTP/1.1"
+
+        def handle(self):
+            if read_proxy_header(self.rfile):
+                super().handle()
 
         def do_GET(self):
             if self.headers.get("Upgrade", "").lower() == "websocket":

@@ -1,8 +1,9 @@
 //! Several nodes on one PostgreSQL, with HAProxy (deploy/haproxy.cfg, unchanged) in front: sessions
 //! land on several nodes and stream from wherever `ws_url` says; an upgrade on the wrong node is
 //! told where to go; a 10-trial job runs on every node; a node killed with SIGKILL loses its
-//! trials to the others within the lease, and its sessions turn `lost`. Every process is started
-//! here and stopped by its PID.
+//! trials to the others within the lease, and its sessions turn `lost`; behind the proxy, each
+//! client has its own budgets (the nodes read the client from the proxy's PROXY protocol
+//! header). Every process is started here and stopped by its PID.
 
 use std::collections::{HashMap, HashSet};
 use std::process::{Child, Command};
@@ -20,9 +21,17 @@ const LEASE_SECS: f64 = 2.0;
 /// How often an idle runner polls for work, in ms.
 const POLL_MS: u64 = 100;
 
+/// The nodes trust the proxy's address and no other: HAProxy connects from 127.0.0.1 with a
+/// PROXY protocol header (deploy/haproxy.cfg's send-proxy-v2).
+const PROXY_ADDRESS: &str = "127.0.0.1/32";
+
 struct Node {
     name: String,
     child: Child,
+    /// Where the node listens (`host:port`), for the proxy: a plain request from the test
+    /// itself, also on 127.0.0.1, would come from a trusted proxy without a header.
+    addr: String,
+    /// The node through the proxy's pinned path, `{proxy}/n/{name}`.
     base: String,
 }
 
@@ -33,6 +42,8 @@ struct Cluster {
     proxy_url: String,
     database: String,
     data: tempfile::TempDir,
+    /// Flags every node gets besides the cluster's own.
+    extra: Vec<String>,
 }
 
 impl Drop for Cluster {
@@ -60,7 +71,7 @@ impl Cluster {
     fn start_node(&self, name: &str) -> Node {
         let public = format!("{}/n/{name}", self.proxy_url);
         let (lease, poll) = (LEASE_SECS.to_string(), POLL_MS.to_string());
-        let cmd = territory_tests::serve_command(
+        let mut cmd = territory_tests::serve_command(
             &self.data.path().join(name),
             &[
                 "--rest-rate",
@@ -79,17 +90,21 @@ impl Cluster {
                 "2",
                 "--claim-poll-ms",
                 &poll,
+                "--trusted-proxy",
+                PROXY_ADDRESS,
             ],
         );
-        let (child, base) = territory_tests::spawn_serving(cmd);
+        cmd.args(&self.extra);
+        let (child, direct) = territory_tests::spawn_serving(cmd);
         Node {
             name: name.into(),
             child,
-            base,
+            addr: direct.trim_start_matches("http://").to_owned(),
+            base: public,
         }
     }
 
-    async fn start(n: usize) -> Self {
+    async fn start(n: usize, extra: &[&str]) -> Self {
         let data = tempfile::tempdir().unwrap();
         let database =
             territory_tests::pg_database(&format!("cluster:{}", data.path().display())).await;
@@ -99,6 +114,7 @@ impl Cluster {
             proxy_url: format!("http://127.0.0.1:{}", free_port()),
             database,
             data,
+            extra: extra.iter().map(|s| s.to_string()).collect(),
         };
         for k in 1..=n {
             let node = c.start_node(&format!("node{k}"));
@@ -119,11 +135,10 @@ impl Cluster {
         .env("PROXY_BIND", &bind)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null());
-        for (k, n) in self.nodes.iter().enumerate() {
-            cmd.env(
-                format!("NODE{}_ADDR", k + 1),
-                n.base.trim_start_matches("http://"),
-            );
+        // The config names three servers; a smaller cluster fills them with its nodes again.
+        for k in 0..3 {
+            let n = &self.nodes[k % self.nodes.len()];
+            cmd.env(format!("NODE{}_ADDR", k + 1), &n.addr);
         }
         self.proxy = Some(cmd.spawn().expect("haproxy starts (tests/run installs it)"));
         // Up once every node passes its health check through it.
@@ -213,7 +228,7 @@ async fn seven_sessions(proxy: &str) -> Vec<SessionCreated> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sessions_land_on_several_nodes_and_stream_where_their_ws_url_says() {
     let _one = ONE_CLUSTER.lock().await;
-    let mut c = Cluster::start(3).await;
+    let mut c = Cluster::start(3, &[]).await;
     c.start_proxy().await;
     let proxy = c.proxy_url.clone();
 
@@ -278,7 +293,7 @@ async fn sessions_land_on_several_nodes_and_stream_where_their_ws_url_says() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_killed_node_loses_its_trials_within_the_lease_and_its_sessions_turn_lost() {
     let _one = ONE_CLUSTER.lock().await;
-    let mut c = Cluster::start(3).await;
+    let mut c = Cluster::start(3, &[]).await;
     c.start_proxy().await;
     let proxy = c.proxy_url.clone();
     let created = seven_sessions(&proxy).await;
@@ -456,6 +471,92 @@ async fn a_killed_node_loses_its_trials_within_the_lease_and_its_sessions_turn_l
         finals[..3],
         "same seed, same numbers"
     );
+}
+
+/// A reqwest client whose connections come from the loopback address `from`.
+fn client_from(from: &str) -> reqwest::Client {
+    reqwest::Client::builder()
+        .local_address(from.parse::<std::net::IpAddr>().unwrap())
+        .build()
+        .unwrap()
+}
+
+/// Opens `ws_url` (`ws://host:port/...`) from the loopback address `from`; the HTTP status of
+/// the upgrade's answer (101 when admitted), and the socket while it is open.
+async fn ws_from(
+    from: &str,
+    ws_url: &str,
+) -> (
+    u16,
+    Option<tokio_tungstenite::WebSocketStream<tokio::net::TcpStream>>,
+) {
+    let authority = ws_url["ws://".len()..].split('/').next().unwrap();
+    let socket = tokio::net::TcpSocket::new_v4().unwrap();
+    socket.bind(format!("{from}:0").parse().unwrap()).unwrap();
+    let tcp = socket.connect(authority.parse().unwrap()).await.unwrap();
+    match tokio_tungstenite::client_async(ws_url, tcp).await {
+        Ok((ws, r)) => (r.status().as_u16(), Some(ws)),
+        Err(tokio_tungstenite::tungstenite::Error::Http(r)) => (r.status().as_u16(), None),
+        Err(e) => panic!("{e}"),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn behind_the_proxy_each_client_has_its_own_budgets() {
+    let _one = ONE_CLUSTER.lock().await;
+    // One node (the proxy's three server lines all name it), so that every session of a
+    // client counts on the one node: two sessions and one WebSocket per client.
+    let mut c = Cluster::start(
+        1,
+        &[
+            "--max-sessions-per-address",
+            "2",
+            "--max-connections-per-address",
+            "1",
+        ],
+    )
+    .await;
+    c.start_proxy().await;
+    let proxy = c.proxy_url.clone();
+    let session = json!({"scenario": "paper-two-guards", "slots": [{"kind": "apollonius"}, {"kind": "apollonius"}, {"kind": "human"}]});
+    let create = |from: &'static str| {
+        let (url, body) = (format!("{proxy}/api/sessions"), session.clone());
+        async move {
+            let r = client_from(from)
+                .post(url)
+                .json(&body)
+                .send()
+                .await
+                .unwrap();
+            let status = r.status().as_u16();
+            (status, r.json::<serde_json::Value>().await.unwrap())
+        }
+    };
+    // Client A, on 127.0.0.2, fills its cap of sessions and is refused the next one...
+    let (status, a1) = create("127.0.0.2").await;
+    assert_eq!(status, 201, "{a1}");
+    assert_eq!(create("127.0.0.2").await.0, 201);
+    let (status, refused) = create("127.0.0.2").await;
+    assert_eq!(
+        (status, refused["code"].as_str()),
+        (429, Some("too_many_sessions_from_address")),
+        "{refused}"
+    );
+    // ... and client B, on 127.0.0.3, through the same proxy, still gets its first.
+    let (status, b1) = create("127.0.0.3").await;
+    assert_eq!(status, 201, "{b1}");
+
+    // The same for WebSockets: A holds its one, a second is refused, B's first is admitted.
+    let a_ws = a1["ws_url"].as_str().unwrap();
+    let (status, _a_open) = ws_from("127.0.0.2", a_ws).await;
+    assert_eq!(status, 101);
+    assert_eq!(ws_from("127.0.0.2", a_ws).await.0, 429);
+    let (status, _b_open) = ws_from("127.0.0.3", a_ws).await;
+    assert_eq!(status, 101);
+
+    // Straight to the node from the proxy's own address without a header: closed unanswered.
+    let direct = format!("http://{}/health", c.nodes[0].addr);
+    assert!(reqwest::get(&direct).await.is_err(), "{direct} answered");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
