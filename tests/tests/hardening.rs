@@ -657,3 +657,87 @@ async fn a_silent_peer_is_closed_after_15_s() {
     );
     s.stop().await;
 }
+
+/// A PROXY protocol v2 header (PROXY, TCP over IPv4) naming `client`, as HAProxy sends it.
+fn proxy_header(client: std::net::SocketAddrV4) -> Vec<u8> {
+    let mut h = b"\r\n\r\n\0\r\nQUIT\n\x21\x11\x00\x0c".to_vec();
+    h.extend_from_slice(&client.ip().octets());
+    h.extend_from_slice(&[127, 0, 0, 1]);
+    h.extend_from_slice(&client.port().to_be_bytes());
+    h.extend_from_slice(&8080u16.to_be_bytes());
+    h
+}
+
+/// Connects to `to` from the loopback address `from`, sends `bytes` and returns what the
+/// server answers before it closes ("" for a close without an answer, or a reset).
+async fn exchange(from: &str, to: std::net::SocketAddr, bytes: &[u8]) -> String {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let socket = tokio::net::TcpSocket::new_v4().unwrap();
+    socket.bind(format!("{from}:0").parse().unwrap()).unwrap();
+    let mut tcp = socket.connect(to).await.unwrap();
+    tcp.write_all(bytes).await.unwrap();
+    let mut got = vec![];
+    let _ = tokio::time::timeout(Duration::from_secs(10), tcp.read_to_end(&mut got))
+        .await
+        .expect("the server answers or closes within 10 s");
+    String::from_utf8_lossy(&got).into_owned()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn only_a_trusted_proxy_may_name_the_client_and_it_must() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.http.clients.trusted = vec!["127.0.0.1/32".parse().unwrap()];
+        c.http.max_http_connections_per_address = 1;
+        c.http.head_timeout = Duration::from_millis(500);
+    })
+    .await;
+    let get = b"GET /health HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n";
+    let with_header = |client: &str| {
+        let mut b = proxy_header(client.parse().unwrap());
+        b.extend_from_slice(get);
+        b
+    };
+    // The trusted proxy names a client, or says LOCAL (its health checks): served.
+    let a = exchange("127.0.0.1", s.addr, &with_header("203.0.113.7:4000")).await;
+    assert!(a.starts_with("HTTP/1.1 200"), "{a}");
+    let mut local = b"\r\n\r\n\0\r\nQUIT\n\x20\x00\x00\x00".to_vec();
+    local.extend_from_slice(get);
+    let a = exchange("127.0.0.1", s.addr, &local).await;
+    assert!(a.starts_with("HTTP/1.1 200"), "{a}");
+    // The trusted proxy without a header, or silent past the head deadline: closed unanswered.
+    assert_eq!(exchange("127.0.0.1", s.addr, get).await, "");
+    let start = Instant::now();
+    assert_eq!(exchange("127.0.0.1", s.addr, b"").await, "");
+    assert!(
+        start.elapsed() >= Duration::from_millis(400),
+        "closed after {:?}",
+        start.elapsed()
+    );
+    // Anyone else with a header: closed unanswered; without one: served as itself.
+    assert_eq!(
+        exchange("127.0.0.2", s.addr, &with_header("203.0.113.7:4000")).await,
+        ""
+    );
+    // (From another address: the refused connection's place may not be free yet.)
+    let a = exchange("127.0.0.3", s.addr, get).await;
+    assert!(a.starts_with("HTTP/1.1 200"), "{a}");
+    // The connection cap counts the client the proxy names, not the proxy: with one connection
+    // per address, a second one for the same client is refused while another client's is not.
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut held = tokio::net::TcpStream::connect(s.addr).await.unwrap();
+    let mut keep_alive = proxy_header("203.0.113.7:4001".parse().unwrap());
+    keep_alive.extend_from_slice(b"GET /health HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n");
+    held.write_all(&keep_alive).await.unwrap();
+    // Once answered, the connection is counted and held idle (for the keep-alive timeout).
+    let mut buf = [0u8; 12];
+    held.read_exact(&mut buf).await.unwrap();
+    assert_eq!(&buf, b"HTTP/1.1 200");
+    let a = exchange("127.0.0.1", s.addr, &with_header("203.0.113.7:4002")).await;
+    assert!(a.starts_with("HTTP/1.1 429"), "{a}");
+    assert!(a.contains("too_many_connections_from_address"), "{a}");
+    let a = exchange("127.0.0.1", s.addr, &with_header("203.0.113.8:4000")).await;
+    assert!(a.starts_with("HTTP/1.1 200"), "{a}");
+    drop(held);
+    s.stop().await;
+}
