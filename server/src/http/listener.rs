@@ -201,25 +201,11 @@ pub async fn serve(
         // The PROXY header and the first request head share one deadline.
         let deadline = Instant::now() + limits.head_timeout;
         if clients.trusts(addr.ip()) {
-            // Counted only once it is known whom for: the caps see the client, not the proxy.
-            // Only a trusted proxy's connections wait so, each for the deadline at most.
-            let (conns, clients) = (conns.clone(), clients.clone());
-            tracker.spawn(async move {
-                let mut stream = stream;
-                let client = match preface::proxied(&mut stream, addr, deadline).await {
-                    Ok(client) => client,
-                    Err(e) => return refused_before_http(e),
-                };
-                let peer = Peer::new(client, &clients);
-                match conns.count(peer) {
-                    Ok(admitted) => {
-                        conns
-                            .serve(Prefixed::new(stream), peer, admitted, deadline)
-                            .await
-                    }
-                    Err(over) => refuse(stream, over, peer).await,
-                }
-            });
+            tracker.spawn(
+                conns
+                    .clone()
+                    .proxied(stream, addr, clients.clone(), deadline),
+            );
             continue;
         }
         let peer = Peer::new(addr, &clients);
@@ -291,6 +277,31 @@ impl Connections {
                     &peer.addr.ip().to_string(),
                 );
             })
+    }
+
+    /// A trusted proxy's connection: its PROXY header, then the caps and HTTP as the client
+    /// the header names. Counted only once it is known whom for, so that the caps see the
+    /// client and not the proxy; only a trusted proxy's connections wait uncounted so, each
+    /// for the head deadline at most.
+    async fn proxied(
+        self,
+        mut stream: TcpStream,
+        addr: SocketAddr,
+        clients: Arc<Clients>,
+        deadline: Instant,
+    ) {
+        let client = match preface::proxied(&mut stream, addr, deadline).await {
+            Ok(client) => client,
+            Err(e) => return refused_before_http(e),
+        };
+        let peer = Peer::new(client, &clients);
+        match self.count(peer) {
+            Ok(admitted) => {
+                self.serve(Prefixed::new(stream), peer, admitted, deadline)
+                    .await
+            }
+            Err(over) => refuse(stream, over, peer).await,
+        }
     }
 
     /// Serves HTTP/1 on an admitted connection until it ends or `stop` fires (then its
