@@ -873,6 +873,10 @@ pub struct Limits {
     /// Whether an operator token is configured (it may delete and cancel anything).
     #[serde(default)]
     pub operator_token: bool,
+    /// Bytes of policies one address may store an hour (each counted at 50 bytes a rule and
+    /// 1 KiB).
+    #[serde(default)]
+    pub policy_bytes_per_hour: u64,
     /// Jobs one address may have waiting, at most.
     #[serde(default)]
     pub job_queue_per_address: usize,

@@ -86,6 +86,57 @@ pub fn check_text(field: &str, text: &str, max: usize) -> Result<(), String> {
     Ok(())
 }
 
+/// The bytes a stored policy of `rules` rules takes at most: its JSON (as the store writes
+/// it), an actor and a critic weight a rule, each at most 24 characters (the longest shortest
+/// round-trip form of an f64, such as `-2.2250738585072014e-308`) and a comma, and 1 KiB for
+/// its inputs and the rest. Learned weights come close to it (about 19 characters each);
+/// zeros take far less.
+pub fn policy_bytes(rules: usize) -> u64 {
+    1024 + 50 * rules as u64
+}
+
+/// What one address may store of policies an hour: a count and bytes, both as token buckets
+/// refilled over the hour, taken together or not at all.
+#[derive(Debug)]
+pub struct PolicyQuota {
+    count: KeyedBuckets<std::net::IpAddr>,
+    bytes: KeyedBuckets<std::net::IpAddr>,
+}
+
+/// Why the policy quota refused: which of its two budgets, and when enough is back.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QuotaOver {
+    Count(Duration),
+    Bytes(Duration),
+}
+
+impl PolicyQuota {
+    pub fn new(per_hour: u32, bytes_per_hour: u64) -> Self {
+        let (n, b) = (f64::from(per_hour), bytes_per_hour as f64);
+        Self {
+            count: KeyedBuckets::new(n / 3600.0, n, 100_000),
+            bytes: KeyedBuckets::new(b / 3600.0, b, 100_000),
+        }
+    }
+
+    /// Takes `n` policies of at most `bytes` in all from `key`'s quota, or nothing.
+    pub fn take(
+        &mut self,
+        key: &std::net::IpAddr,
+        n: usize,
+        bytes: u64,
+        now: Instant,
+    ) -> Result<(), QuotaOver> {
+        let bytes = usize::try_from(bytes).unwrap_or(usize::MAX);
+        self.count.check_n(key, n, now).map_err(QuotaOver::Count)?;
+        self.bytes
+            .check_n(key, bytes, now)
+            .map_err(QuotaOver::Bytes)?;
+        self.count.take_n(key, n, now).map_err(QuotaOver::Count)?;
+        self.bytes.take_n(key, bytes, now).map_err(QuotaOver::Bytes)
+    }
+}
+
 /// A token bucket: `rate` tokens a second, holding at most `burst`; it starts full.
 #[derive(Debug, Clone)]
 pub struct TokenBucket {
@@ -119,10 +170,16 @@ impl TokenBucket {
     /// Takes `n` tokens at once, or none and says how long until `n` are there (forever, as
     /// 1e9 s, when `n` is more than the bucket holds).
     pub fn take_n(&mut self, n: usize, now: Instant) -> Result<(), Duration> {
+        self.check_n(n, now)?;
+        self.tokens -= n as f64;
+        Ok(())
+    }
+
+    /// Whether `n` tokens are there at `now`, taking none: the wait as [`Self::take_n`] says it.
+    pub fn check_n(&mut self, n: usize, now: Instant) -> Result<(), Duration> {
         self.refill(now);
         let n = n as f64;
         if self.tokens >= n {
-            self.tokens -= n;
             return Ok(());
         }
         let wait = if self.rate > 0.0 && n <= self.burst {
@@ -178,6 +235,15 @@ impl<K: Hash + Eq + Clone> KeyedBuckets<K> {
             .entry(key.clone())
             .or_insert_with(|| TokenBucket::new(self.rate, self.burst, now))
             .take_n(n, now)
+    }
+
+    /// Whether `n` tokens of `key`'s bucket are there at `now`, taking none (a key without a
+    /// bucket has a full one).
+    pub fn check_n(&mut self, key: &K, n: usize, now: Instant) -> Result<(), Duration> {
+        match self.buckets.get_mut(key) {
+            Some(b) => b.check_n(n, now),
+            None => TokenBucket::new(self.rate, self.burst, now).check_n(n, now),
+        }
     }
 
     /// The most tokens a key holds: the limit to name in a refusal.
@@ -271,6 +337,54 @@ impl FreeSpace {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_policy_quota_counts_policies_and_bytes_and_takes_both_or_neither() {
+        let t0 = Instant::now();
+        let (a, b): (std::net::IpAddr, std::net::IpAddr) =
+            ("127.0.0.2".parse().unwrap(), "127.0.0.3".parse().unwrap());
+        let mb = 1u64 << 20;
+        let mut q = PolicyQuota::new(200, 50 * mb);
+        // Three policies of 20 MiB: the third is over the bytes, and takes no count either.
+        assert_eq!(q.take(&a, 1, 20 * mb, t0), Ok(()));
+        assert_eq!(q.take(&a, 1, 20 * mb, t0), Ok(()));
+        let Err(QuotaOver::Bytes(wait)) = q.take(&a, 1, 20 * mb, t0) else {
+            panic!("not refused by bytes")
+        };
+        // 10 MiB are there; 10 more come back in 10/50 of an hour.
+        assert!((wait.as_secs_f64() - 720.0).abs() < 1.0, "{wait:?}");
+        for _ in 0..198 {
+            assert_eq!(q.take(&a, 1, 1, t0), Ok(()));
+        }
+        assert!(matches!(q.take(&a, 1, 1, t0), Err(QuotaOver::Count(_))));
+        // Another address has its own quota.
+        assert_eq!(q.take(&b, 1, 50 * mb, t0), Ok(()));
+        // Both come back over the hour.
+        let later = t0 + Duration::from_secs(3600);
+        assert_eq!(q.take(&a, 200, 50 * mb, later), Ok(()));
+    }
+
+    #[test]
+    fn a_policy_s_stored_bytes_are_bounded_by_its_rules() {
+        // The longest f64 of serde_json's shortest round trip, and a comma.
+        let longest = serde_json::to_string(&-2.2250738585072014e-308_f64).unwrap();
+        assert_eq!(longest.len(), 24);
+        let p = proto::PlayerPolicy {
+            slot: 2,
+            role: proto::Role::Invader,
+            inputs: vec![],
+            frame: None,
+            teacher: None,
+            actor: vec![-2.2250738585072014e-308; 1000],
+            critic: vec![-1.7976931348623157e308; 1000],
+        };
+        let stored = serde_json::to_string(&p).unwrap().len() as u64;
+        assert!(stored <= policy_bytes(1000), "{stored}");
+        assert!(
+            stored > policy_bytes(1000) * 9 / 10,
+            "{stored}: the bound is close"
+        );
+    }
 
     #[test]
     fn a_shown_text_refuses_controls_and_format_characters() {

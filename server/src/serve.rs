@@ -107,6 +107,7 @@ impl ServerConfig {
             max_overrides: j.max_overrides,
             operator_token: h.admin_token_hash.is_some(),
             job_queue_per_address: j.queue_per_address,
+            policy_bytes_per_hour: h.policy_bytes_per_hour,
             session_memory_bytes: s.memory.total,
             session_memory_per_address_bytes: s.memory.per_address,
         }

@@ -533,6 +533,7 @@ async fn writes_are_refused_with_507_while_the_data_directory_is_low_on_space() 
 fn big_invader() -> Value {
     let mut spec: Value =
         serde_json::to_value(territory::game::builtin("paper-two-guards").unwrap()).unwrap();
+    spec["name"] = json!("big-invader");
     spec["facl"]["offset_sets"] = json!(10);
     spec
 }
@@ -1370,6 +1371,82 @@ async fn one_address_holds_at_most_its_share_of_the_job_queue() {
         .await
         .unwrap();
     assert_eq!(h.stored.jobs, 12);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_policy_quota_counts_bytes_for_saved_slots_uploads_and_jobs() {
+    let dir = tempfile::tempdir().unwrap();
+    const MIB: u64 = 1 << 20;
+    let s = TestServer::start_with(dir.path(), |c| c.http.policy_bytes_per_hour = 12 * MIB).await;
+    let a = client_from([127, 0, 0, 2]);
+    // A learning invader of 100,000 rules: each of its policies is counted at 4.8 MiB (50 bytes
+    // a rule and 1 KiB), two in the 12 MiB an hour.
+    let r = a
+        .post(s.url("/api/sessions"))
+        .json(&json!({"scenario": big_invader(), "slots": [
+            {"kind": "human"}, {"kind": "apollonius"}, {"kind": "facl"}]}))
+        .send()
+        .await
+        .unwrap();
+    let created: SessionCreated = r.json().await.unwrap();
+    let save = a
+        .post(s.url(&format!(
+            "/api/sessions/{}/slots/2/policy",
+            created.session.id
+        )))
+        .bearer_auth(&created.owner_token)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(save.status(), 201);
+    let saved: proto::api::SavedPolicy = save.json().await.unwrap();
+    let file: Value = reqwest::get(s.url(&format!("/api/policies/{}", saved.policy.id)))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let upload = |c: &reqwest::Client| c.post(s.url("/api/policies")).json(&file).send();
+    assert_eq!(upload(&a).await.unwrap().status(), 201);
+    // 9.5 MiB taken of 12: the third policy is over, though the count (200) is not.
+    let (status, e, retry) = error_of(upload(&a).await.unwrap()).await;
+    assert_eq!(
+        (status, e.code.as_str()),
+        (429, "policy_quota"),
+        "{}",
+        e.message
+    );
+    assert!(
+        e.message.contains("1 policies of up to 4.8 MiB")
+            && e.message.contains("at most 12.0 MiB of policies an hour"),
+        "{}",
+        e.message
+    );
+    let retry: u64 = retry.unwrap().parse().unwrap();
+    assert!((1..=3600).contains(&retry), "{retry}");
+    // A job that would learn such a policy is counted the same, before it is queued.
+    let job = json!({"scenario": big_invader(), "trials": 1, "epochs": 1,
+                     "guards": {"kind": "apollonius"}});
+    let (status, e, _) =
+        error_of(a.post(s.url("/api/jobs")).json(&job).send().await.unwrap()).await;
+    assert_eq!(
+        (status, e.code.as_str()),
+        (429, "policy_quota"),
+        "{}",
+        e.message
+    );
+    // Another address has its own bytes.
+    let b = client_from([127, 0, 0, 3]);
+    assert_eq!(upload(&b).await.unwrap().status(), 201);
+    let h: Health = reqwest::get(s.url("/health"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(h.limits.policy_bytes_per_hour, 12 * MIB);
+    assert_eq!(h.stored.policies, 3);
     s.stop().await;
 }
 

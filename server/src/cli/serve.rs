@@ -120,6 +120,10 @@ pub struct ServeArgs {
     /// Policies one address may store an hour (uploads and saved session slots).
     #[arg(long, env = "TERRITORY_POLICIES_PER_HOUR", default_value_t = 200)]
     pub policies_per_hour: u32,
+    /// MiB of policies one address may store an hour (uploads, saved session slots and what
+    /// its jobs learn; each counted at its bound, 50 bytes a rule and 1 KiB).
+    #[arg(long, env = "TERRITORY_POLICY_MB_PER_HOUR", default_value_t = 50)]
+    pub policy_mb_per_hour: u64,
     /// MiB the data directory keeps free: client writes are refused (507) below it.
     #[arg(long, env = "TERRITORY_MIN_FREE_MB", default_value_t = 256)]
     pub min_free_mb: u64,
@@ -377,6 +381,7 @@ impl ServeArgs {
         cfg.sessions.rematch_burst = self.rematch_burst;
         cfg.http.max_policy_players = self.max_policy_players;
         cfg.http.policies_per_hour = self.policies_per_hour;
+        cfg.http.policy_bytes_per_hour = self.policy_mb_per_hour.saturating_mul(1 << 20);
         cfg.min_free = self.min_free_mb.saturating_mul(1024 * 1024);
         if !(self.rest_rate.is_finite() && self.rest_rate >= 0.0) {
             bail!(

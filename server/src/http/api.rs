@@ -87,21 +87,43 @@ pub async fn health(State(s): State<AppState>) -> Result<Json<Health>, ApiError>
     }))
 }
 
-/// Takes `n` places of `ip`'s hourly policy quota, all or none, or refuses with 429 naming it.
-fn take_policy_quota(s: &AppState, ip: std::net::IpAddr, n: usize) -> Result<(), ApiError> {
+/// Takes `n` policies of at most `bytes` from `ip`'s hourly policy quota, all or none, or
+/// refuses with 429 naming the budget it is over.
+fn take_policy_quota(
+    s: &AppState,
+    ip: std::net::IpAddr,
+    n: usize,
+    bytes: u64,
+) -> Result<(), ApiError> {
+    use crate::budget::QuotaOver;
     let mut q = s.policy_quota.lock().unwrap_or_else(|e| e.into_inner());
-    if let Err(wait) = q.take_n(&ip, n, std::time::Instant::now()) {
-        return Err(ApiError::new(
-            StatusCode::TOO_MANY_REQUESTS,
-            ErrorCode::PolicyQuota,
+    let Err(over) = q.take(&ip, n, bytes, std::time::Instant::now()) else {
+        return Ok(());
+    };
+    let mib = |b: u64| crate::sessions::memory::mib(b);
+    let (message, wait) = match over {
+        QuotaOver::Count(wait) => (
             format!(
                 "this would store {n} policies; one address may store at most {} policies an hour (uploads, saved session slots and what its jobs learn)",
                 s.cfg.policies_per_hour
             ),
-        )
-        .retry_after(wait.as_secs_f64().ceil().min(3600.0) as u64));
-    }
-    Ok(())
+            wait,
+        ),
+        QuotaOver::Bytes(wait) => (
+            format!(
+                "this would store {n} policies of up to {}; one address may store at most {} of policies an hour (uploads, saved session slots and what its jobs learn; each counted at 50 bytes a rule and 1 KiB)",
+                mib(bytes),
+                mib(s.cfg.policy_bytes_per_hour)
+            ),
+            wait,
+        ),
+    };
+    Err(ApiError::new(
+        StatusCode::TOO_MANY_REQUESTS,
+        ErrorCode::PolicyQuota,
+        message,
+    )
+    .retry_after(wait.as_secs_f64().ceil().min(3600.0) as u64))
 }
 
 /// Whether the bearer may destroy or change `what`, owned by `owner` (a token hash; `None`: the
@@ -334,7 +356,12 @@ pub async fn save_slot_policy(
 ) -> Result<(StatusCode, Json<SavedPolicy>), ApiError> {
     let h = local_session(&s, &id).await?;
     authorize(&s, &format!("session {id}"), Some(&h.owner), &bearer)?;
-    take_policy_quota(&s, ip, 1)?;
+    let rules = h
+        .slots
+        .get(slot)
+        .and_then(|m| m.rules)
+        .unwrap_or(s.cfg.max_rules);
+    take_policy_quota(&s, ip, 1, crate::budget::policy_bytes(rules))?;
     let policy = h.save_policy(slot).await?;
     // The saved policy belongs to the session's owner: the same token deletes it.
     s.storage
@@ -434,7 +461,8 @@ pub async fn create_job(
     let mut row = s.jobs.prepare(&req).await?;
     row.info.by_server = is_operator(&s, &bearer);
     row.address = Some(ip.to_string());
-    take_policy_quota(&s, ip, crate::jobs::Jobs::policies_stored(&row))?;
+    let (n, bytes) = crate::jobs::Jobs::policies_stored(&row);
+    take_policy_quota(&s, ip, n, bytes)?;
     let (token, owner) = crate::owner::new_token();
     let mut info = s.jobs.enqueue(row, Some(&owner)).await?;
     info.owner_token = Some(token);
@@ -518,7 +546,8 @@ pub async fn restart_job(
     let mut next = s.jobs.prepare(&row.request).await?;
     next.info.by_server = who == Who::Operator;
     next.address = Some(ip.to_string());
-    take_policy_quota(&s, ip, crate::jobs::Jobs::policies_stored(&next))?;
+    let (n, bytes) = crate::jobs::Jobs::policies_stored(&next);
+    take_policy_quota(&s, ip, n, bytes)?;
     let mut info = s.jobs.enqueue(next, owner.as_deref()).await?;
     if who == Who::Owner {
         info.owner_token = bearer.0;
@@ -844,7 +873,11 @@ pub async fn upload_policy(
             p.clone(),
         ));
     }
-    take_policy_quota(&s, ip, items.len())?;
+    let bytes = items
+        .iter()
+        .map(|(_, p)| crate::budget::policy_bytes(p.actor.len()))
+        .sum();
+    take_policy_quota(&s, ip, items.len(), bytes)?;
     let infos: Vec<PolicyInfo> = items.iter().map(|(i, _)| i.clone()).collect();
     s.storage.check_space()?;
     s.storage.put_policies(&items).await?;

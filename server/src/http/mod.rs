@@ -73,6 +73,9 @@ pub struct HttpConfig {
     /// Policies one address may store (uploads, saved session slots and what its jobs learn)
     /// an hour.
     pub policies_per_hour: u32,
+    /// Bytes of policies (as [`crate::budget::policy_bytes`] bounds each) one address may
+    /// store an hour, of the same kinds.
+    pub policy_bytes_per_hour: u64,
     /// Rules of one uploaded player policy, at most.
     pub max_rules: usize,
     /// The SHA-256 of the operator's token (`--admin-token`): it may delete and cancel what
@@ -110,6 +113,7 @@ impl Default for HttpConfig {
             rest_burst: 200,
             max_policy_players: 16,
             policies_per_hour: 200,
+            policy_bytes_per_hour: 50 << 20,
             max_rules: crate::budget::ScenarioBudget::default().max_rules,
             admin_token_hash: None,
             allowed_hosts: None,
@@ -141,7 +145,7 @@ pub struct AppState {
     pub shutdown: tokio_util::sync::CancellationToken,
     pub connections: Arc<ws::Connections>,
     /// Policies stored per address and hour (uploads and saved session slots).
-    pub policy_quota: Arc<std::sync::Mutex<crate::budget::KeyedBuckets<std::net::IpAddr>>>,
+    pub policy_quota: Arc<std::sync::Mutex<crate::budget::PolicyQuota>>,
     /// Every budget, for `/health`.
     pub limits: Arc<proto::api::Limits>,
     /// A node is alive while its heartbeat is younger than this (the sessions' lease).
@@ -202,9 +206,8 @@ impl Drop for EventStreamHold {
 
 impl AppState {
     /// The quota of policies per address and hour, as configured.
-    pub fn policy_quota(cfg: &HttpConfig) -> crate::budget::KeyedBuckets<std::net::IpAddr> {
-        let per_hour = f64::from(cfg.policies_per_hour);
-        crate::budget::KeyedBuckets::new(per_hour / 3600.0, per_hour, 100_000)
+    pub fn policy_quota(cfg: &HttpConfig) -> crate::budget::PolicyQuota {
+        crate::budget::PolicyQuota::new(cfg.policies_per_hour, cfg.policy_bytes_per_hour)
     }
 }
 

@@ -297,26 +297,35 @@ impl Jobs {
         Ok(())
     }
 
-    /// The policies a job will store: one per learning slot and trial. They count against the
+    /// The policies a job will store, one per learning slot and trial, and their bytes at
+    /// most ([`crate::budget::policy_bytes`] of each slot's rule base). They count against the
     /// hourly policy quota of the address that asks for the job.
-    pub(crate) fn policies_stored(row: &JobRow) -> usize {
-        let learners = row
-            .request
-            .slots
-            .as_ref()
-            .map(|s| s.iter().filter(|c| c.learns()).count())
-            .unwrap_or_else(|| {
-                let learns = |c: Option<&proto::api::Controller>| c.is_none_or(|c| c.learns());
-                row.scenario
-                    .players
-                    .iter()
-                    .filter(|p| match p.role {
-                        proto::Role::Guard => learns(row.request.guards.as_ref()),
-                        proto::Role::Invader => learns(row.request.invader.as_ref()),
-                    })
-                    .count()
-            });
-        learners * row.info.trials
+    pub(crate) fn policies_stored(row: &JobRow) -> (usize, u64) {
+        let scenario = Scenario::new(row.scenario.clone()).ok();
+        let learns = |slot: usize, role: proto::Role| match row.request.slots.as_deref() {
+            Some(slots) => slots.get(slot).is_some_and(|c| c.learns()),
+            None => {
+                let c = match role {
+                    proto::Role::Guard => row.request.guards.as_ref(),
+                    proto::Role::Invader => row.request.invader.as_ref(),
+                };
+                c.is_none_or(|c| c.learns())
+            }
+        };
+        let (mut n, mut bytes) = (0usize, 0u64);
+        for (slot, p) in row.scenario.players.iter().enumerate() {
+            if learns(slot, p.role) {
+                // A scenario stored with its job was valid when queued; were it not now, the
+                // bound is the largest rule base there is.
+                let rules = scenario
+                    .as_ref()
+                    .map_or(crate::game::MAX_RULES, |s| crate::facl::new_rules(s, slot));
+                n += 1;
+                bytes += crate::budget::policy_bytes(rules);
+            }
+        }
+        let trials = row.info.trials;
+        (n * trials, bytes.saturating_mul(trials as u64))
     }
 
     /// Validates, stores and queues a job that the server asks for itself (no owner: only the

@@ -203,6 +203,9 @@ pub enum SessionError {
 pub struct SlotMeta {
     pub role: Role,
     pub controller: ProtoController,
+    /// Rules of its FACL controller's rule base (none for the others): what saving its policy
+    /// stores.
+    pub rules: Option<usize>,
 }
 
 impl SlotMeta {

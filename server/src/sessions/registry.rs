@@ -223,7 +223,9 @@ impl Sessions {
                 });
             }
             self.memory_fits(&map, new.address, memory, door)?;
-            let (handle, tokens) = self.handle(&new, seed, &first, life.status(), cmd, memory);
+            let rules: Vec<Option<usize>> = controllers.iter().map(Controller::rules).collect();
+            let (handle, tokens) =
+                self.handle(&new, seed, &first, life.status(), cmd, (memory, &rules));
             map.insert(handle.id.clone(), handle.clone());
             (handle, tokens)
         };
@@ -337,7 +339,7 @@ impl Sessions {
         first: &[proto::Pose],
         status: SessionStatus,
         cmd: mpsc::Sender<Command>,
-        memory: u64,
+        (memory, rules): (u64, &[Option<usize>]),
     ) -> (Arc<SessionHandle>, Tokens) {
         let human: Vec<bool> = new
             .slots
@@ -355,9 +357,11 @@ impl Sessions {
             slots: players
                 .iter()
                 .zip(&new.slots)
-                .map(|(p, c)| SlotMeta {
+                .zip(rules)
+                .map(|((p, c), &rules)| SlotMeta {
                     role: p.role,
                     controller: c.clone(),
+                    rules,
                 })
                 .collect(),
             inputs: first

@@ -183,6 +183,11 @@ pub fn rules_of(inputs: &[InputPartition]) -> Option<usize> {
         .try_fold(1usize, |n, k| n.checked_mul(k))
 }
 
+/// Rules of a new controller of `slot` ([`FaclPolicy::rule_count`]), without making it.
+pub fn new_rules(scenario: &Scenario, slot: usize) -> usize {
+    rules_of(&input_layout(scenario, slot)).unwrap_or(usize::MAX)
+}
+
 /// What [`FaclPolicy::heap_bytes`] of a new controller of `slot` is, without making it.
 pub fn new_heap_bytes(scenario: &Scenario, slot: usize) -> usize {
     let layout = input_layout(scenario, slot);
@@ -304,6 +309,11 @@ impl FaclPolicy {
             params: vec![[0.0; 2]; n],
             teacher: None,
         }
+    }
+
+    /// Rules of its rule base (one actor and one critic weight each).
+    pub fn rule_count(&self) -> usize {
+        self.params.len()
     }
 
     /// Bytes it holds on the heap: its actor and critic (16 bytes a rule) and its input layout

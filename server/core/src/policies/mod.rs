@@ -36,6 +36,14 @@ impl Controller {
         }
     }
 
+    /// Rules of a FACL controller's rule base; none for the others.
+    pub fn rules(&self) -> Option<usize> {
+        match self {
+            Controller::Facl { agent, .. } => Some(agent.policy().rule_count()),
+            _ => None,
+        }
+    }
+
     /// Bytes the controller holds on the heap: a FACL controller's agent and its policy's
     /// parameters; nothing for the others.
     pub fn heap_bytes(&self) -> usize {
