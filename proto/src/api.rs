@@ -799,6 +799,9 @@ pub struct StoredTotals {
     pub jobs: u64,
     pub policies: u64,
     pub games: u64,
+    /// Bytes the policies take (against `limits.policies_max_bytes`).
+    #[serde(default)]
+    pub policy_bytes: u64,
 }
 
 /// The budgets of a server, as configured.
@@ -873,6 +876,10 @@ pub struct Limits {
     /// Whether an operator token is configured (it may delete and cancel anything).
     #[serde(default)]
     pub operator_token: bool,
+    /// Bytes the stored policies may take before the oldest unused uploads and saved slots are
+    /// deleted.
+    #[serde(default)]
+    pub policies_max_bytes: u64,
     /// Bytes of policies one address may store an hour (each counted at 50 bytes a rule and
     /// 1 KiB).
     #[serde(default)]

@@ -95,6 +95,32 @@ pub fn policy_bytes(rules: usize) -> u64 {
     1024 + 50 * rules as u64
 }
 
+/// Which stored policies to delete so that all of them take at most `max_bytes`: of those a
+/// client stored (uploads and saved session slots) and nothing uses (`in_use`: named by a job,
+/// a live session or the default guards), the oldest first, until the rest fit. A job's
+/// policies are never among them (a job is kept, and its policies with it); nothing is when
+/// the store is within its total. `policies` is oldest first, with each one's stored bytes.
+pub fn policies_to_prune(
+    policies: &[(proto::api::PolicyInfo, u64)],
+    in_use: &std::collections::HashSet<String>,
+    max_bytes: u64,
+) -> Vec<String> {
+    use proto::api::PolicySource;
+    let mut total: u64 = policies.iter().map(|(_, b)| b).sum();
+    let mut out = Vec::new();
+    for (p, bytes) in policies {
+        if total <= max_bytes {
+            break;
+        }
+        let clients = matches!(p.source, PolicySource::Upload | PolicySource::Session);
+        if clients && !in_use.contains(&p.id) {
+            out.push(p.id.clone());
+            total -= bytes;
+        }
+    }
+    out
+}
+
 /// What one address may store of policies an hour: a count and bytes, both as token buckets
 /// refilled over the hour, taken together or not at all.
 #[derive(Debug)]
@@ -362,6 +388,45 @@ mod tests {
         // Both come back over the hour.
         let later = t0 + Duration::from_secs(3600);
         assert_eq!(q.take(&a, 200, 50 * mb, later), Ok(()));
+    }
+
+    #[test]
+    fn the_oldest_unused_client_policies_go_until_the_rest_fit() {
+        use proto::api::{PolicyInfo, PolicySource};
+        let p = |id: &str, source: PolicySource| PolicyInfo {
+            id: id.into(),
+            role: proto::Role::Guard,
+            slot: 0,
+            scenario: "paper-two-guards".into(),
+            job: None,
+            trial: None,
+            payoff: None,
+            source,
+            parent: None,
+            claimed: false,
+            rules: 490,
+            created_ms: 0,
+        };
+        // Oldest first: a job's, an upload a session plays, then three uploads and a save.
+        let policies = vec![
+            (p("job", PolicySource::Job), 100),
+            (p("played", PolicySource::Upload), 100),
+            (p("u1", PolicySource::Upload), 100),
+            (p("saved", PolicySource::Session), 100),
+            (p("u2", PolicySource::Upload), 100),
+            (p("u3", PolicySource::Upload), 100),
+        ];
+        let in_use: std::collections::HashSet<String> = ["played".to_owned()].into();
+        assert!(
+            policies_to_prune(&policies, &in_use, 600).is_empty(),
+            "within the total"
+        );
+        assert_eq!(policies_to_prune(&policies, &in_use, 450), ["u1", "saved"]);
+        // However small the total, the job's and the one in use stay.
+        assert_eq!(
+            policies_to_prune(&policies, &in_use, 0),
+            ["u1", "saved", "u2", "u3"]
+        );
     }
 
     #[test]

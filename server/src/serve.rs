@@ -38,6 +38,9 @@ pub struct ServerConfig {
     pub grace: Duration,
     /// Which finished games are kept, and how often the others are deleted.
     pub retention: Retention,
+    /// Bytes the stored policies may take before the oldest unused uploads and saved slots
+    /// are deleted (at each `prune_every`).
+    pub policies_max_bytes: u64,
     pub prune_every: Duration,
     /// Free bytes the data directory keeps in reserve: client writes are refused (507) below.
     pub min_free: u64,
@@ -61,6 +64,7 @@ impl ServerConfig {
                 max_age_ms: 30 * 24 * 3600 * 1000,
                 max_bytes: 1024 * 1024 * 1024,
             },
+            policies_max_bytes: 1 << 30,
             prune_every: Duration::from_secs(60),
             min_free: crate::storage::DEFAULT_MIN_FREE,
         }
@@ -102,6 +106,7 @@ impl ServerConfig {
             machine_player_steps_per_second_per_address: s.machine_steps_per_second_per_address,
             max_event_streams_per_address: h.max_event_streams_per_address,
             games_max_bytes: self.retention.max_bytes,
+            policies_max_bytes: self.policies_max_bytes,
             max_recording_points: s.max_recording_points,
             max_label_chars: j.max_label_chars,
             max_overrides: j.max_overrides,
@@ -166,9 +171,10 @@ impl Server {
             bootstrap: Default::default(),
         };
         base.beat("node", Some(sessions), cfg.session_lease);
-        tracker.spawn(prune_games(
+        tracker.spawn(retention(
             storage.clone(),
             cfg.retention,
+            cfg.policies_max_bytes,
             cfg.prune_every,
             token.clone(),
         ));
@@ -433,10 +439,12 @@ pub(crate) async fn open_store(
     Ok((store, empty))
 }
 
-/// Deletes the finished games that `rule` no longer keeps, now and every `every`.
-async fn prune_games(
+/// Deletes the finished games that `rule` no longer keeps, and the policies past
+/// `policies_max` bytes ([`prune_policies`]), now and every `every`.
+async fn retention(
     storage: Arc<dyn Store>,
     rule: Retention,
+    policies_max: u64,
     every: Duration,
     shutdown: CancellationToken,
 ) {
@@ -451,7 +459,45 @@ async fn prune_games(
             Ok(n) => tracing::info!(games = n, "old games deleted (retention)"),
             Err(e) => tracing::warn!(error = %e, "deleting old games failed"),
         }
+        match prune_policies(&*storage, policies_max).await {
+            Ok(0) => {}
+            Ok(n) => tracing::info!(policies = n, "old unused policies deleted (retention)"),
+            Err(e) => tracing::warn!(error = %e, "deleting old policies failed"),
+        }
     }
+}
+
+/// While the stored policies take more than `max_bytes`, deletes the oldest uploads and saved
+/// slots that no job, live session or default pair names ([`crate::budget::policies_to_prune`]).
+/// Every node of a cluster runs it; a policy two delete is deleted once.
+async fn prune_policies(store: &dyn Store, max_bytes: u64) -> crate::storage::Result<usize> {
+    if store.totals().await?.policy_bytes <= max_bytes {
+        return Ok(0);
+    }
+    let sizes = store.policy_sizes().await?;
+    let mut in_use = std::collections::HashSet::new();
+    for req in store.job_requests().await? {
+        let named = req
+            .slots
+            .iter()
+            .flatten()
+            .chain(&req.guards)
+            .chain(&req.invader);
+        in_use.extend(named.filter_map(|c| c.policy().map(str::to_owned)));
+    }
+    for (row, _) in store.sessions().await? {
+        in_use.extend(row.info.slots.into_iter().filter_map(|s| s.policy));
+    }
+    if let Some(d) = store.default_guards().await? {
+        in_use.extend(d.policies);
+    }
+    let mut deleted = 0;
+    for id in crate::budget::policies_to_prune(&sizes, &in_use, max_bytes) {
+        if store.delete_policy(&id).await? {
+            deleted += 1;
+        }
+    }
+    Ok(deleted)
 }
 
 /// Resolves on Ctrl-C or SIGTERM.

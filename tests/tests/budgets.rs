@@ -40,6 +40,16 @@ fn bots(n: usize) -> Value {
     json!(vec![json!({"kind": "apollonius"}); n])
 }
 
+/// `GET /health` of `s`.
+async fn health(s: &TestServer) -> Health {
+    reqwest::get(s.url("/health"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap()
+}
+
 /// Sends `bytes` on a fresh connection and reads what comes back until the server closes it or
 /// `wait` passes; the text, and whether the server closed.
 async fn raw(addr: std::net::SocketAddr, bytes: &[u8], wait: Duration) -> (String, bool) {
@@ -360,12 +370,7 @@ async fn machine_only_sessions_store_a_bounded_number_of_games_a_minute() {
         "{}",
         endings[3]
     );
-    let h: Health = reqwest::get(s.url("/health"))
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let h = health(&s).await;
     assert_eq!(h.stored.games, 3);
     s.stop().await;
 }
@@ -451,12 +456,7 @@ async fn policies_are_bounded_per_file_and_per_address_and_hour() {
     // One policy comes back every 3 minutes.
     let retry: u64 = retry.expect("Retry-After").parse().unwrap();
     assert!((170..=180).contains(&retry), "Retry-After {retry}");
-    let h: Health = reqwest::get(s.url("/health"))
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let h = health(&s).await;
     assert_eq!(h.stored.policies, 20);
     assert_eq!(h.limits.policies_per_hour, 20);
     assert_eq!(h.limits.max_policy_players, 16);
@@ -515,12 +515,7 @@ async fn writes_are_refused_with_507_while_the_data_directory_is_low_on_space() 
         ended["not_stored"].as_str().unwrap().contains("bytes free"),
         "{ended}"
     );
-    let h: Health = reqwest::get(s.url("/health"))
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let h = health(&s).await;
     assert_eq!(h.stored.games + h.stored.jobs + h.stored.policies, 0);
     assert!(h.free_bytes < h.limits.min_free_bytes);
     s.stop().await;
@@ -592,12 +587,7 @@ async fn sessions_are_admitted_by_the_bytes_they_hold_per_address_and_in_all() {
         e.message
     );
     assert!(retry.is_some());
-    let h: Health = reqwest::get(s.url("/health"))
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let h = health(&s).await;
     assert_eq!(
         (
             h.limits.session_memory_bytes,
@@ -1251,12 +1241,7 @@ async fn rule_bases_over_the_budget_are_refused_wherever_they_come_in() {
         "{}",
         e.message
     );
-    let health: Health = reqwest::get(s.url("/health"))
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let health = health(&s).await;
     assert_eq!(
         health.limits.max_rules, 100_000,
         "the scenarios' budget, as configured"
@@ -1364,12 +1349,7 @@ async fn one_address_holds_at_most_its_share_of_the_job_queue() {
         .filter(|r| r.as_ref().unwrap().status() == 201)
         .count();
     assert_eq!(admitted, 4);
-    let h: Health = reqwest::get(s.url("/health"))
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let h = health(&s).await;
     assert_eq!(h.stored.jobs, 12);
     s.stop().await;
 }
@@ -1439,14 +1419,117 @@ async fn the_policy_quota_counts_bytes_for_saved_slots_uploads_and_jobs() {
     // Another address has its own bytes.
     let b = client_from([127, 0, 0, 3]);
     assert_eq!(upload(&b).await.unwrap().status(), 201);
-    let h: Health = reqwest::get(s.url("/health"))
+    let h = health(&s).await;
+    assert_eq!(h.limits.policy_bytes_per_hour, 12 * MIB);
+    assert_eq!(h.stored.policies, 3);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn past_their_total_the_policies_nothing_uses_are_pruned_and_no_job_s() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start(dir.path()).await;
+    let base = s.url("");
+    let job = |body: Value| territory_tests::post_ok::<JobInfo>(&base, "/api/jobs", body);
+    let done = |id: String| {
+        let base = base.clone();
+        async move {
+            territory_tests::wait_for_job(&base, &id, 60, |j| j.status == JobStatus::Succeeded)
+                .await
+        }
+    };
+    // A job's policies, and three uploads of its learned invader.
+    let learned = done(
+        job(json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 1}))
+            .await
+            .id,
+    )
+    .await;
+    let all: Vec<proto::api::PolicyInfo> = reqwest::get(s.url("/api/policies"))
         .await
         .unwrap()
         .json()
         .await
         .unwrap();
-    assert_eq!(h.limits.policy_bytes_per_hour, 12 * MIB);
-    assert_eq!(h.stored.policies, 3);
+    let invader = all
+        .iter()
+        .find(|p| p.job.as_deref() == Some(learned.id.as_str()) && p.role == proto::Role::Invader)
+        .expect("the job's invader")
+        .id
+        .clone();
+    let file: Value = reqwest::get(s.url(&format!("/api/policies/{invader}")))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let mut uploads = Vec::new();
+    for _ in 0..3 {
+        let r = s.post("/api/policies", file.clone()).await;
+        assert_eq!(r.status(), 201);
+        let created: Value = r.json().await.unwrap();
+        uploads.push(created["policies"][0]["id"].as_str().unwrap().to_owned());
+    }
+    // A saved slot, and a job that plays the first upload as its invader.
+    let created: SessionCreated = territory_tests::post_ok(
+        &base,
+        "/api/sessions",
+        json!({"scenario": "paper-two-guards", "slots": [
+            {"kind": "human"}, {"kind": "apollonius"}, {"kind": "facl"}]}),
+    )
+    .await;
+    let r = s
+        .post_as(
+            &format!("/api/sessions/{}/slots/2/policy", created.session.id),
+            json!({}),
+            &created.owner_token,
+        )
+        .await;
+    let saved = r.json::<proto::api::SavedPolicy>().await.unwrap().policy.id;
+    let playing = done(
+        job(
+            json!({"scenario": "paper-two-guards", "trials": 1, "epochs": 1,
+                   "invader": {"kind": "facl", "policy": uploads[0], "learn": false}}),
+        )
+        .await
+        .id,
+    )
+    .await;
+    s.stop().await;
+    // The same store with a total nothing fits in: what may go goes, at the next pass.
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.policies_max_bytes = 1;
+        c.prune_every = Duration::from_millis(100);
+    })
+    .await;
+    let mut kept: Vec<String> = learned.policies.clone();
+    kept.extend(playing.policies.iter().cloned());
+    kept.push(uploads[0].clone());
+    kept.sort();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let left = loop {
+        let all: Vec<proto::api::PolicyInfo> = reqwest::get(s.url("/api/policies"))
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        let mut ids: Vec<String> = all.into_iter().map(|p| p.id).collect();
+        ids.sort();
+        if ids == kept || Instant::now() > deadline {
+            break ids;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    assert_eq!(
+        left,
+        kept,
+        "the jobs' policies and the upload a job plays stay; uploads {:?} and the saved {saved} go",
+        &uploads[1..]
+    );
+    let h = health(&s).await;
+    assert_eq!(h.limits.policies_max_bytes, 1);
+    assert!(h.stored.policy_bytes > 0, "what stays is counted");
     s.stop().await;
 }
 
@@ -1768,22 +1851,12 @@ async fn health_says_degraded_while_writes_are_refused_and_deletes_still_work() 
         .json()
         .await
         .unwrap();
-    let h: Health = reqwest::get(s.url("/health"))
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let h = health(&s).await;
     assert_eq!((h.status.as_str(), h.reason.as_deref()), ("ok", None));
     // As if the disk were full: the same data directory with a reserve beyond every byte free.
     s.stop().await;
     let s = TestServer::start_with(dir.path(), |c| c.min_free = u64::MAX / 2).await;
-    let h: Health = reqwest::get(s.url("/health"))
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let h = health(&s).await;
     assert_eq!(h.status, "degraded");
     assert!(
         h.reason.as_deref().is_some_and(|r| r.contains("refused")),

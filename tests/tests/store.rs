@@ -483,6 +483,38 @@ async fn totals_count_the_jobs_and_trials_waiting_for_a_claim() {
 /// returned, so a read that waited for the writer would never return (the timeout only turns
 /// that hang into a failure), and the write is checked unfinished while the hold is held.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_policy_s_bytes_are_its_stored_json_and_the_totals_sum_them() {
+    for (store, _dir) in engines("policy-bytes").await {
+        let engine = store.engine();
+        let (a, b) = (policy("j-1", 0), policy("j-1", 1));
+        store.put_policies(&[a.clone(), b.clone()]).await.unwrap();
+        let json = |p: &proto::PlayerPolicy| serde_json::to_string(p).unwrap().len() as u64;
+        let sizes = store.policy_sizes().await.unwrap();
+        let ids: Vec<&str> = sizes.iter().map(|(p, _)| p.id.as_str()).collect();
+        assert_eq!(
+            ids,
+            [a.0.id.as_str(), b.0.id.as_str()],
+            "{engine}: oldest first"
+        );
+        assert!(
+            sizes.iter().all(|(_, n)| *n == json(&a.1)),
+            "{engine}: {sizes:?}"
+        );
+        assert_eq!(
+            store.totals().await.unwrap().policy_bytes,
+            json(&a.1) + json(&b.1),
+            "{engine}"
+        );
+        assert!(store.delete_policy(&a.0.id).await.unwrap());
+        assert_eq!(
+            store.totals().await.unwrap().policy_bytes,
+            json(&b.1),
+            "{engine}"
+        );
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_queue_admits_each_address_its_share_however_many_ask_at_once() {
     use territory::storage::{QueueLimits, QueueOver, StorageError};
     let limits = QueueLimits {

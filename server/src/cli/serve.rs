@@ -213,6 +213,10 @@ pub struct ServeArgs {
     /// MiB of finished games kept, at most (the oldest go first).
     #[arg(long, env = "TERRITORY_GAMES_MAX_MB", default_value_t = 1024)]
     pub games_max_mb: u64,
+    /// MiB the stored policies may take: past it the oldest uploads and saved session slots
+    /// that no job, live session or default pair names are deleted (a job's never are).
+    #[arg(long, env = "TERRITORY_POLICIES_MAX_MB", default_value_t = 1024)]
+    pub policies_max_mb: u64,
     /// Player-frames (frames x players) of one stored recording, at most: a longer game is
     /// stored at a coarser step.
     #[arg(long, env = "TERRITORY_MAX_RECORDING_POINTS", default_value_t = 60_000)]
@@ -372,6 +376,7 @@ impl ServeArgs {
             max_bytes: self.games_max_mb.saturating_mul(1024 * 1024),
         };
         cfg.prune_every = secs("games-prune-secs", self.games_prune_secs)?;
+        cfg.policies_max_bytes = self.policies_max_mb.saturating_mul(1 << 20);
         cfg.sessions.machine_games_per_minute = self.machine_games_per_minute;
         if !(self.rematch_rate.is_finite() && self.rematch_rate > 0.0 && self.rematch_burst >= 1.0)
         {

@@ -78,6 +78,7 @@ pub async fn health(State(s): State<AppState>) -> Result<Json<Health>, ApiError>
             jobs: totals.jobs,
             policies: totals.policies,
             games: totals.games,
+            policy_bytes: totals.policy_bytes,
         },
         free_bytes: free,
         limits: (*s.limits).clone(),

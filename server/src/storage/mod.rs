@@ -99,6 +99,8 @@ pub struct Totals {
     pub games: u64,
     /// Jobs none of whose trials has been claimed yet.
     pub queued_jobs: u64,
+    /// Bytes the stored policies' bodies take.
+    pub policy_bytes: u64,
     /// Trials waiting for a claim, of every job (a job's assembly, which waits for its trials,
     /// is not one).
     pub queued_trials: u64,
@@ -270,6 +272,10 @@ pub trait Rows: Send + Sync + 'static {
     async fn policy(&self, id: &str) -> Result<Option<(PolicyInfo, PlayerPolicy)>>;
     /// Every policy, newest first.
     async fn policies(&self) -> Result<Vec<PolicyInfo>>;
+    /// Every policy with the bytes its body takes in the store, oldest first.
+    async fn policy_sizes(&self) -> Result<Vec<(PolicyInfo, u64)>>;
+    /// Every stored job's request (what each names as its slots' policies).
+    async fn job_requests(&self) -> Result<Vec<proto::api::CreateJob>>;
     /// Deletes a policy (and its owner); false if there was none. Never refused for lack of
     /// space: deleting is how space comes back.
     async fn delete_policy(&self, id: &str) -> Result<bool>;

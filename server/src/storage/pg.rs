@@ -117,6 +117,11 @@ UPDATE games SET bytes = octet_length(record);
     "
 ALTER TABLE jobs ADD COLUMN address TEXT;
 ",
+    // A policy's stored bytes, which the store's total (--policies-max-mb) sums.
+    "
+ALTER TABLE policies ADD COLUMN bytes BIGINT NOT NULL DEFAULT 0;
+UPDATE policies SET bytes = octet_length(body);
+",
 ];
 
 /// The key of the advisory lock that serializes the queue's count and insert across nodes.
@@ -352,13 +357,15 @@ fn job_columns(r: &Row) -> JobColumns {
 
 async fn insert_policies(tx: &Transaction<'_>, items: &[(PolicyInfo, PlayerPolicy)]) -> Result<()> {
     for (info, body) in items {
+        let body = serde_json::to_string(body)?;
         tx.execute(
-            "INSERT INTO policies (id, created_ms, info, body) VALUES ($1, $2, $3, $4)",
+            sql::INSERT_POLICY,
             &[
                 &info.id,
                 &info.created_ms,
                 &serde_json::to_string(info)?,
-                &serde_json::to_string(body)?,
+                &body,
+                &(body.len() as i64),
             ],
         )
         .await?;
@@ -388,6 +395,7 @@ impl Rows for PgStore {
             games: r.get::<_, i64>(2) as u64,
             queued_jobs: r.get::<_, i64>(3) as u64,
             queued_trials: r.get::<_, i64>(4) as u64,
+            policy_bytes: r.get::<_, i64>(5) as u64,
         })
     }
 
@@ -626,6 +634,31 @@ impl Rows for PgStore {
                 "SELECT info FROM policies ORDER BY created_ms DESC, id",
                 &[],
             )
+            .await?
+            .iter()
+            .map(|r| Ok(serde_json::from_str(r.get::<_, &str>(0))?))
+            .collect()
+    }
+
+    async fn policy_sizes(&self) -> Result<Vec<(PolicyInfo, u64)>> {
+        self.client()
+            .await?
+            .query(sql::POLICY_SIZES, &[])
+            .await?
+            .iter()
+            .map(|r| {
+                Ok((
+                    serde_json::from_str(r.get::<_, &str>(0))?,
+                    r.get::<_, i64>(1) as u64,
+                ))
+            })
+            .collect()
+    }
+
+    async fn job_requests(&self) -> Result<Vec<proto::api::CreateJob>> {
+        self.client()
+            .await?
+            .query(sql::JOB_REQUESTS, &[])
             .await?
             .iter()
             .map(|r| Ok(serde_json::from_str(r.get::<_, &str>(0))?))

@@ -9,7 +9,19 @@ use super::rules::{Transition, WorkStatus};
 /// are not counted; the partial index of claimable items serves this count).
 pub const TOTALS: &str = "SELECT (SELECT COUNT(*) FROM jobs), (SELECT COUNT(*) FROM policies), (SELECT COUNT(*) FROM games),
     (SELECT COUNT(*) FROM jobs WHERE status = 'queued'),
-    (SELECT COUNT(*) FROM work WHERE status = 'queued' AND ready = 1 AND item < trials)";
+    (SELECT COUNT(*) FROM work WHERE status = 'queued' AND ready = 1 AND item < trials),
+    (SELECT CAST(COALESCE(SUM(bytes), 0) AS BIGINT) FROM policies)";
+
+/// A new policy's row: its body's JSON and that JSON's length in bytes, which the store's total
+/// sums.
+pub const INSERT_POLICY: &str =
+    "INSERT INTO policies (id, created_ms, info, body, bytes) VALUES ($1, $2, $3, $4, $5)";
+
+/// Every policy's info and stored bytes, oldest first.
+pub const POLICY_SIZES: &str = "SELECT info, bytes FROM policies ORDER BY created_ms, id";
+
+/// Every job's request.
+pub const JOB_REQUESTS: &str = "SELECT request FROM jobs";
 
 /// Jobs waiting for their first claim: in all, and queued by the address `$1`.
 pub const QUEUED_JOBS: &str =

@@ -142,6 +142,11 @@ UPDATE games SET bytes = length(CAST(record AS BLOB));
     "
 ALTER TABLE jobs ADD COLUMN address TEXT;
 ",
+    // A policy's stored bytes, which the store's total (--policies-max-mb) sums.
+    "
+ALTER TABLE policies ADD COLUMN bytes INTEGER NOT NULL DEFAULT 0;
+UPDATE policies SET bytes = length(CAST(body AS BLOB));
+",
 ];
 
 /// A statement of `sql` as SQLite reads it: numbered `?N` for PostgreSQL's `$N`, and without
@@ -492,13 +497,15 @@ fn fenced(tx: &Transaction<'_>, claim: &Claim, t: Transition, a: Option<&str>) -
 
 fn insert_policies(tx: &Transaction<'_>, items: &[(PolicyInfo, PlayerPolicy)]) -> Result<()> {
     for (info, body) in items {
+        let body = serde_json::to_string(body)?;
         tx.execute(
-            "INSERT INTO policies (id, created_ms, info, body) VALUES (?1, ?2, ?3, ?4)",
+            &q(sql::INSERT_POLICY),
             params![
                 info.id,
                 info.created_ms,
                 serde_json::to_string(info)?,
-                serde_json::to_string(body)?
+                body,
+                body.len() as i64
             ],
         )?;
     }
@@ -620,17 +627,17 @@ impl Rows for SqliteStore {
 
     async fn totals(&self) -> Result<Totals> {
         self.read(|c| {
-            let (jobs, policies, games, queued_jobs, queued_trials): (i64, i64, i64, i64, i64) = c
-                .query_row(&q(sql::TOTALS), [], |r| {
-                    Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?))
-                })?;
-            Ok(Totals {
-                jobs: jobs as u64,
-                policies: policies as u64,
-                games: games as u64,
-                queued_jobs: queued_jobs as u64,
-                queued_trials: queued_trials as u64,
+            c.query_row(&q(sql::TOTALS), [], |r| {
+                Ok(Totals {
+                    jobs: r.get::<_, i64>(0)? as u64,
+                    policies: r.get::<_, i64>(1)? as u64,
+                    games: r.get::<_, i64>(2)? as u64,
+                    queued_jobs: r.get::<_, i64>(3)? as u64,
+                    queued_trials: r.get::<_, i64>(4)? as u64,
+                    policy_bytes: r.get::<_, i64>(5)? as u64,
+                })
             })
+            .map_err(Into::into)
         })
         .await
     }
@@ -811,6 +818,28 @@ impl Rows for SqliteStore {
     async fn policies(&self) -> Result<Vec<PolicyInfo>> {
         self.read(|c| {
             let mut st = c.prepare("SELECT info FROM policies ORDER BY created_ms DESC, id")?;
+            let rows = st.query_map([], |r| r.get::<_, String>(0))?;
+            rows.map(|r| Ok(serde_json::from_str(&r?)?)).collect()
+        })
+        .await
+    }
+
+    async fn policy_sizes(&self) -> Result<Vec<(PolicyInfo, u64)>> {
+        self.read(|c| {
+            let mut st = c.prepare(&q(sql::POLICY_SIZES))?;
+            let rows = st.query_map([], |r| Ok((r.get::<_, String>(0)?, r.get::<_, i64>(1)?)))?;
+            rows.map(|r| {
+                let (info, bytes) = r?;
+                Ok((serde_json::from_str(&info)?, bytes as u64))
+            })
+            .collect()
+        })
+        .await
+    }
+
+    async fn job_requests(&self) -> Result<Vec<proto::api::CreateJob>> {
+        self.read(|c| {
+            let mut st = c.prepare(&q(sql::JOB_REQUESTS))?;
             let rows = st.query_map([], |r| r.get::<_, String>(0))?;
             rows.map(|r| Ok(serde_json::from_str(&r?)?)).collect()
         })
@@ -1482,6 +1511,7 @@ mod tests {
                 policies: 0,
                 games: 1,
                 queued_jobs: 0,
+                policy_bytes: 0,
                 queued_trials: 0,
             }
         );
