@@ -7,8 +7,9 @@ use numpy::{
     PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
     PyUntypedArrayMethods,
 };
+use proto::api::ScenarioRef;
 use proto::api::SessionStart;
-use proto::{Outcome, PolicyFile, ScenarioSpec};
+use proto::{Outcome, PolicyFile};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use strum::VariantArray;
@@ -16,7 +17,7 @@ use territory_core::env::{self, Batch, BatchOut, EnvConfig, Observation, Rewards
 use territory_core::facl::{FaclPolicy, entry_for_slot};
 use territory_core::fuzzy::Activation;
 use territory_core::game::observe::Sight;
-use territory_core::game::{BUILTIN, Scenario, builtin};
+use territory_core::game::{BUILTIN, Scenario};
 use territory_core::policies::Controller;
 use territory_core::train::SlotSetup;
 
@@ -35,34 +36,23 @@ fn builtin_scenarios() -> Vec<(&'static str, &'static str)> {
 #[pyfunction]
 #[pyo3(signature = (name_or_json, overrides = Vec::new()))]
 fn load_scenario(name_or_json: &str, overrides: Vec<String>) -> PyResult<String> {
-    let spec = spec_of(name_or_json)?;
-    let edits = overrides
-        .iter()
-        .map(|o| proto::overrides::parse_override(o))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(value_error)?;
-    let spec = proto::overrides::apply_overrides(&spec, &edits).map_err(value_error)?;
-    let scenario = Scenario::new(spec).map_err(value_error)?;
+    let scenario =
+        Scenario::resolve(&reference_of(name_or_json)?, &overrides).map_err(value_error)?;
     serde_json::to_string(scenario.spec()).map_err(value_error)
 }
 
-fn spec_of(name_or_json: &str) -> PyResult<ScenarioSpec> {
-    if let Some(spec) = builtin(name_or_json) {
-        return Ok(spec);
-    }
+/// A built-in name, or a scenario document when the text is a JSON object.
+fn reference_of(name_or_json: &str) -> PyResult<ScenarioRef> {
     if !name_or_json.trim_start().starts_with('{') {
-        let names: Vec<&str> = BUILTIN.iter().map(|(n, _)| *n).collect();
-        return Err(value_error(format!(
-            "no built-in scenario called {name_or_json:?}; built-in: {}",
-            names.join(", ")
-        )));
+        return Ok(ScenarioRef::Name(name_or_json.to_owned()));
     }
     proto::json::from_json_str(name_or_json)
+        .map(|spec| ScenarioRef::Spec(Box::new(spec)))
         .map_err(|e| value_error(format!("not a scenario: {e}")))
 }
 
 fn scenario_of(json: &str) -> PyResult<Scenario> {
-    Scenario::new(spec_of(json)?).map_err(value_error)
+    Scenario::resolve(&reference_of(json)?, &[]).map_err(value_error)
 }
 
 /// One slot's controller from Python: `"apollonius"`, `"straight"`, or `"policy"` with a policy

@@ -93,13 +93,11 @@ pub struct ScenarioArgs {
 impl ScenarioArgs {
     pub fn load(&self) -> Result<Scenario> {
         let spec = load_spec(&self.scenario)?;
-        let overrides = self
-            .overrides
-            .iter()
-            .map(|o| proto::overrides::parse_override(o))
-            .collect::<Result<Vec<_>, _>>()?;
-        let spec = proto::overrides::apply_overrides(&spec, &overrides)?;
-        Scenario::new(spec).with_context(|| format!("scenario {} is not valid", self.scenario))
+        Scenario::resolve(
+            &proto::api::ScenarioRef::Spec(Box::new(spec)),
+            &self.overrides,
+        )
+        .with_context(|| format!("scenario {}", self.scenario))
     }
 }
 

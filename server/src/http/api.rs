@@ -28,26 +28,6 @@ use crate::owner::Who;
 use crate::sessions::NewSession;
 use crate::storage::Owned;
 
-fn resolve_scenario(r: &ScenarioRef) -> Result<Scenario, ApiError> {
-    let spec = match r {
-        ScenarioRef::Name(n) => builtin(n).ok_or_else(|| {
-            let names: Vec<&str> = BUILTIN.iter().map(|(n, _)| *n).collect();
-            ApiError::not_found(format!(
-                "no built-in scenario {n:?}; GET /api/scenarios lists them ({})",
-                names.join(", ")
-            ))
-        })?,
-        ScenarioRef::Spec(s) => (**s).clone(),
-    };
-    Scenario::new(spec).map_err(|e| {
-        ApiError::new(
-            StatusCode::BAD_REQUEST,
-            ErrorCode::InvalidScenario,
-            e.to_string(),
-        )
-    })
-}
-
 /// Liveness, load, what is stored, and every budget this server enforces.
 #[utoipa::path(get, path = "/health", responses((status = 200, body = Health), (status = 500, body = proto::api::ErrorBody)))]
 pub async fn health(State(s): State<AppState>) -> Result<Json<Health>, ApiError> {
@@ -186,7 +166,9 @@ pub async fn list_scenarios() -> Json<Vec<ScenarioSummary>> {
     responses((status = 200, body = ScenarioSpec), (status = 404, body = proto::api::ErrorBody)))]
 pub async fn get_scenario(Path(name): Path<String>) -> Result<Json<ScenarioSpec>, ApiError> {
     Ok(Json(
-        resolve_scenario(&ScenarioRef::Name(name))?.spec().clone(),
+        Scenario::resolve(&ScenarioRef::Name(name), &[])?
+            .spec()
+            .clone(),
     ))
 }
 
@@ -216,7 +198,7 @@ pub async fn create_session(
     ClientIp(ip): ClientIp,
     ApiJson(req): ApiJson<CreateSession>,
 ) -> Result<(StatusCode, Json<SessionCreated>), ApiError> {
-    let scenario = resolve_scenario(&req.scenario)?;
+    let scenario = Scenario::resolve(&req.scenario, &[])?;
     let slots = req.slots.clone().unwrap_or_else(|| {
         scenario
             .players()

@@ -198,6 +198,22 @@ impl From<SessionError> for ApiError {
     }
 }
 
+/// A scenario reference that does not resolve: the same answer for sessions and jobs.
+impl From<crate::game::ResolveError> for ApiError {
+    fn from(e: crate::game::ResolveError) -> Self {
+        use crate::game::ResolveError;
+        let msg = e.to_string();
+        match e {
+            ResolveError::UnknownName(_) => {
+                Self::not_found(format!("{msg}; GET /api/scenarios lists them"))
+            }
+            ResolveError::Override(_) | ResolveError::Invalid(_) => {
+                Self::new(StatusCode::BAD_REQUEST, ErrorCode::InvalidScenario, msg)
+            }
+        }
+    }
+}
+
 impl From<SlotsError> for ApiError {
     fn from(e: SlotsError) -> Self {
         let msg = e.to_string();
@@ -217,9 +233,7 @@ impl From<JobError> for ApiError {
         let msg = e.to_string();
         match e {
             JobError::Invalid(_) => Self::new(StatusCode::BAD_REQUEST, ErrorCode::InvalidJob, msg),
-            JobError::Scenario(_) => {
-                Self::new(StatusCode::BAD_REQUEST, ErrorCode::InvalidScenario, msg)
-            }
+            JobError::Scenario(e) => e.into(),
             // A job waits for a free trial thread: seconds to minutes.
             JobError::Queue(over) => {
                 let code = match over {
@@ -228,7 +242,7 @@ impl From<JobError> for ApiError {
                 };
                 Self::new(StatusCode::TOO_MANY_REQUESTS, code, msg).retry_after(10)
             }
-            JobError::NotFound(_) | JobError::UnknownScenario(_) => Self::not_found(msg),
+            JobError::NotFound(_) => Self::not_found(msg),
             JobError::Slots(e) => e.into(),
             JobError::Final(..) => Self::new(StatusCode::CONFLICT, ErrorCode::JobFinal, msg),
             JobError::Storage(s) => s.into(),

@@ -14,11 +14,11 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use proto::api::{CreateJob, JobCurve, JobInfo, JobProgress, JobStatus, ScenarioRef};
+use proto::api::{CreateJob, JobCurve, JobInfo, JobProgress, JobStatus};
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
-use crate::game::{Scenario, builtin};
+use crate::game::Scenario;
 use crate::ids::{new_id, now_ms};
 use crate::storage::{JobRow, StorageError, Store};
 use crate::train::SlotSetup;
@@ -100,16 +100,13 @@ pub const MAX_PLAN_OPPONENTS: usize = 64;
 pub enum JobError {
     #[error("{0}")]
     Invalid(String),
-    #[error("the scenario is not valid: {0}")]
-    Scenario(#[from] crate::game::InvalidScenario),
+    #[error(transparent)]
+    Scenario(#[from] crate::game::ResolveError),
     /// No place in the queue: it is full, or the address has its share waiting.
     #[error(transparent)]
     Queue(#[from] crate::storage::QueueOver),
     #[error("no job {0}")]
     NotFound(String),
-    /// A built-in scenario name that does not exist.
-    #[error("no built-in scenario {0:?}; GET /api/scenarios lists them")]
-    UnknownScenario(String),
     /// The controllers do not fit the scenario's slots.
     #[error(transparent)]
     Slots(#[from] crate::slots::SlotsError),
@@ -194,7 +191,10 @@ impl Jobs {
             )));
         }
         let scenario = scenario_of(req)?;
-        self.cfg.budget.check(&scenario)?;
+        self.cfg
+            .budget
+            .check(&scenario)
+            .map_err(crate::game::ResolveError::from)?;
         let worst = (req.trials as u128)
             * (req.epochs as u128)
             * 2
@@ -435,17 +435,5 @@ impl Jobs {
 
 /// The scenario a job request names, with its overrides applied.
 fn scenario_of(req: &CreateJob) -> Result<Scenario, JobError> {
-    let spec = match &req.scenario {
-        ScenarioRef::Name(n) => builtin(n).ok_or_else(|| JobError::UnknownScenario(n.clone()))?,
-        ScenarioRef::Spec(s) => (**s).clone(),
-    };
-    let overrides = req
-        .overrides
-        .iter()
-        .map(|o| proto::overrides::parse_override(o))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| JobError::Invalid(e.to_string()))?;
-    let spec = proto::overrides::apply_overrides(&spec, &overrides)
-        .map_err(|e| JobError::Invalid(e.to_string()))?;
-    Ok(Scenario::new(spec)?)
+    Ok(Scenario::resolve(&req.scenario, &req.overrides)?)
 }

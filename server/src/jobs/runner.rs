@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
-use super::{Fault, Jobs, scenario_of};
+use super::{Fault, Jobs};
 use crate::game::{Game, Scenario};
 use crate::ids::{new_id, now_ms};
 use crate::plots::{CurvePlot, TrajectoryPlot, payoff_curve_png, trajectories_png};
@@ -155,7 +155,10 @@ impl Jobs {
             .await
             .map_err(|e| e.to_string())?
             .ok_or_else(|| format!("job {} is gone", claim.job))?;
-        let scenario = scenario_of(&row.request).map_err(|e| e.to_string())?;
+        // The scenario as it was checked and stored at creation, overrides applied: a job runs
+        // what was admitted, whatever the built-ins are now.
+        let scenario = Scenario::new(row.scenario.clone())
+            .map_err(|e| format!("the stored scenario is not valid: {e}"))?;
         if claim.is_assembly() {
             let results = self
                 .store

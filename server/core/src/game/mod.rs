@@ -46,7 +46,7 @@ use proto::{ArenaRule, Pose, Role};
 
 pub use builtin::{BUILTIN, builtin};
 pub use scenario::{
-    InvalidScenario, MAX_OBSERVED_GUARDS, MAX_PLAYERS, MAX_RULES, MAX_STEPS, Scenario,
+    InvalidScenario, MAX_OBSERVED_GUARDS, MAX_PLAYERS, MAX_RULES, MAX_STEPS, ResolveError, Scenario,
 };
 
 /// A 2-D point or vector.

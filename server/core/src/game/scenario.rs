@@ -3,6 +3,7 @@
 //! Every check names the JSON field it refuses (`players[1].speed`), so a user editing a copy of
 //! `territory scenario show` output can find the mistake. Nothing here touches I/O.
 
+use proto::api::ScenarioRef;
 use proto::{ArenaSpec, PlayerSpec, Role, ScenarioSpec};
 
 /// At most this many players in one game: enough for any experiment the rule bases can afford,
@@ -51,6 +52,25 @@ pub struct Scenario {
     max_steps: u64,
 }
 
+/// Why a scenario reference with its overrides does not make a scenario.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ResolveError {
+    /// A name that is no built-in scenario.
+    #[error("no built-in scenario called {0:?}; built-in: {names}", names = builtin_names())]
+    UnknownName(String),
+    /// An override that does not parse or does not apply.
+    #[error(transparent)]
+    Override(#[from] proto::overrides::OverrideError),
+    /// The scenario, overrides applied, is impossible.
+    #[error("the scenario is not valid: {0}")]
+    Invalid(#[from] InvalidScenario),
+}
+
+fn builtin_names() -> String {
+    let names: Vec<&str> = super::BUILTIN.iter().map(|(n, _)| *n).collect();
+    names.join(", ")
+}
+
 impl Scenario {
     /// Checks every field of `spec` and refuses the first impossible one.
     pub fn new(spec: ScenarioSpec) -> Result<Self, InvalidScenario> {
@@ -64,6 +84,28 @@ impl Scenario {
             invaders,
             max_steps,
         })
+    }
+
+    /// The scenario a reference names (a built-in name or a whole document) with its
+    /// `path=value` overrides applied, checked. The CLI, the job API, the session API and the
+    /// Python binding all build their scenarios here.
+    pub fn resolve(scenario: &ScenarioRef, overrides: &[String]) -> Result<Self, ResolveError> {
+        let spec = match scenario {
+            ScenarioRef::Name(name) => {
+                super::builtin(name).ok_or_else(|| ResolveError::UnknownName(name.clone()))?
+            }
+            ScenarioRef::Spec(spec) => (**spec).clone(),
+        };
+        if overrides.is_empty() {
+            return Ok(Self::new(spec)?);
+        }
+        let edits = overrides
+            .iter()
+            .map(|o| proto::overrides::parse_override(o))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self::new(proto::overrides::apply_overrides(
+            &spec, &edits,
+        )?)?)
     }
 
     pub fn spec(&self) -> &ScenarioSpec {
