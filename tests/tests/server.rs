@@ -368,6 +368,52 @@ async fn a_slot_left_longer_than_the_reclaim_window_is_given_up() {
     s.stop().await;
 }
 
+/// A rematch too soon is the same mistake over the WebSocket and over REST, and gets the same
+/// code from both.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_rematch_too_soon_has_one_code_over_the_websocket_and_rest() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = TestServer::start_with(dir.path(), |c| {
+        c.sessions.rematch_rate = 0.01;
+        c.sessions.rematch_burst = 1.0;
+    })
+    .await;
+    // Games of a fifth of a second, each ended by the time limit.
+    let mut scenario: Value = get_json(&s, "/api/scenarios/paper-two-guards").await;
+    scenario["time_limit"] = json!(0.2);
+    let r = s
+        .post(
+            "/api/sessions",
+            json!({"scenario": scenario, "countdown": 0.0}),
+        )
+        .await;
+    assert_eq!(r.status(), 201);
+    let created: SessionCreated = r.json().await.unwrap();
+    let mut ws = connect(
+        &s,
+        &format!("{}?token={}", created.ws_path, created.tokens[0].token),
+    )
+    .await;
+    let mut codes = vec![];
+    // The first rematch spends the burst, the second is refused.
+    while codes.len() < 2 {
+        match next(&mut ws).await.expect("the connection stays open") {
+            ServerMessage::Ended(_) => send(&mut ws, json!({"type": "rematch"})).await,
+            ServerMessage::Error(e) => codes.push(e.code),
+            _ => {}
+        }
+        if codes.len() == 1 {
+            let path = format!("/api/sessions/{}/rematch", created.session.id);
+            let r = s.post_as(&path, json!({}), &created.owner_token).await;
+            let (status, e, _) = territory_tests::error_of(r).await;
+            assert_eq!(status, 429);
+            codes.push(e.code);
+        }
+    }
+    assert_eq!(codes, ["rematch_rate", "rematch_rate"]);
+    s.stop().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_websocket_messages_get_errors_and_the_session_carries_on() {
     let dir = tempfile::tempdir().unwrap();

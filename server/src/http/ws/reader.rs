@@ -15,7 +15,7 @@ use tokio_util::sync::CancellationToken;
 
 use super::{close, error};
 use crate::budget::TokenBucket;
-use crate::sessions::{SessionError, SessionHandle, SlotClaim, View};
+use crate::sessions::{SessionHandle, SlotClaim, View};
 
 /// What a client message asks of the connection.
 enum Reply {
@@ -163,10 +163,12 @@ impl Reader<'_> {
                 )),
                 Some(_) => match self.session.rematch().await {
                     Ok(()) => Reply::Nothing,
-                    Err(e @ SessionError::RematchRate { .. }) => {
-                        Reply::Answer(error(ErrorCode::RateLimited, e.to_string()))
+                    // The same code as REST's for the same mistake (`SessionError` is mapped
+                    // once, in http/error.rs).
+                    Err(e) => {
+                        let answer = super::super::error::ApiError::from(e);
+                        Reply::Answer(error(answer.code, answer.message))
                     }
-                    Err(e) => Reply::Answer(error(ErrorCode::NotEnded, e.to_string())),
                 },
             },
         }
