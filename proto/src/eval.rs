@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::api::ControllerLabel;
+use crate::controller::ControllerLabel;
 use crate::scenario::{Pose, Role};
 use crate::train::{Outcome, OutcomeCounts};
 
@@ -87,12 +87,7 @@ impl std::str::FromStr for StartsFrom {
     type Err = String;
 
     fn from_str(s: &str) -> Result<Self, String> {
-        use strum::VariantArray;
-        Self::VARIANTS
-            .iter()
-            .copied()
-            .find(|v| v.as_str() == s)
-            .ok_or_else(|| format!("expected regions or arena, got {s:?}"))
+        crate::parse_word(s)
     }
 }
 

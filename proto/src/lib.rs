@@ -15,7 +15,7 @@ macro_rules! wire_words {
         $(#[$meta])*
         #[derive(
             Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
-            strum::IntoStaticStr, strum::EnumString, strum::VariantArray,
+            strum::IntoStaticStr, strum::VariantArray,
         )]
         #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
         #[serde(rename_all = $case)]
@@ -28,11 +28,35 @@ macro_rules! wire_words {
                 self.into()
             }
         }
+
+        impl std::str::FromStr for $name {
+            type Err = String;
+
+            /// The word as the wire writes it; a refusal names every accepted word.
+            fn from_str(s: &str) -> Result<Self, String> {
+                $crate::parse_word(s)
+            }
+        }
     };
+}
+
+/// The variant of a word set whose word is `word`, or an error naming them all.
+pub fn parse_word<T: strum::VariantArray + Copy + Into<&'static str>>(
+    word: &str,
+) -> Result<T, String> {
+    T::VARIANTS
+        .iter()
+        .copied()
+        .find(|v| Into::<&'static str>::into(*v) == word)
+        .ok_or_else(|| {
+            let words: Vec<&'static str> = T::VARIANTS.iter().map(|v| (*v).into()).collect();
+            format!("{word:?} is not one of {}", words.join(", "))
+        })
 }
 
 pub mod api;
 pub mod codes;
+pub mod controller;
 pub mod eval;
 pub mod frame;
 pub mod json;
@@ -93,6 +117,7 @@ mod words {
         agree::<crate::Role>("Role");
         agree::<crate::StartsFrom>("StartsFrom");
         agree::<crate::Fate>("Fate");
+        agree::<crate::Opponent>("Opponent");
     }
 
     #[test]
@@ -100,7 +125,7 @@ mod words {
         use crate::api::ControllerLabel as L;
         #[derive(serde::Deserialize)]
         struct Summary {
-            #[serde(deserialize_with = "crate::api::labels_or_learning")]
+            #[serde(deserialize_with = "crate::controller::labels_or_learning")]
             controllers: Vec<L>,
         }
         let summary = serde_json::from_value::<Summary>(serde_json::json!(

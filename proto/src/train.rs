@@ -12,8 +12,8 @@ pub struct TrainSummary {
     /// The scenario exactly as trained (overrides applied).
     pub scenario: ScenarioSpec,
     /// Controller of each slot.
-    #[serde(deserialize_with = "crate::api::labels_or_learning")]
-    pub controllers: Vec<crate::api::ControllerLabel>,
+    #[serde(deserialize_with = "crate::controller::labels_or_learning")]
+    pub controllers: Vec<crate::controller::ControllerLabel>,
     pub trials: usize,
     pub epochs: usize,
     pub seed: u64,
@@ -68,12 +68,10 @@ pub enum Outcome as "snake_case" {
 }
 }
 
+wire_words! {
 /// Who plays the invaders in a training episode (`territory train --opponents`, a job's
 /// `plan.opponents`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(rename_all = "snake_case")]
-pub enum Opponent {
+pub enum Opponent as "snake_case" {
     /// Each invader slot's own setup: the learning FACL invader by default, which learns in
     /// these episodes and only in these.
     Learner,
@@ -82,30 +80,6 @@ pub enum Opponent {
     /// The invader that runs straight for the territory.
     Straight,
 }
-
-impl Opponent {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Opponent::Learner => "learner",
-            Opponent::Apollonius => "apollonius",
-            Opponent::Straight => "straight",
-        }
-    }
-}
-
-impl std::str::FromStr for Opponent {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "learner" => Ok(Opponent::Learner),
-            "apollonius" => Ok(Opponent::Apollonius),
-            "straight" => Ok(Opponent::Straight),
-            _ => Err(format!(
-                "expected learner, apollonius or straight, got {s:?}"
-            )),
-        }
-    }
 }
 
 /// Where a run's training episodes start.
