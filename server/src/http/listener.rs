@@ -27,6 +27,7 @@ use tokio_util::task::TaskTracker;
 use tower::ServiceExt;
 
 use super::clients::Clients;
+pub use super::peer::Peer;
 use super::preface::{self, Prefixed};
 
 /// The `Retry-After` of a 429 or 503 whose cause names no wait (the connection caps here, and
@@ -139,7 +140,7 @@ fn refusal(over: OverCap, ip: IpAddr) -> Vec<u8> {
         owner_url: None,
     })
     .unwrap_or_default();
-    let security: String = super::middleware::SECURITY_HEADERS
+    let security: String = super::peer::SECURITY_HEADERS
         .iter()
         .map(|(name, value)| format!("{name}: {value}\r\n"))
         .collect();
@@ -332,24 +333,6 @@ impl Connections {
             _ = self.stop.cancelled() => conn.as_mut().graceful_shutdown(),
         }
         let _ = conn.await;
-    }
-}
-
-/// Who is at the other end, as handlers see it (`ConnectInfo<Peer>`): the client's address
-/// (the socket's, or the one a trusted proxy's header named), for logs, and the key every
-/// per-address budget counts it under (`clients::client_key`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Peer {
-    pub addr: SocketAddr,
-    pub key: IpAddr,
-}
-
-impl Peer {
-    pub fn new(addr: SocketAddr, clients: &Clients) -> Self {
-        Self {
-            addr,
-            key: clients.key(addr.ip()),
-        }
     }
 }
 

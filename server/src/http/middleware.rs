@@ -16,7 +16,7 @@ use tower_governor::governor::GovernorConfigBuilder;
 use tower_governor::key_extractor::KeyExtractor;
 
 use super::ApiError;
-use super::listener::Peer;
+use super::peer::{Peer, SECURITY_HEADERS};
 
 /// The rate limiter's key: the client's key (`Peer::key`; a request without one, from a test
 /// driving the router directly, shares one key).
@@ -224,19 +224,6 @@ pub async fn json_errors(req: Request, next: Next) -> Response {
     }
     out
 }
-
-/// The headers every answer carries: the client's pages load only their own scripts, styles
-/// and images (no inline script, no CDN), talk only to this server (its WebSocket included),
-/// and may not be framed.
-pub const SECURITY_HEADERS: &[(&str, &str)] = &[
-    (
-        "content-security-policy",
-        "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data: blob:; connect-src 'self'; font-src 'self'; object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'",
-    ),
-    ("x-content-type-options", "nosniff"),
-    ("x-frame-options", "DENY"),
-    ("referrer-policy", "no-referrer"),
-];
 
 /// Adds [`SECURITY_HEADERS`] to an answer that does not set them itself.
 pub async fn security_headers(req: Request, next: Next) -> Response {

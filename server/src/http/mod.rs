@@ -8,6 +8,7 @@ pub mod hosts;
 pub mod listener;
 mod middleware;
 mod panel;
+mod peer;
 mod preface;
 pub mod proxy_protocol;
 pub(crate) mod ws;

@@ -12,6 +12,7 @@ mod keys;
 mod lifecycle;
 pub mod memory;
 mod optimal;
+mod priority;
 mod registry;
 mod shard;
 

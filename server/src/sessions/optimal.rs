@@ -78,7 +78,7 @@ impl OptimalPayoffs {
         let started = std::thread::Builder::new()
             .name("territory-optimal".into())
             .spawn(move || {
-                super::shard::lower_priority(nice);
+                super::priority::lower(nice);
                 while let Ok(q) = rx.recv() {
                     if q.cancel.is_cancelled() {
                         continue;

@@ -66,7 +66,7 @@ impl Shards {
         let spawned = std::thread::Builder::new()
             .name("territory-machines".into())
             .spawn(move || {
-                lower_priority(budget.nice);
+                super::priority::lower(budget.nice);
                 match tokio::runtime::Builder::new_current_thread()
                     .enable_all()
                     .build()
@@ -100,21 +100,6 @@ impl Shards {
             actor.stop();
         }
     }
-}
-
-/// The calling thread yields the cores to every other thread of the process: `nice` (19, the
-/// lowest priority, for the machine shard), where the operating system allows it; 0 leaves it
-/// as it is.
-pub(super) fn lower_priority(nice: i32) {
-    #[cfg(target_os = "linux")]
-    if nice > 0
-        && let Err(e) =
-            rustix::process::setpriority_process(Some(rustix::thread::gettid()), nice.min(19))
-    {
-        tracing::warn!(error = %e, "the machine sessions run at the normal priority");
-    }
-    #[cfg(not(target_os = "linux"))]
-    let _ = nice;
 }
 
 /// The share of its speed each session of the machine shard may run at this tick: with
