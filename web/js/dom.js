@@ -54,3 +54,38 @@ export function fmtDate(ms) {
 export function errorBox(message) {
   return h('p', { class: 'error', role: 'alert' }, message);
 }
+
+/** A definition list of facts (`dl.facts`): one `[term, dd]` pair a fact, the `dd` made by the page. */
+export function facts(...pairs) {
+  return h('dl', { class: 'facts' }, pairs.map(([term, dd]) => [h('dt', {}, term), dd]));
+}
+
+/** A table that may scroll sideways (`div.table-wrap`): its id, its column headings and its body. */
+export function table(id, headings, tbody) {
+  return h('div', { class: 'table-wrap' }, h('table', { id }, h('thead', {}, h('tr', {}, headings.map((t) => h('th', { scope: 'col' }, t)))), tbody));
+}
+
+/** A page's links to elsewhere (`p.links`): one `[href, text]` pair a link, with dots between. */
+export function links(...pairs) {
+  return h(
+    'p',
+    { class: 'links' },
+    pairs.map(([href, text], k) => [k ? ' · ' : null, h('a', { href }, text)]),
+  );
+}
+
+/**
+ * What a button that starts something does: it is disabled and `errorEl` emptied while `action`
+ * runs; when `action` fails, `errorEl` says `${failure}: ${message}` and the button comes back.
+ * On success it stays disabled, since the page moves on.
+ */
+export async function attempt(button, errorEl, failure, action) {
+  button.disabled = true;
+  replace(errorEl);
+  try {
+    await action();
+  } catch (e) {
+    replace(errorEl, errorBox(`${failure}: ${e.message}`));
+    button.disabled = false;
+  }
+}

@@ -1,13 +1,13 @@
 //! Finished games: the list (`#/replays`) and the playback of one (`#/replay/ID`) on the same
 //! renderer as live games, with play/pause, speed and a position slider.
 
-import { h, replace, setText, fmt, fmtDate, errorBox } from '../dom.js';
+import { h, replace, setText, fmt, fmtDate, errorBox, facts, links, table } from '../dom.js';
 import { get } from '../net.js';
 import { href } from '../route.js';
 import { bindInput } from '../input.js';
-import { drawGame, sizeCanvas } from '../render.js';
-import { Replay, distanceToTerritory, fitAspect } from '../state.js';
+import { Replay, distanceToTerritory } from '../state.js';
 import { Role, playerPhrase } from '../words.js';
+import { mountGameLayout } from './arena.js';
 
 const TRAIL_SECONDS = 8;
 export const SPEEDS = [0.5, 1, 2, 4];
@@ -23,16 +23,7 @@ export function mountList(root, _route, app) {
       { class: 'card' },
       h('h1', {}, 'Replays'),
       h('p', {}, 'Every finished game, newest first. The payoff is the invader’s distance to the territory when the game ended; the optimal payoff is what optimal play by everyone reaches from the same start.'),
-      h(
-        'div',
-        { class: 'table-wrap' },
-        h(
-          'table',
-          { id: 'games' },
-          h('thead', {}, h('tr', {}, ['Game', 'Scenario', 'Players', 'Outcome', 'Payoff', 'Optimal', 'Length', 'Finished', ''].map((t) => h('th', { scope: 'col' }, t)))),
-          tbody,
-        ),
-      ),
+      table('games', ['Game', 'Scenario', 'Players', 'Outcome', 'Payoff', 'Optimal', 'Length', 'Finished', ''], tbody),
       note,
     ),
   );
@@ -75,142 +66,121 @@ function playersText(players) {
 }
 
 export function mountPlayback(root, route, app) {
-  const id = route.id;
-  let alive = true;
-  let replay = null;
-  let record = null;
-  let size = null;
-  let last = null;
-  let dragging = false;
-
-  const canvas = h('canvas', { id: 'arena', role: 'img', 'aria-label': 'Replay of the game' });
-  const stage = h('div', { class: 'stage' }, canvas);
-  const playButton = h('button', { type: 'button', id: 'replay-play', class: 'primary', 'aria-pressed': 'false' }, 'Play');
-  const speedSelect = h(
-    'select',
-    { id: 'replay-speed' },
-    SPEEDS.map((s) => h('option', { value: String(s), selected: s === 1 }, `${s}x`)),
-  );
-  const slider = h('input', { type: 'range', id: 'replay-position', min: '0', max: '0', step: '0.01', value: '0' });
-  const timeEl = h('dd', { id: 'replay-time' }, '–');
-  const distanceEl = h('dd', { id: 'replay-distance' }, '–');
-  const info = h('div', { id: 'replay-info' }, 'Loading the game…');
-
-  replace(
-    root,
-    h(
-      'div',
-      { class: 'game-layout' },
-      stage,
-      h(
-        'aside',
-        { class: 'panel' },
-        h('h1', {}, `Replay of ${id}`),
-        info,
-        h(
-          'div',
-          { class: 'controls' },
-          playButton,
-          h('div', { class: 'field' }, h('label', { for: 'replay-speed' }, 'Speed'), speedSelect),
-          h('div', { class: 'field wide' }, h('label', { for: 'replay-position' }, 'Position'), slider),
-        ),
-        h('dl', { class: 'facts' }, h('dt', {}, 'Clock'), timeEl, h('dt', {}, 'Distance to territory'), distanceEl),
-        h('p', { class: 'hint' }, 'Space plays or pauses; the slider (arrow keys when focused) moves through the game.'),
-        h('p', { class: 'links' }, h('a', { href: href('replays') }, 'All replays'), ' · ', h('a', { href: href('lobby') }, 'Lobby')),
-      ),
-    ),
-  );
-
-  function setPlaying(on) {
-    if (!replay) return;
-    if (on !== replay.playing) replay.toggle();
-    syncButton();
-  }
-  function syncButton() {
-    playButton.setAttribute('aria-pressed', String(replay.playing));
-    setText(playButton, replay.playing ? 'Pause' : replay.t >= replay.duration ? 'Play again' : 'Play');
-  }
-  playButton.addEventListener('click', () => setPlaying(!replay?.playing));
-  speedSelect.addEventListener('change', () => {
-    if (replay) replay.speed = Number(speedSelect.value);
-  });
-  slider.addEventListener('input', () => {
-    dragging = true;
-    replay?.seek(Number(slider.value));
-  });
-  slider.addEventListener('change', () => {
-    dragging = false;
-  });
-
+  const page = { id: route.id, alive: true, replay: null, record: null, last: null, dragging: false };
+  page.els = playbackPanel(page.id);
+  page.arena = mountGameLayout(root, { canvasAttrs: { role: 'img', 'aria-label': 'Replay of the game' }, panel: page.els.panel }).arena;
+  bindControls(page);
   const unbind = bindInput(null, {
     onKey(code, ev) {
       if (code === 'Space' && !(ev.target?.tagName === 'BUTTON')) {
-        setPlaying(!replay?.playing);
+        setPlaying(page, !page.replay?.playing);
         return true;
       }
       return false;
     },
   });
-  const onResize = () => {
-    size = null;
+  loadGame(page, app);
+  return {
+    frame: (nowMs) => frame(page, nowMs),
+    unmount() {
+      page.alive = false;
+      unbind();
+      page.arena.stop();
+    },
   };
-  window.addEventListener('resize', onResize);
+}
 
-  get(`/api/games/${encodeURIComponent(id)}`)
+/** The elements of the playback that change, and the panel's children. */
+function playbackPanel(id) {
+  const els = {
+    play: h('button', { type: 'button', id: 'replay-play', class: 'primary', 'aria-pressed': 'false' }, 'Play'),
+    speed: h(
+      'select',
+      { id: 'replay-speed' },
+      SPEEDS.map((s) => h('option', { value: String(s), selected: s === 1 }, `${s}x`)),
+    ),
+    slider: h('input', { type: 'range', id: 'replay-position', min: '0', max: '0', step: '0.01', value: '0' }),
+    time: h('dd', { id: 'replay-time' }, '–'),
+    distance: h('dd', { id: 'replay-distance' }, '–'),
+    info: h('div', { id: 'replay-info' }, 'Loading the game…'),
+  };
+  els.panel = [
+    h('h1', {}, `Replay of ${id}`),
+    els.info,
+    h(
+      'div',
+      { class: 'controls' },
+      els.play,
+      h('div', { class: 'field' }, h('label', { for: 'replay-speed' }, 'Speed'), els.speed),
+      h('div', { class: 'field wide' }, h('label', { for: 'replay-position' }, 'Position'), els.slider),
+    ),
+    facts(['Clock', els.time], ['Distance to territory', els.distance]),
+    h('p', { class: 'hint' }, 'Space plays or pauses; the slider (arrow keys when focused) moves through the game.'),
+    links([href('replays'), 'All replays'], [href('lobby'), 'Lobby']),
+  ];
+  return els;
+}
+
+function bindControls(page) {
+  const { play, speed, slider } = page.els;
+  play.addEventListener('click', () => setPlaying(page, !page.replay?.playing));
+  speed.addEventListener('change', () => {
+    if (page.replay) page.replay.speed = Number(speed.value);
+  });
+  slider.addEventListener('input', () => {
+    page.dragging = true;
+    page.replay?.seek(Number(slider.value));
+  });
+  slider.addEventListener('change', () => {
+    page.dragging = false;
+  });
+}
+
+function setPlaying(page, on) {
+  if (!page.replay) return;
+  if (on !== page.replay.playing) page.replay.toggle();
+  syncButton(page.els.play, page.replay);
+}
+
+function syncButton(button, replay) {
+  button.setAttribute('aria-pressed', String(replay.playing));
+  setText(button, replay.playing ? 'Pause' : replay.t >= replay.duration ? 'Play again' : 'Play');
+}
+
+function loadGame(page, app) {
+  const { els } = page;
+  get(`/api/games/${encodeURIComponent(page.id)}`)
     .then((rec) => {
-      if (!alive) return;
-      record = rec;
-      replay = new Replay(rec.trajectory, rec.scenario.players.map((p) => p.role));
-      replay.speed = Number(speedSelect.value);
-      slider.max = String(replay.duration);
-      slider.step = String(rec.trajectory.dt);
+      if (!page.alive) return;
+      page.record = rec;
+      const replay = (page.replay = new Replay(rec.trajectory, rec.scenario.players.map((p) => p.role)));
+      replay.speed = Number(els.speed.value);
+      els.slider.max = String(replay.duration);
+      els.slider.step = String(rec.trajectory.dt);
       const g = rec.info;
       replace(
-        info,
+        els.info,
         h('p', {}, `${g.scenario}: ${playersText(g.players)}.`),
         h('p', { id: 'replay-outcome' }, `Outcome: ${g.outcome} after ${fmt(g.time, 1)} s; payoff ${fmt(g.payoff)}, optimal play reaches ${fmt(g.optimal_payoff)}.`),
       );
       app.debug.replay = replay;
-      setPlaying(true);
+      setPlaying(page, true);
     })
-    .catch((e) => alive && replace(info, errorBox(`The game could not be loaded: ${e.message}`)));
+    .catch((e) => page.alive && replace(els.info, errorBox(`The game could not be loaded: ${e.message}`)));
+}
 
-  function frame(nowMs) {
-    const dt = last === null ? 0 : Math.min(0.1, (nowMs - last) / 1000);
-    last = nowMs;
-    if (!replay) return;
-    const wasPlaying = replay.playing;
-    replay.advance(dt);
-    if (wasPlaying !== replay.playing) syncButton();
-    const scenario = record.scenario;
-    if (!size) {
-      const rect = stage.getBoundingClientRect();
-      size = fitAspect(scenario.arena, Math.max(200, stage.clientWidth), Math.max(220, window.innerHeight - Math.max(0, rect.top) - 12));
-      sizeCanvas(canvas, size[0], size[1]);
-    }
-    const ctx = canvas.getContext('2d');
-    const ratio = window.devicePixelRatio || 1;
-    ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
-    const players = replay.players();
-    drawGame(ctx, {
-      scenario,
-      players,
-      trail: (slot) => replay.trail(slot, TRAIL_SECONDS, 5),
-      trailSpan: TRAIL_SECONDS,
-      cssW: size[0],
-      cssH: size[1],
-    });
-    if (!dragging) slider.value = String(replay.t);
-    setText(timeEl, `${fmt(replay.t, 1)} s of ${fmt(replay.duration, 1)} s`);
-    setText(distanceEl, players.filter((p) => p.role === Role.Invader).map((p) => fmt(distanceToTerritory(p.x, p.y, scenario.territory))).join(', '));
-  }
-
-  return {
-    frame,
-    unmount() {
-      alive = false;
-      unbind();
-      window.removeEventListener('resize', onResize);
-    },
-  };
+function frame(page, nowMs) {
+  const dt = page.last === null ? 0 : Math.min(0.1, (nowMs - page.last) / 1000);
+  page.last = nowMs;
+  const { replay, els } = page;
+  if (!replay) return;
+  const wasPlaying = replay.playing;
+  replay.advance(dt);
+  if (wasPlaying !== replay.playing) syncButton(els.play, replay);
+  const scenario = page.record.scenario;
+  const players = replay.players();
+  page.arena.draw({ scenario, players, trail: (slot) => replay.trail(slot, TRAIL_SECONDS, 5), trailSpan: TRAIL_SECONDS });
+  if (!page.dragging) els.slider.value = String(replay.t);
+  setText(els.time, `${fmt(replay.t, 1)} s of ${fmt(replay.duration, 1)} s`);
+  setText(els.distance, players.filter((p) => p.role === Role.Invader).map((p) => fmt(distanceToTerritory(p.x, p.y, scenario.territory))).join(', '));
 }
