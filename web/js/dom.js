@@ -89,3 +89,37 @@ export async function attempt(button, errorEl, failure, action) {
     button.disabled = false;
   }
 }
+
+/**
+ * A table body whose rows are kept by id across refreshes, so a row (and what has the focus in
+ * it) stays while its cells change. `make(id)` gives `{tr, cells}`; `update(row, item)` fills it.
+ */
+export class KeptRows {
+  constructor(tbody, make, update) {
+    this.tbody = tbody;
+    this.make = make;
+    this.update = update;
+    this.rows = new Map();
+  }
+
+  /** Shows `items` (each with an `id`) in their order; with `prune`, the rows of ids not among them go. */
+  show(items, { prune = false } = {}) {
+    for (const item of items) {
+      let row = this.rows.get(item.id);
+      if (!row) {
+        row = this.make(item.id);
+        this.rows.set(item.id, row);
+      }
+      this.update(row, item);
+      this.tbody.append(row.tr);
+    }
+    if (!prune) return;
+    const seen = new Set(items.map((item) => item.id));
+    for (const [id, row] of this.rows) {
+      if (!seen.has(id)) {
+        row.tr.remove();
+        this.rows.delete(id);
+      }
+    }
+  }
+}

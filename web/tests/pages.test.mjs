@@ -1,9 +1,11 @@
 // Unit tests of the pages' pure parts: the arena's box, the game page's seat, words and steering,
-// and the timers that stop with a page.
+// the lobby's and the training pages' words and choices, and the timers that stop with a page.
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { arenaBox } from '../js/pages/arena.js';
 import { heldSeat, statusWords, roleSentence, desiredHeading, distanceWords } from '../js/pages/game.js';
+import { defaultsStatus, policiesFor, slotController } from '../js/pages/lobby.js';
+import { summaryText, guardsByTrial, curveSize } from '../js/pages/training.js';
 import { Timers } from '../js/later.js';
 
 test('the arena fits the stage width and the window below the stage, with floors', () => {
@@ -72,4 +74,52 @@ test('timers run while the page is shown, and none runs after it is left', async
   await new Promise((r) => setTimeout(r, 80));
   assert.deepEqual(ran, ['a']);
   assert.equal(timers.pending.size, 0);
+});
+
+test('the lobby says why the learned guards are not there yet, and when to ask again', () => {
+  const ready = defaultsStatus({ policies: ['p-1', 'p-2'], scenario: 'two-guards', panel: null, job: 'j-1' }, null);
+  assert.equal(ready.retryMs, null);
+  assert.match(ready.text, /^Two guards trained with fuzzy actor-critic learning on two-guards\. Steer with/);
+  const none = defaultsStatus({ policies: [], job: null }, null);
+  assert.match(none.text, /no learned guards yet and is not training any/);
+  assert.ok(none.retryMs > 0);
+  const failed = defaultsStatus({ policies: [], job: 'j-1' }, { status: 'failed', error: 'boom', progress: {} });
+  assert.equal(failed.text, 'Training the learned guards failed (boom). Set up a game against the Apollonius guards below instead.');
+  const training = defaultsStatus({ policies: [], job: 'j-1' }, { status: 'running', progress: { epochs_done: 30, epochs_total: 200 } });
+  assert.equal(training.text, 'The server is still training the guards (15% done). The button comes alive when they are ready.');
+  // Without the job (it could not be had), the same sentence without the progress.
+  assert.equal(defaultsStatus({ policies: [], job: 'j-1' }, null).text, 'The server is still training the guards. The button comes alive when they are ready.');
+});
+
+test("a slot's stored policies come best fitting first, then newest", () => {
+  const policies = [
+    { id: 'a', role: 'guard', scenario: 'other', slot: 0, created_ms: 5 },
+    { id: 'b', role: 'guard', scenario: 'here', slot: 1, created_ms: 1 },
+    { id: 'c', role: 'guard', scenario: 'here', slot: 0, created_ms: 1 },
+    { id: 'd', role: 'guard', scenario: 'here', slot: 0, created_ms: 2 },
+    { id: 'e', role: 'invader', scenario: 'here', slot: 0, created_ms: 9 },
+  ];
+  assert.deepEqual(policiesFor(policies, 'guard', 'here', 0).map((p) => p.id), ['d', 'c', 'b', 'a']);
+  assert.deepEqual(policiesFor(policies, 'invader', 'here', 0).map((p) => p.id), ['e']);
+});
+
+test("a slot's choice becomes its controller", () => {
+  assert.deepEqual(slotController('human', false), { kind: 'human' });
+  assert.deepEqual(slotController('apollonius', true), { kind: 'apollonius' });
+  assert.deepEqual(slotController('policy:p-1', true), { kind: 'facl', policy: 'p-1', learn: true });
+  assert.deepEqual(slotController('policy:p-2', false), { kind: 'facl', policy: 'p-2', learn: false });
+});
+
+test("a job's summary in words, and its guards by trial", () => {
+  const s = { final_mean_payoff: 1.234, final_stderr: 0.1, final_window: 10, trials: 2, optimal_payoff: 2, optimal_outcome: 'captured', final_outcomes: { captured: 1, reached: 1, timeout: 0, mixed: 0 } };
+  assert.equal(summaryText(s), 'Final mean test payoff 1.23 ± 0.10 (mean of the last 10 epochs over 2 trials); optimal play reaches 2.00 (captured). Last epoch: 1 captured, 1 reached, 0 timed out.');
+  assert.match(summaryText({ ...s, final_outcomes: { ...s.final_outcomes, mixed: 3 } }), /0 timed out, 3 mixed\.$/);
+  const guards = [{ id: 'x', trial: 1 }, { id: 'y' }, { id: 'z', trial: 1 }];
+  assert.deepEqual(guardsByTrial(guards).map(([t, ps]) => [t, ps.map((p) => p.id)]), [[0, ['y']], [1, ['x', 'z']]]);
+});
+
+test("the curve's canvas follows its box's width, within bounds", () => {
+  assert.deepEqual(curveSize(100), [260, 200]);
+  assert.deepEqual(curveSize(600), [600, 270]);
+  assert.deepEqual(curveSize(2000), [2000, 360]);
 });
