@@ -319,14 +319,25 @@ export function curveEpoch(curve, i) {
 export function drawCurve(ctx, cssW, cssH, curve, epochs) {
   ctx.fillStyle = '#ffffff';
   ctx.fillRect(0, 0, cssW, cssH);
+  const plot = curvePlot(cssW, cssH, curve, epochs);
+  drawCurveAxes(ctx, plot, cssW);
+  if (curve?.mean?.length) drawCurveLine(ctx, plot, curve);
+  if (Number.isFinite(curve?.optimal)) drawOptimalLine(ctx, plot, curve.optimal);
+}
+
+/**
+ * Where a training curve goes on a `cssW` x `cssH` canvas: the plot's margins `m` and size
+ * `w` x `h`, the last epoch of the x axis `n`, the axes' scales `xs` and `ys` (niceScale's), and
+ * `px(epoch)`, `py(value)` in canvas pixels. Pure.
+ */
+export function curvePlot(cssW, cssH, curve, epochs) {
   const m = { l: 48, r: 24, t: 12, b: 34 };
   const w = cssW - m.l - m.r;
   const h = cssH - m.t - m.b;
   const mean = curve?.mean ?? [];
   const se = curve?.stderr ?? [];
-  const epochOf = (k) => curveEpoch(curve, k);
   // The last epoch drawn: of a thinned curve, the epoch of its last point, not its length.
-  const done = mean.length ? epochOf(mean.length - 1) : 0;
+  const done = mean.length ? curveEpoch(curve, mean.length - 1) : 0;
   // The x axis spans the planned epochs while the curve fills most of it; for a long job it
   // spans a little more than the epochs done, so the curve stays readable as it grows.
   const n = Math.max(2, done, Math.min(epochs || 0, Math.ceil(Math.max(20, done * 1.25))));
@@ -348,7 +359,11 @@ export function drawCurve(ctx, cssW, cssH, curve, epochs) {
   const xs = niceScale(1, n, 6);
   const px = (k) => m.l + ((k - 1) / Math.max(1, n - 1)) * w;
   const py = (v) => m.t + h - ((v - ys.lo) / (ys.hi - ys.lo)) * h;
+  return { m, w, h, n, xs, ys, px, py };
+}
 
+/** The grid, the ticks and their labels, the axes' names and the frame. */
+function drawCurveAxes(ctx, { m, w, h, n, xs, ys, px, py }, cssW) {
   ctx.strokeStyle = COLORS.grid;
   ctx.fillStyle = COLORS.text;
   ctx.lineWidth = 1;
@@ -378,42 +393,48 @@ export function drawCurve(ctx, cssW, cssH, curve, epochs) {
   ctx.restore();
   ctx.strokeStyle = COLORS.border;
   ctx.strokeRect(m.l, m.t, w, h);
+}
 
-  if (mean.length) {
-    // A long job has far more epochs than pixels: about two points per pixel are enough, and
-    // the last epoch is always drawn.
-    const stride = Math.max(1, Math.floor(mean.length / (2 * w)));
-    const ks = [];
-    for (let k = 0; k < mean.length; k += stride) ks.push(k);
-    if (ks[ks.length - 1] !== mean.length - 1) ks.push(mean.length - 1);
-    // A point without a value would make the whole path invalid; the line bridges it instead.
-    const shown = ks.filter((k) => Number.isFinite(mean[k]));
-    ctx.fillStyle = 'rgba(28, 100, 200, 0.15)';
-    ctx.beginPath();
-    for (const k of shown) ctx.lineTo(px(epochOf(k)), py(mean[k] + (se[k] || 0)));
-    for (let j = shown.length - 1; j >= 0; j--) ctx.lineTo(px(epochOf(shown[j])), py(mean[shown[j]] - (se[shown[j]] || 0)));
-    ctx.closePath();
-    ctx.fill();
-    ctx.strokeStyle = COLORS.guards[0];
-    ctx.lineWidth = 2;
-    ctx.beginPath();
-    for (const k of shown) ctx.lineTo(px(epochOf(k)), py(mean[k]));
-    ctx.stroke();
-  }
-  if (Number.isFinite(curve?.optimal)) {
-    ctx.strokeStyle = COLORS.optimal;
-    ctx.setLineDash([6, 4]);
-    ctx.lineWidth = 1.5;
-    ctx.beginPath();
-    ctx.moveTo(m.l, py(curve.optimal));
-    ctx.lineTo(m.l + w, py(curve.optimal));
-    ctx.stroke();
-    ctx.setLineDash([]);
-    ctx.fillStyle = COLORS.optimal;
-    ctx.textAlign = 'right';
-    ctx.textBaseline = 'bottom';
-    ctx.fillText(`optimal ${curve.optimal.toFixed(2)}`, m.l + w - 4, py(curve.optimal) - 2);
-  }
+/** The mean per epoch and its band of one standard error. */
+function drawCurveLine(ctx, { w, px, py }, curve) {
+  const { mean } = curve;
+  const se = curve.stderr ?? [];
+  const x = (k) => px(curveEpoch(curve, k));
+  // A long job has far more epochs than pixels: about two points per pixel are enough, and
+  // the last epoch is always drawn.
+  const stride = Math.max(1, Math.floor(mean.length / (2 * w)));
+  const ks = [];
+  for (let k = 0; k < mean.length; k += stride) ks.push(k);
+  if (ks[ks.length - 1] !== mean.length - 1) ks.push(mean.length - 1);
+  // A point without a value would make the whole path invalid; the line bridges it instead.
+  const shown = ks.filter((k) => Number.isFinite(mean[k]));
+  ctx.fillStyle = 'rgba(28, 100, 200, 0.15)';
+  ctx.beginPath();
+  for (const k of shown) ctx.lineTo(x(k), py(mean[k] + (se[k] || 0)));
+  for (let j = shown.length - 1; j >= 0; j--) ctx.lineTo(x(shown[j]), py(mean[shown[j]] - (se[shown[j]] || 0)));
+  ctx.closePath();
+  ctx.fill();
+  ctx.strokeStyle = COLORS.guards[0];
+  ctx.lineWidth = 2;
+  ctx.beginPath();
+  for (const k of shown) ctx.lineTo(x(k), py(mean[k]));
+  ctx.stroke();
+}
+
+/** The optimal payoff as a dashed line, labelled. */
+function drawOptimalLine(ctx, { m, w, py }, optimal) {
+  ctx.strokeStyle = COLORS.optimal;
+  ctx.setLineDash([6, 4]);
+  ctx.lineWidth = 1.5;
+  ctx.beginPath();
+  ctx.moveTo(m.l, py(optimal));
+  ctx.lineTo(m.l + w, py(optimal));
+  ctx.stroke();
+  ctx.setLineDash([]);
+  ctx.fillStyle = COLORS.optimal;
+  ctx.textAlign = 'right';
+  ctx.textBaseline = 'bottom';
+  ctx.fillText(`optimal ${optimal.toFixed(2)}`, m.l + w - 4, py(optimal) - 2);
 }
 
 function formatTick(v, step) {

@@ -1,7 +1,7 @@
 // Unit tests of render.js against a recording 2D context: what is drawn where, in canvas pixels.
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { drawGame, drawCurve, playerLabel, playerColor, withAlpha, COLORS } from '../js/render.js';
+import { drawGame, drawCurve, curvePlot, playerLabel, playerColor, withAlpha, COLORS } from '../js/render.js';
 import { makeView, worldToCanvas } from '../js/state.js';
 
 /** A stand-in for CanvasRenderingContext2D that records every call and property set. */
@@ -104,4 +104,20 @@ test('a long curve is thinned to about two points per pixel, keeping the last ep
   assert.ok(lines.length < 4000, `${lines.length} segments`);
   const last = lines[lines.length - 1];
   assert.equal(last[1], 600 - 24, 'the line reaches the last epoch at the right edge');
+});
+
+test("the curve's axes: x to the planned epochs or a little past those done, y from 0 over band and optimal", () => {
+  const curve = (n, v) => ({ mean: Array(n).fill(v), stderr: Array(n).fill(1), first: 0, stride: 1, optimal: 3 });
+  // A short job: the x axis spans its planned epochs from the start.
+  assert.equal(curvePlot(400, 300, curve(5, 2), 100).n, 20);
+  assert.equal(curvePlot(400, 300, curve(90, 2), 100).n, 100);
+  // A long job: a quarter past the epochs done, so the curve stays readable as it grows.
+  assert.equal(curvePlot(400, 300, curve(1000, 2), 200000).n, 1250);
+  const plot = curvePlot(400, 300, curve(10, 8), 100);
+  assert.equal(plot.ys.lo, 0);
+  assert.ok(plot.ys.hi >= 9, 'the band reaches 9');
+  // Epoch 1 is the plot's left edge and the scale's top its top edge.
+  assert.equal(plot.px(1), plot.m.l);
+  assert.equal(plot.py(plot.ys.hi), plot.m.t);
+  assert.equal(plot.w, 400 - plot.m.l - plot.m.r);
 });
