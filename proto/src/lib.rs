@@ -33,6 +33,7 @@ macro_rules! wire_words {
 
 pub mod api;
 pub mod codes;
+pub mod env;
 pub mod eval;
 pub mod frame;
 pub mod json;
@@ -93,6 +94,10 @@ mod words {
         agree::<crate::Role>("Role");
         agree::<crate::StartsFrom>("StartsFrom");
         agree::<crate::Fate>("Fate");
+        agree::<crate::env::EnvController>("EnvController");
+        agree::<crate::env::Observation>("Observation");
+        agree::<crate::env::Rewards>("Rewards");
+        agree::<crate::env::EpisodeEnd>("EpisodeEnd");
     }
 
     #[test]

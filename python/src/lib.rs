@@ -7,13 +7,13 @@ use numpy::{
     PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
     PyUntypedArrayMethods,
 };
-use proto::api::ScenarioRef;
-use proto::api::SessionStart;
+use proto::api::{ScenarioRef, SessionStart, SessionStatus};
+use proto::env::EnvController;
 use proto::{Outcome, PolicyFile};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use strum::VariantArray;
-use territory_core::env::{self, Batch, BatchOut, EnvConfig, Observation, Rewards};
+use territory_core::env::{self, Batch, BatchOut, EnvConfig, EpisodeEnd, Observation, Rewards};
 use territory_core::facl::{FaclPolicy, entry_for_slot};
 use territory_core::fuzzy::Activation;
 use territory_core::game::observe::Sight;
@@ -23,6 +23,21 @@ use territory_core::train::SlotSetup;
 
 fn value_error(e: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(e.to_string())
+}
+
+/// The words of one of `proto`'s closed sets, in its order.
+fn words<T: VariantArray + Copy + Into<&'static str>>() -> Vec<&'static str> {
+    T::VARIANTS.iter().map(|&v| v.into()).collect()
+}
+
+/// One of `proto`'s closed sets from its word; a word it does not have is refused, naming the
+/// ones it has.
+fn word<T: VariantArray + Copy + Into<&'static str> + std::str::FromStr>(
+    what: &str,
+    w: &str,
+) -> PyResult<T> {
+    w.parse()
+        .map_err(|_| value_error(format!("{what} {w:?}: one of {}", words::<T>().join(", "))))
 }
 
 /// The built-in scenarios: `(name, description)`.
@@ -55,7 +70,7 @@ fn scenario_of(json: &str) -> PyResult<Scenario> {
     Scenario::resolve(&reference_of(json)?, &[]).map_err(value_error)
 }
 
-/// One slot's controller from Python: `"apollonius"`, `"straight"`, or `"policy"` with a policy
+/// One slot's controller from Python: a word of [`EnvController`], `"policy"` with a policy
 /// file's JSON (its entry for the slot plays, frozen). A learner's slot is `None`.
 fn controllers_of(
     scenario: &Scenario,
@@ -72,22 +87,24 @@ fn controllers_of(
         .into_iter()
         .enumerate()
         .map(|(slot, c)| {
-            Ok(match c {
-                None => Controller::External { heading: 0.0 },
-                Some((kind, policy)) => match (kind.as_str(), policy) {
-                    ("apollonius", _) => Controller::Apollonius,
-                    ("straight", _) => Controller::Straight,
-                    ("policy", Some(json)) => {
+            let Some((kind, policy)) = c else {
+                return Ok(Controller::External { heading: 0.0 });
+            };
+            Ok(
+                match (word(&format!("slot {slot}: controller"), &kind)?, policy) {
+                    (EnvController::Apollonius, _) => Controller::Apollonius,
+                    (EnvController::Straight, _) => Controller::Straight,
+                    (EnvController::Policy, Some(json)) => {
                         let policy = policy_for(scenario, slot, &json)?;
                         SlotSetup::Frozen(policy).controller(scenario, slot)
                     }
-                    (other, _) => {
+                    (EnvController::Policy, None) => {
                         return Err(value_error(format!(
-                            "slot {slot}: unknown controller {other:?}: apollonius, straight, or a policy file"
+                            "slot {slot}: controller \"policy\" without a policy file"
                         )));
                     }
                 },
-            })
+            )
         })
         .collect()
 }
@@ -101,34 +118,23 @@ fn policy_for(scenario: &Scenario, slot: usize, json: &str) -> PyResult<FaclPoli
         .map_err(|e| value_error(format!("the policy does not fit slot {slot}: {e}")))
 }
 
-fn config_of(
-    learners: Vec<usize>,
-    observation: &str,
-    rewards: &str,
-    start: &str,
-) -> PyResult<EnvConfig> {
-    let observation = match observation {
-        "inputs" => Observation::Inputs,
-        "state" => Observation::State,
-        o => return Err(value_error(format!("observation {o:?}: inputs or state"))),
-    };
-    let rewards = match rewards {
-        "paper" => Rewards::Paper,
-        "payoff" => Rewards::Payoff,
-        r => return Err(value_error(format!("rewards {r:?}: paper or payoff"))),
-    };
-    Ok(EnvConfig {
-        learners,
-        observation,
-        rewards,
-        start: start_of(start)?,
-    })
+/// The words of an environment's setup: what its learners observe, how they are rewarded,
+/// where games start, when an episode ends.
+struct Words<'a> {
+    observation: &'a str,
+    rewards: &'a str,
+    start: &'a str,
+    ends: &'a str,
 }
 
-fn start_of(start: &str) -> PyResult<SessionStart> {
-    start
-        .parse()
-        .map_err(|_| value_error(format!("start {start:?}: scenario, regions or arena")))
+fn config_of(learners: Vec<usize>, w: Words<'_>) -> PyResult<EnvConfig> {
+    Ok(EnvConfig {
+        learners,
+        observation: word::<Observation>("observation", w.observation)?,
+        rewards: word::<Rewards>("rewards", w.rewards)?,
+        start: word::<SessionStart>("start", w.start)?,
+        ends: word::<EpisodeEnd>("ends", w.ends)?,
+    })
 }
 
 /// The scenario, controllers and setup of an environment, each checked.
@@ -136,13 +142,11 @@ fn setup_of(
     scenario: &str,
     controllers: Vec<Option<(String, Option<String>)>>,
     learners: Vec<usize>,
-    observation: &str,
-    rewards: &str,
-    start: &str,
+    words: Words<'_>,
 ) -> PyResult<(Scenario, Vec<Controller>, EnvConfig)> {
     let scenario = scenario_of(scenario)?;
     let controllers = controllers_of(&scenario, controllers)?;
-    let config = config_of(learners, observation, rewards, start)?;
+    let config = config_of(learners, words)?;
     Ok((scenario, controllers, config))
 }
 
@@ -153,16 +157,10 @@ fn state_array<'py>(py: Python<'py>, env: &env::Env) -> Bound<'py, PyArray1<f64>
     PyArray1::from_vec(py, out)
 }
 
-/// The index of an outcome in [`outcomes`], -1 for a game not over.
+/// The index of an outcome in `OUTCOMES`, -1 for a game not over.
 fn outcome_code(o: Option<Outcome>) -> i8 {
     o.and_then(|o| Outcome::VARIANTS.iter().position(|v| *v == o))
         .map_or(-1, |i| i as i8)
-}
-
-/// The words of the outcomes, in the order of the codes a batch answers.
-#[pyfunction]
-fn outcomes() -> Vec<&'static str> {
-    Outcome::VARIANTS.iter().map(|o| o.as_str()).collect()
 }
 
 /// A step's observations, rewards, and whether the game terminated or was truncated.
@@ -185,7 +183,8 @@ struct Env {
 #[pymethods]
 impl Env {
     #[new]
-    #[pyo3(signature = (scenario, controllers, learners, observation = "inputs", rewards = "paper", start = "regions", seed = 0))]
+    #[pyo3(signature = (scenario, controllers, learners, observation = "inputs", rewards = "paper", start = "regions", seed = 0, ends = "game"))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         scenario: &str,
         controllers: Vec<Option<(String, Option<String>)>>,
@@ -194,9 +193,15 @@ impl Env {
         rewards: &str,
         start: &str,
         seed: u64,
+        ends: &str,
     ) -> PyResult<Self> {
-        let (scenario, controllers, config) =
-            setup_of(scenario, controllers, learners, observation, rewards, start)?;
+        let words = Words {
+            observation,
+            rewards,
+            start,
+            ends,
+        };
+        let (scenario, controllers, config) = setup_of(scenario, controllers, learners, words)?;
         let env = env::Env::new(scenario, controllers, config, seed).map_err(value_error)?;
         Ok(Self { env })
     }
@@ -225,9 +230,9 @@ impl Env {
         ))
     }
 
-    /// Where the next games start: `scenario`, `regions` or `arena`.
+    /// Where the next games start: a word of `STARTS`.
     fn set_start(&mut self, start: &str) -> PyResult<()> {
-        self.env.set_start(start_of(start)?);
+        self.env.set_start(word("start", start)?);
         Ok(())
     }
 
@@ -271,7 +276,7 @@ impl Env {
             .collect()
     }
 
-    /// `(outcome, payoff, steps)` once the game is over, else `None`.
+    /// `(outcome, payoff, steps)` once the episode is over, else `None`.
     fn ending(&self) -> Option<(&'static str, f64, u64)> {
         self.env
             .ending()
@@ -375,7 +380,7 @@ type StepArrays<'py> = (
 #[pymethods]
 impl VecCore {
     #[new]
-    #[pyo3(signature = (n, scenario, controllers, learners, observation = "inputs", rewards = "paper", start = "regions", seed = 0, threads = 1))]
+    #[pyo3(signature = (n, scenario, controllers, learners, observation = "inputs", rewards = "paper", start = "regions", seed = 0, threads = 1, ends = "game"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         n: usize,
@@ -387,6 +392,7 @@ impl VecCore {
         start: &str,
         seed: u64,
         threads: usize,
+        ends: &str,
     ) -> PyResult<Self> {
         if n == 0 {
             return Err(value_error("n: at least one game"));
@@ -394,8 +400,13 @@ impl VecCore {
         if threads == 0 {
             return Err(value_error("threads: at least one"));
         }
-        let (scenario, controllers, config) =
-            setup_of(scenario, controllers, learners, observation, rewards, start)?;
+        let words = Words {
+            observation,
+            rewards,
+            start,
+            ends,
+        };
+        let (scenario, controllers, config) = setup_of(scenario, controllers, learners, words)?;
         let batch = Batch::new(n, scenario, controllers, config, seed).map_err(value_error)?;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -595,7 +606,15 @@ impl Policy {
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(builtin_scenarios, m)?)?;
     m.add_function(wrap_pyfunction!(load_scenario, m)?)?;
-    m.add_function(wrap_pyfunction!(outcomes, m)?)?;
+    // The words of `proto`'s closed sets, so Python never types them by hand. `OUTCOMES` is
+    // in the order of the codes a batch answers, `STATUSES` in that of protocol 2's status byte.
+    m.add("OUTCOMES", words::<Outcome>())?;
+    m.add("STARTS", words::<SessionStart>())?;
+    m.add("STATUSES", words::<SessionStatus>())?;
+    m.add("CONTROLLERS", words::<EnvController>())?;
+    m.add("OBSERVATIONS", words::<Observation>())?;
+    m.add("REWARDS", words::<Rewards>())?;
+    m.add("ENDS", words::<EpisodeEnd>())?;
     m.add_class::<Env>()?;
     m.add_class::<VecCore>()?;
     m.add_class::<Policy>()?;

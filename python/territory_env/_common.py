@@ -17,12 +17,14 @@ import numpy as np
 from gymnasium import spaces
 
 from . import _core
+from ._documents import read_document, scenario_json
+from .policy import Policy
 
 #: The words of a game's outcome, in the order of the codes `VecEnv` reports.
-OUTCOMES: tuple[str, ...] = tuple(_core.outcomes())
+OUTCOMES: tuple[str, ...] = tuple(_core.OUTCOMES)
 
 #: The starts a reset can draw: the scenario's test start, the training regions, the arena.
-STARTS = ("scenario", "regions", "arena")
+STARTS: tuple[str, ...] = tuple(_core.STARTS)
 
 
 def scenarios() -> list[tuple[str, str]]:
@@ -37,43 +39,18 @@ def load_scenario(scenario: Any = "paper-two-guards", set: Mapping[str, Any] | I
     document as a dict. `set` edits fields by path, as the CLI's `--set` does:
     `{"facl.frame": "territory", "time_limit": 60}` or `["facl.frame=territory"]`.
     """
-    return json.loads(_scenario_json(scenario, set))
-
-
-def _scenario_json(scenario: Any, set: Mapping[str, Any] | Iterable[str] | None) -> str:
-    if isinstance(scenario, Mapping):
-        text = json.dumps(scenario)
-    elif isinstance(scenario, (str, os.PathLike)) and os.path.isfile(scenario):
-        with open(scenario, encoding="utf-8") as f:
-            text = f.read()
-    elif isinstance(scenario, str):
-        text = scenario
-    else:
-        raise TypeError(f"scenario: a built-in name, a file, JSON text or a dict, not {type(scenario).__name__}")
-    return _core.load_scenario(text, _overrides(set))
-
-
-def _overrides(set: Mapping[str, Any] | Iterable[str] | None) -> list[str]:
-    if set is None:
-        return []
-    if isinstance(set, Mapping):
-        return [f"{k}={v if isinstance(v, str) else json.dumps(v)}" for k, v in set.items()]
-    return [str(s) for s in set]
+    return json.loads(scenario_json(scenario, set))
 
 
 def controller(c: Any) -> tuple[str, str | None]:
-    """One slot's controller for the core: `"apollonius"`, `"straight"`, a path to a policy file
-    (its entry for the slot plays, frozen), or a `Policy`."""
-    from .policy import Policy
-
+    """One slot's controller for the core: `"apollonius"`, `"straight"`, a policy file (a path
+    or a dict; its entry for the slot plays, frozen), or a `Policy`. Any other string is a word
+    the core checks."""
     if isinstance(c, Policy):
         return ("policy", c.file_json)
-    if c in ("apollonius", "straight"):
+    if isinstance(c, str) and not os.path.isfile(c):
         return (c, None)
-    if isinstance(c, (str, os.PathLike)) and os.path.isfile(c):
-        with open(c, encoding="utf-8") as f:
-            return ("policy", f.read())
-    raise ValueError(f"controller {c!r}: apollonius, straight, or a path to a policy file")
+    return ("policy", read_document(c, "controller (a word or a policy file)"))
 
 
 def agent_names(spec: dict) -> list[str]:

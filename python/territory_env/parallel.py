@@ -16,7 +16,8 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from . import _core
-from ._common import GameViews, _scenario_json, agent_names, as_headings, check_start, heading_box, observation_box
+from ._common import GameViews, agent_names, as_headings, check_start, heading_box, observation_box
+from ._documents import scenario_json
 
 
 class TerritoryParallelEnv(GameViews, ParallelEnv):
@@ -46,7 +47,7 @@ class TerritoryParallelEnv(GameViews, ParallelEnv):
         start: str = "regions",
         set: Any = None,
     ):
-        self._scenario = _scenario_json(scenario, set)
+        self._scenario = scenario_json(scenario, set)
         self.scenario = json.loads(self._scenario)
         self.possible_agents = agent_names(self.scenario)
         n = len(self.possible_agents)

@@ -3,14 +3,12 @@ computed by the core, for observations the environments give."""
 
 from __future__ import annotations
 
-import json
-import os
 from typing import Any
 
 import numpy as np
 
 from . import _core
-from ._common import _scenario_json
+from ._documents import read_document, scenario_json
 
 
 class Policy:
@@ -22,16 +20,10 @@ class Policy:
     """
 
     def __init__(self, path_or_json: Any, slot: int, scenario: Any = "paper-two-guards", set: Any = None):
-        if isinstance(path_or_json, dict):
-            text = json.dumps(path_or_json)
-        elif isinstance(path_or_json, (str, os.PathLike)) and os.path.isfile(path_or_json):
-            with open(path_or_json, encoding="utf-8") as f:
-                text = f.read()
-        else:
-            text = str(path_or_json)
+        text = read_document(path_or_json, "policy")
         self.file_json = text
         self.slot = slot
-        self._core = _core.Policy(text, _scenario_json(scenario, set), slot)
+        self._core = _core.Policy(text, scenario_json(scenario, set), slot)
         self.settings: list[str] = list(self._core.settings())
         self.role: str = self._core.role
 

@@ -15,10 +15,11 @@ from typing import Any
 import numpy as np
 
 from . import _core
-from ._common import _scenario_json, agent_names
+from ._common import agent_names
+from ._documents import scenario_json
 
-#: Protocol 2's status byte.
-STATUSES = ("waiting", "countdown", "running", "ended", "lost")
+#: Protocol 2's status byte: a session status's index here.
+STATUSES: tuple[str, ...] = tuple(_core.STATUSES)
 
 
 def decode_state(b):  # -> tick, time, [{"slot", "role" (0 guard, 1 invader), "active", "x", "y", "heading"}]
@@ -38,7 +39,7 @@ class Observer:
     """
 
     def __init__(self, scenario: Any = "paper-two-guards", *, observation: str = "inputs", set: Any = None):
-        text = _scenario_json(scenario, set)
+        text = scenario_json(scenario, set)
         spec = json.loads(text)
         self.agents = agent_names(spec)
         n = len(self.agents)

@@ -12,21 +12,26 @@ import gymnasium as gym
 import numpy as np
 
 from . import _core
-from ._common import GameViews, _scenario_json, as_headings, check_start, controller, heading_box, padded_box
+from ._common import GameViews, as_headings, check_start, controller, heading_box, padded_box
+from ._documents import scenario_json
 
 
 class _OneLearner(GameViews, gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, scenario, learners_of, opponents, observation, rewards, start, set):
-        self._scenario = _scenario_json(scenario, set)
+        self._scenario = scenario_json(scenario, set)
         self.scenario = json.loads(self._scenario)
         roles = [p["role"] for p in self.scenario["players"]]
         self.learners = learners_of(roles)
         if not self.learners:
             raise ValueError("the scenario has no such player to learn")
         controllers = [None if i in self.learners else controller(opponents[r]) for i, r in enumerate(roles)]
-        self._core = _core.Env(self._scenario, controllers, self.learners, observation, rewards, check_start(start), 0)
+        # The episode is the learners': it ends once they have all stopped, even while other
+        # invaders play on (the core's rule, which `VecEnv` follows too).
+        self._core = _core.Env(
+            self._scenario, controllers, self.learners, observation, rewards, check_start(start), 0, ends="learners"
+        )
         self.render_mode = None
 
     def _reset(self, seed, options):
@@ -53,7 +58,9 @@ class InvaderEnv(_OneLearner):
     Observation: the invader's inputs (`Box` of 1 + 2K numbers; the paper's five by default) or
     the whole state; action: its heading, shape `(1,)`; reward: the paper's (eq. 23) or minus
     its payoff at its end. The episode ends when the invader is captured or arrives
-    (terminated) or at the time limit (truncated); the final `info` has the outcome and payoff.
+    (terminated), even if other invaders play on, or at the time limit (truncated); the final
+    `info` has the outcome (the invader's, or the game's once it is over), the team payoff
+    then, and the steps.
     """
 
     def __init__(
@@ -84,11 +91,8 @@ class InvaderEnv(_OneLearner):
 
     def step(self, action):
         obs, rewards, terminated, truncated = self._core.step(as_headings(action, 1, "action"))
-        done = terminated or truncated or not self._core.live()[0]
-        info = self._ending_info() if done else {}
-        if done and not info:
-            info = {"payoff": self._core.payoff}
-        return obs[0], float(rewards[0]), done and not truncated, truncated, info
+        info = self._ending_info() if terminated or truncated else {}
+        return obs[0], float(rewards[0]), terminated, truncated, info
 
     def optimal_actions(self) -> np.ndarray:
         """The Apollonius action of the invader now, shape `(1,)`."""

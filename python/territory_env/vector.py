@@ -20,7 +20,8 @@ from gymnasium.vector import VectorEnv as _GymVectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import _core
-from ._common import OUTCOMES, _scenario_json, check_start, controller, heading_box, padded_box
+from ._common import OUTCOMES, check_start, controller, heading_box, padded_box
+from ._documents import scenario_json
 
 
 def _learner_slots(learners: str | Sequence[int], roles: list[str]) -> list[int]:
@@ -41,7 +42,9 @@ class VecEnv(_GymVectorEnv):
     """`n` games of `scenario`; the caller steers the `learners` (`"invader"`: the first
     invader, the default, which makes this the vector form of `InvaderEnv`; `"invaders"`;
     `"guards"`: the vector form of `GuardsEnv`; `"all"`; or a list of slots) and the core the
-    others (`guards`, `invaders`: `"apollonius"`, `"straight"`, or a policy file).
+    others (`guards`, `invaders`: `"apollonius"`, `"straight"`, or a policy file). A game's
+    episode ends, and the game resets, once its learners have all stopped (as `InvaderEnv`'s
+    when its invader is caught while another invader plays on) or when it is over.
 
     With one learner a game's observation is that learner's `(D,)` inputs and its action shape
     `(1,)`, as in `InvaderEnv`; with L learners `(L, W)` rows (zero-padded to the widest) and
@@ -66,14 +69,23 @@ class VecEnv(_GymVectorEnv):
         threads: int = 1,
         seed: int = 0,
     ):
-        self._scenario = _scenario_json(scenario, set)
+        self._scenario = scenario_json(scenario, set)
         self.scenario = json.loads(self._scenario)
         roles = [p["role"] for p in self.scenario["players"]]
         self.learners = _learner_slots(learners, roles)
         opponents = {"guard": guards, "invader": invaders}
         controllers = [None if i in self.learners else controller(opponents[r]) for i, r in enumerate(roles)]
         self._core = _core.VecCore(
-            n, self._scenario, controllers, self.learners, observation, rewards, check_start(start), seed, threads
+            n,
+            self._scenario,
+            controllers,
+            self.learners,
+            observation,
+            rewards,
+            check_start(start),
+            seed,
+            threads,
+            ends="learners",
         )
         self.num_envs = n
         self.threads = threads

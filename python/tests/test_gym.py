@@ -68,7 +68,7 @@ def test_a_guard_policy_for_the_invader_s_slot_is_refused(trained, tmp_path):
     guards_only.write_text(json.dumps(file))
     with pytest.raises(ValueError, match="no invader policy for slot 2"):
         te.GuardsEnv(invader=str(guards_only))
-    with pytest.raises(ValueError, match="controller 'nobody'"):
+    with pytest.raises(ValueError, match='controller "nobody": one of apollonius, straight, policy'):
         te.InvaderEnv(guards="nobody")
     env = te.InvaderEnv()
     env.reset(seed=0)

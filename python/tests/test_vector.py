@@ -33,10 +33,13 @@ def test_spaces_follow_gymnasium_s_vector_conventions():
     assert rew.shape == (4, 3)
 
 
-def test_game_i_is_the_lone_invader_env_of_seed_plus_i_and_resets_itself():
+# With two invaders, the learner's episode (and its game, in a VecEnv) ends when it stops,
+# while the other invader may play on.
+@pytest.mark.parametrize("scenario", ["paper-two-guards", "four-guards-two-invaders"])
+def test_game_i_is_the_lone_invader_env_of_seed_plus_i_and_resets_itself(scenario):
     n, seed = 5, 20
-    vec = te.VecEnv(n, start="arena")
-    lone = [te.InvaderEnv(start="arena") for _ in range(n)]
+    vec = te.VecEnv(n, scenario, start="arena")
+    lone = [te.InvaderEnv(scenario=scenario, start="arena") for _ in range(n)]
     obs, _ = vec.reset(seed=seed)
     for i, e in enumerate(lone):
         o, _ = e.reset(seed=seed + i)
@@ -60,6 +63,33 @@ def test_game_i_is_the_lone_invader_env_of_seed_plus_i_and_resets_itself():
                 assert not info["_final_obs"][i] and np.isnan(info["final_info"]["payoff"][i])
             np.testing.assert_array_equal(obs[i], o)
     assert ends >= n, f"only {ends} games ended"
+
+
+def test_an_invader_s_game_resets_when_it_is_caught_while_the_other_invader_plays():
+    # Four guards, two invaders; the learner (slot 4, from its region about (5, 25)) runs for the
+    # guards in the middle of the arena. Observing the whole state, a game's last observation
+    # shows who still played when it ended.
+    n = 8
+    vec = te.VecEnv(n, "four-guards-two-invaders", observation="state", rewards="payoff")
+    vec.reset(seed=0)
+    a = np.full((n, 1), -np.pi / 4)
+    early = 0
+    for _ in range(2000):
+        obs, rew, term, trunc, info = vec.step(a)
+        if not info:
+            assert (rew == 0).all()
+            continue
+        ended = info["_final_obs"] & term
+        final = info["final_obs"][ended].reshape(-1, 6, 4)
+        assert (final[:, 4, 3] == 0).all(), "a game ends only once its invader has stopped"
+        early += (final[:, 5, 3] == 1).sum()
+        for code, r in zip(info["final_info"]["outcome"][ended], rew[ended]):
+            assert vec.outcome(code) in ("captured", "reached", "mixed")
+            if vec.outcome(code) == "captured":
+                assert r < 0, "minus its payoff, at its end"
+        nxt = obs[ended].reshape(-1, 6, 4)
+        assert (nxt[:, :, 3] == 1).all(), "the next game starts with everyone in play"
+    assert early >= 3, f"{early} games ended while the other invader played on"
 
 
 def test_one_thread_and_two_give_the_same_numbers():

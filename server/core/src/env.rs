@@ -23,6 +23,12 @@
 //! nothing until an end; then an invader gets minus its payoff when it ends, and every guard the
 //! team payoff when the game ends (guards maximise it, invaders minimise it).
 //!
+//! ## Termination and truncation
+//! [`EpisodeEnd::Game`]: the episode is the game, over when no invader is left (terminated) or at
+//! the time limit (truncated). [`EpisodeEnd::Learners`]: the episode also ends, terminated, once
+//! every learner has stopped (an invader captured or arrived) while others play on; its
+//! [`Ending`] then tells the learners' outcome. A [`Batch`] resets a game when its episode ends.
+//!
 //! ## Starts
 //! Each reset draws the next start from the [`Starts`] of the environment ([`SessionStart`]:
 //! the scenario's test start, the training regions as training draws them, or across the arena
@@ -37,30 +43,16 @@ use rayon::prelude::*;
 use crate::apollonius::Planner;
 use crate::facl::Rates;
 use crate::game::observe::{Sight, input_bounds};
-use crate::game::{Game, Outcome, Scenario, StepResult};
+use crate::game::{Game, InvaderFate, Outcome, Scenario, StepResult};
 use crate::policies::{Controller, Match};
 use crate::train::starts::Starts;
 
-/// What a learner observes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Observation {
-    /// Its controller's inputs (the scenario's `facl` settings; the paper's by default).
-    Inputs,
-    /// The whole state: `x, y, heading, active` of every slot.
-    State,
-}
-
-/// What a learner is rewarded with.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Rewards {
-    /// The paper's shaped rewards, every step (eqs. 23, 26-27).
-    Paper,
-    /// The payoff at the end only.
-    Payoff,
-}
+/// What a learner observes, how it is rewarded and when its episode ends: the wire's words,
+/// which the core uses as they are.
+pub use proto::env::{EpisodeEnd, Observation, Rewards};
 
 /// How an environment is set up: who learns, what they observe, how they are rewarded, where
-/// games start.
+/// games start and when an episode ends.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct EnvConfig {
     /// The slots the caller steers, in the order of its action arrays.
@@ -68,6 +60,7 @@ pub struct EnvConfig {
     pub observation: Observation,
     pub rewards: Rewards,
     pub start: SessionStart,
+    pub ends: EpisodeEnd,
 }
 
 /// An environment that cannot be made, or a step that cannot be taken.
@@ -91,7 +84,10 @@ pub enum EnvError {
     },
 }
 
-/// How one game of an environment ended: what [`Env::step`] reports once it is over.
+/// How an episode of an environment ended: what [`Env::ending`] reports once it is over. The
+/// outcome is the game's when the game is over; when the learners stopped first
+/// ([`EpisodeEnd::Learners`]), it is the learner invaders' (all captured, all arrived, or
+/// mixed), and the payoff the team payoff at that step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ending {
     pub outcome: Outcome,
@@ -208,8 +204,8 @@ impl Env {
     }
 
     /// One step with one heading per learner (in its frame). Refuses, before anything moves, a
-    /// heading that is not a finite number. A game that is over does not move, and rewards
-    /// nothing.
+    /// heading that is not a finite number. An episode that is over does not move, and rewards
+    /// nothing; it terminated or was truncated as its [`Env::ending`] says.
     pub fn step(&mut self, actions: &[f64]) -> Result<StepResult, EnvError> {
         let learners = &self.config.learners;
         if actions.len() != learners.len() {
@@ -225,39 +221,76 @@ impl Env {
                 value,
             });
         }
-        if let Some(outcome) = self.m.game().outcome() {
+        if self.is_over() {
             self.was_active.iter_mut().for_each(|a| *a = false);
-            let truncated = outcome == Outcome::Timeout;
-            return Ok(StepResult {
-                terminated: !truncated,
-                truncated,
-            });
+        } else {
+            for (&slot, &a) in learners.iter().zip(actions) {
+                let heading = self.heading_to_world(slot, a);
+                *self.m.controller_mut(slot) = Controller::External { heading };
+            }
+            for (slot, p) in self.m.game().players().iter().enumerate() {
+                self.was_active[slot] = p.active;
+            }
+            self.m.step(&self.rates, false, &mut self.rng);
         }
-        for (&slot, &a) in learners.iter().zip(actions) {
-            let heading = self.heading_to_world(slot, a);
-            *self.m.controller_mut(slot) = Controller::External { heading };
-        }
-        for (slot, p) in self.m.game().players().iter().enumerate() {
-            self.was_active[slot] = p.active;
-        }
-        Ok(self.m.step(&self.rates, false, &mut self.rng))
-    }
-
-    /// How the game ended, once it is over.
-    pub fn ending(&self) -> Option<Ending> {
-        let s = self.m.summary()?;
-        Some(Ending {
-            outcome: s.outcome,
-            payoff: s.payoff,
-            steps: s.steps,
+        let truncated = self.ending().map(|e| e.outcome == Outcome::Timeout);
+        Ok(StepResult {
+            terminated: truncated == Some(false),
+            truncated: truncated == Some(true),
         })
     }
 
-    /// Whether the learner `k` plays on (an invader stops when it ends; everyone when the game
-    /// is over).
-    pub fn is_live(&self, k: usize) -> bool {
+    /// How the episode ended, once it is over (by the rule of the config's `ends`).
+    pub fn ending(&self) -> Option<Ending> {
+        if let Some(s) = self.m.summary() {
+            return Some(Ending {
+                outcome: s.outcome,
+                payoff: s.payoff,
+                steps: s.steps,
+            });
+        }
+        let outcome = self.learners_outcome()?;
         let g = self.m.game();
-        !g.is_over() && g.player(self.config.learners[k]).active
+        Some(Ending {
+            outcome,
+            payoff: g.payoff(),
+            steps: g.steps(),
+        })
+    }
+
+    /// Under [`EpisodeEnd::Learners`], once every learner has stopped, how the learner invaders
+    /// ended.
+    fn learners_outcome(&self) -> Option<Outcome> {
+        let g = self.m.game();
+        let learners = &self.config.learners;
+        if self.config.ends != EpisodeEnd::Learners || learners.iter().any(|&s| g.player(s).active)
+        {
+            return None;
+        }
+        let fates = learners.iter().map(|&s| g.fate(s));
+        let captured = fates
+            .clone()
+            .filter(|f| matches!(f, InvaderFate::Captured { .. }))
+            .count();
+        let reached = fates
+            .filter(|f| matches!(f, InvaderFate::Reached { .. }))
+            .count();
+        Some(match (captured, reached) {
+            (_, 0) => Outcome::Captured,
+            (0, _) => Outcome::Reached,
+            _ => Outcome::Mixed,
+        })
+    }
+
+    /// Whether the episode is over (by the rule of the config's `ends`).
+    pub fn is_over(&self) -> bool {
+        self.m.game().is_over() || self.learners_outcome().is_some()
+    }
+
+    /// Whether the learner `k` plays on (an invader stops when it ends; everyone when the
+    /// episode is over).
+    pub fn is_live(&self, k: usize) -> bool {
+        !self.is_over() && self.m.game().player(self.config.learners[k]).active
     }
 
     /// How many numbers learner `k` observes.
@@ -397,8 +430,9 @@ pub struct BatchOut<'a> {
     pub outcomes: &'a mut [Option<Outcome>],
 }
 
-/// Many games of one environment, stepped together, each reset as soon as it ends (Gymnasium's
-/// same-step auto-reset: the observation returned for an ended game is its next game's first).
+/// Many games of one environment, stepped together, each reset as soon as its episode ends
+/// (Gymnasium's same-step auto-reset: the observation returned for an ended game is its next
+/// game's first).
 #[derive(Debug, Clone)]
 pub struct Batch {
     envs: Vec<Env>,

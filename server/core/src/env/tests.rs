@@ -23,6 +23,7 @@ fn everyone_learns(s: &Scenario, observation: Observation, start: SessionStart) 
         observation,
         rewards: Rewards::Paper,
         start,
+        ends: EpisodeEnd::Game,
     };
     Env::new(s.clone(), vec![Controller::Straight; n], config, 1).unwrap()
 }
@@ -70,6 +71,7 @@ fn opponents_play_in_rust_as_they_would_in_a_match() {
         observation: Observation::State,
         rewards: Rewards::Paper,
         start: SessionStart::Scenario,
+        ends: EpisodeEnd::Game,
     };
     let mut env = Env::new(s.clone(), vec![Controller::Apollonius; 3], config, 0).unwrap();
     while env.ending().is_none() {
@@ -147,6 +149,7 @@ fn bad_learners_are_named() {
         observation: Observation::Inputs,
         rewards: Rewards::Paper,
         start: SessionStart::Scenario,
+        ends: EpisodeEnd::Game,
     };
     let c = vec![Controller::Apollonius; 3];
     let e = Env::new(s.clone(), c.clone(), config(vec![3]), 0).unwrap_err();
@@ -221,6 +224,7 @@ fn the_payoff_rewards_sum_to_each_side_s_payoff() {
         observation: Observation::Inputs,
         rewards: Rewards::Payoff,
         start: SessionStart::Regions,
+        ends: EpisodeEnd::Game,
     };
     let mut env = Env::new(s.clone(), vec![Controller::Straight; n], config, 3).unwrap();
     let mut sums = vec![0.0; n];
@@ -253,6 +257,7 @@ fn run_batch(n: usize, steps: usize, threads: usize) -> (Vec<f64>, Vec<f64>, Vec
         observation: Observation::Inputs,
         rewards: Rewards::Paper,
         start: SessionStart::Regions,
+        ends: EpisodeEnd::Game,
     };
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
@@ -312,6 +317,7 @@ fn a_batch_game_is_the_lone_game_of_its_seed_and_resets_itself() {
         observation: Observation::Inputs,
         rewards: Rewards::Paper,
         start: SessionStart::Arena,
+        ends: EpisodeEnd::Game,
     };
     let c = vec![Controller::Apollonius; 3];
     let mut b = Batch::new(3, s.clone(), c.clone(), config.clone(), 40).unwrap();
@@ -355,4 +361,85 @@ fn a_batch_game_is_the_lone_game_of_its_seed_and_resets_itself() {
         assert_eq!(b.env(2).start(), lone.start());
     }
     assert!(ended >= 2, "{ended} games ended");
+}
+
+/// One step of a batch with `actions`: each game's outcome if its episode ended at this step.
+fn step_batch(b: &mut Batch, actions: &[f64]) -> Vec<Option<Outcome>> {
+    let (n, w) = (b.len(), b.width() * b.learners());
+    let (mut obs, mut rew, mut term, mut trunc) = (
+        vec![0.0; n * w],
+        vec![0.0; n * b.learners()],
+        vec![false; n],
+        vec![false; n],
+    );
+    let (mut fin, mut pay, mut out) = (vec![0.0; n * w], vec![0.0; n], vec![None; n]);
+    b.step(
+        actions,
+        BatchOut {
+            observations: &mut obs,
+            rewards: &mut rew,
+            terminated: &mut term,
+            truncated: &mut trunc,
+            final_observations: &mut fin,
+            payoffs: &mut pay,
+            outcomes: &mut out,
+        },
+    )
+    .unwrap();
+    out
+}
+
+#[test]
+fn a_learners_episode_ends_when_its_invader_stops_while_another_plays() {
+    // Four guards, two invaders: the learner (slot 4, moved to 2.8 m from the guard at (15, 15))
+    // heads for that guard and is caught within a second, while the other invader (from
+    // (28, 28), caught after some two seconds) plays on.
+    let mut spec = builtin("four-guards-two-invaders").unwrap();
+    spec.players[4].start = Pose {
+        x: 13.0,
+        y: 17.0,
+        heading: -std::f64::consts::FRAC_PI_4,
+    };
+    let s = Scenario::new(spec).unwrap();
+    let config = |ends| EnvConfig {
+        learners: vec![4],
+        observation: Observation::State,
+        rewards: Rewards::Payoff,
+        start: SessionStart::Scenario,
+        ends,
+    };
+    let c = vec![Controller::Apollonius; 6];
+    let mut mine = Env::new(s.clone(), c.clone(), config(EpisodeEnd::Learners), 0).unwrap();
+    let mut whole = Env::new(s.clone(), c.clone(), config(EpisodeEnd::Game), 0).unwrap();
+    let mut batches = [EpisodeEnd::Learners, EpisodeEnd::Game]
+        .map(|ends| Batch::new(1, s.clone(), c.clone(), config(ends), 0).unwrap());
+    let a = [-std::f64::consts::FRAC_PI_4];
+    loop {
+        let r = mine.step(&a).unwrap();
+        assert!(!whole.step(&a).unwrap().done(), "the game goes on");
+        assert_eq!(mine.game().players(), whole.game().players());
+        let [of_mine, of_whole] = batches.each_mut().map(|b| step_batch(b, &a)[0]);
+        assert_eq!(of_whole, None);
+        if r.done() {
+            assert!(r.terminated);
+            assert_eq!(of_mine, Some(Outcome::Captured), "the batch ends it too");
+            break;
+        }
+        assert_eq!(of_mine, None);
+    }
+    let end = mine.ending().unwrap();
+    assert_eq!(end.outcome, Outcome::Captured);
+    assert_eq!(end.steps, mine.game().steps());
+    assert!(mine.game().player(5).active && !mine.game().is_over());
+    assert!(mine.is_over() && !mine.is_live(0));
+    assert_eq!(mine.reward(0), -mine.game().invader_payoff(4));
+    assert_eq!(whole.ending(), None);
+    assert_eq!(batches[0].env(0).game().steps(), 0, "reset at once");
+    assert!(batches[1].env(0).game().steps() > 0);
+    // The ended episode stands still and rewards nothing; the whole game plays on.
+    let steps = mine.game().steps();
+    assert!(mine.step(&a).unwrap().terminated);
+    assert_eq!((mine.game().steps(), mine.reward(0)), (steps, 0.0));
+    whole.step(&a).unwrap();
+    assert_eq!(whole.game().steps(), steps + 1);
 }
