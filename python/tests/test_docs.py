@@ -58,6 +58,15 @@ def test_the_package_s_decoder_is_docs_protocol_md_s():
     assert inspect.getsource(protocol.decode_state).strip() == printed.strip()
 
 
+def test_the_status_byte_of_docs_protocol_md_is_the_package_s():
+    # `STATUSES` comes from the extension (proto's `SessionStatus`, in its order); the byte's
+    # table is docs/protocol.md's.
+    page = (DOCS / "protocol.md").read_text()
+    table = re.search(r"status: (\d \w+(?:, \d \w+)*)", page).group(1)
+    codes = {w: int(c) for c, w in (entry.split() for entry in table.split(", "))}
+    assert codes == {w: i for i, w in enumerate(protocol.STATUSES)}
+
+
 def test_the_server_binary_does_not_link_pyo3(territory):
     # Line tables name every crate compiled in: the server's binary names rayon's sources
     # (it links rayon) and never PyO3's, which the package's extension does.
