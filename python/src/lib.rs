@@ -70,8 +70,8 @@ fn scenario_of(json: &str) -> PyResult<Scenario> {
     Scenario::resolve(&reference_of(json)?, &[]).map_err(value_error)
 }
 
-/// One slot's controller from Python: a word of [`EnvController`], `"policy"` with a policy
-/// file's JSON (its entry for the slot plays, frozen). A learner's slot is `None`.
+/// One slot's controller from Python: a word of [`EnvController`] and, for `"policy"`, a
+/// policy file's JSON (its entry for the slot plays, frozen). A learner's slot is `None`.
 fn controllers_of(
     scenario: &Scenario,
     given: Vec<Option<(String, Option<String>)>>,

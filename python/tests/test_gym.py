@@ -70,6 +70,10 @@ def test_a_guard_policy_for_the_invader_s_slot_is_refused(trained, tmp_path):
         te.GuardsEnv(invader=str(guards_only))
     with pytest.raises(ValueError, match='controller "nobody": one of apollonius, straight, policy'):
         te.InvaderEnv(guards="nobody")
+    with pytest.raises(ValueError, match='observation "pixels": one of inputs, state'):
+        te.InvaderEnv(observation="pixels")
+    with pytest.raises(ValueError, match='rewards "points": one of paper, payoff'):
+        te.VecEnv(2, rewards="points")
     env = te.InvaderEnv()
     env.reset(seed=0)
     with pytest.raises(ValueError, match="finite"):
