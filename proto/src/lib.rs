@@ -57,6 +57,7 @@ pub fn parse_word<T: strum::VariantArray + Copy + Into<&'static str>>(
 pub mod api;
 pub mod codes;
 pub mod controller;
+pub mod env;
 pub mod eval;
 pub mod frame;
 pub mod json;
@@ -118,6 +119,10 @@ mod words {
         agree::<crate::StartsFrom>("StartsFrom");
         agree::<crate::Fate>("Fate");
         agree::<crate::Opponent>("Opponent");
+        agree::<crate::env::EnvController>("EnvController");
+        agree::<crate::env::Observation>("Observation");
+        agree::<crate::env::Rewards>("Rewards");
+        agree::<crate::env::EpisodeEnd>("EpisodeEnd");
     }
 
     #[test]
