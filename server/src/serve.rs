@@ -157,6 +157,13 @@ impl Server {
             token.clone(),
             tracker.clone(),
         );
+        let bootstrap: Arc<tokio::sync::Notify> = Default::default();
+        let library = Arc::new(crate::library::Library::new(
+            storage.clone(),
+            cfg.http.library_limits(),
+            cfg.http.admin_token_hash.clone(),
+            bootstrap.clone(),
+        ));
         let state = AppState {
             storage: storage.clone(),
             sessions: sessions.clone(),
@@ -164,11 +171,11 @@ impl Server {
             cfg: Arc::new(cfg.http.clone()),
             shutdown: token.clone(),
             connections: Default::default(),
-            policy_quota: Arc::new(std::sync::Mutex::new(AppState::policy_quota(&cfg.http))),
+            library,
             limits: Arc::new(cfg.limits()),
             session_lease: cfg.session_lease,
             event_streams: Default::default(),
-            bootstrap: Default::default(),
+            bootstrap,
         };
         base.beat("node", Some(sessions), cfg.session_lease);
         tracker.spawn(retention(

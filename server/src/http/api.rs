@@ -21,9 +21,7 @@ use serde::Deserialize;
 
 use super::AppState;
 use super::error::{ApiError, ApiJson, ApiPath as Path, ApiQuery as Query, Bearer, ClientIp};
-use crate::facl::FaclPolicy;
 use crate::game::{BUILTIN, Scenario, builtin};
-use crate::ids::{new_id, now_ms};
 use crate::owner::Who;
 use crate::sessions::NewSession;
 use crate::storage::Owned;
@@ -68,45 +66,6 @@ pub async fn health(State(s): State<AppState>) -> Result<Json<Health>, ApiError>
     }))
 }
 
-/// Takes `n` policies of at most `bytes` from `ip`'s hourly policy quota, all or none, or
-/// refuses with 429 naming the budget it is over.
-fn take_policy_quota(
-    s: &AppState,
-    ip: std::net::IpAddr,
-    n: usize,
-    bytes: u64,
-) -> Result<(), ApiError> {
-    use crate::budget::QuotaOver;
-    let mut q = s.policy_quota.lock().unwrap_or_else(|e| e.into_inner());
-    let Err(over) = q.take(&ip, n, bytes, std::time::Instant::now()) else {
-        return Ok(());
-    };
-    let mib = |b: u64| crate::sessions::memory::mib(b);
-    let (message, wait) = match over {
-        QuotaOver::Count(wait) => (
-            format!(
-                "this would store {n} policies; one address may store at most {} policies an hour (uploads, saved session slots and what its jobs learn)",
-                s.cfg.policies_per_hour
-            ),
-            wait,
-        ),
-        QuotaOver::Bytes(wait) => (
-            format!(
-                "this would store {n} policies of up to {}; one address may store at most {} of policies an hour (uploads, saved session slots and what its jobs learn; each counted at 50 bytes a rule and 1 KiB)",
-                mib(bytes),
-                mib(s.cfg.policy_bytes_per_hour)
-            ),
-            wait,
-        ),
-    };
-    Err(ApiError::new(
-        StatusCode::TOO_MANY_REQUESTS,
-        ErrorCode::PolicyQuota,
-        message,
-    )
-    .retry_after(wait.as_secs_f64().ceil().min(3600.0) as u64))
-}
-
 /// Whether the bearer may destroy or change `what`, owned by `owner` (a token hash; `None`: the
 /// server's own): its owner and the operator may; anyone else gets 403 `not_owner`.
 fn authorize(
@@ -129,17 +88,6 @@ fn is_operator(s: &AppState, bearer: &Bearer) -> bool {
         return false;
     };
     crate::ids::secrets_equal(&crate::owner::hash(token), op)
-}
-
-/// The owner of a stored policy: its own (an upload, a saved slot), else its job's.
-async fn policy_owner(s: &AppState, info: &PolicyInfo) -> Result<Option<String>, ApiError> {
-    if let Some(o) = s.storage.owner(Owned::Policy, &info.id).await? {
-        return Ok(Some(o));
-    }
-    match (&info.source, &info.job) {
-        (proto::api::PolicySource::Job, Some(job)) => Ok(s.storage.owner(Owned::Job, job).await?),
-        _ => Ok(None),
-    }
 }
 
 /// The built-in scenarios.
@@ -338,17 +286,9 @@ pub async fn save_slot_policy(
     Path((id, slot)): Path<(String, usize)>,
 ) -> Result<(StatusCode, Json<SavedPolicy>), ApiError> {
     let h = local_session(&s, &id).await?;
-    authorize(&s, &format!("session {id}"), Some(&h.owner), &bearer)?;
-    let rules = h
-        .slots
-        .get(slot)
-        .and_then(|m| m.rules)
-        .unwrap_or(s.cfg.max_rules);
-    take_policy_quota(&s, ip, 1, crate::budget::policy_bytes(rules))?;
-    let policy = h.save_policy(slot).await?;
-    // The saved policy belongs to the session's owner: the same token deletes it.
-    s.storage
-        .set_owner(Owned::Policy, std::slice::from_ref(&policy.id), &h.owner)
+    let policy = s
+        .library
+        .save_slot(ip, &h, slot, bearer.0.as_deref())
         .await?;
     Ok((StatusCode::CREATED, Json(SavedPolicy { policy })))
 }
@@ -445,7 +385,7 @@ pub async fn create_job(
     row.info.by_server = is_operator(&s, &bearer);
     row.address = Some(ip.to_string());
     let (n, bytes) = crate::jobs::Jobs::policies_stored(&row);
-    take_policy_quota(&s, ip, n, bytes)?;
+    s.library.take_quota(ip, n, bytes)?;
     let (token, owner) = crate::owner::new_token();
     let mut info = s.jobs.enqueue(row, Some(&owner)).await?;
     info.owner_token = Some(token);
@@ -530,7 +470,7 @@ pub async fn restart_job(
     next.info.by_server = who == Who::Operator;
     next.address = Some(ip.to_string());
     let (n, bytes) = crate::jobs::Jobs::policies_stored(&next);
-    take_policy_quota(&s, ip, n, bytes)?;
+    s.library.take_quota(ip, n, bytes)?;
     let mut info = s.jobs.enqueue(next, owner.as_deref()).await?;
     if who == Who::Owner {
         info.owner_token = bearer.0;
@@ -775,105 +715,8 @@ pub async fn upload_policy(
     ClientIp(ip): ClientIp,
     ApiJson(file): ApiJson<PolicyFile>,
 ) -> Result<(StatusCode, Json<PoliciesCreated>), ApiError> {
-    if file.players.len() > s.cfg.max_policy_players {
-        return Err(ApiError::bad_request(format!(
-            "players: the file holds {} player policies; this server takes at most {} per file",
-            file.players.len(),
-            s.cfg.max_policy_players
-        )));
-    }
-    if file.format != proto::policy::POLICY_FORMAT || file.version != proto::policy::POLICY_VERSION
-    {
-        return Err(ApiError::bad_request(format!(
-            "format {:?} version {} is not {:?} version {}",
-            file.format,
-            file.version,
-            proto::policy::POLICY_FORMAT,
-            proto::policy::POLICY_VERSION
-        )));
-    }
-    if file.players.is_empty() {
-        return Err(ApiError::bad_request("the file holds no player policy"));
-    }
-    crate::budget::check_name(&file.scenario)
-        .map_err(|e| ApiError::bad_request(format!("scenario: {e}")))?;
-    for (k, p) in file.players.iter().enumerate() {
-        if p.actor.len() > s.cfg.max_rules || p.critic.len() > s.cfg.max_rules {
-            return Err(ApiError::new(
-                StatusCode::BAD_REQUEST,
-                ErrorCode::TooManyRules,
-                format!(
-                    "players[{k}].actor: {} rules; this server takes policies of at most {} rules",
-                    p.actor.len().max(p.critic.len()),
-                    s.cfg.max_rules
-                ),
-            ));
-        }
-    }
-    let scenario = builtin(&file.scenario).and_then(|s| Scenario::new(s).ok());
-    // What the file says of where it came from is its claim: a job id is kept only when that
-    // job exists here, and the policy is marked `claimed`.
-    let claimed_job = match file.origin.as_ref().and_then(|o| o.job.as_deref()) {
-        Some(j) if s.storage.job(j).await?.is_some() => Some(j.to_owned()),
-        _ => None,
-    };
-    let now = now_ms();
-    let mut items = Vec::new();
-    for (k, p) in file.players.iter().enumerate() {
-        if let Some(sc) = &scenario {
-            if p.slot >= sc.players().len() {
-                return Err(ApiError::policy_mismatch(format!(
-                    "players[{k}].slot {} is not a slot of {}",
-                    p.slot,
-                    sc.name()
-                )));
-            }
-            FaclPolicy::from_proto(sc, p.slot, p)
-                .map_err(|e| ApiError::policy_mismatch(format!("players[{k}]: {e}")))?;
-        } else {
-            FaclPolicy::check_body(p)
-                .map_err(|e| ApiError::policy_mismatch(format!("players[{k}]: {e}")))?;
-        }
-        items.push((
-            PolicyInfo {
-                id: new_id("p"),
-                role: p.role,
-                slot: p.slot,
-                scenario: file.scenario.clone(),
-                job: claimed_job.clone(),
-                trial: file.origin.as_ref().map(|o| o.trial),
-                payoff: file
-                    .origin
-                    .as_ref()
-                    .map(|o| o.final_payoff)
-                    .filter(|p| p.is_finite()),
-                source: proto::api::PolicySource::Upload,
-                parent: None,
-                claimed: file.origin.is_some(),
-                rules: p.actor.len(),
-                created_ms: now,
-            },
-            p.clone(),
-        ));
-    }
-    let bytes = items
-        .iter()
-        .map(|(_, p)| crate::budget::policy_bytes(p.actor.len()))
-        .sum();
-    take_policy_quota(&s, ip, items.len(), bytes)?;
-    let infos: Vec<PolicyInfo> = items.iter().map(|(i, _)| i.clone()).collect();
-    s.storage.check_space()?;
-    s.storage.put_policies(&items).await?;
-    let (owner_token, owner) = crate::owner::new_token();
-    let ids: Vec<String> = infos.iter().map(|i| i.id.clone()).collect();
-    s.storage.set_owner(Owned::Policy, &ids, &owner).await?;
-    Ok((
-        StatusCode::CREATED,
-        Json(PoliciesCreated {
-            policies: infos,
-            owner_token,
-        }),
-    ))
+    let created = s.library.upload(ip, &file).await?;
+    Ok((StatusCode::CREATED, Json(created)))
 }
 
 /// Deletes a policy: its owner's token (the upload's, the session's that saved it, the job's
@@ -887,37 +730,8 @@ pub async fn delete_policy(
     bearer: Bearer,
     Path(id): Path<String>,
 ) -> Result<StatusCode, ApiError> {
-    let (info, _) = s
-        .storage
-        .policy(&id)
-        .await?
-        .ok_or_else(|| ApiError::not_found(format!("no policy {id}")))?;
-    let defaults = s.storage.default_guards().await?;
-    let is_default = defaults.as_ref().is_some_and(|d| d.policies.contains(&id));
-    let owner = if is_default {
-        None
-    } else {
-        policy_owner(&s, &info).await?
-    };
-    let what = if is_default {
-        format!("policy {id} (one of the default guards)")
-    } else {
-        format!("policy {id}")
-    };
-    authorize(&s, &what, owner.as_deref(), &bearer)?;
-    if let Some(mut d) = defaults.filter(|_| is_default) {
-        // No session may be made from a guard that is gone: the default pair goes with it, and
-        // the bootstrap picks another pair of the same job or trains one.
-        d.policies.clear();
-        d.panel = None;
-        s.storage.set_default_guards(&d).await?;
-        s.bootstrap.notify_one();
-    }
-    if s.storage.delete_policy(&id).await? {
-        Ok(StatusCode::NO_CONTENT)
-    } else {
-        Err(ApiError::not_found(format!("no policy {id}")))
-    }
+    s.library.delete(&id, bearer.0.as_deref()).await?;
+    Ok(StatusCode::NO_CONTENT)
 }
 
 #[derive(Debug, Deserialize, utoipa::IntoParams)]

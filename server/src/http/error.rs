@@ -214,6 +214,28 @@ impl From<crate::game::ResolveError> for ApiError {
     }
 }
 
+impl From<crate::library::LibraryError> for ApiError {
+    fn from(e: crate::library::LibraryError) -> Self {
+        use crate::library::LibraryError as E;
+        let msg = e.to_string();
+        match e {
+            E::BadFile(_) => Self::bad_request(msg),
+            E::TooManyRules { .. } => {
+                Self::new(StatusCode::BAD_REQUEST, ErrorCode::TooManyRules, msg)
+            }
+            E::Mismatch(_) => Self::policy_mismatch(msg),
+            E::Quota { retry, .. } => {
+                Self::new(StatusCode::TOO_MANY_REQUESTS, ErrorCode::PolicyQuota, msg)
+                    .retry_after(retry.as_secs_f64().ceil().min(3600.0) as u64)
+            }
+            E::NotFound(_) => Self::not_found(msg),
+            E::Refused(r) => r.into(),
+            E::Session(e) => e.into(),
+            E::Storage(e) => e.into(),
+        }
+    }
+}
+
 impl From<SlotsError> for ApiError {
     fn from(e: SlotsError) -> Self {
         let msg = e.to_string();

@@ -145,8 +145,8 @@ pub struct AppState {
     pub cfg: Arc<HttpConfig>,
     pub shutdown: tokio_util::sync::CancellationToken,
     pub connections: Arc<ws::Connections>,
-    /// Policies stored per address and hour (uploads and saved session slots).
-    pub policy_quota: Arc<std::sync::Mutex<crate::budget::PolicyQuota>>,
+    /// The policy store's door: uploads, saved slots, deletes and the hourly quota.
+    pub library: Arc<crate::library::Library>,
     /// Every budget, for `/health`.
     pub limits: Arc<proto::api::Limits>,
     /// A node is alive while its heartbeat is younger than this (the sessions' lease).
@@ -205,10 +205,15 @@ impl Drop for EventStreamHold {
     }
 }
 
-impl AppState {
-    /// The quota of policies per address and hour, as configured.
-    pub fn policy_quota(cfg: &HttpConfig) -> crate::budget::PolicyQuota {
-        crate::budget::PolicyQuota::new(cfg.policies_per_hour, cfg.policy_bytes_per_hour)
+impl HttpConfig {
+    /// What the policy library admits, as configured.
+    pub fn library_limits(&self) -> crate::library::LibraryLimits {
+        crate::library::LibraryLimits {
+            max_players: self.max_policy_players,
+            max_rules: self.max_rules,
+            per_hour: self.policies_per_hour,
+            bytes_per_hour: self.policy_bytes_per_hour,
+        }
     }
 }
 
