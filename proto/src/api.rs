@@ -7,6 +7,7 @@ use crate::train::{TrainPlan, TrainSummary};
 
 use crate::controller::label_or_frozen;
 pub use crate::controller::{Controller, ControllerLabel};
+pub use crate::start::Start;
 
 /// Every error of the API: a machine-readable code and a message a person can act on.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -61,28 +62,13 @@ pub struct CreateSession {
     pub countdown: Option<f64>,
     /// Where each game of the session starts: the scenario's test start (the default), or a
     /// start drawn for each game, rematches included, from the training regions or across the
-    /// arena (as `territory eval --starts-from`).
+    /// arena (as `territory eval --starts-from`): [`Start::SESSION`]; `widening` is refused.
     #[serde(default)]
-    pub start: SessionStart,
+    pub start: Start,
     /// The seed of the drawn starts: the same seed draws the same starts, game after game.
     /// Without one the server picks one (the session's info says which).
     #[serde(default)]
     pub start_seed: Option<u64>,
-}
-
-wire_words! {
-/// Where a session's games start.
-#[derive(Default)]
-pub enum SessionStart as "snake_case" {
-    /// The scenario's test start (the paper's), every game.
-    #[default]
-    Scenario,
-    /// A new start each game, every player in its training region.
-    Regions,
-    /// A new start each game across the whole arena: invaders far out, guards between the
-    /// territory and them.
-    Arena,
-}
 }
 
 /// A slot of a session as reported by the API.
@@ -175,7 +161,7 @@ pub struct SessionInfo {
     pub pace: f64,
     /// Where its games start.
     #[serde(default)]
-    pub start: SessionStart,
+    pub start: Start,
     /// The seed its starts are drawn from (absent for `scenario` starts).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub start_seed: Option<u64>,

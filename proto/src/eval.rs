@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::controller::ControllerLabel;
 use crate::scenario::{Pose, Role};
+use crate::start::Start;
 use crate::train::{Outcome, OutcomeCounts};
 
 /// `territory eval`'s result: one episode from the test starts beside optimal play.
@@ -51,46 +52,6 @@ pub enum Fate as "snake_case" {
 }
 }
 
-/// Where the evaluation starts are drawn.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Eq,
-    Default,
-    Serialize,
-    Deserialize,
-    strum::IntoStaticStr,
-    strum::VariantArray,
-)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(rename_all = "snake_case")]
-#[strum(serialize_all = "snake_case")]
-pub enum StartsFrom {
-    /// Each player uniformly in its training region (the starts training draws).
-    #[default]
-    Regions,
-    /// Across the whole arena: each invader far from the territory, each guard between the
-    /// territory and an invader (the rule is documented in the core's `train::eval`).
-    Arena,
-}
-
-impl StartsFrom {
-    /// The word as the wire writes it.
-    pub fn as_str(self) -> &'static str {
-        self.into()
-    }
-}
-
-impl std::str::FromStr for StartsFrom {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, String> {
-        crate::parse_word(s)
-    }
-}
-
 /// One start played twice: by the controllers under test, and with every slot optimal.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -123,7 +84,7 @@ pub struct Unstoppable {
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct EvalReport {
     pub scenario: String,
-    pub starts_from: StartsFrom,
+    pub starts_from: Start,
     pub seed: u64,
     /// Starts drawn.
     pub n: usize,

@@ -64,13 +64,13 @@ pub mod json;
 pub mod overrides;
 pub mod policy;
 pub mod scenario;
+pub mod start;
 pub mod train;
 pub mod ws;
 
 pub use codes::ErrorCode;
 pub use eval::{
-    EpisodeResult, EvalReport, Fate, FinalPlayer, PanelReport, PanelRow, StartResult, StartsFrom,
-    Unstoppable,
+    EpisodeResult, EvalReport, Fate, FinalPlayer, PanelReport, PanelRow, StartResult, Unstoppable,
 };
 pub use policy::{InputPartition, PlayerPolicy, PolicyFile, PolicyOrigin};
 pub use scenario::{
@@ -78,7 +78,8 @@ pub use scenario::{
     FrameLengths, GuardInputs, PlayerSpec, Pose, RegionSpec, RewardSpec, Role, ScenarioSpec,
     TerminalValue, TerritoryFrame, TerritorySpec,
 };
-pub use train::{Opponent, Outcome, OutcomeCounts, TrainPlan, TrainStarts, TrainSummary};
+pub use start::Start;
+pub use train::{Opponent, Outcome, OutcomeCounts, TrainPlan, TrainSummary};
 
 #[cfg(test)]
 mod words {
@@ -112,11 +113,10 @@ mod words {
         agree::<crate::api::JobStatus>("JobStatus");
         agree::<crate::api::TrialStatus>("TrialStatus");
         agree::<crate::api::SessionStatus>("SessionStatus");
-        agree::<crate::api::SessionStart>("SessionStart");
+        agree::<crate::start::Start>("Start");
         agree::<crate::api::ControllerLabel>("ControllerLabel");
         agree::<crate::Outcome>("Outcome");
         agree::<crate::Role>("Role");
-        agree::<crate::StartsFrom>("StartsFrom");
         agree::<crate::Fate>("Fate");
         agree::<crate::Opponent>("Opponent");
         agree::<crate::env::EnvController>("EnvController");

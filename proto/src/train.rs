@@ -4,6 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::scenario::ScenarioSpec;
+use crate::start::Start;
 
 /// Everything a training run reports besides its per-epoch curve.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -82,38 +83,9 @@ pub enum Opponent as "snake_case" {
 }
 }
 
-/// Where a run's training episodes start.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(rename_all = "snake_case")]
-pub enum TrainStarts {
-    /// Each player uniformly in its training region (the paper's, and `eval`'s default starts).
-    #[default]
-    Regions,
-    /// Across the whole arena, as `eval --starts-from arena`.
-    Arena,
-    /// A curriculum from the regions to the arena: epoch e of E starts each player the share
-    /// e / (E - 1) of the way from a region start to an arena start (both drawn), so the first
-    /// epoch starts in the training regions and the last across the arena.
-    Widening,
-}
-
-impl std::str::FromStr for TrainStarts {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "regions" => Ok(TrainStarts::Regions),
-            "arena" => Ok(TrainStarts::Arena),
-            "widening" => Ok(TrainStarts::Widening),
-            _ => Err(format!("expected regions, arena or widening, got {s:?}")),
-        }
-    }
-}
-
 /// How the training episodes of a run are set up beyond the slots' controllers. The default is
 /// the paper's: every slot plays its own setup, from starts in the training regions.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct TrainPlan {
@@ -122,9 +94,10 @@ pub struct TrainPlan {
     /// setups every epoch. Test episodes always play the slots' own setups.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub opponents: Vec<Opponent>,
-    /// Where the training episodes start (the test episodes start from the test starts).
-    #[serde(default)]
-    pub starts_from: TrainStarts,
+    /// Where the training episodes start ([`Start::TRAINING`]: regions, arena or widening; the
+    /// test episodes start from the test starts).
+    #[serde(default = "Start::regions")]
+    pub starts_from: Start,
     /// A teacher: the initial weight, in [0, 1], of the Apollonius heading blended into every
     /// learning player's action in its training episodes, decayed linearly to zero over the
     /// run (epoch e of E: teacher * (1 - e / E)), so that the final policy plays alone. 0 (the
@@ -132,6 +105,17 @@ pub struct TrainPlan {
     #[serde(default, skip_serializing_if = "is_zero")]
     #[cfg_attr(feature = "openapi", schema(minimum = 0.0, maximum = 1.0))]
     pub teacher: f64,
+}
+
+impl Default for TrainPlan {
+    /// The paper's: the slots' own setups every epoch, from the training regions, no teacher.
+    fn default() -> Self {
+        Self {
+            opponents: vec![],
+            starts_from: Start::regions(),
+            teacher: 0.0,
+        }
+    }
 }
 
 fn is_zero(x: &f64) -> bool {
@@ -166,7 +150,7 @@ mod tests {
         .unwrap();
         let want = TrainPlan {
             opponents: vec![Opponent::Learner, Opponent::Apollonius, Opponent::Straight],
-            starts_from: TrainStarts::Arena,
+            starts_from: Start::Arena,
             teacher: 0.0,
         };
         assert_eq!(job.plan, want);
@@ -174,10 +158,10 @@ mod tests {
         assert_eq!(back, job);
         assert!(serde_json::from_str::<Opponent>(r#""human""#).is_err());
         assert_eq!("straight".parse(), Ok(Opponent::Straight));
-        assert_eq!("widening".parse(), Ok(TrainStarts::Widening));
-        assert!("everywhere".parse::<TrainStarts>().is_err());
+        assert_eq!("widening".parse(), Ok(Start::Widening));
+        assert!("everywhere".parse::<Start>().is_err());
         let widening: TrainPlan = serde_json::from_str(r#"{"starts_from": "widening"}"#).unwrap();
-        assert_eq!(widening.starts_from, TrainStarts::Widening);
+        assert_eq!(widening.starts_from, Start::Widening);
         assert!(!widening.is_paper());
     }
 }

@@ -16,10 +16,16 @@ pub const PROTOCOL_VERSION: u32 = 1;
 /// Every protocol version this build speaks, said in `welcome`'s `protocols`.
 pub const PROTOCOLS: [u32; 2] = [1, 2];
 
-/// Messages a client sends.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// Messages a client sends. Their `type` words are [`ClientMessageType`]'s, from the same
+/// variants (tested to agree with serde's tags).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, strum::EnumDiscriminants)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+#[strum_discriminants(
+    name(ClientMessageType),
+    derive(strum::IntoStaticStr, strum::VariantArray),
+    strum(serialize_all = "snake_case")
+)]
 pub enum ClientMessage {
     /// Optional: the protocol version the client speaks (1 by default; 2 asks for binary state
     /// frames from the next tick on).
@@ -31,6 +37,18 @@ pub enum ClientMessage {
     Overlay { enabled: bool },
     /// After `ended`: start the game again from the test starts (players only).
     Rematch {},
+}
+
+impl ClientMessageType {
+    /// The `type` of a message of this kind, as the wire writes it.
+    pub fn as_str(self) -> &'static str {
+        self.into()
+    }
+
+    /// The kind whose `type` is `word`, if a client message has it.
+    pub fn of(word: &str) -> Option<Self> {
+        crate::parse_word(word).ok()
+    }
 }
 
 /// Messages the server sends.
@@ -194,4 +212,26 @@ pub struct ErrorMessage {
     /// `not_ended`, `rate_limited`, `too_large`.
     pub code: crate::ErrorCode,
     pub message: String,
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn client_message_types_are_serde_s_tags() {
+        use strum::VariantArray;
+        let samples = [
+            super::ClientMessage::Hello { protocol: 1 },
+            super::ClientMessage::Input { heading: 0.0 },
+            super::ClientMessage::Overlay { enabled: true },
+            super::ClientMessage::Rematch {},
+        ];
+        assert_eq!(samples.len(), super::ClientMessageType::VARIANTS.len());
+        for m in samples {
+            let json = serde_json::to_value(&m).unwrap();
+            let kind = super::ClientMessageType::from(&m);
+            assert_eq!(json["type"], kind.as_str());
+            assert_eq!(super::ClientMessageType::of(kind.as_str()), Some(kind));
+        }
+        assert_eq!(super::ClientMessageType::of("teleport"), None);
+    }
 }

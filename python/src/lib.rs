@@ -7,7 +7,7 @@ use numpy::{
     PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
     PyUntypedArrayMethods,
 };
-use proto::api::{ScenarioRef, SessionStart, SessionStatus};
+use proto::api::{ScenarioRef, SessionStatus, Start};
 use proto::env::EnvController;
 use proto::{Outcome, PolicyFile};
 use pyo3::exceptions::PyValueError;
@@ -38,6 +38,12 @@ fn word<T: VariantArray + Copy + Into<&'static str> + std::str::FromStr>(
 ) -> PyResult<T> {
     w.parse()
         .map_err(|_| value_error(format!("{what} {w:?}: one of {}", words::<T>().join(", "))))
+}
+
+/// Where an environment's games start: a word of `STARTS` ([`Start::SESSION`]).
+fn session_start(word: &str) -> PyResult<Start> {
+    Start::parse_within(word, "an environment", Start::SESSION)
+        .map_err(|e| value_error(format!("start: {e}")))
 }
 
 /// The built-in scenarios: `(name, description)`.
@@ -132,7 +138,7 @@ fn config_of(learners: Vec<usize>, w: Words<'_>) -> PyResult<EnvConfig> {
         learners,
         observation: word::<Observation>("observation", w.observation)?,
         rewards: word::<Rewards>("rewards", w.rewards)?,
-        start: word::<SessionStart>("start", w.start)?,
+        start: session_start(w.start)?,
         ends: word::<EpisodeEnd>("ends", w.ends)?,
     })
 }
@@ -232,7 +238,7 @@ impl Env {
 
     /// Where the next games start: a word of `STARTS`.
     fn set_start(&mut self, start: &str) -> PyResult<()> {
-        self.env.set_start(word("start", start)?);
+        self.env.set_start(session_start(start)?);
         Ok(())
     }
 
@@ -609,7 +615,13 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     // The words of `proto`'s closed sets, so Python never types them by hand. `OUTCOMES` is
     // in the order of the codes a batch answers, `STATUSES` in that of protocol 2's status byte.
     m.add("OUTCOMES", words::<Outcome>())?;
-    m.add("STARTS", words::<SessionStart>())?;
+    m.add(
+        "STARTS",
+        Start::SESSION
+            .iter()
+            .map(|s| s.as_str())
+            .collect::<Vec<_>>(),
+    )?;
     m.add("STATUSES", words::<SessionStatus>())?;
     m.add("CONTROLLERS", words::<EnvController>())?;
     m.add("OBSERVATIONS", words::<Observation>())?;

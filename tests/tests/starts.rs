@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use futures_util::StreamExt;
 use proto::Pose;
-use proto::api::{GameRecord, SessionCreated, SessionInfo, SessionStart, SessionStatus};
+use proto::api::{GameRecord, SessionCreated, SessionInfo, SessionStatus, Start};
 use serde_json::{Value, json};
 use territory_tests::{TestServer, error_of, session_info};
 use tokio_tungstenite::tungstenite::Message;
@@ -162,7 +162,7 @@ async fn each_game_draws_its_own_start_and_a_seed_repeats_them() {
     assert!(created.session.start_seed.is_some());
     // By default every game starts from the scenario's test start, as in the paper.
     let (info, starts) = two_games(&s, json!({})).await;
-    assert_eq!(info.start, SessionStart::Scenario);
+    assert_eq!(info.start, Start::Scenario);
     assert_eq!(info.start_seed, None);
     assert_eq!(starts, vec![test_start(), test_start()]);
     s.stop().await;

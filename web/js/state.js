@@ -2,7 +2,7 @@
 //! time, trails, replays, input throttling and the game's geometry. It must never touch the DOM,
 //! the clock or the network: every time is an argument, so `node --test` can check it all.
 
-import { ControllerKind, Identity, Outcome, Role, ServerMessage, SessionStart, SessionStatus } from './words.js';
+import { ControllerKind, Identity, Outcome, Role, ServerMessage, SessionStatus, Start } from './words.js';
 
 /** Wraps an angle to [-pi, pi), as the server does (`game::wrap_angle`). */
 export function wrapAngle(a) {
@@ -483,13 +483,13 @@ export function slotsOfRole(players, role) {
  * from the training regions, or one drawn across the whole arena.
  */
 export const START_CHOICES = [
-  { value: SessionStart.Scenario, label: 'the paper’s start' },
-  { value: SessionStart.Regions, label: 'a new start each game' },
-  { value: SessionStart.Arena, label: 'anywhere' },
+  { value: Start.Scenario, label: 'the paper’s start' },
+  { value: Start.Regions, label: 'a new start each game' },
+  { value: Start.Arena, label: 'anywhere' },
 ];
 
 /** The lobby's choice before anyone picks one: a new start each game. */
-export const DEFAULT_START = SessionStart.Regions;
+export const DEFAULT_START = Start.Regions;
 
 /**
  * A `CreateSession` body with where its games start: `start` (one of START_CHOICES' values)

@@ -68,13 +68,20 @@ export const Role = Object.freeze({
 /** `Role` in the schema's order, which is also protocol 2's role byte (frame.js decodes with it). */
 export const ROLES = Object.freeze([Role.Guard, Role.Invader]);
 
-/** `SessionStart`: where a session's games start (`CreateSession.start`, `SessionInfo.start`). */
-export const SessionStart = Object.freeze({
+/**
+ * `Start`: where a game starts, the one word set of sessions (`CreateSession.start`,
+ * `SessionInfo.start`), training plans (`plan.starts_from`) and evaluations; `widening` is for
+ * training only.
+ */
+export const Start = Object.freeze({
   Scenario: 'scenario',
   Regions: 'regions',
   Arena: 'arena',
+  Widening: 'widening',
 });
-export const SESSION_STARTS = Object.freeze(Object.values(SessionStart));
+export const STARTS = Object.freeze(Object.values(Start));
+/** The starts a session takes (the server's `Start::SESSION`). */
+export const SESSION_STARTS = Object.freeze([Start.Scenario, Start.Regions, Start.Arena]);
 
 /**
  * `ControllerLabel`: the one word for what plays a slot, as the server reports it (sessions'

@@ -53,7 +53,7 @@ const ENUMS = [
   { name: 'TrialStatus', object: words.TrialStatus, list: words.TRIAL_STATUSES },
   { name: 'Outcome', object: words.Outcome, list: words.OUTCOMES },
   { name: 'Role', object: words.Role, list: words.ROLES, ordered: true },
-  { name: 'SessionStart', object: words.SessionStart, list: words.SESSION_STARTS },
+  { name: 'Start', object: words.Start, list: words.STARTS },
   { name: 'ControllerLabel', object: words.ControllerLabel, list: words.CONTROLLER_LABELS },
 ];
 
@@ -141,7 +141,7 @@ const VALUES = [
   ...words.TRIAL_STATUSES,
   ...words.OUTCOMES,
   ...words.ROLES,
-  ...words.SESSION_STARTS,
+  ...words.STARTS,
   ...words.CONTROLLER_LABELS,
   ...words.CONTROLLER_KINDS,
   ...Object.values(words.Identity),

@@ -30,12 +30,12 @@
 //! [`Ending`] then tells the learners' outcome. A [`Batch`] resets a game when its episode ends.
 //!
 //! ## Starts
-//! Each reset draws the next start from the [`Starts`] of the environment ([`SessionStart`]:
+//! Each reset draws the next start from the [`Starts`] of the environment ([`Start`]:
 //! the scenario's test start, the training regions as training draws them, or across the arena
 //! as `territory eval --starts-from arena` does); a seed restarts the draws.
 
 use proto::Pose;
-use proto::api::SessionStart;
+use proto::Start;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -59,7 +59,7 @@ pub struct EnvConfig {
     pub learners: Vec<usize>,
     pub observation: Observation,
     pub rewards: Rewards,
-    pub start: SessionStart,
+    pub start: Start,
     pub ends: EpisodeEnd,
 }
 
@@ -190,7 +190,7 @@ impl Env {
 
     /// Where the next games start; the draws go on from where they were (a seed at the next
     /// reset restarts them).
-    pub fn set_start(&mut self, start: SessionStart) {
+    pub fn set_start(&mut self, start: Start) {
         self.config.start = start;
         self.starts.draw_from(start);
     }

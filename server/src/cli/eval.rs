@@ -18,7 +18,7 @@ use crate::plots::{TrajectoryPlot, trajectories};
 use crate::policies::{Controller, Match, Trajectory, optimal_episode};
 use crate::train::eval::{draw_starts, evaluate, optimal_results, report};
 use crate::train::test_starts;
-use proto::StartsFrom;
+use proto::Start;
 
 #[derive(Debug, Args)]
 pub struct EvalArgs {
@@ -55,8 +55,13 @@ pub struct StartsArgs {
     pub seed: u64,
     /// Where the starts are drawn: regions (each player in its training region) or arena
     /// (invaders far out, guards between the territory and them).
-    #[arg(long, default_value = "regions")]
-    pub starts_from: StartsFrom,
+    #[arg(long, default_value = "regions", value_parser = evaluation_start)]
+    pub starts_from: Start,
+}
+
+/// `--starts-from`: a word of [`Start::EVALUATION`].
+fn evaluation_start(word: &str) -> Result<Start, String> {
+    Start::parse_within(word, "an evaluation", Start::EVALUATION)
 }
 
 /// The controller of every slot, from the role options and `--player`, policies read.

@@ -53,8 +53,8 @@ pub struct TrainArgs {
     /// the whole arena, as `eval --starts-from arena`) or widening (a curriculum: epoch e of E
     /// starts each player the share e / (E - 1) of the way from a region start to an arena
     /// start).
-    #[arg(long, default_value = "regions")]
-    pub train_starts_from: proto::TrainStarts,
+    #[arg(long, default_value = "regions", value_parser = training_start)]
+    pub train_starts_from: proto::Start,
     /// A teacher in the training episodes: the initial weight (0 to 1) of the Apollonius
     /// heading blended into every learning player's action, decayed linearly to zero over the
     /// run. Default 0: none, as in the paper.
@@ -257,4 +257,9 @@ fn print_result(
         println!("wrote {}", args.out.display());
     }
     Ok(())
+}
+
+/// `--train-starts-from`: a word of [`proto::Start::TRAINING`].
+fn training_start(word: &str) -> Result<proto::Start, String> {
+    proto::Start::parse_within(word, "training", proto::Start::TRAINING)
 }

@@ -147,6 +147,9 @@ pub async fn create_session(
     ApiJson(req): ApiJson<CreateSession>,
 ) -> Result<(StatusCode, Json<SessionCreated>), ApiError> {
     let scenario = Scenario::resolve(&req.scenario, &[])?;
+    req.start
+        .within("start: a session", proto::Start::SESSION)
+        .map_err(ApiError::bad_request)?;
     let slots = req.slots.clone().unwrap_or_else(|| {
         scenario
             .players()

@@ -11,7 +11,7 @@ use axum::Json;
 use axum::extract::State;
 use axum::http::StatusCode;
 use proto::api::Controller;
-use proto::{ErrorCode, PanelReport, Role, StartsFrom};
+use proto::{ErrorCode, PanelReport, Role, Start};
 use serde::Deserialize;
 use tokio::sync::Semaphore;
 
@@ -70,8 +70,8 @@ fn starts(q: &PanelQuery) -> Result<PanelStarts, ApiError> {
             "starts: at most {MAX_STARTS} starts per panel, got {n}"
         )));
     }
-    let from = q.from.as_deref().map_or(Ok(StartsFrom::Regions), |s| {
-        s.parse::<StartsFrom>()
+    let from = q.from.as_deref().map_or(Ok(Start::Regions), |s| {
+        Start::parse_within(s, "a panel", Start::EVALUATION)
             .map_err(|e| ApiError::bad_query(format!("from: {e}")))
     })?;
     Ok(PanelStarts {

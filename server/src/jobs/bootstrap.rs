@@ -58,7 +58,7 @@ pub fn bootstrap_request() -> CreateJob {
         label: Some(BOOTSTRAP_LABEL.into()),
         plan: proto::TrainPlan {
             opponents: vec![],
-            starts_from: proto::TrainStarts::Arena,
+            starts_from: proto::Start::Arena,
             teacher: 0.5,
         },
     }
@@ -328,18 +328,8 @@ async fn measure(
             seed: PANEL_SEED,
         };
         (
-            panel(
-                &scenario,
-                &guards,
-                &invaders,
-                from(proto::StartsFrom::Regions),
-            ),
-            panel(
-                &scenario,
-                &guards,
-                &invaders,
-                from(proto::StartsFrom::Arena),
-            ),
+            panel(&scenario, &guards, &invaders, from(proto::Start::Regions)),
+            panel(&scenario, &guards, &invaders, from(proto::Start::Arena)),
         )
     })
     .await?;

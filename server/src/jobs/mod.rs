@@ -288,6 +288,10 @@ impl Jobs {
                 "plan.teacher: a weight from 0 to 1, got {t}"
             )));
         }
+        req.plan
+            .starts_from
+            .within("plan.starts_from: training", proto::Start::TRAINING)
+            .map_err(JobError::Invalid)?;
         if req.plan.opponents.len() > MAX_PLAN_OPPONENTS {
             return Err(JobError::Invalid(format!(
                 "plan.opponents: {} given; a plan takes at most {MAX_PLAN_OPPONENTS}",

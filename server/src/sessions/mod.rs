@@ -366,7 +366,7 @@ pub struct SessionHandle {
     pub slots: Vec<SlotMeta>,
     pub speed: f64,
     /// Where its games start, and the seed of the drawn starts (for `scenario`, none).
-    pub start: proto::api::SessionStart,
+    pub start: proto::Start,
     pub start_seed: Option<u64>,
     pub created_ms: i64,
     /// The hash of its owner token (`crate::owner`), and the address that created it.

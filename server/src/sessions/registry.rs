@@ -12,7 +12,7 @@ pub struct NewSession {
     pub speed: f64,
     pub countdown: Option<f64>,
     /// Where its games start, and the seed of drawn starts (none: the server picks one).
-    pub start: proto::api::SessionStart,
+    pub start: proto::Start,
     pub start_seed: Option<u64>,
     /// The hash of the owner token the creation answers.
     pub owner: String,
@@ -205,7 +205,7 @@ impl Sessions {
         );
         let (cmd, cmd_rx) = mpsc::channel(64);
         let seed = match new.start {
-            proto::api::SessionStart::Scenario => None,
+            proto::Start::Scenario => None,
             _ => Some(new.start_seed.unwrap_or_else(random_seed)),
         };
         let mut starts = Starts::new(&new.scenario, new.start, seed.unwrap_or(0));

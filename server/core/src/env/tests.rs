@@ -1,4 +1,4 @@
-use proto::api::SessionStart;
+use proto::Start;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -16,7 +16,7 @@ fn word<T: serde::de::DeserializeOwned>(w: &str) -> T {
     serde_json::from_value(serde_json::Value::from(w)).unwrap()
 }
 
-fn everyone_learns(s: &Scenario, observation: Observation, start: SessionStart) -> Env {
+fn everyone_learns(s: &Scenario, observation: Observation, start: Start) -> Env {
     let n = s.players().len();
     let config = EnvConfig {
         learners: (0..n).collect(),
@@ -34,7 +34,7 @@ fn every_learner_taking_the_optimal_actions_is_optimal_play_step_for_step() {
         let mut spec = builtin("paper-two-guards").unwrap();
         spec.facl.frame = word(frame);
         let s = Scenario::new(spec).unwrap();
-        let mut env = everyone_learns(&s, Observation::Inputs, SessionStart::Scenario);
+        let mut env = everyone_learns(&s, Observation::Inputs, Start::Scenario);
         let mut trace = Trajectory::new(env.game());
         let mut a = vec![0.0; 3];
         while env.ending().is_none() {
@@ -70,7 +70,7 @@ fn opponents_play_in_rust_as_they_would_in_a_match() {
         learners: vec![2],
         observation: Observation::State,
         rewards: Rewards::Paper,
-        start: SessionStart::Scenario,
+        start: Start::Scenario,
         ends: EpisodeEnd::Game,
     };
     let mut env = Env::new(s.clone(), vec![Controller::Apollonius; 3], config, 0).unwrap();
@@ -95,7 +95,7 @@ fn opponents_play_in_rust_as_they_would_in_a_match() {
 #[test]
 fn a_heading_that_is_not_a_number_is_refused_and_nothing_moves() {
     let s = scenario("paper-two-guards");
-    let mut env = everyone_learns(&s, Observation::Inputs, SessionStart::Scenario);
+    let mut env = everyone_learns(&s, Observation::Inputs, Start::Scenario);
     let before = env.game().players().to_vec();
     let err = env.step(&[0.0, f64::NAN, 0.0]).unwrap_err();
     assert!(
@@ -123,7 +123,7 @@ fn a_heading_that_is_not_a_number_is_refused_and_nothing_moves() {
 #[test]
 fn a_game_that_is_over_neither_moves_nor_rewards() {
     let s = scenario("paper-two-guards");
-    let mut env = everyone_learns(&s, Observation::Inputs, SessionStart::Scenario);
+    let mut env = everyone_learns(&s, Observation::Inputs, Start::Scenario);
     let mut a = vec![0.0; 3];
     let mut last = StepResult::default();
     while env.ending().is_none() {
@@ -148,7 +148,7 @@ fn bad_learners_are_named() {
         learners,
         observation: Observation::Inputs,
         rewards: Rewards::Paper,
-        start: SessionStart::Scenario,
+        start: Start::Scenario,
         ends: EpisodeEnd::Game,
     };
     let c = vec![Controller::Apollonius; 3];
@@ -186,7 +186,7 @@ fn observations_stay_inside_their_declared_bounds_whatever_is_played() {
             }
             let s = Scenario::new(spec).unwrap();
             for observation in [Observation::Inputs, Observation::State] {
-                let mut env = everyone_learns(&s, observation, SessionStart::Arena);
+                let mut env = everyone_learns(&s, observation, Start::Arena);
                 let l = env.learners().len();
                 let bounds: Vec<_> = (0..l).map(|k| env.observation_bounds(k)).collect();
                 let mut obs = vec![0.0; 64];
@@ -223,7 +223,7 @@ fn the_payoff_rewards_sum_to_each_side_s_payoff() {
         learners: (0..n).collect(),
         observation: Observation::Inputs,
         rewards: Rewards::Payoff,
-        start: SessionStart::Regions,
+        start: Start::Regions,
         ends: EpisodeEnd::Game,
     };
     let mut env = Env::new(s.clone(), vec![Controller::Straight; n], config, 3).unwrap();
@@ -256,7 +256,7 @@ fn run_batch(n: usize, steps: usize, threads: usize) -> (Vec<f64>, Vec<f64>, Vec
         learners: vec![2],
         observation: Observation::Inputs,
         rewards: Rewards::Paper,
-        start: SessionStart::Regions,
+        start: Start::Regions,
         ends: EpisodeEnd::Game,
     };
     let pool = rayon::ThreadPoolBuilder::new()
@@ -316,7 +316,7 @@ fn a_batch_game_is_the_lone_game_of_its_seed_and_resets_itself() {
         learners: vec![2],
         observation: Observation::Inputs,
         rewards: Rewards::Paper,
-        start: SessionStart::Arena,
+        start: Start::Arena,
         ends: EpisodeEnd::Game,
     };
     let c = vec![Controller::Apollonius; 3];
@@ -405,7 +405,7 @@ fn a_learners_episode_ends_when_its_invader_stops_while_another_plays() {
         learners: vec![4],
         observation: Observation::State,
         rewards: Rewards::Payoff,
-        start: SessionStart::Scenario,
+        start: Start::Scenario,
         ends,
     };
     let c = vec![Controller::Apollonius; 6];

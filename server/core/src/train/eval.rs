@@ -7,8 +7,8 @@
 //! Apollonius), and the payoffs are compared start by start.
 //!
 //! ## Starts
-//! [`StartsFrom::Regions`]: every player uniformly in its training region, the rule training
-//! uses ([`region_starts`]). [`StartsFrom::Arena`]: across the whole arena ([`arena_starts`]).
+//! [`Start::Regions`]: every player uniformly in its training region, the rule training
+//! uses ([`region_starts`]). [`Start::Arena`]: across the whole arena ([`arena_starts`]).
 //! Either way a draw in which the game is over at once (an invader inside the territory or
 //! within capture range) is drawn again.
 //!
@@ -25,7 +25,7 @@
 //! start.
 
 use proto::{EvalReport, OutcomeCounts, PanelReport, PanelRow, Pose, Role, StartResult};
-use proto::{StartsFrom, Unstoppable};
+use proto::{Start, Unstoppable};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -139,7 +139,7 @@ pub fn arena_starts(game: &mut Game, rng: &mut ChaCha8Rng, out: &mut Vec<Pose>) 
 /// a region start and an arena start are drawn ([`region_starts`], then [`arena_starts`]) and
 /// each player is put at `r + share (a - r)` of its two positions, with its region start's
 /// heading. Share 0 is a region start, share 1 an arena start's positions. Redrawn (up to 1000
-/// times) while the game is over at once. Training's curriculum ([`proto::TrainStarts`]).
+/// times) while the game is over at once. Training's curriculum ([`proto::Start`]).
 pub fn widening_starts(game: &mut Game, rng: &mut ChaCha8Rng, share: f64, out: &mut Vec<Pose>) {
     let mut far = Vec::with_capacity(out.len());
     for _ in 0..REDRAWS {
@@ -172,17 +172,35 @@ pub(super) fn uniform(rng: &mut ChaCha8Rng, [lo, hi]: [f64; 2]) -> f64 {
     }
 }
 
+/// One start drawn from `from` into `out` (cleared first). `share` is widening's place in its
+/// curriculum (0: the training regions, 1: the arena), which training sets from the epoch;
+/// outside training, widening is its last epoch. The other words ignore it.
+pub fn start_from(
+    game: &mut Game,
+    rng: &mut ChaCha8Rng,
+    from: Start,
+    share: f64,
+    out: &mut Vec<Pose>,
+) {
+    match from {
+        Start::Scenario => {
+            out.clear();
+            out.extend(game.scenario().players().iter().map(|p| p.start));
+        }
+        Start::Regions => region_starts(game, rng, out),
+        Start::Arena => arena_starts(game, rng, out),
+        Start::Widening => widening_starts(game, rng, share, out),
+    }
+}
+
 /// `n` starts drawn from `from` on one stream of `seed` (see the module doc).
-pub fn draw_starts(scenario: &Scenario, from: StartsFrom, n: usize, seed: u64) -> Vec<Vec<Pose>> {
+pub fn draw_starts(scenario: &Scenario, from: Start, n: usize, seed: u64) -> Vec<Vec<Pose>> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut game = Game::new(scenario.clone());
     let mut out = Vec::with_capacity(n);
     for _ in 0..n {
         let mut start = Vec::with_capacity(scenario.players().len());
-        match from {
-            StartsFrom::Regions => region_starts(&mut game, &mut rng, &mut start),
-            StartsFrom::Arena => arena_starts(&mut game, &mut rng, &mut start),
-        }
+        start_from(&mut game, &mut rng, from, 1.0, &mut start);
         out.push(start);
     }
     out
@@ -245,12 +263,7 @@ pub fn start_ratio(r: &StartResult) -> Option<f64> {
 }
 
 /// The aggregates of per-start results (see [`EvalReport`] for each field).
-pub fn report(
-    scenario: &Scenario,
-    from: StartsFrom,
-    seed: u64,
-    results: &[StartResult],
-) -> EvalReport {
+pub fn report(scenario: &Scenario, from: Start, seed: u64, results: &[StartResult]) -> EvalReport {
     let (apart, counted): (Vec<&StartResult>, Vec<&StartResult>) =
         results.iter().partition(|r| unstoppable(r));
     let mean = |xs: &[&StartResult], f: fn(&StartResult) -> f64| {
@@ -315,7 +328,7 @@ pub struct PanelInvader {
 /// The starts a panel plays besides the test starts.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PanelStarts {
-    pub from: StartsFrom,
+    pub from: Start,
     /// How many (0: the test starts only).
     pub n: usize,
     pub seed: u64,
@@ -393,7 +406,7 @@ mod tests {
     #[test]
     fn starts_are_the_same_for_a_seed_and_a_prefix_for_fewer() {
         let s = paper();
-        for from in [StartsFrom::Regions, StartsFrom::Arena] {
+        for from in [Start::Regions, Start::Arena] {
             let a = draw_starts(&s, from, 20, 7);
             assert_eq!(a, draw_starts(&s, from, 20, 7));
             assert_eq!(a[..5], draw_starts(&s, from, 5, 7)[..]);
@@ -405,7 +418,7 @@ mod tests {
     fn region_starts_lie_in_the_training_regions_and_the_game_is_not_over() {
         let s = paper();
         let mut game = Game::new(s.clone());
-        for start in draw_starts(&s, StartsFrom::Regions, 200, 3) {
+        for start in draw_starts(&s, Start::Regions, 200, 3) {
             for (p, spec) in start.iter().zip(s.players()) {
                 let r = spec.training_region;
                 assert!((r.x[0]..r.x[1]).contains(&p.x) && (r.y[0]..r.y[1]).contains(&p.y));
@@ -425,7 +438,7 @@ mod tests {
         let far = (Vec2::new(0.0, 30.0) - c).norm();
         let r_min = spec.territory.radius + (far - spec.territory.radius) / 2.0;
         let mut game = Game::new(s.clone());
-        for start in draw_starts(&s, StartsFrom::Arena, 200, 3) {
+        for start in draw_starts(&s, Start::Arena, 200, 3) {
             let i = Vec2::new(start[2].x, start[2].y);
             assert!((i - c).norm() >= r_min, "{start:?}");
             for g in &start[..2] {
@@ -487,7 +500,7 @@ mod tests {
     fn the_report_agrees_with_starts_played_one_by_one() {
         let s = paper();
         let game = Game::new(s.clone());
-        let starts = draw_starts(&s, StartsFrom::Arena, 12, 5);
+        let starts = draw_starts(&s, Start::Arena, 12, 5);
         let controllers = vec![
             Controller::Straight,
             Controller::Straight,
@@ -495,7 +508,7 @@ mod tests {
         ];
         let optimal = optimal_results(&s, &starts);
         let results = evaluate(&s, &controllers, &starts, &optimal);
-        let r = report(&s, StartsFrom::Arena, 5, &results);
+        let r = report(&s, Start::Arena, 5, &results);
         let (mut sum, mut sum_opt, mut counted, mut captured, mut apart) = (0.0, 0.0, 0, 0, 0);
         let mut worst = (f64::INFINITY, usize::MAX);
         for (k, st) in starts.iter().enumerate() {
@@ -545,14 +558,14 @@ mod tests {
             r(3.0, 0.0, Outcome::Timeout),
             r(6.0, 4.0, Outcome::Captured),
         ];
-        let rep = report(&s, StartsFrom::Regions, 0, &results);
+        let rep = report(&s, Start::Regions, 0, &results);
         assert_eq!((rep.n, rep.counted, rep.unstoppable.n), (4, 2, 2));
         assert_eq!(rep.ratio, Some(1.0));
         assert_eq!(rep.unstoppable.mean_payoff, Some(1.75));
         assert_eq!(rep.worst.unwrap().payoff, 2.0);
         // Two counted starts: their worst tenth is the worse one, 2 / 4.
         assert_eq!(rep.worst_tenth, Some(0.5));
-        let none = report(&s, StartsFrom::Regions, 0, &results[1..3]);
+        let none = report(&s, Start::Regions, 0, &results[1..3]);
         assert_eq!(
             (none.ratio, none.worst, none.worst_tenth),
             (None, None, None)
@@ -562,7 +575,7 @@ mod tests {
         let many: Vec<StartResult> = (0..21)
             .map(|k| r(k as f64 / 5.0, 4.0, Outcome::Captured))
             .collect();
-        let rep = report(&s, StartsFrom::Regions, 0, &many);
+        let rep = report(&s, Start::Regions, 0, &many);
         assert!(
             (rep.worst_tenth.unwrap() - 0.05).abs() < 1e-12,
             "{:?}",
@@ -575,7 +588,7 @@ mod tests {
         let s = paper();
         let apollonius = vec![Controller::Apollonius; 3];
         let starts = PanelStarts {
-            from: StartsFrom::Regions,
+            from: Start::Regions,
             n: 6,
             seed: 1,
         };

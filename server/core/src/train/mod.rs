@@ -16,7 +16,7 @@ pub mod starts;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use proto::{Opponent, OutcomeCounts, Pose, TrainPlan, TrainStarts, TrainSummary};
+use proto::{Opponent, OutcomeCounts, Pose, TrainPlan, TrainSummary};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -389,14 +389,8 @@ fn train_episode(
     cancel: &AtomicBool,
 ) -> Result<u64, Cancelled> {
     let mut game = m.game().clone();
-    match cfg.plan.starts_from {
-        TrainStarts::Regions => eval::region_starts(&mut game, rng, starts),
-        TrainStarts::Arena => eval::arena_starts(&mut game, rng, starts),
-        TrainStarts::Widening => {
-            let share = epoch as f64 / cfg.epochs.saturating_sub(1).max(1) as f64;
-            eval::widening_starts(&mut game, rng, share, starts)
-        }
-    }
+    let share = epoch as f64 / cfg.epochs.saturating_sub(1).max(1) as f64;
+    eval::start_from(&mut game, rng, cfg.plan.starts_from, share, starts);
     let opponents = &cfg.plan.opponents;
     let stand_in = match opponents.get(epoch % opponents.len().max(1)) {
         None | Some(Opponent::Learner) => None,

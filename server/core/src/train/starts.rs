@@ -3,24 +3,24 @@
 //! `territory eval --starts-from` uses ([`super::eval`]); sessions and the Python environments draw with it. Pure: a seeded generator, no clock.
 
 use proto::Pose;
-use proto::api::SessionStart;
+use proto::Start;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::eval::{arena_starts, region_starts};
+use super::eval::start_from;
 use crate::game::{Game, Scenario};
 
 /// The draws of one session.
 #[derive(Debug, Clone)]
 pub struct Starts {
-    from: SessionStart,
+    from: Start,
     rng: ChaCha8Rng,
     /// A game to draw on (the draws redraw a start whose game would be over at once).
     scratch: Game,
 }
 
 impl Starts {
-    pub fn new(scenario: &Scenario, from: SessionStart, seed: u64) -> Self {
+    pub fn new(scenario: &Scenario, from: Start, seed: u64) -> Self {
         Self {
             from,
             rng: ChaCha8Rng::seed_from_u64(seed),
@@ -29,20 +29,14 @@ impl Starts {
     }
 
     /// Draws the next starts from `from`, on the same generator.
-    pub fn draw_from(&mut self, from: SessionStart) {
+    pub fn draw_from(&mut self, from: Start) {
         self.from = from;
     }
 
     /// The next game's start, one pose per player in slot order.
     pub fn draw(&mut self) -> Vec<Pose> {
         let mut out = Vec::with_capacity(self.scratch.players().len());
-        match self.from {
-            SessionStart::Scenario => {
-                out.extend(self.scratch.scenario().players().iter().map(|p| p.start))
-            }
-            SessionStart::Regions => region_starts(&mut self.scratch, &mut self.rng, &mut out),
-            SessionStart::Arena => arena_starts(&mut self.scratch, &mut self.rng, &mut out),
-        }
+        start_from(&mut self.scratch, &mut self.rng, self.from, 1.0, &mut out);
         out
     }
 }
@@ -59,7 +53,7 @@ mod tests {
     #[test]
     fn drawn_starts_differ_game_to_game_and_a_seed_repeats_them() {
         let s = paper();
-        for from in [SessionStart::Regions, SessionStart::Arena] {
+        for from in [Start::Regions, Start::Arena] {
             let mut a = Starts::new(&s, from, 5);
             let mut b = Starts::new(&s, from, 5);
             let (a1, a2) = (a.draw(), a.draw());
@@ -70,7 +64,7 @@ mod tests {
                 Starts::new(&s, from, 5).draw()
             );
         }
-        let mut test = Starts::new(&s, SessionStart::Scenario, 5);
+        let mut test = Starts::new(&s, Start::Scenario, 5);
         let want: Vec<Pose> = s.players().iter().map(|p| p.start).collect();
         assert_eq!((test.draw(), test.draw()), (want.clone(), want));
     }

@@ -1,6 +1,6 @@
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
-use proto::StartsFrom;
+use proto::Start;
 
 use super::*;
 use crate::game::builtin;
@@ -158,7 +158,7 @@ fn the_learner_learns_only_in_its_turns() {
 fn a_plan_is_deterministic_and_differs_from_the_paper() {
     let mut cfg = config("paper-two-guards", 3, 12, 42);
     let paper = run_on(2, &cfg);
-    for starts_from in [TrainStarts::Arena, TrainStarts::Widening] {
+    for starts_from in [Start::Arena, Start::Widening] {
         cfg.plan = TrainPlan {
             opponents: vec![Opponent::Learner, Opponent::Apollonius, Opponent::Straight],
             starts_from,
@@ -290,11 +290,11 @@ fn cancel_stops_inside_an_epoch() {
 /// Each trial's guard pair of `r` against the Apollonius and the straight invader, from 100
 /// region starts (seed 1): the two ratios to optimal, as `territory panel --starts 100 --seed 1`.
 fn panel_ratios(cfg: &TrainConfig, r: &TrainResult) -> Vec<(f64, f64)> {
-    panel_ratios_from(cfg, r, StartsFrom::Regions)
+    panel_ratios_from(cfg, r, Start::Regions)
 }
 
 /// As [`panel_ratios`], from 100 starts drawn from `from`.
-fn panel_ratios_from(cfg: &TrainConfig, r: &TrainResult, from: StartsFrom) -> Vec<(f64, f64)> {
+fn panel_ratios_from(cfg: &TrainConfig, r: &TrainResult, from: Start) -> Vec<(f64, f64)> {
     use crate::facl::FaclAgent;
     use eval::{PanelInvader, PanelStarts};
     let s = &cfg.scenario;
@@ -382,7 +382,7 @@ fn anywhere_config(trials: usize, seed: u64) -> TrainConfig {
     cfg.scenario = Scenario::new(spec).unwrap();
     cfg.plan = TrainPlan {
         opponents: vec![],
-        starts_from: TrainStarts::Arena,
+        starts_from: Start::Arena,
         teacher: 0.5,
     };
     cfg
@@ -396,8 +396,8 @@ fn guards_in_the_territory_s_frame_taught_from_anywhere_hold_across_the_arena() 
     let mean = |xs: &[(f64, f64)], f: fn(&(f64, f64)) -> f64| {
         xs.iter().map(f).sum::<f64>() / xs.len() as f64
     };
-    let distance = panel_ratios_from(&distance_cfg, &run_on(2, &distance_cfg), StartsFrom::Arena);
-    let anywhere = panel_ratios_from(&anywhere_cfg, &run_on(2, &anywhere_cfg), StartsFrom::Arena);
+    let distance = panel_ratios_from(&distance_cfg, &run_on(2, &distance_cfg), Start::Arena);
+    let anywhere = panel_ratios_from(&anywhere_cfg, &run_on(2, &anywhere_cfg), Start::Arena);
     let (d_a, d_s) = (mean(&distance, |r| r.0), mean(&distance, |r| r.1));
     let (w_a, w_s) = (mean(&anywhere, |r| r.0), mean(&anywhere, |r| r.1));
     let figures = format!("apollonius {w_a:.3} vs {d_a:.3}, straight {w_s:.3} vs {d_s:.3}");

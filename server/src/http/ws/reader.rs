@@ -9,7 +9,7 @@ use axum::extract::ws::{Message, WebSocket};
 use futures_util::StreamExt;
 use futures_util::stream::SplitStream;
 use proto::ErrorCode;
-use proto::ws::{ClientMessage, PROTOCOLS};
+use proto::ws::{ClientMessage, ClientMessageType, PROTOCOLS};
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 
@@ -196,21 +196,23 @@ pub(crate) fn classify(text: &str, e: &proto::json::JsonError) -> Message {
         }
         Err(j) => return error(ErrorCode::Malformed, format!("not JSON: {j}")),
     };
-    match value.get("type").and_then(|t| t.as_str()) {
-        None => error(
+    let Some(word) = value.get("type").and_then(|t| t.as_str()) else {
+        return error(
             ErrorCode::Malformed,
             "a message is a JSON object with a string \"type\"; see docs/protocol.md",
-        ),
-        Some("input") if value.get("heading").is_some_and(|h| !h.is_number()) => error(
-            ErrorCode::NonFinite,
-            "heading must be a finite number of radians",
-        ),
-        Some(t @ ("hello" | "input" | "overlay" | "rematch")) => {
-            error(ErrorCode::Malformed, format!("bad {t:?} message: {e}"))
+        );
+    };
+    match ClientMessageType::of(word) {
+        Some(ClientMessageType::Input) if value.get("heading").is_some_and(|h| !h.is_number()) => {
+            error(
+                ErrorCode::NonFinite,
+                "heading must be a finite number of radians",
+            )
         }
-        Some(t) => error(
+        Some(_) => error(ErrorCode::Malformed, format!("bad {word:?} message: {e}")),
+        None => error(
             ErrorCode::UnknownType,
-            format!("unknown message type {t:?}; see docs/protocol.md"),
+            format!("unknown message type {word:?}; see docs/protocol.md"),
         ),
     }
 }
