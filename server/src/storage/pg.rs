@@ -10,17 +10,18 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use async_trait::async_trait;
-use deadpool_postgres::{Manager, ManagerConfig, Pool, RecyclingMethod};
-use proto::PlayerPolicy;
-use proto::api::{
-    DefaultGuards, GameInfo, GameRecord, JobCurve, JobInfo, PolicyInfo, SessionInfo, TrialState,
+use deadpool_postgres::{
+    GenericClient, Manager, ManagerConfig, Pool, RecyclingMethod, Transaction,
 };
-use tokio_postgres::{NoTls, Row, Transaction};
+use proto::PlayerPolicy;
+use proto::api::{DefaultGuards, GameInfo, GameRecord, JobCurve, JobInfo, PolicyInfo, TrialState};
+use tokio_postgres::types::ToSql;
+use tokio_postgres::{NoTls, Row};
 
 use super::rules::{
-    self, Expiry, JobColumns, QueueLimits, Transition, WorkStatus, claim_of, curve_of, fail_all,
-    job_status, live_view, on_expiry, refuse_all, settle, trial_state,
+    self, QueueLimits, Write, curve_of, fail_all, job_status, live_view, refuse_all,
 };
+use super::sql::Columns;
 use super::{
     Claim, Cluster, JobRow, NodeBeat, NodeRow, Owned, Renewal, Result, Retention, Rows, SessionRow,
     StorageError, Totals, TrialEnd, Work, sql,
@@ -198,179 +199,118 @@ impl PgStore {
         Ok(())
     }
 
-    async fn items(
-        c: &impl tokio_postgres::GenericClient,
-        job: &str,
-    ) -> Result<Vec<(TrialState, Vec<f64>)>> {
-        let rows = c.query(sql::ITEMS, &[&job]).await?;
-        rows.iter()
-            .map(|r| {
-                let progress: Option<String> = r.get(4);
-                let payoffs = match progress {
-                    Some(p) => serde_json::from_str(&p)?,
-                    None => Vec::new(),
-                };
-                let item: i64 = r.get(0);
-                let status = WorkStatus::from_column(r.get(1))?;
-                Ok((
-                    trial_state(item as usize, status, r.get(2), r.get(3)),
-                    payoffs,
-                ))
-            })
-            .collect()
-    }
-
     async fn now(tx: &Transaction<'_>) -> Result<i64> {
         Ok(tx.query_one(NOW, &[]).await?.get(0))
     }
+}
 
-    /// Applies [`settle`] to `job` inside `tx` (taking the job's row lock).
-    async fn settle_job(tx: &Transaction<'_>, job: &str, now: i64) -> Result<()> {
-        let row = tx
-            .query_one(
-                "SELECT status, cancel_requested FROM jobs WHERE id = $1 FOR UPDATE",
-                &[&job],
-            )
-            .await?;
-        let status: String = row.get(0);
-        let cancel: i64 = row.get(1);
-        if job_status(&status)?.is_final() {
-            return Ok(());
-        }
-        let items: Vec<(WorkStatus, Option<String>)> = tx
-            .query("SELECT status, error FROM work WHERE job = $1", &[&job])
-            .await?
-            .iter()
-            .map(|r| Ok((WorkStatus::from_column(r.get(0))?, r.get(1))))
-            .collect::<Result<_>>()?;
-        if let Some((status, error)) = settle(&items, cancel != 0) {
-            tx.execute(sql::END_JOB, &[&job, &status.as_str(), &error, &now])
-                .await?;
-            tx.execute(sql::CANCEL_QUEUED, &[&job]).await?;
-        }
-        Ok(())
+impl sql::Columns for Row {
+    fn col<T: sql::Decode>(&self, i: usize) -> Result<T> {
+        Ok(self.try_get(i)?)
     }
+}
 
-    /// Moves `claim`'s item by `t` if the claim still holds it; `a` is the result or the
-    /// reason.
-    async fn fenced(
-        tx: &Transaction<'_>,
-        claim: &Claim,
-        t: Transition,
-        a: Option<&str>,
-    ) -> Result<bool> {
-        let n = tx
-            .execute(
-                &sql::fenced(t),
-                &[
-                    &claim.job,
-                    &(claim.item as i64),
-                    &i64::from(claim.attempt),
-                    &claim.node,
-                    &a,
-                ],
-            )
-            .await?;
-        Ok(n == 1)
-    }
+/// Every row `statement` (of `sql`) reads, each decoded by `f`.
+async fn all<T>(
+    c: &impl GenericClient,
+    statement: &str,
+    p: &[&(dyn ToSql + Sync)],
+    f: impl Fn(&Row) -> Result<T>,
+) -> Result<Vec<T>> {
+    c.query(&*sql::pg(statement), p)
+        .await?
+        .iter()
+        .map(f)
+        .collect()
+}
 
-    /// The first running item whose lease ran out and that may be claimed again (locked for
-    /// this transaction); on the way, items of stopped jobs are cancelled and items that
-    /// expired too often fail their job.
-    async fn expired(tx: &Transaction<'_>, now: i64) -> Result<Option<(String, i64, i64, i64)>> {
-        let rows = tx
-            .query(
-                &format!("{} FOR UPDATE OF w SKIP LOCKED", sql::EXPIRED),
-                &[&now],
-            )
-            .await?;
-        for r in &rows {
-            let (job, item, trials, attempt, owner, cancel): (
-                String,
-                i64,
-                i64,
-                i64,
-                Option<String>,
-                i64,
-            ) = (r.get(0), r.get(1), r.get(2), r.get(3), r.get(4), r.get(5));
-            match on_expiry(
-                item as usize,
-                trials as usize,
-                attempt,
-                owner.as_deref(),
-                cancel != 0,
-            ) {
-                Expiry::Reclaim => return Ok(Some((job, item, trials, attempt))),
-                Expiry::Cancel => {
-                    tx.execute(
-                        &sql::expire(WorkStatus::Cancelled),
-                        &[&job, &item, &None::<String>],
-                    )
-                    .await?;
-                }
-                Expiry::Fail(reason) => {
-                    tx.execute(&sql::expire(WorkStatus::Failed), &[&job, &item, &reason])
-                        .await?;
-                }
+/// The row `statement` reads, if any, decoded by `f`.
+async fn one<T>(
+    c: &impl GenericClient,
+    statement: &str,
+    p: &[&(dyn ToSql + Sync)],
+    f: impl FnOnce(&Row) -> Result<T>,
+) -> Result<Option<T>> {
+    c.query_opt(&*sql::pg(statement), p)
+        .await?
+        .as_ref()
+        .map(f)
+        .transpose()
+}
+
+/// Runs `statement`; the rows it changed.
+async fn exec(c: &impl GenericClient, statement: &str, p: &[&(dyn ToSql + Sync)]) -> Result<u64> {
+    Ok(c.execute(&*sql::pg(statement), p).await?)
+}
+
+/// Carries out a write of the rules; the rows it changed.
+async fn apply(tx: &Transaction<'_>, w: &Write) -> Result<u64> {
+    let (statement, values) = sql::write(w);
+    let p: Vec<&(dyn ToSql + Sync)> = values
+        .iter()
+        .map(|v| -> &(dyn ToSql + Sync) {
+            match v {
+                sql::Value::Text(s) => s,
+                sql::Value::Int(i) => i,
+                sql::Value::Bytes(b) => b,
             }
-            Self::settle_job(tx, &job, now).await?;
-        }
-        Ok(None)
-    }
-
-    async fn session_rows(&self, filter: Option<&str>) -> Result<Vec<(SessionRow, bool)>> {
-        let c = self.client().await?;
-        let rows = c
-            .query(
-                &format!(
-                    "SELECT info, url, lease_until_ms < ({NOW}) FROM live_sessions
-                     WHERE $1::text IS NULL OR id = $1 ORDER BY id"
-                ),
-                &[&filter],
-            )
-            .await?;
-        rows.iter()
-            .map(|r| {
-                let info: String = r.get(0);
-                let info: SessionInfo = serde_json::from_str(&info)?;
-                Ok((
-                    SessionRow {
-                        info,
-                        url: r.get(1),
-                    },
-                    r.get(2),
-                ))
-            })
-            .collect()
-    }
+        })
+        .collect();
+    exec(tx, &statement, &p).await
 }
 
-fn job_columns(r: &Row) -> JobColumns {
-    JobColumns {
-        info: r.get(0),
-        status: r.get(1),
-        error: r.get(2),
-        started_ms: r.get(3),
-        finished_ms: r.get(4),
-    }
-}
-
-async fn insert_policies(tx: &Transaction<'_>, items: &[(PolicyInfo, PlayerPolicy)]) -> Result<()> {
-    for (info, body) in items {
-        let body = serde_json::to_string(body)?;
-        tx.execute(
-            sql::INSERT_POLICY,
-            &[
-                &info.id,
-                &info.created_ms,
-                &serde_json::to_string(info)?,
-                &body,
-                &(body.len() as i64),
-            ],
-        )
-        .await?;
+/// Carries out each write of a plan, in order.
+async fn apply_all(tx: &Transaction<'_>, writes: &[Write]) -> Result<()> {
+    for w in writes {
+        apply(tx, w).await?;
     }
     Ok(())
+}
+
+/// A job's items as the live view reads them.
+async fn items(c: &impl GenericClient, job: &str) -> Result<Vec<(TrialState, Vec<f64>)>> {
+    all(c, sql::ITEMS, &[&job], |r| sql::item(r, 0)).await
+}
+
+/// Carries out [`rules::settle_job`] for `job` (taking the job's row lock).
+async fn settle_job(tx: &Transaction<'_>, job: &str, now: i64) -> Result<()> {
+    let statement = format!("{} FOR UPDATE", sql::JOB_STATE);
+    let Some(state) = one(tx, &statement, &[&job], sql::job_state).await? else {
+        return Ok(());
+    };
+    let items = all(tx, sql::ITEM_STATES, &[&job], sql::item_state).await?;
+    apply_all(tx, &rules::settle_job(job, state, &items, now)).await
+}
+
+/// Applies a holder's fenced write and, when it held, the writes that follow and the job's
+/// settling; whether it held. Finishers of one job take its row lock in turn before what
+/// follows, so the last of them sees every other's commit and makes the assembly claimable.
+async fn fenced(tx: &Transaction<'_>, fenced: &Write, then: &[Write]) -> Result<bool> {
+    if apply(tx, fenced).await? != 1 {
+        return Ok(false);
+    }
+    let job = fenced.job().unwrap_or_default();
+    if !then.is_empty() {
+        exec(tx, "SELECT 1 FROM jobs WHERE id = $1 FOR UPDATE", &[&job]).await?;
+    }
+    apply_all(tx, then).await?;
+    let now = PgStore::now(tx).await?;
+    settle_job(tx, job, now).await?;
+    Ok(true)
+}
+
+/// The first running item whose lease ran out and that may be claimed again (locked for this
+/// transaction); on the way, [`rules::expiry_plan`]'s writes, each followed by its job's
+/// settling.
+async fn expired(tx: &Transaction<'_>, now: i64) -> Result<Option<rules::Claimable>> {
+    let statement = format!("{} FOR UPDATE OF w SKIP LOCKED", sql::EXPIRED);
+    let rows = all(tx, &statement, &[&now], sql::expired).await?;
+    let (found, writes) = rules::expiry_plan(rows);
+    for w in &writes {
+        apply(tx, w).await?;
+        settle_job(tx, w.job().unwrap_or_default(), now).await?;
+    }
+    Ok(found)
 }
 
 #[async_trait]
@@ -388,15 +328,7 @@ impl Rows for PgStore {
     }
 
     async fn totals(&self) -> Result<Totals> {
-        let r = self.client().await?.query_one(sql::TOTALS, &[]).await?;
-        Ok(Totals {
-            jobs: r.get::<_, i64>(0) as u64,
-            policies: r.get::<_, i64>(1) as u64,
-            games: r.get::<_, i64>(2) as u64,
-            queued_jobs: r.get::<_, i64>(3) as u64,
-            queued_trials: r.get::<_, i64>(4) as u64,
-            policy_bytes: r.get::<_, i64>(5) as u64,
-        })
+        sql::totals(&self.client().await?.query_one(sql::TOTALS, &[]).await?)
     }
 
     async fn is_empty(&self) -> Result<bool> {
@@ -406,94 +338,69 @@ impl Rows for PgStore {
 
     async fn prune_games(&self, rule: Retention) -> Result<usize> {
         let mut c = self.client().await?;
-        let tx = c.transaction().await?;
-        let now = Self::now(&tx).await?;
-        let old = tx
-            .execute(
-                "DELETE FROM games WHERE finished_ms < $1",
-                &[&now.saturating_sub(rule.max_age_ms)],
-            )
-            .await?;
-        let over = tx
-            .execute(
-                "DELETE FROM games WHERE id NOT IN (SELECT id FROM games ORDER BY finished_ms DESC, id LIMIT $1)",
-                &[&(rule.keep as i64)],
-            )
-            .await?;
-        let heavy = tx
-            .execute(
-                sql::PRUNE_BY_BYTES,
-                &[&i64::try_from(rule.max_bytes).unwrap_or(i64::MAX)],
-            )
-            .await?;
-        tx.commit().await?;
-        Ok((old + over + heavy) as usize)
+        let t = c.transaction().await?;
+        let tx = &t;
+        let out: Result<_> = {
+            let now = Self::now(tx).await?;
+            let before = now.saturating_sub(rule.max_age_ms);
+            let old = exec(tx, sql::PRUNE_BY_AGE, &[&before]).await?;
+            let over = exec(tx, sql::PRUNE_BY_COUNT, &[&(rule.keep as i64)]).await?;
+            let max = i64::try_from(rule.max_bytes).unwrap_or(i64::MAX);
+            let heavy = exec(tx, sql::PRUNE_BY_BYTES, &[&max]).await?;
+            Ok((old + over + heavy) as usize)
+        };
+        let out = out?;
+        t.commit().await?;
+        Ok(out)
     }
 
     async fn put_job(&self, row: &JobRow, queue: Option<QueueLimits>) -> Result<()> {
+        let writes = rules::new_job(row)?;
         let mut c = self.client().await?;
-        let tx = c.transaction().await?;
-        if let Some(limits) = queue {
-            // Under READ COMMITTED two nodes' transactions would both count the queue before
-            // either inserts: the lock, held to the commit, puts them one after the other.
-            tx.execute("SELECT pg_advisory_xact_lock($1)", &[&QUEUE_LOCK])
-                .await?;
-            let r = tx.query_one(sql::QUEUED_JOBS, &[&row.address]).await?;
-            rules::admit_job(
-                r.get::<_, i64>(0) as u64,
-                r.get::<_, i64>(1) as u64,
-                row.address.as_deref(),
-                limits,
-            )?;
-        }
-        tx.execute(
-            sql::INSERT_JOB,
-            &[
-                &row.info.id,
-                &row.info.status.as_str(),
-                &row.info.created_ms,
-                &serde_json::to_string(&row.info)?,
-                &serde_json::to_string(&row.request)?,
-                &serde_json::to_string(&row.scenario)?,
-                &(row.info.trials as i64),
-                &row.address,
-            ],
-        )
-        .await?;
-        tx.execute(
-            "INSERT INTO work (job, item, trials, created_ms, ready, status)
-             SELECT $1, g, $2, $3, CASE WHEN g < $2 THEN 1 ELSE 0 END, $4 FROM generate_series(0, $2::bigint) g",
-            &[
-                &row.info.id,
-                &(row.info.trials as i64),
-                &row.info.created_ms,
-                &WorkStatus::Queued.column(),
-            ],
-        )
-        .await?;
-        tx.commit().await?;
-        Ok(())
+        let t = c.transaction().await?;
+        let tx = &t;
+        let out: Result<_> = {
+            if let Some(limits) = queue {
+                // Under READ COMMITTED two nodes' transactions would both count the queue
+                // before either inserts: the lock, held to the commit, puts them one after
+                // the other.
+                exec(tx, "SELECT pg_advisory_xact_lock($1)", &[&QUEUE_LOCK]).await?;
+                let r = tx.query_one(sql::QUEUED_JOBS, &[&row.address]).await?;
+                rules::admit_job(
+                    r.get::<_, i64>(0) as u64,
+                    r.get::<_, i64>(1) as u64,
+                    row.address.as_deref(),
+                    limits,
+                )?;
+            }
+            apply_all(tx, &writes).await
+        };
+        let out = out?;
+        t.commit().await?;
+        Ok(out)
     }
 
     async fn job(&self, id: &str) -> Result<Option<JobRow>> {
         let c = self.client().await?;
-        let Some(r) = c
-            .query_opt(
-                "SELECT info, status, error, started_ms, finished_ms, request, scenario, address FROM jobs WHERE id = $1",
-                &[&id],
-            )
-            .await?
-        else {
+        let row = one(&c, sql::JOB_ROW, &[&id], |r| {
+            Ok((
+                sql::job_columns(r, 0)?,
+                sql::json(r, 5)?,
+                sql::json(r, 6)?,
+                r.col(7)?,
+            ))
+        })
+        .await?;
+        let Some((cols, request, scenario, address)) = row else {
             return Ok(None);
         };
-        let mut info = job_columns(&r).view()?;
-        live_view(&mut info, Self::items(&**c, id).await?);
-        let (request, scenario): (String, String) = (r.get(5), r.get(6));
+        let mut info = cols.view()?;
+        live_view(&mut info, items(&c, id).await?);
         Ok(Some(JobRow {
             info,
-            request: serde_json::from_str(&request)?,
-            scenario: serde_json::from_str(&scenario)?,
-            address: r.get(7),
+            request,
+            scenario,
+            address,
         }))
     }
 
@@ -502,30 +409,22 @@ impl Rows for PgStore {
         let limit = i64::try_from(limit).unwrap_or(i64::MAX);
         let rows = c.query(sql::JOBS_PAGE, &[&before, &limit]).await?;
         let ids: Vec<String> = rows.iter().map(|r| r.get(5)).collect();
-        let items = c
-            .query(
-                "SELECT job, item, status, owner, attempt, progress FROM work WHERE job = ANY($1) ORDER BY job, item",
-                &[&ids],
-            )
-            .await?;
+        // Every listed job's items in one query: the job's id first, then `sql::ITEMS`' columns.
+        let items = all(
+            &c,
+            "SELECT job, item, status, owner, attempt, progress FROM work WHERE job = ANY($1) ORDER BY job, item",
+            &[&ids],
+            |r| Ok((r.col::<String>(0)?, sql::item(r, 1)?)),
+        )
+        .await?;
         let mut by_job: std::collections::HashMap<String, Vec<(TrialState, Vec<f64>)>> =
             Default::default();
-        for r in &items {
-            let progress: Option<String> = r.get(5);
-            let payoffs = match progress {
-                Some(p) => serde_json::from_str(&p)?,
-                None => Vec::new(),
-            };
-            let item: i64 = r.get(1);
-            let status = WorkStatus::from_column(r.get(2))?;
-            by_job.entry(r.get(0)).or_default().push((
-                trial_state(item as usize, status, r.get(3), r.get(4)),
-                payoffs,
-            ));
+        for (job, item) in items {
+            by_job.entry(job).or_default().push(item);
         }
         rows.iter()
             .map(|r| {
-                let mut info = job_columns(r).view()?;
+                let mut info = sql::job_columns(r, 0)?.view()?;
                 let items = by_job.remove(&info.id).unwrap_or_default();
                 live_view(&mut info, items);
                 Ok(info)
@@ -535,173 +434,117 @@ impl Rows for PgStore {
 
     async fn job_curve(&self, id: &str) -> Result<Option<JobCurve>> {
         let c = self.client().await?;
-        let Some(r) = c
-            .query_opt("SELECT curve FROM jobs WHERE id = $1", &[&id])
-            .await?
-        else {
-            return Ok(None);
-        };
-        if let Some(s) = r.get::<_, Option<String>>(0) {
-            return Ok(Some(serde_json::from_str(&s)?));
+        match one(&c, sql::JOB_CURVE, &[&id], |r| r.col::<Option<String>>(0)).await? {
+            None => Ok(None),
+            Some(Some(s)) => Ok(Some(serde_json::from_str(&s)?)),
+            Some(None) => {
+                let payoffs: Vec<Vec<f64>> =
+                    items(&c, id).await?.into_iter().map(|(_, p)| p).collect();
+                Ok(Some(curve_of(&payoffs, None)))
+            }
         }
-        let payoffs: Vec<Vec<f64>> = Self::items(&**c, id)
-            .await?
-            .into_iter()
-            .map(|(_, p)| p)
-            .collect();
-        Ok(Some(curve_of(&payoffs, None)))
     }
 
     async fn job_plot(&self, id: &str, name: &str) -> Result<Option<Vec<u8>>> {
-        Ok(self
-            .client()
-            .await?
-            .query_opt(
-                "SELECT png FROM job_plots WHERE job = $1 AND name = $2",
-                &[&id, &name],
-            )
-            .await?
-            .map(|r| r.get(0)))
+        one(&self.client().await?, sql::JOB_PLOT, &[&id, &name], |r| {
+            r.col(0)
+        })
+        .await
     }
 
     async fn cancel_job(&self, id: &str) -> Result<Option<JobInfo>> {
         {
             let mut c = self.client().await?;
             let tx = c.transaction().await?;
-            let Some(r) = tx
-                .query_opt("SELECT status FROM jobs WHERE id = $1", &[&id])
-                .await?
+            let Some(status) = one(&tx, sql::JOB_STATUS, &[&id], |r| r.col::<String>(0)).await?
             else {
                 return Ok(None);
             };
-            let status = job_status(r.get(0))?;
-            if status.is_final() {
-                return Err(StorageError::Final(
-                    id.to_owned(),
-                    status.as_str().to_owned(),
-                ));
-            }
             let now = Self::now(&tx).await?;
-            // Work rows first, then the job's: the order every transaction takes them in.
-            tx.execute(sql::CANCEL_QUEUED, &[&id]).await?;
-            tx.execute("UPDATE jobs SET cancel_requested = 1 WHERE id = $1", &[&id])
-                .await?;
-            Self::settle_job(&tx, id, now).await?;
+            apply_all(&tx, &rules::cancel_job(id, job_status(&status)?)?).await?;
+            settle_job(&tx, id, now).await?;
             tx.commit().await?;
         }
         Ok(self.job(id).await?.map(|r| r.info))
     }
 
     async fn fail_job(&self, id: &str, reason: &str) -> Result<()> {
-        self.client()
-            .await?
-            .execute(
-                &format!(
-                    "UPDATE jobs SET status = 'failed', error = $2, finished_ms = ({NOW}), cancel_requested = 1
-                     WHERE id = $1 AND status IN ('queued', 'running')"
-                ),
-                &[&id, &reason],
-            )
-            .await?;
+        exec(&self.client().await?, sql::FAIL_JOB, &[&id, &reason]).await?;
         Ok(())
     }
 
     async fn put_policies(&self, items: &[(PolicyInfo, PlayerPolicy)]) -> Result<()> {
+        let writes = rules::new_policies(items)?;
         let mut c = self.client().await?;
-        let tx = c.transaction().await?;
-        insert_policies(&tx, items).await?;
-        tx.commit().await?;
-        Ok(())
+        let t = c.transaction().await?;
+        let tx = &t;
+        let out: Result<_> = { apply_all(tx, &writes).await };
+        let out = out?;
+        t.commit().await?;
+        Ok(out)
     }
 
     async fn policy(&self, id: &str) -> Result<Option<(PolicyInfo, PlayerPolicy)>> {
-        let row = self
-            .client()
-            .await?
-            .query_opt("SELECT info, body FROM policies WHERE id = $1", &[&id])
-            .await?;
-        row.map(|r| {
-            let (i, b): (String, String) = (r.get(0), r.get(1));
-            Ok((serde_json::from_str(&i)?, serde_json::from_str(&b)?))
+        one(&self.client().await?, sql::POLICY, &[&id], |r| {
+            Ok((sql::json(r, 0)?, sql::json(r, 1)?))
         })
-        .transpose()
+        .await
     }
 
     async fn policies(&self) -> Result<Vec<PolicyInfo>> {
-        self.client()
-            .await?
-            .query(
-                "SELECT info FROM policies ORDER BY created_ms DESC, id",
-                &[],
-            )
-            .await?
-            .iter()
-            .map(|r| Ok(serde_json::from_str(r.get::<_, &str>(0))?))
-            .collect()
+        all(&self.client().await?, sql::POLICIES, &[], |r| {
+            sql::json(r, 0)
+        })
+        .await
     }
 
     async fn policy_sizes(&self) -> Result<Vec<(PolicyInfo, u64)>> {
-        self.client()
-            .await?
-            .query(sql::POLICY_SIZES, &[])
-            .await?
-            .iter()
-            .map(|r| {
-                Ok((
-                    serde_json::from_str(r.get::<_, &str>(0))?,
-                    r.get::<_, i64>(1) as u64,
-                ))
-            })
-            .collect()
+        all(&self.client().await?, sql::POLICY_SIZES, &[], |r| {
+            Ok((sql::json(r, 0)?, r.col::<i64>(1)? as u64))
+        })
+        .await
     }
 
     async fn job_requests(&self) -> Result<Vec<proto::api::CreateJob>> {
-        self.client()
-            .await?
-            .query(sql::JOB_REQUESTS, &[])
-            .await?
-            .iter()
-            .map(|r| Ok(serde_json::from_str(r.get::<_, &str>(0))?))
-            .collect()
+        all(&self.client().await?, sql::JOB_REQUESTS, &[], |r| {
+            sql::json(r, 0)
+        })
+        .await
     }
 
     async fn delete_policy(&self, id: &str) -> Result<bool> {
         let mut c = self.client().await?;
-        let tx = c.transaction().await?;
-        let n = tx
-            .execute("DELETE FROM policies WHERE id = $1", &[&id])
-            .await?;
-        tx.execute(
-            "DELETE FROM owners WHERE kind = $1 AND id = $2",
-            &[&Owned::Policy.as_str(), &id],
-        )
-        .await?;
-        tx.commit().await?;
-        Ok(n > 0)
+        let t = c.transaction().await?;
+        let tx = &t;
+        let out: Result<_> = {
+            let n = exec(tx, sql::DELETE_POLICY, &[&id]).await?;
+            exec(tx, sql::DELETE_OWNER, &[&Owned::Policy.as_str(), &id]).await?;
+            Ok(n > 0)
+        };
+        let out = out?;
+        t.commit().await?;
+        Ok(out)
     }
 
     async fn set_owner(&self, kind: Owned, ids: &[String], hash: &str) -> Result<()> {
-        self.client()
-            .await?
-            .execute(
-                "INSERT INTO owners (kind, id, token_hash) SELECT $1, unnest($2::text[]), $3
-                 ON CONFLICT (kind, id) DO UPDATE SET token_hash = excluded.token_hash",
-                &[&kind.as_str(), &ids, &hash],
-            )
-            .await?;
+        exec(
+            &self.client().await?,
+            "INSERT INTO owners (kind, id, token_hash) SELECT $1, unnest($2::text[]), $3
+             ON CONFLICT (kind, id) DO UPDATE SET token_hash = excluded.token_hash",
+            &[&kind.as_str(), &ids, &hash],
+        )
+        .await?;
         Ok(())
     }
 
     async fn owner(&self, kind: Owned, id: &str) -> Result<Option<String>> {
-        Ok(self
-            .client()
-            .await?
-            .query_opt(
-                "SELECT token_hash FROM owners WHERE kind = $1 AND id = $2",
-                &[&kind.as_str(), &id],
-            )
-            .await?
-            .map(|r| r.get(0)))
+        one(
+            &self.client().await?,
+            sql::OWNER,
+            &[&kind.as_str(), &id],
+            |r| r.col(0),
+        )
+        .await
     }
 
     async fn put_games(&self, records: Vec<Arc<GameRecord>>) -> Vec<Result<()>> {
@@ -719,34 +562,7 @@ impl Rows for PgStore {
         };
         let mut outcomes = Vec::with_capacity(records.len());
         for (k, g) in records.iter().enumerate() {
-            // A savepoint per game: a failing row is undone alone, as on SQLite.
-            let sp = format!("g{k}");
-            let row = (|| -> Result<(String, String)> {
-                Ok((
-                    serde_json::to_string(&g.info)?,
-                    serde_json::to_string(&**g)?,
-                ))
-            })();
-            let outcome = match row {
-                Err(e) => Err(e),
-                Ok((info, record)) => {
-                    let _ = tx.batch_execute(&format!("SAVEPOINT {sp}")).await;
-                    match tx
-                        .execute(
-                            "INSERT INTO games (id, finished_ms, info, record, bytes) VALUES ($1, $2, $3, $4, $5)",
-                            &[&g.info.id, &g.info.finished_ms, &info, &record, &((info.len() + record.len()) as i64)],
-                        )
-                        .await
-                    {
-                        Ok(_) => Ok(()),
-                        Err(e) => {
-                            let _ = tx.batch_execute(&format!("ROLLBACK TO SAVEPOINT {sp}")).await;
-                            Err(StorageError::Grouped(e.to_string()))
-                        }
-                    }
-                }
-            };
-            outcomes.push(outcome);
+            outcomes.push(put_game(&tx, k, g).await);
         }
         match tx.commit().await {
             Ok(()) => outcomes,
@@ -755,46 +571,50 @@ impl Rows for PgStore {
     }
 
     async fn game(&self, id: &str) -> Result<Option<GameRecord>> {
-        self.client()
-            .await?
-            .query_opt("SELECT record FROM games WHERE id = $1", &[&id])
-            .await?
-            .map(|r| Ok(serde_json::from_str(r.get::<_, &str>(0))?))
-            .transpose()
+        one(&self.client().await?, sql::GAME, &[&id], |r| {
+            sql::json(r, 0)
+        })
+        .await
     }
 
     async fn games(&self, limit: usize) -> Result<Vec<GameInfo>> {
-        self.client()
-            .await?
-            .query(
-                "SELECT info FROM games ORDER BY finished_ms DESC, id LIMIT $1",
-                &[&(limit as i64)],
-            )
-            .await?
-            .iter()
-            .map(|r| Ok(serde_json::from_str(r.get::<_, &str>(0))?))
-            .collect()
+        let limit = i64::try_from(limit).unwrap_or(i64::MAX);
+        all(&self.client().await?, sql::GAMES, &[&limit], |r| {
+            sql::json(r, 0)
+        })
+        .await
     }
 
     async fn default_guards(&self) -> Result<Option<DefaultGuards>> {
-        self.client()
-            .await?
-            .query_opt("SELECT value FROM meta WHERE key = 'default_guards'", &[])
-            .await?
-            .map(|r| Ok(serde_json::from_str(r.get::<_, &str>(0))?))
-            .transpose()
+        one(&self.client().await?, sql::DEFAULT_GUARDS, &[], |r| {
+            sql::json(r, 0)
+        })
+        .await
     }
 
     async fn set_default_guards(&self, d: &DefaultGuards) -> Result<()> {
-        self.client()
-            .await?
-            .execute(
-                "INSERT INTO meta (key, value) VALUES ('default_guards', $1)
-                 ON CONFLICT (key) DO UPDATE SET value = excluded.value",
-                &[&serde_json::to_string(d)?],
-            )
-            .await?;
+        let value = serde_json::to_string(d)?;
+        exec(&self.client().await?, sql::SET_DEFAULT_GUARDS, &[&value]).await?;
         Ok(())
+    }
+}
+
+/// Game `k` of a batch, under a savepoint of its own: a failing row is undone alone, as on
+/// SQLite.
+async fn put_game(tx: &Transaction<'_>, k: usize, g: &GameRecord) -> Result<()> {
+    let (info, record) = (serde_json::to_string(&g.info)?, serde_json::to_string(g)?);
+    let sp = format!("g{k}");
+    let _ = tx.batch_execute(&format!("SAVEPOINT {sp}")).await;
+    let bytes = (info.len() + record.len()) as i64;
+    let p: [&(dyn ToSql + Sync); 5] = [&g.info.id, &g.info.finished_ms, &info, &record, &bytes];
+    match tx.execute(sql::INSERT_GAME, &p).await {
+        Ok(_) => Ok(()),
+        Err(e) => {
+            let _ = tx
+                .batch_execute(&format!("ROLLBACK TO SAVEPOINT {sp}"))
+                .await;
+            Err(StorageError::Grouped(e.to_string()))
+        }
     }
 }
 
@@ -802,36 +622,26 @@ impl Rows for PgStore {
 impl Work for PgStore {
     async fn claim(&self, node: &str, lease: Duration) -> Result<Option<Claim>> {
         let mut c = self.client().await?;
-        let tx = c.transaction().await?;
-        let now = Self::now(&tx).await?;
-        // First an item whose holder's lease ran out, else the oldest ready queued one; both
-        // through partial indexes, skipping rows other claimers hold.
-        let found = match Self::expired(&tx, now).await? {
-            Some(f) => Some(f),
-            None => tx
-                .query_opt(
-                    &format!("{} LIMIT 1 FOR UPDATE SKIP LOCKED", sql::NEXT_QUEUED),
-                    &[],
-                )
-                .await?
-                .map(|r| (r.get(0), r.get(1), r.get(2), r.get(3))),
+        let t = c.transaction().await?;
+        let tx = &t;
+        let out: Result<_> = {
+            let now = Self::now(tx).await?;
+            // First an item whose holder's lease ran out, else the oldest ready queued one;
+            // both through partial indexes, skipping rows other claimers hold.
+            let found = match expired(tx, now).await? {
+                Some(f) => Some(f),
+                None => {
+                    let next = format!("{} LIMIT 1 FOR UPDATE SKIP LOCKED", sql::NEXT_QUEUED);
+                    one(tx, &next, &[], sql::claimable).await?
+                }
+            };
+            let (claim, writes) = rules::claim_step(found, node, now, lease.as_millis() as i64);
+            apply_all(tx, &writes).await?;
+            Ok(claim)
         };
-        let claim = match found {
-            None => None,
-            Some((job, item, trials, attempt)) => {
-                let claim = claim_of(job, item, trials, attempt, node);
-                let until = now + lease.as_millis() as i64;
-                tx.execute(
-                    sql::TAKE,
-                    &[&claim.job, &item, &node, &i64::from(claim.attempt), &until],
-                )
-                .await?;
-                tx.execute(sql::START_JOB, &[&claim.job, &now]).await?;
-                Some(claim)
-            }
-        };
-        tx.commit().await?;
-        Ok(claim)
+        let out = out?;
+        t.commit().await?;
+        Ok(out)
     }
 
     async fn renew(
@@ -841,77 +651,50 @@ impl Work for PgStore {
         progress: Option<&[f64]>,
     ) -> Result<Renewal> {
         let progress = progress.map(serde_json::to_string).transpose()?;
-        let row = self
-            .client()
-            .await?
-            .query_opt(
-                &format!(
-                    "UPDATE work SET lease_until_ms = ({NOW}) + $5, progress = COALESCE($6, progress)
-                     WHERE {}
-                     RETURNING (SELECT cancel_requested FROM jobs WHERE id = $1)",
-                    sql::FENCE
-                ),
-                &[
-                    &claim.job,
-                    &(claim.item as i64),
-                    &i64::from(claim.attempt),
-                    &claim.node,
-                    &(lease.as_millis() as i64),
-                    &progress,
-                ],
-            )
-            .await?;
-        Ok(match row {
-            None => Renewal::Lost,
-            Some(r) => Renewal::Held {
-                cancel: r.get::<_, i64>(0) != 0,
-            },
-        })
+        let cancel = one(
+            &self.client().await?,
+            sql::RENEW,
+            &[
+                &claim.job,
+                &(claim.item as i64),
+                &i64::from(claim.attempt),
+                &claim.node,
+                &(lease.as_millis() as i64),
+                &progress,
+            ],
+            |r| r.col::<i64>(0),
+        )
+        .await?;
+        Ok(cancel.map_or(Renewal::Lost, |c| Renewal::Held { cancel: c != 0 }))
     }
 
     async fn finish_trial(&self, claim: &Claim, result: &str) -> Result<bool> {
+        let (write, then) = rules::finish_trial(claim, result);
         let mut c = self.client().await?;
-        let tx = c.transaction().await?;
-        let ok = Self::fenced(&tx, claim, Transition::Finish, Some(result)).await?;
-        if ok {
-            // Finishers of one job take its row lock in turn, so the last of them sees every
-            // other's commit and makes the assembly claimable.
-            tx.execute("SELECT 1 FROM jobs WHERE id = $1 FOR UPDATE", &[&claim.job])
-                .await?;
-            tx.execute(sql::READY_ASSEMBLY, &[&claim.job]).await?;
-            // A job asked to stop meanwhile (its assembly cancelled) ends here.
-            let now = Self::now(&tx).await?;
-            Self::settle_job(&tx, &claim.job, now).await?;
-        }
-        tx.commit().await?;
-        Ok(ok)
+        let t = c.transaction().await?;
+        let tx = &t;
+        let out: Result<_> = { fenced(tx, &write, &then).await };
+        let out = out?;
+        t.commit().await?;
+        Ok(out)
     }
 
     async fn end_trial(&self, claim: &Claim, end: &TrialEnd) -> Result<bool> {
+        let write = rules::end_trial(claim, end);
         let mut c = self.client().await?;
-        let tx = c.transaction().await?;
-        let reason = match end {
-            TrialEnd::Failed(reason) => Some(reason.as_str()),
-            TrialEnd::Cancelled | TrialEnd::Released => None,
-        };
-        let ok = Self::fenced(&tx, claim, Transition::of(end), reason).await?;
-        if ok {
-            let now = Self::now(&tx).await?;
-            Self::settle_job(&tx, &claim.job, now).await?;
-        }
-        tx.commit().await?;
-        Ok(ok)
+        let t = c.transaction().await?;
+        let tx = &t;
+        let out: Result<_> = { fenced(tx, &write, &[]).await };
+        let out = out?;
+        t.commit().await?;
+        Ok(out)
     }
 
     async fn trial_results(&self, job: &str) -> Result<Vec<String>> {
-        Ok(self
-            .client()
-            .await?
-            .query(sql::TRIAL_RESULTS, &[&job])
-            .await?
-            .iter()
-            .map(|r| r.get(0))
-            .collect())
+        all(&self.client().await?, sql::TRIAL_RESULTS, &[&job], |r| {
+            r.col(0)
+        })
+        .await
     }
 
     async fn finish_job(
@@ -922,110 +705,54 @@ impl Work for PgStore {
         plots: &[(&str, Vec<u8>)],
         policies: &[(PolicyInfo, PlayerPolicy)],
     ) -> Result<bool> {
+        let (write, then) = rules::finish_job(claim, info, curve, plots, policies)?;
         let mut c = self.client().await?;
-        let tx = c.transaction().await?;
-        if !Self::fenced(&tx, claim, Transition::Finish, None).await? {
-            return Ok(false);
-        }
-        insert_policies(&tx, policies).await?;
-        for (name, png) in plots {
-            tx.execute(
-                "INSERT INTO job_plots (job, name, png) VALUES ($1, $2, $3)
-                 ON CONFLICT (job, name) DO UPDATE SET png = excluded.png",
-                &[&info.id, name, png],
-            )
-            .await?;
-        }
-        tx.execute(
-            sql::FINISH_JOB,
-            &[
-                &info.id,
-                &info.status.as_str(),
-                &serde_json::to_string(info)?,
-                &serde_json::to_string(curve)?,
-                &info.error,
-                &info.finished_ms,
-            ],
-        )
-        .await?;
-        tx.commit().await?;
-        Ok(true)
+        let t = c.transaction().await?;
+        let tx = &t;
+        let out: Result<_> = {
+            if apply(tx, &write).await? != 1 {
+                return Ok(false);
+            }
+            apply_all(tx, &then).await?;
+            Ok(true)
+        };
+        let out = out?;
+        t.commit().await?;
+        Ok(out)
     }
 
     async fn expire_node(&self, node: &str) -> Result<usize> {
         let mut c = self.client().await?;
-        let tx = c.transaction().await?;
-        let n = tx
-            .execute(
-                "UPDATE work SET lease_until_ms = 0 WHERE owner = $1 AND status = 'running'",
-                &[&node],
-            )
-            .await?;
-        tx.execute(
-            "UPDATE live_sessions SET lease_until_ms = 0 WHERE node = $1",
-            &[&node],
-        )
-        .await?;
-        tx.commit().await?;
-        Ok(n as usize)
+        let t = c.transaction().await?;
+        let tx = &t;
+        let out: Result<_> = {
+            let n = exec(tx, sql::EXPIRE_NODE_WORK, &[&node]).await?;
+            exec(tx, sql::EXPIRE_NODE_SESSIONS, &[&node]).await?;
+            Ok(n as usize)
+        };
+        let out = out?;
+        t.commit().await?;
+        Ok(out)
     }
 }
 
 #[async_trait]
 impl Cluster for PgStore {
     async fn heartbeat(&self, b: &NodeBeat) -> Result<()> {
-        self.client()
-            .await?
-            .execute(
-                &format!(
-                    "INSERT INTO nodes (name, kind, url, incarnation, started_ms, heartbeat_ms, sessions, trials)
-                     VALUES ($1, $2, $3, $4, ({NOW}), ({NOW}), $5, $6)
-                     ON CONFLICT (name) DO UPDATE SET kind = excluded.kind, url = excluded.url,
-                         started_ms = CASE WHEN nodes.incarnation = excluded.incarnation THEN nodes.started_ms ELSE excluded.started_ms END,
-                         incarnation = excluded.incarnation, heartbeat_ms = excluded.heartbeat_ms,
-                         sessions = excluded.sessions, trials = excluded.trials"
-                ),
-                &[
-                    &b.name,
-                    &b.kind,
-                    &b.url,
-                    &b.incarnation,
-                    &(b.sessions as i64),
-                    &(b.running_trials as i64),
-                ],
-            )
-            .await?;
+        let p: [&(dyn ToSql + Sync); 6] = [
+            &b.name,
+            &b.kind,
+            &b.url,
+            &b.incarnation,
+            &(b.sessions as i64),
+            &(b.running_trials as i64),
+        ];
+        exec(&self.client().await?, sql::HEARTBEAT, &p).await?;
         Ok(())
     }
 
     async fn nodes(&self) -> Result<Vec<NodeRow>> {
-        let rows = self
-            .client()
-            .await?
-            .query(
-                &format!(
-                    "SELECT name, kind, url, incarnation, started_ms, heartbeat_ms, sessions, trials,
-                            ({NOW}) - heartbeat_ms FROM nodes ORDER BY name"
-                ),
-                &[],
-            )
-            .await?;
-        Ok(rows
-            .iter()
-            .map(|r| NodeRow {
-                beat: NodeBeat {
-                    name: r.get(0),
-                    kind: r.get(1),
-                    url: r.get(2),
-                    incarnation: r.get(3),
-                    sessions: r.get::<_, i64>(6) as u64,
-                    running_trials: r.get::<_, i64>(7) as u64,
-                },
-                started_ms: r.get(4),
-                heartbeat_ms: r.get(5),
-                age_ms: r.get(8),
-            })
-            .collect())
+        all(&self.client().await?, sql::NODES, &[], sql::node).await
     }
 
     async fn publish_sessions(
@@ -1040,58 +767,55 @@ impl Cluster for PgStore {
             .map(|r| serde_json::to_string(&r.info))
             .collect::<std::result::Result<_, _>>()?;
         let mut c = self.client().await?;
-        let tx = c.transaction().await?;
-        let until = Self::now(&tx).await? + lease.as_millis() as i64;
-        for (r, info) in changed.iter().zip(&rows) {
-            tx.execute(
-                "INSERT INTO live_sessions (id, node, url, info, lease_until_ms) VALUES ($1, $2, $3, $4, $5)
-                 ON CONFLICT (id) DO UPDATE SET info = excluded.info, url = excluded.url, lease_until_ms = excluded.lease_until_ms",
-                &[&r.info.id, &node, &r.url, info, &until],
+        let t = c.transaction().await?;
+        let tx = &t;
+        let out: Result<_> = {
+            let until = Self::now(tx).await? + lease.as_millis() as i64;
+            for (r, info) in changed.iter().zip(&rows) {
+                let p: [&(dyn ToSql + Sync); 5] = [&r.info.id, &node, &r.url, info, &until];
+                exec(tx, sql::UPSERT_SESSION, &p).await?;
+            }
+            exec(
+                tx,
+                "DELETE FROM live_sessions WHERE node = $1 AND NOT (id = ANY($2))",
+                &[&node, &live],
             )
             .await?;
-        }
-        tx.execute(
-            "DELETE FROM live_sessions WHERE node = $1 AND NOT (id = ANY($2))",
-            &[&node, &live],
-        )
-        .await?;
-        tx.execute(
-            "UPDATE live_sessions SET lease_until_ms = $2 WHERE node = $1",
-            &[&node, &until],
-        )
-        .await?;
-        tx.commit().await?;
-        Ok(())
+            exec(tx, sql::RENEW_SESSIONS, &[&node, &until]).await?;
+            Ok(())
+        };
+        let out = out?;
+        t.commit().await?;
+        Ok(out)
     }
 
     async fn sessions(&self) -> Result<Vec<(SessionRow, bool)>> {
-        self.session_rows(None).await
+        all(
+            &self.client().await?,
+            sql::SESSIONS,
+            &[&None::<&str>],
+            sql::session,
+        )
+        .await
     }
 
     async fn session(&self, id: &str) -> Result<Option<(SessionRow, bool)>> {
-        Ok(self.session_rows(Some(id)).await?.pop())
+        one(
+            &self.client().await?,
+            sql::SESSIONS,
+            &[&Some(id)],
+            sql::session,
+        )
+        .await
     }
 
     async fn prune_sessions(&self, age: Duration) -> Result<usize> {
-        Ok(self
-            .client()
-            .await?
-            .execute(
-                &format!("DELETE FROM live_sessions WHERE lease_until_ms < ({NOW}) - $1"),
-                &[&(age.as_millis() as i64)],
-            )
-            .await? as usize)
+        let age = age.as_millis() as i64;
+        Ok(exec(&self.client().await?, sql::PRUNE_SESSIONS, &[&age]).await? as usize)
     }
 
     async fn once(&self, what: &str, node: &str) -> Result<bool> {
-        let n = self
-            .client()
-            .await?
-            .execute(
-                "INSERT INTO meta (key, value) VALUES ($1, $2) ON CONFLICT (key) DO NOTHING",
-                &[&format!("once:{what}"), &node],
-            )
-            .await?;
-        Ok(n == 1)
+        let key = format!("once:{what}");
+        Ok(exec(&self.client().await?, sql::ONCE, &[&key, &node]).await? == 1)
     }
 }

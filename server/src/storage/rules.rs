@@ -4,9 +4,10 @@
 //! job from its items. Engine-free: nothing here runs SQL or knows a driver; the engines read
 //! the columns, ask these functions what follows, and write it.
 
-use proto::api::{JobCurve, JobInfo, JobStatus, TrialState, TrialStatus};
+use proto::PlayerPolicy;
+use proto::api::{JobCurve, JobInfo, JobStatus, PolicyInfo, TrialState, TrialStatus};
 
-use super::{Claim, MAX_ATTEMPTS, Result, StorageError, TrialEnd};
+use super::{Claim, JobRow, MAX_ATTEMPTS, Result, StorageError, TrialEnd};
 
 /// How many jobs may wait for their first claim: in all, and queued by one address.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -271,6 +272,345 @@ fn expired_reason(item: usize, trials: usize, owner: Option<&str>) -> String {
     )
 }
 
+/// A change to a row, as a plan of [`rules`](self) names it. The engines carry each out in their
+/// own transaction, through the one statement `sql::write` gives it; the plans decide which
+/// rows change and how, the engines only read the rows the plans are given and add their locks.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Write {
+    /// A new job's row, queued (`info`, `request` and `scenario` as JSON).
+    InsertJob {
+        job: String,
+        status: JobStatus,
+        created_ms: i64,
+        info: String,
+        request: String,
+        scenario: String,
+        trials: i64,
+        address: Option<String>,
+    },
+    /// A new job's items: one per trial, ready at once, and the assembly (item = trials),
+    /// ready once every trial is done; all queued.
+    InsertItems {
+        job: String,
+        trials: i64,
+        created_ms: i64,
+    },
+    /// A policy's row: its view and its body, as JSON.
+    InsertPolicy {
+        id: String,
+        created_ms: i64,
+        info: String,
+        body: String,
+    },
+    /// One of a finished job's plots, replacing one of the same name.
+    InsertPlot {
+        job: String,
+        name: String,
+        png: Vec<u8>,
+    },
+    /// The assembly's write of the job's final view and curve (as JSON).
+    FinishJob {
+        job: String,
+        status: JobStatus,
+        info: String,
+        curve: String,
+        error: Option<String>,
+        finished_ms: Option<i64>,
+    },
+    /// `job` is asked to stop.
+    RequestCancel { job: String },
+    /// The queued items of `job` are cancelled.
+    CancelQueued { job: String },
+    /// `job` ends (a failed item, or a stop request with nothing running): its status, why,
+    /// and when; it is asked to stop from then on.
+    EndJob {
+        job: String,
+        status: JobStatus,
+        error: String,
+        at: i64,
+    },
+    /// An expired item moves to `to`: cancelled, or failed with the reason `error`.
+    Expire {
+        job: String,
+        item: i64,
+        to: WorkStatus,
+        error: Option<String>,
+    },
+    /// A claim takes its item, under a lease until `until`.
+    Take { claim: Claim, until: i64 },
+    /// The job of a claimed item starts at `at`, unless it had.
+    StartJob { job: String, at: i64 },
+    /// A holder's write, fenced by its claim: its item moves by `transition`, with `arg` (a
+    /// trial's result, or the reason it failed).
+    Fenced {
+        claim: Claim,
+        transition: Transition,
+        arg: Option<String>,
+    },
+    /// The last trial of `job` done makes its assembly claimable.
+    ReadyAssembly { job: String },
+}
+
+impl Write {
+    /// The job whose rows the write changes (a policy belongs to none).
+    pub fn job(&self) -> Option<&str> {
+        match self {
+            Write::InsertPolicy { .. } => None,
+            Write::Take { claim, .. } | Write::Fenced { claim, .. } => Some(&claim.job),
+            Write::InsertJob { job, .. }
+            | Write::InsertItems { job, .. }
+            | Write::InsertPlot { job, .. }
+            | Write::FinishJob { job, .. }
+            | Write::RequestCancel { job }
+            | Write::CancelQueued { job }
+            | Write::EndJob { job, .. }
+            | Write::Expire { job, .. }
+            | Write::StartJob { job, .. }
+            | Write::ReadyAssembly { job } => Some(job),
+        }
+    }
+}
+
+/// A job's state as [`settle_job`] reads it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct JobState {
+    pub status: JobStatus,
+    pub cancel_requested: bool,
+}
+
+/// An item that may be claimed, as the engines find it: queued and ready, or running under a
+/// lease that ran out; `attempt` its claims so far.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Claimable {
+    pub job: String,
+    pub item: i64,
+    pub trials: i64,
+    pub attempt: i64,
+}
+
+/// A running item whose lease ran out, with its last holder and its job's stop request.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Expired {
+    pub item: Claimable,
+    pub owner: Option<String>,
+    pub cancel_requested: bool,
+}
+
+/// The writes of a new job: its row and its items.
+pub fn new_job(row: &JobRow) -> Result<Vec<Write>> {
+    let (job, trials) = (row.info.id.clone(), row.info.trials as i64);
+    Ok(vec![
+        Write::InsertJob {
+            job: job.clone(),
+            status: row.info.status,
+            created_ms: row.info.created_ms,
+            info: serde_json::to_string(&row.info)?,
+            request: serde_json::to_string(&row.request)?,
+            scenario: serde_json::to_string(&row.scenario)?,
+            trials,
+            address: row.address.clone(),
+        },
+        Write::InsertItems {
+            job,
+            trials,
+            created_ms: row.info.created_ms,
+        },
+    ])
+}
+
+/// The writes of new policies, one row each.
+pub fn new_policies(items: &[(PolicyInfo, PlayerPolicy)]) -> Result<Vec<Write>> {
+    items
+        .iter()
+        .map(|(info, body)| {
+            Ok(Write::InsertPolicy {
+                id: info.id.clone(),
+                created_ms: info.created_ms,
+                info: serde_json::to_string(info)?,
+                body: serde_json::to_string(body)?,
+            })
+        })
+        .collect()
+}
+
+/// What [`settle`] writes for `job`, in `state`, with its items' states (status and error
+/// each), at `now`: nothing for a job already final or one that goes on; else its end, and its
+/// queued items cancelled with it.
+pub fn settle_job(
+    job: &str,
+    state: JobState,
+    items: &[(WorkStatus, Option<String>)],
+    now: i64,
+) -> Vec<Write> {
+    if state.status.is_final() {
+        return Vec::new();
+    }
+    match settle(items, state.cancel_requested) {
+        None => Vec::new(),
+        Some((status, error)) => vec![
+            Write::EndJob {
+                job: job.to_owned(),
+                status,
+                error,
+                at: now,
+            },
+            Write::CancelQueued {
+                job: job.to_owned(),
+            },
+        ],
+    }
+}
+
+/// A stop request for a job in `status` (`Final` if it had ended): its queued items are
+/// cancelled at once, and it is asked to stop (work rows first, then the job's: the order in
+/// which every transaction takes them). [`settle_job`] follows.
+pub fn cancel_job(job: &str, status: JobStatus) -> Result<Vec<Write>> {
+    if status.is_final() {
+        return Err(StorageError::Final(
+            job.to_owned(),
+            status.as_str().to_owned(),
+        ));
+    }
+    Ok(vec![
+        Write::CancelQueued {
+            job: job.to_owned(),
+        },
+        Write::RequestCancel {
+            job: job.to_owned(),
+        },
+    ])
+}
+
+/// What a claimer does with the expired items it found, oldest lease first: each before the
+/// first that may be claimed again is cancelled or failed ([`on_expiry`]), and its job is then
+/// settled by the engine, one write at a time; that first one (if any) is the one to claim.
+/// The items after it stay as they are, for a later claim.
+pub fn expiry_plan(rows: Vec<Expired>) -> (Option<Claimable>, Vec<Write>) {
+    let mut writes = Vec::new();
+    for row in rows {
+        let Claimable {
+            job,
+            item,
+            trials,
+            attempt,
+        } = row.item;
+        let (to, error) = match on_expiry(
+            item as usize,
+            trials as usize,
+            attempt,
+            row.owner.as_deref(),
+            row.cancel_requested,
+        ) {
+            Expiry::Reclaim => {
+                let item = Claimable {
+                    job,
+                    item,
+                    trials,
+                    attempt,
+                };
+                return (Some(item), writes);
+            }
+            Expiry::Cancel => (WorkStatus::Cancelled, None),
+            Expiry::Fail(reason) => (WorkStatus::Failed, Some(reason)),
+        };
+        writes.push(Write::Expire {
+            job,
+            item,
+            to,
+            error,
+        });
+    }
+    (None, writes)
+}
+
+/// The claim of `found` (if anything was) for `node` at `now`, under a lease of `lease_ms`: the
+/// next attempt ([`claim_of`]); its item is taken and its job starts.
+pub fn claim_step(
+    found: Option<Claimable>,
+    node: &str,
+    now: i64,
+    lease_ms: i64,
+) -> (Option<Claim>, Vec<Write>) {
+    let Some(Claimable {
+        job,
+        item,
+        trials,
+        attempt,
+    }) = found
+    else {
+        return (None, Vec::new());
+    };
+    let claim = claim_of(job, item, trials, attempt, node);
+    let writes = vec![
+        Write::Take {
+            claim: claim.clone(),
+            until: now + lease_ms,
+        },
+        Write::StartJob {
+            job: claim.job.clone(),
+            at: now,
+        },
+    ];
+    (Some(claim), writes)
+}
+
+/// A trial's result: the fenced write, and what follows when it held (the last trial done
+/// makes the assembly claimable; then [`settle_job`], for a job asked to stop meanwhile).
+pub fn finish_trial(claim: &Claim, result: &str) -> (Write, Vec<Write>) {
+    let fenced = Write::Fenced {
+        claim: claim.clone(),
+        transition: Transition::Finish,
+        arg: Some(result.to_owned()),
+    };
+    let job = claim.job.clone();
+    (fenced, vec![Write::ReadyAssembly { job }])
+}
+
+/// A trial (or assembly) ended short of a result: the fenced write, with the reason of a
+/// failure; [`settle_job`] follows when it held.
+pub fn end_trial(claim: &Claim, end: &TrialEnd) -> Write {
+    let arg = match end {
+        TrialEnd::Failed(reason) => Some(reason.clone()),
+        TrialEnd::Cancelled | TrialEnd::Released => None,
+    };
+    Write::Fenced {
+        claim: claim.clone(),
+        transition: Transition::of(end),
+        arg,
+    }
+}
+
+/// The assembly's write: the fenced write, and when it held the policies the trials learned,
+/// the plots and the job's final view.
+pub fn finish_job(
+    claim: &Claim,
+    info: &JobInfo,
+    curve: &JobCurve,
+    plots: &[(&str, Vec<u8>)],
+    policies: &[(PolicyInfo, PlayerPolicy)],
+) -> Result<(Write, Vec<Write>)> {
+    let fenced = Write::Fenced {
+        claim: claim.clone(),
+        transition: Transition::Finish,
+        arg: None,
+    };
+    let mut writes = new_policies(policies)?;
+    writes.extend(plots.iter().map(|(name, png)| Write::InsertPlot {
+        job: info.id.clone(),
+        name: (*name).to_owned(),
+        png: png.clone(),
+    }));
+    writes.push(Write::FinishJob {
+        job: info.id.clone(),
+        status: info.status,
+        info: serde_json::to_string(info)?,
+        curve: serde_json::to_string(curve)?,
+        error: info.error.clone(),
+        finished_ms: info.finished_ms,
+    });
+    Ok((fenced, writes))
+}
+
 /// Fills a job's live fields from its work items: the trials' states, and while it runs its
 /// progress (epochs done, the latest payoffs' mean).
 pub fn live_view(info: &mut JobInfo, items: Vec<(TrialState, Vec<f64>)>) {
@@ -480,6 +820,218 @@ mod tests {
         let c = curve_of(&[vec![1.0, 3.0], vec![3.0], vec![]], None);
         assert_eq!(c.mean, vec![2.0, 3.0]);
         assert_eq!(curve_of(&[], None).mean, Vec::<f64>::new());
+    }
+
+    fn claim(item: usize, attempt: u32) -> Claim {
+        Claim {
+            job: "j".into(),
+            item,
+            trials: 2,
+            attempt,
+            node: "n1".into(),
+        }
+    }
+
+    fn running(cancel_requested: bool) -> JobState {
+        JobState {
+            status: JobStatus::Running,
+            cancel_requested,
+        }
+    }
+
+    #[test]
+    fn settling_a_job_writes_its_end_and_cancels_its_queued_items_or_nothing() {
+        use WorkStatus::*;
+        let mut failed = items(&[Done, Failed, Queued]);
+        failed[1].1 = Some("boom".into());
+        assert_eq!(
+            settle_job("j", running(false), &failed, 7),
+            vec![
+                Write::EndJob {
+                    job: "j".into(),
+                    status: JobStatus::Failed,
+                    error: "boom".into(),
+                    at: 7
+                },
+                Write::CancelQueued { job: "j".into() },
+            ]
+        );
+        assert_eq!(
+            settle_job("j", running(true), &items(&[Done, Cancelled]), 8)[0],
+            Write::EndJob {
+                job: "j".into(),
+                status: JobStatus::Cancelled,
+                error: "cancelled".into(),
+                at: 8
+            }
+        );
+        // A job that goes on, or one already final, is left as it is.
+        assert_eq!(
+            settle_job("j", running(true), &items(&[Running]), 8),
+            vec![]
+        );
+        let done = JobState {
+            status: JobStatus::Succeeded,
+            cancel_requested: false,
+        };
+        assert_eq!(settle_job("j", done, &failed, 8), vec![]);
+    }
+
+    #[test]
+    fn a_cancel_writes_the_queued_items_first_then_the_job_and_refuses_a_final_one() {
+        assert_eq!(
+            cancel_job("j", JobStatus::Running).unwrap(),
+            vec![
+                Write::CancelQueued { job: "j".into() },
+                Write::RequestCancel { job: "j".into() }
+            ]
+        );
+        let e = cancel_job("j", JobStatus::Succeeded).unwrap_err();
+        assert!(matches!(e, StorageError::Final(j, s) if j == "j" && s == "succeeded"));
+    }
+
+    fn expired(item: i64, attempt: i64, cancel_requested: bool) -> Expired {
+        Expired {
+            item: Claimable {
+                job: format!("j{item}"),
+                item,
+                trials: 2,
+                attempt,
+            },
+            owner: Some("n0".into()),
+            cancel_requested,
+        }
+    }
+
+    #[test]
+    fn the_expiry_plan_ends_what_comes_before_the_first_item_to_claim_again() {
+        let last = i64::from(MAX_ATTEMPTS);
+        let rows = vec![
+            expired(0, 1, true),
+            expired(1, last, false),
+            expired(2, 1, false),
+            expired(3, 1, true),
+        ];
+        let (found, writes) = expiry_plan(rows);
+        assert_eq!(found, Some(expired(2, 1, false).item));
+        assert_eq!(
+            writes,
+            vec![
+                Write::Expire {
+                    job: "j0".into(),
+                    item: 0,
+                    to: WorkStatus::Cancelled,
+                    error: None
+                },
+                Write::Expire {
+                    job: "j1".into(),
+                    item: 1,
+                    to: WorkStatus::Failed,
+                    error: Some(expired_reason(1, 2, Some("n0")))
+                },
+            ]
+        );
+        assert_eq!(expiry_plan(vec![expired(0, 1, true)]).0, None);
+        assert_eq!(expiry_plan(vec![]), (None, vec![]));
+    }
+
+    #[test]
+    fn a_claim_step_takes_the_item_as_the_next_attempt_and_starts_its_job() {
+        assert_eq!(claim_step(None, "n1", 5, 30), (None, vec![]));
+        let found = Claimable {
+            job: "j".into(),
+            item: 1,
+            trials: 2,
+            attempt: 1,
+        };
+        let (c, writes) = claim_step(Some(found), "n1", 5, 30);
+        assert_eq!(c, Some(claim(1, 2)));
+        assert_eq!(
+            writes,
+            vec![
+                Write::Take {
+                    claim: claim(1, 2),
+                    until: 35
+                },
+                Write::StartJob {
+                    job: "j".into(),
+                    at: 5
+                },
+            ]
+        );
+    }
+
+    #[test]
+    fn a_holder_s_writes_are_fenced_by_its_claim() {
+        let c = claim(0, 1);
+        let (fenced, then) = finish_trial(&c, "{}");
+        assert_eq!(
+            fenced,
+            Write::Fenced {
+                claim: c.clone(),
+                transition: Transition::Finish,
+                arg: Some("{}".into())
+            }
+        );
+        assert_eq!(then, vec![Write::ReadyAssembly { job: "j".into() }]);
+        for (end, transition, arg) in [
+            (TrialEnd::Cancelled, Transition::Cancel, None),
+            (
+                TrialEnd::Failed("x".into()),
+                Transition::Fail,
+                Some("x".into()),
+            ),
+            (TrialEnd::Released, Transition::Release, None),
+        ] {
+            let w = end_trial(&c, &end);
+            let want = Write::Fenced {
+                claim: c.clone(),
+                transition,
+                arg,
+            };
+            assert_eq!(w, want, "{end:?}");
+            assert_eq!(w.job(), Some("j"));
+        }
+    }
+
+    #[test]
+    fn a_new_job_is_its_row_and_its_items_and_the_assembly_writes_after_its_fence() {
+        let row = super::super::tests::job_row("j", 2, 3);
+        let writes = new_job(&row).unwrap();
+        assert!(
+            matches!(&writes[0], Write::InsertJob { job, trials: 2, status: JobStatus::Queued, .. } if job == "j")
+        );
+        assert_eq!(
+            writes[1],
+            Write::InsertItems {
+                job: "j".into(),
+                trials: 2,
+                created_ms: 1
+            }
+        );
+        let curve = curve_of(&[], None);
+        let plots = [("payoff.png", vec![1u8, 2])];
+        let (fenced, then) = finish_job(&claim(2, 1), &row.info, &curve, &plots, &[]).unwrap();
+        assert_eq!(
+            fenced,
+            Write::Fenced {
+                claim: claim(2, 1),
+                transition: Transition::Finish,
+                arg: None
+            }
+        );
+        assert_eq!(
+            then[0],
+            Write::InsertPlot {
+                job: "j".into(),
+                name: "payoff.png".into(),
+                png: vec![1, 2]
+            }
+        );
+        assert!(
+            matches!(&then[1], Write::FinishJob { job, status: JobStatus::Queued, .. } if job == "j")
+        );
+        assert_eq!(then.len(), 2);
     }
 
     /// Every status literal in the engines' SQL is a value of the one mapping (of a work item

@@ -16,16 +16,14 @@ use std::time::Duration;
 
 use async_trait::async_trait;
 use proto::PlayerPolicy;
-use proto::api::{
-    DefaultGuards, GameInfo, GameRecord, JobCurve, JobInfo, PolicyInfo, SessionInfo, TrialState,
-};
+use proto::api::{DefaultGuards, GameInfo, GameRecord, JobCurve, JobInfo, PolicyInfo, TrialState};
 use r2d2_sqlite::SqliteConnectionManager;
-use rusqlite::{Connection, OptionalExtension, Transaction, TransactionBehavior, params};
+use rusqlite::{Connection, Params, Transaction, TransactionBehavior, params, params_from_iter};
 
 use super::rules::{
-    self, Expiry, JobColumns, QueueLimits, Transition, WorkStatus, claim_of, curve_of, fail_all,
-    job_status, live_view, on_expiry, refuse_all, settle, trial_state,
+    self, QueueLimits, Write, curve_of, fail_all, job_status, live_view, refuse_all,
 };
+use super::sql::Columns;
 use super::{
     Claim, Cluster, JobRow, NodeBeat, NodeRow, Owned, Renewal, Result, Retention, Rows, SessionRow,
     StorageError, Totals, TrialEnd, Work, sql,
@@ -148,12 +146,6 @@ ALTER TABLE policies ADD COLUMN bytes INTEGER NOT NULL DEFAULT 0;
 UPDATE policies SET bytes = length(CAST(body AS BLOB));
 ",
 ];
-
-/// A statement of `sql` as SQLite reads it: numbered `?N` for PostgreSQL's `$N`, and without
-/// PostgreSQL's casts.
-fn q(statement: &str) -> String {
-    statement.replace("$1::text", "$1").replace('$', "?")
-}
 
 /// The embedded store: the writer, the readers, and the free-space rule of the data directory.
 #[derive(Clone)]
@@ -346,59 +338,80 @@ fn migrate(conn: &mut Connection) -> Result<()> {
 
 // ---- reading and writing rows, inside a transaction of either kind ----
 
-fn job_columns(r: &rusqlite::Row<'_>) -> rusqlite::Result<JobColumns> {
-    Ok(JobColumns {
-        info: r.get(0)?,
-        status: r.get(1)?,
-        error: r.get(2)?,
-        started_ms: r.get(3)?,
-        finished_ms: r.get(4)?,
-    })
+impl sql::Columns for rusqlite::Row<'_> {
+    fn col<T: sql::Decode>(&self, i: usize) -> Result<T> {
+        Ok(self.get(i)?)
+    }
 }
 
-/// A job's items as the live view reads them.
-fn items(c: &Connection, job: &str) -> Result<Vec<(TrialState, Vec<f64>)>> {
-    let mut st = c.prepare_cached(&q(sql::ITEMS))?;
-    let rows = st.query_map([job], |r| {
-        Ok((
-            r.get::<_, i64>(0)?,
-            r.get::<_, String>(1)?,
-            r.get::<_, Option<String>>(2)?,
-            r.get::<_, i64>(3)?,
-            r.get::<_, Option<String>>(4)?,
-        ))
-    })?;
+impl rusqlite::ToSql for sql::Value {
+    fn to_sql(&self) -> rusqlite::Result<rusqlite::types::ToSqlOutput<'_>> {
+        match self {
+            sql::Value::Text(s) => s.to_sql(),
+            sql::Value::Int(i) => i.to_sql(),
+            sql::Value::Bytes(b) => b.to_sql(),
+        }
+    }
+}
+
+/// Every row `statement` (of `sql`) reads, each decoded by `f`.
+fn all<T>(
+    c: &Connection,
+    statement: &str,
+    p: impl Params,
+    f: impl Fn(&rusqlite::Row<'_>) -> Result<T>,
+) -> Result<Vec<T>> {
+    let mut st = c.prepare_cached(&sql::sqlite(statement))?;
+    let mut rows = st.query(p)?;
     let mut out = Vec::new();
-    for row in rows {
-        let (item, status, owner, attempt, progress) = row?;
-        let payoffs = match progress {
-            Some(p) => serde_json::from_str(&p)?,
-            None => Vec::new(),
-        };
-        let status = WorkStatus::from_column(&status)?;
-        out.push((trial_state(item as usize, status, owner, attempt), payoffs));
+    while let Some(r) = rows.next()? {
+        out.push(f(r)?);
     }
     Ok(out)
 }
 
+/// The first row `statement` reads, if any, decoded by `f`.
+fn one<T>(
+    c: &Connection,
+    statement: &str,
+    p: impl Params,
+    f: impl FnOnce(&rusqlite::Row<'_>) -> Result<T>,
+) -> Result<Option<T>> {
+    let mut st = c.prepare_cached(&sql::sqlite(statement))?;
+    let mut rows = st.query(p)?;
+    rows.next()?.map(f).transpose()
+}
+
+/// Runs `statement`; the rows it changed.
+fn exec(c: &Connection, statement: &str, p: impl Params) -> Result<usize> {
+    Ok(c.prepare_cached(&sql::sqlite(statement))?.execute(p)?)
+}
+
+/// Carries out a write of the rules; the rows it changed.
+fn apply(c: &Connection, w: &Write) -> Result<usize> {
+    let (statement, values) = sql::write(w);
+    exec(c, &statement, params_from_iter(values.iter()))
+}
+
+/// Carries out each write of a plan, in order.
+fn apply_all(c: &Connection, writes: &[Write]) -> Result<()> {
+    writes.iter().try_for_each(|w| apply(c, w).map(drop))
+}
+
+/// A job's items as the live view reads them.
+fn items(c: &Connection, job: &str) -> Result<Vec<(TrialState, Vec<f64>)>> {
+    all(c, sql::ITEMS, [job], |r| sql::item(r, 0))
+}
+
 fn job_row(c: &Connection, id: &str) -> Result<Option<JobRow>> {
-    let row = c
-        .query_row(
-            &format!(
-                "SELECT {}, request, scenario, address FROM jobs WHERE id = ?1",
-                sql::JOB_COLUMNS
-            ),
-            [id],
-            |r| {
-                Ok((
-                    job_columns(r)?,
-                    r.get::<_, String>(5)?,
-                    r.get::<_, String>(6)?,
-                    r.get::<_, Option<String>>(7)?,
-                ))
-            },
-        )
-        .optional()?;
+    let row = one(c, sql::JOB_ROW, [id], |r| {
+        Ok((
+            sql::job_columns(r, 0)?,
+            sql::json(r, 5)?,
+            sql::json(r, 6)?,
+            r.col(7)?,
+        ))
+    })?;
     let Some((cols, request, scenario, address)) = row else {
         return Ok(None);
     };
@@ -406,123 +419,44 @@ fn job_row(c: &Connection, id: &str) -> Result<Option<JobRow>> {
     live_view(&mut info, items(c, id)?);
     Ok(Some(JobRow {
         info,
-        request: serde_json::from_str(&request)?,
-        scenario: serde_json::from_str(&scenario)?,
+        request,
+        scenario,
         address,
     }))
 }
 
-/// Applies [`settle`] to `job`.
+/// Carries out [`rules::settle_job`] for `job`.
 fn settle_job(tx: &Transaction<'_>, job: &str, now: i64) -> Result<()> {
-    let (status, cancel): (String, i64) = tx.query_row(
-        "SELECT status, cancel_requested FROM jobs WHERE id = ?1",
-        [job],
-        |r| Ok((r.get(0)?, r.get(1)?)),
-    )?;
-    if job_status(&status)?.is_final() {
+    let Some(state) = one(tx, sql::JOB_STATE, [job], |r| sql::job_state(r))? else {
         return Ok(());
-    }
-    let items: Vec<(WorkStatus, Option<String>)> = {
-        let mut st = tx.prepare_cached("SELECT status, error FROM work WHERE job = ?1")?;
-        let rows = st.query_map([job], |r| {
-            Ok((r.get::<_, String>(0)?, r.get::<_, Option<String>>(1)?))
-        })?;
-        let mut out = Vec::new();
-        for row in rows {
-            let (s, e) = row?;
-            out.push((WorkStatus::from_column(&s)?, e));
-        }
-        out
     };
-    if let Some((status, error)) = settle(&items, cancel != 0) {
-        tx.execute(&q(sql::END_JOB), params![job, status.as_str(), error, now])?;
-        tx.execute(&q(sql::CANCEL_QUEUED), [job])?;
-    }
-    Ok(())
+    let items = all(tx, sql::ITEM_STATES, [job], |r| sql::item_state(r))?;
+    apply_all(tx, &rules::settle_job(job, state, &items, now))
 }
 
-/// The first running item whose lease ran out and that may be claimed again; on the way,
-/// items of stopped jobs are cancelled and items that expired too often fail their job.
-fn expired(tx: &Transaction<'_>, now: i64) -> Result<Option<(String, i64, i64, i64)>> {
-    type Row = (String, i64, i64, i64, Option<String>, i64);
-    let rows: Vec<Row> = {
-        let mut st = tx.prepare_cached(&q(sql::EXPIRED))?;
-        st.query_map([now], |r| {
-            Ok((
-                r.get(0)?,
-                r.get(1)?,
-                r.get(2)?,
-                r.get(3)?,
-                r.get(4)?,
-                r.get(5)?,
-            ))
-        })?
-        .collect::<std::result::Result<_, _>>()?
-    };
-    for (job, item, trials, attempt, owner, cancel) in rows {
-        match on_expiry(
-            item as usize,
-            trials as usize,
-            attempt,
-            owner.as_deref(),
-            cancel != 0,
-        ) {
-            Expiry::Reclaim => return Ok(Some((job, item, trials, attempt))),
-            Expiry::Cancel => {
-                tx.execute(
-                    &q(&sql::expire(WorkStatus::Cancelled)),
-                    params![job, item, None::<String>],
-                )?;
-            }
-            Expiry::Fail(reason) => {
-                tx.execute(
-                    &q(&sql::expire(WorkStatus::Failed)),
-                    params![job, item, reason],
-                )?;
-            }
-        }
-        settle_job(tx, &job, now)?;
+/// Applies a holder's fenced write and, when it held, the writes that follow and the job's
+/// settling; whether it held.
+fn fenced(tx: &Transaction<'_>, fenced: &Write, then: &[Write], now: i64) -> Result<bool> {
+    if apply(tx, fenced)? != 1 {
+        return Ok(false);
     }
-    Ok(None)
-}
-
-/// Moves `claim`'s item by `t` if the claim still holds it; `a` is the result or the reason.
-fn fenced(tx: &Transaction<'_>, claim: &Claim, t: Transition, a: Option<&str>) -> Result<bool> {
-    let n = tx.execute(
-        &q(&sql::fenced(t)),
-        params![claim.job, claim.item as i64, claim.attempt, claim.node, a],
-    )?;
-    Ok(n == 1)
-}
-
-fn insert_policies(tx: &Transaction<'_>, items: &[(PolicyInfo, PlayerPolicy)]) -> Result<()> {
-    for (info, body) in items {
-        let body = serde_json::to_string(body)?;
-        tx.execute(
-            &q(sql::INSERT_POLICY),
-            params![
-                info.id,
-                info.created_ms,
-                serde_json::to_string(info)?,
-                body,
-                body.len() as i64
-            ],
-        )?;
+    apply_all(tx, then)?;
+    if let Some(job) = fenced.job() {
+        settle_job(tx, job, now)?;
     }
-    Ok(())
+    Ok(true)
 }
 
 fn prune_games(tx: &Transaction<'_>, rule: Retention, now_ms: i64) -> Result<usize> {
-    let old = tx.execute(
-        "DELETE FROM games WHERE finished_ms < ?1",
+    let old = exec(
+        tx,
+        sql::PRUNE_BY_AGE,
         [now_ms.saturating_sub(rule.max_age_ms)],
     )?;
-    let over = tx.execute(
-        "DELETE FROM games WHERE id NOT IN (SELECT id FROM games ORDER BY finished_ms DESC, id LIMIT ?1)",
-        [rule.keep as i64],
-    )?;
-    let heavy = tx.execute(
-        &q(sql::PRUNE_BY_BYTES),
+    let over = exec(tx, sql::PRUNE_BY_COUNT, [rule.keep as i64])?;
+    let heavy = exec(
+        tx,
+        sql::PRUNE_BY_BYTES,
         [i64::try_from(rule.max_bytes).unwrap_or(i64::MAX)],
     )?;
     Ok(old + over + heavy)
@@ -570,12 +504,10 @@ fn put_games(db: &Db, records: &[Arc<GameRecord>]) -> Vec<Result<()>> {
         Ok(batch
             .iter()
             .map(|(_, g)| {
-                tx.execute(
-                    "INSERT INTO games (id, finished_ms, info, record, bytes) VALUES (?1, ?2, ?3, ?4, ?5)",
-                    params![g.id, g.finished_ms, g.info, g.record, g.bytes()],
-                )
-                .map(|_| ())
-                .map_err(|e| StorageError::Grouped(e.to_string()))
+                let p = params![g.id, g.finished_ms, g.info, g.record, g.bytes()];
+                exec(tx, sql::INSERT_GAME, p)
+                    .map(drop)
+                    .map_err(|e| StorageError::Grouped(e.to_string()))
             })
             .collect::<Vec<_>>())
     });
@@ -584,27 +516,6 @@ fn put_games(db: &Db, records: &[Arc<GameRecord>]) -> Vec<Result<()>> {
         outcomes[*k] = Some(o);
     }
     outcomes.into_iter().map(|o| o.unwrap_or(Ok(()))).collect()
-}
-
-fn session_rows(c: &Connection, filter: Option<&str>) -> Result<Vec<(SessionRow, bool)>> {
-    let mut st = c.prepare_cached(
-        "SELECT info, url, lease_until_ms < ?1 FROM live_sessions
-         WHERE ?2 IS NULL OR id = ?2 ORDER BY id",
-    )?;
-    let rows = st.query_map(params![now_ms(), filter], |r| {
-        Ok((
-            r.get::<_, String>(0)?,
-            r.get::<_, String>(1)?,
-            r.get::<_, bool>(2)?,
-        ))
-    })?;
-    let mut out = Vec::new();
-    for row in rows {
-        let (info, url, lost) = row?;
-        let info: SessionInfo = serde_json::from_str(&info)?;
-        out.push((SessionRow { info, url }, lost));
-    }
-    Ok(out)
 }
 
 #[async_trait]
@@ -626,24 +537,12 @@ impl Rows for SqliteStore {
     }
 
     async fn totals(&self) -> Result<Totals> {
-        self.read(|c| {
-            c.query_row(&q(sql::TOTALS), [], |r| {
-                Ok(Totals {
-                    jobs: r.get::<_, i64>(0)? as u64,
-                    policies: r.get::<_, i64>(1)? as u64,
-                    games: r.get::<_, i64>(2)? as u64,
-                    queued_jobs: r.get::<_, i64>(3)? as u64,
-                    queued_trials: r.get::<_, i64>(4)? as u64,
-                    policy_bytes: r.get::<_, i64>(5)? as u64,
-                })
-            })
-            .map_err(Into::into)
-        })
-        .await
+        self.read(|c| one(c, sql::TOTALS, [], |r| sql::totals(r))?.ok_or(no_row()))
+            .await
     }
 
     async fn is_empty(&self) -> Result<bool> {
-        self.read(|c| Ok(c.query_row(sql::STORED, [], |r| r.get::<_, i64>(0))? == 0))
+        self.read(|c| Ok(one(c, sql::STORED, [], |r| r.col::<i64>(0))? == Some(0)))
             .await
     }
 
@@ -653,51 +552,24 @@ impl Rows for SqliteStore {
 
     async fn put_job(&self, row: &JobRow, queue: Option<QueueLimits>) -> Result<()> {
         self.check_space()?;
-        let row = row.clone();
+        let writes = rules::new_job(row)?;
+        let address = row.address.clone();
         self.write(move |tx| {
             // The one writer's transaction: no other job is queued between the count and the
             // insert.
             if let Some(limits) = queue {
-                let (waiting, of_address): (i64, i64) =
-                    tx.query_row(&q(sql::QUEUED_JOBS), [&row.address], |r| {
-                        Ok((r.get(0)?, r.get(1)?))
-                    })?;
+                let (waiting, of_address) = one(tx, sql::QUEUED_JOBS, [&address], |r| {
+                    Ok((r.col::<i64>(0)?, r.col::<i64>(1)?))
+                })?
+                .ok_or(no_row())?;
                 rules::admit_job(
                     waiting as u64,
                     of_address as u64,
-                    row.address.as_deref(),
+                    address.as_deref(),
                     limits,
                 )?;
             }
-            tx.execute(
-                &q(sql::INSERT_JOB),
-                params![
-                    row.info.id,
-                    row.info.status.as_str(),
-                    row.info.created_ms,
-                    serde_json::to_string(&row.info)?,
-                    serde_json::to_string(&row.request)?,
-                    serde_json::to_string(&row.scenario)?,
-                    row.info.trials as i64,
-                    row.address,
-                ],
-            )?;
-            // One item per trial, ready at once, and the assembly (item = trials), ready once
-            // every trial is done.
-            for item in 0..=row.info.trials {
-                tx.execute(
-                    "INSERT INTO work (job, item, trials, created_ms, ready, status) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
-                    params![
-                        row.info.id,
-                        item as i64,
-                        row.info.trials as i64,
-                        row.info.created_ms,
-                        i64::from(item < row.info.trials),
-                        WorkStatus::Queued.column(),
-                    ],
-                )?;
-            }
-            Ok(())
+            apply_all(tx, &writes)
         })
         .await
     }
@@ -711,10 +583,9 @@ impl Rows for SqliteStore {
         let before = before.map(str::to_owned);
         let limit = i64::try_from(limit).unwrap_or(i64::MAX);
         self.read(move |c| {
-            let mut st = c.prepare_cached(&q(sql::JOBS_PAGE))?;
-            let rows: Vec<JobColumns> = st
-                .query_map(params![before, limit], job_columns)?
-                .collect::<std::result::Result<_, _>>()?;
+            let rows = all(c, sql::JOBS_PAGE, params![before, limit], |r| {
+                sql::job_columns(r, 0)
+            })?;
             rows.into_iter()
                 .map(|cols| {
                     let mut info = cols.view()?;
@@ -729,11 +600,8 @@ impl Rows for SqliteStore {
 
     async fn job_curve(&self, id: &str) -> Result<Option<JobCurve>> {
         let id = id.to_owned();
-        self.read(move |c| {
-            let s: Option<Option<String>> = c
-                .query_row("SELECT curve FROM jobs WHERE id = ?1", [&id], |r| r.get(0))
-                .optional()?;
-            match s {
+        self.read(
+            move |c| match one(c, sql::JOB_CURVE, [&id], |r| r.col::<Option<String>>(0))? {
                 None => Ok(None),
                 Some(Some(s)) => Ok(Some(serde_json::from_str(&s)?)),
                 Some(None) => {
@@ -741,39 +609,24 @@ impl Rows for SqliteStore {
                         items(c, &id)?.into_iter().map(|(_, p)| p).collect();
                     Ok(Some(curve_of(&payoffs, None)))
                 }
-            }
-        })
+            },
+        )
         .await
     }
 
     async fn job_plot(&self, id: &str, name: &str) -> Result<Option<Vec<u8>>> {
         let (id, name) = (id.to_owned(), name.to_owned());
-        self.read(move |c| {
-            Ok(c.query_row(
-                "SELECT png FROM job_plots WHERE job = ?1 AND name = ?2",
-                [id, name],
-                |r| r.get(0),
-            )
-            .optional()?)
-        })
-        .await
+        self.read(move |c| one(c, sql::JOB_PLOT, [id, name], |r| r.col(0)))
+            .await
     }
 
     async fn cancel_job(&self, id: &str) -> Result<Option<JobInfo>> {
         let id = id.to_owned();
         self.write(move |tx| {
-            let status: Option<String> = tx
-                .query_row("SELECT status FROM jobs WHERE id = ?1", [&id], |r| r.get(0))
-                .optional()?;
-            let Some(status) = status else {
+            let Some(status) = one(tx, sql::JOB_STATUS, [&id], |r| r.col::<String>(0))? else {
                 return Ok(None);
             };
-            let status = job_status(&status)?;
-            if status.is_final() {
-                return Err(StorageError::Final(id, status.as_str().to_owned()));
-            }
-            tx.execute("UPDATE jobs SET cancel_requested = 1 WHERE id = ?1", [&id])?;
-            tx.execute(&q(sql::CANCEL_QUEUED), [&id])?;
+            apply_all(tx, &rules::cancel_job(&id, job_status(&status)?)?)?;
             settle_job(tx, &id, now_ms())?;
             Ok(job_row(tx, &id)?.map(|r| r.info))
         })
@@ -782,78 +635,50 @@ impl Rows for SqliteStore {
 
     async fn fail_job(&self, id: &str, reason: &str) -> Result<()> {
         let (id, reason) = (id.to_owned(), reason.to_owned());
-        self.write(move |tx| {
-            tx.execute(
-                "UPDATE jobs SET status = 'failed', error = ?2, finished_ms = ?3, cancel_requested = 1
-                 WHERE id = ?1 AND status IN ('queued', 'running')",
-                params![id, reason, now_ms()],
-            )?;
-            Ok(())
-        })
-        .await
+        self.write(move |tx| exec(tx, sql::FAIL_JOB, [id, reason]).map(drop))
+            .await
     }
 
     async fn put_policies(&self, items: &[(PolicyInfo, PlayerPolicy)]) -> Result<()> {
         self.check_space()?;
-        let items = items.to_vec();
-        self.write(move |tx| insert_policies(tx, &items)).await
+        let writes = rules::new_policies(items)?;
+        self.write(move |tx| apply_all(tx, &writes)).await
     }
 
     async fn policy(&self, id: &str) -> Result<Option<(PolicyInfo, PlayerPolicy)>> {
         let id = id.to_owned();
         self.read(move |c| {
-            let row = c
-                .query_row(
-                    "SELECT info, body FROM policies WHERE id = ?1",
-                    [&id],
-                    |r| Ok((r.get::<_, String>(0)?, r.get::<_, String>(1)?)),
-                )
-                .optional()?;
-            row.map(|(i, b)| Ok((serde_json::from_str(&i)?, serde_json::from_str(&b)?)))
-                .transpose()
+            one(c, sql::POLICY, [&id], |r| {
+                Ok((sql::json(r, 0)?, sql::json(r, 1)?))
+            })
         })
         .await
     }
 
     async fn policies(&self) -> Result<Vec<PolicyInfo>> {
-        self.read(|c| {
-            let mut st = c.prepare("SELECT info FROM policies ORDER BY created_ms DESC, id")?;
-            let rows = st.query_map([], |r| r.get::<_, String>(0))?;
-            rows.map(|r| Ok(serde_json::from_str(&r?)?)).collect()
-        })
-        .await
+        self.read(|c| all(c, sql::POLICIES, [], |r| sql::json(r, 0)))
+            .await
     }
 
     async fn policy_sizes(&self) -> Result<Vec<(PolicyInfo, u64)>> {
         self.read(|c| {
-            let mut st = c.prepare(&q(sql::POLICY_SIZES))?;
-            let rows = st.query_map([], |r| Ok((r.get::<_, String>(0)?, r.get::<_, i64>(1)?)))?;
-            rows.map(|r| {
-                let (info, bytes) = r?;
-                Ok((serde_json::from_str(&info)?, bytes as u64))
+            all(c, sql::POLICY_SIZES, [], |r| {
+                Ok((sql::json(r, 0)?, r.col::<i64>(1)? as u64))
             })
-            .collect()
         })
         .await
     }
 
     async fn job_requests(&self) -> Result<Vec<proto::api::CreateJob>> {
-        self.read(|c| {
-            let mut st = c.prepare(&q(sql::JOB_REQUESTS))?;
-            let rows = st.query_map([], |r| r.get::<_, String>(0))?;
-            rows.map(|r| Ok(serde_json::from_str(&r?)?)).collect()
-        })
-        .await
+        self.read(|c| all(c, sql::JOB_REQUESTS, [], |r| sql::json(r, 0)))
+            .await
     }
 
     async fn delete_policy(&self, id: &str) -> Result<bool> {
         let id = id.to_owned();
         self.write(move |tx| {
-            let n = tx.execute("DELETE FROM policies WHERE id = ?1", [&id])?;
-            tx.execute(
-                "DELETE FROM owners WHERE kind = ?1 AND id = ?2",
-                [Owned::Policy.as_str(), &id],
-            )?;
+            let n = exec(tx, sql::DELETE_POLICY, [&id])?;
+            exec(tx, sql::DELETE_OWNER, [Owned::Policy.as_str(), &id])?;
             Ok(n > 0)
         })
         .await
@@ -863,10 +688,7 @@ impl Rows for SqliteStore {
         let (ids, hash) = (ids.to_vec(), hash.to_owned());
         self.write(move |tx| {
             for id in &ids {
-                tx.execute(
-                    "INSERT INTO owners (kind, id, token_hash) VALUES (?1, ?2, ?3) ON CONFLICT (kind, id) DO UPDATE SET token_hash = excluded.token_hash",
-                    params![kind.as_str(), id, hash],
-                )?;
+                exec(tx, SET_OWNER, params![kind.as_str(), id, hash])?;
             }
             Ok(())
         })
@@ -875,15 +697,8 @@ impl Rows for SqliteStore {
 
     async fn owner(&self, kind: Owned, id: &str) -> Result<Option<String>> {
         let id = id.to_owned();
-        self.read(move |c| {
-            Ok(c.query_row(
-                "SELECT token_hash FROM owners WHERE kind = ?1 AND id = ?2",
-                params![kind.as_str(), id],
-                |r| r.get(0),
-            )
-            .optional()?)
-        })
-        .await
+        self.read(move |c| one(c, sql::OWNER, params![kind.as_str(), id], |r| r.col(0)))
+            .await
     }
 
     async fn put_games(&self, records: Vec<Arc<GameRecord>>) -> Vec<Result<()>> {
@@ -898,53 +713,35 @@ impl Rows for SqliteStore {
 
     async fn game(&self, id: &str) -> Result<Option<GameRecord>> {
         let id = id.to_owned();
-        self.read(move |c| {
-            let s: Option<String> = c
-                .query_row("SELECT record FROM games WHERE id = ?1", [&id], |r| {
-                    r.get(0)
-                })
-                .optional()?;
-            s.map(|s| Ok(serde_json::from_str(&s)?)).transpose()
-        })
-        .await
+        self.read(move |c| one(c, sql::GAME, [&id], |r| sql::json(r, 0)))
+            .await
     }
 
     async fn games(&self, limit: usize) -> Result<Vec<GameInfo>> {
         let limit = i64::try_from(limit).unwrap_or(i64::MAX);
-        self.read(move |c| {
-            let mut st =
-                c.prepare_cached("SELECT info FROM games ORDER BY finished_ms DESC, id LIMIT ?1")?;
-            let rows = st.query_map([limit], |r| r.get::<_, String>(0))?;
-            rows.map(|r| Ok(serde_json::from_str(&r?)?)).collect()
-        })
-        .await
+        self.read(move |c| all(c, sql::GAMES, [limit], |r| sql::json(r, 0)))
+            .await
     }
 
     async fn default_guards(&self) -> Result<Option<DefaultGuards>> {
-        self.read(|c| {
-            let s: Option<String> = c
-                .query_row(
-                    "SELECT value FROM meta WHERE key = 'default_guards'",
-                    [],
-                    |r| r.get(0),
-                )
-                .optional()?;
-            s.map(|s| Ok(serde_json::from_str(&s)?)).transpose()
-        })
-        .await
+        self.read(|c| one(c, sql::DEFAULT_GUARDS, [], |r| sql::json(r, 0)))
+            .await
     }
 
     async fn set_default_guards(&self, d: &DefaultGuards) -> Result<()> {
         let value = serde_json::to_string(d)?;
-        self.write(move |tx| {
-            tx.execute(
-                "INSERT INTO meta (key, value) VALUES ('default_guards', ?1) ON CONFLICT(key) DO UPDATE SET value = excluded.value",
-                [value],
-            )?;
-            Ok(())
-        })
-        .await
+        self.write(move |tx| exec(tx, sql::SET_DEFAULT_GUARDS, [value]).map(drop))
+            .await
     }
+}
+
+/// One owner row; PostgreSQL writes several in one statement, from an array.
+const SET_OWNER: &str = "INSERT INTO owners (kind, id, token_hash) VALUES ($1, $2, $3)
+     ON CONFLICT (kind, id) DO UPDATE SET token_hash = excluded.token_hash";
+
+/// A query of one row (a count) that read none.
+fn no_row() -> StorageError {
+    rusqlite::Error::QueryReturnedNoRows.into()
 }
 
 #[async_trait]
@@ -955,30 +752,21 @@ impl Work for SqliteStore {
             let now = now_ms();
             // First an item whose holder's lease ran out (rare: the index on running leases
             // finds them without a scan), else the oldest queued one that is ready.
-            let found = match expired(tx, now)? {
+            let expired = all(tx, sql::EXPIRED, [now], |r| sql::expired(r))?;
+            let (found, expiries) = rules::expiry_plan(expired);
+            for w in &expiries {
+                apply(tx, w)?;
+                settle_job(tx, w.job().unwrap_or_default(), now)?;
+            }
+            let found = match found {
                 Some(f) => Some(f),
-                None => tx
-                    .query_row(&format!("{} LIMIT 1", q(sql::NEXT_QUEUED)), [], |r| {
-                        Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?))
-                    })
-                    .optional()?,
+                None => one(tx, &format!("{} LIMIT 1", sql::NEXT_QUEUED), [], |r| {
+                    sql::claimable(r)
+                })?,
             };
-            let Some((job, item, trials, attempt)) = found else {
-                return Ok(None);
-            };
-            let claim = claim_of(job, item, trials, attempt, &node);
-            tx.execute(
-                &q(sql::TAKE),
-                params![
-                    claim.job,
-                    item,
-                    node,
-                    claim.attempt,
-                    now + lease.as_millis() as i64
-                ],
-            )?;
-            tx.execute(&q(sql::START_JOB), params![claim.job, now])?;
-            Ok(Some(claim))
+            let (claim, writes) = rules::claim_step(found, &node, now, lease.as_millis() as i64);
+            apply_all(tx, &writes)?;
+            Ok(claim)
         })
         .await
     }
@@ -992,75 +780,36 @@ impl Work for SqliteStore {
         let progress = progress.map(serde_json::to_string).transpose()?;
         let claim = claim.clone();
         self.write(move |tx| {
-            let until = now_ms() + lease.as_millis() as i64;
-            let n = tx.execute(
-                &q(&format!(
-                    "UPDATE work SET lease_until_ms = $5, progress = COALESCE($6, progress) WHERE {}",
-                    sql::FENCE
-                )),
-                params![
-                    claim.job,
-                    claim.item as i64,
-                    claim.attempt,
-                    claim.node,
-                    until,
-                    progress
-                ],
-            )?;
-            if n == 0 {
-                return Ok(Renewal::Lost);
-            }
-            let cancel: i64 = tx.query_row(
-                "SELECT cancel_requested FROM jobs WHERE id = ?1",
-                [&claim.job],
-                |r| r.get(0),
-            )?;
-            Ok(Renewal::Held {
-                cancel: cancel != 0,
-            })
+            let p = params![
+                claim.job,
+                claim.item as i64,
+                claim.attempt,
+                claim.node,
+                lease.as_millis() as i64,
+                progress
+            ];
+            let cancel = one(tx, sql::RENEW, p, |r| r.col::<i64>(0))?;
+            Ok(cancel.map_or(Renewal::Lost, |c| Renewal::Held { cancel: c != 0 }))
         })
         .await
     }
 
     async fn finish_trial(&self, claim: &Claim, result: &str) -> Result<bool> {
-        let (claim, result) = (claim.clone(), result.to_owned());
-        self.write(move |tx| {
-            let ok = fenced(tx, &claim, Transition::Finish, Some(&result))?;
-            if ok {
-                // The last trial done makes the assembly claimable; a job asked to stop
-                // meanwhile (its assembly cancelled) ends here, its last trial done.
-                tx.execute(&q(sql::READY_ASSEMBLY), [&claim.job])?;
-                settle_job(tx, &claim.job, now_ms())?;
-            }
-            Ok(ok)
-        })
-        .await
+        let (write, then) = rules::finish_trial(claim, result);
+        self.write(move |tx| fenced(tx, &write, &then, now_ms()))
+            .await
     }
 
     async fn end_trial(&self, claim: &Claim, end: &TrialEnd) -> Result<bool> {
-        let (claim, end) = (claim.clone(), end.clone());
-        self.write(move |tx| {
-            let reason = match &end {
-                TrialEnd::Failed(reason) => Some(reason.as_str()),
-                TrialEnd::Cancelled | TrialEnd::Released => None,
-            };
-            let ok = fenced(tx, &claim, Transition::of(&end), reason)?;
-            if ok {
-                settle_job(tx, &claim.job, now_ms())?;
-            }
-            Ok(ok)
-        })
-        .await
+        let write = rules::end_trial(claim, end);
+        self.write(move |tx| fenced(tx, &write, &[], now_ms()))
+            .await
     }
 
     async fn trial_results(&self, job: &str) -> Result<Vec<String>> {
         let job = job.to_owned();
-        self.read(move |c| {
-            let mut st = c.prepare_cached(&q(sql::TRIAL_RESULTS))?;
-            let rows = st.query_map([&job], |r| r.get::<_, String>(0))?;
-            Ok(rows.collect::<std::result::Result<_, _>>()?)
-        })
-        .await
+        self.read(move |c| all(c, sql::TRIAL_RESULTS, [&job], |r| r.col(0)))
+            .await
     }
 
     async fn finish_job(
@@ -1071,36 +820,12 @@ impl Work for SqliteStore {
         plots: &[(&str, Vec<u8>)],
         policies: &[(PolicyInfo, PlayerPolicy)],
     ) -> Result<bool> {
-        let claim = claim.clone();
-        let (view, curve) = (serde_json::to_string(info)?, serde_json::to_string(curve)?);
-        let info = info.clone();
-        let policies = policies.to_vec();
-        let plots: Vec<(String, Vec<u8>)> = plots
-            .iter()
-            .map(|(n, p)| ((*n).to_owned(), p.clone()))
-            .collect();
+        let (write, then) = rules::finish_job(claim, info, curve, plots, policies)?;
         self.write(move |tx| {
-            if !fenced(tx, &claim, Transition::Finish, None)? {
+            if apply(tx, &write)? != 1 {
                 return Ok(false);
             }
-            insert_policies(tx, &policies)?;
-            for (name, png) in &plots {
-                tx.execute(
-                    "INSERT OR REPLACE INTO job_plots (job, name, png) VALUES (?1, ?2, ?3)",
-                    params![info.id, name, png],
-                )?;
-            }
-            tx.execute(
-                &q(sql::FINISH_JOB),
-                params![
-                    info.id,
-                    info.status.as_str(),
-                    view,
-                    curve,
-                    info.error,
-                    info.finished_ms,
-                ],
-            )?;
+            apply_all(tx, &then)?;
             Ok(true)
         })
         .await
@@ -1109,14 +834,8 @@ impl Work for SqliteStore {
     async fn expire_node(&self, node: &str) -> Result<usize> {
         let node = node.to_owned();
         self.write(move |tx| {
-            let n = tx.execute(
-                "UPDATE work SET lease_until_ms = 0 WHERE owner = ?1 AND status = 'running'",
-                [&node],
-            )?;
-            tx.execute(
-                "UPDATE live_sessions SET lease_until_ms = 0 WHERE node = ?1",
-                [&node],
-            )?;
+            let n = exec(tx, sql::EXPIRE_NODE_WORK, [&node])?;
+            exec(tx, sql::EXPIRE_NODE_SESSIONS, [&node])?;
             Ok(n)
         })
         .await
@@ -1128,53 +847,22 @@ impl Cluster for SqliteStore {
     async fn heartbeat(&self, b: &NodeBeat) -> Result<()> {
         let b = b.clone();
         self.write(move |tx| {
-            tx.execute(
-                "INSERT INTO nodes (name, kind, url, incarnation, started_ms, heartbeat_ms, sessions, trials)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?5, ?6, ?7)
-                 ON CONFLICT(name) DO UPDATE SET kind = excluded.kind, url = excluded.url,
-                     started_ms = CASE WHEN nodes.incarnation = excluded.incarnation THEN nodes.started_ms ELSE excluded.started_ms END,
-                     incarnation = excluded.incarnation, heartbeat_ms = excluded.heartbeat_ms,
-                     sessions = excluded.sessions, trials = excluded.trials",
-                params![
-                    b.name,
-                    b.kind,
-                    b.url,
-                    b.incarnation,
-                    now_ms(),
-                    b.sessions as i64,
-                    b.running_trials as i64
-                ],
-            )?;
-            Ok(())
+            let p = params![
+                b.name,
+                b.kind,
+                b.url,
+                b.incarnation,
+                b.sessions as i64,
+                b.running_trials as i64
+            ];
+            exec(tx, sql::HEARTBEAT, p).map(drop)
         })
         .await
     }
 
     async fn nodes(&self) -> Result<Vec<NodeRow>> {
-        self.read(|c| {
-            let now = now_ms();
-            let mut st = c.prepare_cached(
-                "SELECT name, kind, url, incarnation, started_ms, heartbeat_ms, sessions, trials FROM nodes ORDER BY name",
-            )?;
-            let rows = st.query_map([], |r| {
-                let heartbeat_ms: i64 = r.get(5)?;
-                Ok(NodeRow {
-                    beat: NodeBeat {
-                        name: r.get(0)?,
-                        kind: r.get(1)?,
-                        url: r.get(2)?,
-                        incarnation: r.get(3)?,
-                        sessions: r.get::<_, i64>(6)? as u64,
-                        running_trials: r.get::<_, i64>(7)? as u64,
-                    },
-                    started_ms: r.get(4)?,
-                    heartbeat_ms,
-                    age_ms: now - heartbeat_ms,
-                })
-            })?;
-            Ok(rows.collect::<std::result::Result<_, _>>()?)
-        })
-        .await
+        self.read(|c| all(c, sql::NODES, [], |r| sql::node(r)))
+            .await
     }
 
     async fn publish_sessions(
@@ -1198,60 +886,43 @@ impl Cluster for SqliteStore {
         self.write(move |tx| {
             let until = now_ms() + lease.as_millis() as i64;
             for (id, info, url) in &rows {
-                tx.execute(
-                    "INSERT INTO live_sessions (id, node, url, info, lease_until_ms) VALUES (?1, ?2, ?3, ?4, ?5)
-                     ON CONFLICT(id) DO UPDATE SET info = excluded.info, url = excluded.url, lease_until_ms = excluded.lease_until_ms",
-                    params![id, node, url, info, until],
-                )?;
+                exec(tx, sql::UPSERT_SESSION, params![id, node, url, info, until])?;
             }
-            let ids: Vec<String> = {
-                let mut st = tx.prepare_cached("SELECT id FROM live_sessions WHERE node = ?1")?;
-                st.query_map([&node], |r| r.get(0))?
-                    .collect::<std::result::Result<_, _>>()?
-            };
+            let ids = all(
+                tx,
+                "SELECT id FROM live_sessions WHERE node = $1",
+                [&node],
+                |r| r.col::<String>(0),
+            )?;
             let live: std::collections::HashSet<&str> = live.iter().map(String::as_str).collect();
             for id in ids.iter().filter(|id| !live.contains(id.as_str())) {
-                tx.execute("DELETE FROM live_sessions WHERE id = ?1", [id])?;
+                exec(tx, "DELETE FROM live_sessions WHERE id = $1", [id])?;
             }
-            tx.execute(
-                "UPDATE live_sessions SET lease_until_ms = ?2 WHERE node = ?1",
-                params![node, until],
-            )?;
-            Ok(())
+            exec(tx, sql::RENEW_SESSIONS, params![node, until]).map(drop)
         })
         .await
     }
 
     async fn sessions(&self) -> Result<Vec<(SessionRow, bool)>> {
-        self.read(|c| session_rows(c, None)).await
+        self.read(|c| all(c, sql::SESSIONS, [None::<String>], |r| sql::session(r)))
+            .await
     }
 
     async fn session(&self, id: &str) -> Result<Option<(SessionRow, bool)>> {
         let id = id.to_owned();
-        self.read(move |c| Ok(session_rows(c, Some(&id))?.pop()))
+        self.read(move |c| one(c, sql::SESSIONS, [Some(id)], |r| sql::session(r)))
             .await
     }
 
     async fn prune_sessions(&self, age: Duration) -> Result<usize> {
-        self.write(move |tx| {
-            Ok(tx.execute(
-                "DELETE FROM live_sessions WHERE lease_until_ms < ?1",
-                [now_ms() - age.as_millis() as i64],
-            )?)
-        })
-        .await
+        self.write(move |tx| exec(tx, sql::PRUNE_SESSIONS, [age.as_millis() as i64]))
+            .await
     }
 
     async fn once(&self, what: &str, node: &str) -> Result<bool> {
         let (key, node) = (format!("once:{what}"), node.to_owned());
-        self.write(move |tx| {
-            let n = tx.execute(
-                "INSERT INTO meta (key, value) VALUES (?1, ?2) ON CONFLICT(key) DO NOTHING",
-                params![key, node],
-            )?;
-            Ok(n == 1)
-        })
-        .await
+        self.write(move |tx| Ok(exec(tx, sql::ONCE, params![key, node])? == 1))
+            .await
     }
 }
 
