@@ -340,16 +340,13 @@ impl Rows for PgStore {
         let mut c = self.client().await?;
         let t = c.transaction().await?;
         let tx = &t;
-        let out: Result<_> = {
-            let now = Self::now(tx).await?;
-            let before = now.saturating_sub(rule.max_age_ms);
-            let old = exec(tx, sql::PRUNE_BY_AGE, &[&before]).await?;
-            let over = exec(tx, sql::PRUNE_BY_COUNT, &[&(rule.keep as i64)]).await?;
-            let max = i64::try_from(rule.max_bytes).unwrap_or(i64::MAX);
-            let heavy = exec(tx, sql::PRUNE_BY_BYTES, &[&max]).await?;
-            Ok((old + over + heavy) as usize)
-        };
-        let out = out?;
+        let now = Self::now(tx).await?;
+        let before = now.saturating_sub(rule.max_age_ms);
+        let old = exec(tx, sql::PRUNE_BY_AGE, &[&before]).await?;
+        let over = exec(tx, sql::PRUNE_BY_COUNT, &[&(rule.keep as i64)]).await?;
+        let max = i64::try_from(rule.max_bytes).unwrap_or(i64::MAX);
+        let heavy = exec(tx, sql::PRUNE_BY_BYTES, &[&max]).await?;
+        let out = (old + over + heavy) as usize;
         t.commit().await?;
         Ok(out)
     }
@@ -359,23 +356,20 @@ impl Rows for PgStore {
         let mut c = self.client().await?;
         let t = c.transaction().await?;
         let tx = &t;
-        let out: Result<_> = {
-            if let Some(limits) = queue {
-                // Under READ COMMITTED two nodes' transactions would both count the queue
-                // before either inserts: the lock, held to the commit, puts them one after
-                // the other.
-                exec(tx, "SELECT pg_advisory_xact_lock($1)", &[&QUEUE_LOCK]).await?;
-                let r = tx.query_one(sql::QUEUED_JOBS, &[&row.address]).await?;
-                rules::admit_job(
-                    r.get::<_, i64>(0) as u64,
-                    r.get::<_, i64>(1) as u64,
-                    row.address.as_deref(),
-                    limits,
-                )?;
-            }
-            apply_all(tx, &writes).await
-        };
-        let out = out?;
+        if let Some(limits) = queue {
+            // Under READ COMMITTED two nodes' transactions would both count the queue
+            // before either inserts: the lock, held to the commit, puts them one after
+            // the other.
+            exec(tx, "SELECT pg_advisory_xact_lock($1)", &[&QUEUE_LOCK]).await?;
+            let r = tx.query_one(sql::QUEUED_JOBS, &[&row.address]).await?;
+            rules::admit_job(
+                r.get::<_, i64>(0) as u64,
+                r.get::<_, i64>(1) as u64,
+                row.address.as_deref(),
+                limits,
+            )?;
+        }
+        let out = apply_all(tx, &writes).await?;
         t.commit().await?;
         Ok(out)
     }
@@ -478,8 +472,8 @@ impl Rows for PgStore {
         let mut c = self.client().await?;
         let t = c.transaction().await?;
         let tx = &t;
-        let out: Result<_> = { apply_all(tx, &writes).await };
-        let out = out?;
+
+        let out = apply_all(tx, &writes).await?;
         t.commit().await?;
         Ok(out)
     }
@@ -516,12 +510,9 @@ impl Rows for PgStore {
         let mut c = self.client().await?;
         let t = c.transaction().await?;
         let tx = &t;
-        let out: Result<_> = {
-            let n = exec(tx, sql::DELETE_POLICY, &[&id]).await?;
-            exec(tx, sql::DELETE_OWNER, &[&Owned::Policy.as_str(), &id]).await?;
-            Ok(n > 0)
-        };
-        let out = out?;
+        let n = exec(tx, sql::DELETE_POLICY, &[&id]).await?;
+        exec(tx, sql::DELETE_OWNER, &[&Owned::Policy.as_str(), &id]).await?;
+        let out = n > 0;
         t.commit().await?;
         Ok(out)
     }
@@ -624,22 +615,19 @@ impl Work for PgStore {
         let mut c = self.client().await?;
         let t = c.transaction().await?;
         let tx = &t;
-        let out: Result<_> = {
-            let now = Self::now(tx).await?;
-            // First an item whose holder's lease ran out, else the oldest ready queued one;
-            // both through partial indexes, skipping rows other claimers hold.
-            let found = match expired(tx, now).await? {
-                Some(f) => Some(f),
-                None => {
-                    let next = format!("{} LIMIT 1 FOR UPDATE SKIP LOCKED", sql::NEXT_QUEUED);
-                    one(tx, &next, &[], sql::claimable).await?
-                }
-            };
-            let (claim, writes) = rules::claim_step(found, node, now, lease.as_millis() as i64);
-            apply_all(tx, &writes).await?;
-            Ok(claim)
+        let now = Self::now(tx).await?;
+        // First an item whose holder's lease ran out, else the oldest ready queued one;
+        // both through partial indexes, skipping rows other claimers hold.
+        let found = match expired(tx, now).await? {
+            Some(f) => Some(f),
+            None => {
+                let next = format!("{} LIMIT 1 FOR UPDATE SKIP LOCKED", sql::NEXT_QUEUED);
+                one(tx, &next, &[], sql::claimable).await?
+            }
         };
-        let out = out?;
+        let (claim, writes) = rules::claim_step(found, node, now, lease.as_millis() as i64);
+        apply_all(tx, &writes).await?;
+        let out = claim;
         t.commit().await?;
         Ok(out)
     }
@@ -673,8 +661,8 @@ impl Work for PgStore {
         let mut c = self.client().await?;
         let t = c.transaction().await?;
         let tx = &t;
-        let out: Result<_> = { fenced(tx, &write, &then).await };
-        let out = out?;
+
+        let out = fenced(tx, &write, &then).await?;
         t.commit().await?;
         Ok(out)
     }
@@ -684,8 +672,8 @@ impl Work for PgStore {
         let mut c = self.client().await?;
         let t = c.transaction().await?;
         let tx = &t;
-        let out: Result<_> = { fenced(tx, &write, &[]).await };
-        let out = out?;
+
+        let out = fenced(tx, &write, &[]).await?;
         t.commit().await?;
         Ok(out)
     }
@@ -709,14 +697,11 @@ impl Work for PgStore {
         let mut c = self.client().await?;
         let t = c.transaction().await?;
         let tx = &t;
-        let out: Result<_> = {
-            if apply(tx, &write).await? != 1 {
-                return Ok(false);
-            }
-            apply_all(tx, &then).await?;
-            Ok(true)
-        };
-        let out = out?;
+        if apply(tx, &write).await? != 1 {
+            return Ok(false);
+        }
+        apply_all(tx, &then).await?;
+        let out = true;
         t.commit().await?;
         Ok(out)
     }
@@ -725,12 +710,9 @@ impl Work for PgStore {
         let mut c = self.client().await?;
         let t = c.transaction().await?;
         let tx = &t;
-        let out: Result<_> = {
-            let n = exec(tx, sql::EXPIRE_NODE_WORK, &[&node]).await?;
-            exec(tx, sql::EXPIRE_NODE_SESSIONS, &[&node]).await?;
-            Ok(n as usize)
-        };
-        let out = out?;
+        let n = exec(tx, sql::EXPIRE_NODE_WORK, &[&node]).await?;
+        exec(tx, sql::EXPIRE_NODE_SESSIONS, &[&node]).await?;
+        let out = n as usize;
         t.commit().await?;
         Ok(out)
     }
@@ -769,22 +751,19 @@ impl Cluster for PgStore {
         let mut c = self.client().await?;
         let t = c.transaction().await?;
         let tx = &t;
-        let out: Result<_> = {
-            let until = Self::now(tx).await? + lease.as_millis() as i64;
-            for (r, info) in changed.iter().zip(&rows) {
-                let p: [&(dyn ToSql + Sync); 5] = [&r.info.id, &node, &r.url, info, &until];
-                exec(tx, sql::UPSERT_SESSION, &p).await?;
-            }
-            exec(
-                tx,
-                "DELETE FROM live_sessions WHERE node = $1 AND NOT (id = ANY($2))",
-                &[&node, &live],
-            )
-            .await?;
-            exec(tx, sql::RENEW_SESSIONS, &[&node, &until]).await?;
-            Ok(())
-        };
-        let out = out?;
+        let until = Self::now(tx).await? + lease.as_millis() as i64;
+        for (r, info) in changed.iter().zip(&rows) {
+            let p: [&(dyn ToSql + Sync); 5] = [&r.info.id, &node, &r.url, info, &until];
+            exec(tx, sql::UPSERT_SESSION, &p).await?;
+        }
+        exec(
+            tx,
+            "DELETE FROM live_sessions WHERE node = $1 AND NOT (id = ANY($2))",
+            &[&node, &live],
+        )
+        .await?;
+        exec(tx, sql::RENEW_SESSIONS, &[&node, &until]).await?;
+        let out = ();
         t.commit().await?;
         Ok(out)
     }
