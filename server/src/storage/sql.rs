@@ -355,7 +355,7 @@ pub const INSERT_JOB: &str = "INSERT INTO jobs (id, status, created_ms, info, re
 pub const STORED: &str = "SELECT (SELECT COUNT(*) FROM jobs) + (SELECT COUNT(*) FROM policies) + (SELECT COUNT(*) FROM games) + (SELECT COUNT(*) FROM meta)";
 
 /// Deletes the oldest games past the newest that fit in `$1` bytes.
-pub const PRUNE_BY_BYTES: &str = "DELETE FROM games WHERE id IN (SELECT id FROM (SELECT id, SUM(bytes) OVER (ORDER BY finished_ms DESC, id ROWS UNBOUNDED PRECEDING) AS total FROM games) t WHERE total > $1)";
+pub const PRUNE_BY_BYTES: &str = "DELETE FROM games WHERE id IN (SELECT id FROM (SELECT id, SUM(bytes) OVER (ORDER BY finished_ms DESC, id ROWS UNBOUNDED PRECEDING) AS total FROM games) t WHERE total > CAST($1 AS BIGINT))";
 
 /// Jobs after the cursor `$1` (a job id; none: from the newest), newest first, at most `$2`;
 /// the job's id last. SQLite reads `$1::text` as a column named `text`, so its copy drops the
