@@ -370,10 +370,20 @@ pub struct WorkerHealth {
     /// `ok`.
     pub status: String,
     /// `worker`.
-    pub kind: String,
+    pub kind: NodeKind,
     pub node: String,
     /// Trials it is running now.
     pub running_trials: usize,
+}
+
+wire_words! {
+/// What a registered process is.
+pub enum NodeKind as "snake_case" {
+    /// Serves HTTP and sessions, and runs trials.
+    Node,
+    /// Runs trials only (`territory worker`).
+    Worker,
+}
 }
 
 /// `GET /api/nodes`: one entry per node (or worker) that has registered with the store.
@@ -381,8 +391,7 @@ pub struct WorkerHealth {
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct NodeInfo {
     pub name: String,
-    /// `node` (serves HTTP and sessions) or `worker` (runs trials only).
-    pub kind: String,
+    pub kind: NodeKind,
     /// The public base URL of a node; none for a worker.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub url: Option<String>,

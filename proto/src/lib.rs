@@ -119,6 +119,7 @@ mod words {
         agree::<crate::Role>("Role");
         agree::<crate::Fate>("Fate");
         agree::<crate::Opponent>("Opponent");
+        agree::<crate::api::NodeKind>("NodeKind");
         agree::<crate::env::EnvController>("EnvController");
         agree::<crate::env::Observation>("Observation");
         agree::<crate::env::Rewards>("Rewards");

@@ -10,13 +10,13 @@ use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::Duration;
 
-use proto::api::{NodeInfo, SessionInfo, SessionStatus};
+use proto::api::{NodeInfo, NodeKind, SessionInfo, SessionStatus};
 use tokio_util::sync::CancellationToken;
 
 use crate::jobs::Jobs;
 use crate::node::{NodeId, ws_url};
 use crate::sessions::Sessions;
-use crate::storage::{NodeBeat, SessionRow, Store};
+use crate::storage::{NodeBeat, SessionRow, StorageError, Store};
 
 /// How often a node beats and publishes its sessions.
 pub const BEAT_EVERY: Duration = Duration::from_secs(1);
@@ -71,7 +71,7 @@ fn published_key(i: &SessionInfo) -> String {
 pub async fn beat(
     store: Arc<dyn Store>,
     node: NodeId,
-    kind: &'static str,
+    kind: NodeKind,
     sessions: Option<Arc<Sessions>>,
     jobs: Arc<Jobs>,
     session_lease: Duration,
@@ -89,8 +89,8 @@ pub async fn beat(
         let infos = sessions.as_ref().map(|s| s.list()).unwrap_or_default();
         let beat = NodeBeat {
             name: node.name.clone(),
-            kind: kind.to_owned(),
-            url: (kind == "node").then(|| node.public_url.clone()),
+            kind: kind.as_str().to_owned(),
+            url: (kind == NodeKind::Node).then(|| node.public_url.clone()),
             incarnation: node.incarnation.clone(),
             sessions: infos.len() as u64,
             running_trials: jobs.running() as u64,
@@ -168,21 +168,27 @@ pub async fn nodes(
     store: &dyn Store,
     alive_within: Duration,
 ) -> crate::storage::Result<Vec<NodeInfo>> {
-    Ok(store
+    store
         .nodes()
         .await?
         .into_iter()
-        .map(|n| NodeInfo {
-            name: n.beat.name,
-            kind: n.beat.kind,
-            url: n.beat.url,
-            sessions: n.beat.sessions,
-            running_trials: n.beat.running_trials,
-            last_heartbeat_ms: n.heartbeat_ms,
-            started_ms: n.started_ms,
-            alive: n.age_ms < alive_within.as_millis() as i64,
+        .map(|n| {
+            let kind = n.beat.kind.parse().map_err(|_| StorageError::Unknown {
+                column: "nodes.kind",
+                value: n.beat.kind.clone(),
+            })?;
+            Ok(NodeInfo {
+                name: n.beat.name,
+                kind,
+                url: n.beat.url,
+                sessions: n.beat.sessions,
+                running_trials: n.beat.running_trials,
+                last_heartbeat_ms: n.heartbeat_ms,
+                started_ms: n.started_ms,
+                alive: n.age_ms < alive_within.as_millis() as i64,
+            })
         })
-        .collect())
+        .collect()
 }
 
 #[cfg(test)]

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
+use proto::api::NodeKind;
 use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
@@ -177,7 +178,7 @@ impl Server {
             event_streams: Default::default(),
             bootstrap,
         };
-        base.beat("node", Some(sessions), cfg.session_lease);
+        base.beat(NodeKind::Node, Some(sessions), cfg.session_lease);
         tracker.spawn(retention(
             storage.clone(),
             cfg.retention,
@@ -289,7 +290,7 @@ impl Base {
 
     /// Beats in the store as a `kind` (`node` or `worker`), publishing `sessions` when it
     /// hosts them, until the shutdown.
-    fn beat(&self, kind: &'static str, sessions: Option<Arc<Sessions>>, lease: Duration) {
+    fn beat(&self, kind: NodeKind, sessions: Option<Arc<Sessions>>, lease: Duration) {
         self.tracker.spawn(crate::cluster::beat(
             self.store.clone(),
             self.node.clone(),
@@ -349,7 +350,7 @@ impl Worker {
     ) -> anyhow::Result<Self> {
         use axum::routing::get;
         let base = Base::start(&cfg, &listener).await?;
-        base.beat("worker", None, cfg.session_lease);
+        base.beat(NodeKind::Worker, None, cfg.session_lease);
         tracing::info!(
             node = base.node.name,
             store = base.store.engine(),
@@ -363,7 +364,7 @@ impl Worker {
                     |axum::extract::State(j): axum::extract::State<Arc<Jobs>>| async move {
                         axum::Json(proto::api::WorkerHealth {
                             status: "ok".into(),
-                            kind: "worker".into(),
+                            kind: NodeKind::Worker,
                             node: j.node().to_owned(),
                             running_trials: j.running(),
                         })

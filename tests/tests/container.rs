@@ -586,9 +586,9 @@ async fn the_image_serves_plays_trains_stops_cleanly_keeps_its_data_and_joins_a_
         tokio::time::sleep(Duration::from_millis(200)).await;
     };
     let of = |name: &str| nodes.iter().find(|n| n.name == name).unwrap();
-    assert_eq!(of("ctr-node").kind, "node");
+    assert_eq!(of("ctr-node").kind.as_str(), "node");
     assert_eq!(of("ctr-node").url.as_deref(), Some(node_url.as_str()));
-    assert_eq!(of("ctr-worker").kind, "worker");
+    assert_eq!(of("ctr-worker").kind.as_str(), "worker");
     for name in [&c, &w] {
         podman_ok(&["stop", "--time", "10", name]);
         assert_eq!(
