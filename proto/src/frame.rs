@@ -191,101 +191,15 @@ fn need(frame: &[u8], expected: usize) -> Result<(), FrameError> {
 
 /// The state a frame carries. Refuses frames that are short, long, or carry unknown codes.
 pub fn decode(frame: &[u8]) -> Result<StateMessage, FrameError> {
-    if frame.len() < HEADER {
-        return Err(FrameError::Short(frame.len()));
-    }
     let mut c = Cursor(frame);
-    let kind = c.u8();
-    if kind != KIND_STATE && kind != KIND_STATE_OVERLAY {
-        return Err(FrameError::Kind(kind));
-    }
-    let status = status_of(c.u8())?;
-    let n = c.u16();
-    let tick = u64::from(u32::from_le_bytes(c.take()));
-    let time = f64::from_le_bytes(c.take());
-    let mut expected = HEADER + PLAYER * n;
+    let header = decode_header(frame, &mut c)?;
+    let mut expected = HEADER + PLAYER * header.players;
     need(frame, expected)?;
-    let mut players = Vec::with_capacity(n);
-    for _ in 0..n {
-        let slot = c.u16();
-        let role = match c.u8() {
-            0 => Role::Guard,
-            1 => Role::Invader,
-            code => {
-                return Err(FrameError::Code {
-                    field: "role",
-                    code,
-                });
-            }
-        };
-        let active = match c.u8() {
-            0 => false,
-            1 => true,
-            code => {
-                return Err(FrameError::Code {
-                    field: "active",
-                    code,
-                });
-            }
-        };
-        let (x, y, heading) = (c.f32(), c.f32(), c.f32());
-        players.push(PlayerState {
-            slot,
-            role,
-            x,
-            y,
-            heading,
-            active,
-        });
-    }
-    let overlay = if kind == KIND_STATE_OVERLAY {
-        expected += 4;
-        need(frame, expected)?;
-        let (nc, nm) = (c.u16(), c.u16());
-        expected += CIRCLE * nc + POINT * nm;
-        need(frame, expected)?;
-        let mut circles = Vec::with_capacity(nc);
-        for _ in 0..nc {
-            let (guard, invader) = (c.u16(), c.u16());
-            let [shape, ..] = c.take::<4>();
-            let centre = [c.f32(), c.f32()];
-            let (a, b) = (c.f32(), c.f32());
-            circles.push(match shape {
-                0 => OverlayCircle {
-                    guard,
-                    invader,
-                    kind: OverlayShape::Circle,
-                    centre,
-                    radius: Some(a),
-                    normal: None,
-                },
-                1 => OverlayCircle {
-                    guard,
-                    invader,
-                    kind: OverlayShape::Line,
-                    centre,
-                    radius: None,
-                    normal: Some([a, b]),
-                },
-                code => {
-                    return Err(FrameError::Code {
-                        field: "shape",
-                        code,
-                    });
-                }
-            });
-        }
-        let mut optimal = Vec::with_capacity(nm);
-        for _ in 0..nm {
-            let invader = c.u16();
-            c.take::<2>();
-            optimal.push(OverlayPoint {
-                invader,
-                point: [c.f32(), c.f32()],
-                payoff: c.f32(),
-            });
-        }
-        Some(Overlay { circles, optimal })
+    let players = (0..header.players)
+        .map(|_| decode_player(&mut c))
+        .collect::<Result<_, _>>()?;
+    let overlay = if header.kind == KIND_STATE_OVERLAY {
+        Some(decode_overlay(frame, &mut c, &mut expected)?)
     } else {
         None
     };
@@ -296,12 +210,140 @@ pub fn decode(frame: &[u8]) -> Result<StateMessage, FrameError> {
         });
     }
     Ok(StateMessage {
-        tick,
-        time,
-        status,
+        tick: header.tick,
+        time: header.time,
+        status: header.status,
         players,
         overlay,
     })
+}
+
+/// What the first `HEADER` bytes say.
+struct Header {
+    kind: u8,
+    status: SessionStatus,
+    /// How many players follow.
+    players: usize,
+    tick: u64,
+    time: f64,
+}
+
+/// The header, from a frame at least `HEADER` bytes long with a known kind and status.
+fn decode_header(frame: &[u8], c: &mut Cursor) -> Result<Header, FrameError> {
+    if frame.len() < HEADER {
+        return Err(FrameError::Short(frame.len()));
+    }
+    let kind = c.u8();
+    if kind != KIND_STATE && kind != KIND_STATE_OVERLAY {
+        return Err(FrameError::Kind(kind));
+    }
+    let status = status_of(c.u8())?;
+    let players = c.u16();
+    let tick = u64::from(u32::from_le_bytes(c.take()));
+    let time = f64::from_le_bytes(c.take());
+    Ok(Header {
+        kind,
+        status,
+        players,
+        tick,
+        time,
+    })
+}
+
+/// One player's `PLAYER` bytes.
+fn decode_player(c: &mut Cursor) -> Result<PlayerState, FrameError> {
+    let slot = c.u16();
+    let role = match c.u8() {
+        0 => Role::Guard,
+        1 => Role::Invader,
+        code => {
+            return Err(FrameError::Code {
+                field: "role",
+                code,
+            });
+        }
+    };
+    let active = match c.u8() {
+        0 => false,
+        1 => true,
+        code => {
+            return Err(FrameError::Code {
+                field: "active",
+                code,
+            });
+        }
+    };
+    let (x, y, heading) = (c.f32(), c.f32(), c.f32());
+    Ok(PlayerState {
+        slot,
+        role,
+        x,
+        y,
+        heading,
+        active,
+    })
+}
+
+/// The overlay after the players: its two counts, then as many circles and optimal points.
+/// `expected`, the frame's length so far, grows by what the overlay says it holds.
+fn decode_overlay(
+    frame: &[u8],
+    c: &mut Cursor,
+    expected: &mut usize,
+) -> Result<Overlay, FrameError> {
+    *expected += 4;
+    need(frame, *expected)?;
+    let (nc, nm) = (c.u16(), c.u16());
+    *expected += CIRCLE * nc + POINT * nm;
+    need(frame, *expected)?;
+    let circles = (0..nc)
+        .map(|_| decode_circle(c))
+        .collect::<Result<_, _>>()?;
+    let optimal = (0..nm).map(|_| decode_point(c)).collect();
+    Ok(Overlay { circles, optimal })
+}
+
+/// One circle's (or line's) `CIRCLE` bytes.
+fn decode_circle(c: &mut Cursor) -> Result<OverlayCircle, FrameError> {
+    let (guard, invader) = (c.u16(), c.u16());
+    let [shape, ..] = c.take::<4>();
+    let centre = [c.f32(), c.f32()];
+    let (a, b) = (c.f32(), c.f32());
+    Ok(match shape {
+        0 => OverlayCircle {
+            guard,
+            invader,
+            kind: OverlayShape::Circle,
+            centre,
+            radius: Some(a),
+            normal: None,
+        },
+        1 => OverlayCircle {
+            guard,
+            invader,
+            kind: OverlayShape::Line,
+            centre,
+            radius: None,
+            normal: Some([a, b]),
+        },
+        code => {
+            return Err(FrameError::Code {
+                field: "shape",
+                code,
+            });
+        }
+    })
+}
+
+/// One optimal point's `POINT` bytes.
+fn decode_point(c: &mut Cursor) -> OverlayPoint {
+    let invader = c.u16();
+    c.take::<2>();
+    OverlayPoint {
+        invader,
+        point: [c.f32(), c.f32()],
+        payoff: c.f32(),
+    }
 }
 
 /// `msg` as the frame carries it: every number but the time rounded to `f32`. `decode(encode(m))`

@@ -303,8 +303,19 @@ fn coordinate(field: &str, v: f64) -> Result<f64, InvalidScenario> {
     }
 }
 
+/// The checks of a spec, each part in turn: the first fault found is the one reported.
 fn validate(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
-    let a = &s.arena;
+    validate_arena(&s.arena)?;
+    validate_territory(s)?;
+    validate_timing(s)?;
+    validate_players(s)?;
+    validate_rewards(&s.rewards)?;
+    validate_facl(&s.facl)?;
+    validate_rule_bases(s)
+}
+
+/// The arena: finite, bounded coordinates, each maximum above its minimum.
+fn validate_arena(a: &ArenaSpec) -> Result<(), InvalidScenario> {
     for (f, v) in [
         ("arena.x_min", a.x_min),
         ("arena.x_max", a.x_max),
@@ -325,7 +336,13 @@ fn validate(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
             format!("must exceed arena.y_min ({})", a.y_min),
         ));
     }
-    let t = &s.territory;
+    Ok(())
+}
+
+/// The territory inside the arena, and its radius and the capture radius within half the
+/// arena's smaller side.
+fn validate_territory(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
+    let (a, t) = (&s.arena, &s.territory);
     finite("territory.center[0]", t.center[0])?;
     finite("territory.center[1]", t.center[1])?;
     if !inside(a, t.center[0], t.center[1]) {
@@ -338,6 +355,12 @@ fn validate(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
     half_side("territory.radius", t.radius, side)?;
     non_negative("capture_radius", s.capture_radius)?;
     half_side("capture_radius", s.capture_radius, side)?;
+    Ok(())
+}
+
+/// The time step, the time limit (at most `MAX_STEPS` steps) and a steering gain the heading
+/// loop settles under.
+fn validate_timing(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
     positive("dt", s.dt)?;
     positive("time_limit", s.time_limit)?;
     if s.dt > s.time_limit {
@@ -360,6 +383,11 @@ fn validate(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
             ),
         ));
     }
+    Ok(())
+}
+
+/// At most `MAX_PLAYERS` players, an invader among them, each player valid.
+fn validate_players(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
     if s.players.len() > MAX_PLAYERS {
         return Err(bad(
             "players",
@@ -375,12 +403,20 @@ fn validate(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
     for (i, p) in s.players.iter().enumerate() {
         validate_player(s, i, p)?;
     }
-    let r = &s.rewards;
+    Ok(())
+}
+
+/// Every reward finite.
+fn validate_rewards(r: &proto::RewardSpec) -> Result<(), InvalidScenario> {
     finite("rewards.invader_territory", r.invader_territory)?;
     finite("rewards.invader_guard", r.invader_guard)?;
     finite("rewards.guard_invader", r.guard_invader)?;
     finite("rewards.guard_territory", r.guard_territory)?;
-    let f = &s.facl;
+    Ok(())
+}
+
+/// The learning rates and their decays, the partitions, and the inputs that fit the frame.
+fn validate_facl(f: &proto::FaclSpec) -> Result<(), InvalidScenario> {
     unit_interval("facl.gamma", f.gamma)?;
     unit_interval("facl.alpha0", f.alpha0)?;
     unit_interval("facl.beta0", f.beta0)?;
@@ -426,6 +462,11 @@ fn validate(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
             ),
         ));
     }
+    Ok(())
+}
+
+/// Rule bases no larger than `MAX_RULES`, the invader's checked first.
+fn validate_rule_bases(s: &ScenarioSpec) -> Result<(), InvalidScenario> {
     let (guard, invader) = rule_bases(s);
     if invader > MAX_RULES as f64 {
         return Err(bad(
