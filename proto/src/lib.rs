@@ -3,8 +3,8 @@
 //! This crate knows JSON shapes and nothing else: no game logic, no I/O. Every closed set that
 //! crosses the wire (controllers, outcomes, overlay shapes, policy sources, error codes) is an
 //! enum here. The core converts between these types and its own in one place per module
-//! (`game::scenario` for scenarios, `facl` for policy files, `train` for controllers and
-//! summaries).
+//! (`game::scenario` for scenarios, `facl` for policy files, `train` for controllers,
+//! summaries and trial records, `policies` for recorded episodes).
 
 /// An enum whose variants are words on the wire: serde and strum rename them by the one rule
 /// given (`"snake_case"`, `"kebab-case"`), and `as_str`, `parse` (strum's `FromStr`) and
@@ -78,7 +78,10 @@ pub use scenario::{
     FrameLengths, GuardInputs, PlayerSpec, Pose, RegionSpec, RewardSpec, Role, ScenarioSpec,
     TerminalValue, TerritoryFrame, TerritorySpec,
 };
-pub use train::{Opponent, Outcome, OutcomeCounts, TrainPlan, TrainStarts, TrainSummary};
+pub use train::{
+    Opponent, Outcome, OutcomeCounts, TrainPlan, TrainStarts, TrainSummary, TrajectoryRecord,
+    TrialRecord,
+};
 
 #[cfg(test)]
 mod words {

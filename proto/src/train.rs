@@ -1,8 +1,9 @@
 //! The summary of a training run, as `territory train` writes `summary.json` and the job API
-//! returns it.
+//! returns it, and a job's finished trial as the store keeps it until the job is assembled.
 
 use serde::{Deserialize, Serialize};
 
+use crate::policy::PlayerPolicy;
 use crate::scenario::ScenarioSpec;
 
 /// Everything a training run reports besides its per-epoch curve.
@@ -42,6 +43,39 @@ pub struct TrainSummary {
     pub wall_seconds: f64,
     /// Worker threads the trials ran on.
     pub threads: usize,
+}
+
+/// A job's finished trial as the store keeps it (one JSON document per trial), until the job's
+/// assembly reads every trial back for the summary, the curve, the figures and the policies.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrialRecord {
+    /// The trial's index in its job, from 0.
+    pub trial: usize,
+    /// The test payoff after each epoch.
+    pub payoffs: Vec<f64>,
+    /// How each epoch's test episode ended.
+    pub outcomes: Vec<Outcome>,
+    /// The policies the trial learned, one per learning slot.
+    pub policies: Vec<PlayerPolicy>,
+    /// Game steps simulated, training and test episodes.
+    pub steps: u64,
+    /// Fraction of the last test episode's steps (over FACL slots) at which the linear average
+    /// of the firing actor consequents pointed more than a quarter turn from their circular mean.
+    pub wrap_disagreement: f64,
+    /// The last test episode of trial 0 (the one the job's figure draws); absent for the others.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trajectory: Option<TrajectoryRecord>,
+}
+
+/// A recorded episode, exactly: one frame per step, the reset state first.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrajectoryRecord {
+    /// The game's time step, in seconds.
+    pub dt: f64,
+    /// Players per frame.
+    pub players: usize,
+    /// Row-major frames: `x, y, heading, active` (1 or 0) for each slot in slot order.
+    pub data: Vec<f64>,
 }
 
 /// How many episodes ended each way.
@@ -179,5 +213,30 @@ mod tests {
         let widening: TrainPlan = serde_json::from_str(r#"{"starts_from": "widening"}"#).unwrap();
         assert_eq!(widening.starts_from, TrainStarts::Widening);
         assert!(!widening.is_paper());
+    }
+
+    /// A trial's result as the runner wrote it before the record moved into `proto` still
+    /// reads: the store may hold such results for jobs not yet assembled.
+    #[test]
+    fn a_trial_record_written_before_the_move_still_reads() {
+        let stored = r#"{"trial":0,"payoffs":[1.5,2.25],"outcomes":["captured","timeout"],
+            "policies":[{"slot":0,"role":"guard","inputs":[{"kind":"offset","sets":2,"range":5.0}],
+            "actor":[0.1,-0.2],"critic":[0.0,1.0]}],"steps":420,"wrap_disagreement":0.125,
+            "trajectory":{"dt":0.1,"players":1,"data":[1.0,2.0,0.5,1.0]}}"#;
+        let r: TrialRecord = serde_json::from_str(stored).unwrap();
+        assert_eq!((r.trial, r.steps, r.wrap_disagreement), (0, 420, 0.125));
+        assert_eq!(r.payoffs, [1.5, 2.25]);
+        assert_eq!(r.outcomes, [Outcome::Captured, Outcome::Timeout]);
+        assert_eq!((r.policies[0].slot, r.policies[0].actor.len()), (0, 2));
+        let t = r.trajectory.as_ref().unwrap();
+        assert_eq!((t.dt, t.players, t.data.len()), (0.1, 1, 4));
+        let again: TrialRecord = serde_json::from_str(&serde_json::to_string(&r).unwrap()).unwrap();
+        assert_eq!(again, r);
+        // A trial other than the first has no trajectory, and writes none.
+        let later = r#"{"trial":3,"payoffs":[],"outcomes":[],"policies":[],"steps":0,
+            "wrap_disagreement":0.0}"#;
+        let r: TrialRecord = serde_json::from_str(later).unwrap();
+        assert!(r.trajectory.is_none());
+        assert!(!serde_json::to_string(&r).unwrap().contains("trajectory"));
     }
 }

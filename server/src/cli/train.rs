@@ -129,7 +129,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let wall = start.elapsed().as_secs_f64();
     bar.finish_and_clear();
 
-    let summary = summarize(&cfg, &result, args.window, wall, threads);
+    let summary = summarize(cfg.facts(), &result, args.window, wall, threads);
     write_outputs(&args, &scenario, &result, &summary)?;
     print_result(&args, &scenario, &summary, wall, threads)
 }

@@ -8,8 +8,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use proto::api::{JobCurve, JobInfo, JobStatus, PolicyInfo};
-use proto::{Outcome, PlayerPolicy};
-use serde::{Deserialize, Serialize};
+use proto::{PlayerPolicy, TrialRecord};
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
@@ -19,27 +18,14 @@ use crate::ids::{new_id, now_ms};
 use crate::plots::{CurvePlot, TrajectoryPlot, payoff_curve_png, trajectories_png};
 use crate::policies::{Trajectory, optimal_episode_cancellable};
 use crate::storage::{Claim, JobRow, Renewal, TrialEnd};
-use crate::train::{Progress, TrainConfig, TrainResult, TrialResult, summarize, test_starts};
+use crate::train::{Progress, RunFacts, TrainConfig, TrainResult, summarize, test_starts};
 
 /// How often a running item writes its progress (and renews its lease at the same time).
 const PROGRESS_EVERY: Duration = Duration::from_millis(500);
 
-/// A finished trial as the store keeps it, until the job's assembly reads it back.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-struct TrialRecord {
-    trial: usize,
-    payoffs: Vec<f64>,
-    outcomes: Vec<Outcome>,
-    policies: Vec<PlayerPolicy>,
-    steps: u64,
-    wrap_disagreement: f64,
-    /// The last test episode of trial 0 (the one the job's figure draws).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    trajectory: Option<TrajectoryRecord>,
-}
-
 /// What an item's work produced.
 enum Output {
+    /// A finished trial's record, as the store keeps it (`stored`).
     Trial(String),
     Assembled(Box<Assembly>),
 }
@@ -167,9 +153,8 @@ impl Jobs {
                 .map_err(|e| e.to_string())?;
             let records = results
                 .iter()
-                .map(|r| serde_json::from_str::<TrialRecord>(r))
-                .collect::<Result<Vec<_>, _>>()
-                .map_err(|e| format!("a stored trial result does not parse: {e}"))?;
+                .map(|r| from_stored(r))
+                .collect::<Result<Vec<_>, _>>()?;
             // The controllers' labels for the summary (a policy deleted since does not fail it).
             let labels = match self.setups(&scenario, &row.request).await {
                 Ok(slots) => slots.iter().map(|s| s.label()).collect(),
@@ -385,44 +370,18 @@ fn run_trial(
     };
     let t =
         crate::train::run_trial(cfg, trial, &on_progress, cancel).map_err(|_| Short::Cancelled)?;
-    let record = TrialRecord {
-        trial,
-        payoffs: t.payoffs,
-        outcomes: t.outcomes,
-        policies: t
-            .policies
-            .iter()
-            .map(|(slot, p)| p.to_proto(*slot))
-            .collect(),
-        steps: t.steps,
-        wrap_disagreement: t.wrap_disagreement,
-        trajectory: (trial == 0).then(|| trajectory_data(&t.final_trajectory)),
-    };
-    serde_json::to_string(&record).map_err(|e| Short::Failed(e.to_string()))
+    // Trial 0's last test episode is the one the job's figure draws.
+    stored(&t.into_record(trial == 0)).map_err(Short::Failed)
 }
 
-fn trajectory_data(t: &Trajectory) -> TrajectoryRecord {
-    TrajectoryRecord {
-        dt: t.dt,
-        players: t.players,
-        data: t.data.clone(),
-    }
+/// A trial's record as the store keeps it: the one place the runner writes a record.
+fn stored(record: &TrialRecord) -> Result<String, String> {
+    serde_json::to_string(record).map_err(|e| e.to_string())
 }
 
-fn trajectory_of(d: &TrajectoryRecord) -> Trajectory {
-    Trajectory {
-        dt: d.dt,
-        players: d.players,
-        data: d.data.clone(),
-    }
-}
-
-/// A recorded episode, exactly (the figure of trial 0 is drawn from it).
-#[derive(Debug, Clone, Serialize, Deserialize)]
-struct TrajectoryRecord {
-    dt: f64,
-    players: usize,
-    data: Vec<f64>,
+/// A trial's record as the store gave it back: the one place the runner reads a record.
+fn from_stored(json: &str) -> Result<TrialRecord, String> {
+    serde_json::from_str(json).map_err(|e| format!("a stored trial result does not parse: {e}"))
 }
 
 /// The job's end: the optimal episode from the test starts, the summary, the curve, the
@@ -442,6 +401,52 @@ fn assemble(
             row.info.trials
         )));
     }
+    let mut result = with_optimal(scenario, records, cancel)?;
+    let now = now_ms();
+    let wall = row
+        .info
+        .started_ms
+        .map_or(0.0, |s| (now - s).max(0) as f64 / 1000.0);
+    let run = RunFacts {
+        scenario,
+        controllers: labels,
+        trials: row.info.trials,
+        epochs: row.info.epochs,
+        seed: row.info.seed,
+    };
+    let summary = summarize(run, &result, 100, wall, threads);
+    let curve = JobCurve::new(
+        result.mean_curve(),
+        result.stderr_curve(),
+        Some(result.optimal.payoff),
+    );
+    let plots = render_plots(scenario, &result, &curve)
+        .map_err(|e| Short::Failed(format!("plotting failed: {e}")))?;
+    let finals = result.trial_finals(100);
+    let policies = job_policies(row, scenario, &mut result.trials, &finals, now);
+    let mut info = row.info.clone();
+    info.status = JobStatus::Succeeded;
+    info.error = None;
+    info.finished_ms = Some(now);
+    info.progress.epochs_done = info.progress.epochs_total;
+    info.progress.mean_payoff = Some(summary.final_mean_payoff);
+    info.policies = policies.iter().map(|(p, _)| p.id.clone()).collect();
+    info.summary = Some(summary);
+    info.trial_states = vec![];
+    Ok(Assembly {
+        info,
+        curve,
+        plots,
+        policies,
+    })
+}
+
+/// The stored trials beside the episode every slot plays optimally from the test starts.
+fn with_optimal(
+    scenario: &Scenario,
+    trials: Vec<TrialRecord>,
+    cancel: &AtomicBool,
+) -> Result<TrainResult<TrialRecord>, Short> {
     let game = Game::new(scenario.clone());
     let mut optimal_trajectory = Trajectory::new(&game);
     let optimal = optimal_episode_cancellable(
@@ -451,48 +456,25 @@ fn assemble(
         cancel,
     )
     .map_err(|_| Short::Cancelled)?;
-    let policies_by_trial: Vec<Vec<PlayerPolicy>> =
-        records.iter().map(|r| r.policies.clone()).collect();
-    let result = TrainResult {
-        trials: records
-            .into_iter()
-            .map(|r| TrialResult {
-                trial: r.trial,
-                payoffs: r.payoffs,
-                outcomes: r.outcomes,
-                policies: vec![],
-                steps: r.steps,
-                final_trajectory: r.trajectory.as_ref().map(trajectory_of).unwrap_or_default(),
-                wrap_disagreement: r.wrap_disagreement,
-            })
-            .collect(),
+    Ok(TrainResult {
+        trials,
         optimal,
         optimal_trajectory,
-    };
-    let cfg = TrainConfig {
-        scenario: scenario.clone(),
-        slots: vec![],
-        trials: row.info.trials,
-        epochs: row.info.epochs,
-        seed: row.info.seed,
-        plan: row.request.plan.clone(),
-    };
-    let now = now_ms();
-    let wall = row
-        .info
-        .started_ms
-        .map_or(0.0, |s| (now - s).max(0) as f64 / 1000.0);
-    let mut summary = summarize(&cfg, &result, 100, wall, threads);
-    summary.controllers = labels;
-    let curve = JobCurve::new(
-        result.mean_curve(),
-        result.stderr_curve(),
-        Some(result.optimal.payoff),
-    );
-    let finals = result.trial_finals(100);
+    })
+}
+
+/// Every trial's policies, taken out of its record, as the job's policies: each with the
+/// trial's final payoff (`finals`, by trial).
+fn job_policies(
+    row: &JobRow,
+    scenario: &Scenario,
+    trials: &mut [TrialRecord],
+    finals: &[f64],
+    now: i64,
+) -> Vec<(PolicyInfo, PlayerPolicy)> {
     let mut policies = Vec::new();
-    for (t, bodies) in policies_by_trial.into_iter().enumerate() {
-        for body in bodies {
+    for (t, record) in trials.iter_mut().enumerate() {
+        for body in std::mem::take(&mut record.policies) {
             policies.push((
                 PolicyInfo {
                     id: new_id("p"),
@@ -512,29 +494,13 @@ fn assemble(
             ));
         }
     }
-    let plots = render_plots(scenario, &result, &curve)
-        .map_err(|e| Short::Failed(format!("plotting failed: {e}")))?;
-    let mut info = row.info.clone();
-    info.status = JobStatus::Succeeded;
-    info.error = None;
-    info.finished_ms = Some(now);
-    info.progress.epochs_done = info.progress.epochs_total;
-    info.progress.mean_payoff = Some(summary.final_mean_payoff);
-    info.policies = policies.iter().map(|(p, _)| p.id.clone()).collect();
-    info.summary = Some(summary);
-    info.trial_states = vec![];
-    Ok(Assembly {
-        info,
-        curve,
-        plots,
-        policies,
-    })
+    policies
 }
 
 /// The payoff curve and the first trial's final trajectory as PNG bytes.
 fn render_plots(
     scenario: &Scenario,
-    result: &TrainResult,
+    result: &TrainResult<TrialRecord>,
     curve: &JobCurve,
 ) -> Result<Vec<(&'static str, Vec<u8>)>, String> {
     let title = format!(
@@ -553,10 +519,16 @@ fn render_plots(
         "{}: trial 0, final epoch (dashed: optimal)",
         scenario.name()
     );
+    // A record of trial 0 without its episode draws no paths but the optimal ones.
+    let trial0 = result.trials[0]
+        .trajectory
+        .as_ref()
+        .map(Trajectory::from)
+        .unwrap_or_default();
     let paths = trajectories_png(&TrajectoryPlot {
         title: &title,
         scenario: scenario.spec(),
-        trajectory: &result.trials[0].final_trajectory,
+        trajectory: &trial0,
         optimal: Some(&result.optimal_trajectory),
     })
     .map_err(|e| e.to_string())?;

@@ -134,6 +134,25 @@ impl Trajectory {
         let d = &self.data[k..k + 4];
         (d[0], d[1], d[2], d[3] != 0.0)
     }
+
+    /// The episode as a job's store keeps it, exactly.
+    pub fn to_record(&self) -> proto::TrajectoryRecord {
+        proto::TrajectoryRecord {
+            dt: self.dt,
+            players: self.players,
+            data: self.data.clone(),
+        }
+    }
+}
+
+impl From<&proto::TrajectoryRecord> for Trajectory {
+    fn from(r: &proto::TrajectoryRecord) -> Self {
+        Trajectory {
+            dt: r.dt,
+            players: r.players,
+            data: r.data.clone(),
+        }
+    }
 }
 
 /// A game plus one controller per slot.

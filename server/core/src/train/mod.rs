@@ -180,35 +180,107 @@ pub struct TrialResult {
     pub wrap_disagreement: f64,
 }
 
-/// A whole run's results.
+impl TrialResult {
+    /// The trial as a job's store keeps it; `with_trajectory`, its last test episode too.
+    pub fn into_record(self, with_trajectory: bool) -> proto::TrialRecord {
+        proto::TrialRecord {
+            trial: self.trial,
+            payoffs: self.payoffs,
+            outcomes: self.outcomes,
+            policies: self
+                .policies
+                .iter()
+                .map(|(slot, p)| p.to_proto(*slot))
+                .collect(),
+            steps: self.steps,
+            wrap_disagreement: self.wrap_disagreement,
+            trajectory: with_trajectory.then(|| self.final_trajectory.to_record()),
+        }
+    }
+}
+
+/// What a run's statistics read of a trial. A trial as it ran ([`TrialResult`]) and as a job's
+/// store keeps it (`proto::TrialRecord`) both have it, so a job sums up its stored trials as
+/// they are.
+pub trait TrialScores {
+    /// Test payoff per epoch.
+    fn payoffs(&self) -> &[f64];
+    /// Test outcome per epoch.
+    fn outcomes(&self) -> &[Outcome];
+    /// Game steps simulated, training and test.
+    fn steps(&self) -> u64;
+    /// See [`TrialResult::wrap_disagreement`].
+    fn wrap_disagreement(&self) -> f64;
+}
+
+impl TrialScores for TrialResult {
+    fn payoffs(&self) -> &[f64] {
+        &self.payoffs
+    }
+    fn outcomes(&self) -> &[Outcome] {
+        &self.outcomes
+    }
+    fn steps(&self) -> u64 {
+        self.steps
+    }
+    fn wrap_disagreement(&self) -> f64 {
+        self.wrap_disagreement
+    }
+}
+
+impl TrialScores for proto::TrialRecord {
+    fn payoffs(&self) -> &[f64] {
+        &self.payoffs
+    }
+    fn outcomes(&self) -> &[Outcome] {
+        &self.outcomes
+    }
+    fn steps(&self) -> u64 {
+        self.steps
+    }
+    fn wrap_disagreement(&self) -> f64 {
+        self.wrap_disagreement
+    }
+}
+
+/// A whole run's results: its trials as they ran or, for a job, as the store kept them.
 #[derive(Debug, Clone)]
-pub struct TrainResult {
-    pub trials: Vec<TrialResult>,
+pub struct TrainResult<T = TrialResult> {
+    pub trials: Vec<T>,
     /// Every slot optimal (Apollonius) from the test starts.
     pub optimal: EpisodeSummary,
     pub optimal_trajectory: Trajectory,
 }
 
-impl TrainResult {
+impl<T: TrialScores> TrainResult<T> {
     /// Game steps simulated by all trials, plus the optimal episode.
     pub fn steps(&self) -> u64 {
-        self.trials.iter().map(|t| t.steps).sum::<u64>() + self.optimal.steps
+        self.trials.iter().map(|t| t.steps()).sum::<u64>() + self.optimal.steps
     }
 
     /// The mean test payoff per epoch over the trials.
     pub fn mean_curve(&self) -> Vec<f64> {
         let n = self.trials.len() as f64;
-        let epochs = self.trials.first().map_or(0, |t| t.payoffs.len());
+        let epochs = self.trials.first().map_or(0, |t| t.payoffs().len());
         (0..epochs)
-            .map(|e| self.trials.iter().map(|t| t.payoffs[e]).sum::<f64>() / n)
+            .map(|e| self.trials.iter().map(|t| t.payoffs()[e]).sum::<f64>() / n)
             .collect()
     }
 
     /// The standard error of the mean test payoff per epoch (0 with one trial).
     pub fn stderr_curve(&self) -> Vec<f64> {
-        let epochs = self.trials.first().map_or(0, |t| t.payoffs.len());
+        let epochs = self.trials.first().map_or(0, |t| t.payoffs().len());
         (0..epochs)
-            .map(|e| mean_stderr(&self.trials.iter().map(|t| t.payoffs[e]).collect::<Vec<_>>()).1)
+            .map(|e| {
+                mean_stderr(
+                    &self
+                        .trials
+                        .iter()
+                        .map(|t| t.payoffs()[e])
+                        .collect::<Vec<_>>(),
+                )
+                .1
+            })
             .collect()
     }
 
@@ -217,8 +289,9 @@ impl TrainResult {
         self.trials
             .iter()
             .map(|t| {
-                let w = window.min(t.payoffs.len()).max(1);
-                t.payoffs[t.payoffs.len().saturating_sub(w)..]
+                let payoffs = t.payoffs();
+                let w = window.min(payoffs.len()).max(1);
+                payoffs[payoffs.len().saturating_sub(w)..]
                     .iter()
                     .sum::<f64>()
                     / w as f64
@@ -456,10 +529,34 @@ fn run_measured(
     Ok((m.summary().expect("the episode is over"), frac))
 }
 
+/// What a run's summary says of the run itself, beside its results.
+#[derive(Debug, Clone)]
+pub struct RunFacts<'a> {
+    pub scenario: &'a Scenario,
+    /// The controller of each slot.
+    pub controllers: Vec<proto::controller::ControllerLabel>,
+    pub trials: usize,
+    pub epochs: usize,
+    pub seed: u64,
+}
+
+impl TrainConfig {
+    /// The facts of this run a summary reports.
+    pub fn facts(&self) -> RunFacts<'_> {
+        RunFacts {
+            scenario: &self.scenario,
+            controllers: self.slots.iter().map(SlotSetup::label).collect(),
+            trials: self.trials,
+            epochs: self.epochs,
+            seed: self.seed,
+        }
+    }
+}
+
 /// The run's summary. `wall_seconds` and `threads` come from the caller, which owns the clock.
-pub fn summarize(
-    cfg: &TrainConfig,
-    result: &TrainResult,
+pub fn summarize<T: TrialScores>(
+    run: RunFacts<'_>,
+    result: &TrainResult<T>,
     window: usize,
     wall_seconds: f64,
     threads: usize,
@@ -468,23 +565,24 @@ pub fn summarize(
     let mut final_outcomes = OutcomeCounts::default();
     let mut window_outcomes = OutcomeCounts::default();
     for t in &result.trials {
-        t.outcomes
+        let outcomes = t.outcomes();
+        outcomes
             .last()
             .into_iter()
             .for_each(|&o| count(&mut final_outcomes, o));
-        let w = window.min(t.outcomes.len());
-        t.outcomes[t.outcomes.len() - w..]
+        let w = window.min(outcomes.len());
+        outcomes[outcomes.len() - w..]
             .iter()
             .for_each(|&o| count(&mut window_outcomes, o));
     }
     let n = result.trials.len().max(1) as f64;
     TrainSummary {
-        scenario: cfg.scenario.spec().clone(),
-        controllers: cfg.slots.iter().map(SlotSetup::label).collect(),
-        trials: cfg.trials,
-        epochs: cfg.epochs,
-        seed: cfg.seed,
-        final_window: window.min(cfg.epochs),
+        scenario: run.scenario.spec().clone(),
+        controllers: run.controllers,
+        trials: run.trials,
+        epochs: run.epochs,
+        seed: run.seed,
+        final_window: window.min(run.epochs),
         final_mean_payoff,
         final_stderr,
         trial_finals: result.trial_finals(window),
@@ -495,7 +593,7 @@ pub fn summarize(
         wrap_disagreement: result
             .trials
             .iter()
-            .map(|t| t.wrap_disagreement)
+            .map(|t| t.wrap_disagreement())
             .sum::<f64>()
             / n,
         total_steps: result.steps(),
