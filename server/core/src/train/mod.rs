@@ -213,35 +213,27 @@ pub trait TrialScores {
     fn wrap_disagreement(&self) -> f64;
 }
 
-impl TrialScores for TrialResult {
-    fn payoffs(&self) -> &[f64] {
-        &self.payoffs
-    }
-    fn outcomes(&self) -> &[Outcome] {
-        &self.outcomes
-    }
-    fn steps(&self) -> u64 {
-        self.steps
-    }
-    fn wrap_disagreement(&self) -> f64 {
-        self.wrap_disagreement
-    }
+/// Both kinds of trial keep their scores in fields of the same names.
+macro_rules! trial_scores_of_fields {
+    ($($trial:ty),*) => {$(
+        impl TrialScores for $trial {
+            fn payoffs(&self) -> &[f64] {
+                &self.payoffs
+            }
+            fn outcomes(&self) -> &[Outcome] {
+                &self.outcomes
+            }
+            fn steps(&self) -> u64 {
+                self.steps
+            }
+            fn wrap_disagreement(&self) -> f64 {
+                self.wrap_disagreement
+            }
+        }
+    )*};
 }
 
-impl TrialScores for proto::TrialRecord {
-    fn payoffs(&self) -> &[f64] {
-        &self.payoffs
-    }
-    fn outcomes(&self) -> &[Outcome] {
-        &self.outcomes
-    }
-    fn steps(&self) -> u64 {
-        self.steps
-    }
-    fn wrap_disagreement(&self) -> f64 {
-        self.wrap_disagreement
-    }
-}
+trial_scores_of_fields!(TrialResult, proto::TrialRecord);
 
 /// A whole run's results: its trials as they ran or, for a job, as the store kept them.
 #[derive(Debug, Clone)]
