@@ -8,7 +8,11 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 
+use crate::budget::ScenarioBudget;
+use crate::http::HttpConfig;
+use crate::jobs::JobConfig;
 use crate::serve::{Server, ServerConfig, shutdown_signal};
+use crate::sessions::SessionConfig;
 
 #[derive(Debug, Clone, Args)]
 pub struct ServeArgs {
@@ -306,64 +310,78 @@ fn find_web(explicit: Option<PathBuf>) -> Option<PathBuf> {
 }
 
 impl ServeArgs {
+    /// The server's configuration from the flags. Each part reads its own flags; the parts run
+    /// in the order their checks were always made, so of several bad flags the same is named.
     pub fn config(&self) -> Result<ServerConfig> {
         let mut cfg = ServerConfig::new(self.data.clone());
-        cfg.http.web_dir = find_web(self.web.clone());
-        cfg.http.allowed_origins = self
-            .allowed_origins
-            .iter()
-            .map(|s| s.trim().to_owned())
-            .filter(|s| !s.is_empty())
-            .collect();
-        cfg.sessions.max_sessions = self.max_sessions;
-        cfg.http.max_connections = self.max_connections;
-        cfg.http.max_connections_per_address = self.max_connections_per_address;
-        cfg.sessions.idle_timeout = Duration::from_secs(self.session_idle);
-        cfg.sessions.reclaim = Duration::from_secs(self.reclaim_secs);
-        cfg.jobs.queue = self.job_queue;
-        cfg.jobs.queue_per_address = self.job_queue_per_address;
-        if let Some(mb) = self.session_memory_mb {
-            cfg.sessions.memory.total = mb.saturating_mul(1 << 20);
-        }
-        cfg.sessions.memory.per_address =
-            self.session_memory_per_address_mb.saturating_mul(1 << 20);
-        if let Some(t) = self.job_threads {
-            cfg.jobs.threads = t;
-        }
-        cfg.database = self.database.clone();
-        cfg.node = self.node.clone();
-        cfg.public_url = self.public_url.clone();
-        cfg.jobs.lease = secs("lease-secs", self.lease_secs)?;
-        cfg.session_lease = secs("session-lease-secs", self.session_lease_secs)?;
-        cfg.jobs.poll = Duration::from_millis(self.claim_poll_ms.clamp(10, 60_000));
-        cfg.bootstrap = !self.no_bootstrap;
         let budget = crate::budget::ScenarioBudget {
             max_episode_steps: self.max_episode_steps,
             max_players: self.max_players,
             max_rules: self.max_rules,
         };
-        cfg.http.max_rules = self.max_rules;
-        cfg.http.admin_token_hash = admin_token(
+        self.jobs(&mut cfg.jobs, budget)?;
+        self.cluster(&mut cfg)?;
+        self.http_access(&mut cfg.http)?;
+        self.retention(&mut cfg)?;
+        self.sessions(&mut cfg.sessions, budget)?;
+        self.http_limits(&mut cfg.http)?;
+        Ok(cfg)
+    }
+
+    /// The trial runner: its threads, its lease and poll, and what a job may ask for.
+    fn jobs(&self, jobs: &mut JobConfig, budget: ScenarioBudget) -> Result<()> {
+        jobs.queue = self.job_queue;
+        jobs.queue_per_address = self.job_queue_per_address;
+        if let Some(t) = self.job_threads {
+            jobs.threads = t;
+        }
+        jobs.lease = secs("lease-secs", self.lease_secs)?;
+        jobs.poll = Duration::from_millis(self.claim_poll_ms.clamp(10, 60_000));
+        jobs.budget = budget;
+        jobs.max_player_steps = self.max_job_player_steps;
+        Ok(())
+    }
+
+    /// This node among the others: the shared database, its name and URL, the lease of its
+    /// published sessions, and whether it may queue the default guards.
+    fn cluster(&self, cfg: &mut ServerConfig) -> Result<()> {
+        cfg.database = self.database.clone();
+        cfg.node = self.node.clone();
+        cfg.public_url = self.public_url.clone();
+        cfg.session_lease = secs("session-lease-secs", self.session_lease_secs)?;
+        cfg.bootstrap = !self.no_bootstrap;
+        Ok(())
+    }
+
+    /// Who may reach what over HTTP: the web client, the origins and hosts allowed, the
+    /// operator's token, and the largest rule base a policy may bring.
+    fn http_access(&self, http: &mut HttpConfig) -> Result<()> {
+        http.web_dir = find_web(self.web.clone());
+        http.allowed_origins = self
+            .allowed_origins
+            .iter()
+            .map(|s| s.trim().to_owned())
+            .filter(|s| !s.is_empty())
+            .collect();
+        http.max_rules = self.max_rules;
+        http.admin_token_hash = admin_token(
             self.admin_token.as_deref(),
             self.admin_token_file.as_deref(),
         )?
         .map(|t| crate::owner::hash(&t));
-        cfg.http.allowed_hosts = crate::http::hosts::AllowedHosts::from_config(
+        http.allowed_hosts = crate::http::hosts::AllowedHosts::from_config(
             &self.allowed_hosts,
             self.public_url.as_deref(),
             self.bind
                 .parse()
                 .unwrap_or_else(|_| std::net::SocketAddr::from(([0, 0, 0, 0], 0))),
         );
-        cfg.sessions.max_sessions_per_address = self.max_sessions_per_address;
-        cfg.sessions.machine_steps_per_second = self.machine_steps_per_second;
-        cfg.sessions.machine_steps_per_second_per_address =
-            self.machine_steps_per_second_per_address;
-        cfg.sessions.max_recording_points = self.max_recording_points.max(1000);
-        cfg.http.max_event_streams_per_address = self.max_event_streams_per_address;
-        cfg.sessions.budget = budget;
-        cfg.jobs.budget = budget;
-        cfg.jobs.max_player_steps = self.max_job_player_steps;
+        Ok(())
+    }
+
+    /// What the store keeps: games by count, age and bytes, policies by bytes, and the free
+    /// space below which it refuses writes.
+    fn retention(&self, cfg: &mut ServerConfig) -> Result<()> {
         if !(self.games_max_age_days.is_finite() && self.games_max_age_days > 0.0) {
             bail!(
                 "--games-max-age-days must be positive, got {}",
@@ -377,32 +395,58 @@ impl ServeArgs {
         };
         cfg.prune_every = secs("games-prune-secs", self.games_prune_secs)?;
         cfg.policies_max_bytes = self.policies_max_mb.saturating_mul(1 << 20);
-        cfg.sessions.machine_games_per_minute = self.machine_games_per_minute;
+        cfg.min_free = self.min_free_mb.saturating_mul(1024 * 1024);
+        Ok(())
+    }
+
+    /// Live sessions: their caps, memory, timeouts, machine pace and rematches.
+    fn sessions(&self, sessions: &mut SessionConfig, budget: ScenarioBudget) -> Result<()> {
+        sessions.max_sessions = self.max_sessions;
+        sessions.max_sessions_per_address = self.max_sessions_per_address;
+        sessions.idle_timeout = Duration::from_secs(self.session_idle);
+        sessions.reclaim = Duration::from_secs(self.reclaim_secs);
+        if let Some(mb) = self.session_memory_mb {
+            sessions.memory.total = mb.saturating_mul(1 << 20);
+        }
+        sessions.memory.per_address = self.session_memory_per_address_mb.saturating_mul(1 << 20);
+        sessions.machine_steps_per_second = self.machine_steps_per_second;
+        sessions.machine_steps_per_second_per_address = self.machine_steps_per_second_per_address;
+        sessions.max_recording_points = self.max_recording_points.max(1000);
+        sessions.budget = budget;
+        sessions.machine_games_per_minute = self.machine_games_per_minute;
         if !(self.rematch_rate.is_finite() && self.rematch_rate > 0.0 && self.rematch_burst >= 1.0)
         {
             bail!("--rematch-rate must be positive and --rematch-burst at least 1");
         }
-        cfg.sessions.rematch_rate = self.rematch_rate;
-        cfg.sessions.rematch_burst = self.rematch_burst;
-        cfg.http.max_policy_players = self.max_policy_players;
-        cfg.http.policies_per_hour = self.policies_per_hour;
-        cfg.http.policy_bytes_per_hour = self.policy_mb_per_hour.saturating_mul(1 << 20);
-        cfg.min_free = self.min_free_mb.saturating_mul(1024 * 1024);
+        sessions.rematch_rate = self.rematch_rate;
+        sessions.rematch_burst = self.rematch_burst;
+        Ok(())
+    }
+
+    /// HTTP's budgets: connections, event streams, policy uploads, the REST rate, the
+    /// timeouts, and the trusted proxies' clients.
+    fn http_limits(&self, http: &mut HttpConfig) -> Result<()> {
+        http.max_connections = self.max_connections;
+        http.max_connections_per_address = self.max_connections_per_address;
+        http.max_event_streams_per_address = self.max_event_streams_per_address;
+        http.max_policy_players = self.max_policy_players;
+        http.policies_per_hour = self.policies_per_hour;
+        http.policy_bytes_per_hour = self.policy_mb_per_hour.saturating_mul(1 << 20);
         if !(self.rest_rate.is_finite() && self.rest_rate >= 0.0) {
             bail!(
                 "--rest-rate must be 0 (no limit) or positive, got {}",
                 self.rest_rate
             );
         }
-        cfg.http.rest_rate = self.rest_rate;
-        cfg.http.rest_burst = self.rest_burst;
-        cfg.http.max_http_connections = self.max_http_connections;
-        cfg.http.max_http_connections_per_address = self.max_http_connections_per_address;
-        cfg.http.head_timeout = secs("head-timeout-secs", self.head_timeout_secs)?;
-        cfg.http.keepalive_timeout = secs("keepalive-secs", self.keepalive_secs)?;
-        cfg.http.request_timeout = secs("request-timeout-secs", self.request_timeout_secs)?;
-        cfg.http.clients = self.clients.config()?;
-        Ok(cfg)
+        http.rest_rate = self.rest_rate;
+        http.rest_burst = self.rest_burst;
+        http.max_http_connections = self.max_http_connections;
+        http.max_http_connections_per_address = self.max_http_connections_per_address;
+        http.head_timeout = secs("head-timeout-secs", self.head_timeout_secs)?;
+        http.keepalive_timeout = secs("keepalive-secs", self.keepalive_secs)?;
+        http.request_timeout = secs("request-timeout-secs", self.request_timeout_secs)?;
+        http.clients = self.clients.config()?;
+        Ok(())
     }
 }
 
