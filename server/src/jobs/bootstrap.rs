@@ -284,20 +284,7 @@ async fn measure(
     scenario: &Scenario,
     pair: &[PolicyInfo],
 ) -> anyhow::Result<Option<GuardsPanel>> {
-    let mut ids = pair.iter();
-    let choice: Vec<Controller> = scenario
-        .players()
-        .iter()
-        .map(|p| match (p.role, p.role == proto::Role::Guard) {
-            (_, true) => ids
-                .next()
-                .map_or(Controller::Apollonius, |info| Controller::Facl {
-                    policy: Some(info.id.clone()),
-                    learn: Some(false),
-                }),
-            _ => Controller::Apollonius,
-        })
-        .collect();
+    let choice = pair_controllers(scenario, pair);
     let setups = match crate::slots::setups(s, scenario, &choice, false).await {
         Ok(x) => x,
         // Deleted since the pairs were listed: not a candidate any more.
@@ -310,39 +297,62 @@ async fn measure(
         .map(|(slot, x)| x.controller(scenario, slot))
         .collect();
     let scenario = scenario.clone();
-    let (report, arena) = tokio::task::spawn_blocking(move || {
-        let n = scenario.players().len();
-        let invaders = [
-            PanelInvader {
-                name: "apollonius".into(),
-                controllers: vec![Core::Apollonius; n],
-            },
-            PanelInvader {
-                name: "straight".into(),
-                controllers: vec![Core::Straight; n],
-            },
-        ];
-        let from = |from| PanelStarts {
-            from,
-            n: PANEL_STARTS,
-            seed: PANEL_SEED,
-        };
-        (
-            panel(
-                &scenario,
-                &guards,
-                &invaders,
-                from(proto::StartsFrom::Regions),
-            ),
-            panel(
-                &scenario,
-                &guards,
-                &invaders,
-                from(proto::StartsFrom::Arena),
-            ),
-        )
-    })
-    .await?;
+    let (report, arena) = tokio::task::spawn_blocking(move || panels(&scenario, &guards)).await?;
+    Ok(Some(guards_panel(&report, &arena)))
+}
+
+/// The pair's policies in the guard slots, in slot order (Apollonius where the pair has too
+/// few), frozen; Apollonius in every other slot.
+fn pair_controllers(scenario: &Scenario, pair: &[PolicyInfo]) -> Vec<Controller> {
+    let mut ids = pair.iter();
+    scenario
+        .players()
+        .iter()
+        .map(|p| match (p.role, p.role == proto::Role::Guard) {
+            (_, true) => ids
+                .next()
+                .map_or(Controller::Apollonius, |info| Controller::Facl {
+                    policy: Some(info.id.clone()),
+                    learn: Some(false),
+                }),
+            _ => Controller::Apollonius,
+        })
+        .collect()
+}
+
+/// The guards against the Apollonius and the straight invaders, over the seeded starts from
+/// the training regions and over those across the arena.
+fn panels(scenario: &Scenario, guards: &[Core]) -> (proto::PanelReport, proto::PanelReport) {
+    let n = scenario.players().len();
+    let invaders = [
+        PanelInvader {
+            name: "apollonius".into(),
+            controllers: vec![Core::Apollonius; n],
+        },
+        PanelInvader {
+            name: "straight".into(),
+            controllers: vec![Core::Straight; n],
+        },
+    ];
+    let from = |from| PanelStarts {
+        from,
+        n: PANEL_STARTS,
+        seed: PANEL_SEED,
+    };
+    (
+        panel(
+            scenario,
+            guards,
+            &invaders,
+            from(proto::StartsFrom::Regions),
+        ),
+        panel(scenario, guards, &invaders, from(proto::StartsFrom::Arena)),
+    )
+}
+
+/// The figures a default pair is recorded with, from its panels over the regions' starts
+/// (`report`) and the arena's (`arena`).
+fn guards_panel(report: &proto::PanelReport, arena: &proto::PanelReport) -> GuardsPanel {
     let ratio = |r: &proto::PanelReport, name: &str| {
         r.rows
             .iter()
@@ -356,17 +366,17 @@ async fn measure(
             .find(|r| r.invader == name)
             .and_then(|r| r.test_ratio)
     };
-    Ok(Some(GuardsPanel {
+    GuardsPanel {
         starts: PANEL_STARTS,
         seed: PANEL_SEED,
         test_vs_optimal: test("apollonius"),
-        vs_optimal: ratio(&report, "apollonius"),
+        vs_optimal: ratio(report, "apollonius"),
         test_vs_straight: test("straight"),
-        vs_straight: ratio(&report, "straight"),
+        vs_straight: ratio(report, "straight"),
         robustness: report.robustness,
-        arena_vs_optimal: ratio(&arena, "apollonius"),
-        arena_vs_straight: ratio(&arena, "straight"),
-    }))
+        arena_vs_optimal: ratio(arena, "apollonius"),
+        arena_vs_straight: ratio(arena, "straight"),
+    }
 }
 
 /// The smallest of a pair's ratios to optimal over the seeded starts, from the training
