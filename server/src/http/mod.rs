@@ -273,22 +273,6 @@ fn documented() -> (Router<AppState>, utoipa::openapi::OpenApi) {
 /// `malformed_json`), too large (413), of another media type (415) or of the wrong shape (422
 /// `invalid_body`). An operation's own description of a status is kept.
 fn answers_of_the_door(doc: &mut utoipa::openapi::OpenApi) {
-    use utoipa::openapi::path::{Operation, ParameterIn};
-    use utoipa::openapi::{Content, Ref, RefOr, Response};
-    fn add(op: &mut Operation, status: &str, description: &str) {
-        let error = Content::new(Some(Ref::from_schema_name("ErrorBody")));
-        op.responses
-            .responses
-            .entry(status.to_owned())
-            .or_insert_with(|| {
-                RefOr::T(
-                    Response::builder()
-                        .description(description)
-                        .content("application/json", error)
-                        .build(),
-                )
-            });
-    }
     for item in doc.paths.paths.values_mut() {
         let ops = [
             &mut item.get,
@@ -298,63 +282,99 @@ fn answers_of_the_door(doc: &mut utoipa::openapi::OpenApi) {
             &mut item.patch,
         ];
         for op in ops.into_iter().flatten() {
-            let params = op.parameters.iter().flatten().filter_map(|p| match p {
-                RefOr::T(p) => Some(&p.parameter_in),
-                RefOr::Ref(_) => None,
-            });
-            let (mut path, mut query) = (false, false);
-            for at in params {
-                path |= matches!(at, ParameterIn::Path);
-                query |= matches!(at, ParameterIn::Query);
+            let bad = bad_requests(op);
+            answer(op, "400", &bad.join(", "));
+            if op.request_body.is_some() {
+                body_refusals(op);
             }
-            let body = op.request_body.is_some();
-            // Every request may carry a `Host` that is no host and port.
-            let bad: Vec<&str> = [
-                (true, "`bad_host`"),
-                (path, "`bad_path`"),
-                (query, "`bad_query`"),
-                (body, "`malformed_json`"),
-            ]
-            .iter()
-            .filter(|(on, _)| *on)
-            .map(|(_, code)| *code)
-            .collect();
-            add(op, "400", &bad.join(", "));
-            if body {
-                add(op, "413", "`too_large`: the body is over its limit");
-                add(
-                    op,
-                    "415",
-                    "`unsupported_media_type`: the body is not application/json",
-                );
-                add(
-                    op,
-                    "422",
-                    "`invalid_body`: the JSON is not of the expected shape",
-                );
-            }
-            add(
-                op,
-                "403",
-                "`host_not_allowed`: a Host this server does not answer for",
-            );
-            add(
-                op,
-                "408",
-                "`request_timeout`: the request took too long to arrive",
-            );
-            add(
-                op,
-                "429",
-                "`rate_limited`: over the per-address rate, with Retry-After",
-            );
-            add(
-                op,
-                "503",
-                "`too_many_connections`: over the connection caps, with Retry-After",
-            );
+            layer_refusals(op);
         }
     }
+}
+
+/// The codes of the 400s an operation may answer: `bad_host` always (every request may carry a
+/// `Host` that is no host and port), `bad_path` and `bad_query` where it has such parameters,
+/// `malformed_json` where it takes a body.
+fn bad_requests(op: &utoipa::openapi::path::Operation) -> Vec<&'static str> {
+    use utoipa::openapi::RefOr;
+    use utoipa::openapi::path::ParameterIn;
+    let params = op.parameters.iter().flatten().filter_map(|p| match p {
+        RefOr::T(p) => Some(&p.parameter_in),
+        RefOr::Ref(_) => None,
+    });
+    let (mut path, mut query) = (false, false);
+    for at in params {
+        path |= matches!(at, ParameterIn::Path);
+        query |= matches!(at, ParameterIn::Query);
+    }
+    let body = op.request_body.is_some();
+    [
+        (true, "`bad_host`"),
+        (path, "`bad_path`"),
+        (query, "`bad_query`"),
+        (body, "`malformed_json`"),
+    ]
+    .iter()
+    .filter(|(on, _)| *on)
+    .map(|(_, code)| *code)
+    .collect()
+}
+
+/// What the JSON extractor refuses of a body before the handler sees it.
+fn body_refusals(op: &mut utoipa::openapi::path::Operation) {
+    answer(op, "413", "`too_large`: the body is over its limit");
+    answer(
+        op,
+        "415",
+        "`unsupported_media_type`: the body is not application/json",
+    );
+    answer(
+        op,
+        "422",
+        "`invalid_body`: the JSON is not of the expected shape",
+    );
+}
+
+/// What the layers in front of the router refuse of any request.
+fn layer_refusals(op: &mut utoipa::openapi::path::Operation) {
+    answer(
+        op,
+        "403",
+        "`host_not_allowed`: a Host this server does not answer for",
+    );
+    answer(
+        op,
+        "408",
+        "`request_timeout`: the request took too long to arrive",
+    );
+    answer(
+        op,
+        "429",
+        "`rate_limited`: over the per-address rate, with Retry-After",
+    );
+    answer(
+        op,
+        "503",
+        "`too_many_connections`: over the connection caps, with Retry-After",
+    );
+}
+
+/// `status` answered with an `ErrorBody` and `description`, unless the operation describes that
+/// status itself.
+fn answer(op: &mut utoipa::openapi::path::Operation, status: &str, description: &str) {
+    use utoipa::openapi::{Content, Ref, RefOr, Response};
+    let error = Content::new(Some(Ref::from_schema_name("ErrorBody")));
+    op.responses
+        .responses
+        .entry(status.to_owned())
+        .or_insert_with(|| {
+            RefOr::T(
+                Response::builder()
+                    .description(description)
+                    .content("application/json", error)
+                    .build(),
+            )
+        });
 }
 
 fn api_router() -> OpenApiRouter<AppState> {
