@@ -55,6 +55,7 @@ pub fn parse_word<T: strum::VariantArray + Copy + Into<&'static str>>(
 }
 
 pub mod api;
+pub mod bench;
 pub mod codes;
 pub mod controller;
 pub mod env;

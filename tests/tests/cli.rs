@@ -261,9 +261,10 @@ fn bench_prints_its_figures() {
         "1",
         "--json",
     ]);
-    let v: Value = serde_json::from_str(out.trim()).unwrap();
-    assert!(v["single_core_steps_per_second"].as_f64().unwrap() > 0.0);
-    assert_eq!(v["scaling"].as_array().unwrap().len(), 11);
+    let f: proto::bench::Figures = serde_json::from_str(out.trim()).unwrap();
+    assert!(f.single_core_steps_per_second > 0.0);
+    assert!(f.reproduction.is_none(), "--quick skips the reproduction");
+    assert_eq!(f.scaling.len(), 11);
 }
 
 /// `territory healthcheck` (the image's HEALTHCHECK) passes against a server started with the

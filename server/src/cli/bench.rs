@@ -10,8 +10,8 @@ use std::time::Instant;
 
 use anyhow::Result;
 use clap::Args;
+use proto::bench::{Figures, Reproduction, Scaling};
 use proto::{PlayerSpec, Pose, RegionSpec, Role, ScenarioSpec};
-use serde::Serialize;
 
 use crate::game::{Scenario, builtin};
 use crate::train::{SlotSetup, TrainConfig, run_trial};
@@ -33,30 +33,6 @@ pub struct BenchArgs {
     /// Print the figures as JSON.
     #[arg(long)]
     pub json: bool,
-}
-
-#[derive(Debug, Serialize)]
-struct Figures {
-    threads: usize,
-    single_core_steps_per_second: f64,
-    reproduction: Option<Reproduction>,
-    scaling: Vec<Scaling>,
-}
-
-#[derive(Debug, Serialize)]
-struct Reproduction {
-    wall_seconds: f64,
-    steps: u64,
-    steps_per_second: f64,
-    steps_per_second_per_core: f64,
-}
-
-#[derive(Debug, Serialize)]
-struct Scaling {
-    guards: usize,
-    invaders: usize,
-    ns_per_step: f64,
-    steps_per_second: f64,
 }
 
 fn learning(scenario: &Scenario, trials: usize, epochs: usize, seed: u64) -> TrainConfig {
@@ -123,14 +99,30 @@ pub fn run(args: BenchArgs) -> Result<()> {
             println!("{s}");
         }
     };
+    let single = single_core(&args, &paper, &say);
+    let reproduction = (!args.quick).then(|| reproduction(&paper, threads, &say));
+    let scaling = scaling(&args, &say)?;
+    if args.json {
+        let f = Figures {
+            threads,
+            single_core_steps_per_second: single,
+            reproduction,
+            scaling,
+        };
+        println!("{}", serde_json::to_string(&f)?);
+    }
+    Ok(())
+}
 
+/// The median of `--repeat` single-thread trials' steps per second, every player learning.
+fn single_core(args: &BenchArgs, paper: &Scenario, say: &dyn Fn(String)) -> f64 {
     say(format!(
         "paper-two-guards, all three players learning, {} epochs on one thread:",
         args.epochs
     ));
     let mut rates = Vec::new();
     for k in 0..args.repeat.max(1) {
-        let (steps, secs) = one_trial(&learning(&paper, 1, args.epochs, 1 + k as u64));
+        let (steps, secs) = one_trial(&learning(paper, 1, args.epochs, 1 + k as u64));
         rates.push(steps as f64 / secs);
         say(format!(
             "  run {}: {steps} steps in {secs:.3} s = {:.2} M steps/s",
@@ -143,30 +135,34 @@ pub fn run(args: BenchArgs) -> Result<()> {
         "  median: {:.2} M game steps/s per core",
         single / 1e6
     ));
+    single
+}
 
-    let reproduction = if args.quick {
-        None
-    } else {
-        let cfg = learning(&paper, 10, 500, 1);
-        let cancel = AtomicBool::new(false);
-        let start = Instant::now();
-        let r = crate::train::run(&cfg, &|_| {}, &cancel).expect("not cancelled");
-        let wall = start.elapsed().as_secs_f64();
-        let steps = r.steps();
-        let rep = Reproduction {
-            wall_seconds: wall,
-            steps,
-            steps_per_second: steps as f64 / wall,
-            steps_per_second_per_core: steps as f64 / wall / threads as f64,
-        };
-        say(format!(
-            "full reproduction, 10 trials x 500 epochs on {threads} threads: {wall:.2} s, {steps} steps, {:.2} M steps/s ({:.2} M per core)",
-            rep.steps_per_second / 1e6,
-            rep.steps_per_second_per_core / 1e6
-        ));
-        Some(rep)
+/// The paper's full reproduction, 10 trials of 500 epochs on every thread, timed.
+fn reproduction(paper: &Scenario, threads: usize, say: &dyn Fn(String)) -> Reproduction {
+    let cfg = learning(paper, 10, 500, 1);
+    let cancel = AtomicBool::new(false);
+    let start = Instant::now();
+    let r = crate::train::run(&cfg, &|_| {}, &cancel).expect("not cancelled");
+    let wall = start.elapsed().as_secs_f64();
+    let steps = r.steps();
+    let rep = Reproduction {
+        wall_seconds: wall,
+        steps,
+        steps_per_second: steps as f64 / wall,
+        steps_per_second_per_core: steps as f64 / wall / threads as f64,
     };
+    say(format!(
+        "full reproduction, 10 trials x 500 epochs on {threads} threads: {wall:.2} s, {steps} steps, {:.2} M steps/s ({:.2} M per core)",
+        rep.steps_per_second / 1e6,
+        rep.steps_per_second_per_core / 1e6
+    ));
+    rep
+}
 
+/// The cost per step from one to eight guards against one invader, then two guards against
+/// two to four invaders.
+fn scaling(args: &BenchArgs, say: &dyn Fn(String)) -> Result<Vec<Scaling>> {
     say(format!(
         "cost per game step, every player learning, {} epochs on one thread:",
         args.scaling_epochs
@@ -193,14 +189,5 @@ pub fn run(args: BenchArgs) -> Result<()> {
         ));
         scaling.push(row);
     }
-    if args.json {
-        let f = Figures {
-            threads,
-            single_core_steps_per_second: single,
-            reproduction,
-            scaling,
-        };
-        println!("{}", serde_json::to_string(&f)?);
-    }
-    Ok(())
+    Ok(scaling)
 }
