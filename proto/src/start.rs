@@ -44,19 +44,28 @@ impl Start {
         if allowed.contains(&self) {
             return Ok(self);
         }
-        let words: Vec<&str> = allowed.iter().map(|s| s.as_str()).collect();
-        Err(format!(
-            "{context} starts from {}, not {}",
-            words.join(", "),
-            self.as_str()
-        ))
+        Err(refusal(context, allowed, self.as_str()))
     }
 
     /// A word of `allowed`, for a command line (clap) or a query parameter: the word parsed
-    /// and checked in one step.
+    /// and checked in one step; a refusal names the context's words, not every start's.
     pub fn parse_within(word: &str, context: &str, allowed: &[Start]) -> Result<Self, String> {
-        word.parse::<Start>()?.within(context, allowed)
+        match word.parse::<Start>() {
+            Ok(start) => start.within(context, allowed),
+            Err(_) => Err(refusal(context, allowed, &format!("{word:?}"))),
+        }
     }
+}
+
+/// "`context` starts from a, b or c, not `given`".
+fn refusal(context: &str, allowed: &[Start], given: &str) -> String {
+    let words: Vec<&str> = allowed.iter().map(|s| s.as_str()).collect();
+    let list = match words.split_last() {
+        Some((last, [])) => (*last).to_owned(),
+        Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
+        None => String::new(),
+    };
+    format!("{context} starts from {list}, not {given}")
 }
 
 #[cfg(test)]
@@ -71,13 +80,16 @@ mod tests {
         );
         assert_eq!(
             Start::parse_within("widening", "a session", Start::SESSION),
-            Err("a session starts from scenario, regions, arena, not widening".into())
+            Err("a session starts from scenario, regions or arena, not widening".into())
         );
         assert_eq!(
             Start::parse_within("scenario", "an evaluation", Start::EVALUATION),
-            Err("an evaluation starts from regions, arena, not scenario".into())
+            Err("an evaluation starts from regions or arena, not scenario".into())
         );
-        assert!(Start::parse_within("everywhere", "training", Start::TRAINING).is_err());
+        assert_eq!(
+            Start::parse_within("everywhere", "training", Start::TRAINING),
+            Err("training starts from regions, arena or widening, not \"everywhere\"".into())
+        );
         for context in [Start::SESSION, Start::TRAINING, Start::EVALUATION] {
             assert!(context.contains(&Start::Regions) && context.contains(&Start::Arena));
         }
