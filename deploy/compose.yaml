@@ -27,7 +27,11 @@ x-node: &node
   depends_on:
     postgres:
       condition: service_healthy
-  # The image's HEALTHCHECK (territory healthcheck on /health) applies as it is.
+  # The image's HEALTHCHECK (territory healthcheck on /health) applies as it is; a draining
+  # node answers 503 there, and the proxy's check takes it out.
+  # A stopping node drains for TERRITORY_DRAIN_SECS (20) and hands its games over, then exits
+  # within 8 s: compose must wait longer than that before it kills it (its default is 10 s).
+  stop_grace_period: 35s
 
 services:
   postgres:

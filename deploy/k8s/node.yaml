@@ -33,7 +33,9 @@ spec:
       automountServiceAccountToken: false
       # Long enough for the node to close its sockets (code 1001) and record running jobs as
       # interrupted after SIGTERM.
-      terminationGracePeriodSeconds: 30
+      # Above the drain (TERRITORY_DRAIN_SECS, 20 s) and the 8 s the node takes to stop after it:
+      # a pod stopped by a rolling update hands its games over instead of being killed mid-drain.
+      terminationGracePeriodSeconds: 35
       securityContext:
         runAsNonRoot: true
         runAsUser: 10001
@@ -91,9 +93,11 @@ spec:
             periodSeconds: 5
             timeoutSeconds: 3
             failureThreshold: 2
+          # Readiness fails while the node drains (/health is 503 `draining`), so the Service stops
+          # sending it players; liveness takes a draining node as alive (`--alive`).
           livenessProbe:
             exec:
-              command: ["territory", "healthcheck", "--timeout", "4"]
+              command: ["territory", "healthcheck", "--alive", "--timeout", "4"]
             periodSeconds: 10
             timeoutSeconds: 5
             failureThreshold: 3

@@ -61,6 +61,10 @@ data:
         # HAProxy keeps connections alive on both sides and turns a connection into a tunnel once
         # the node answers 101 Switching Protocols, so WebSocket upgrades need no option.
         timeout connect 5s
+        # A node that refuses a connection (stopped, killed) is marked down at once and the
+        # request goes to another node, instead of waiting out three failed health checks.
+        retries 3
+        option redispatch 1
         timeout http-request 10s
         timeout http-keep-alive 10s
         timeout queue 10s
@@ -95,7 +99,7 @@ data:
         balance roundrobin
         option httpchk GET /health
         http-check expect status 200
-        server-template pod 16 territory-node-headless.territory.svc.cluster.local:8080 resolvers k8s resolve-prefer ipv4 init-addr none check inter 2s fall 3 rise 2 send-proxy-v2
+        server-template pod 16 territory-node-headless.territory.svc.cluster.local:8080 resolvers k8s resolve-prefer ipv4 init-addr none check inter 2s fall 3 rise 2 observe layer4 error-limit 1 on-error mark-down send-proxy-v2
 
     # The destination is the address do-resolve found; the 0.0.0.0 server takes it from set-dst.
     # replace-path rewrites only the path; the query string (the WebSocket token) is kept.

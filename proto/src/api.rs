@@ -404,6 +404,9 @@ pub struct NodeInfo {
     pub started_ms: i64,
     /// Whether its heartbeat is recent (within the session lease).
     pub alive: bool,
+    /// Draining: stopping, its sessions handed to the others; it takes none.
+    #[serde(default)]
+    pub draining: bool,
 }
 
 /// `GET /api/jobs/{id}/curve`: the mean test payoff per epoch so far.
@@ -618,6 +621,11 @@ pub struct GameRecord {
 pub struct TrajectoryData {
     pub dt: f64,
     pub frames: Vec<Vec<[f32; 4]>>,
+    /// Steps from which the game went on again after its node was lost: the live game rewound
+    /// to its last checkpoint there, and what was played after it on the lost node is not in
+    /// the game (a hand-off leaves none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub rewinds: Vec<u64>,
 }
 
 /// `GET /health`.
@@ -650,6 +658,32 @@ pub struct Health {
     /// address).
     #[serde(default)]
     pub session_memory_used_bytes: u64,
+    /// What checkpointing this node's live sessions has cost since it started.
+    #[serde(default)]
+    pub checkpoints: CheckpointTotals,
+}
+
+/// Checkpoints of live sessions written by a node since it started: how many, their bytes (the
+/// snapshots' JSON and the recordings' new frames), those skipped (the queue was full), those
+/// fenced (another node had adopted the session), and the CPU spent serializing them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct CheckpointTotals {
+    pub written: u64,
+    pub bytes: u64,
+    pub skipped: u64,
+    pub fenced: u64,
+    pub encode_us: u64,
+}
+
+/// `POST /api/admin/drain`: the node drains; its sessions then.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct Draining {
+    /// Live sessions when the drain began.
+    pub sessions: usize,
+    /// Seconds the games in progress are given to end before they are handed over.
+    pub drain_secs: u64,
 }
 
 /// Rows stored, by kind.

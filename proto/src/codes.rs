@@ -56,6 +56,9 @@ codes! {
     QueueShare = "queue_share",
     TooManySessions = "too_many_sessions",
     StoreBusy = "store_busy",
+    /// The node is draining (stopping, its games handed to another node): it takes no new
+    /// session (HTTP 503 with Retry-After; its `/health` says `draining`).
+    Draining = "draining",
     PolicyQuota = "policy_quota",
     InsufficientStorage = "insufficient_storage",
     /// Too many requests (REST) or messages (WebSocket) from one client.

@@ -65,6 +65,7 @@ pub mod json;
 pub mod overrides;
 pub mod policy;
 pub mod scenario;
+pub mod snapshot;
 pub mod start;
 pub mod train;
 pub mod ws;

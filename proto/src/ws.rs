@@ -66,6 +66,31 @@ pub enum ServerMessage {
     Ended(EndedMessage),
     /// A request was refused or malformed; see docs/protocol.md for which close the connection.
     Error(ErrorMessage),
+    /// The session goes on elsewhere (this node is stopping): the socket closes with 1012
+    /// next; reconnect to `ws_url`, a player with the `reconnect` token its `welcome` gave.
+    Moved(MovedMessage),
+    /// The session went on after its node stopped without handing it over: from `tick`, the
+    /// last checkpoint's, so the game since then was played again. Sent after `welcome`.
+    Resumed(ResumedMessage),
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct MovedMessage {
+    /// The session's WebSocket URL where it goes on (the same id).
+    pub ws_url: String,
+    /// A player's token for the slot there (the one its `welcome` gave, still current).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reconnect: Option<String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct ResumedMessage {
+    /// The game's step it went on from.
+    pub tick: u64,
+    /// Whether it went on from a checkpoint (its node was lost) rather than a hand-off.
+    pub rewound: bool,
 }
 
 /// Who the connection is.

@@ -2,9 +2,9 @@
 //! publication of the sessions it owns, so that any node can list them, say where each lives,
 //! and report them `lost` once their owner stops renewing them.
 //!
-//! Placement: a session lives on the node that created it (a front door that spreads requests
-//! round-robin spreads sessions with them). Its id ends in `.{node}`, and its `ws_url` is on the
-//! owner's `--public-url`.
+//! Placement: a session starts on the node that created it (a front door that spreads requests
+//! round-robin spreads sessions with them) and moves when that node stops (`sessions::resume`).
+//! Its id names no node; its `ws_url` is on its current node's `--public-url`.
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -54,11 +54,6 @@ pub fn check_node_name(name: &str) -> Result<(), String> {
     Ok(())
 }
 
-/// The node a session id names, if it names one.
-pub fn node_of(session_id: &str) -> Option<&str> {
-    session_id.rsplit_once('.').map(|(_, n)| n)
-}
-
 /// The part of a session that other nodes see change: status, players connected, spectators,
 /// games. Tick and time are published with it, not on every tick.
 fn published_key(i: &SessionInfo) -> String {
@@ -94,6 +89,7 @@ pub async fn beat(
             incarnation: node.incarnation.clone(),
             sessions: infos.len() as u64,
             running_trials: jobs.running() as u64,
+            draining: sessions.as_ref().is_some_and(|s| s.is_draining()),
         };
         let t0 = std::time::Instant::now();
         if let Err(e) = store.heartbeat(&beat).await {
@@ -101,8 +97,9 @@ pub async fn beat(
         }
         metrics::histogram!("territory_store_seconds", "op" => "heartbeat")
             .record(t0.elapsed().as_secs_f64());
-        if sessions.is_some() {
-            publish(&*store, &node, &infos, &mut published, session_lease).await;
+        if let Some(s) = &sessions {
+            let one = &s.publishing;
+            publish(&*store, &node, &infos, &mut published, session_lease, one).await;
         }
         beats += 1;
         if beats.is_multiple_of(60)
@@ -125,6 +122,7 @@ async fn publish(
     infos: &[SessionInfo],
     published: &mut HashMap<String, String>,
     lease: Duration,
+    one: &tokio::sync::Mutex<()>,
 ) {
     let changed: Vec<SessionRow> = infos
         .iter()
@@ -136,10 +134,13 @@ async fn publish(
         .collect();
     let live: Vec<String> = infos.iter().map(|i| i.id.clone()).collect();
     let t0 = std::time::Instant::now();
-    match store
-        .publish_sessions(&node.name, &changed, &live, lease)
-        .await
-    {
+    let published_now = {
+        let _one = one.lock().await;
+        store
+            .publish_sessions(&node.name, &changed, &live, lease)
+            .await
+    };
+    match published_now {
         Ok(()) => {
             published.retain(|id, _| live.contains(id));
             for r in &changed {
@@ -186,6 +187,7 @@ pub async fn nodes(
                 last_heartbeat_ms: n.heartbeat_ms,
                 started_ms: n.started_ms,
                 alive: n.age_ms < alive_within.as_millis() as i64,
+                draining: n.beat.draining,
             })
         })
         .collect()
@@ -205,8 +207,6 @@ mod tests {
             ws_url("https://example.org/n/node2/", "s-2.node2"),
             "wss://example.org/n/node2/api/sessions/s-2.node2/ws"
         );
-        assert_eq!(node_of("s-0123abcd.node2"), Some("node2"));
-        assert_eq!(node_of("s-0123abcd"), None);
     }
 
     #[test]

@@ -178,7 +178,14 @@ impl Server {
             event_streams: Default::default(),
             bootstrap,
         };
-        base.beat(NodeKind::Node, Some(sessions), cfg.session_lease);
+        base.beat(NodeKind::Node, Some(sessions.clone()), cfg.session_lease);
+        // Orphans are looked for ten times a second: a session handed over waits for its new
+        // node no longer than that (one indexed read of the store each time).
+        tracker.spawn(
+            sessions
+                .clone()
+                .adopt_orphans(cfg.session_lease, ADOPT_POLL),
+        );
         tracker.spawn(retention(
             storage.clone(),
             cfg.retention,
@@ -202,6 +209,13 @@ impl Server {
             "node started"
         );
         let router = app(state.clone());
+        // A stop asked for from outside (SIGTERM) drains first: the games in progress may end,
+        // the rest are handed over.
+        let drain = cfg.sessions.drain;
+        let shutdown = async move {
+            shutdown.await;
+            sessions.drain(drain).await;
+        };
         let (addr, _, running) = base.serve(listener, router, &cfg, shutdown);
         Ok(Self {
             addr,
@@ -211,8 +225,17 @@ impl Server {
     }
 
     /// Stops accepting, closes every socket (code 1001), hands running trials back to the
-    /// queue, and waits (up to the grace period) for it all.
+    /// queue, and waits (up to the grace period) for it all. Its sessions are not handed over:
+    /// their last checkpoints stay, as after a crash.
     pub async fn stop(self) {
+        self.running.stop().await;
+    }
+
+    /// Drains as on SIGTERM (the games in progress may end within the drain, the rest are
+    /// handed over), then stops.
+    pub async fn drain_and_stop(self) {
+        let drain = self.state.sessions.config().drain;
+        self.state.sessions.drain(drain).await;
         self.running.stop().await;
     }
 
@@ -221,6 +244,10 @@ impl Server {
         self.running.wait().await;
     }
 }
+
+/// How often a node looks for sessions to adopt: a player whose game was handed over waits
+/// about half of it, on average, on top of the hand-off itself.
+const ADOPT_POLL: Duration = Duration::from_millis(50);
 
 /// What a started node or worker waits on to stop.
 struct Running {

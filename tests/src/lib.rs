@@ -1,6 +1,9 @@
 //! Helpers for Territory's end-to-end tests: finding the built `territory` binary and running it
 //! as a user would.
 
+pub mod bot;
+pub mod rolling;
+
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
@@ -308,9 +311,15 @@ pub fn serve_command(data: &std::path::Path, extra: &[&str]) -> Command {
 /// the child and the base URL it printed.
 pub fn spawn_serving(mut cmd: Command) -> (std::process::Child, String) {
     use std::io::{BufRead, BufReader};
+    // TERRITORY_TEST_LOGS=1 shows the servers' logs (with RUST_LOG), for a test being debugged.
+    let logs = if std::env::var_os("TERRITORY_TEST_LOGS").is_some() {
+        std::process::Stdio::inherit()
+    } else {
+        std::process::Stdio::null()
+    };
     let mut child = cmd
         .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
+        .stderr(logs)
         .spawn()
         .expect("territory starts");
     let mut line = String::new();

@@ -244,7 +244,8 @@ async fn sessions_land_on_several_nodes_and_stream_where_their_ws_url_says() {
             s.session.node
         );
         assert!(s.ws_url.starts_with(&prefix), "{} vs {prefix}", s.ws_url);
-        assert!(s.session.id.ends_with(&format!(".{}", s.session.node)));
+        // The id names no node: a session keeps it wherever it goes on.
+        assert!(!s.session.id.contains('.'), "{}", s.session.id);
     }
     // A human slot's session waits for its player; watch one that runs: the machine-only one.
     let n = states_in_a_second(&created[6].ws_url).await;
@@ -291,7 +292,7 @@ async fn sessions_land_on_several_nodes_and_stream_where_their_ws_url_says() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_killed_node_loses_its_trials_within_the_lease_and_its_sessions_turn_lost() {
+async fn a_killed_node_loses_its_trials_within_the_lease_and_its_sessions_go_on_elsewhere() {
     let _one = ONE_CLUSTER.lock().await;
     let mut c = Cluster::start(3, &[]).await;
     c.start_proxy().await;
@@ -409,16 +410,29 @@ async fn a_killed_node_loses_its_trials_within_the_lease_and_its_sessions_turn_l
     // node alone (below) gives the same per-trial finals.
     let finals = final_job.summary.as_ref().unwrap().trial_finals.clone();
 
-    // The dead node's sessions are reported lost, not silently gone.
+    // The dead node's sessions go on on the survivors, from their last checkpoints: each is
+    // listed on a live node, not lost (the lease of 2 s, a checkpoint of 1 s and the adoption's
+    // beat have long passed while the job ran), and its socket opens there.
+    assert!(!victim_sessions.is_empty(), "{victim} owned no session");
     let listed: Vec<SessionInfo> = get(&format!("{}/api/sessions", c.nodes[0].base)).await;
     for id in &victim_sessions {
         let l = listed
             .iter()
             .find(|l| &l.id == id)
             .unwrap_or_else(|| panic!("{id} vanished"));
-        assert_eq!(l.status, SessionStatus::Lost, "{id}");
+        assert_ne!(l.status, SessionStatus::Lost, "{id}");
+        assert_ne!(l.node, victim, "{id} went on on a survivor");
+        let mut ws = tokio_tungstenite::connect_async(&l.ws_url)
+            .await
+            .unwrap_or_else(|e| panic!("{id} at {}: {e}", l.ws_url))
+            .0;
+        let welcome = ws.next().await.unwrap().unwrap();
+        assert!(
+            welcome.to_text().unwrap().contains("\"welcome\""),
+            "{welcome:?}"
+        );
     }
-    // The metrics of a node that claimed and ticked.
+    // The metrics of a node that claimed, ticked and checkpointed.
     let text = reqwest::get(format!("{}/metrics", c.nodes[0].base))
         .await
         .unwrap()
@@ -432,19 +446,10 @@ async fn a_killed_node_loses_its_trials_within_the_lease_and_its_sessions_turn_l
         "territory_jobs{status=\"succeeded\"}",
         "territory_trials{status=\"succeeded\"}",
         "territory_store_seconds_bucket{op=\"claim\"",
+        "territory_store_seconds_bucket{op=\"checkpoints\"",
     ] {
         assert!(text.contains(name), "/metrics lacks {name}:\n{text}");
     }
-    // An upgrade for a lost session, on a live node: 410. (Seven sessions round-robin over three
-    // healthy nodes: the victim owns at least two.)
-    assert!(!victim_sessions.is_empty(), "{victim} owned no session");
-    let lost_ws = format!(
-        "{}/api/sessions/{}/ws",
-        c.nodes[0].base.replacen("http", "ws", 1),
-        victim_sessions[0]
-    );
-    let (status, code) = territory_tests::ws_refusal(lost_ws).await;
-    assert_eq!((status, code.as_str()), (410, "not_found"));
     let nodes: Vec<proto::api::NodeInfo> = get(&format!("{}/api/nodes", c.nodes[0].base)).await;
     let n2 = nodes.iter().find(|n| n.name == victim).unwrap();
     assert!(!n2.alive);
@@ -671,4 +676,131 @@ async fn workers_train_for_the_nodes_and_the_first_start_guards_are_trained_once
         .await
         .unwrap();
     assert!(text.contains("territory_claims_total"), "{text}");
+}
+
+/// The paper's scenario with a capture radius too small for guards running straight at the
+/// invader to catch it: a bot circling far from the territory keeps the game going as long as
+/// the test needs, then ends it by heading in.
+fn endless_game() -> serde_json::Value {
+    let mut spec = territory::game::builtin("paper-two-guards").unwrap();
+    spec.capture_radius = 0.05;
+    json!({"scenario": spec, "countdown": 0,
+           "slots": [{"kind": "straight"}, {"kind": "straight"}, {"kind": "human"}]})
+}
+
+/// Circles (10, 20) at radius 6, far from the territory at (22, 8).
+fn circling(me: &proto::ws::PlayerState) -> f64 {
+    let (dx, dy) = (me.x - 10.0, me.y - 20.0);
+    let r = dx.hypot(dy).max(1e-9);
+    // Along the circle, and back toward it in proportion to the distance off it.
+    let tangent = dy.atan2(dx) + std::f64::consts::FRAC_PI_2;
+    tangent + ((r - 6.0) / 3.0).clamp(-1.0, 1.0)
+}
+
+/// Where session `id` lives now, asked of `base`, once it is on a node other than `not` (and
+/// not lost).
+async fn where_now(base: &str, id: &str, not: &str, within: Duration) -> SessionInfo {
+    let deadline = Instant::now() + within;
+    loop {
+        if let Ok(r) = reqwest::get(format!("{base}/api/sessions/{id}")).await
+            && r.status() == 200
+        {
+            let i: SessionInfo = r.json().await.unwrap();
+            if i.node != not && i.status != SessionStatus::Lost {
+                return i;
+            }
+        }
+        assert!(Instant::now() < deadline, "{id} did not leave {not}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_game_outlives_a_stopped_node_and_then_a_killed_one() {
+    use territory_tests::bot::{consecutive, join, play, signal, to_territory};
+    let _one = ONE_CLUSTER.lock().await;
+    let mut c = Cluster::start(3, &["--checkpoint-secs", "0.5", "--drain-secs", "1"]).await;
+    c.start_proxy().await;
+    let proxy = c.proxy_url.clone();
+    let created: SessionCreated =
+        territory_tests::post_ok(&proxy, "/api/sessions", endless_game()).await;
+    let id = created.session.id.clone();
+    let slot = created.tokens[0].slot;
+    let (mut ws, _) = join(
+        &created.ws_url,
+        &created.tokens[0].token,
+        Duration::from_secs(5),
+    )
+    .await;
+    let before = play(&mut ws, slot, circling, |s| s.ticks.len() >= 100).await;
+
+    // SIGTERM of its node, through the proxy: the bot is told `moved` (to another node, through
+    // the proxy) and closed with 1012; there the game goes on from the same tick.
+    let first = created.session.node.clone();
+    signal(c.node(&first).child.id(), "-TERM");
+    let stopping = play(&mut ws, slot, circling, |_| false).await;
+    assert_eq!(stopping.close, Some(1012), "{stopping:?}");
+    let (ws_url, token) = stopping.moved.clone().expect("told moved");
+    assert!(
+        ws_url.starts_with(&proxy.replacen("http", "ws", 1)),
+        "{ws_url}"
+    );
+    assert!(
+        !ws_url.contains(&format!("/n/{first}/")),
+        "{ws_url} is elsewhere"
+    );
+    let mut ticks = before.ticks.clone();
+    ticks.extend(&stopping.ticks);
+    assert!(consecutive(&ticks), "no gap before the hand-off");
+    let last = *ticks.last().unwrap();
+    let (mut ws, token) = join(&ws_url, &token.unwrap(), Duration::from_secs(10)).await;
+    let on = play(&mut ws, slot, circling, |s| s.ticks.len() >= 150).await;
+    let resumed = on.resumed.expect("told resumed");
+    assert_eq!((resumed.tick, resumed.rewound), (last, false));
+    assert_eq!(on.ticks[0], last);
+    assert!(
+        consecutive(&on.ticks),
+        "no tick skipped or repeated across the hand-off"
+    );
+    let second = where_now(&proxy, &id, &first, Duration::from_secs(5))
+        .await
+        .node;
+
+    // kill -9 of the node it went on on: a survivor adopts its last checkpoint once the lease
+    // (2 s) ran out, within the lease, a checkpoint and a second.
+    signal(c.node(&second).child.id(), "-KILL");
+    let killed = Instant::now();
+    let before_kill = *on.ticks.last().unwrap();
+    let third = where_now(&proxy, &id, &second, Duration::from_secs(10)).await;
+    assert_ne!(third.node, first);
+    let (mut ws, _) = join(&third.ws_url, &token, Duration::from_secs(5)).await;
+    let after = play(&mut ws, slot, circling, |s| s.ticks.len() >= 20).await;
+    let resumed_after = killed.elapsed();
+    let resumed = after.resumed.expect("told resumed");
+    assert!(resumed.rewound);
+    assert!(
+        resumed.tick <= before_kill && before_kill - resumed.tick <= 50 + 2,
+        "resumed at {} after {before_kill}",
+        resumed.tick
+    );
+    let bound = Duration::from_secs_f64(2.0 + 0.5 + 1.0);
+    eprintln!(
+        "handed over at tick {last}; killed at {before_kill}, resumed at {} on {} after {resumed_after:?}",
+        resumed.tick, third.node
+    );
+    assert!(
+        resumed_after <= bound,
+        "resumed {resumed_after:?} after the kill (bound {bound:?})"
+    );
+
+    // The bot heads in: the game ends there and is stored once, whole, the rewind marked.
+    let end = play(&mut ws, slot, to_territory, |_| false).await;
+    let ended = end.ended.expect("the game ends");
+    let games: Vec<proto::api::GameInfo> = get(&format!("{proxy}/api/games")).await;
+    let mine: Vec<_> = games.iter().filter(|g| g.session == id).collect();
+    assert_eq!(mine.len(), 1, "{mine:?}");
+    assert_eq!(Some(mine[0].id.clone()), ended.game);
+    let record: proto::api::GameRecord = get(&format!("{proxy}/api/games/{}", mine[0].id)).await;
+    assert_eq!(record.trajectory.rewinds, vec![resumed.tick]);
+    assert_eq!(record.trajectory.frames.len() as u64, record.info.steps + 1);
 }

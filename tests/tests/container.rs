@@ -425,7 +425,9 @@ async fn the_image_serves_plays_trains_stops_cleanly_keeps_its_data_and_joins_a_
             "--volume".into(),
             format!("{volume}:/data"),
         ],
-        &["serve", "--no-bootstrap"],
+        // A drain shorter than podman stop's 10 s: the game watched below is still on when it
+        // ends, and is handed over.
+        &["serve", "--no-bootstrap", "--drain-secs", "2"],
     );
     let base = published(&a);
     let up = healthy(&base, start).await;
@@ -451,8 +453,9 @@ async fn the_image_serves_plays_trains_stops_cleanly_keeps_its_data_and_joins_a_
     let policies = policies_of(&base, &job).await;
     assert_eq!(policies.len(), 3, "a policy per player: {policies:?}");
 
-    // SIGTERM (podman stop) closes a connected client's socket with 1001 and exits 0, well
-    // before podman's 10 s would turn it into SIGKILL.
+    // SIGTERM (podman stop) drains for 2 s, hands the game in progress over (the client is
+    // told `moved` and closed with 1012) and exits 0, well before podman's 10 s would turn it
+    // into SIGKILL.
     let watched: SessionCreated = territory_tests::post_ok(
         &base,
         "/api/sessions",
@@ -475,7 +478,7 @@ async fn the_image_serves_plays_trains_stops_cleanly_keeps_its_data_and_joins_a_
         let a = a.clone();
         tokio::task::spawn_blocking(move || podman_ok(&["stop", "--time", "10", &a]))
     };
-    assert_eq!(close_code(&mut ws).await, Some(1001));
+    assert_eq!(close_code(&mut ws).await, Some(1012));
     stop.await.unwrap();
     let stopped = stopping.elapsed();
     assert_eq!(

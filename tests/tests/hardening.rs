@@ -310,7 +310,7 @@ async fn kill_9_loses_nothing_reported_stored() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn sigterm_closes_sockets_with_1001_and_exits() {
+async fn sigterm_hands_sessions_over_and_exits() {
     let dir = tempfile::tempdir().unwrap();
     let (mut child, base) = spawn_server(dir.path());
     let running: JobInfo = territory_tests::post_ok(
@@ -342,8 +342,26 @@ async fn sigterm_closes_sockets_with_1001_and_exits() {
             .unwrap()
             .success()
     );
-    let code = close_code(&mut ws).await;
-    assert_eq!(code, Some(1001));
+    // No game is in progress (the session waits for its player): the drain hands it over at
+    // once; the spectator is told where it goes on (here, once this server is back) and the
+    // socket closes with 1012 (service restart).
+    let mut moved = None;
+    let code = loop {
+        match tokio::time::timeout(Duration::from_secs(5), ws.next()).await {
+            Ok(Some(Ok(Message::Text(t)))) if t.as_str().starts_with("{\"type\":\"moved\"") => {
+                moved = Some(t.to_string());
+            }
+            Ok(Some(Ok(Message::Close(f)))) => break f.map(|f| u16::from(f.code)),
+            Ok(Some(Ok(_))) => {}
+            _ => break None,
+        }
+    };
+    assert_eq!(code, Some(1012));
+    let moved = moved.expect("told moved before the close");
+    assert!(
+        moved.contains(&format!("/api/sessions/{}/ws", c.session.id)),
+        "{moved}"
+    );
     assert!(
         start.elapsed() < Duration::from_secs(1),
         "closed after {:?}",

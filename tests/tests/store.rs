@@ -8,7 +8,9 @@ use std::time::Duration;
 
 use proto::Role;
 use proto::api::{JobCurve, JobStatus, PolicyInfo, SessionInfo, SessionStatus, TrialStatus};
-use territory::storage::{Claim, NodeBeat, Renewal, Rows, SessionRow, Store, TrialEnd};
+use territory::storage::{
+    CheckpointRow, Claim, NodeBeat, Renewal, Rows, SessionRow, Store, TrialEnd,
+};
 
 /// Both engines, each fresh.
 async fn engines(name: &str) -> Vec<(Arc<dyn Store>, tempfile::TempDir)> {
@@ -366,6 +368,7 @@ async fn once_is_once_and_nodes_beat() {
             incarnation: "i1".into(),
             sessions: 3,
             running_trials: 1,
+            draining: false,
         };
         store.heartbeat(&beat).await.unwrap();
         store.heartbeat(&beat).await.unwrap();
@@ -373,6 +376,125 @@ async fn once_is_once_and_nodes_beat() {
         assert_eq!(nodes.len(), 1, "{engine}");
         assert_eq!(nodes[0].beat, beat);
         assert!(nodes[0].age_ms < 5_000, "{engine}: {:?}", nodes[0]);
+    }
+}
+
+fn checkpoint(id: &str, node: &str, epoch: i64, first: u64, frames: &[u8]) -> CheckpointRow {
+    CheckpointRow {
+        id: id.into(),
+        node: node.into(),
+        epoch,
+        tick: 100 + first,
+        handed: false,
+        body: format!("{{\"by\":\"{node}\",\"first\":{first}}}"),
+        first,
+        frames: frames.to_vec(),
+    }
+}
+
+fn beat(name: &str) -> NodeBeat {
+    NodeBeat {
+        name: name.into(),
+        kind: "node".into(),
+        url: Some(format!("http://{name}")),
+        incarnation: "i1".into(),
+        sessions: 1,
+        running_trials: 0,
+        draining: false,
+    }
+}
+
+/// A session's checkpoints: the holder writes and appends its frames; a hand-off releases it;
+/// another node adopts it under the next epoch, with its frames whole; the old holder's writes
+/// are fenced off from then on; a crashed node's checkpoints are orphans once its heartbeat is
+/// old; an ended session's checkpoint goes.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn checkpoints_are_fenced_released_and_adopted_once() {
+    for (store, _dir) in engines("checkpoints").await {
+        let engine = store.engine();
+        store.heartbeat(&beat("a")).await.unwrap();
+        store.heartbeat(&beat("b")).await.unwrap();
+        let held = store
+            .put_checkpoints(&[
+                checkpoint("s-1", "a", 0, 0, &[1, 2]),
+                checkpoint("s-2", "a", 0, 0, &[9]),
+            ])
+            .await
+            .unwrap();
+        assert_eq!(held, [true, true], "{engine}");
+        // The holder appends; another node's write under the same epoch is fenced.
+        let held = store
+            .put_checkpoints(&[
+                checkpoint("s-1", "a", 0, 2, &[3]),
+                checkpoint("s-1", "b", 0, 0, &[7]),
+            ])
+            .await
+            .unwrap();
+        assert_eq!(held, [true, false], "{engine}");
+        // Alive holders: no orphan.
+        assert!(store.orphans(LEASE).await.unwrap().is_empty(), "{engine}");
+        assert_eq!(store.orphan("s-1", LEASE).await.unwrap(), None, "{engine}");
+        // A hand-off releases s-1: it is an orphan at once, released by a.
+        let mut handed = checkpoint("s-1", "a", 0, 3, &[4]);
+        handed.handed = true;
+        assert_eq!(store.put_checkpoints(&[handed]).await.unwrap(), [true]);
+        let orphans = store.orphans(LEASE).await.unwrap();
+        assert_eq!(orphans.len(), 1, "{engine}: {orphans:?}");
+        let o = &orphans[0];
+        // Asked for by id (a client come to the adopter before its next look), the same row.
+        let by_id = store.orphan("s-1", LEASE).await.unwrap();
+        // (Read a moment later: older by as much.)
+        let by_id = by_id.map(|b| territory::storage::Orphan { age_ms: o.age_ms, ..b });
+        assert_eq!(by_id.as_ref(), Some(o), "{engine}");
+        assert_eq!(store.orphan("s-9", LEASE).await.unwrap(), None, "{engine}");
+        assert_eq!(
+            (o.id.as_str(), o.handed, o.released_by.as_deref(), o.tick),
+            ("s-1", true, Some("a"), 103),
+            "{engine}"
+        );
+        // Two nodes race for it: one adopts, with the frames in order and the next epoch.
+        let (x, y) = tokio::join!(store.adopt(o, "b"), store.adopt(o, "c"));
+        let won: Vec<_> = [x.unwrap(), y.unwrap()].into_iter().flatten().collect();
+        assert_eq!(won.len(), 1, "{engine}: adopted once");
+        assert_eq!(won[0].epoch, 1, "{engine}");
+        assert_eq!(won[0].frames, [1, 2, 3, 4], "{engine}");
+        assert!(
+            won[0].body.contains("\"first\":3"),
+            "{engine}: {}",
+            won[0].body
+        );
+        // The old holder is fenced off; the adopter writes under its epoch.
+        assert_eq!(
+            store
+                .put_checkpoints(&[checkpoint("s-1", "a", 0, 4, &[5])])
+                .await
+                .unwrap(),
+            [false],
+            "{engine}"
+        );
+        let new_holder = store.orphans(LEASE).await.unwrap();
+        assert!(new_holder.iter().all(|o| o.id != "s-1"), "{engine}");
+        // A node that stops beating leaves orphans once its heartbeat is older than the lease.
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let lost = store.orphans(Duration::from_millis(200)).await.unwrap();
+        assert!(
+            lost.iter()
+                .any(|o| o.id == "s-2" && o.released_by.is_none()),
+            "{engine}: {lost:?}"
+        );
+        // A restart under a's name releases what a held.
+        assert_eq!(store.release_node("a").await.unwrap(), 1, "{engine}");
+        // An ended session's checkpoint goes, with its frames; a stale epoch drops nothing.
+        store.drop_checkpoint("s-2", "", 0).await.unwrap();
+        store.drop_checkpoint("s-1", "a", 0).await.unwrap();
+        let left: Vec<String> = store
+            .orphans(Duration::ZERO)
+            .await
+            .unwrap()
+            .into_iter()
+            .map(|o| o.id)
+            .collect();
+        assert_eq!(left, ["s-1"], "{engine}");
     }
 }
 
@@ -397,6 +519,7 @@ async fn a_batch_of_games_fails_row_by_row() {
             trajectory: proto::api::TrajectoryData {
                 dt: 0.01,
                 frames: vec![],
+                rewinds: vec![],
             },
         };
         let first = store.put_games(vec![Arc::new(game("g-1", 1))]).await;

@@ -56,6 +56,16 @@ pub struct ServeArgs {
     /// Seconds for which a human slot's last token reclaims it after its connection closed.
     #[arg(long, env = "TERRITORY_RECLAIM", default_value_t = 60)]
     pub reclaim_secs: u64,
+    /// Seconds a stopping node (SIGTERM, or `POST /api/admin/drain`) lets its games in progress
+    /// run before it hands them over to another node (or to itself, started again); keep it
+    /// under the deployment's grace period (the manifests give 30).
+    #[arg(long, env = "TERRITORY_DRAIN_SECS", default_value_t = 20.0)]
+    pub drain_secs: f64,
+    /// Seconds between two checkpoints of a live session to the store (each when it changed),
+    /// from which another node resumes it after a crash of this one; 0: none (a drain still
+    /// hands sessions over).
+    #[arg(long, env = "TERRITORY_CHECKPOINT_SECS", default_value_t = 1.0)]
+    pub checkpoint_secs: f64,
     /// Training jobs waiting to run, at most (more are refused with 429).
     #[arg(long, env = "TERRITORY_JOB_QUEUE", default_value_t = 16)]
     pub job_queue: usize,
@@ -405,6 +415,12 @@ impl ServeArgs {
         sessions.max_sessions_per_address = self.max_sessions_per_address;
         sessions.idle_timeout = Duration::from_secs(self.session_idle);
         sessions.reclaim = Duration::from_secs(self.reclaim_secs);
+        sessions.drain = secs("drain-secs", self.drain_secs)?;
+        sessions.checkpoint_every = if self.checkpoint_secs == 0.0 {
+            Duration::ZERO
+        } else {
+            secs("checkpoint-secs", self.checkpoint_secs)?
+        };
         if let Some(mb) = self.session_memory_mb {
             sessions.memory.total = mb.saturating_mul(1 << 20);
         }
@@ -496,6 +512,10 @@ pub struct HealthcheckArgs {
     /// Seconds to wait for an answer.
     #[arg(long, default_value_t = 3)]
     pub timeout: u64,
+    /// Take a draining node (503 `draining`: it is handing its games over) as healthy: for a
+    /// liveness probe, which must not kill it mid-drain; readiness leaves it out.
+    #[arg(long)]
+    pub alive: bool,
 }
 
 /// Exits 0 when `GET url` answers 200: for Docker's HEALTHCHECK, without curl in the image.
@@ -519,14 +539,20 @@ pub fn healthcheck(args: HealthcheckArgs) -> Result<()> {
         s,
         "GET {path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n"
     )?;
-    let mut head = [0u8; 64];
-    let n = s.read(&mut head)?;
-    let line = String::from_utf8_lossy(&head[..n]);
-    if line.starts_with("HTTP/1.1 200") || line.starts_with("HTTP/1.0 200") {
+    let mut head = Vec::new();
+    let _ = s.read_to_end(&mut head);
+    let text = String::from_utf8_lossy(&head);
+    let line = text.lines().next().unwrap_or("");
+    let ok = line.starts_with("HTTP/1.1 200") || line.starts_with("HTTP/1.0 200");
+    let draining = line.contains(" 503") && text.contains("\"status\":\"draining\"");
+    if ok || (args.alive && draining) {
         println!("ok");
         Ok(())
     } else {
-        bail!("unhealthy: {}", line.lines().next().unwrap_or("no answer"))
+        bail!(
+            "unhealthy: {}",
+            if line.is_empty() { "no answer" } else { line }
+        )
     }
 }
 

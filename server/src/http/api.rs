@@ -27,8 +27,8 @@ use crate::sessions::NewSession;
 use crate::storage::Owned;
 
 /// Liveness, load, what is stored, and every budget this server enforces.
-#[utoipa::path(get, path = "/health", responses((status = 200, body = Health), (status = 500, body = proto::api::ErrorBody)))]
-pub async fn health(State(s): State<AppState>) -> Result<Json<Health>, ApiError> {
+#[utoipa::path(get, path = "/health", responses((status = 200, body = Health), (status = 503, body = Health, description = "`draining`: the node is stopping"), (status = 500, body = proto::api::ErrorBody)))]
+pub async fn health(State(s): State<AppState>) -> Result<(StatusCode, Json<Health>), ApiError> {
     let totals = s.storage.totals().await?;
     // The reading is the same one the writes are checked against.
     let (free, low) = match s.storage.check_space() {
@@ -43,27 +43,69 @@ pub async fn health(State(s): State<AppState>) -> Result<Json<Health>, ApiError>
         .writer()
         .recent_failure(std::time::Instant::now(), Duration::from_secs(60))
         .map(|why| format!("a write failed within the last minute: {why}"));
-    let reason = low.or(failed);
-    Ok(Json(Health {
-        status: if reason.is_some() { "degraded" } else { "ok" }.into(),
-        reason,
-        version: env!("CARGO_PKG_VERSION").into(),
+    let draining = s.sessions.is_draining();
+    let reason = if draining {
+        Some("this node is stopping: new sessions go to another node".into())
+    } else {
+        low.or(failed)
+    };
+    let status = match (draining, reason.is_some()) {
+        (true, _) => "draining",
+        (false, true) => "degraded",
+        (false, false) => "ok",
+    };
+    // A draining node answers 503, so that proxies and readiness probes send players elsewhere.
+    let code = if draining {
+        StatusCode::SERVICE_UNAVAILABLE
+    } else {
+        StatusCode::OK
+    };
+    Ok((
+        code,
+        Json(Health {
+            status: status.into(),
+            reason,
+            version: env!("CARGO_PKG_VERSION").into(),
+            sessions: s.sessions.len(),
+            jobs_running: s.jobs.running(),
+            jobs_queued: totals.queued_jobs as usize,
+            trials_queued: totals.queued_trials as usize,
+            stored: proto::api::StoredTotals {
+                jobs: totals.jobs,
+                policies: totals.policies,
+                games: totals.games,
+                policy_bytes: totals.policy_bytes,
+            },
+            free_bytes: free,
+            limits: (*s.limits).clone(),
+            store_waiting: s.sessions.writer().waiting(),
+            store_refused: s.sessions.writer().refused(),
+            session_memory_used_bytes: s.sessions.memory_used(),
+            checkpoints: s.sessions.checkpoint_stats().totals(),
+        }),
+    ))
+}
+
+/// Drains this node (the operator's token): it takes no new session, and its games in progress
+/// run until they end or the drain's time is up; then every session is handed over to another
+/// node (or to this one once it is started again). The node keeps serving until it is stopped.
+#[utoipa::path(post, path = "/api/admin/drain", tag = "nodes", security(("owner_token" = [])),
+    responses((status = 202, body = proto::api::Draining), (status = 403, body = proto::api::ErrorBody, description = "`not_owner`: the operator's token only")))]
+pub async fn drain(
+    State(s): State<AppState>,
+    bearer: Bearer,
+) -> Result<(StatusCode, Json<proto::api::Draining>), ApiError> {
+    authorize(&s, "this node", None, &bearer)?;
+    let within = s.sessions.config().drain;
+    let answer = proto::api::Draining {
         sessions: s.sessions.len(),
-        jobs_running: s.jobs.running(),
-        jobs_queued: totals.queued_jobs as usize,
-        trials_queued: totals.queued_trials as usize,
-        stored: proto::api::StoredTotals {
-            jobs: totals.jobs,
-            policies: totals.policies,
-            games: totals.games,
-            policy_bytes: totals.policy_bytes,
-        },
-        free_bytes: free,
-        limits: (*s.limits).clone(),
-        store_waiting: s.sessions.writer().waiting(),
-        store_refused: s.sessions.writer().refused(),
-        session_memory_used_bytes: s.sessions.memory_used(),
-    }))
+        drain_secs: within.as_secs(),
+    };
+    if !s.sessions.is_draining() {
+        let sessions = s.sessions.clone();
+        tokio::spawn(async move { sessions.drain(within).await });
+    }
+    Ok((StatusCode::ACCEPTED, Json(answer)))
 }
 
 /// Whether the bearer may destroy or change `what`, owned by `owner` (a token hash; `None`: the
@@ -174,19 +216,7 @@ pub async fn create_session(
     let (handle, tokens) = s.sessions.create(new).await?;
     // Published at once (the node's beat renews it every second): a GET that the front door
     // sends to another node right after this answer finds it.
-    let node = s.sessions.node();
-    let live: Vec<String> = s.sessions.list().into_iter().map(|i| i.id).collect();
-    let row = crate::storage::SessionRow {
-        info: handle.info(),
-        url: node.public_url.clone(),
-    };
-    if let Err(e) = s
-        .storage
-        .publish_sessions(&node.name, &[row], &live, s.session_lease)
-        .await
-    {
-        tracing::warn!(error = %e, "publishing a new session failed; the next beat retries");
-    }
+    s.sessions.publish_here(std::slice::from_ref(&handle)).await;
     let ws_path = format!("/api/sessions/{}/ws", handle.id);
     Ok((
         StatusCode::CREATED,

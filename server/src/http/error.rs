@@ -194,6 +194,9 @@ impl From<SessionError> for ApiError {
             SessionError::StoreBusy(_) => {
                 Self::new(StatusCode::SERVICE_UNAVAILABLE, ErrorCode::StoreBusy, msg).retry_after(1)
             }
+            SessionError::Draining => {
+                Self::new(StatusCode::SERVICE_UNAVAILABLE, ErrorCode::Draining, msg).retry_after(5)
+            }
         }
     }
 }

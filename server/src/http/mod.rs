@@ -387,6 +387,7 @@ fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(api::health))
         .routes(routes!(api::metrics))
         .routes(routes!(api::list_nodes))
+        .routes(routes!(api::drain))
         .routes(routes!(api::list_scenarios))
         .routes(routes!(api::get_scenario))
         .routes(routes!(api::list_sessions, api::create_session))

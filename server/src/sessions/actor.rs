@@ -1,161 +1,32 @@
 //! A session's actor: the one owner of its game, ticked at 100 Hz by its shard ([`super::shard`]:
 //! missed ticks made up). Each tick it takes its commands, reads the human inputs, steps the
-//! [`Match`], publishes the state serialized once, and hands finished games and saved policies to
-//! the storage writer without waiting for them.
+//! [`Match`], publishes the state serialized once, and hands finished games, saved policies and
+//! its checkpoints to the storage writers without waiting for them. It is given what it needs
+//! from its node ([`Deps`]) and never calls back up; [`Actor::snapshot`] is the whole of it as a
+//! value, and `Sessions::resume` its inverse.
 
+use proto::snapshot::{ControllerSnapshot, EndingSnapshot, SessionSnapshot, SlotSnapshot};
+
+use super::checkpoint::{self, Taken};
 use super::encode;
+use super::ending::{Do, Ending};
+use super::recording::Recording;
 use super::*;
 
-/// A game that is over, on its way to storage and to its `ended` message.
-pub(super) struct Ending {
-    pub(super) summary: crate::policies::EpisodeSummary,
-    pub(super) finished_ms: i64,
-    pub(super) trajectory: Recording,
-    /// Handed to the storage writer: the game's info and the writer's answer.
-    pub(super) commit: Option<(GameInfo, oneshot::Receiver<Result<(), StorageError>>)>,
-}
-
-/// A game's recording: `[x, y, heading, active]` per slot and frame, in f32 (enough for a
-/// replay; a 60 s game of three players is 290 KB). Kept in blocks of [`Recording::BLOCK`]
-/// frames rather than one growing vector: a vector that doubles into hundreds of kilobytes
-/// takes fresh memory each time (the kernel zeroing a huge page for it), which at 1000
-/// sessions was 6% of the server's CPU; blocks of a few kilobytes are reused as games end.
-///
-/// A recording holds at most `max_points` player-frames: when a long game fills it, every
-/// other frame is dropped and from then on only every `stride`-th step is recorded (the
-/// replay's step is `dt x stride`), so what a game stores is bounded whatever its length. The
-/// last frame is always kept.
-#[derive(Debug, Default)]
-pub(super) struct Recording {
-    blocks: Vec<Vec<[f32; 4]>>,
-    /// Players per frame.
-    slots: usize,
-    /// Frames kept at most (`max_points / slots`, at least 2).
-    max_frames: usize,
-    frames: usize,
-    /// Steps between two recorded frames, and steps offered since the last recorded one.
-    stride: usize,
-    skipped: usize,
-    /// The newest frame offered and not recorded (the game's end must be in the replay).
-    pending: Vec<[f32; 4]>,
-}
-
-impl Recording {
-    /// Frames per block.
-    const BLOCK: usize = 256;
-
-    /// The most bytes the recording of a game of `slots` players and at most `steps` steps
-    /// holds with `max_points` player-frames (its blocks, each of [`Self::BLOCK`] frames, are
-    /// never more than full), and the game's record that its ending hands to the storage
-    /// writer (a frame as a row per slot), which lives until it is committed.
-    pub(super) fn max_bytes(slots: usize, max_points: usize, steps: u64) -> u64 {
-        let slots = slots.max(1) as u64;
-        let max_frames = (max_points as u64 / slots).max(2);
-        let frames = (steps + 1).min(max_frames);
-        let row = std::mem::size_of::<[f32; 4]>() as u64 * slots;
-        let held = frames.div_ceil(Self::BLOCK as u64) * Self::BLOCK as u64 * row;
-        let record = frames * (std::mem::size_of::<Vec<[f32; 4]>>() as u64 + row);
-        held + record
-    }
-
-    pub(super) fn new(slots: usize, max_points: usize) -> Self {
-        Self {
-            blocks: Vec::new(),
-            slots,
-            max_frames: (max_points / slots.max(1)).max(2),
-            frames: 0,
-            stride: 1,
-            skipped: 0,
-            pending: Vec::new(),
-        }
-    }
-
-    /// Offers one frame (a row per slot): recorded when it falls on the stride.
-    pub(super) fn frame(&mut self, rows: impl ExactSizeIterator<Item = [f32; 4]>) {
-        debug_assert_eq!(rows.len(), self.slots);
-        if self.frames > 0 && self.skipped + 1 < self.stride {
-            self.skipped += 1;
-            self.pending.clear();
-            self.pending.extend(rows);
-            return;
-        }
-        self.skipped = 0;
-        self.pending.clear();
-        self.push(rows);
-        if self.frames >= self.max_frames {
-            self.halve();
-        }
-    }
-
-    fn push(&mut self, rows: impl ExactSizeIterator<Item = [f32; 4]>) {
-        let cap = Self::BLOCK * self.slots;
-        match self.blocks.last_mut() {
-            Some(b) if b.len() + rows.len() <= cap => b.extend(rows),
-            _ => {
-                let mut b = Vec::with_capacity(cap.max(rows.len()));
-                b.extend(rows);
-                self.blocks.push(b);
-            }
-        }
-        self.frames += 1;
-    }
-
-    /// Keeps every other frame (the first among them) and doubles the stride. When the newest
-    /// frame is among those dropped, it waits as the pending last frame, and the next frame is
-    /// recorded one old stride later, so that the frames stay evenly spaced.
-    fn halve(&mut self) {
-        let slots = self.slots.max(1);
-        let all: Vec<[f32; 4]> = self.blocks.iter().flatten().copied().collect();
-        let dropped_newest = self.frames.is_multiple_of(2);
-        if dropped_newest {
-            self.pending = all[all.len() - slots..].to_vec();
-        }
-        self.blocks.clear();
-        self.frames = 0;
-        for frame in all.chunks(slots).step_by(2) {
-            self.push(frame.iter().copied());
-        }
-        self.skipped = if dropped_newest { self.stride } else { 0 };
-        self.stride *= 2;
-    }
-
-    pub(super) fn clear(&mut self) {
-        self.blocks.clear();
-        self.frames = 0;
-        self.stride = 1;
-        self.skipped = 0;
-        self.pending.clear();
-    }
-
-    /// Steps of the game between two frames of [`Recording::frames`].
-    pub(super) fn stride(&self) -> usize {
-        self.stride
-    }
-
-    /// The frames, each a row per slot (the last offered frame last).
-    pub(super) fn frames(&self) -> Vec<Vec<[f32; 4]>> {
-        let mut out: Vec<Vec<[f32; 4]>> = self
-            .blocks
-            .iter()
-            .flat_map(|b| b.chunks(self.slots.max(1)))
-            .map(<[[f32; 4]]>::to_vec)
-            .collect();
-        if !self.pending.is_empty() {
-            out.push(self.pending.clone());
-        }
-        out
-    }
-
-    /// An empty recording of the same game, this one moved out.
-    pub(super) fn take(&mut self) -> Self {
-        let fresh = Self::new(self.slots, self.max_frames * self.slots);
-        std::mem::replace(self, fresh)
-    }
+/// What an actor is given by its node.
+#[derive(Clone)]
+pub(super) struct Deps {
+    pub(super) optimal: Arc<optimal::OptimalPayoffs>,
+    pub(super) tracker: TaskTracker,
+    pub(super) writer: Arc<crate::storage::StoreWriter>,
+    pub(super) checkpoints: checkpoint::Sink,
+    /// Takes a session out of its node's map, by id.
+    pub(super) remove: Arc<dyn Fn(&str) + Send + Sync>,
 }
 
 pub(super) struct Actor {
     pub(super) handle: Arc<SessionHandle>,
-    pub(super) sessions: std::sync::Weak<Sessions>,
+    pub(super) deps: Deps,
     pub(super) m: Match,
     /// Where each game starts, and the scenario of the current game (its test start moved to
     /// where this game started: what is stored and what optimal play is measured from).
@@ -169,9 +40,10 @@ pub(super) struct Actor {
     /// The payoff of optimal play from the current game's start, once computed.
     pub(super) optimal: Option<f64>,
     pub(super) optimal_rx: Option<oneshot::Receiver<f64>>,
-    /// The game that ended and whose `ended` message is not out yet.
-    pub(super) ending: Option<Ending>,
-    pub(super) writer: Arc<crate::storage::StoreWriter>,
+    /// The end of the last game, on its way to storage and to its `ended` message ([`ending`]),
+    /// and the storage writer's answer for it.
+    pub(super) ending: Ending,
+    pub(super) commit_rx: Option<oneshot::Receiver<Result<(), StorageError>>>,
     /// Games stored in the last minute, for sessions without a human slot.
     pub(super) store_budget: Option<SlidingCount>,
     pub(super) rematches: TokenBucket,
@@ -187,18 +59,33 @@ pub(super) struct Actor {
     pub(super) pace: f64,
     /// Commands from the HTTP layer, taken at each tick.
     pub(super) cmd_rx: mpsc::Receiver<Command>,
+    /// Handed off: it plays no more, its snapshot on its way to the store.
+    pub(super) frozen: bool,
+    /// A resumed session with people in it waits for them to reconnect, until then.
+    pub(super) wait_for_players: Option<Instant>,
+    pub(super) clock: checkpoint::Clock,
+    /// A resumed session's word on the game its old node was storing, told at its start.
+    pub(super) told: Option<Result<(), String>>,
 }
 
 impl Actor {
-    /// Its first frame and state, when its shard takes it.
+    /// Its first frame and state, when its shard takes it (a resumed session's recording has
+    /// its frame already).
     pub(super) fn start(&mut self) {
-        self.record_frame();
+        if self.trajectory.frames().is_empty() {
+            self.record_frame();
+        }
         self.publish_state();
+        if let Some(told) = self.told.take() {
+            let next = self.ending.stored(told);
+            self.carry_out(next);
+        }
+        self.advance_end_now();
     }
 
     /// One tick of its shard: what arrived since the last (commands, the optimal payoff, the
     /// storage writer's answer), then the tick itself. False when the session is over (deleted,
-    /// idle, or the server stops).
+    /// idle, handed off, or the server stops).
     pub(super) fn poll_tick(&mut self) -> bool {
         // Removal sets `removed`; a stop of the server ends the shard itself.
         if self.handle.removed.load(Ordering::Relaxed) {
@@ -218,15 +105,9 @@ impl Actor {
         alive
     }
 
-    /// Whether it runs faster than real time with machines only: such a session ticks on the
-    /// machine shard, under the machine budget.
-    pub(super) fn is_fast_machine(&self) -> bool {
-        self.store_budget.is_some() && self.handle.speed > 1.0
-    }
-
     /// Player-steps a tick it asks for now (none unless running).
     pub(super) fn demand(&self) -> f64 {
-        if self.life.status() == SessionStatus::Running {
+        if self.life.status() == SessionStatus::Running && !self.frozen {
             self.handle.speed * self.handle.slots.len() as f64
         } else {
             0.0
@@ -250,27 +131,51 @@ impl Actor {
                 Ok(v) => {
                     self.optimal = Some(v);
                     self.optimal_rx = None;
-                    self.advance_end();
+                    let next = self.ending.optimal(v);
+                    self.carry_out(next);
                 }
                 Err(oneshot::error::TryRecvError::Empty) => {}
                 Err(oneshot::error::TryRecvError::Closed) => self.optimal_rx = None,
             }
         }
-        if let Some((_, rx)) = self.ending.as_mut().and_then(|e| e.commit.as_mut()) {
-            match rx.try_recv() {
-                Ok(r) => self.committed(Ok(r)),
-                Err(oneshot::error::TryRecvError::Empty) => {}
-                Err(oneshot::error::TryRecvError::Closed) => self.committed(Err(())),
+        if let Some(rx) = self.commit_rx.as_mut() {
+            let answer = match rx.try_recv() {
+                Ok(r) => Some(stored(&self.handle.id, r)),
+                Err(oneshot::error::TryRecvError::Empty) => None,
+                Err(oneshot::error::TryRecvError::Closed) => {
+                    Some(Err("the storage writer stopped".into()))
+                }
+            };
+            if let Some(answer) = answer {
+                self.commit_rx = None;
+                let next = self.ending.stored(answer);
+                self.carry_out(next);
             }
         }
-        self.tick()
+        if self.frozen {
+            return true;
+        }
+        let alive = self.tick();
+        let at = (self.games, self.m.game().steps(), self.life.status());
+        if alive && self.clock.tick(at) {
+            self.checkpoint(None);
+        }
+        alive
     }
 
-    /// Takes the session out of the node's map and closes its connections.
+    /// The session ends (deleted, idle): out of the node's map, its connections closed; its
+    /// checkpoint goes unless it lives on elsewhere (handed off, or adopted by another node).
     pub(super) fn stop(&mut self) {
-        if let Some(s) = self.sessions.upgrade() {
-            s.remove(&self.handle.id);
+        self.close();
+        if !self.frozen && !self.handle.fenced.load(Ordering::SeqCst) {
+            self.deps.checkpoints.ended(&self.handle);
         }
+    }
+
+    /// The node stops under it: out of the map, its connections closed, its last checkpoint
+    /// kept (as after a crash: it is resumed from there).
+    pub(super) fn close(&mut self) {
+        (self.deps.remove)(&self.handle.id);
         self.handle.closed.cancel();
     }
 
@@ -308,35 +213,13 @@ impl Actor {
 
     fn command(&mut self, c: Command) {
         match c {
-            Command::SlotsChanged => {}
             Command::Rematch(reply) => {
-                // A game whose `ended` is not out yet has not ended for its players.
-                if self.life.status() != SessionStatus::Ended || self.ending.is_some() {
-                    let _ = reply.send(Err(SessionError::NotEnded));
-                    return;
-                }
-                if let Err(retry) = self.rematches.take(Instant::now()) {
-                    let (rate, burst) = self.rematch_limits;
-                    let _ = reply.send(Err(SessionError::RematchRate { rate, burst, retry }));
-                    return;
-                }
-                let starts = self.starts.draw();
-                self.begin_game(&starts);
-                self.trajectory.clear();
-                self.handle.snapshot().ended = None;
-                self.record_frame();
-                let next = self
-                    .life
-                    .rematch(self.humans_ready())
-                    .expect("the game has ended");
-                self.set_status_with(next, Some(&starts));
-                self.publish_state();
-                let _ = reply.send(Ok(()));
+                let _ = reply.send(self.rematch());
             }
             Command::SavePolicy(slot, reply) => match self.save_policy(slot) {
                 // The writer answers; the actor does not wait for the commit.
                 Ok((info, committed)) => {
-                    tokio::spawn(async move {
+                    self.deps.tracker.spawn(async move {
                         let r = match committed.await {
                             Ok(Ok(())) => Ok(info),
                             Ok(Err(e)) => Err(SessionError::Storage(e)),
@@ -349,7 +232,41 @@ impl Actor {
                     let _ = reply.send(Err(e));
                 }
             },
+            Command::HandOff(reply) => {
+                self.checkpoint(Some(reply));
+                self.frozen = true;
+            }
         }
+    }
+
+    fn rematch(&mut self) -> Result<(), SessionError> {
+        // A game whose `ended` is not out yet has not ended for its players.
+        if self.frozen {
+            return Err(SessionError::Gone);
+        }
+        if self.life.status() != SessionStatus::Ended || self.ending.pending() {
+            return Err(SessionError::NotEnded);
+        }
+        if let Err(retry) = self.rematches.take(Instant::now()) {
+            let (rate, burst) = self.rematch_limits;
+            return Err(SessionError::RematchRate { rate, burst, retry });
+        }
+        let starts = self.starts.draw();
+        self.begin_game(&starts);
+        self.trajectory.clear();
+        {
+            let mut snap = self.handle.snapshot();
+            snap.ended = None;
+            snap.ended_msg = None;
+        }
+        self.record_frame();
+        let next = self
+            .life
+            .rematch(self.humans_ready())
+            .expect("the game has ended");
+        self.set_status_with(next, Some(&starts));
+        self.publish_state();
+        Ok(())
     }
 
     /// A new game from `starts`: the match reset there, every slot's input its start heading,
@@ -362,14 +279,17 @@ impl Actor {
         self.game_scenario = self.handle.scenario.with_starts(starts);
         self.handle.snapshot().starts = starts.to_vec();
         self.optimal = None;
-        self.optimal_rx = self.sessions.upgrade().map(|s| {
-            s.optimal.compute(
-                &self.game_scenario,
-                self.lane,
-                self.handle.closed.clone(),
-                &s.tracker,
-            )
-        });
+        self.ask_optimal();
+    }
+
+    /// Asks for the optimal payoff from the current game's start.
+    pub(super) fn ask_optimal(&mut self) {
+        self.optimal_rx = Some(self.deps.optimal.compute(
+            &self.game_scenario,
+            self.lane,
+            self.handle.closed.clone(),
+            &self.deps.tracker,
+        ));
     }
 
     /// The slot's policy as it is now, handed to the storage writer.
@@ -400,6 +320,7 @@ impl Actor {
             created_ms: now_ms(),
         };
         let committed = self
+            .deps
             .writer
             .policy(info.clone(), body)
             .map_err(|e| SessionError::StoreBusy(e.0))?;
@@ -416,9 +337,26 @@ impl Actor {
             lifecycle::Tick::Remove => return false,
             lifecycle::Tick::Nothing => {}
             lifecycle::Tick::Announce(status) => self.set_status(status),
-            lifecycle::Tick::Run => self.run_steps(),
+            lifecycle::Tick::Run => {
+                if self.waits_for_players() {
+                    return true;
+                }
+                self.run_steps();
+            }
         }
         true
+    }
+
+    /// A resumed game with people in it goes on once they are all back (or the wait ran out).
+    fn waits_for_players(&mut self) -> bool {
+        match self.wait_for_players {
+            Some(until) if !self.humans_ready() && Instant::now() < until => true,
+            Some(_) => {
+                self.wait_for_players = None;
+                false
+            }
+            None => false,
+        }
     }
 
     /// The steps this tick owes at the session's speed, then the state.
@@ -461,7 +399,7 @@ impl Actor {
         }));
     }
 
-    fn publish_state(&mut self) {
+    pub(super) fn publish_state(&mut self) {
         let status = self.life.status();
         let h = &self.handle;
         let g = self.m.game();
@@ -513,42 +451,19 @@ impl Actor {
         }
     }
 
-    /// The game is over: the status `ended` and the `ended` message go out together once the
-    /// optimal payoff is known and the game is stored ([`Actor::advance_end`]). Nothing here
-    /// waits: the actor goes on ticking and answering meanwhile.
+    /// The game is over: ended for the actor (nothing steps any more); the status `ended` and
+    /// the `ended` message go out together once the optimal payoff is known and the game is
+    /// stored ([`ending`]). Nothing here waits.
     fn finish(&mut self) {
         let summary = self.m.summary().expect("the game is over");
         self.games += 1;
-        // Ended for the actor (nothing steps any more); announced with the `ended` message, so
-        // a client that sees the status `ended` can ask for a rematch at once.
         self.life.end();
-        self.ending = Some(Ending {
-            summary,
-            finished_ms: now_ms(),
-            // The ending keeps the recording; a new one starts with the rematch.
-            trajectory: self.trajectory.take(),
-            commit: None,
-        });
-        self.advance_end();
-    }
-
-    /// Moves the game's end on as far as it can go without waiting: with the optimal payoff
-    /// known, hands the record to the storage writer (or says why not), and publishes `ended`
-    /// once nothing is pending.
-    fn advance_end(&mut self) {
-        let Some(optimal) = self.optimal else { return };
-        let Some(ending) = self.ending.as_mut() else {
-            return;
-        };
-        if ending.commit.is_some() {
-            return;
-        }
+        let h = &self.handle;
         let info = GameInfo {
             id: new_id("g"),
-            session: self.handle.id.clone(),
-            scenario: self.handle.scenario.name().to_owned(),
-            players: self
-                .handle
+            session: h.id.clone(),
+            scenario: h.scenario.name().to_owned(),
+            players: h
                 .slots
                 .iter()
                 .enumerate()
@@ -559,123 +474,172 @@ impl Actor {
                     policy: s.policy(),
                 })
                 .collect(),
-            outcome: ending.summary.outcome,
-            payoff: ending.summary.payoff,
-            optimal_payoff: optimal,
-            time: ending.summary.time,
-            steps: ending.summary.steps,
-            finished_ms: ending.finished_ms,
+            outcome: summary.outcome,
+            payoff: summary.payoff,
+            optimal_payoff: 0.0,
+            time: summary.time,
+            steps: summary.steps,
+            finished_ms: now_ms(),
         };
-        let frames = ending.trajectory.take();
-        let record = GameRecord {
-            info: info.clone(),
-            scenario: self.game_scenario.spec().clone(),
-            trajectory: TrajectoryData {
-                dt: self.handle.scenario.spec().dt * frames.stride() as f64,
-                frames: frames.frames(),
-            },
-        };
-        let queued = self.may_store().and_then(|()| {
-            self.writer.game(record).map_err(|e| {
-                crate::refusals::note(ErrorCode::StoreBusy, &e.to_string());
-                format!("not stored: {e}")
-            })
-        });
-        match queued {
-            Ok(rx) => {
-                if let Some(e) = self.ending.as_mut() {
-                    e.commit = Some((info, rx));
-                }
-            }
-            Err(reason) => self.publish_ended(&info, None, Some(reason)),
+        // The ending keeps the recording; a new one starts with the rematch.
+        let recording = self.trajectory.take();
+        let next = self.ending.over(info, recording, self.optimal);
+        self.carry_out(next);
+    }
+
+    /// A resumed session's ending goes on where it stood.
+    fn advance_end_now(&mut self) {
+        if let Some(v) = self.optimal {
+            let next = self.ending.optimal(v);
+            self.carry_out(next);
         }
     }
 
-    /// The storage writer answered for the game of [`Actor::ending`].
-    /// `Err(())`: the writer dropped the answer (it stopped).
-    fn committed(&mut self, outcome: Result<Result<(), StorageError>, ()>) {
-        let Some((info, _)) = self.ending.as_mut().and_then(|e| e.commit.take()) else {
-            return;
-        };
-        let stored = match outcome {
-            Ok(Ok(())) => Ok(info.id.clone()),
-            Ok(Err(e @ StorageError::LowSpace { .. })) => Err(e.to_string()),
-            Ok(Err(e)) => {
-                tracing::error!(session = %self.handle.id, error = %e, "storing a finished game failed");
-                Err(format!("storing the game failed: {e}"))
+    /// Does what the game's end asks for.
+    fn carry_out(&mut self, next: Do) {
+        match next {
+            Do::Nothing => {}
+            Do::Store { info, recording } => {
+                let record = GameRecord {
+                    info: info.clone(),
+                    scenario: self.game_scenario.spec().clone(),
+                    trajectory: TrajectoryData {
+                        dt: self.handle.scenario.spec().dt * recording.stride() as f64,
+                        frames: recording.frames(),
+                        rewinds: recording.rewinds().to_vec(),
+                    },
+                };
+                let queued = self.may_store().and_then(|()| {
+                    self.deps.writer.game(record).map_err(|e| {
+                        crate::refusals::note(ErrorCode::StoreBusy, &e.to_string());
+                        format!("not stored: {e}")
+                    })
+                });
+                let queued = queued.map(|rx| self.commit_rx = Some(rx));
+                let next = self.ending.queued(info, queued);
+                self.carry_out(next);
             }
-            Err(_) => Err("the storage writer stopped".into()),
-        };
-        match stored {
-            Ok(id) => self.publish_ended(&info, Some(id), None),
-            Err(reason) => self.publish_ended(&info, None, Some(reason)),
+            Do::Publish {
+                info,
+                game,
+                not_stored,
+            } => self.publish_ended(&info, game, not_stored),
         }
     }
 
     fn publish_ended(&mut self, info: &GameInfo, game: Option<String>, not_stored: Option<String>) {
-        self.ending = None;
         self.set_status(SessionStatus::Ended);
-        let msg = encode::ended(info, game, not_stored);
-        self.handle.snapshot().ended = Some(msg.clone());
+        let (msg, wire) = encode::ended(info, game, not_stored);
+        {
+            let mut snap = self.handle.snapshot();
+            snap.ended = Some(msg.clone());
+            snap.ended_msg = Some(wire);
+        }
         self.handle.deliver(Frame::Event(msg));
+    }
+
+    /// Hands the session's snapshot to the checkpoints' writer: a checkpoint (its recording's
+    /// frames since the last one), or, with `reply`, the hand-off (all of them).
+    fn checkpoint(&mut self, reply: Option<oneshot::Sender<Taken>>) {
+        let mark = self.trajectory.written_mark();
+        let resend = checkpoint::take_resend(&self.handle.resend);
+        let first = if reply.is_none() && !resend && self.clock.written.0 == mark.0 {
+            self.clock.written.1.min(mark.1)
+        } else {
+            0
+        };
+        let snapshot = Box::new(self.snapshot(first));
+        self.clock.written = mark;
+        let taken = Taken {
+            handle: self.handle.clone(),
+            snapshot,
+            first: first as u64,
+            handed: None,
+        };
+        match reply {
+            Some(reply) => {
+                let _ = reply.send(taken);
+            }
+            None => {
+                self.deps.checkpoints.offer(taken);
+            }
+        }
+    }
+
+    /// The whole session as a value, its recording's frames from `first` on.
+    pub(super) fn snapshot(&self, first: usize) -> SessionSnapshot {
+        let h = &self.handle;
+        let mut game = self.m.snapshot();
+        for (c, meta) in game.controllers.iter_mut().zip(&h.slots) {
+            if let (ControllerSnapshot::Facl { learn: false, .. }, Some(policy)) =
+                (&*c, meta.controller.policy())
+                && !meta.controller.learns()
+            {
+                *c = ControllerSnapshot::Stored {
+                    policy: policy.to_owned(),
+                };
+            }
+        }
+        let keys = h.keys().snapshot();
+        let (game_starts, ended) = {
+            let s = h.snapshot();
+            (s.starts.clone(), s.ended_msg.clone())
+        };
+        SessionSnapshot {
+            version: proto::snapshot::SNAPSHOT_VERSION,
+            id: h.id.clone(),
+            scenario: h.scenario.spec().clone(),
+            game_starts,
+            slots: h
+                .slots
+                .iter()
+                .zip(keys)
+                .map(|(s, keys)| SlotSnapshot {
+                    role: s.role,
+                    controller: s.controller.clone(),
+                    rules: s.rules,
+                    keys,
+                })
+                .collect(),
+            speed: h.speed,
+            start: h.start,
+            start_seed: h.start_seed,
+            created_ms: h.created_ms,
+            owner: h.owner.clone(),
+            address: h.address.to_string(),
+            memory: h.memory,
+            life: self.life.snapshot(),
+            rng: crate::policies::rng_snapshot(&self.rng),
+            starts_rng: crate::policies::rng_snapshot(self.starts.rng()),
+            game,
+            carry: self.carry,
+            games: self.games,
+            optimal: self.optimal,
+            recording: self.trajectory.snapshot_from(first),
+            ending: match &self.ending {
+                Ending::Idle => None,
+                Ending::Optimal { info, recording } => Some(EndingSnapshot {
+                    info: info.clone(),
+                    recording: Some(recording.snapshot()),
+                }),
+                Ending::Storing { info } => Some(EndingSnapshot {
+                    info: info.clone(),
+                    recording: None,
+                }),
+            },
+            ended,
+        }
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::Recording;
-
-    /// Frames come back whole and in order across blocks, and a taken recording starts afresh.
-    #[test]
-    fn a_recording_keeps_every_frame_across_blocks() {
-        let mut r = Recording::new(3, 60_000);
-        let n = 2 * Recording::BLOCK + 7;
-        for k in 0..n {
-            r.frame((0..3).map(|s| [k as f32, s as f32, 0.0, 1.0]));
+/// What the storage writer's answer means for the game's `ended`.
+fn stored(session: &str, r: Result<(), StorageError>) -> Result<(), String> {
+    match r {
+        Ok(()) => Ok(()),
+        Err(e @ StorageError::LowSpace { .. }) => Err(e.to_string()),
+        Err(e) => {
+            tracing::error!(session, error = %e, "storing a finished game failed");
+            Err(format!("storing the game failed: {e}"))
         }
-        let frames = r.take().frames();
-        assert_eq!(frames.len(), n);
-        for (k, f) in frames.iter().enumerate() {
-            let want: Vec<_> = (0..3).map(|s| [k as f32, s as f32, 0.0, 1.0]).collect();
-            assert_eq!(f, &want, "frame {k}");
-        }
-        assert!(r.frames().is_empty());
-    }
-
-    /// A game longer than the recording's bound is kept at a coarser step: never more than the
-    /// bound, evenly spaced, the first and the last frame always there.
-    #[test]
-    fn a_long_game_is_recorded_at_a_coarser_step_within_the_bound() {
-        let slots = 16;
-        let max_points = 16 * 1000;
-        let mut r = Recording::new(slots, max_points);
-        // 10^5 steps (the probe's 16-player game) plus the start frame.
-        let n = 100_001;
-        for k in 0..n {
-            r.frame((0..slots).map(|s| [k as f32, s as f32, 0.0, 1.0]));
-        }
-        let stride = r.stride();
-        let frames = r.frames();
-        assert!(
-            frames.len() * slots <= max_points + slots,
-            "{}",
-            frames.len()
-        );
-        assert!(frames.len() >= 1000 / 2, "at least half the bound is used");
-        // Kept frames are every stride-th step from the first, then the last step.
-        let (last, kept) = frames.split_last().unwrap();
-        for (i, f) in kept.iter().enumerate() {
-            assert_eq!(f[0][0], (i * stride) as f32, "frame {i}, stride {stride}");
-            assert_eq!(f.len(), slots);
-        }
-        assert_eq!(last[0][0], (n - 1) as f32);
-        // 100,001 steps in at most 1000 frames: a stride of 128 (a power of two).
-        assert_eq!(stride, 128);
-        // A game within the bound keeps every step.
-        let mut short = Recording::new(3, 60_000);
-        for k in 0..6001 {
-            short.frame((0..3).map(|s| [k as f32, s as f32, 0.0, 1.0]));
-        }
-        assert_eq!((short.stride(), short.frames().len()), (1, 6001));
     }
 }

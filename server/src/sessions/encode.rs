@@ -196,14 +196,31 @@ pub(super) fn ended(
     info: &GameInfo,
     game: Option<String>,
     not_stored: Option<String>,
-) -> Utf8Bytes {
-    json(&ServerMessage::Ended(EndedMessage {
+) -> (Utf8Bytes, EndedMessage) {
+    let m = EndedMessage {
         outcome: info.outcome,
         payoff: info.payoff,
         optimal_payoff: info.optimal_payoff,
         time: info.time,
         game,
         not_stored,
+    };
+    (json(&ServerMessage::Ended(m.clone())), m)
+}
+
+/// A session's `moved`: where it goes on, with a player's token for its slot there.
+pub fn moved(ws_url: &str, reconnect: Option<String>) -> Utf8Bytes {
+    json(&ServerMessage::Moved(proto::ws::MovedMessage {
+        ws_url: ws_url.to_owned(),
+        reconnect,
+    }))
+}
+
+/// A resumed session's `resumed`: the step it went on from, and whether from a checkpoint.
+pub(super) fn resumed(tick: u64, rewound: bool) -> Utf8Bytes {
+    json(&ServerMessage::Resumed(proto::ws::ResumedMessage {
+        tick,
+        rewound,
     }))
 }
 

@@ -5,10 +5,15 @@
 //! token that leaked (from a log, a shared link already used) opens nothing. When the
 //! controlling connection closes, its last token reclaims the slot for `window`; after that the
 //! slot is given up. The times come from the caller, so the rules are tested without a clock.
+//! Only the tokens' hashes are kept (`crate::owner::hash`), so a session's snapshot in the store
+//! opens no slot.
 
 use std::time::{Duration, Instant};
 
+use proto::snapshot::KeysSnapshot;
+
 use crate::ids::{new_token, secrets_equal};
+use crate::owner::hash;
 
 /// Why a token does not open a slot.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -28,6 +33,7 @@ const REMEMBERED: usize = 32;
 
 #[derive(Debug)]
 struct Keys {
+    /// The hashes of the current token and of the replaced ones.
     current: String,
     used: Vec<String>,
     held: bool,
@@ -50,8 +56,9 @@ impl SlotKeys {
             .enumerate()
             .map(|(i, &h)| {
                 h.then(|| {
-                    let current = new_token();
-                    first.push((i, current.clone()));
+                    let token = new_token();
+                    let current = hash(&token);
+                    first.push((i, token));
                     Keys {
                         current,
                         used: Vec::new(),
@@ -68,9 +75,10 @@ impl SlotKeys {
     /// the one presented.
     pub fn claim(&mut self, token: &str, now: Instant) -> Result<(usize, String), ClaimError> {
         let window = self.window;
+        let token = hash(token);
         for (slot, keys) in self.slots.iter_mut().enumerate() {
             let Some(k) = keys else { continue };
-            if secrets_equal(&k.current, token) {
+            if secrets_equal(&k.current, &token) {
                 if k.held {
                     return Err(ClaimError::Taken { slot });
                 }
@@ -78,7 +86,7 @@ impl SlotKeys {
                     return Err(ClaimError::Expired { slot, window });
                 }
                 let next = new_token();
-                let old = std::mem::replace(&mut k.current, next.clone());
+                let old = std::mem::replace(&mut k.current, hash(&next));
                 if k.used.len() == REMEMBERED {
                     k.used.remove(0);
                 }
@@ -87,7 +95,7 @@ impl SlotKeys {
                 k.released = None;
                 return Ok((slot, next));
             }
-            if k.used.iter().any(|u| secrets_equal(u, token)) {
+            if k.used.iter().any(|u| secrets_equal(u, &token)) {
                 return Err(ClaimError::Used { slot });
             }
         }
@@ -110,10 +118,41 @@ impl SlotKeys {
     /// Whether `token` is the current token of a slot (without claiming it): a player's proof,
     /// for what a player may ask outside its socket (a rematch).
     pub fn is_current(&self, token: &str) -> bool {
+        let token = hash(token);
         self.slots
             .iter()
             .flatten()
-            .any(|k| secrets_equal(&k.current, token))
+            .any(|k| secrets_equal(&k.current, &token))
+    }
+
+    /// Each slot's keys (hashes only), for a snapshot.
+    pub fn snapshot(&self) -> Vec<Option<KeysSnapshot>> {
+        self.slots
+            .iter()
+            .map(|k| {
+                k.as_ref().map(|k| KeysSnapshot {
+                    current: k.current.clone(),
+                    used: k.used.clone(),
+                })
+            })
+            .collect()
+    }
+
+    /// The keys a snapshot kept, at `now`: no slot is held (every player reconnects), and each
+    /// slot's current token reclaims it within the window from now.
+    pub fn restore(slots: Vec<Option<KeysSnapshot>>, window: Duration, now: Instant) -> Self {
+        let slots = slots
+            .into_iter()
+            .map(|k| {
+                k.map(|k| Keys {
+                    current: k.current,
+                    used: k.used,
+                    held: false,
+                    released: Some(now),
+                })
+            })
+            .collect();
+        Self { slots, window }
     }
 
     /// Whether every human slot is controlled.
@@ -210,5 +249,28 @@ mod tests {
             k.release(2, now);
         }
         assert_eq!(k.claim(&first, now), Err(ClaimError::Unknown));
+    }
+
+    /// Restored keys hold no slot, open it with the token that was current, and still refuse
+    /// the used ones; the snapshot holds no token, only hashes.
+    #[test]
+    fn restored_keys_open_their_slot_with_the_current_token_only() {
+        let (mut k, t0) = keys();
+        let now = Instant::now();
+        let (_, t1) = k.claim(&t0, now).unwrap();
+        let snap = k.snapshot();
+        let text = format!("{snap:?}");
+        assert!(!text.contains(&t0) && !text.contains(&t1), "hashes only");
+        let mut back = SlotKeys::restore(snap, WINDOW, now);
+        assert_eq!(back.held(2), Some(false));
+        assert_eq!(back.claim(&t0, now), Err(ClaimError::Used { slot: 2 }));
+        let (slot, _) = back.claim(&t1, now + Duration::from_secs(1)).unwrap();
+        assert_eq!(slot, 2);
+        // Past the window from the restore, the slot is given up.
+        let mut late = SlotKeys::restore(k.snapshot(), WINDOW, now);
+        assert!(matches!(
+            late.claim(&t1, now + 2 * WINDOW),
+            Err(ClaimError::Expired { .. })
+        ));
     }
 }

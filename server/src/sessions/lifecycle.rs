@@ -60,6 +60,32 @@ impl Lifecycle {
         self.status
     }
 
+    /// Where it stands, for a snapshot.
+    pub fn snapshot(&self) -> proto::snapshot::LifeSnapshot {
+        proto::snapshot::LifeSnapshot {
+            status: self.status,
+            countdown_ticks: self.countdown_ticks,
+            countdown_left: self.countdown_left,
+        }
+    }
+
+    /// The lifecycle a snapshot kept, its idle clock started at `now`.
+    pub fn restore(
+        s: proto::snapshot::LifeSnapshot,
+        ticks_per_second: u64,
+        idle_timeout: Duration,
+        now: Instant,
+    ) -> Self {
+        Self {
+            status: s.status,
+            countdown_ticks: s.countdown_ticks,
+            countdown_left: s.countdown_left.min(s.countdown_ticks),
+            ticks_per_second: ticks_per_second.max(1),
+            idle_since: now,
+            idle_timeout,
+        }
+    }
+
     /// Seconds of countdown left.
     pub fn countdown_secs(&self) -> f64 {
         self.countdown_left as f64 / self.ticks_per_second as f64

@@ -16,7 +16,9 @@ pub const BASE_BYTES: u64 = 64 * 1024;
 /// its games of at most `steps` steps recorded in `max_points` player-frames.
 pub fn session_bytes(controllers: &[Controller], steps: u64, max_points: usize) -> u64 {
     let rules: u64 = controllers.iter().map(|c| c.heap_bytes() as u64).sum();
-    BASE_BYTES + rules + super::actor::Recording::max_bytes(controllers.len(), max_points, steps)
+    BASE_BYTES
+        + rules
+        + super::recording::Recording::max_bytes(controllers.len(), max_points, steps)
 }
 
 /// What [`session_bytes`] will be, from the scenario and the slots alone, before any policy is
@@ -39,7 +41,7 @@ pub fn door_bytes(
         .sum();
     BASE_BYTES
         + rules
-        + super::actor::Recording::max_bytes(slots.len(), max_points, scenario.max_steps())
+        + super::recording::Recording::max_bytes(slots.len(), max_points, scenario.max_steps())
 }
 
 /// The sessions' memory budget: bytes in all, and held by one address.
@@ -143,7 +145,7 @@ mod tests {
     #[test]
     fn a_long_game_s_recording_is_bounded_by_its_points() {
         // 100,000 steps of 16 players in 60,000 player-frames: 3,750 frames at most.
-        let bound = super::super::actor::Recording::max_bytes(16, 60_000, 100_000);
+        let bound = super::super::recording::Recording::max_bytes(16, 60_000, 100_000);
         let frames = 3_750u64;
         assert_eq!(
             bound,

@@ -7,16 +7,21 @@
 //! else touches it.
 
 mod actor;
+mod checkpoint;
 mod encode;
+mod ending;
 mod keys;
 mod lifecycle;
 pub mod memory;
 mod optimal;
 mod priority;
+mod recording;
 mod registry;
+mod resume;
 mod shard;
 
-pub use encode::welcome;
+pub use checkpoint::Stats as CheckpointStats;
+pub use encode::{moved, welcome};
 pub use registry::{NewSession, Sessions, Tokens};
 
 use proto::ErrorCode;
@@ -100,6 +105,15 @@ pub struct SessionConfig {
     /// Tick loops, each ticking its share of the sessions from one timer (default: one per
     /// core).
     pub shards: usize,
+    /// How often a live session is checkpointed to the store (when it changed), for another
+    /// node (or this one, started again) to resume it from after a crash; zero: never (a
+    /// drain still hands its sessions over).
+    pub checkpoint_every: Duration,
+    /// How long a resumed session with people in it waits for them to reconnect before it
+    /// goes on without them.
+    pub resume_wait: Duration,
+    /// How long a drain lets the games in progress run before it hands them over.
+    pub drain: Duration,
 }
 
 impl Default for SessionConfig {
@@ -129,6 +143,9 @@ impl Default for SessionConfig {
             store_queue: 4096,
             store_delay: None,
             shards: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            checkpoint_every: Duration::from_secs(1),
+            resume_wait: Duration::from_secs(10),
+            drain: Duration::from_secs(20),
         }
     }
 }
@@ -197,6 +214,11 @@ pub enum SessionError {
     /// The storage writer's queue is full.
     #[error("the server is storing {0} things already; try again shortly")]
     StoreBusy(usize),
+    /// The node is draining (stopping): it takes no new session.
+    #[error(
+        "this server is stopping and takes no new session; try again (another node, or this one once it is back)"
+    )]
+    Draining,
 }
 
 /// A slot as created.
@@ -316,10 +338,10 @@ struct Live {
 
 /// Requests to a session's actor.
 enum Command {
-    /// A human slot's controller connected or left: re-check whether to start.
-    SlotsChanged,
     Rematch(oneshot::Sender<Result<(), SessionError>>),
     SavePolicy(usize, oneshot::Sender<Result<PolicyInfo, SessionError>>),
+    /// Its whole snapshot, after which it plays no more (its node hands it over).
+    HandOff(oneshot::Sender<checkpoint::Taken>),
 }
 
 /// A claim on a human slot; releases the slot when dropped.
@@ -337,7 +359,6 @@ impl SlotClaim {
 impl Drop for SlotClaim {
     fn drop(&mut self) {
         self.session.keys().release(self.slot, Instant::now());
-        let _ = self.session.cmd.try_send(Command::SlotsChanged);
     }
 }
 
@@ -398,6 +419,18 @@ pub struct SessionHandle {
     /// Set when the session is removed, before `closed` is cancelled: what its shard checks at
     /// every tick (an atomic load; a token's check takes a lock).
     pub(crate) removed: std::sync::atomic::AtomicBool,
+    /// The epoch of its checkpoints: this node's hold on it (0 for a session created here, the
+    /// adoption's for one resumed here). A write under an older epoch is fenced.
+    pub epoch: i64,
+    /// The store missed some of its checkpointed frames: the next checkpoint sends them all.
+    resend: std::sync::atomic::AtomicBool,
+    /// Another node adopted it: it ends here without dropping its checkpoint.
+    fenced: std::sync::atomic::AtomicBool,
+    /// Where it went on, once handed off: its connections are told `moved` and closed (1012).
+    moved: std::sync::OnceLock<String>,
+    /// For a resumed session: its `resumed` message, sent after the welcome while the game it
+    /// was resumed in lasts (the number of games then).
+    resumed: Option<(usize, Utf8Bytes)>,
 }
 
 /// What a session's actor last published.
@@ -412,9 +445,32 @@ struct Snapshot {
     ended: Option<Utf8Bytes>,
     /// The current game's start, one pose per player.
     starts: Vec<proto::Pose>,
+    /// The `ended` message as a value, for a snapshot.
+    ended_msg: Option<EndedMessage>,
 }
 
 impl SessionHandle {
+    /// Whether it runs faster than real time with machines only: such a session ticks on the
+    /// machine shard, under the machine budget, and its optimal payoffs on their own lane.
+    pub fn is_fast_machine(&self) -> bool {
+        self.speed > 1.0
+            && self
+                .slots
+                .iter()
+                .all(|s| !matches!(s.controller, ProtoController::Human))
+    }
+
+    /// Where it went on, once handed off.
+    pub fn moved_to(&self) -> Option<&str> {
+        self.moved.get().map(String::as_str)
+    }
+
+    /// Its `resumed` message, while the game it was resumed in lasts.
+    pub fn resumed(&self) -> Option<Utf8Bytes> {
+        let (games, msg) = self.resumed.as_ref()?;
+        (self.snapshot().live.games == *games).then(|| msg.clone())
+    }
+
     fn snapshot(&self) -> std::sync::MutexGuard<'_, Snapshot> {
         self.snapshot.lock().unwrap_or_else(|e| e.into_inner())
     }
@@ -427,7 +483,6 @@ impl SessionHandle {
     /// slot when dropped) and the token that replaces the one presented.
     pub fn claim(self: &Arc<Self>, token: &str) -> Result<(SlotClaim, String), ClaimError> {
         let (slot, next) = self.keys().claim(token, Instant::now())?;
-        let _ = self.cmd.try_send(Command::SlotsChanged);
         Ok((
             SlotClaim {
                 session: self.clone(),

@@ -3,7 +3,7 @@
 
 use super::*;
 use crate::train::starts::Starts;
-use actor::Actor;
+use actor::{Actor, Deps};
 
 /// A session to create: validated scenario, one controller per slot, the policies they load.
 pub struct NewSession {
@@ -51,21 +51,31 @@ pub type Tokens = Vec<(usize, String)>;
 
 /// All live sessions.
 pub struct Sessions {
-    map: RwLock<HashMap<String, Arc<SessionHandle>>>,
+    pub(super) map: RwLock<HashMap<String, Arc<SessionHandle>>>,
     /// The bytes of the sessions being created (admitted at the door, their policies being
     /// read), by address: counted beside the live ones, so that a burst of requests cannot all
     /// pass the door before any of them is a session. Locked after `map`, never before.
     reserved: Mutex<HashMap<std::net::IpAddr, u64>>,
     /// Creations reading and converting their policies at once, at most [`BUILDING`].
     building: tokio::sync::Semaphore,
-    storage: Arc<dyn Store>,
+    pub(super) storage: Arc<dyn Store>,
     node: crate::node::NodeId,
     writer: Arc<crate::storage::StoreWriter>,
     pub(super) optimal: Arc<optimal::OptimalPayoffs>,
     cfg: SessionConfig,
-    shutdown: CancellationToken,
+    pub(super) shutdown: CancellationToken,
     pub(super) tracker: TaskTracker,
     shards: shard::Shards,
+    pub(super) checkpoints: checkpoint::Sink,
+    /// Set while the node drains: no new session, no adoption.
+    pub(super) draining: std::sync::atomic::AtomicBool,
+    /// Takes a session out of the map (what each actor is given to remove itself).
+    remove: Arc<dyn Fn(&str) + Send + Sync>,
+    /// The session lease (ms): how recent a heartbeat keeps a node alive for adoption.
+    pub(super) lease_ms: AtomicU64,
+    /// Held while this node's sessions are published: two publications at once would lock
+    /// the same rows in different orders (and deadlock in PostgreSQL).
+    pub publishing: tokio::sync::Mutex<()>,
 }
 
 impl Sessions {
@@ -77,7 +87,37 @@ impl Sessions {
         shutdown: CancellationToken,
         tracker: TaskTracker,
     ) -> Arc<Self> {
-        Arc::new(Self {
+        Arc::new_cyclic(|me: &std::sync::Weak<Self>| {
+            let me = me.clone();
+            let remove: Arc<dyn Fn(&str) + Send + Sync> = Arc::new(move |id: &str| {
+                if let Some(s) = me.upgrade() {
+                    s.remove(id);
+                }
+            });
+            Self::with_remove(storage, node, writer, cfg, shutdown, tracker, remove)
+        })
+    }
+
+    fn with_remove(
+        storage: Arc<dyn Store>,
+        node: crate::node::NodeId,
+        writer: Arc<crate::storage::StoreWriter>,
+        cfg: SessionConfig,
+        shutdown: CancellationToken,
+        tracker: TaskTracker,
+        remove: Arc<dyn Fn(&str) + Send + Sync>,
+    ) -> Self {
+        Self {
+            checkpoints: checkpoint::Sink::start(
+                storage.clone(),
+                remove.clone(),
+                shutdown.clone(),
+                &tracker,
+            ),
+            draining: Default::default(),
+            lease_ms: AtomicU64::new(5000),
+            publishing: tokio::sync::Mutex::new(()),
+            remove,
             map: RwLock::new(HashMap::new()),
             reserved: Mutex::new(HashMap::new()),
             building: tokio::sync::Semaphore::new(BUILDING),
@@ -99,7 +139,28 @@ impl Sessions {
             cfg,
             shutdown,
             tracker,
-        })
+        }
+    }
+
+    /// What each actor is given by this node.
+    pub(super) fn deps(&self) -> Deps {
+        Deps {
+            optimal: self.optimal.clone(),
+            tracker: self.tracker.clone(),
+            writer: self.writer.clone(),
+            checkpoints: self.checkpoints.clone(),
+            remove: self.remove.clone(),
+        }
+    }
+
+    /// What checkpointing has cost so far.
+    pub fn checkpoint_stats(&self) -> &CheckpointStats {
+        self.checkpoints.stats()
+    }
+
+    /// Whether the node is draining (no new session, no adoption).
+    pub fn is_draining(&self) -> bool {
+        self.draining.load(Ordering::SeqCst)
     }
 
     /// This node's name and public URL.
@@ -170,6 +231,9 @@ impl Sessions {
         self: &Arc<Self>,
         new: NewSession,
     ) -> Result<(Arc<SessionHandle>, Tokens), SessionError> {
+        if self.is_draining() {
+            return Err(SessionError::Draining);
+        }
         let (humans, countdown) = self.check(&new)?;
         // At the door, before any policy is read, the estimate is reserved; once they are
         // read, the exact count replaces it.
@@ -229,15 +293,7 @@ impl Sessions {
             map.insert(handle.id.clone(), handle.clone());
             (handle, tokens)
         };
-        let actor = self.actor(
-            &handle,
-            &new.scenario,
-            controllers,
-            (starts, first),
-            life,
-            humans == 0,
-            cmd_rx,
-        );
+        let actor = self.actor(&handle, controllers, (starts, first), life, cmd_rx);
         self.shards.place(actor);
         Ok((handle, tokens))
     }
@@ -348,112 +404,206 @@ impl Sessions {
             .collect();
         let (keys, tokens) = SlotKeys::new(&human, self.cfg.reclaim);
         let players = new.scenario.players();
-        // The id names its node, as Nakama's match ids do: `s-<hex>.<node>`.
-        let id = format!("{}.{}", new_id("s"), self.node.name);
-        let handle = Arc::new(SessionHandle {
-            ws_url: self.node.ws_url(&id),
-            node: self.node.name.clone(),
-            id,
-            slots: players
-                .iter()
-                .zip(&new.slots)
-                .zip(rules)
-                .map(|((p, c), &rules)| SlotMeta {
-                    role: p.role,
-                    controller: c.clone(),
-                    rules,
-                })
-                .collect(),
-            inputs: first
-                .iter()
-                .map(|p| AtomicU64::new(p.heading.to_bits()))
-                .collect(),
-            scenario: new.scenario.clone(),
-            speed: new.speed,
-            start: new.start,
-            start_seed,
-            created_ms: now_ms(),
-            owner: new.owner.clone(),
-            address: new.address,
-            memory,
-            cpu_us: AtomicU64::new(0),
-            pace: AtomicU64::new(1f64.to_bits()),
-            keys: Mutex::new(keys),
-            views: Default::default(),
-            connections: AtomicUsize::new(0),
-            spectators: AtomicUsize::new(0),
-            snapshot: Mutex::new(Snapshot {
+        let slots = players
+            .iter()
+            .zip(&new.slots)
+            .zip(rules)
+            .map(|((p, c), &rules)| SlotMeta {
+                role: p.role,
+                controller: c.clone(),
+                rules,
+            })
+            .collect();
+        let handle = self.build_handle(
+            HandleParts {
+                // The id names no node: the session keeps it wherever it goes on.
+                id: new_id("s"),
+                scenario: new.scenario.clone(),
+                slots,
+                inputs: first.iter().map(|p| p.heading).collect(),
+                speed: new.speed,
+                start: new.start,
+                start_seed,
+                created_ms: now_ms(),
+                owner: new.owner.clone(),
+                address: new.address,
+                memory,
+                keys,
                 live: Live {
                     status,
                     tick: 0,
                     time: 0.0,
                     games: 0,
                 },
+                starts: first.to_vec(),
+                epoch: 0,
+                resumed: None,
+                ended: None,
+            },
+            cmd,
+        );
+        (handle, tokens)
+    }
+
+    /// A session's shared face on this node.
+    pub(super) fn build_handle(
+        &self,
+        p: HandleParts,
+        cmd: mpsc::Sender<Command>,
+    ) -> Arc<SessionHandle> {
+        let (ended, ended_msg) = p.ended.unzip();
+        Arc::new(SessionHandle {
+            ws_url: self.node.ws_url(&p.id),
+            node: self.node.name.clone(),
+            id: p.id,
+            slots: p.slots,
+            inputs: p
+                .inputs
+                .iter()
+                .map(|h| AtomicU64::new(h.to_bits()))
+                .collect(),
+            scenario: p.scenario,
+            speed: p.speed,
+            start: p.start,
+            start_seed: p.start_seed,
+            created_ms: p.created_ms,
+            owner: p.owner,
+            address: p.address,
+            memory: p.memory,
+            cpu_us: AtomicU64::new(0),
+            pace: AtomicU64::new(1f64.to_bits()),
+            keys: Mutex::new(p.keys),
+            views: Default::default(),
+            connections: AtomicUsize::new(0),
+            spectators: AtomicUsize::new(0),
+            snapshot: Mutex::new(Snapshot {
+                live: p.live,
                 state: None,
                 status: None,
-                ended: None,
-                starts: first.to_vec(),
+                ended,
+                starts: p.starts,
+                ended_msg,
             }),
             cmd,
             outlets: Mutex::new(Vec::new()),
             next_outlet: AtomicU64::new(0),
             closed: self.shutdown.child_token(),
             removed: Default::default(),
-        });
-        (handle, tokens)
+            epoch: p.epoch,
+            resend: Default::default(),
+            fenced: Default::default(),
+            moved: Default::default(),
+            resumed: p.resumed,
+        })
+    }
+
+    /// Puts a built session in the map and its actor on a shard.
+    pub(super) fn install(&self, actor: Actor) {
+        self.map
+            .write()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(actor.handle.id.clone(), actor.handle.clone());
+        self.shards.place(actor);
     }
 
     /// The actor of a new session, at its first game's start; the optimal payoff from there
     /// starts computing off this path.
-    #[allow(clippy::too_many_arguments)]
     fn actor(
-        self: &Arc<Self>,
+        &self,
         handle: &Arc<SessionHandle>,
-        scenario: &Scenario,
         controllers: Vec<Controller>,
         (starts, first): (Starts, Vec<proto::Pose>),
         life: lifecycle::Lifecycle,
-        machines_only: bool,
         cmd_rx: mpsc::Receiver<Command>,
     ) -> Actor {
-        let lane = if machines_only && handle.speed > 1.0 {
+        let scenario = &handle.scenario;
+        let mut m = Match::new(Game::new(scenario.clone()), controllers);
+        m.reset(&first);
+        let mut actor = self.actor_with(
+            handle,
+            m,
+            starts,
+            ChaCha8Rng::seed_from_u64(random_seed()),
+            life,
+            cmd_rx,
+        );
+        actor.game_scenario = scenario.with_starts(&first);
+        actor.ask_optimal();
+        actor
+    }
+
+    /// An actor of `handle` playing `m`, every other part fresh.
+    pub(super) fn actor_with(
+        &self,
+        handle: &Arc<SessionHandle>,
+        m: Match,
+        starts: Starts,
+        rng: ChaCha8Rng,
+        life: lifecycle::Lifecycle,
+        cmd_rx: mpsc::Receiver<Command>,
+    ) -> Actor {
+        let cfg = &self.cfg;
+        let machines_only = handle
+            .slots
+            .iter()
+            .all(|s| !matches!(s.controller, ProtoController::Human));
+        let lane = if handle.is_fast_machine() {
             optimal::Lane::Machines
         } else {
             optimal::Lane::Live
         };
-        let game_scenario = scenario.with_starts(&first);
-        let optimal_rx =
-            self.optimal
-                .compute(&game_scenario, lane, handle.closed.clone(), &self.tracker);
-        let cfg = &self.cfg;
-        let mut m = Match::new(Game::new(scenario.clone()), controllers);
-        m.reset(&first);
+        let ticks = (cfg.checkpoint_every.as_secs_f64() / cfg.tick.as_secs_f64()).round() as u64;
         Actor {
             handle: handle.clone(),
-            sessions: Arc::downgrade(self),
+            deps: self.deps(),
+            game_scenario: handle.scenario.clone(),
             m,
             starts,
-            game_scenario,
             lane,
-            rng: ChaCha8Rng::seed_from_u64(random_seed()),
+            rng,
             life,
             optimal: None,
-            optimal_rx: Some(optimal_rx),
-            ending: None,
-            writer: self.writer.clone(),
+            optimal_rx: None,
+            ending: Default::default(),
+            commit_rx: None,
             store_budget: machines_only
                 .then(|| SlidingCount::new(cfg.machine_games_per_minute, Duration::from_secs(60))),
             rematches: TokenBucket::new(cfg.rematch_rate, cfg.rematch_burst, Instant::now()),
             rematch_limits: (cfg.rematch_rate, cfg.rematch_burst),
             games: 0,
-            trajectory: super::actor::Recording::new(
-                scenario.players().len(),
+            trajectory: super::recording::Recording::new(
+                handle.slots.len(),
                 cfg.max_recording_points,
             ),
             pace: 1.0,
             planner: Planner::new(),
             carry: 0.0,
             cmd_rx,
+            frozen: false,
+            wait_for_players: None,
+            clock: checkpoint::Clock::new(ticks),
+            told: None,
         }
     }
+}
+
+/// What a session's handle is made of, created or resumed.
+pub(super) struct HandleParts {
+    pub(super) id: String,
+    pub(super) scenario: Scenario,
+    pub(super) slots: Vec<SlotMeta>,
+    pub(super) inputs: Vec<f64>,
+    pub(super) speed: f64,
+    pub(super) start: proto::Start,
+    pub(super) start_seed: Option<u64>,
+    pub(super) created_ms: i64,
+    pub(super) owner: String,
+    pub(super) address: std::net::IpAddr,
+    pub(super) memory: u64,
+    pub(super) keys: SlotKeys,
+    pub(super) live: Live,
+    pub(super) starts: Vec<proto::Pose>,
+    pub(super) epoch: i64,
+    pub(super) resumed: Option<(usize, Utf8Bytes)>,
+    pub(super) ended: Option<(Utf8Bytes, EndedMessage)>,
 }

@@ -89,7 +89,7 @@ impl Shards {
     /// only to the machine shard, any other to the live shards in turn (they are alike in
     /// cost).
     pub(super) fn place(&self, actor: Actor) {
-        let sender = if actor.is_fast_machine() {
+        let sender = if actor.handle.is_fast_machine() {
             &self.machine
         } else {
             let k = self.next.fetch_add(1, Ordering::Relaxed) % self.senders.len();
@@ -191,7 +191,7 @@ async fn run(
         }
     }
     for a in &mut actors {
-        a.stop();
+        a.close();
     }
 }
 

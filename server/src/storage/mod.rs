@@ -32,7 +32,7 @@ mod sqlite;
 mod writer;
 
 pub use pg::PgStore;
-pub use rules::{QueueLimits, QueueOver, WorkStatus};
+pub use rules::{QueueLimits, QueueOver, WorkStatus, adopter, adopts};
 pub use sqlite::{SqliteStore, WriterHold};
 pub use writer::{QueueFull, StoreWriter};
 
@@ -50,7 +50,7 @@ pub enum StorageError {
     #[error("database error: {0}")]
     Sqlite(#[from] rusqlite::Error),
     /// PostgreSQL refused an operation.
-    #[error("database error: {0}")]
+    #[error("database error: {}", pg_message(.0))]
     Postgres(#[from] tokio_postgres::Error),
     /// No connection to PostgreSQL could be had.
     #[error("database unavailable: {0}")]
@@ -87,6 +87,14 @@ pub enum StorageError {
     /// `--database` names no engine this build has.
     #[error("unsupported database URL {0:?}: use postgres://user:password@host:port/database")]
     Url(String),
+}
+
+/// What PostgreSQL said (its `db error` alone names nothing).
+fn pg_message(e: &tokio_postgres::Error) -> String {
+    match e.as_db_error() {
+        Some(d) => format!("{} ({})", d.message(), d.code().code()),
+        None => e.to_string(),
+    }
 }
 
 pub type Result<T> = std::result::Result<T, StorageError>;
@@ -153,6 +161,8 @@ pub struct NodeBeat {
     pub incarnation: String,
     pub sessions: u64,
     pub running_trials: u64,
+    /// Draining (stopping, handing its sessions over): alive, but it adopts none.
+    pub draining: bool,
 }
 
 /// A registered node, as the store last heard from it.
@@ -210,6 +220,44 @@ pub struct SessionRow {
     pub info: SessionInfo,
     /// The owner's public base URL.
     pub url: String,
+}
+
+/// A live session's checkpoint (or, `handed`, its hand-off) as its owner writes it: the
+/// snapshot's JSON without its recording, and the recording's frames from `first` on (f32 little
+/// endian, `[x, y, heading, active]` per slot and frame; with `first` 0 they replace the stored
+/// ones). Fenced by `node` and `epoch`: a node whose session another adopted writes nothing.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CheckpointRow {
+    pub id: String,
+    pub node: String,
+    pub epoch: i64,
+    pub tick: u64,
+    pub handed: bool,
+    pub body: String,
+    pub first: u64,
+    pub frames: Vec<u8>,
+}
+
+/// A checkpoint no alive node holds: released by a node that stopped (`released_by`), or whose
+/// node stopped beating.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Orphan {
+    pub id: String,
+    pub node: String,
+    pub epoch: i64,
+    pub tick: u64,
+    pub handed: bool,
+    pub released_by: Option<String>,
+    /// Milliseconds since it was last written, by the store's clock.
+    pub age_ms: i64,
+}
+
+/// An adopted checkpoint: the snapshot's JSON and the recording's frames, whole.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Adopted {
+    pub epoch: i64,
+    pub body: String,
+    pub frames: Vec<u8>,
 }
 
 /// Rows: jobs, policies, games, owners and the default guards, and what is stored in all.
@@ -367,6 +415,23 @@ pub trait Cluster: Send + Sync + 'static {
     async fn session(&self, id: &str) -> Result<Option<(SessionRow, bool)>>;
     /// Deletes sessions reported lost for longer than `age`.
     async fn prune_sessions(&self, age: Duration) -> Result<usize>;
+
+    /// Writes each checkpoint whose writer still holds its session (one transaction each):
+    /// whether it held, per row.
+    async fn put_checkpoints(&self, rows: &[CheckpointRow]) -> Result<Vec<bool>>;
+    /// The checkpoints no alive node holds: released ones, and those whose node's heartbeat
+    /// is older than `alive_within`.
+    async fn orphans(&self, alive_within: Duration) -> Result<Vec<Orphan>>;
+    /// Session `id`'s checkpoint if it is an orphan as [`Cluster::orphans`] counts them.
+    async fn orphan(&self, id: &str, alive_within: Duration) -> Result<Option<Orphan>>;
+    /// Takes `orphan` for `node` if no one took it since it was read (its epoch moves on):
+    /// the checkpoint, or `None` when another node was first.
+    async fn adopt(&self, orphan: &Orphan, node: &str) -> Result<Option<Adopted>>;
+    /// Deletes the checkpoint of a session that ended, if `node` still holds it at `epoch`.
+    async fn drop_checkpoint(&self, id: &str, node: &str, epoch: i64) -> Result<()>;
+    /// Releases every checkpoint held under `node`'s name (a new start under the same name
+    /// adopts them like any node).
+    async fn release_node(&self, node: &str) -> Result<usize>;
 
     /// Takes the cluster-wide right to do `what` once (e.g. train the first-start guards):
     /// true for exactly one caller ever.

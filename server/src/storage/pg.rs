@@ -123,6 +123,28 @@ ALTER TABLE jobs ADD COLUMN address TEXT;
 ALTER TABLE policies ADD COLUMN bytes BIGINT NOT NULL DEFAULT 0;
 UPDATE policies SET bytes = octet_length(body);
 ",
+    // Live sessions' checkpoints and hand-offs (`session_checkpoints`, fenced by node and
+    // epoch) and their recordings' frames, appended a checkpoint at a time.
+    "
+CREATE TABLE session_checkpoints (
+    id TEXT PRIMARY KEY,
+    node TEXT NOT NULL,
+    epoch BIGINT NOT NULL,
+    tick BIGINT NOT NULL,
+    handed BIGINT NOT NULL,
+    released_by TEXT,
+    body TEXT NOT NULL,
+    updated_ms BIGINT NOT NULL
+);
+CREATE INDEX session_checkpoints_node ON session_checkpoints(node);
+ALTER TABLE nodes ADD COLUMN draining BIGINT NOT NULL DEFAULT 0;
+CREATE TABLE session_frames (
+    id TEXT NOT NULL,
+    first_frame BIGINT NOT NULL,
+    frames BYTEA NOT NULL,
+    PRIMARY KEY (id, first_frame)
+);
+",
 ];
 
 /// The key of the advisory lock that serializes the queue's count and insert across nodes.
@@ -145,6 +167,34 @@ fn pool_err(e: impl std::fmt::Display) -> StorageError {
 }
 
 impl PgStore {
+    /// One try of `publish_sessions`, `rows` its `changed` as JSON.
+    async fn publish_once(
+        &self,
+        node: &str,
+        changed: &[SessionRow],
+        rows: &[String],
+        live: &[String],
+        lease: Duration,
+    ) -> Result<()> {
+        let mut c = self.client().await?;
+        let t = c.transaction().await?;
+        let tx = &t;
+        let until = Self::now(tx).await? + lease.as_millis() as i64;
+        for (r, info) in changed.iter().zip(rows) {
+            let p: [&(dyn ToSql + Sync); 5] = [&r.info.id, &node, &r.url, info, &until];
+            exec(tx, sql::UPSERT_SESSION, &p).await?;
+        }
+        exec(
+            tx,
+            "DELETE FROM live_sessions WHERE node = $1 AND NOT (id = ANY($2))",
+            &[&node, &live],
+        )
+        .await?;
+        exec(tx, sql::RENEW_SESSIONS, &[&node, &until]).await?;
+        t.commit().await?;
+        Ok(())
+    }
+
     /// Connects (failing within 10 s when the database cannot be reached), and migrates.
     pub async fn connect(url: &str) -> Result<Self> {
         let mut cfg = tokio_postgres::Config::from_str(url)
@@ -236,6 +286,11 @@ async fn one<T>(
         .as_ref()
         .map(f)
         .transpose()
+}
+
+/// PostgreSQL aborted the transaction to break a deadlock.
+fn deadlocked(e: &tokio_postgres::Error) -> bool {
+    e.code() == Some(&tokio_postgres::error::SqlState::T_R_DEADLOCK_DETECTED)
 }
 
 /// Runs `statement`; the rows it changed.
@@ -721,13 +776,14 @@ impl Work for PgStore {
 #[async_trait]
 impl Cluster for PgStore {
     async fn heartbeat(&self, b: &NodeBeat) -> Result<()> {
-        let p: [&(dyn ToSql + Sync); 6] = [
+        let p: [&(dyn ToSql + Sync); 7] = [
             &b.name,
             &b.kind,
             &b.url,
             &b.incarnation,
             &(b.sessions as i64),
             &(b.running_trials as i64),
+            &i64::from(b.draining),
         ];
         exec(&self.client().await?, sql::HEARTBEAT, &p).await?;
         Ok(())
@@ -748,24 +804,15 @@ impl Cluster for PgStore {
             .iter()
             .map(|r| serde_json::to_string(&r.info))
             .collect::<std::result::Result<_, _>>()?;
-        let mut c = self.client().await?;
-        let t = c.transaction().await?;
-        let tx = &t;
-        let until = Self::now(tx).await? + lease.as_millis() as i64;
-        for (r, info) in changed.iter().zip(&rows) {
-            let p: [&(dyn ToSql + Sync); 5] = [&r.info.id, &node, &r.url, info, &until];
-            exec(tx, sql::UPSERT_SESSION, &p).await?;
+        // A session moving between two nodes is in both nodes' publications for a moment; two
+        // of them at once may deadlock, and PostgreSQL then aborts one: it is tried again.
+        let mut tries = 0;
+        loop {
+            match self.publish_once(node, changed, &rows, live, lease).await {
+                Err(StorageError::Postgres(e)) if tries < 3 && deadlocked(&e) => tries += 1,
+                other => return other,
+            }
         }
-        exec(
-            tx,
-            "DELETE FROM live_sessions WHERE node = $1 AND NOT (id = ANY($2))",
-            &[&node, &live],
-        )
-        .await?;
-        exec(tx, sql::RENEW_SESSIONS, &[&node, &until]).await?;
-        let out = ();
-        t.commit().await?;
-        Ok(out)
     }
 
     async fn sessions(&self) -> Result<Vec<(SessionRow, bool)>> {
@@ -791,6 +838,85 @@ impl Cluster for PgStore {
     async fn prune_sessions(&self, age: Duration) -> Result<usize> {
         let age = age.as_millis() as i64;
         Ok(exec(&self.client().await?, sql::PRUNE_SESSIONS, &[&age]).await? as usize)
+    }
+
+    async fn put_checkpoints(&self, rows: &[super::CheckpointRow]) -> Result<Vec<bool>> {
+        let mut c = self.client().await?;
+        let mut held = Vec::with_capacity(rows.len());
+        for row in rows {
+            let (fenced, then) = rules::checkpoint_plan(row);
+            let tx = c.transaction().await?;
+            if apply(&tx, &fenced).await? != 1 {
+                held.push(false);
+                continue;
+            }
+            apply_all(&tx, &then).await?;
+            tx.commit().await?;
+            held.push(true);
+        }
+        Ok(held)
+    }
+
+    async fn orphans(&self, alive_within: Duration) -> Result<Vec<super::Orphan>> {
+        let within = alive_within.as_millis() as i64;
+        all(&self.client().await?, sql::ORPHANS, &[&within], sql::orphan).await
+    }
+
+    async fn orphan(&self, id: &str, alive_within: Duration) -> Result<Option<super::Orphan>> {
+        let within = alive_within.as_millis() as i64;
+        one(
+            &self.client().await?,
+            sql::ORPHAN,
+            &[&within, &id],
+            sql::orphan,
+        )
+        .await
+    }
+
+    async fn adopt(&self, o: &super::Orphan, node: &str) -> Result<Option<super::Adopted>> {
+        let take = Write::Adopt {
+            id: o.id.clone(),
+            from: o.node.clone(),
+            epoch: o.epoch,
+            to: node.to_owned(),
+        };
+        let mut c = self.client().await?;
+        let tx = c.transaction().await?;
+        if apply(&tx, &take).await? != 1 {
+            return Ok(None);
+        }
+        let Some((epoch, body)) = one(&tx, sql::CHECKPOINT, &[&o.id], |r| {
+            Ok((r.col(0)?, r.col(1)?))
+        })
+        .await?
+        else {
+            return Ok(None);
+        };
+        let frames: Vec<Vec<u8>> = all(&tx, sql::FRAMES, &[&o.id], |r| r.col(0)).await?;
+        tx.commit().await?;
+        Ok(Some(super::Adopted {
+            epoch,
+            body,
+            frames: frames.concat(),
+        }))
+    }
+
+    async fn drop_checkpoint(&self, id: &str, node: &str, epoch: i64) -> Result<()> {
+        let w = Write::DropCheckpoint {
+            id: id.to_owned(),
+            node: node.to_owned(),
+            epoch,
+        };
+        let mut c = self.client().await?;
+        let tx = c.transaction().await?;
+        apply(&tx, &w).await?;
+        exec(&tx, sql::DROP_ORPHAN_FRAMES, &[&id]).await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    async fn release_node(&self, node: &str) -> Result<usize> {
+        Ok(exec(&self.client().await?, sql::RELEASE_NODE, &[&node]).await? as usize)
     }
 
     async fn once(&self, what: &str, node: &str) -> Result<bool> {

@@ -349,13 +349,56 @@ pub enum Write {
     },
     /// The last trial of `job` done makes its assembly claimable.
     ReadyAssembly { job: String },
+    /// A session's checkpoint, fenced by its holder (`node`, `epoch`): inserted, or written
+    /// over the holder's own.
+    Checkpoint {
+        id: String,
+        node: String,
+        epoch: i64,
+        tick: i64,
+        handed: bool,
+        body: String,
+    },
+    /// The session's stored frames are dropped (its recording starts again, or was halved).
+    ClearFrames { id: String },
+    /// The session's frames from `first` on.
+    Frames {
+        id: String,
+        first: i64,
+        rows: Vec<u8>,
+    },
+    /// The holder gives the session up for any node to adopt.
+    Release {
+        id: String,
+        node: String,
+        epoch: i64,
+    },
+    /// A node takes an orphan, if it is as it was read.
+    Adopt {
+        id: String,
+        from: String,
+        epoch: i64,
+        to: String,
+    },
+    /// The holder's session ended.
+    DropCheckpoint {
+        id: String,
+        node: String,
+        epoch: i64,
+    },
 }
 
 impl Write {
     /// The job whose rows the write changes (a policy belongs to none).
     pub fn job(&self) -> Option<&str> {
         match self {
-            Write::InsertPolicy { .. } => None,
+            Write::InsertPolicy { .. }
+            | Write::Checkpoint { .. }
+            | Write::ClearFrames { .. }
+            | Write::Frames { .. }
+            | Write::Release { .. }
+            | Write::Adopt { .. }
+            | Write::DropCheckpoint { .. } => None,
             Write::Take { claim, .. } | Write::Fenced { claim, .. } => Some(&claim.job),
             Write::InsertJob { job, .. }
             | Write::InsertItems { job, .. }
@@ -369,6 +412,78 @@ impl Write {
             | Write::ReadyAssembly { job } => Some(job),
         }
     }
+}
+
+/// A checkpoint's writes: the fenced one, and those that follow when it held (its frames; and,
+/// for a hand-off, its release to whichever node adopts it).
+pub fn checkpoint_plan(row: &super::CheckpointRow) -> (Write, Vec<Write>) {
+    let fenced = Write::Checkpoint {
+        id: row.id.clone(),
+        node: row.node.clone(),
+        epoch: row.epoch,
+        tick: row.tick as i64,
+        handed: row.handed,
+        body: row.body.clone(),
+    };
+    let mut then = Vec::new();
+    if row.first == 0 {
+        then.push(Write::ClearFrames { id: row.id.clone() });
+    }
+    if !row.frames.is_empty() {
+        then.push(Write::Frames {
+            id: row.id.clone(),
+            first: row.first as i64,
+            rows: row.frames.clone(),
+        });
+    }
+    if row.handed {
+        then.push(Write::Release {
+            id: row.id.clone(),
+            node: row.node.clone(),
+            epoch: row.epoch,
+        });
+    }
+    (fenced, then)
+}
+
+/// An orphan waits this long for the node [`adopter`] names before any node may take it.
+pub const ADOPT_AFTER_MS: i64 = 3_000;
+
+/// Which of the alive nodes `nodes` adopts session `id`: the highest of a hash of the session
+/// and each node's name (rendezvous hashing: orphans spread evenly, and every node agrees
+/// without asking), never the node that released it. `None` when there is no other node.
+pub fn adopter<'a>(id: &str, nodes: &[&'a str], released_by: Option<&str>) -> Option<&'a str> {
+    nodes
+        .iter()
+        .copied()
+        .filter(|n| Some(*n) != released_by)
+        .max_by_key(|n| (fnv1a(id, n), *n))
+}
+
+/// Whether `node` takes `orphan` now: it is the adopter, or the orphan waited past
+/// [`ADOPT_AFTER_MS`] (its adopter may be gone too) and `node` did not release it.
+pub fn adopts(orphan: &super::Orphan, node: &str, alive: &[&str]) -> bool {
+    let released_by = orphan.released_by.as_deref();
+    if released_by == Some(node) {
+        return false;
+    }
+    adopter(&orphan.id, alive, released_by) == Some(node) || orphan.age_ms > ADOPT_AFTER_MS
+}
+
+/// FNV-1a over `a`, a separator and `b`, then MurmurHash3's 64-bit finalizer (FNV alone
+/// leaves names that differ in their last byte ordered alike): stable across builds and
+/// platforms.
+fn fnv1a(a: &str, b: &str) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for byte in a.bytes().chain([0u8]).chain(b.bytes()) {
+        h ^= u64::from(byte);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h ^= h >> 33;
+    h = h.wrapping_mul(0xff51_afd7_ed55_8ccd);
+    h ^= h >> 33;
+    h = h.wrapping_mul(0xc4ce_b9fe_1a85_ec53);
+    h ^ (h >> 33)
 }
 
 /// A job's state as [`settle_job`] reads it.
@@ -1073,5 +1188,99 @@ mod tests {
             }
         }
         assert!(seen > 10, "the check found the SQL's statuses: {seen}");
+    }
+
+    fn orphan(id: &str, released_by: Option<&str>, age_ms: i64) -> super::super::Orphan {
+        super::super::Orphan {
+            id: id.into(),
+            node: "gone".into(),
+            epoch: 3,
+            tick: 120,
+            handed: released_by.is_some(),
+            released_by: released_by.map(str::to_owned),
+            age_ms,
+        }
+    }
+
+    /// Every node names the same adopter for an orphan, whatever order it lists the nodes in;
+    /// orphans spread over the nodes; the node that released one never takes it back.
+    #[test]
+    fn every_node_agrees_who_adopts_and_orphans_spread() {
+        let nodes = ["a", "b", "c"];
+        let mut per = std::collections::HashMap::new();
+        for k in 0..300 {
+            let id = format!("s-{k:04x}");
+            let one = adopter(&id, &nodes, None).unwrap();
+            assert_eq!(adopter(&id, &["c", "a", "b"], None), Some(one));
+            *per.entry(one).or_insert(0) += 1;
+            let other = adopter(&id, &nodes, Some(one)).unwrap();
+            assert_ne!(other, one, "not the node that released it");
+        }
+        // 300 orphans over 3 nodes: 100 each, within 5 standard deviations (sqrt(300 x 1/3 x
+        // 2/3) = 8.2).
+        for n in nodes {
+            let k = per[n];
+            assert!((59..=141).contains(&k), "{n} adopts {k} of 300");
+        }
+        assert_eq!(adopter("s-1", &["a"], Some("a")), None);
+    }
+
+    #[test]
+    fn an_orphan_goes_to_its_adopter_at_once_and_to_anyone_once_it_waited() {
+        let alive = ["a", "b", "c"];
+        let fresh = orphan("s-77", Some("c"), 0);
+        let chosen = adopter("s-77", &alive, Some("c")).unwrap();
+        for n in alive {
+            assert_eq!(adopts(&fresh, n, &alive), n == chosen, "{n}");
+        }
+        let waited = orphan("s-77", Some("c"), ADOPT_AFTER_MS + 1);
+        assert!(adopts(&waited, "a", &alive) && adopts(&waited, "b", &alive));
+        assert!(
+            !adopts(&waited, "c", &alive),
+            "never the node that let it go"
+        );
+        // A crashed node's sessions (released by no one) go to the survivors.
+        let lost = orphan("s-9", None, 0);
+        let takers: Vec<_> = ["a", "b"]
+            .into_iter()
+            .filter(|n| adopts(&lost, n, &["a", "b"]))
+            .collect();
+        assert_eq!(takers.len(), 1);
+    }
+
+    /// A hand-off's writes: the fenced checkpoint, its frames replacing the stored ones from
+    /// the first, and its release; a later checkpoint appends and keeps holding.
+    #[test]
+    fn a_checkpoint_is_fenced_and_a_hand_off_releases() {
+        let row = super::super::CheckpointRow {
+            id: "s-1".into(),
+            node: "a".into(),
+            epoch: 2,
+            tick: 50,
+            handed: true,
+            body: "{}".into(),
+            first: 0,
+            frames: vec![1, 2, 3, 4],
+        };
+        let (fenced, then) = checkpoint_plan(&row);
+        assert!(matches!(
+            fenced,
+            Write::Checkpoint {
+                epoch: 2,
+                handed: true,
+                ..
+            }
+        ));
+        assert!(matches!(then[0], Write::ClearFrames { .. }));
+        assert!(matches!(then[1], Write::Frames { first: 0, .. }));
+        assert!(matches!(then[2], Write::Release { epoch: 2, .. }));
+        let later = super::super::CheckpointRow {
+            handed: false,
+            first: 7,
+            ..row
+        };
+        let (_, then) = checkpoint_plan(&later);
+        assert_eq!(then.len(), 1);
+        assert!(matches!(then[0], Write::Frames { first: 7, .. }));
     }
 }

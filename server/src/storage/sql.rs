@@ -68,7 +68,122 @@ type Bound = (Cow<'static, str>, Vec<Value>);
 pub fn write(w: &Write) -> Bound {
     new_row(w)
         .or_else(|| work(w))
-        .expect("every write is a new row or a change of a job's work")
+        .or_else(|| checkpoint(w))
+        .expect("every write is a new row, a change of a job's work or a session's checkpoint")
+}
+
+/// The statement of a write of a session's checkpoint.
+fn checkpoint(w: &Write) -> Option<Bound> {
+    Some(match w {
+        Write::Checkpoint {
+            id,
+            node,
+            epoch,
+            tick,
+            handed,
+            body,
+        } => (
+            PUT_CHECKPOINT.into(),
+            vec![
+                text(id),
+                text(node),
+                int(*epoch),
+                int(*tick),
+                int(i64::from(*handed)),
+                text(body),
+            ],
+        ),
+        Write::ClearFrames { id } => (CLEAR_FRAMES.into(), vec![text(id)]),
+        Write::Frames { id, first, rows } => (
+            PUT_FRAMES.into(),
+            vec![text(id), int(*first), Value::Bytes(rows.clone())],
+        ),
+        Write::Release { id, node, epoch } => {
+            (RELEASE.into(), vec![text(id), text(node), int(*epoch)])
+        }
+        Write::Adopt {
+            id,
+            from,
+            epoch,
+            to,
+        } => (
+            ADOPT.into(),
+            vec![text(id), text(from), int(*epoch), text(to)],
+        ),
+        Write::DropCheckpoint { id, node, epoch } => (
+            DROP_CHECKPOINT.into(),
+            vec![text(id), text(node), int(*epoch)],
+        ),
+        _ => return None,
+    })
+}
+
+/// A checkpoint of session `$1` by its holder `$2` at epoch `$3`: a first one, or over the
+/// holder's own (a fenced holder's changes nothing).
+pub const PUT_CHECKPOINT: &str =
+    "INSERT INTO session_checkpoints (id, node, epoch, tick, handed, released_by, body, updated_ms)
+     VALUES ($1, $2, $3, $4, $5, NULL, $6, {now})
+     ON CONFLICT (id) DO UPDATE SET tick = excluded.tick, handed = excluded.handed,
+         body = excluded.body, updated_ms = excluded.updated_ms
+     WHERE session_checkpoints.node = excluded.node AND session_checkpoints.epoch = excluded.epoch";
+
+pub const CLEAR_FRAMES: &str = "DELETE FROM session_frames WHERE id = $1";
+
+pub const PUT_FRAMES: &str =
+    "INSERT INTO session_frames (id, first_frame, frames) VALUES ($1, $2, $3)
+     ON CONFLICT (id, first_frame) DO UPDATE SET frames = excluded.frames";
+
+/// The holder `$2` at epoch `$3` lets session `$1` go.
+pub const RELEASE: &str =
+    "UPDATE session_checkpoints SET released_by = node, node = '', updated_ms = {now}
+     WHERE id = $1 AND node = $2 AND epoch = $3";
+
+/// Node `$4` takes session `$1` from `$2` at epoch `$3`, if no one did since.
+pub const ADOPT: &str = "UPDATE session_checkpoints SET node = $4, epoch = epoch + 1, released_by = NULL, updated_ms = {now}
+     WHERE id = $1 AND node = $2 AND epoch = $3";
+
+pub const DROP_CHECKPOINT: &str =
+    "DELETE FROM session_checkpoints WHERE id = $1 AND node = $2 AND epoch = $3";
+
+/// The frames of sessions whose checkpoint is gone.
+pub const DROP_ORPHAN_FRAMES: &str = "DELETE FROM session_frames WHERE id = $1 AND NOT EXISTS (SELECT 1 FROM session_checkpoints c WHERE c.id = $1)";
+
+/// Every node `$1` holds, released.
+pub const RELEASE_NODE: &str = "UPDATE session_checkpoints SET released_by = NULL, node = '', updated_ms = {now} WHERE node = $1";
+
+/// The checkpoints no alive node holds: released, or of a node that has not beaten for `$1`
+/// milliseconds (or never registered).
+pub const ORPHANS: &str =
+    "SELECT c.id, c.node, c.epoch, c.tick, c.handed, c.released_by, {now} - c.updated_ms
+     FROM session_checkpoints c
+     WHERE c.node = '' OR NOT EXISTS (
+         SELECT 1 FROM nodes n WHERE n.name = c.node AND n.heartbeat_ms >= {now} - $1)
+     ORDER BY c.id";
+
+/// Session `$2`'s row of [`ORPHANS`], if it is one.
+pub const ORPHAN: &str =
+    "SELECT c.id, c.node, c.epoch, c.tick, c.handed, c.released_by, {now} - c.updated_ms
+     FROM session_checkpoints c
+     WHERE c.id = $2 AND (c.node = '' OR NOT EXISTS (
+         SELECT 1 FROM nodes n WHERE n.name = c.node AND n.heartbeat_ms >= {now} - $1))";
+
+/// An adopted checkpoint's body and epoch.
+pub const CHECKPOINT: &str = "SELECT epoch, body FROM session_checkpoints WHERE id = $1";
+
+/// A session's frames in order.
+pub const FRAMES: &str = "SELECT frames FROM session_frames WHERE id = $1 ORDER BY first_frame";
+
+/// A row of [`ORPHANS`].
+pub fn orphan(r: &impl Columns) -> Result<super::Orphan> {
+    Ok(super::Orphan {
+        id: r.col(0)?,
+        node: r.col(1)?,
+        epoch: r.col(2)?,
+        tick: count(r, 3)?,
+        handed: r.col::<i64>(4)? != 0,
+        released_by: r.col(5)?,
+        age_ms: r.col(6)?,
+    })
 }
 
 /// The statement of a write that adds rows (or a job's final view).
@@ -301,6 +416,7 @@ pub fn node(r: &impl Columns) -> Result<NodeRow> {
             incarnation: r.col(3)?,
             sessions: count(r, 6)?,
             running_trials: count(r, 7)?,
+            draining: r.col::<i64>(9)? != 0,
         },
         started_ms: r.col(4)?,
         heartbeat_ms: r.col(5)?,
@@ -463,21 +579,24 @@ pub const EXPIRE_NODE_SESSIONS: &str =
     "UPDATE live_sessions SET lease_until_ms = 0 WHERE node = $1";
 
 /// A node's heartbeat, stamped with the store's clock; a new incarnation starts again.
-pub const HEARTBEAT: &str = "INSERT INTO nodes (name, kind, url, incarnation, started_ms, heartbeat_ms, sessions, trials)
-     VALUES ($1, $2, $3, $4, {now}, {now}, $5, $6)
+pub const HEARTBEAT: &str = "INSERT INTO nodes (name, kind, url, incarnation, started_ms, heartbeat_ms, sessions, trials, draining)
+     VALUES ($1, $2, $3, $4, {now}, {now}, $5, $6, $7)
      ON CONFLICT (name) DO UPDATE SET kind = excluded.kind, url = excluded.url,
          started_ms = CASE WHEN nodes.incarnation = excluded.incarnation THEN nodes.started_ms ELSE excluded.started_ms END,
          incarnation = excluded.incarnation, heartbeat_ms = excluded.heartbeat_ms,
-         sessions = excluded.sessions, trials = excluded.trials";
+         sessions = excluded.sessions, trials = excluded.trials, draining = excluded.draining";
 
 /// Every node, with the milliseconds since its heartbeat.
 pub const NODES: &str =
     "SELECT name, kind, url, incarnation, started_ms, heartbeat_ms, sessions, trials,
-     {now} - heartbeat_ms FROM nodes ORDER BY name";
+     {now} - heartbeat_ms, draining FROM nodes ORDER BY name";
 
-/// A published session `$1` of node `$2`, under a lease until `$5`.
-pub const UPSERT_SESSION: &str = "INSERT INTO live_sessions (id, node, url, info, lease_until_ms) VALUES ($1, $2, $3, $4, $5)
-     ON CONFLICT (id) DO UPDATE SET info = excluded.info, url = excluded.url, lease_until_ms = excluded.lease_until_ms";
+/// A published session `$1` of node `$2`, under a lease until `$5` (a session adopted from
+/// another node moves to this one).
+pub const UPSERT_SESSION: &str =
+    "INSERT INTO live_sessions (id, node, url, info, lease_until_ms) VALUES ($1, $2, $3, $4, $5)
+     ON CONFLICT (id) DO UPDATE SET node = excluded.node, info = excluded.info, url = excluded.url,
+         lease_until_ms = excluded.lease_until_ms";
 
 /// Node `$1`'s sessions are leased until `$2`.
 pub const RENEW_SESSIONS: &str = "UPDATE live_sessions SET lease_until_ms = $2 WHERE node = $1";

@@ -145,6 +145,28 @@ ALTER TABLE jobs ADD COLUMN address TEXT;
 ALTER TABLE policies ADD COLUMN bytes INTEGER NOT NULL DEFAULT 0;
 UPDATE policies SET bytes = length(CAST(body AS BLOB));
 ",
+    // Live sessions' checkpoints and hand-offs (`session_checkpoints`, fenced by node and
+    // epoch) and their recordings' frames, appended a checkpoint at a time.
+    "
+CREATE TABLE session_checkpoints (
+    id TEXT PRIMARY KEY,
+    node TEXT NOT NULL,
+    epoch BIGINT NOT NULL,
+    tick BIGINT NOT NULL,
+    handed BIGINT NOT NULL,
+    released_by TEXT,
+    body TEXT NOT NULL,
+    updated_ms BIGINT NOT NULL
+);
+CREATE INDEX session_checkpoints_node ON session_checkpoints(node);
+ALTER TABLE nodes ADD COLUMN draining BIGINT NOT NULL DEFAULT 0;
+CREATE TABLE session_frames (
+    id TEXT NOT NULL,
+    first_frame BIGINT NOT NULL,
+    frames BLOB NOT NULL,
+    PRIMARY KEY (id, first_frame)
+);
+",
 ];
 
 /// The embedded store: the writer, the readers, and the free-space rule of the data directory.
@@ -853,7 +875,8 @@ impl Cluster for SqliteStore {
                 b.url,
                 b.incarnation,
                 b.sessions as i64,
-                b.running_trials as i64
+                b.running_trials as i64,
+                i64::from(b.draining)
             ];
             exec(tx, sql::HEARTBEAT, p).map(drop)
         })
@@ -916,6 +939,87 @@ impl Cluster for SqliteStore {
 
     async fn prune_sessions(&self, age: Duration) -> Result<usize> {
         self.write(move |tx| exec(tx, sql::PRUNE_SESSIONS, [age.as_millis() as i64]))
+            .await
+    }
+
+    async fn put_checkpoints(&self, rows: &[super::CheckpointRow]) -> Result<Vec<bool>> {
+        let plans: Vec<_> = rows.iter().map(rules::checkpoint_plan).collect();
+        self.write(move |tx| {
+            plans
+                .iter()
+                .map(|(fenced, then)| {
+                    if apply(tx, fenced)? != 1 {
+                        return Ok(false);
+                    }
+                    apply_all(tx, then)?;
+                    Ok(true)
+                })
+                .collect()
+        })
+        .await
+    }
+
+    async fn orphans(&self, alive_within: Duration) -> Result<Vec<super::Orphan>> {
+        let within = alive_within.as_millis() as i64;
+        self.read(move |c| all(c, sql::ORPHANS, [within], |r| sql::orphan(r)))
+            .await
+    }
+
+    async fn orphan(&self, id: &str, alive_within: Duration) -> Result<Option<super::Orphan>> {
+        let within = alive_within.as_millis() as i64;
+        let id = id.to_owned();
+        self.read(move |c| {
+            one(c, sql::ORPHAN, rusqlite::params![within, id], |r| {
+                sql::orphan(r)
+            })
+        })
+        .await
+    }
+
+    async fn adopt(&self, o: &super::Orphan, node: &str) -> Result<Option<super::Adopted>> {
+        let take = Write::Adopt {
+            id: o.id.clone(),
+            from: o.node.clone(),
+            epoch: o.epoch,
+            to: node.to_owned(),
+        };
+        let id = o.id.clone();
+        self.write(move |tx| {
+            if apply(tx, &take)? != 1 {
+                return Ok(None);
+            }
+            let Some((epoch, body)) =
+                one(tx, sql::CHECKPOINT, [&id], |r| Ok((r.col(0)?, r.col(1)?)))?
+            else {
+                return Ok(None);
+            };
+            let frames: Vec<Vec<u8>> = all(tx, sql::FRAMES, [&id], |r| r.col(0))?;
+            Ok(Some(super::Adopted {
+                epoch,
+                body,
+                frames: frames.concat(),
+            }))
+        })
+        .await
+    }
+
+    async fn drop_checkpoint(&self, id: &str, node: &str, epoch: i64) -> Result<()> {
+        let w = Write::DropCheckpoint {
+            id: id.to_owned(),
+            node: node.to_owned(),
+            epoch,
+        };
+        let id = id.to_owned();
+        self.write(move |tx| {
+            apply(tx, &w)?;
+            exec(tx, sql::DROP_ORPHAN_FRAMES, [&id]).map(drop)
+        })
+        .await
+    }
+
+    async fn release_node(&self, node: &str) -> Result<usize> {
+        let node = node.to_owned();
+        self.write(move |tx| exec(tx, sql::RELEASE_NODE, [&node]))
             .await
     }
 
@@ -1061,6 +1165,7 @@ mod tests {
             trajectory: proto::api::TrajectoryData {
                 dt: 0.01,
                 frames: vec![vec![[1.0, 2.0, 0.5, 1.0]; 3]; 2],
+                rewinds: vec![],
             },
         }
     }

@@ -53,13 +53,19 @@ struct Args {
     heavy: usize,
     /// The hidden writer half of `--send-floor`: N connections to accept.
     send_floor_writer: Option<usize>,
+    /// The server's `--checkpoint-secs` (its default, 1, when not given; 0: none).
+    checkpoint_secs: Option<f64>,
+    /// `--rolling`: three nodes behind HAProxy, each stopped and started again in turn.
+    rolling: bool,
+    drain_secs: f64,
 }
 
 fn usage() -> ! {
     eprintln!(
         "usage: territory-load [--sessions N (1000)] [--seconds S (20)] [--guards still|straight|apollonius|facl (still)]\n\
          \x20                     [--guard-count G (2)] [--learning] [--probes P (100)] [--time-limit S (60)] [--train] [--sample S] [--binary PATH]\n\
-         \x20                     [--overlay] [--protocol 1|2 (1)]\n\
+         \x20                     [--overlay] [--protocol 1|2 (1)] [--checkpoint-secs S (the server's 1)]\n\
+         \x20      territory-load --rolling [--sessions N] [--drain-secs S (2)] [--seconds S between restarts]\n\
          \x20      territory-load --floor-only [--seconds S]\n\
          \x20      territory-load --send-floor [--sessions N] [--seconds S]"
     );
@@ -84,6 +90,9 @@ fn parse_args() -> Args {
         send_floor: false,
         heavy: 0,
         send_floor_writer: None,
+        checkpoint_secs: None,
+        rolling: false,
+        drain_secs: 2.0,
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -104,6 +113,11 @@ fn parse_args() -> Args {
             "--protocol" => a.protocol = v().parse().unwrap_or_else(|_| usage()),
             "--send-floor" => a.send_floor = true,
             "--heavy" => a.heavy = v().parse().unwrap_or_else(|_| usage()),
+            "--rolling" => a.rolling = true,
+            "--drain-secs" => a.drain_secs = v().parse().unwrap_or_else(|_| usage()),
+            "--checkpoint-secs" => {
+                a.checkpoint_secs = Some(v().parse().unwrap_or_else(|_| usage()))
+            }
             "--send-floor-writer" => {
                 a.send_floor_writer = Some(v().parse().unwrap_or_else(|_| usage()))
             }
@@ -246,6 +260,11 @@ async fn start_server(
             "--rest-rate",
             "0",
         ])
+        .args(
+            args.checkpoint_secs
+                .map(|c| vec!["--checkpoint-secs".to_owned(), c.to_string()])
+                .unwrap_or_default(),
+        )
         .arg("--data")
         .arg(data)
         .env("RUST_LOG", "warn")
@@ -325,6 +344,20 @@ fn main() -> Result<()> {
             .enable_all()
             .build()?
             .block_on(send_floor_writer(n));
+    }
+    if args.rolling {
+        // The clients and the harness stopping and starting nodes (which blocks, in
+        // `spawn_blocking`) run side by side.
+        return tokio::runtime::Builder::new_multi_thread()
+            .enable_all()
+            .build()?
+            .block_on(territory_tests::rolling::run(
+                territory_tests::rolling::Rolling {
+                    sessions: args.sessions,
+                    drain_secs: args.drain_secs,
+                    settle_secs: args.seconds,
+                },
+            ));
     }
     tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -433,6 +466,7 @@ async fn run(args: Args) -> Result<()> {
     }
     // Let every session settle, then measure.
     tokio::time::sleep(Duration::from_secs(2)).await;
+    let checkpoints0 = checkpoints(&http, &base).await?;
     let (cpu0, self0, t0) = (
         cpu_seconds(pid),
         cpu_seconds(std::process::id()),
@@ -478,6 +512,7 @@ async fn run(args: Args) -> Result<()> {
     let wall = t0.elapsed().as_secs_f64();
     let (cpu1, self1) = (cpu_seconds(pid), cpu_seconds(std::process::id()));
     let (rss1, fd1) = (rss_mib(pid), fds(pid));
+    let checkpoints1 = checkpoints(&http, &base).await?;
     stop.store(true, Ordering::SeqCst);
     // Stopping the server closes every stream, which ends the clients.
     let _ = child.start_kill();
@@ -556,7 +591,31 @@ async fn run(args: Args) -> Result<()> {
         "  server memory: RSS {rss0:.0} -> {rss1:.0} MiB ({:.0} KiB per session), open files {fd0} -> {fd1}",
         rss1 * 1024.0 / args.sessions as f64
     );
+    let (n, bytes, skipped, encode_us) = (
+        checkpoints1.written - checkpoints0.written,
+        checkpoints1.bytes - checkpoints0.bytes,
+        checkpoints1.skipped - checkpoints0.skipped,
+        checkpoints1.encode_us - checkpoints0.encode_us,
+    );
+    println!(
+        "  checkpoints: {:.0} a second, {:.1} KB/s ({:.0} bytes each), {skipped} skipped; serializing them {:.2}% of one core",
+        n as f64 / wall,
+        bytes as f64 / wall / 1e3,
+        bytes as f64 / n.max(1) as f64,
+        encode_us as f64 / 1e6 / wall * 100.0
+    );
     Ok(())
+}
+
+/// The server's checkpoint totals, from `/health`.
+async fn checkpoints(http: &reqwest::Client, base: &str) -> Result<proto::api::CheckpointTotals> {
+    let h: proto::api::Health = http
+        .get(format!("{base}/health"))
+        .send()
+        .await?
+        .json()
+        .await?;
+    Ok(h.checkpoints)
 }
 
 /// Milliseconds of each `GET url`, one every 20 ms for `d`.

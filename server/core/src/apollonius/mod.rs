@@ -328,6 +328,16 @@ impl Planner {
         }
     }
 
+    /// Where each slot's warm search starts next (a snapshot of the planner: with them a
+    /// restored game plans the same points, bit for bit).
+    pub fn hints(&self) -> &[Option<Vec2>] {
+        &self.hints
+    }
+
+    pub fn set_hints(&mut self, hints: Vec<Option<Vec2>>) {
+        self.hints = hints;
+    }
+
     /// The optimal point of the invader in `slot` in the game's current state.
     pub fn invader_optimum(&mut self, game: &Game, slot: usize) -> Optimum {
         let geo = Geometry::of(game);

@@ -156,6 +156,47 @@ impl Game {
         self.obs.refresh(&self.scenario, &self.players);
     }
 
+    /// The game as a snapshot left it: `players` and `fates` at `step`, as [`Game::step`] had
+    /// left them (their events resolved). Refuses a snapshot of another game's shape.
+    pub fn restore(
+        &mut self,
+        players: &[PlayerState],
+        fates: &[InvaderFate],
+        step: u64,
+    ) -> Result<(), String> {
+        let n = self.scenario.players().len();
+        if players.len() != n || fates.len() != n {
+            return Err(format!(
+                "the snapshot has {} players and {} fates; the scenario has {n} players",
+                players.len(),
+                fates.len()
+            ));
+        }
+        if let Some(slot) = players
+            .iter()
+            .position(|p| !(p.pos.x.is_finite() && p.pos.y.is_finite() && p.heading.is_finite()))
+        {
+            return Err(format!("player {slot}'s pose is not finite"));
+        }
+        self.players.clear();
+        self.players.extend_from_slice(players);
+        self.fates.copy_from_slice(fates);
+        self.step = step;
+        self.active_invaders = self
+            .scenario
+            .invaders()
+            .iter()
+            .filter(|&&i| self.players[i].active)
+            .count();
+        self.obs.refresh(&self.scenario, &self.players);
+        Ok(())
+    }
+
+    /// How each slot's game ended so far (a guard's is always `Active`).
+    pub fn fates(&self) -> &[InvaderFate] {
+        &self.fates
+    }
+
     /// Restarts from the scenario's test starts.
     pub fn reset_to_test_starts(&mut self) {
         let starts: Vec<Pose> = self.scenario.players().iter().map(|p| p.start).collect();

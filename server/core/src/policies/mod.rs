@@ -448,5 +448,9 @@ pub fn optimal_episode_cancellable(
     m.run_cancellable(&rates, false, &mut rng, trace, cancel)
 }
 
+mod snapshot;
+
+pub use snapshot::{RestoreError, rng_restore, rng_snapshot};
+
 #[cfg(test)]
 mod tests;

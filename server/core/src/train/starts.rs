@@ -28,6 +28,20 @@ impl Starts {
         }
     }
 
+    /// Where its generator stands (a snapshot of a session's next draws).
+    pub fn rng(&self) -> &ChaCha8Rng {
+        &self.rng
+    }
+
+    /// The draws of a session restored from a snapshot: from `rng` on.
+    pub fn restored(scenario: &Scenario, from: Start, rng: ChaCha8Rng) -> Self {
+        Self {
+            from,
+            rng,
+            scratch: Game::new(scenario.clone()),
+        }
+    }
+
     /// Draws the next starts from `from`, on the same generator.
     pub fn draw_from(&mut self, from: Start) {
         self.from = from;

@@ -49,7 +49,12 @@ pub async fn session_ws(
     ws: WebSocketUpgrade,
 ) -> Result<Response, ApiError> {
     admission::check_origin(&app, &headers)?;
-    let Some(session) = app.sessions.get(&id) else {
+    // Not here: it may be a session handed to this node a moment ago, not yet adopted.
+    let found = match app.sessions.get(&id) {
+        Some(s) => Some(s),
+        None => app.sessions.adopt_now(&id).await,
+    };
+    let Some(session) = found else {
         return Err(admission::elsewhere(&app, &id).await);
     };
     let slot_in_caps = admission::admit(&app.connections, peer.key, &app.cfg)?;
@@ -125,7 +130,8 @@ async fn connection(
     // welcome is out.
     let attached = session.attach(outlet.clone());
     let greeting = writer::Greeting {
-        welcome: crate::sessions::welcome(&session, you, reconnect),
+        welcome: crate::sessions::welcome(&session, you, reconnect.clone()),
+        resumed: session.resumed(),
         first_state: session.last_state(),
         ended: session.last_ended(),
     };
@@ -140,6 +146,7 @@ async fn connection(
             shutdown,
             ping: cfg.ws_ping,
             stall: cfg.ws_stall,
+            reconnect,
         },
     ));
     reader::Reader {
@@ -155,13 +162,32 @@ async fn connection(
     // Closing our sender ends the writer once it has sent what is queued (a close frame);
     // a writer stuck on a stalled socket is stopped after a second.
     drop(direct_tx);
-    if tokio::time::timeout(std::time::Duration::from_secs(1), &mut writer)
-        .await
-        .is_err()
-    {
-        stop.cancel();
-        let _ = writer.await;
+    let closed = match tokio::time::timeout(std::time::Duration::from_secs(1), &mut writer).await {
+        Ok(r) => r.unwrap_or(false),
+        Err(_) => {
+            stop.cancel();
+            let _ = writer.await;
+            false
+        }
+    };
+    if closed {
+        await_close_reply(&mut stream).await;
     }
     drop(attached);
     drop(claim);
+}
+
+/// The closing handshake: after our close frame, what the client still sends is read (and
+/// dropped) until its close frame answers, for at most a second. A socket dropped with unread
+/// input is reset, and a reset makes the client's kernel (or a proxy in between) throw away
+/// what had not been read yet: the `moved` and the close frame before it.
+async fn await_close_reply(stream: &mut futures_util::stream::SplitStream<WebSocket>) {
+    let _ = tokio::time::timeout(std::time::Duration::from_secs(1), async {
+        while let Some(Ok(m)) = stream.next().await {
+            if matches!(m, Message::Close(_)) {
+                break;
+            }
+        }
+    })
+    .await;
 }

@@ -29,6 +29,8 @@ use crate::sessions::{Frame, Outlet, SessionHandle, View};
 /// What a new connection is sent first.
 pub(super) struct Greeting {
     pub welcome: Utf8Bytes,
+    /// A resumed session's `resumed`, right after the welcome.
+    pub resumed: Option<Utf8Bytes>,
     pub first_state: Option<Arc<crate::sessions::TickFrame>>,
     pub ended: Option<Utf8Bytes>,
 }
@@ -43,6 +45,8 @@ pub(super) struct Wiring {
     pub shutdown: CancellationToken,
     pub ping: Duration,
     pub stall: Duration,
+    /// A player's token for its slot, for the `moved` of a session handed over.
+    pub reconnect: Option<String>,
 }
 
 type WsSink = SplitSink<WebSocket, Message>;
@@ -233,18 +237,21 @@ impl Outlet for SocketOutlet {
     }
 }
 
-/// Runs the writer until the socket fails, a close frame went out, or `stop` fires.
-pub(super) async fn run(mut sink: WsSink, greeting: Greeting, w: Wiring) {
+/// Runs the writer until the socket fails, a close frame went out, or `stop` fires. Returns
+/// whether a close frame went out (the client's answer is then awaited).
+pub(super) async fn run(mut sink: WsSink, greeting: Greeting, w: Wiring) -> bool {
     let (outlet, stop) = (w.outlet.clone(), w.stop.clone());
-    if greet(&mut sink, greeting, w.stall).await.is_ok() {
-        stream(sink, w).await;
-    }
+    let closed = greet(&mut sink, greeting, w.stall).await.is_ok() && stream(sink, w).await;
     outlet.finish();
     stop.cancel();
+    closed
 }
 
 async fn greet(sink: &mut WsSink, g: Greeting, stall: Duration) -> Result<(), ()> {
     feed(sink, Message::Text(g.welcome), stall).await?;
+    if let Some(r) = g.resumed {
+        feed(sink, Message::Text(r), stall).await?;
+    }
     if let Some(f) = g.first_state {
         let _ = feed(sink, frame_message(Frame::State(f), View::default()), stall).await;
     }
@@ -254,7 +261,7 @@ async fn greet(sink: &mut WsSink, g: Greeting, stall: Duration) -> Result<(), ()
     flush(sink, stall).await
 }
 
-async fn stream(sink: WsSink, w: Wiring) {
+async fn stream(sink: WsSink, w: Wiring) -> bool {
     let Wiring {
         session,
         outlet,
@@ -263,6 +270,7 @@ async fn stream(sink: WsSink, w: Wiring) {
         shutdown,
         ping,
         stall,
+        reconnect,
     } = w;
     // The cancellation future and the ping timer are made once: making them anew for every
     // message would register with shared state each time, for every connection.
@@ -277,45 +285,63 @@ async fn stream(sink: WsSink, w: Wiring) {
                 Err((mut sink, waiting)) => {
                     match send_all(&outlet, &mut sink, waiting, stall).await {
                         Ok(false) => held = Some(sink),
-                        Ok(true) | Err(()) => return,
+                        Ok(true) => return true,
+                        Err(()) => return false,
                     }
                     continue;
                 }
             }
         }
-        let first = tokio::select! {
+        let first: Vec<Message> = tokio::select! {
             biased;
-            _ = &mut stopped => {
-                if shutdown.is_cancelled() {
-                    Some(close(1001, "server shutting down"))
-                } else if session.closed.is_cancelled() {
-                    Some(close(1001, "session ended"))
-                } else {
-                    return;
-                }
-            }
+            _ = &mut stopped => match ending(&session, &shutdown, reconnect.clone()) {
+                Some(last) => last,
+                None => return false,
+            },
             // Before the direct queue: a reader that ends with the session closes that queue,
             // and the close frame must still go out.
-            m = direct_rx.recv() => match m { Some(m) => Some(m), None => return },
-            _ = outlet.wake.notified() => None,
+            m = direct_rx.recv() => match m { Some(m) => vec![m], None => return false },
+            _ = outlet.wake.notified() => Vec::new(),
             _ = &mut ping_timer => {
                 ping_timer.as_mut().reset(tokio::time::Instant::now() + ping);
-                Some(Message::Ping(Default::default()))
+                vec![Message::Ping(Default::default())]
             }
         };
         let Some(mut sink) = outlet.take() else {
-            return;
+            return false;
         };
         // The shard's write that could not finish, then this message and everything waiting.
-        let mut batch: Vec<Message> = first.into_iter().collect();
+        let mut batch: Vec<Message> = first;
         while let Ok(m) = direct_rx.try_recv() {
             batch.push(m);
         }
         batch.extend(outlet.waiting(&session));
         match send_all(&outlet, &mut sink, batch, stall).await {
             Ok(false) => held = Some(sink),
-            Ok(true) | Err(()) => return,
+            Ok(true) => return true,
+            Err(()) => return false,
         }
+    }
+}
+
+/// The last messages of a connection whose session or server stops: a session handed over is
+/// `moved` (where it goes on, with the player's token) and closed with 1012 (service restart);
+/// otherwise 1001. `None` when the connection itself ended.
+fn ending(
+    session: &SessionHandle,
+    shutdown: &CancellationToken,
+    reconnect: Option<String>,
+) -> Option<Vec<Message>> {
+    if let Some(url) = session.moved_to() {
+        let moved = crate::sessions::moved(url, reconnect);
+        return Some(vec![Message::Text(moved), close(1012, "session moved")]);
+    }
+    if shutdown.is_cancelled() {
+        Some(vec![close(1001, "server shutting down")])
+    } else if session.closed.is_cancelled() {
+        Some(vec![close(1001, "session ended")])
+    } else {
+        None
     }
 }
 
