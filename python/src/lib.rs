@@ -12,12 +12,15 @@ use proto::env::EnvController;
 use proto::{Outcome, PolicyFile};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
+use pyo3::types::PyTuple;
 use strum::VariantArray;
-use territory_core::env::{self, Batch, BatchOut, EnvConfig, EpisodeEnd, Observation, Rewards};
+use territory_core::env::{
+    self, Batch, BatchOut, EnvConfig, EnvState, EpisodeEnd, Observation, Rewards,
+};
 use territory_core::facl::{FaclPolicy, entry_for_slot};
 use territory_core::fuzzy::Activation;
 use territory_core::game::observe::Sight;
-use territory_core::game::{BUILTIN, Scenario};
+use territory_core::game::{BUILTIN, InvaderFate, PlayerState, Scenario, Vec2};
 use territory_core::policies::Controller;
 use territory_core::train::SlotSetup;
 
@@ -180,10 +183,90 @@ type OneStep<'py> = (
 /// An observation's lower and upper bounds.
 type Bounds<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>);
 
+/// An [`EnvState`] as Python values (what pickling an environment stores): per slot
+/// `(x, y, heading, active)` and its fate `(0 active | 1 reached | 2 captured, step, by)`,
+/// the steps, this game's start, who was active before the last step, and the draws' start
+/// word, seed (four little-endian words) and position (high and low words).
+type PyState = (
+    Vec<(f64, f64, f64, bool)>,
+    Vec<(u8, u64, usize)>,
+    u64,
+    Vec<(f64, f64, f64)>,
+    Vec<bool>,
+    String,
+    [u64; 4],
+    (u64, u64),
+);
+
+fn state_to_py(s: &EnvState) -> PyState {
+    let (from, seed, pos) = s.draws;
+    let fate = |f: &InvaderFate| match *f {
+        InvaderFate::Active => (0, 0, 0),
+        InvaderFate::Reached { step } => (1, step, 0),
+        InvaderFate::Captured { step, by } => (2, step, by),
+    };
+    (
+        s.players
+            .iter()
+            .map(|p| (p.pos.x, p.pos.y, p.heading, p.active))
+            .collect(),
+        s.fates.iter().map(fate).collect(),
+        s.steps,
+        s.start.iter().map(|p| (p.x, p.y, p.heading)).collect(),
+        s.was_active.clone(),
+        from.as_str().to_owned(),
+        std::array::from_fn(|k| {
+            u64::from_le_bytes(seed[8 * k..8 * k + 8].try_into().expect("8 bytes"))
+        }),
+        ((pos >> 64) as u64, pos as u64),
+    )
+}
+
+fn state_from_py(s: PyState) -> PyResult<EnvState> {
+    let (players, fates, steps, start, was_active, from, seed, (hi, lo)) = s;
+    let fate = |(kind, step, by): (u8, u64, usize)| match kind {
+        0 => Ok(InvaderFate::Active),
+        1 => Ok(InvaderFate::Reached { step }),
+        2 => Ok(InvaderFate::Captured { step, by }),
+        k => Err(value_error(format!("not an environment's state: fate {k}"))),
+    };
+    let mut bytes = [0u8; 32];
+    for (chunk, w) in bytes.chunks_exact_mut(8).zip(seed) {
+        chunk.copy_from_slice(&w.to_le_bytes());
+    }
+    Ok(EnvState {
+        players: players
+            .into_iter()
+            .map(|(x, y, heading, active)| PlayerState {
+                pos: Vec2::new(x, y),
+                heading,
+                active,
+            })
+            .collect(),
+        fates: fates.into_iter().map(fate).collect::<PyResult<_>>()?,
+        steps,
+        start: start
+            .into_iter()
+            .map(|(x, y, heading)| proto::Pose { x, y, heading })
+            .collect(),
+        was_active,
+        draws: (
+            session_start(&from)?,
+            bytes,
+            (u128::from(hi) << 64) | u128::from(lo),
+        ),
+    })
+}
+
 /// One game: the learners' observations, the core's controllers for the other slots.
+///
+/// It pickles and copies as its arguments and its state ([`EnvState`]): a copy is rebuilt from
+/// them and plays on as the original would, independently.
 #[pyclass(module = "territory_env._core")]
 struct Env {
     env: env::Env,
+    /// What made it, for `__reduce__`.
+    args: Py<PyTuple>,
 }
 
 #[pymethods]
@@ -192,6 +275,7 @@ impl Env {
     #[pyo3(signature = (scenario, controllers, learners, observation = "inputs", rewards = "paper", start = "regions", seed = 0, ends = "game"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
+        py: Python<'_>,
         scenario: &str,
         controllers: Vec<Option<(String, Option<String>)>>,
         learners: Vec<usize>,
@@ -201,6 +285,18 @@ impl Env {
         seed: u64,
         ends: &str,
     ) -> PyResult<Self> {
+        let args = (
+            scenario,
+            controllers.clone(),
+            learners.clone(),
+            observation,
+            rewards,
+            start,
+            seed,
+            ends,
+        )
+            .into_pyobject(py)?
+            .unbind();
         let words = Words {
             observation,
             rewards,
@@ -209,7 +305,26 @@ impl Env {
         };
         let (scenario, controllers, config) = setup_of(scenario, controllers, learners, words)?;
         let env = env::Env::new(scenario, controllers, config, seed).map_err(value_error)?;
-        Ok(Self { env })
+        Ok(Self { env, args })
+    }
+
+    /// Pickled (and copied) as `Env(*args)` put in this one's state.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, Py<PyTuple>, PyState)> {
+        let me = slf.borrow();
+        let args = me.args.clone_ref(slf.py());
+        Ok((
+            slf.get_type().into_any(),
+            args,
+            state_to_py(&me.env.state()),
+        ))
+    }
+
+    fn __setstate__(&mut self, state: PyState) -> PyResult<()> {
+        self.env
+            .restore(&state_from_py(state)?)
+            .map_err(value_error)
     }
 
     /// The next game (or the first draw of `seed`); answers the learners' observations.
@@ -366,11 +481,13 @@ impl Env {
 }
 
 /// Many games stepped together in Rust: numpy arrays in and out, the GIL released while they
-/// step, on `threads` threads.
+/// step, on `threads` threads. It pickles and copies as its arguments and each game's state,
+/// as [`Env`] does.
 #[pyclass(module = "territory_env._core")]
 struct VecCore {
     batch: Batch,
     pool: rayon::ThreadPool,
+    args: Py<PyTuple>,
 }
 
 type StepArrays<'py> = (
@@ -389,6 +506,7 @@ impl VecCore {
     #[pyo3(signature = (n, scenario, controllers, learners, observation = "inputs", rewards = "paper", start = "regions", seed = 0, threads = 1, ends = "game"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
+        py: Python<'_>,
         n: usize,
         scenario: &str,
         controllers: Vec<Option<(String, Option<String>)>>,
@@ -400,6 +518,20 @@ impl VecCore {
         threads: usize,
         ends: &str,
     ) -> PyResult<Self> {
+        let args = (
+            n,
+            scenario,
+            controllers.clone(),
+            learners.clone(),
+            observation,
+            rewards,
+            start,
+            seed,
+            threads,
+            ends,
+        )
+            .into_pyobject(py)?
+            .unbind();
         if n == 0 {
             return Err(value_error("n: at least one game"));
         }
@@ -419,7 +551,35 @@ impl VecCore {
             .thread_name(|i| format!("territory-env-{i}"))
             .build()
             .map_err(value_error)?;
-        Ok(Self { batch, pool })
+        Ok(Self { batch, pool, args })
+    }
+
+    /// Pickled (and copied) as `VecCore(*args)` put in every game's state.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, Py<PyTuple>, Vec<PyState>)> {
+        let me = slf.borrow();
+        let states = (0..me.batch.len())
+            .map(|i| state_to_py(&me.batch.env(i).state()))
+            .collect();
+        let args = me.args.clone_ref(slf.py());
+        Ok((slf.get_type().into_any(), args, states))
+    }
+
+    fn __setstate__(&mut self, states: Vec<PyState>) -> PyResult<()> {
+        if states.len() != self.batch.len() {
+            return Err(value_error(format!(
+                "{} states for {} games",
+                states.len(),
+                self.batch.len()
+            )));
+        }
+        for (i, s) in states.into_iter().enumerate() {
+            self.batch
+                .restore(i, &state_from_py(s)?)
+                .map_err(|e| value_error(format!("game {i}: {e}")))?;
+        }
+        Ok(())
     }
 
     #[getter]

@@ -43,7 +43,7 @@ use rayon::prelude::*;
 use crate::apollonius::Planner;
 use crate::facl::Rates;
 use crate::game::observe::{Sight, input_bounds};
-use crate::game::{Game, InvaderFate, Outcome, Scenario, StepResult};
+use crate::game::{Game, InvaderFate, Outcome, PlayerState, Scenario, StepResult};
 use crate::policies::{Controller, Match};
 use crate::train::starts::Starts;
 
@@ -82,6 +82,26 @@ pub enum EnvError {
         slot: usize,
         value: f64,
     },
+    /// A state to restore that is not one of this environment's games.
+    #[error("not a state of this environment: {0}")]
+    State(String),
+}
+
+/// An environment's state between two steps, as plain values. With its scenario, controllers
+/// and config (which make a new [`Env`]) it is everything [`Env::restore`] needs for the
+/// rebuilt environment to play on exactly as this one does: the game, this game's start, and
+/// where the draws of the next starts are. The planners are not in it: their warm start
+/// changes how fast they find the optimum, never the optimum (`apollonius::warm`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EnvState {
+    pub players: Vec<PlayerState>,
+    pub fates: Vec<InvaderFate>,
+    pub steps: u64,
+    pub start: Vec<Pose>,
+    /// Whether each slot was active before the last step (the last step's rewards).
+    pub was_active: Vec<bool>,
+    /// The start the next games are drawn from, the generator's seed and its position.
+    pub draws: (Start, [u8; 32], u128),
 }
 
 /// How an episode of an environment ended: what [`Env::ending`] reports once it is over. The
@@ -186,6 +206,69 @@ impl Env {
         self.m.reset(&self.start);
         self.planner = Planner::new();
         self.was_active.iter_mut().for_each(|a| *a = true);
+    }
+
+    /// This environment's state now (see [`EnvState`]).
+    pub fn state(&self) -> EnvState {
+        let g = self.m.game();
+        EnvState {
+            players: g.players().to_vec(),
+            fates: (0..g.players().len()).map(|s| g.fate(s)).collect(),
+            steps: g.steps(),
+            start: self.start.clone(),
+            was_active: self.was_active.clone(),
+            draws: self.starts.position(),
+        }
+    }
+
+    /// Puts this environment in `state`, one of an environment of the same scenario,
+    /// controllers and config; refuses, changing nothing, a state of another number of slots,
+    /// a pose that is not finite numbers, a guard inactive or an invader's fate that is not its
+    /// activity's.
+    pub fn restore(&mut self, state: &EnvState) -> Result<(), EnvError> {
+        self.check_state(state).map_err(EnvError::State)?;
+        self.m.restore(&state.players, &state.fates, state.steps);
+        self.start.clone_from(&state.start);
+        self.was_active.clone_from(&state.was_active);
+        let (from, seed, pos) = state.draws;
+        self.config.start = from;
+        self.starts.resume(from, seed, pos);
+        self.planner = Planner::new();
+        Ok(())
+    }
+
+    fn check_state(&self, state: &EnvState) -> Result<(), String> {
+        let g = self.m.game();
+        let n = g.players().len();
+        let lens = [
+            state.players.len(),
+            state.fates.len(),
+            state.start.len(),
+            state.was_active.len(),
+        ];
+        if lens.iter().any(|&l| l != n) {
+            return Err(format!(
+                "{lens:?} players, fates, starts and activities for {n} slots"
+            ));
+        }
+        let finite = |x: f64, y: f64, h: f64| x.is_finite() && y.is_finite() && h.is_finite();
+        for (slot, (p, f)) in state.players.iter().zip(&state.fates).enumerate() {
+            let fits = match g.role(slot) {
+                proto::Role::Guard => p.active && *f == InvaderFate::Active,
+                proto::Role::Invader => p.active == (*f == InvaderFate::Active),
+            };
+            if !finite(p.pos.x, p.pos.y, p.heading) || !fits {
+                return Err(format!("slot {slot}: {p:?} with fate {f:?}"));
+            }
+        }
+        if let Some(i) = state
+            .start
+            .iter()
+            .position(|p| !finite(p.x, p.y, p.heading))
+        {
+            return Err(format!("slot {i}: a start that is not finite numbers"));
+        }
+        Ok(())
     }
 
     /// Where the next games start; the draws go on from where they were (a seed at the next
@@ -481,6 +564,11 @@ impl Batch {
 
     pub fn env(&self, i: usize) -> &Env {
         &self.envs[i]
+    }
+
+    /// Puts game `i` in `state` ([`Env::restore`]).
+    pub fn restore(&mut self, i: usize, state: &EnvState) -> Result<(), EnvError> {
+        self.envs[i].restore(state)
     }
 
     /// Resets every game, game `i` at the first draw of `seed + i` (without a seed, at its next

@@ -443,3 +443,54 @@ fn a_learners_episode_ends_when_its_invader_stops_while_another_plays() {
     whole.step(&a).unwrap();
     assert_eq!(whole.game().steps(), steps + 1);
 }
+
+#[test]
+fn a_restored_environment_plays_on_as_the_original() {
+    // Apollonius guards against the learner invader from arena starts, in games of at most
+    // 10 s (1,000 steps): the restored copy was made with another seed and start, so only its
+    // state can make it play the same, through several resets.
+    let mut spec = builtin("four-guards-two-invaders").unwrap();
+    spec.time_limit = 10.0;
+    let s = Scenario::new(spec).unwrap();
+    let n = s.players().len();
+    let config = |start| EnvConfig {
+        learners: vec![4],
+        observation: Observation::Inputs,
+        rewards: Rewards::Paper,
+        start,
+        ends: EpisodeEnd::Learners,
+    };
+    let c = vec![Controller::Apollonius; n];
+    let mut a = Env::new(s.clone(), c.clone(), config(Start::Arena), 5).unwrap();
+    for t in 0..150 {
+        a.step(&[0.01 * t as f64]).unwrap();
+    }
+    let mut b = Env::new(s.clone(), c.clone(), config(Start::Regions), 6).unwrap();
+    b.restore(&a.state()).unwrap();
+    assert_eq!(b.state(), a.state());
+    let (mut oa, mut ob) = (vec![0.0; 5], vec![0.0; 5]);
+    let mut resets = 0;
+    for t in 0..4000 {
+        let h = [(t % 70) as f64 * 0.1];
+        assert_eq!(a.step(&h).unwrap(), b.step(&h).unwrap());
+        assert_eq!(a.reward(0), b.reward(0));
+        a.observe(0, &mut oa);
+        b.observe(0, &mut ob);
+        assert_eq!(oa, ob);
+        assert_eq!(a.ending(), b.ending());
+        if a.ending().is_some() {
+            a.reset(None);
+            b.reset(None);
+            assert_eq!(a.start(), b.start(), "the draws go on alike");
+            resets += 1;
+        }
+    }
+    assert!(resets >= 2, "{resets} resets");
+    let mut bad = a.state();
+    bad.fates[4] = InvaderFate::Reached { step: 3 };
+    let before = b.state();
+    assert!(matches!(b.restore(&bad), Err(EnvError::State(_))));
+    bad.players.pop();
+    assert!(matches!(b.restore(&bad), Err(EnvError::State(_))));
+    assert_eq!(b.state(), before, "a refused state changes nothing");
+}

@@ -156,6 +156,31 @@ impl Game {
         self.obs.refresh(&self.scenario, &self.players);
     }
 
+    /// Puts the game back in a state it was in: every player, every invader's fate and the
+    /// steps taken (a copy of a game, rebuilt elsewhere). The events of that step were resolved
+    /// when it was played, so nothing is resolved again.
+    ///
+    /// # Panics
+    /// If there is not one player and one fate per slot.
+    pub fn restore(&mut self, players: &[PlayerState], fates: &[InvaderFate], step: u64) {
+        let n = self.scenario.players().len();
+        assert!(
+            players.len() == n && fates.len() == n,
+            "one player and fate per slot"
+        );
+        self.players.clear();
+        self.players.extend_from_slice(players);
+        self.fates.copy_from_slice(fates);
+        self.step = step;
+        self.active_invaders = self
+            .scenario
+            .invaders()
+            .iter()
+            .filter(|&&i| self.players[i].active)
+            .count();
+        self.obs.refresh(&self.scenario, &self.players);
+    }
+
     /// Restarts from the scenario's test starts.
     pub fn reset_to_test_starts(&mut self) {
         let starts: Vec<Pose> = self.scenario.players().iter().map(|p| p.start).collect();

@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::apollonius::{Planner, straight_heading};
 use crate::facl::{FaclAgent, Rates, StepEnd};
 use crate::fuzzy::Activation;
-use crate::game::{Game, Outcome, StepResult, wrap_angle};
+use crate::game::{Game, InvaderFate, Outcome, PlayerState, StepResult, wrap_angle};
 
 /// What drives one player slot.
 #[derive(Debug, Clone)]
@@ -261,6 +261,13 @@ impl Match {
     /// Restarts from the given starts.
     pub fn reset(&mut self, starts: &[Pose]) {
         self.game.reset(starts);
+        self.begin_agents();
+    }
+
+    /// Puts the game back in a state it was in ([`Game::restore`]); the FACL slots begin from
+    /// what they observe there.
+    pub fn restore(&mut self, players: &[PlayerState], fates: &[InvaderFate], step: u64) {
+        self.game.restore(players, fates, step);
         self.begin_agents();
     }
 

@@ -33,6 +33,19 @@ impl Starts {
         self.from = from;
     }
 
+    /// Where the draws are: the start they draw from, the generator's seed and its position
+    /// (what [`Starts::resume`] takes to draw on exactly as these would).
+    pub fn position(&self) -> (Start, [u8; 32], u128) {
+        (self.from, self.rng.get_seed(), self.rng.get_word_pos())
+    }
+
+    /// Draws on from a [`Starts::position`] (of these draws or of a copy of them).
+    pub fn resume(&mut self, from: Start, seed: [u8; 32], word_pos: u128) {
+        self.from = from;
+        self.rng = ChaCha8Rng::from_seed(seed);
+        self.rng.set_word_pos(word_pos);
+    }
+
     /// The next game's start, one pose per player in slot order.
     pub fn draw(&mut self) -> Vec<Pose> {
         let mut out = Vec::with_capacity(self.scratch.players().len());
@@ -67,5 +80,16 @@ mod tests {
         let mut test = Starts::new(&s, Start::Scenario, 5);
         let want: Vec<Pose> = s.players().iter().map(|p| p.start).collect();
         assert_eq!((test.draw(), test.draw()), (want.clone(), want));
+    }
+
+    #[test]
+    fn resumed_draws_go_on_as_the_original_s() {
+        let s = paper();
+        let mut a = Starts::new(&s, Start::Arena, 9);
+        a.draw();
+        let (from, seed, pos) = a.position();
+        let mut b = Starts::new(&s, Start::Regions, 1);
+        b.resume(from, seed, pos);
+        assert_eq!((a.draw(), a.draw()), (b.draw(), b.draw()));
     }
 }
