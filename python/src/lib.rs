@@ -503,36 +503,34 @@ type StepArrays<'py> = (
 #[pymethods]
 impl VecCore {
     #[new]
-    #[pyo3(signature = (n, scenario, controllers, learners, observation = "inputs", rewards = "paper", start = "regions", seed = 0, threads = 1, ends = "game"))]
+    #[pyo3(signature = (scenario, controllers, learners, seeds, observation = "inputs", rewards = "paper", start = "regions", threads = 1, ends = "game"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
-        n: usize,
         scenario: &str,
         controllers: Vec<Option<(String, Option<String>)>>,
         learners: Vec<usize>,
+        seeds: Vec<u64>,
         observation: &str,
         rewards: &str,
         start: &str,
-        seed: u64,
         threads: usize,
         ends: &str,
     ) -> PyResult<Self> {
         let args = (
-            n,
             scenario,
             controllers.clone(),
             learners.clone(),
+            seeds.clone(),
             observation,
             rewards,
             start,
-            seed,
             threads,
             ends,
         )
             .into_pyobject(py)?
             .unbind();
-        if n == 0 {
+        if seeds.is_empty() {
             return Err(value_error("n: at least one game"));
         }
         if threads == 0 {
@@ -545,7 +543,7 @@ impl VecCore {
             ends,
         };
         let (scenario, controllers, config) = setup_of(scenario, controllers, learners, words)?;
-        let batch = Batch::new(n, scenario, controllers, config, seed).map_err(value_error)?;
+        let batch = Batch::new(scenario, controllers, config, &seeds).map_err(value_error)?;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .thread_name(|i| format!("territory-env-{i}"))
@@ -599,17 +597,31 @@ impl VecCore {
         Ok((PyArray1::from_vec(py, lo), PyArray1::from_vec(py, hi)))
     }
 
-    /// Resets every game (game i at the first draw of `seed + i`): observations `(n, L, W)`.
-    #[pyo3(signature = (seed = None))]
-    fn reset<'py>(&mut self, py: Python<'py>, seed: Option<u64>) -> Bound<'py, PyArray3<f64>> {
+    /// Resets every game (with `seeds`, game i at the first draw of `seeds[i]`): observations
+    /// `(n, L, W)`.
+    #[pyo3(signature = (seeds = None))]
+    fn reset<'py>(
+        &mut self,
+        py: Python<'py>,
+        seeds: Option<Vec<u64>>,
+    ) -> PyResult<Bound<'py, PyArray3<f64>>> {
+        if let Some(s) = &seeds
+            && s.len() != self.batch.len()
+        {
+            return Err(value_error(format!(
+                "{} seeds for {} games",
+                s.len(),
+                self.batch.len()
+            )));
+        }
         let obs = self.obs_array(py);
         {
             let mut rw = obs.readwrite();
             let buf = rw.as_slice_mut().expect("a new array is contiguous");
             let (batch, pool) = (&mut self.batch, &self.pool);
-            py.detach(|| pool.install(|| batch.reset(seed, buf)));
+            py.detach(|| pool.install(|| batch.reset(seeds.as_deref(), buf)));
         }
-        obs
+        Ok(obs)
     }
 
     /// One step of every game with actions `(n, L)`: observations, rewards `(n, L)`,

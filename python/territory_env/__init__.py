@@ -13,7 +13,7 @@ See docs/python.md.
 
 import gymnasium as _gym
 
-from ._common import OUTCOMES, STARTS, load_scenario, scenarios
+from ._common import OUTCOMES, STARTS, game_seeds, load_scenario, scenarios
 from .parallel import TerritoryParallelEnv, env, parallel_env
 from .policy import Policy
 from .protocol import Observer, decode_state
@@ -38,6 +38,7 @@ __all__ = [
     "VecEnv",
     "decode_state",
     "env",
+    "game_seeds",
     "load_scenario",
     "parallel_env",
     "scenarios",

@@ -42,6 +42,22 @@ def load_scenario(scenario: Any = "paper-two-guards", set: Mapping[str, Any] | I
     return json.loads(scenario_json(scenario, set))
 
 
+def entropy_seed() -> int:
+    """A seed from the operating system's entropy: where an environment's draws of starts begin
+    until a reset is given a seed (Gymnasium's convention), so unseeded instances, in one
+    process or many, play different games."""
+    return int(np.random.SeedSequence().generate_state(1, np.uint64)[0])
+
+
+def game_seeds(seed: int | None, n: int) -> list[int]:
+    """The seeds of `n` games from one: game i's is the first word of the i-th child of
+    `numpy.random.SeedSequence(seed)` (of the OS's entropy when `seed` is None). Children of
+    two seeds are independent streams, so `VecEnv` runs seeded 0 and 1 share no game; game i of
+    `VecEnv(n).reset(seed=s)` is `InvaderEnv().reset(seed=game_seeds(s, n)[i])`."""
+    children = np.random.SeedSequence(seed).spawn(n)
+    return [int(c.generate_state(1, np.uint64)[0]) for c in children]
+
+
 def controller(c: Any) -> tuple[str, str | None]:
     """One slot's controller for the core: `"apollonius"`, `"straight"`, a policy file (a path
     or a dict; its entry for the slot plays, frozen), or a `Policy`. Any other string is a word

@@ -16,7 +16,7 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from . import _core
-from ._common import GameViews, agent_names, as_headings, check_start, heading_box, observation_box
+from ._common import GameViews, agent_names, as_headings, check_start, entropy_seed, heading_box, observation_box
 from ._documents import scenario_json
 
 
@@ -52,7 +52,10 @@ class TerritoryParallelEnv(GameViews, ParallelEnv):
         self.possible_agents = agent_names(self.scenario)
         n = len(self.possible_agents)
         self._index = {a: k for k, a in enumerate(self.possible_agents)}
-        self._core = _core.Env(self._scenario, [None] * n, list(range(n)), observation, rewards, check_start(start), 0)
+        # Until a reset is given a seed, the starts are drawn from the OS's entropy.
+        self._core = _core.Env(
+            self._scenario, [None] * n, list(range(n)), observation, rewards, check_start(start), entropy_seed()
+        )
         self._lens = [self._core.observation_len(k) for k in range(n)]
         self._observation_spaces = {a: observation_box(self._core, k) for a, k in self._index.items()}
         self._action_spaces = {a: heading_box((1,)) for a in self.possible_agents}

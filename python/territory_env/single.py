@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 
 from . import _core
-from ._common import GameViews, as_headings, check_start, controller, heading_box, padded_box
+from ._common import GameViews, as_headings, check_start, controller, entropy_seed, heading_box, padded_box
 from ._documents import scenario_json
 
 
@@ -30,7 +30,14 @@ class _OneLearner(GameViews, gym.Env):
         # The episode is the learners': it ends once they have all stopped, even while other
         # invaders play on (the core's rule, which `VecEnv` follows too).
         self._core = _core.Env(
-            self._scenario, controllers, self.learners, observation, rewards, check_start(start), 0, ends="learners"
+            self._scenario,
+            controllers,
+            self.learners,
+            observation,
+            rewards,
+            check_start(start),
+            entropy_seed(),
+            ends="learners",
         )
         self.render_mode = None
 
@@ -39,7 +46,8 @@ class _OneLearner(GameViews, gym.Env):
         start = (options or {}).get("start")
         if start is not None:
             self._core.set_start(check_start(start))
-        # Gymnasium seeds once and then goes on; so do the core's draws of the starts.
+        # Gymnasium seeds once and then goes on; so do the core's draws of the starts, which
+        # begin from the OS's entropy until a seed is given.
         return self._core.reset(seed)
 
     def _ending_info(self) -> dict:

@@ -20,7 +20,7 @@ from gymnasium.vector import VectorEnv as _GymVectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import _core
-from ._common import OUTCOMES, check_start, controller, heading_box, padded_box
+from ._common import OUTCOMES, check_start, controller, game_seeds, heading_box, padded_box
 from ._documents import scenario_json
 
 
@@ -48,8 +48,9 @@ class VecEnv(_GymVectorEnv):
 
     With one learner a game's observation is that learner's `(D,)` inputs and its action shape
     `(1,)`, as in `InvaderEnv`; with L learners `(L, W)` rows (zero-padded to the widest) and
-    `(L,)` headings, rewards `(n, L)`. Game i's starts are drawn from `seed + i`
-    (`reset(seed=...)`).
+    `(L,)` headings, rewards `(n, L)`. Game i's starts are drawn from the i-th of
+    `game_seeds(seed, n)` (`numpy.random.SeedSequence(seed).spawn(n)`; the OS's entropy until a
+    seed is given), so runs of different seeds share no game.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
@@ -67,7 +68,7 @@ class VecEnv(_GymVectorEnv):
         start: str = "regions",
         set: Any = None,
         threads: int = 1,
-        seed: int = 0,
+        seed: int | None = None,
     ):
         self._scenario = scenario_json(scenario, set)
         self.scenario = json.loads(self._scenario)
@@ -75,15 +76,16 @@ class VecEnv(_GymVectorEnv):
         self.learners = _learner_slots(learners, roles)
         opponents = {"guard": guards, "invader": invaders}
         controllers = [None if i in self.learners else controller(opponents[r]) for i, r in enumerate(roles)]
+        if n < 1:
+            raise ValueError("n: at least one game")
         self._core = _core.VecCore(
-            n,
             self._scenario,
             controllers,
             self.learners,
+            game_seeds(seed, n),
             observation,
             rewards,
             check_start(start),
-            seed,
             threads,
             ends="learners",
         )
@@ -101,13 +103,14 @@ class VecEnv(_GymVectorEnv):
         return obs[:, 0, :] if self._one else obs
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Resets every game; with `seed`, game i at the first draw of `seed + i`."""
+        """Resets every game; with `seed`, game i at the first draw of `game_seeds(seed, n)[i]`."""
         if options:
             raise ValueError("VecEnv takes its start at construction (start=...)")
         if seed is not None:
             self._np_random, self._np_random_seed = np.random.default_rng(seed), seed
             self.action_space.seed(seed)
-        return self._shape(self._core.reset(seed)), {}
+        seeds = None if seed is None else game_seeds(seed, self.num_envs)
+        return self._shape(self._core.reset(seeds)), {}
 
     def step(self, actions):
         a = np.asarray(actions, dtype=np.float64)

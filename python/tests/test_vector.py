@@ -36,13 +36,13 @@ def test_spaces_follow_gymnasium_s_vector_conventions():
 # With two invaders, the learner's episode (and its game, in a VecEnv) ends when it stops,
 # while the other invader may play on.
 @pytest.mark.parametrize("scenario", ["paper-two-guards", "four-guards-two-invaders"])
-def test_game_i_is_the_lone_invader_env_of_seed_plus_i_and_resets_itself(scenario):
+def test_game_i_is_the_lone_invader_env_of_its_game_seed_and_resets_itself(scenario):
     n, seed = 5, 20
     vec = te.VecEnv(n, scenario, start="arena")
     lone = [te.InvaderEnv(scenario=scenario, start="arena") for _ in range(n)]
     obs, _ = vec.reset(seed=seed)
-    for i, e in enumerate(lone):
-        o, _ = e.reset(seed=seed + i)
+    for i, (e, s) in enumerate(zip(lone, te.game_seeds(seed, n))):
+        o, _ = e.reset(seed=s)
         np.testing.assert_array_equal(obs[i], o)
     ends = 0
     for t in range(3000):

@@ -523,23 +523,29 @@ pub struct Batch {
 }
 
 impl Batch {
-    /// `n` games; game `i`'s starts are drawn from `seed + i`.
+    /// One game per seed; game `i`'s starts are drawn from `seeds[i]` (the caller derives them:
+    /// the Python package spawns them from one seed with numpy's `SeedSequence`, so that two
+    /// seeds share no game).
     pub fn new(
-        n: usize,
         scenario: Scenario,
         controllers: Vec<Controller>,
         config: EnvConfig,
-        seed: u64,
+        seeds: &[u64],
     ) -> Result<Self, EnvError> {
-        let first = Env::new(scenario, controllers, config, seed)?;
+        let first = Env::new(
+            scenario,
+            controllers,
+            config,
+            seeds.first().copied().unwrap_or(0),
+        )?;
         let width = (0..first.learners().len())
             .map(|k| first.observation_len(k))
             .max()
             .unwrap_or(0);
-        let mut envs = Vec::with_capacity(n);
-        for i in 0..n as u64 {
+        let mut envs = Vec::with_capacity(seeds.len());
+        for &seed in seeds {
             let mut e = first.clone();
-            e.reset(Some(seed.wrapping_add(i)));
+            e.reset(Some(seed));
             envs.push(e);
         }
         Ok(Self { envs, width })
@@ -571,9 +577,15 @@ impl Batch {
         self.envs[i].restore(state)
     }
 
-    /// Resets every game, game `i` at the first draw of `seed + i` (without a seed, at its next
+    /// Resets every game, game `i` at the first draw of `seeds[i]` (without seeds, at its next
     /// draw), and writes the observations.
-    pub fn reset(&mut self, seed: Option<u64>, observations: &mut [f64]) {
+    ///
+    /// # Panics
+    /// If there are seeds but not one a game.
+    pub fn reset(&mut self, seeds: Option<&[u64]>, observations: &mut [f64]) {
+        if let Some(seeds) = seeds {
+            assert_eq!(seeds.len(), self.envs.len(), "one seed a game");
+        }
         let row = self.learners() * self.width;
         let width = self.width;
         self.envs
@@ -581,7 +593,7 @@ impl Batch {
             .zip(observations.par_chunks_mut(row.max(1)))
             .enumerate()
             .for_each(|(i, (e, obs))| {
-                e.reset(seed.map(|s| s.wrapping_add(i as u64)));
+                e.reset(seeds.map(|s| s[i]));
                 e.observe_all(width, obs);
             });
     }

@@ -263,10 +263,11 @@ fn run_batch(n: usize, steps: usize, threads: usize) -> (Vec<f64>, Vec<f64>, Vec
         .num_threads(threads)
         .build()
         .unwrap();
-    let mut b = Batch::new(n, s, vec![Controller::Apollonius; 3], config, 11).unwrap();
+    let seeds: Vec<u64> = (11..11 + n as u64).collect();
+    let mut b = Batch::new(s, vec![Controller::Apollonius; 3], config, &seeds).unwrap();
     let w = b.width();
     let mut obs = vec![0.0; n * w];
-    b.reset(Some(11), &mut obs);
+    b.reset(Some(&seeds), &mut obs);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let (mut all_obs, mut all_rew, mut all_pay) = (obs.clone(), Vec::new(), Vec::new());
     for _ in 0..steps {
@@ -320,7 +321,7 @@ fn a_batch_game_is_the_lone_game_of_its_seed_and_resets_itself() {
         ends: EpisodeEnd::Game,
     };
     let c = vec![Controller::Apollonius; 3];
-    let mut b = Batch::new(3, s.clone(), c.clone(), config.clone(), 40).unwrap();
+    let mut b = Batch::new(s.clone(), c.clone(), config.clone(), &[40, 41, 42]).unwrap();
     let mut lone = Env::new(s, c, config, 42).unwrap();
     assert_eq!(b.env(2).start(), lone.start());
     let w = b.width();
@@ -412,7 +413,7 @@ fn a_learners_episode_ends_when_its_invader_stops_while_another_plays() {
     let mut mine = Env::new(s.clone(), c.clone(), config(EpisodeEnd::Learners), 0).unwrap();
     let mut whole = Env::new(s.clone(), c.clone(), config(EpisodeEnd::Game), 0).unwrap();
     let mut batches = [EpisodeEnd::Learners, EpisodeEnd::Game]
-        .map(|ends| Batch::new(1, s.clone(), c.clone(), config(ends), 0).unwrap());
+        .map(|ends| Batch::new(s.clone(), c.clone(), config(ends), &[0]).unwrap());
     let a = [-std::f64::consts::FRAC_PI_4];
     loop {
         let r = mine.step(&a).unwrap();
