@@ -15,7 +15,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyTuple;
 use strum::VariantArray;
 use territory_core::env::{
-    self, Batch, BatchOut, EnvConfig, EnvState, EpisodeEnd, Observation, Rewards,
+    self, Autoreset, Batch, BatchOut, EnvConfig, EnvState, EpisodeEnd, Observation, Rewards,
 };
 use territory_core::facl::{FaclPolicy, entry_for_slot};
 use territory_core::fuzzy::Activation;
@@ -498,12 +498,13 @@ type StepArrays<'py> = (
     Bound<'py, PyArray3<f64>>,
     Bound<'py, PyArray1<f64>>,
     Bound<'py, PyArray1<i8>>,
+    Bound<'py, PyArray1<u64>>,
 );
 
 #[pymethods]
 impl VecCore {
     #[new]
-    #[pyo3(signature = (scenario, controllers, learners, seeds, observation = "inputs", rewards = "paper", start = "regions", threads = 1, ends = "game"))]
+    #[pyo3(signature = (scenario, controllers, learners, seeds, observation = "inputs", rewards = "paper", start = "regions", threads = 1, ends = "game", autoreset = "next_step"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -516,6 +517,7 @@ impl VecCore {
         start: &str,
         threads: usize,
         ends: &str,
+        autoreset: &str,
     ) -> PyResult<Self> {
         let args = (
             scenario,
@@ -527,6 +529,7 @@ impl VecCore {
             start,
             threads,
             ends,
+            autoreset,
         )
             .into_pyobject(py)?
             .unbind();
@@ -543,7 +546,18 @@ impl VecCore {
             ends,
         };
         let (scenario, controllers, config) = setup_of(scenario, controllers, learners, words)?;
-        let batch = Batch::new(scenario, controllers, config, &seeds).map_err(value_error)?;
+        let autoreset = match autoreset {
+            "next_step" => Autoreset::NextStep,
+            "same_step" => Autoreset::SameStep,
+            other => {
+                return Err(value_error(format!(
+                    "autoreset {other:?}: one of next_step, same_step"
+                )));
+            }
+        };
+        let batch = Batch::new(scenario, controllers, config, &seeds)
+            .map_err(value_error)?
+            .with_autoreset(autoreset);
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .thread_name(|i| format!("territory-env-{i}"))
@@ -625,8 +639,9 @@ impl VecCore {
     }
 
     /// One step of every game with actions `(n, L)`: observations, rewards `(n, L)`,
-    /// terminated, truncated, the last observations of the games that ended (reset since),
-    /// their payoffs (NaN for the others) and outcome codes (-1 for the others).
+    /// terminated, truncated, the last observations of the games that ended, their payoffs
+    /// (NaN for the others), outcome codes (-1 for the others) and steps (0 for the others).
+    /// A game ended at the last step is reset instead, under `next_step` autoreset.
     fn step<'py>(
         &mut self,
         py: Python<'py>,
@@ -647,11 +662,12 @@ impl VecCore {
         let trunc = PyArray1::<bool>::zeros(py, n, false);
         let payoffs = PyArray1::<f64>::zeros(py, n, false);
         let codes = PyArray1::<i8>::zeros(py, n, false);
+        let steps = PyArray1::<u64>::zeros(py, n, false);
         {
             let (mut o, mut f, mut r) = (obs.readwrite(), fin.readwrite(), rewards.readwrite());
             let (mut te, mut tr, mut p) =
                 (term.readwrite(), trunc.readwrite(), payoffs.readwrite());
-            let mut c = codes.readwrite();
+            let (mut c, mut st) = (codes.readwrite(), steps.readwrite());
             let contiguous = "a new array is contiguous";
             let mut ends = vec![None; n];
             let out = BatchOut {
@@ -662,6 +678,7 @@ impl VecCore {
                 final_observations: f.as_slice_mut().expect(contiguous),
                 payoffs: p.as_slice_mut().expect(contiguous),
                 outcomes: &mut ends,
+                steps: st.as_slice_mut().expect(contiguous),
             };
             let (batch, pool) = (&mut self.batch, &self.pool);
             py.detach(|| pool.install(|| batch.step(a, out)))
@@ -670,7 +687,7 @@ impl VecCore {
                 *code = outcome_code(end);
             }
         }
-        Ok((obs, rewards, term, trunc, fin, payoffs, codes))
+        Ok((obs, rewards, term, trunc, fin, payoffs, codes, steps))
     }
 
     /// The Apollonius action of every learner of every game: `(n, L)`.

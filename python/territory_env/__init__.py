@@ -21,11 +21,14 @@ from .single import GuardsEnv, InvaderEnv
 from .vector import VecEnv
 
 # `gymnasium.make("territory_env/Invader-v0", guards=...)` and `make("territory_env/Guards-v0")`,
-# for libraries that take an environment id. The core truncates at the scenario's time limit.
-for _id, _entry in (("territory_env/Invader-v0", "territory_env.single:InvaderEnv"),
-                    ("territory_env/Guards-v0", "territory_env.single:GuardsEnv")):
+# for libraries that take an environment id (`make("territory_env:Invader-v0")` imports the
+# package first); `make_vec(..., vectorization_mode="vector_entry_point")` gives a `VecEnv`.
+# The core truncates at the scenario's time limit: the paper's 60 s are 6,000 steps of 10 ms.
+for _id, _entry, _vector in (("territory_env/Invader-v0", "territory_env.single:InvaderEnv", "territory_env.vector:invader_vector"),
+                             ("territory_env/Guards-v0", "territory_env.single:GuardsEnv", "territory_env.vector:guards_vector")):
     if _id not in _gym.registry:
-        _gym.register(id=_id, entry_point=_entry, disable_env_checker=True)
+        _gym.register(id=_id, entry_point=_entry, vector_entry_point=_vector, max_episode_steps=6000,
+                      disable_env_checker=True)
 
 __all__ = [
     "OUTCOMES",

@@ -3,9 +3,10 @@
 `VecEnv(n, ...)` holds n games of one scenario. Each `step` takes the actions of every game as
 one numpy array, steps all of them in Rust with the GIL released (on `threads` threads), resets
 each game that ended, and answers numpy arrays: no Python object per game or per agent per
-step. Autoreset is Gymnasium's `SAME_STEP`: the observation answered for a game that ended is
-its next game's first; its last one is in `infos["final_obs"]`, masked by
-`infos["_final_obs"]`, and its payoff and outcome in `infos["final_info"]`.
+step. Autoreset is Gymnasium's default, `NEXT_STEP` (the step that ends a game answers its
+last observation, the next one resets it and ignores its action), or `SAME_STEP` with
+`autoreset_mode="same_step"` (the step that ends a game answers its next game's first
+observation, its last in `infos["final_obs"]`).
 """
 
 from __future__ import annotations
@@ -21,7 +22,17 @@ from gymnasium.vector.utils import batch_space
 
 from . import _core
 from ._common import OUTCOMES, check_start, controller, game_seeds, heading_box, padded_box
-from ._documents import scenario_json
+from ._documents import overrides, scenario_json
+
+#: The autoreset modes' words, as `autoreset_mode=` takes them, and Gymnasium's.
+AUTORESET = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}
+
+
+def _autoreset_word(mode: str | AutoresetMode) -> str:
+    for word, m in AUTORESET.items():
+        if mode == word or mode == m:
+            return word
+    raise ValueError(f"autoreset_mode {mode!r}: next_step or same_step (gymnasium's AutoresetMode)")
 
 
 def _learner_slots(learners: str | Sequence[int], roles: list[str]) -> list[int]:
@@ -51,9 +62,14 @@ class VecEnv(_GymVectorEnv):
     `(L,)` headings, rewards `(n, L)`. Game i's starts are drawn from the i-th of
     `game_seeds(seed, n)` (`numpy.random.SeedSequence(seed).spawn(n)`; the OS's entropy until a
     seed is given), so runs of different seeds share no game.
+
+    `autoreset_mode`: `"next_step"` (Gymnasium's default, which its vector wrappers take) or
+    `"same_step"` (SB3's; `territory_env.sb3.VecEnv`). At the step that ends a game, `infos`
+    has its `"payoff"`, `"outcome"` (a code of `OUTCOMES`) and `"steps"`, each masked by its
+    `"_"` key; under `same_step` these are in `infos["final_info"]`, beside `"final_obs"`.
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
     def __init__(
         self,
@@ -69,6 +85,7 @@ class VecEnv(_GymVectorEnv):
         set: Any = None,
         threads: int = 1,
         seed: int | None = None,
+        autoreset_mode: str | AutoresetMode = "next_step",
     ):
         self._scenario = scenario_json(scenario, set)
         self.scenario = json.loads(self._scenario)
@@ -88,7 +105,9 @@ class VecEnv(_GymVectorEnv):
             check_start(start),
             threads,
             ends="learners",
+            autoreset=_autoreset_word(autoreset_mode),
         )
+        self.metadata = {**type(self).metadata, "autoreset_mode": AUTORESET[_autoreset_word(autoreset_mode)]}
         self.num_envs = n
         self.threads = threads
         l = len(self.learners)
@@ -120,16 +139,16 @@ class VecEnv(_GymVectorEnv):
         if a.shape != (n, l):
             raise ValueError(f"actions of shape {a.shape}, expected ({n}, {l}): one heading per learner per game")
         a = np.ascontiguousarray(a)
-        obs, rewards, terminated, truncated, final, payoffs, codes = self._core.step(a)
+        obs, rewards, terminated, truncated, final, payoffs, codes, steps = self._core.step(a)
         infos: dict[str, Any] = {}
         ended = codes >= 0
         if ended.any():
-            infos = {
-                "final_obs": self._shape(final),
-                "_final_obs": ended,
-                "final_info": {"payoff": payoffs, "_payoff": ended, "outcome": codes, "_outcome": ended},
-                "_final_info": ended,
-            }
+            info = {"payoff": payoffs, "outcome": codes, "steps": steps}
+            info.update({f"_{k}": ended for k in list(info)})
+            if self.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP:
+                infos = {"final_obs": self._shape(final), "_final_obs": ended, "final_info": info, "_final_info": ended}
+            else:
+                infos = info
         return self._shape(obs), rewards[:, 0] if self._one else rewards, terminated, truncated, infos
 
     def optimal_actions(self) -> np.ndarray:
@@ -147,3 +166,28 @@ class VecEnv(_GymVectorEnv):
 
     def close_extras(self, **kwargs):
         pass
+
+
+def _capped(scenario: Any, settings: dict, max_episode_steps: int | None) -> dict:
+    """`settings` with the time limit lowered to `max_episode_steps` steps when that is fewer
+    than the scenario's (`gymnasium.make_vec` passes the spec's)."""
+    if max_episode_steps is None:
+        return settings
+    spec = json.loads(scenario_json(scenario, settings.get("set")))
+    if max_episode_steps < round(spec["time_limit"] / spec["dt"]):
+        settings = {**settings, "set": [*overrides(settings.get("set")), f"time_limit={max_episode_steps * spec['dt']!r}"]}
+    return settings
+
+
+def invader_vector(num_envs: int = 1, guards: Any = "apollonius", scenario: Any = "paper-two-guards", *,
+                   max_episode_steps: int | None = None, **settings: Any) -> VecEnv:
+    """The vector entry point of `territory_env/Invader-v0`: `InvaderEnv`'s arguments, `num_envs`
+    games of a `VecEnv` (`gymnasium.make_vec(..., vectorization_mode="vector_entry_point")`)."""
+    return VecEnv(num_envs, scenario, learners="invader", guards=guards, **_capped(scenario, settings, max_episode_steps))
+
+
+def guards_vector(num_envs: int = 1, invader: Any = "apollonius", scenario: Any = "paper-two-guards", *,
+                  max_episode_steps: int | None = None, **settings: Any) -> VecEnv:
+    """The vector entry point of `territory_env/Guards-v0`: `GuardsEnv`'s arguments as a
+    `VecEnv` of `num_envs` games."""
+    return VecEnv(num_envs, scenario, learners="guards", invaders=invader, **_capped(scenario, settings, max_episode_steps))

@@ -7,6 +7,8 @@ import time
 import numpy as np
 import pytest
 
+from gymnasium.vector import AutoresetMode
+
 import territory_env as te
 
 
@@ -38,7 +40,7 @@ def test_spaces_follow_gymnasium_s_vector_conventions():
 @pytest.mark.parametrize("scenario", ["paper-two-guards", "four-guards-two-invaders"])
 def test_game_i_is_the_lone_invader_env_of_its_game_seed_and_resets_itself(scenario):
     n, seed = 5, 20
-    vec = te.VecEnv(n, scenario, start="arena")
+    vec = te.VecEnv(n, scenario, start="arena", autoreset_mode="same_step")
     lone = [te.InvaderEnv(scenario=scenario, start="arena") for _ in range(n)]
     obs, _ = vec.reset(seed=seed)
     for i, (e, s) in enumerate(zip(lone, te.game_seeds(seed, n))):
@@ -57,6 +59,7 @@ def test_game_i_is_the_lone_invader_env_of_its_game_seed_and_resets_itself(scena
                 assert info["_final_obs"][i]
                 np.testing.assert_array_equal(info["final_obs"][i], o)
                 assert info["final_info"]["payoff"][i] == inf["payoff"]
+                assert info["final_info"]["steps"][i] == inf["steps"]
                 assert vec.outcome(info["final_info"]["outcome"][i]) == inf["outcome"]
                 o, _ = e.reset()
             elif info:
@@ -70,7 +73,7 @@ def test_an_invader_s_game_resets_when_it_is_caught_while_the_other_invader_play
     # guards in the middle of the arena. Observing the whole state, a game's last observation
     # shows who still played when it ended.
     n = 8
-    vec = te.VecEnv(n, "four-guards-two-invaders", observation="state", rewards="payoff")
+    vec = te.VecEnv(n, "four-guards-two-invaders", observation="state", rewards="payoff", autoreset_mode="same_step")
     vec.reset(seed=0)
     a = np.full((n, 1), -np.pi / 4)
     early = 0
@@ -90,6 +93,70 @@ def test_an_invader_s_game_resets_when_it_is_caught_while_the_other_invader_play
         nxt = obs[ended].reshape(-1, 6, 4)
         assert (nxt[:, :, 3] == 1).all(), "the next game starts with everyone in play"
     assert early >= 3, f"{early} games ended while the other invader played on"
+
+
+def test_next_step_autoreset_is_the_lone_env_step_for_step():
+    # Gymnasium's default: the step that ends a game answers its last observation and the
+    # ending's info; the next step resets it, ignores its action, and rewards nothing.
+    n, seed = 4, 8
+    vec = te.VecEnv(n, start="arena")
+    assert vec.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    lone = [te.InvaderEnv(start="arena") for _ in range(n)]
+    obs, _ = vec.reset(seed=seed)
+    for e, s in zip(lone, te.game_seeds(seed, n)):
+        e.reset(seed=s)
+    pending = np.zeros(n, dtype=bool)
+    ends = 0
+    for t in range(4000):
+        a = np.full((n, 1), 0.3 + 0.01 * (t % 50))
+        obs, rew, term, trunc, info = vec.step(a)
+        for i, e in enumerate(lone):
+            if pending[i]:
+                o, _ = e.reset()
+                assert (rew[i], term[i], trunc[i]) == (0.0, False, False)
+                assert not (info and info["_payoff"][i])
+                pending[i] = False
+            else:
+                o, r, te_, tr, inf = e.step(a[i])
+                assert (rew[i], term[i], trunc[i]) == (r, te_, tr)
+                if te_ or tr:
+                    pending[i], ends = True, ends + 1
+                    assert info["_payoff"][i] and info["payoff"][i] == inf["payoff"]
+                    assert info["steps"][i] == inf["steps"] and vec.outcome(info["outcome"][i]) == inf["outcome"]
+            np.testing.assert_array_equal(obs[i], o)
+    assert ends >= n, f"only {ends} games ended"
+
+
+def test_make_vec_gives_the_vec_env_and_gymnasium_s_vector_wrappers_take_it():
+    import gymnasium as gym
+    from gymnasium.wrappers import vector as vw
+
+    env = gym.make_vec("territory_env/Invader-v0", num_envs=16, vectorization_mode="vector_entry_point",
+                       guards="apollonius", start="arena")
+    assert isinstance(env.unwrapped, te.VecEnv) and env.num_envs == 16
+    guards = gym.make_vec("territory_env/Guards-v0", num_envs=4, vectorization_mode="vector_entry_point")
+    assert guards.single_action_space.shape == (2,)
+    capped = gym.make_vec("territory_env/Invader-v0", num_envs=2, vectorization_mode="vector_entry_point",
+                          max_episode_steps=50)
+    capped.reset(seed=0)
+    for _ in range(49):
+        assert not capped.step(capped.action_space.sample())[3].any()
+    assert capped.step(capped.action_space.sample())[3].all(), "truncated at max_episode_steps"
+    env = vw.RecordEpisodeStatistics(env)
+    env = vw.NormalizeObservation(env)
+    env = vw.FlattenObservation(env)
+    env = vw.DtypeObservation(env, np.float32)
+    env = vw.NormalizeReward(env)
+    env = vw.RescaleAction(env, -1.0, 1.0)
+    env = vw.ClipAction(env)
+    obs, _ = env.reset(seed=0)
+    assert obs.dtype == np.float32 and obs.shape == (16, 5)
+    episodes = 0
+    for _ in range(1500):
+        obs, rew, term, trunc, info = env.step(env.action_space.sample())
+        if "episode" in info:
+            episodes += info["_episode"].sum()
+    assert episodes > 0 and obs.dtype == np.float32
 
 
 def test_one_thread_and_two_give_the_same_numbers():
@@ -112,7 +179,8 @@ def test_optimal_actions_everywhere_give_optimal_play():
     for _ in range(5000):
         obs, rew, term, trunc, info = env.step(env.optimal_actions())
         if info:
-            np.testing.assert_allclose(info["final_info"]["payoff"], 5.173443932931987, atol=1e-9)
+            np.testing.assert_allclose(info["payoff"], 5.173443932931987, atol=1e-9)
+            assert (info["steps"] > 0).all() and info["_steps"].all()
             return
     pytest.fail("no game ended")
 

@@ -511,15 +511,71 @@ pub struct BatchOut<'a> {
     pub final_observations: &'a mut [f64],
     pub payoffs: &'a mut [f64],
     pub outcomes: &'a mut [Option<Outcome>],
+    /// The steps of an episode that ended at this step (0 for the others).
+    pub steps: &'a mut [u64],
 }
 
-/// Many games of one environment, stepped together, each reset as soon as its episode ends
-/// (Gymnasium's same-step auto-reset: the observation returned for an ended game is its next
-/// game's first).
+/// One game's rows of a [`BatchOut`].
+struct GameOut<'a> {
+    observations: &'a mut [f64],
+    rewards: &'a mut [f64],
+    terminated: &'a mut bool,
+    truncated: &'a mut bool,
+    final_observations: &'a mut [f64],
+    payoff: &'a mut f64,
+    outcome: &'a mut Option<Outcome>,
+    steps: &'a mut u64,
+}
+
+/// When a [`Batch`] resets a game whose episode ended: Gymnasium's autoreset modes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Autoreset {
+    /// At the next step (Gymnasium's default): the step that ends an episode answers its last
+    /// observation (in the final observations too); the next step resets the game instead of
+    /// stepping it, ignores its actions and answers the next game's first observation, with
+    /// rewards 0, neither terminated nor truncated.
+    #[default]
+    NextStep,
+    /// At the step that ends it: that step answers the next game's first observation, its last
+    /// one in the final observations.
+    SameStep,
+}
+
+/// One game's part of a [`Batch::step`] (its actions checked).
+fn step_game(e: &mut Env, actions: &[f64], mode: Autoreset, width: usize, out: GameOut<'_>) {
+    if mode == Autoreset::NextStep && e.is_over() {
+        e.reset(None);
+        out.rewards.iter_mut().for_each(|r| *r = 0.0);
+        (*out.terminated, *out.truncated) = (false, false);
+        (*out.payoff, *out.outcome, *out.steps) = (f64::NAN, None, 0);
+        e.observe_all(width, out.observations);
+        return;
+    }
+    let r = e.step(actions).expect("actions were checked");
+    for (k, rew) in out.rewards.iter_mut().enumerate() {
+        *rew = e.reward(k);
+    }
+    (*out.terminated, *out.truncated) = (r.terminated, r.truncated);
+    match e.ending() {
+        Some(end) => {
+            e.observe_all(width, out.final_observations);
+            (*out.payoff, *out.outcome, *out.steps) = (end.payoff, Some(end.outcome), end.steps);
+            if mode == Autoreset::SameStep {
+                e.reset(None);
+            }
+        }
+        None => (*out.payoff, *out.outcome, *out.steps) = (f64::NAN, None, 0),
+    }
+    e.observe_all(width, out.observations);
+}
+
+/// Many games of one environment, stepped together, each reset when its episode has ended, at
+/// the next step or at the same one ([`Autoreset`]).
 #[derive(Debug, Clone)]
 pub struct Batch {
     envs: Vec<Env>,
     width: usize,
+    autoreset: Autoreset,
 }
 
 impl Batch {
@@ -548,7 +604,21 @@ impl Batch {
             e.reset(Some(seed));
             envs.push(e);
         }
-        Ok(Self { envs, width })
+        Ok(Self {
+            envs,
+            width,
+            autoreset: Autoreset::default(),
+        })
+    }
+
+    /// The same games, reset by `mode` when their episodes end.
+    pub fn with_autoreset(mut self, mode: Autoreset) -> Self {
+        self.autoreset = mode;
+        self
+    }
+
+    pub fn autoreset(&self) -> Autoreset {
+        self.autoreset
     }
 
     pub fn len(&self) -> usize {
@@ -622,7 +692,7 @@ impl Batch {
                 },
             ));
         }
-        let (width, row) = (self.width, l * self.width);
+        let (width, row, mode) = (self.width, l * self.width, self.autoreset);
         // Games are small (a step is some hundreds of nanoseconds): hand rayon chunks of them,
         // not one game a task.
         let chunk = 64;
@@ -636,31 +706,21 @@ impl Batch {
             .zip(out.final_observations.par_chunks_mut(chunk * row.max(1)))
             .zip(out.payoffs.par_chunks_mut(chunk))
             .zip(out.outcomes.par_chunks_mut(chunk))
+            .zip(out.steps.par_chunks_mut(chunk))
             .for_each(
-                |((((((((envs, a), obs), rew), term), trunc), fin), pay), outc)| {
+                |(((((((((envs, a), obs), rew), term), trunc), fin), pay), outc), steps)| {
                     for (j, e) in envs.iter_mut().enumerate() {
-                        let r = e
-                            .step(&a[j * l..(j + 1) * l])
-                            .expect("actions were checked");
-                        for k in 0..l {
-                            rew[j * l + k] = e.reward(k);
-                        }
-                        term[j] = r.terminated;
-                        trunc[j] = r.truncated;
-                        let obs = &mut obs[j * row..(j + 1) * row];
-                        match e.ending() {
-                            Some(end) => {
-                                e.observe_all(width, &mut fin[j * row..(j + 1) * row]);
-                                pay[j] = end.payoff;
-                                outc[j] = Some(end.outcome);
-                                e.reset(None);
-                            }
-                            None => {
-                                pay[j] = f64::NAN;
-                                outc[j] = None;
-                            }
-                        }
-                        e.observe_all(width, obs);
+                        let game = GameOut {
+                            observations: &mut obs[j * row..(j + 1) * row],
+                            rewards: &mut rew[j * l..(j + 1) * l],
+                            terminated: &mut term[j],
+                            truncated: &mut trunc[j],
+                            final_observations: &mut fin[j * row..(j + 1) * row],
+                            payoff: &mut pay[j],
+                            outcome: &mut outc[j],
+                            steps: &mut steps[j],
+                        };
+                        step_game(e, &a[j * l..(j + 1) * l], mode, width, game);
                     }
                 },
             );

@@ -264,7 +264,9 @@ fn run_batch(n: usize, steps: usize, threads: usize) -> (Vec<f64>, Vec<f64>, Vec
         .build()
         .unwrap();
     let seeds: Vec<u64> = (11..11 + n as u64).collect();
-    let mut b = Batch::new(s, vec![Controller::Apollonius; 3], config, &seeds).unwrap();
+    let mut b = Batch::new(s, vec![Controller::Apollonius; 3], config, &seeds)
+        .unwrap()
+        .with_autoreset(Autoreset::SameStep);
     let w = b.width();
     let mut obs = vec![0.0; n * w];
     b.reset(Some(&seeds), &mut obs);
@@ -285,6 +287,7 @@ fn run_batch(n: usize, steps: usize, threads: usize) -> (Vec<f64>, Vec<f64>, Vec
                     final_observations: &mut fin,
                     payoffs: &mut pay,
                     outcomes: &mut out,
+                    steps: &mut vec![0; n],
                 },
             )
             .unwrap()
@@ -321,7 +324,9 @@ fn a_batch_game_is_the_lone_game_of_its_seed_and_resets_itself() {
         ends: EpisodeEnd::Game,
     };
     let c = vec![Controller::Apollonius; 3];
-    let mut b = Batch::new(s.clone(), c.clone(), config.clone(), &[40, 41, 42]).unwrap();
+    let mut b = Batch::new(s.clone(), c.clone(), config.clone(), &[40, 41, 42])
+        .unwrap()
+        .with_autoreset(Autoreset::SameStep);
     let mut lone = Env::new(s, c, config, 42).unwrap();
     assert_eq!(b.env(2).start(), lone.start());
     let w = b.width();
@@ -345,6 +350,7 @@ fn a_batch_game_is_the_lone_game_of_its_seed_and_resets_itself() {
                 final_observations: &mut fin,
                 payoffs: &mut pay,
                 outcomes: &mut out,
+                steps: &mut [0; 3],
             },
         )
         .unwrap();
@@ -384,6 +390,7 @@ fn step_batch(b: &mut Batch, actions: &[f64]) -> Vec<Option<Outcome>> {
             final_observations: &mut fin,
             payoffs: &mut pay,
             outcomes: &mut out,
+            steps: &mut vec![0; n],
         },
     )
     .unwrap();
@@ -412,8 +419,11 @@ fn a_learners_episode_ends_when_its_invader_stops_while_another_plays() {
     let c = vec![Controller::Apollonius; 6];
     let mut mine = Env::new(s.clone(), c.clone(), config(EpisodeEnd::Learners), 0).unwrap();
     let mut whole = Env::new(s.clone(), c.clone(), config(EpisodeEnd::Game), 0).unwrap();
-    let mut batches = [EpisodeEnd::Learners, EpisodeEnd::Game]
-        .map(|ends| Batch::new(s.clone(), c.clone(), config(ends), &[0]).unwrap());
+    let mut batches = [EpisodeEnd::Learners, EpisodeEnd::Game].map(|ends| {
+        Batch::new(s.clone(), c.clone(), config(ends), &[0])
+            .unwrap()
+            .with_autoreset(Autoreset::SameStep)
+    });
     let a = [-std::f64::consts::FRAC_PI_4];
     loop {
         let r = mine.step(&a).unwrap();
@@ -494,4 +504,62 @@ fn a_restored_environment_plays_on_as_the_original() {
     bad.players.pop();
     assert!(matches!(b.restore(&bad), Err(EnvError::State(_))));
     assert_eq!(b.state(), before, "a refused state changes nothing");
+}
+
+#[test]
+fn next_step_autoreset_answers_the_last_observation_then_resets_at_the_next_step() {
+    let s = scenario("paper-two-guards");
+    let config = EnvConfig {
+        learners: vec![2],
+        observation: Observation::Inputs,
+        rewards: Rewards::Paper,
+        start: Start::Arena,
+        ends: EpisodeEnd::Learners,
+    };
+    let c = vec![Controller::Apollonius; 3];
+    let mut b = Batch::new(s.clone(), c.clone(), config.clone(), &[7]).unwrap();
+    assert_eq!(b.autoreset(), Autoreset::NextStep, "Gymnasium's default");
+    let mut lone = Env::new(s, c, config, 7).unwrap();
+    let w = b.width();
+    let (mut obs, mut fin, mut mine) = (vec![0.0; w], vec![0.0; w], vec![0.0; w]);
+    let (mut rew, mut pay, mut steps) = ([0.0], [0.0], [0]);
+    let (mut term, mut trunc, mut outc) = ([false], [false], [None]);
+    let (mut pending, mut ends) = (false, 0);
+    for t in 0..8000 {
+        let a = [0.3 + 0.01 * (t % 50) as f64];
+        let out = BatchOut {
+            observations: &mut obs,
+            rewards: &mut rew,
+            terminated: &mut term,
+            truncated: &mut trunc,
+            final_observations: &mut fin,
+            payoffs: &mut pay,
+            outcomes: &mut outc,
+            steps: &mut steps,
+        };
+        b.step(&a, out).unwrap();
+        if pending {
+            lone.reset(None);
+            assert_eq!(
+                (rew[0], term[0], trunc[0], outc[0]),
+                (0.0, false, false, None)
+            );
+            pending = false;
+        } else {
+            let r = lone.step(&a).unwrap();
+            assert_eq!((term[0], trunc[0]), (r.terminated, r.truncated));
+            assert_eq!(rew[0], lone.reward(0));
+            if let Some(end) = lone.ending() {
+                assert_eq!(
+                    (pay[0], outc[0], steps[0]),
+                    (end.payoff, Some(end.outcome), end.steps)
+                );
+                assert_eq!(fin, obs, "the last observation, answered as it is");
+                (pending, ends) = (true, ends + 1);
+            }
+        }
+        lone.observe(0, &mut mine);
+        assert_eq!(obs, mine, "step {t}");
+    }
+    assert!(ends >= 2, "{ends} episodes ended");
 }
