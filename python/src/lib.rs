@@ -15,7 +15,8 @@ use pyo3::prelude::*;
 use pyo3::types::PyTuple;
 use strum::VariantArray;
 use territory_core::env::{
-    self, Autoreset, Batch, BatchOut, EnvConfig, EnvState, EpisodeEnd, Observation, Rewards,
+    self, Action, Autoreset, Batch, BatchOut, Decisions, EnvConfig, EnvState, EpisodeEnd,
+    Observation, Rewards,
 };
 use territory_core::facl::{FaclPolicy, entry_for_slot};
 use territory_core::fuzzy::Activation;
@@ -134,15 +135,32 @@ struct Words<'a> {
     rewards: &'a str,
     start: &'a str,
     ends: &'a str,
+    /// Steps of the physics an action holds.
+    decision_steps: u32,
+    /// `heading` or `normalized` ([`Action`]).
+    action: &'a str,
 }
 
 fn config_of(learners: Vec<usize>, w: Words<'_>) -> PyResult<EnvConfig> {
+    let action = match w.action {
+        "heading" => Action::Heading,
+        "normalized" => Action::Turn,
+        other => {
+            return Err(value_error(format!(
+                "action {other:?}: one of heading, normalized"
+            )));
+        }
+    };
     Ok(EnvConfig {
         learners,
         observation: word::<Observation>("observation", w.observation)?,
         rewards: word::<Rewards>("rewards", w.rewards)?,
         start: session_start(w.start)?,
         ends: word::<EpisodeEnd>("ends", w.ends)?,
+        decisions: Decisions {
+            steps: w.decision_steps,
+            action,
+        },
     })
 }
 
@@ -272,7 +290,7 @@ struct Env {
 #[pymethods]
 impl Env {
     #[new]
-    #[pyo3(signature = (scenario, controllers, learners, observation = "inputs", rewards = "paper", start = "regions", seed = 0, ends = "game"))]
+    #[pyo3(signature = (scenario, controllers, learners, observation = "inputs", rewards = "paper", start = "regions", seed = 0, ends = "game", decision_steps = 1, action = "heading"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -284,6 +302,8 @@ impl Env {
         start: &str,
         seed: u64,
         ends: &str,
+        decision_steps: u32,
+        action: &str,
     ) -> PyResult<Self> {
         let args = (
             scenario,
@@ -294,6 +314,8 @@ impl Env {
             start,
             seed,
             ends,
+            decision_steps,
+            action,
         )
             .into_pyobject(py)?
             .unbind();
@@ -302,6 +324,8 @@ impl Env {
             rewards,
             start,
             ends,
+            decision_steps,
+            action,
         };
         let (scenario, controllers, config) = setup_of(scenario, controllers, learners, words)?;
         let env = env::Env::new(scenario, controllers, config, seed).map_err(value_error)?;
@@ -504,7 +528,7 @@ type StepArrays<'py> = (
 #[pymethods]
 impl VecCore {
     #[new]
-    #[pyo3(signature = (scenario, controllers, learners, seeds, observation = "inputs", rewards = "paper", start = "regions", threads = 1, ends = "game", autoreset = "next_step"))]
+    #[pyo3(signature = (scenario, controllers, learners, seeds, observation = "inputs", rewards = "paper", start = "regions", threads = 1, ends = "game", autoreset = "next_step", decision_steps = 1, action = "heading"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -518,6 +542,8 @@ impl VecCore {
         threads: usize,
         ends: &str,
         autoreset: &str,
+        decision_steps: u32,
+        action: &str,
     ) -> PyResult<Self> {
         let args = (
             scenario,
@@ -530,6 +556,8 @@ impl VecCore {
             threads,
             ends,
             autoreset,
+            decision_steps,
+            action,
         )
             .into_pyobject(py)?
             .unbind();
@@ -544,6 +572,8 @@ impl VecCore {
             rewards,
             start,
             ends,
+            decision_steps,
+            action,
         };
         let (scenario, controllers, config) = setup_of(scenario, controllers, learners, words)?;
         let autoreset = match autoreset {

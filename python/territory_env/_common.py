@@ -65,6 +65,8 @@ def controller(c: Any) -> tuple[str, str | None]:
     if isinstance(c, Policy):
         return ("policy", c.file_json)
     if isinstance(c, str) and not os.path.isfile(c):
+        if c.endswith(".json") or os.sep in c:
+            raise FileNotFoundError(f"controller {c!r}: no such file (the words are {', '.join(_core.CONTROLLERS)})")
         return (c, None)
     return ("policy", read_document(c, "controller (a word or a policy file)"))
 
@@ -80,15 +82,43 @@ def check_start(start: str) -> str:
     return start
 
 
-def observation_box(core: Any, k: int) -> spaces.Box:
+#: The forms of a learner's action: a heading in radians (the paper's), or a turn in [-1, 1].
+ACTIONS = ("heading", "normalized")
+
+
+def check_dtype(dtype: Any) -> np.dtype:
+    """The observations' dtype: float64 (the core's numbers) or float32 (cast once a step)."""
+    d = np.dtype(dtype)
+    if d not in (np.float64, np.float32):
+        raise ValueError(f"dtype {dtype!r}: float64 or float32")
+    return d
+
+
+def check_decisions(decision_steps: int, action: str) -> tuple[int, str]:
+    if not isinstance(decision_steps, (int, np.integer)) or decision_steps < 1:
+        raise ValueError(f"decision_steps {decision_steps!r}: a whole number of steps, at least 1")
+    if action not in ACTIONS:
+        raise ValueError(f"action {action!r}: one of {', '.join(ACTIONS)}")
+    return int(decision_steps), action
+
+
+def observation_box(core: Any, k: int, dtype: Any = np.float64) -> spaces.Box:
     low, high = core.bounds(k)
-    return spaces.Box(low=low, high=high, dtype=np.float64)
+    return spaces.Box(low=low.astype(dtype), high=high.astype(dtype), dtype=dtype)
 
 
 def heading_box(shape: tuple[int, ...]) -> spaces.Box:
     """Headings in radians. The game takes any real number (only the heading's angle counts);
     the space samples one turn."""
     return spaces.Box(low=-math.pi, high=math.pi, shape=shape, dtype=np.float64)
+
+
+def action_box(action: str, shape: tuple[int, ...]) -> spaces.Box:
+    """The space of an action form: headings (`heading_box`), or turns on [-1, 1] as float32
+    (`"normalized"`: a asks for the heading theta + a pi; the core clamps to [-1, 1])."""
+    if action == "normalized":
+        return spaces.Box(low=-1.0, high=1.0, shape=shape, dtype=np.float32)
+    return heading_box(shape)
 
 
 def as_headings(action: Any, n: int, what: str) -> np.ndarray:
@@ -100,7 +130,7 @@ def as_headings(action: Any, n: int, what: str) -> np.ndarray:
     return np.ascontiguousarray(a)
 
 
-def padded_box(core: Any, learners: int, one: bool = False) -> spaces.Box:
+def padded_box(core: Any, learners: int, one: bool = False, dtype: Any = np.float64) -> spaces.Box:
     """The observation space of `learners` rows, each zero-padded to the widest learner's
     (`core.width`); with `one`, the single learner's row alone."""
     low = np.zeros((learners, core.width))
@@ -111,7 +141,7 @@ def padded_box(core: Any, learners: int, one: bool = False) -> spaces.Box:
         high[k, : len(hi)] = hi
     if one:
         low, high = low[0], high[0]
-    return spaces.Box(low=low, high=high, dtype=np.float64)
+    return spaces.Box(low=low.astype(dtype), high=high.astype(dtype), dtype=dtype)
 
 
 class GameViews:

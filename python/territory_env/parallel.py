@@ -16,11 +16,22 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from . import _core
-from ._common import GameViews, agent_names, as_headings, check_start, entropy_seed, heading_box, observation_box
-from ._documents import scenario_json
+from ._common import (
+    GameViews,
+    action_box,
+    agent_names,
+    as_headings,
+    check_decisions,
+    check_dtype,
+    check_start,
+    entropy_seed,
+    observation_box,
+)
+from ._documents import overrides, scenario_json
+from .render import Frames
 
 
-class TerritoryParallelEnv(GameViews, ParallelEnv):
+class TerritoryParallelEnv(GameViews, Frames, ParallelEnv):
     """Every slot of `scenario` is a learning agent.
 
     - `observation`: `"inputs"` (each agent's controller inputs: the paper's eqs. 4-6 unless the
@@ -31,12 +42,16 @@ class TerritoryParallelEnv(GameViews, ParallelEnv):
     - `start`: where `reset` starts a game unless its `options` say: `"regions"` (each player in
       its training region, as training does), `"scenario"` (the test start) or `"arena"` (across
       the arena, as `territory eval --starts-from arena`).
-    - `set`: scenario fields by path, as the CLI's `--set`.
+    - `set`: scenario fields by path, as the CLI's `--set`; `max_cycles` the time limit in
+      steps (MPE's setting).
+    - `decision_steps`, `action`, `dtype`, `render_mode`: as every environment's
+      (docs/python.md).
 
-    Actions are one heading each, radians in the agent's frame, as arrays of shape `(1,)`.
+    Actions are one heading each, radians in the agent's frame, as arrays of shape `(1,)`
+    (with `action="normalized"`, a turn in [-1, 1]).
     """
 
-    metadata = {"name": "territory_v0", "render_modes": [], "is_parallelizable": True}
+    metadata = {"name": "territory_v0", "render_modes": ["rgb_array"], "render_fps": 100, "is_parallelizable": True}
 
     def __init__(
         self,
@@ -46,24 +61,41 @@ class TerritoryParallelEnv(GameViews, ParallelEnv):
         rewards: str = "paper",
         start: str = "regions",
         set: Any = None,
+        decision_steps: int = 1,
+        action: str = "heading",
+        dtype: Any = "float64",
+        render_mode: str | None = None,
+        max_cycles: int | None = None,
     ):
-        self._scenario = scenario_json(scenario, set)
+        self._scenario = scenario_json(scenario, _with_cycles(scenario, set, max_cycles, decision_steps))
         self.scenario = json.loads(self._scenario)
         self.possible_agents = agent_names(self.scenario)
         n = len(self.possible_agents)
         self._index = {a: k for k, a in enumerate(self.possible_agents)}
+        decision_steps, self.action = check_decisions(decision_steps, action)
+        self.dtype = check_dtype(dtype)
         # Until a reset is given a seed, the starts are drawn from the OS's entropy.
         self._core = _core.Env(
-            self._scenario, [None] * n, list(range(n)), observation, rewards, check_start(start), entropy_seed()
+            self._scenario,
+            [None] * n,
+            list(range(n)),
+            observation,
+            rewards,
+            check_start(start),
+            entropy_seed(),
+            decision_steps=decision_steps,
+            action=self.action,
         )
+        self.metadata = {**self.metadata, "render_fps": 1 / (self.scenario["dt"] * decision_steps)}
         self._lens = [self._core.observation_len(k) for k in range(n)]
-        self._observation_spaces = {a: observation_box(self._core, k) for a, k in self._index.items()}
-        self._action_spaces = {a: heading_box((1,)) for a in self.possible_agents}
+        self._observation_spaces = {a: observation_box(self._core, k, self.dtype) for a, k in self._index.items()}
+        self._action_spaces = {a: action_box(self.action, (1,)) for a in self.possible_agents}
         arena = self.scenario["arena"]
         low = np.tile([arena["x_min"], arena["y_min"], -np.pi, 0.0], n)
         high = np.tile([arena["x_max"], arena["y_max"], np.pi, 1.0], n)
         self.state_space = spaces.Box(low=low, high=high, dtype=np.float64)
-        self.render_mode = None
+        self._init_render(render_mode, self.scenario)
+        self._ready = False
         self.agents: list[str] = []
         self._slot_cache: dict[tuple[str, ...], list[int]] = {}
 
@@ -82,10 +114,14 @@ class TerritoryParallelEnv(GameViews, ParallelEnv):
         obs = self._core.reset(seed)
         live = self._core.live()
         self.agents = [a for a, k in self._index.items() if live[k]]
+        self._ready = True
+        self._noted(restart=True)
         return self._observations(obs, self.agents), {a: {} for a in self.agents}
 
     def step(self, actions: dict[str, Any]):
         """One step: a heading for each agent in `agents` (radians, an array of shape `(1,)`)."""
+        if not self._ready:
+            raise RuntimeError("step() before reset(): call reset() to start a game")
         index = self._index
         acting = self.agents
         try:
@@ -105,6 +141,7 @@ class TerritoryParallelEnv(GameViews, ParallelEnv):
             # The core refuses a heading that is not a finite number, before anything moves.
             self._refuse(actions)
             raise
+        self._noted()
         live = self._core.live()
         ending = self._core.ending()
         info = {} if ending is None else dict(zip(("outcome", "payoff", "steps"), ending))
@@ -142,7 +179,7 @@ class TerritoryParallelEnv(GameViews, ParallelEnv):
         out = {}
         for a in agents:
             k = self._index[a]
-            out[a] = obs[k, : self._lens[k]]
+            out[a] = obs[k, : self._lens[k]].astype(self.dtype, copy=False)
         return out
 
     def optimal_actions(self) -> dict[str, np.ndarray]:
@@ -150,11 +187,19 @@ class TerritoryParallelEnv(GameViews, ParallelEnv):
         h = self._core.optimal_actions()
         return {a: h[self._index[a] : self._index[a] + 1] for a in self.agents}
 
-    def render(self):
-        return None
-
     def close(self):
         pass
+
+
+def _with_cycles(scenario: Any, set: Any, max_cycles: int | None, decision_steps: int) -> Any:
+    """`set` with the time limit at `max_cycles` steps (MPE's setting; each of `decision_steps`
+    steps of the physics), when given."""
+    if max_cycles is None:
+        return set
+    if not isinstance(max_cycles, (int, np.integer)) or max_cycles < 1:
+        raise ValueError(f"max_cycles {max_cycles!r}: a whole number of steps, at least 1")
+    dt = json.loads(scenario_json(scenario, set))["dt"]
+    return [*overrides(set), f"time_limit={max_cycles * decision_steps * dt!r}"]
 
 
 def parallel_env(scenario: Any = "paper-two-guards", **settings: Any) -> TerritoryParallelEnv:

@@ -21,8 +21,18 @@ from gymnasium.vector import VectorEnv as _GymVectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import _core
-from ._common import OUTCOMES, check_start, controller, game_seeds, heading_box, padded_box
+from ._common import (
+    OUTCOMES,
+    action_box,
+    check_decisions,
+    check_dtype,
+    check_start,
+    controller,
+    game_seeds,
+    padded_box,
+)
 from ._documents import overrides, scenario_json
+from .render import GameTrails
 
 #: The autoreset modes' words, as `autoreset_mode=` takes them, and Gymnasium's.
 AUTORESET = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}
@@ -69,7 +79,7 @@ class VecEnv(_GymVectorEnv):
     `"_"` key; under `same_step` these are in `infos["final_info"]`, beside `"final_obs"`.
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"], "render_fps": 100}
 
     def __init__(
         self,
@@ -86,6 +96,10 @@ class VecEnv(_GymVectorEnv):
         threads: int = 1,
         seed: int | None = None,
         autoreset_mode: str | AutoresetMode = "next_step",
+        decision_steps: int = 1,
+        action: str = "heading",
+        dtype: Any = "float64",
+        render_mode: str | None = None,
     ):
         self._scenario = scenario_json(scenario, set)
         self.scenario = json.loads(self._scenario)
@@ -95,6 +109,9 @@ class VecEnv(_GymVectorEnv):
         controllers = [None if i in self.learners else controller(opponents[r]) for i, r in enumerate(roles)]
         if n < 1:
             raise ValueError("n: at least one game")
+        decision_steps, self.action = check_decisions(decision_steps, action)
+        self.dtype = check_dtype(dtype)
+        word = _autoreset_word(autoreset_mode)
         self._core = _core.VecCore(
             self._scenario,
             controllers,
@@ -105,18 +122,37 @@ class VecEnv(_GymVectorEnv):
             check_start(start),
             threads,
             ends="learners",
-            autoreset=_autoreset_word(autoreset_mode),
+            autoreset=word,
+            decision_steps=decision_steps,
+            action=self.action,
         )
-        self.metadata = {**type(self).metadata, "autoreset_mode": AUTORESET[_autoreset_word(autoreset_mode)]}
+        self.metadata = {**type(self).metadata, "autoreset_mode": AUTORESET[word],
+                         "render_fps": 1 / (self.scenario["dt"] * decision_steps)}
         self.num_envs = n
         self.threads = threads
         l = len(self.learners)
         self._one = l == 1
-        self.single_observation_space = padded_box(self._core, l, one=self._one)
-        self.single_action_space = heading_box((l,))
+        self.single_observation_space = padded_box(self._core, l, one=self._one, dtype=self.dtype)
+        self.single_action_space = action_box(self.action, (l,))
         self.observation_space = batch_space(self.single_observation_space, n)
         self.action_space = batch_space(self.single_action_space, n)
-        self.render_mode = None
+        self._init_render(render_mode)
+
+    def _init_render(self, render_mode: str | None) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode {render_mode!r}: None or 'rgb_array'")
+        self.render_mode = render_mode
+        self._trails = GameTrails(self.scenario, self.num_envs) if render_mode else None
+        self._ready = False
+        self._ended = np.zeros(self.num_envs, dtype=bool)
+
+    def _states(self) -> np.ndarray:
+        return np.stack([self._core.state(i) for i in range(self.num_envs)])
+
+    def render(self):
+        """Every game's frame now (`render_mode="rgb_array"`), a tuple of `(height, width, 3)`
+        uint8 arrays, one a game; None without a render mode."""
+        return None if self._trails is None else self._trails.frames(self._states())
 
     def _shape(self, obs: np.ndarray) -> np.ndarray:
         return obs[:, 0, :] if self._one else obs
@@ -129,9 +165,16 @@ class VecEnv(_GymVectorEnv):
             self._np_random, self._np_random_seed = np.random.default_rng(seed), seed
             self.action_space.seed(seed)
         seeds = None if seed is None else game_seeds(seed, self.num_envs)
-        return self._shape(self._core.reset(seeds)), {}
+        obs = self._core.reset(seeds)
+        self._ready = True
+        self._ended[:] = False
+        if self._trails is not None:
+            self._trails.note(self._states())
+        return self._shape(obs).astype(self.dtype, copy=False), {}
 
     def step(self, actions):
+        if not self._ready:
+            raise RuntimeError("step() before reset(): call reset() to start the games")
         a = np.asarray(actions, dtype=np.float64)
         n, l = self.num_envs, len(self.learners)
         if a.shape == (n,) and l == 1:
@@ -142,14 +185,19 @@ class VecEnv(_GymVectorEnv):
         obs, rewards, terminated, truncated, final, payoffs, codes, steps = self._core.step(a)
         infos: dict[str, Any] = {}
         ended = codes >= 0
+        same_step = self.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+        if self._trails is not None:
+            self._trails.note(self._states(), ended if same_step else self._ended)
+        self._ended = ended
         if ended.any():
             info = {"payoff": payoffs, "outcome": codes, "steps": steps}
             info.update({f"_{k}": ended for k in list(info)})
-            if self.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP:
-                infos = {"final_obs": self._shape(final), "_final_obs": ended, "final_info": info, "_final_info": ended}
+            if same_step:
+                infos = {"final_obs": self._shape(final).astype(self.dtype, copy=False), "_final_obs": ended, "final_info": info, "_final_info": ended}
             else:
                 infos = info
-        return self._shape(obs), rewards[:, 0] if self._one else rewards, terminated, truncated, infos
+        obs = self._shape(obs).astype(self.dtype, copy=False)
+        return obs, rewards[:, 0] if self._one else rewards, terminated, truncated, infos
 
     def optimal_actions(self) -> np.ndarray:
         """The Apollonius action of every learner of every game, shaped as `action_space`."""
@@ -174,8 +222,10 @@ def _capped(scenario: Any, settings: dict, max_episode_steps: int | None) -> dic
     if max_episode_steps is None:
         return settings
     spec = json.loads(scenario_json(scenario, settings.get("set")))
-    if max_episode_steps < round(spec["time_limit"] / spec["dt"]):
-        settings = {**settings, "set": [*overrides(settings.get("set")), f"time_limit={max_episode_steps * spec['dt']!r}"]}
+    # An episode step is a decision: `decision_steps` steps of the physics.
+    steps = max_episode_steps * settings.get("decision_steps", 1)
+    if steps < round(spec["time_limit"] / spec["dt"]):
+        settings = {**settings, "set": [*overrides(settings.get("set")), f"time_limit={steps * spec['dt']!r}"]}
     return settings
 
 

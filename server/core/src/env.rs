@@ -43,7 +43,9 @@ use rayon::prelude::*;
 use crate::apollonius::Planner;
 use crate::facl::Rates;
 use crate::game::observe::{Sight, input_bounds};
-use crate::game::{Game, InvaderFate, Outcome, PlayerState, Scenario, StepResult};
+use std::f64::consts::PI;
+
+use crate::game::{Game, InvaderFate, Outcome, PlayerState, Scenario, StepResult, wrap_angle};
 use crate::policies::{Controller, Match};
 use crate::train::starts::Starts;
 
@@ -61,6 +63,38 @@ pub struct EnvConfig {
     pub rewards: Rewards,
     pub start: Start,
     pub ends: EpisodeEnd,
+    pub decisions: Decisions,
+}
+
+/// How a learner's action becomes the game's: for how many steps of the physics one action
+/// holds, and what its number means. The physics is the same whatever these are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Decisions {
+    /// Steps of the physics (each `dt`) an action is held for; its rewards are their sum
+    /// (at least 1).
+    pub steps: u32,
+    pub action: Action,
+}
+
+impl Default for Decisions {
+    fn default() -> Self {
+        Self {
+            steps: 1,
+            action: Action::Heading,
+        }
+    }
+}
+
+/// What a learner's action says.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Action {
+    /// The desired heading in the learner's frame, radians (eq. 31's U): the paper's.
+    #[default]
+    Heading,
+    /// A turn: `a` in [-1, 1] (clamped) asks for the heading `theta + a pi`, so that the
+    /// steering turns at `K a pi` whatever the heading; no action is next to its opposite, as
+    /// a heading of pi is next to one of -pi.
+    Turn,
 }
 
 /// An environment that cannot be made, or a step that cannot be taken.
@@ -82,6 +116,9 @@ pub enum EnvError {
         slot: usize,
         value: f64,
     },
+    /// An action held for no step.
+    #[error("decision_steps: at least 1")]
+    Decisions,
     /// A state to restore that is not one of this environment's games.
     #[error("not a state of this environment: {0}")]
     State(String),
@@ -127,8 +164,10 @@ pub struct Env {
     rates: Rates,
     /// Never drawn from: nothing explores outside training.
     rng: ChaCha8Rng,
-    /// Whether each slot was active before the last step.
+    /// Whether each slot was active before the last step of the physics.
     was_active: Vec<bool>,
+    /// Each learner's reward for the last step (summed over its decision's steps).
+    rewards: Vec<f64>,
 }
 
 impl Env {
@@ -163,6 +202,10 @@ impl Env {
                 heading: scenario.players()[slot].start.heading,
             };
         }
+        if config.decisions.steps == 0 {
+            return Err(EnvError::Decisions);
+        }
+        let l = config.learners.len();
         let starts = Starts::new(&scenario, config.start, seed);
         let rates = Rates::frozen();
         let m = Match::new(Game::new(scenario), controllers);
@@ -175,6 +218,7 @@ impl Env {
             rates,
             rng: ChaCha8Rng::seed_from_u64(0),
             was_active: vec![true; n],
+            rewards: vec![0.0; l],
         };
         env.reset(None);
         Ok(env)
@@ -206,6 +250,7 @@ impl Env {
         self.m.reset(&self.start);
         self.planner = Planner::new();
         self.was_active.iter_mut().for_each(|a| *a = true);
+        self.rewards.iter_mut().for_each(|r| *r = 0.0);
     }
 
     /// This environment's state now (see [`EnvState`]).
@@ -234,6 +279,7 @@ impl Env {
         self.config.start = from;
         self.starts.resume(from, seed, pos);
         self.planner = Planner::new();
+        self.rewards.iter_mut().for_each(|r| *r = 0.0);
         Ok(())
     }
 
@@ -284,6 +330,7 @@ impl Env {
     pub fn place(&mut self, poses: &[Pose]) {
         self.m.reset(poses);
         self.was_active.iter_mut().for_each(|a| *a = true);
+        self.rewards.iter_mut().for_each(|r| *r = 0.0);
     }
 
     /// One step with one heading per learner (in its frame). Refuses, before anything moves, a
@@ -304,17 +351,25 @@ impl Env {
                 value,
             });
         }
+        self.rewards.iter_mut().for_each(|r| *r = 0.0);
         if self.is_over() {
             self.was_active.iter_mut().for_each(|a| *a = false);
-        } else {
-            for (&slot, &a) in learners.iter().zip(actions) {
-                let heading = self.heading_to_world(slot, a);
+        }
+        for _ in 0..self.config.decisions.steps {
+            if self.is_over() {
+                break;
+            }
+            for (&slot, &a) in self.config.learners.iter().zip(actions) {
+                let heading = self.action_to_world(slot, a);
                 *self.m.controller_mut(slot) = Controller::External { heading };
             }
             for (slot, p) in self.m.game().players().iter().enumerate() {
                 self.was_active[slot] = p.active;
             }
             self.m.step(&self.rates, false, &mut self.rng);
+            for k in 0..self.rewards.len() {
+                self.rewards[k] += self.reward_now(k);
+            }
         }
         let truncated = self.ending().map(|e| e.outcome == Outcome::Timeout);
         Ok(StepResult {
@@ -387,7 +442,6 @@ impl Env {
 
     /// The range of each number learner `k` observes, `(low, high)`.
     pub fn observation_bounds(&self, k: usize) -> (Vec<f64>, Vec<f64>) {
-        use std::f64::consts::PI;
         let g = self.m.game();
         match self.config.observation {
             Observation::Inputs => {
@@ -447,8 +501,14 @@ impl Env {
         }
     }
 
-    /// The reward of learner `k` for the last step (0 for a learner that had already ended).
+    /// The reward of learner `k` for the last step, summed over the steps of the physics it
+    /// held (0 for a learner that had already ended).
     pub fn reward(&self, k: usize) -> f64 {
+        self.rewards[k]
+    }
+
+    /// Learner `k`'s reward for the last step of the physics.
+    fn reward_now(&self, k: usize) -> f64 {
         let slot = self.config.learners[k];
         if !self.was_active[slot] {
             return 0.0;
@@ -478,7 +538,18 @@ impl Env {
             } else {
                 p.heading
             };
-            *o = self.heading_to_frame(slot, world);
+            *o = match self.config.decisions.action {
+                Action::Heading => self.heading_to_frame(slot, world),
+                Action::Turn => wrap_angle(world - p.heading) / PI,
+            };
+        }
+    }
+
+    /// The world heading a learner's action asks for.
+    fn action_to_world(&self, slot: usize, a: f64) -> f64 {
+        match self.config.decisions.action {
+            Action::Heading => self.heading_to_world(slot, a),
+            Action::Turn => self.m.game().player(slot).heading + a.clamp(-1.0, 1.0) * PI,
         }
     }
 

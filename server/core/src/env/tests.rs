@@ -24,6 +24,7 @@ fn everyone_learns(s: &Scenario, observation: Observation, start: Start) -> Env 
         rewards: Rewards::Paper,
         start,
         ends: EpisodeEnd::Game,
+        decisions: Decisions::default(),
     };
     Env::new(s.clone(), vec![Controller::Straight; n], config, 1).unwrap()
 }
@@ -72,6 +73,7 @@ fn opponents_play_in_rust_as_they_would_in_a_match() {
         rewards: Rewards::Paper,
         start: Start::Scenario,
         ends: EpisodeEnd::Game,
+        decisions: Decisions::default(),
     };
     let mut env = Env::new(s.clone(), vec![Controller::Apollonius; 3], config, 0).unwrap();
     while env.ending().is_none() {
@@ -150,6 +152,7 @@ fn bad_learners_are_named() {
         rewards: Rewards::Paper,
         start: Start::Scenario,
         ends: EpisodeEnd::Game,
+        decisions: Decisions::default(),
     };
     let c = vec![Controller::Apollonius; 3];
     let e = Env::new(s.clone(), c.clone(), config(vec![3]), 0).unwrap_err();
@@ -225,6 +228,7 @@ fn the_payoff_rewards_sum_to_each_side_s_payoff() {
         rewards: Rewards::Payoff,
         start: Start::Regions,
         ends: EpisodeEnd::Game,
+        decisions: Decisions::default(),
     };
     let mut env = Env::new(s.clone(), vec![Controller::Straight; n], config, 3).unwrap();
     let mut sums = vec![0.0; n];
@@ -258,6 +262,7 @@ fn run_batch(n: usize, steps: usize, threads: usize) -> (Vec<f64>, Vec<f64>, Vec
         rewards: Rewards::Paper,
         start: Start::Regions,
         ends: EpisodeEnd::Game,
+        decisions: Decisions::default(),
     };
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
@@ -322,6 +327,7 @@ fn a_batch_game_is_the_lone_game_of_its_seed_and_resets_itself() {
         rewards: Rewards::Paper,
         start: Start::Arena,
         ends: EpisodeEnd::Game,
+        decisions: Decisions::default(),
     };
     let c = vec![Controller::Apollonius; 3];
     let mut b = Batch::new(s.clone(), c.clone(), config.clone(), &[40, 41, 42])
@@ -415,6 +421,7 @@ fn a_learners_episode_ends_when_its_invader_stops_while_another_plays() {
         rewards: Rewards::Payoff,
         start: Start::Scenario,
         ends,
+        decisions: Decisions::default(),
     };
     let c = vec![Controller::Apollonius; 6];
     let mut mine = Env::new(s.clone(), c.clone(), config(EpisodeEnd::Learners), 0).unwrap();
@@ -470,6 +477,7 @@ fn a_restored_environment_plays_on_as_the_original() {
         rewards: Rewards::Paper,
         start,
         ends: EpisodeEnd::Learners,
+        decisions: Decisions::default(),
     };
     let c = vec![Controller::Apollonius; n];
     let mut a = Env::new(s.clone(), c.clone(), config(Start::Arena), 5).unwrap();
@@ -515,6 +523,7 @@ fn next_step_autoreset_answers_the_last_observation_then_resets_at_the_next_step
         rewards: Rewards::Paper,
         start: Start::Arena,
         ends: EpisodeEnd::Learners,
+        decisions: Decisions::default(),
     };
     let c = vec![Controller::Apollonius; 3];
     let mut b = Batch::new(s.clone(), c.clone(), config.clone(), &[7]).unwrap();
@@ -562,4 +571,86 @@ fn next_step_autoreset_answers_the_last_observation_then_resets_at_the_next_step
         assert_eq!(obs, mine, "step {t}");
     }
     assert!(ends >= 2, "{ends} episodes ended");
+}
+
+fn invader_env(decisions: Decisions, seed: u64) -> Env {
+    let config = EnvConfig {
+        learners: vec![2],
+        observation: Observation::Inputs,
+        rewards: Rewards::Paper,
+        start: Start::Arena,
+        ends: EpisodeEnd::Learners,
+        decisions,
+    };
+    let s = scenario("paper-two-guards");
+    Env::new(s, vec![Controller::Apollonius; 3], config, seed).unwrap()
+}
+
+#[test]
+fn a_decision_of_k_steps_is_k_steps_of_the_physics_with_their_rewards_summed() {
+    let k = 7;
+    let mut held = invader_env(
+        Decisions {
+            steps: k,
+            action: Action::Heading,
+        },
+        4,
+    );
+    let mut each = invader_env(Decisions::default(), 4);
+    let mut t = 0;
+    while held.ending().is_none() {
+        let a = [0.2 * (t % 31) as f64];
+        let r = held.step(&a).unwrap();
+        let mut sum = 0.0;
+        for _ in 0..k {
+            if each.ending().is_some() {
+                break;
+            }
+            each.step(&a).unwrap();
+            sum += each.reward(0);
+        }
+        assert_eq!(held.state(), each.state(), "decision {t}");
+        assert!((held.reward(0) - sum).abs() <= 1e-12);
+        assert_eq!(r.done(), each.ending().is_some());
+        t += 1;
+    }
+    assert_eq!(held.ending(), each.ending());
+    assert!(held.ending().unwrap().steps > 10 * u64::from(k));
+    let zero = Decisions {
+        steps: 0,
+        action: Action::Heading,
+    };
+    let s = scenario("paper-two-guards");
+    let mut config = held.config().clone();
+    config.decisions = zero;
+    let e = Env::new(s, vec![Controller::Apollonius; 3], config, 0);
+    assert!(matches!(e, Err(EnvError::Decisions)));
+}
+
+#[test]
+fn turns_of_the_optimal_actions_are_optimal_play() {
+    let turn = Decisions {
+        steps: 1,
+        action: Action::Turn,
+    };
+    let (mut a, mut b) = (invader_env(turn, 9), invader_env(Decisions::default(), 9));
+    let (mut ta, mut tb) = ([0.0], [0.0]);
+    while a.ending().is_none() {
+        a.optimal_actions(&mut ta);
+        b.optimal_actions(&mut tb);
+        assert!((-1.0..=1.0).contains(&ta[0]));
+        a.step(&ta).unwrap();
+        b.step(&tb).unwrap();
+        for (x, y) in a.state().players.iter().zip(&b.state().players) {
+            assert!((x.pos - y.pos).norm() < 1e-9 && (x.heading - y.heading).abs() < 1e-9);
+        }
+    }
+    let (ea, eb) = (a.ending().unwrap(), b.ending().unwrap());
+    assert_eq!((ea.outcome, ea.steps), (eb.outcome, eb.steps));
+    // A turn past a half is clamped: the heading asked for is at most a half turn away.
+    let mut c = invader_env(turn, 9);
+    let mut d = invader_env(turn, 9);
+    c.step(&[5.0]).unwrap();
+    d.step(&[1.0]).unwrap();
+    assert_eq!(c.state(), d.state());
 }
