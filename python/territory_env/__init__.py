@@ -11,6 +11,18 @@
 See docs/python.md.
 """
 
+import os as _os
+
+try:
+    from . import _core
+except ImportError as _e:  # pragma: no cover - what a checkout's source folder says
+    raise ImportError(
+        f"territory_env's Rust extension (_core) is not in {_os.path.dirname(__file__)}: that is the "
+        "package's source folder (python/territory_env of a checkout), which Python imports first when "
+        "it runs from python/. Run Python from another folder, or build the extension there with "
+        "`maturin develop`."
+    ) from _e
+
 import gymnasium as _gym
 
 from ._common import OUTCOMES, STARTS, game_seeds, load_scenario, scenarios
