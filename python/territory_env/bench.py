@@ -6,6 +6,8 @@ Measures, in one run, on the paper's scenario (two guards, one invader):
 - one `InvaderEnv` against the Apollonius guards (Gymnasium's API; the guards plan in Rust);
 - `VecEnv(1024)` on one and on two threads, every player steered from Python
   (`learners="all"`), and the invader alone against Apollonius guards;
+- the same VecEnv through `territory_env.sb3.VecEnv` (SB3's API; with the [sb3] extra), and
+  Gymnasium's `SyncVectorEnv` of 8 `InvaderEnv`s, what one builds without `VecEnv`;
 - PettingZoo's MPE2 `simple_tag` (`parallel_env`, its default 3 adversaries, 1 agent and 2
   obstacles), the reference multi-agent environment in pure Python and numpy.
 
@@ -97,6 +99,46 @@ def bench_vec(n: int, threads: int, learners: str, seconds: float, repeats: int)
     return _median(lambda: _rate(step, seconds, n), repeats)
 
 
+def bench_sync(n: int, seconds: float, repeats: int) -> float:
+    """Gymnasium's `SyncVectorEnv` of `n` InvaderEnvs against Apollonius guards: what a
+    researcher builds without `VecEnv`."""
+    import gymnasium as gym
+
+    import territory_env as te
+
+    env = gym.vector.SyncVectorEnv([lambda: te.InvaderEnv(guards="apollonius") for _ in range(n)])
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    pool = [env.action_space.sample() for _ in range(64)]
+    k = [0]
+
+    def step():
+        env.step(pool[k[0] % 64])
+        k[0] += 1
+
+    return _median(lambda: _rate(step, seconds, n), repeats)
+
+
+def bench_sb3(n: int, threads: int, seconds: float, repeats: int) -> float | None:
+    """`territory_env.sb3.VecEnv(n)` against Apollonius guards, SB3's vector API (a list of
+    info dicts a step); None without stable-baselines3."""
+    try:
+        from territory_env.sb3 import VecEnv
+    except ImportError:
+        return None
+    env = VecEnv(n, guards="apollonius", threads=threads)
+    env.reset()
+    rng = np.random.default_rng(0)
+    pool = [rng.uniform(-np.pi, np.pi, (n, 1)) for _ in range(64)]
+    k = [0]
+
+    def step():
+        env.step(pool[k[0] % 64])
+        k[0] += 1
+
+    return _median(lambda: _rate(step, seconds, n), repeats)
+
+
 def bench_mpe2(seconds: float, repeats: int) -> float | None:
     try:
         from mpe2 import simple_tag_v4 as simple_tag
@@ -136,6 +178,8 @@ def main(argv: list[str] | None = None) -> dict:
         f"vecenv_{n}_all_2_threads": bench_vec(n, 2, "all", s, r),
         f"vecenv_{n}_invader_vs_apollonius_1_thread": bench_vec(n, 1, "invader", s, r),
         f"vecenv_{n}_invader_vs_apollonius_2_threads": bench_vec(n, 2, "invader", s, r),
+        f"sb3_vecenv_{n}_invader_vs_apollonius_2_threads": bench_sb3(n, 2, s, r),
+        "sync_vector_env_8_invader_vs_apollonius": bench_sync(8, s, r),
         "mpe2_simple_tag": bench_mpe2(s, r),
     }
     core_us = 1e6 / f[f"vecenv_{n}_all_1_thread"]
@@ -156,7 +200,7 @@ def main(argv: list[str] | None = None) -> dict:
         return summary
     print(f"game steps a second (median of {r} runs of {s:g} s; {os.cpu_count()} CPUs, Python {platform.python_version()})")
     for name, v in f.items():
-        print(f"  {name:45s} {'not installed (pip install mpe2)' if v is None else f'{v:14,.0f}'}")
+        print(f"  {name:45s} {'not installed (the [bench] or [sb3] extra)' if v is None else f'{v:14,.0f}'}")
     print(f"  core, per game step (VecEnv, 1 thread)      {core_us:14.3f} us")
     print(f"  parallel_env, per step                      {one_us:14.3f} us")
     print(f"  parallel_env's Python overhead per step     {one_us - core_us:14.3f} us")
