@@ -12,12 +12,16 @@ use proto::env::EnvController;
 use proto::{Outcome, PolicyFile};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
+use pyo3::types::PyTuple;
 use strum::VariantArray;
-use territory_core::env::{self, Batch, BatchOut, EnvConfig, EpisodeEnd, Observation, Rewards};
+use territory_core::env::{
+    self, Action, Autoreset, Batch, BatchOut, Decisions, EnvConfig, EnvState, EpisodeEnd,
+    Observation, Rewards,
+};
 use territory_core::facl::{FaclPolicy, entry_for_slot};
 use territory_core::fuzzy::Activation;
 use territory_core::game::observe::Sight;
-use territory_core::game::{BUILTIN, Scenario};
+use territory_core::game::{BUILTIN, InvaderFate, PlayerState, Scenario, Vec2};
 use territory_core::policies::Controller;
 use territory_core::train::SlotSetup;
 
@@ -131,15 +135,32 @@ struct Words<'a> {
     rewards: &'a str,
     start: &'a str,
     ends: &'a str,
+    /// Steps of the physics an action holds.
+    decision_steps: u32,
+    /// `heading` or `normalized` ([`Action`]).
+    action: &'a str,
 }
 
 fn config_of(learners: Vec<usize>, w: Words<'_>) -> PyResult<EnvConfig> {
+    let action = match w.action {
+        "heading" => Action::Heading,
+        "normalized" => Action::Turn,
+        other => {
+            return Err(value_error(format!(
+                "action {other:?}: one of heading, normalized"
+            )));
+        }
+    };
     Ok(EnvConfig {
         learners,
         observation: word::<Observation>("observation", w.observation)?,
         rewards: word::<Rewards>("rewards", w.rewards)?,
         start: session_start(w.start)?,
         ends: word::<EpisodeEnd>("ends", w.ends)?,
+        decisions: Decisions {
+            steps: w.decision_steps,
+            action,
+        },
     })
 }
 
@@ -180,18 +201,99 @@ type OneStep<'py> = (
 /// An observation's lower and upper bounds.
 type Bounds<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>);
 
+/// An [`EnvState`] as Python values (what pickling an environment stores): per slot
+/// `(x, y, heading, active)` and its fate `(0 active | 1 reached | 2 captured, step, by)`,
+/// the steps, this game's start, who was active before the last step, and the draws' start
+/// word, seed (four little-endian words) and position (high and low words).
+type PyState = (
+    Vec<(f64, f64, f64, bool)>,
+    Vec<(u8, u64, usize)>,
+    u64,
+    Vec<(f64, f64, f64)>,
+    Vec<bool>,
+    String,
+    [u64; 4],
+    (u64, u64),
+);
+
+fn state_to_py(s: &EnvState) -> PyState {
+    let (from, seed, pos) = s.draws;
+    let fate = |f: &InvaderFate| match *f {
+        InvaderFate::Active => (0, 0, 0),
+        InvaderFate::Reached { step } => (1, step, 0),
+        InvaderFate::Captured { step, by } => (2, step, by),
+    };
+    (
+        s.players
+            .iter()
+            .map(|p| (p.pos.x, p.pos.y, p.heading, p.active))
+            .collect(),
+        s.fates.iter().map(fate).collect(),
+        s.steps,
+        s.start.iter().map(|p| (p.x, p.y, p.heading)).collect(),
+        s.was_active.clone(),
+        from.as_str().to_owned(),
+        std::array::from_fn(|k| {
+            u64::from_le_bytes(seed[8 * k..8 * k + 8].try_into().expect("8 bytes"))
+        }),
+        ((pos >> 64) as u64, pos as u64),
+    )
+}
+
+fn state_from_py(s: PyState) -> PyResult<EnvState> {
+    let (players, fates, steps, start, was_active, from, seed, (hi, lo)) = s;
+    let fate = |(kind, step, by): (u8, u64, usize)| match kind {
+        0 => Ok(InvaderFate::Active),
+        1 => Ok(InvaderFate::Reached { step }),
+        2 => Ok(InvaderFate::Captured { step, by }),
+        k => Err(value_error(format!("not an environment's state: fate {k}"))),
+    };
+    let mut bytes = [0u8; 32];
+    for (chunk, w) in bytes.chunks_exact_mut(8).zip(seed) {
+        chunk.copy_from_slice(&w.to_le_bytes());
+    }
+    Ok(EnvState {
+        players: players
+            .into_iter()
+            .map(|(x, y, heading, active)| PlayerState {
+                pos: Vec2::new(x, y),
+                heading,
+                active,
+            })
+            .collect(),
+        fates: fates.into_iter().map(fate).collect::<PyResult<_>>()?,
+        steps,
+        start: start
+            .into_iter()
+            .map(|(x, y, heading)| proto::Pose { x, y, heading })
+            .collect(),
+        was_active,
+        draws: (
+            session_start(&from)?,
+            bytes,
+            (u128::from(hi) << 64) | u128::from(lo),
+        ),
+    })
+}
+
 /// One game: the learners' observations, the core's controllers for the other slots.
+///
+/// It pickles and copies as its arguments and its state ([`EnvState`]): a copy is rebuilt from
+/// them and plays on as the original would, independently.
 #[pyclass(module = "territory_env._core")]
 struct Env {
     env: env::Env,
+    /// What made it, for `__reduce__`.
+    args: Py<PyTuple>,
 }
 
 #[pymethods]
 impl Env {
     #[new]
-    #[pyo3(signature = (scenario, controllers, learners, observation = "inputs", rewards = "paper", start = "regions", seed = 0, ends = "game"))]
+    #[pyo3(signature = (scenario, controllers, learners, observation = "inputs", rewards = "paper", start = "regions", seed = 0, ends = "game", decision_steps = 1, action = "heading"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
+        py: Python<'_>,
         scenario: &str,
         controllers: Vec<Option<(String, Option<String>)>>,
         learners: Vec<usize>,
@@ -200,16 +302,53 @@ impl Env {
         start: &str,
         seed: u64,
         ends: &str,
+        decision_steps: u32,
+        action: &str,
     ) -> PyResult<Self> {
+        let args = (
+            scenario,
+            controllers.clone(),
+            learners.clone(),
+            observation,
+            rewards,
+            start,
+            seed,
+            ends,
+            decision_steps,
+            action,
+        )
+            .into_pyobject(py)?
+            .unbind();
         let words = Words {
             observation,
             rewards,
             start,
             ends,
+            decision_steps,
+            action,
         };
         let (scenario, controllers, config) = setup_of(scenario, controllers, learners, words)?;
         let env = env::Env::new(scenario, controllers, config, seed).map_err(value_error)?;
-        Ok(Self { env })
+        Ok(Self { env, args })
+    }
+
+    /// Pickled (and copied) as `Env(*args)` put in this one's state.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, Py<PyTuple>, PyState)> {
+        let me = slf.borrow();
+        let args = me.args.clone_ref(slf.py());
+        Ok((
+            slf.get_type().into_any(),
+            args,
+            state_to_py(&me.env.state()),
+        ))
+    }
+
+    fn __setstate__(&mut self, state: PyState) -> PyResult<()> {
+        self.env
+            .restore(&state_from_py(state)?)
+            .map_err(value_error)
     }
 
     /// The next game (or the first draw of `seed`); answers the learners' observations.
@@ -366,11 +505,13 @@ impl Env {
 }
 
 /// Many games stepped together in Rust: numpy arrays in and out, the GIL released while they
-/// step, on `threads` threads.
+/// step, on `threads` threads. It pickles and copies as its arguments and each game's state,
+/// as [`Env`] does.
 #[pyclass(module = "territory_env._core")]
 struct VecCore {
     batch: Batch,
     pool: rayon::ThreadPool,
+    args: Py<PyTuple>,
 }
 
 type StepArrays<'py> = (
@@ -381,26 +522,46 @@ type StepArrays<'py> = (
     Bound<'py, PyArray3<f64>>,
     Bound<'py, PyArray1<f64>>,
     Bound<'py, PyArray1<i8>>,
+    Bound<'py, PyArray1<u64>>,
 );
 
 #[pymethods]
 impl VecCore {
     #[new]
-    #[pyo3(signature = (n, scenario, controllers, learners, observation = "inputs", rewards = "paper", start = "regions", seed = 0, threads = 1, ends = "game"))]
+    #[pyo3(signature = (scenario, controllers, learners, seeds, observation = "inputs", rewards = "paper", start = "regions", threads = 1, ends = "game", autoreset = "next_step", decision_steps = 1, action = "heading"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
-        n: usize,
+        py: Python<'_>,
         scenario: &str,
         controllers: Vec<Option<(String, Option<String>)>>,
         learners: Vec<usize>,
+        seeds: Vec<u64>,
         observation: &str,
         rewards: &str,
         start: &str,
-        seed: u64,
         threads: usize,
         ends: &str,
+        autoreset: &str,
+        decision_steps: u32,
+        action: &str,
     ) -> PyResult<Self> {
-        if n == 0 {
+        let args = (
+            scenario,
+            controllers.clone(),
+            learners.clone(),
+            seeds.clone(),
+            observation,
+            rewards,
+            start,
+            threads,
+            ends,
+            autoreset,
+            decision_steps,
+            action,
+        )
+            .into_pyobject(py)?
+            .unbind();
+        if seeds.is_empty() {
             return Err(value_error("n: at least one game"));
         }
         if threads == 0 {
@@ -411,15 +572,56 @@ impl VecCore {
             rewards,
             start,
             ends,
+            decision_steps,
+            action,
         };
         let (scenario, controllers, config) = setup_of(scenario, controllers, learners, words)?;
-        let batch = Batch::new(n, scenario, controllers, config, seed).map_err(value_error)?;
+        let autoreset = match autoreset {
+            "next_step" => Autoreset::NextStep,
+            "same_step" => Autoreset::SameStep,
+            other => {
+                return Err(value_error(format!(
+                    "autoreset {other:?}: one of next_step, same_step"
+                )));
+            }
+        };
+        let batch = Batch::new(scenario, controllers, config, &seeds)
+            .map_err(value_error)?
+            .with_autoreset(autoreset);
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .thread_name(|i| format!("territory-env-{i}"))
             .build()
             .map_err(value_error)?;
-        Ok(Self { batch, pool })
+        Ok(Self { batch, pool, args })
+    }
+
+    /// Pickled (and copied) as `VecCore(*args)` put in every game's state.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, Py<PyTuple>, Vec<PyState>)> {
+        let me = slf.borrow();
+        let states = (0..me.batch.len())
+            .map(|i| state_to_py(&me.batch.env(i).state()))
+            .collect();
+        let args = me.args.clone_ref(slf.py());
+        Ok((slf.get_type().into_any(), args, states))
+    }
+
+    fn __setstate__(&mut self, states: Vec<PyState>) -> PyResult<()> {
+        if states.len() != self.batch.len() {
+            return Err(value_error(format!(
+                "{} states for {} games",
+                states.len(),
+                self.batch.len()
+            )));
+        }
+        for (i, s) in states.into_iter().enumerate() {
+            self.batch
+                .restore(i, &state_from_py(s)?)
+                .map_err(|e| value_error(format!("game {i}: {e}")))?;
+        }
+        Ok(())
     }
 
     #[getter]
@@ -439,22 +641,37 @@ impl VecCore {
         Ok((PyArray1::from_vec(py, lo), PyArray1::from_vec(py, hi)))
     }
 
-    /// Resets every game (game i at the first draw of `seed + i`): observations `(n, L, W)`.
-    #[pyo3(signature = (seed = None))]
-    fn reset<'py>(&mut self, py: Python<'py>, seed: Option<u64>) -> Bound<'py, PyArray3<f64>> {
+    /// Resets every game (with `seeds`, game i at the first draw of `seeds[i]`): observations
+    /// `(n, L, W)`.
+    #[pyo3(signature = (seeds = None))]
+    fn reset<'py>(
+        &mut self,
+        py: Python<'py>,
+        seeds: Option<Vec<u64>>,
+    ) -> PyResult<Bound<'py, PyArray3<f64>>> {
+        if let Some(s) = &seeds
+            && s.len() != self.batch.len()
+        {
+            return Err(value_error(format!(
+                "{} seeds for {} games",
+                s.len(),
+                self.batch.len()
+            )));
+        }
         let obs = self.obs_array(py);
         {
             let mut rw = obs.readwrite();
             let buf = rw.as_slice_mut().expect("a new array is contiguous");
             let (batch, pool) = (&mut self.batch, &self.pool);
-            py.detach(|| pool.install(|| batch.reset(seed, buf)));
+            py.detach(|| pool.install(|| batch.reset(seeds.as_deref(), buf)));
         }
-        obs
+        Ok(obs)
     }
 
     /// One step of every game with actions `(n, L)`: observations, rewards `(n, L)`,
-    /// terminated, truncated, the last observations of the games that ended (reset since),
-    /// their payoffs (NaN for the others) and outcome codes (-1 for the others).
+    /// terminated, truncated, the last observations of the games that ended, their payoffs
+    /// (NaN for the others), outcome codes (-1 for the others) and steps (0 for the others).
+    /// A game ended at the last step is reset instead, under `next_step` autoreset.
     fn step<'py>(
         &mut self,
         py: Python<'py>,
@@ -475,11 +692,12 @@ impl VecCore {
         let trunc = PyArray1::<bool>::zeros(py, n, false);
         let payoffs = PyArray1::<f64>::zeros(py, n, false);
         let codes = PyArray1::<i8>::zeros(py, n, false);
+        let steps = PyArray1::<u64>::zeros(py, n, false);
         {
             let (mut o, mut f, mut r) = (obs.readwrite(), fin.readwrite(), rewards.readwrite());
             let (mut te, mut tr, mut p) =
                 (term.readwrite(), trunc.readwrite(), payoffs.readwrite());
-            let mut c = codes.readwrite();
+            let (mut c, mut st) = (codes.readwrite(), steps.readwrite());
             let contiguous = "a new array is contiguous";
             let mut ends = vec![None; n];
             let out = BatchOut {
@@ -490,6 +708,7 @@ impl VecCore {
                 final_observations: f.as_slice_mut().expect(contiguous),
                 payoffs: p.as_slice_mut().expect(contiguous),
                 outcomes: &mut ends,
+                steps: st.as_slice_mut().expect(contiguous),
             };
             let (batch, pool) = (&mut self.batch, &self.pool);
             py.detach(|| pool.install(|| batch.step(a, out)))
@@ -498,7 +717,7 @@ impl VecCore {
                 *code = outcome_code(end);
             }
         }
-        Ok((obs, rewards, term, trunc, fin, payoffs, codes))
+        Ok((obs, rewards, term, trunc, fin, payoffs, codes, steps))
     }
 
     /// The Apollonius action of every learner of every game: `(n, L)`.

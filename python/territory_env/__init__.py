@@ -11,9 +11,21 @@
 See docs/python.md.
 """
 
+import os as _os
+
+try:
+    from . import _core
+except ImportError as _e:  # pragma: no cover - what a checkout's source folder says
+    raise ImportError(
+        f"territory_env's Rust extension (_core) is not in {_os.path.dirname(__file__)}: that is the "
+        "package's source folder (python/territory_env of a checkout), which Python imports first when "
+        "it runs from python/. Run Python from another folder, or build the extension there with "
+        "`maturin develop`."
+    ) from _e
+
 import gymnasium as _gym
 
-from ._common import OUTCOMES, STARTS, load_scenario, scenarios
+from ._common import OUTCOMES, STARTS, game_seeds, load_scenario, scenarios
 from .parallel import TerritoryParallelEnv, env, parallel_env
 from .policy import Policy
 from .protocol import Observer, decode_state
@@ -21,11 +33,14 @@ from .single import GuardsEnv, InvaderEnv
 from .vector import VecEnv
 
 # `gymnasium.make("territory_env/Invader-v0", guards=...)` and `make("territory_env/Guards-v0")`,
-# for libraries that take an environment id. The core truncates at the scenario's time limit.
-for _id, _entry in (("territory_env/Invader-v0", "territory_env.single:InvaderEnv"),
-                    ("territory_env/Guards-v0", "territory_env.single:GuardsEnv")):
+# for libraries that take an environment id (`make("territory_env:Invader-v0")` imports the
+# package first); `make_vec(..., vectorization_mode="vector_entry_point")` gives a `VecEnv`.
+# The core truncates at the scenario's time limit: the paper's 60 s are 6,000 steps of 10 ms.
+for _id, _entry, _vector in (("territory_env/Invader-v0", "territory_env.single:InvaderEnv", "territory_env.vector:invader_vector"),
+                             ("territory_env/Guards-v0", "territory_env.single:GuardsEnv", "territory_env.vector:guards_vector")):
     if _id not in _gym.registry:
-        _gym.register(id=_id, entry_point=_entry, disable_env_checker=True)
+        _gym.register(id=_id, entry_point=_entry, vector_entry_point=_vector, max_episode_steps=6000,
+                      disable_env_checker=True)
 
 __all__ = [
     "OUTCOMES",
@@ -38,6 +53,7 @@ __all__ = [
     "VecEnv",
     "decode_state",
     "env",
+    "game_seeds",
     "load_scenario",
     "parallel_env",
     "scenarios",

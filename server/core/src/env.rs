@@ -43,7 +43,9 @@ use rayon::prelude::*;
 use crate::apollonius::Planner;
 use crate::facl::Rates;
 use crate::game::observe::{Sight, input_bounds};
-use crate::game::{Game, InvaderFate, Outcome, Scenario, StepResult};
+use std::f64::consts::PI;
+
+use crate::game::{Game, InvaderFate, Outcome, PlayerState, Scenario, StepResult, wrap_angle};
 use crate::policies::{Controller, Match};
 use crate::train::starts::Starts;
 
@@ -61,6 +63,38 @@ pub struct EnvConfig {
     pub rewards: Rewards,
     pub start: Start,
     pub ends: EpisodeEnd,
+    pub decisions: Decisions,
+}
+
+/// How a learner's action becomes the game's: for how many steps of the physics one action
+/// holds, and what its number means. The physics is the same whatever these are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Decisions {
+    /// Steps of the physics (each `dt`) an action is held for; its rewards are their sum
+    /// (at least 1).
+    pub steps: u32,
+    pub action: Action,
+}
+
+impl Default for Decisions {
+    fn default() -> Self {
+        Self {
+            steps: 1,
+            action: Action::Heading,
+        }
+    }
+}
+
+/// What a learner's action says.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Action {
+    /// The desired heading in the learner's frame, radians (eq. 31's U): the paper's.
+    #[default]
+    Heading,
+    /// A turn: `a` in [-1, 1] (clamped) asks for the heading `theta + a pi`, so that the
+    /// steering turns at `K a pi` whatever the heading; no action is next to its opposite, as
+    /// a heading of pi is next to one of -pi.
+    Turn,
 }
 
 /// An environment that cannot be made, or a step that cannot be taken.
@@ -82,6 +116,29 @@ pub enum EnvError {
         slot: usize,
         value: f64,
     },
+    /// An action held for no step.
+    #[error("decision_steps: at least 1")]
+    Decisions,
+    /// A state to restore that is not one of this environment's games.
+    #[error("not a state of this environment: {0}")]
+    State(String),
+}
+
+/// An environment's state between two steps, as plain values. With its scenario, controllers
+/// and config (which make a new [`Env`]) it is everything [`Env::restore`] needs for the
+/// rebuilt environment to play on exactly as this one does: the game, this game's start, and
+/// where the draws of the next starts are. The planners are not in it: their warm start
+/// changes how fast they find the optimum, never the optimum (`apollonius::warm`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EnvState {
+    pub players: Vec<PlayerState>,
+    pub fates: Vec<InvaderFate>,
+    pub steps: u64,
+    pub start: Vec<Pose>,
+    /// Whether each slot was active before the last step (the last step's rewards).
+    pub was_active: Vec<bool>,
+    /// The start the next games are drawn from, the generator's seed and its position.
+    pub draws: (Start, [u8; 32], u128),
 }
 
 /// How an episode of an environment ended: what [`Env::ending`] reports once it is over. The
@@ -107,8 +164,10 @@ pub struct Env {
     rates: Rates,
     /// Never drawn from: nothing explores outside training.
     rng: ChaCha8Rng,
-    /// Whether each slot was active before the last step.
+    /// Whether each slot was active before the last step of the physics.
     was_active: Vec<bool>,
+    /// Each learner's reward for the last step (summed over its decision's steps).
+    rewards: Vec<f64>,
 }
 
 impl Env {
@@ -143,6 +202,10 @@ impl Env {
                 heading: scenario.players()[slot].start.heading,
             };
         }
+        if config.decisions.steps == 0 {
+            return Err(EnvError::Decisions);
+        }
+        let l = config.learners.len();
         let starts = Starts::new(&scenario, config.start, seed);
         let rates = Rates::frozen();
         let m = Match::new(Game::new(scenario), controllers);
@@ -155,6 +218,7 @@ impl Env {
             rates,
             rng: ChaCha8Rng::seed_from_u64(0),
             was_active: vec![true; n],
+            rewards: vec![0.0; l],
         };
         env.reset(None);
         Ok(env)
@@ -186,6 +250,73 @@ impl Env {
         self.m.reset(&self.start);
         self.planner = Planner::new();
         self.was_active.iter_mut().for_each(|a| *a = true);
+        self.rewards.iter_mut().for_each(|r| *r = 0.0);
+    }
+
+    /// This environment's state now (see [`EnvState`]).
+    pub fn state(&self) -> EnvState {
+        let g = self.m.game();
+        EnvState {
+            players: g.players().to_vec(),
+            fates: (0..g.players().len()).map(|s| g.fate(s)).collect(),
+            steps: g.steps(),
+            start: self.start.clone(),
+            was_active: self.was_active.clone(),
+            draws: self.starts.position(),
+        }
+    }
+
+    /// Puts this environment in `state`, one of an environment of the same scenario,
+    /// controllers and config; refuses, changing nothing, a state of another number of slots,
+    /// a pose that is not finite numbers, a guard inactive or an invader's fate that is not its
+    /// activity's.
+    pub fn restore(&mut self, state: &EnvState) -> Result<(), EnvError> {
+        self.check_state(state).map_err(EnvError::State)?;
+        self.m
+            .put_back(&state.players, &state.fates, state.steps)
+            .map_err(EnvError::State)?;
+        self.start.clone_from(&state.start);
+        self.was_active.clone_from(&state.was_active);
+        let (from, seed, pos) = state.draws;
+        self.config.start = from;
+        self.starts.resume(from, seed, pos);
+        self.planner = Planner::new();
+        self.rewards.iter_mut().for_each(|r| *r = 0.0);
+        Ok(())
+    }
+
+    fn check_state(&self, state: &EnvState) -> Result<(), String> {
+        let g = self.m.game();
+        let n = g.players().len();
+        let lens = [
+            state.players.len(),
+            state.fates.len(),
+            state.start.len(),
+            state.was_active.len(),
+        ];
+        if lens.iter().any(|&l| l != n) {
+            return Err(format!(
+                "{lens:?} players, fates, starts and activities for {n} slots"
+            ));
+        }
+        let finite = |x: f64, y: f64, h: f64| x.is_finite() && y.is_finite() && h.is_finite();
+        for (slot, (p, f)) in state.players.iter().zip(&state.fates).enumerate() {
+            let fits = match g.role(slot) {
+                proto::Role::Guard => p.active && *f == InvaderFate::Active,
+                proto::Role::Invader => p.active == (*f == InvaderFate::Active),
+            };
+            if !finite(p.pos.x, p.pos.y, p.heading) || !fits {
+                return Err(format!("slot {slot}: {p:?} with fate {f:?}"));
+            }
+        }
+        if let Some(i) = state
+            .start
+            .iter()
+            .position(|p| !finite(p.x, p.y, p.heading))
+        {
+            return Err(format!("slot {i}: a start that is not finite numbers"));
+        }
+        Ok(())
     }
 
     /// Where the next games start; the draws go on from where they were (a seed at the next
@@ -201,6 +332,7 @@ impl Env {
     pub fn place(&mut self, poses: &[Pose]) {
         self.m.reset(poses);
         self.was_active.iter_mut().for_each(|a| *a = true);
+        self.rewards.iter_mut().for_each(|r| *r = 0.0);
     }
 
     /// One step with one heading per learner (in its frame). Refuses, before anything moves, a
@@ -221,17 +353,25 @@ impl Env {
                 value,
             });
         }
+        self.rewards.iter_mut().for_each(|r| *r = 0.0);
         if self.is_over() {
             self.was_active.iter_mut().for_each(|a| *a = false);
-        } else {
-            for (&slot, &a) in learners.iter().zip(actions) {
-                let heading = self.heading_to_world(slot, a);
+        }
+        for _ in 0..self.config.decisions.steps {
+            if self.is_over() {
+                break;
+            }
+            for (&slot, &a) in self.config.learners.iter().zip(actions) {
+                let heading = self.action_to_world(slot, a);
                 *self.m.controller_mut(slot) = Controller::External { heading };
             }
             for (slot, p) in self.m.game().players().iter().enumerate() {
                 self.was_active[slot] = p.active;
             }
             self.m.step(&self.rates, false, &mut self.rng);
+            for k in 0..self.rewards.len() {
+                self.rewards[k] += self.reward_now(k);
+            }
         }
         let truncated = self.ending().map(|e| e.outcome == Outcome::Timeout);
         Ok(StepResult {
@@ -304,7 +444,6 @@ impl Env {
 
     /// The range of each number learner `k` observes, `(low, high)`.
     pub fn observation_bounds(&self, k: usize) -> (Vec<f64>, Vec<f64>) {
-        use std::f64::consts::PI;
         let g = self.m.game();
         match self.config.observation {
             Observation::Inputs => {
@@ -364,8 +503,14 @@ impl Env {
         }
     }
 
-    /// The reward of learner `k` for the last step (0 for a learner that had already ended).
+    /// The reward of learner `k` for the last step, summed over the steps of the physics it
+    /// held (0 for a learner that had already ended).
     pub fn reward(&self, k: usize) -> f64 {
+        self.rewards[k]
+    }
+
+    /// Learner `k`'s reward for the last step of the physics.
+    fn reward_now(&self, k: usize) -> f64 {
         let slot = self.config.learners[k];
         if !self.was_active[slot] {
             return 0.0;
@@ -395,7 +540,18 @@ impl Env {
             } else {
                 p.heading
             };
-            *o = self.heading_to_frame(slot, world);
+            *o = match self.config.decisions.action {
+                Action::Heading => self.heading_to_frame(slot, world),
+                Action::Turn => wrap_angle(world - p.heading) / PI,
+            };
+        }
+    }
+
+    /// The world heading a learner's action asks for.
+    fn action_to_world(&self, slot: usize, a: f64) -> f64 {
+        match self.config.decisions.action {
+            Action::Heading => self.heading_to_world(slot, a),
+            Action::Turn => self.m.game().player(slot).heading + a.clamp(-1.0, 1.0) * PI,
         }
     }
 
@@ -428,38 +584,114 @@ pub struct BatchOut<'a> {
     pub final_observations: &'a mut [f64],
     pub payoffs: &'a mut [f64],
     pub outcomes: &'a mut [Option<Outcome>],
+    /// The steps of an episode that ended at this step (0 for the others).
+    pub steps: &'a mut [u64],
 }
 
-/// Many games of one environment, stepped together, each reset as soon as its episode ends
-/// (Gymnasium's same-step auto-reset: the observation returned for an ended game is its next
-/// game's first).
+/// One game's rows of a [`BatchOut`].
+struct GameOut<'a> {
+    observations: &'a mut [f64],
+    rewards: &'a mut [f64],
+    terminated: &'a mut bool,
+    truncated: &'a mut bool,
+    final_observations: &'a mut [f64],
+    payoff: &'a mut f64,
+    outcome: &'a mut Option<Outcome>,
+    steps: &'a mut u64,
+}
+
+/// When a [`Batch`] resets a game whose episode ended: Gymnasium's autoreset modes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Autoreset {
+    /// At the next step (Gymnasium's default): the step that ends an episode answers its last
+    /// observation (in the final observations too); the next step resets the game instead of
+    /// stepping it, ignores its actions and answers the next game's first observation, with
+    /// rewards 0, neither terminated nor truncated.
+    #[default]
+    NextStep,
+    /// At the step that ends it: that step answers the next game's first observation, its last
+    /// one in the final observations.
+    SameStep,
+}
+
+/// One game's part of a [`Batch::step`] (its actions checked).
+fn step_game(e: &mut Env, actions: &[f64], mode: Autoreset, width: usize, out: GameOut<'_>) {
+    if mode == Autoreset::NextStep && e.is_over() {
+        e.reset(None);
+        out.rewards.iter_mut().for_each(|r| *r = 0.0);
+        (*out.terminated, *out.truncated) = (false, false);
+        (*out.payoff, *out.outcome, *out.steps) = (f64::NAN, None, 0);
+        e.observe_all(width, out.observations);
+        return;
+    }
+    let r = e.step(actions).expect("actions were checked");
+    for (k, rew) in out.rewards.iter_mut().enumerate() {
+        *rew = e.reward(k);
+    }
+    (*out.terminated, *out.truncated) = (r.terminated, r.truncated);
+    match e.ending() {
+        Some(end) => {
+            e.observe_all(width, out.final_observations);
+            (*out.payoff, *out.outcome, *out.steps) = (end.payoff, Some(end.outcome), end.steps);
+            if mode == Autoreset::SameStep {
+                e.reset(None);
+            }
+        }
+        None => (*out.payoff, *out.outcome, *out.steps) = (f64::NAN, None, 0),
+    }
+    e.observe_all(width, out.observations);
+}
+
+/// Many games of one environment, stepped together, each reset when its episode has ended, at
+/// the next step or at the same one ([`Autoreset`]).
 #[derive(Debug, Clone)]
 pub struct Batch {
     envs: Vec<Env>,
     width: usize,
+    autoreset: Autoreset,
 }
 
 impl Batch {
-    /// `n` games; game `i`'s starts are drawn from `seed + i`.
+    /// One game per seed; game `i`'s starts are drawn from `seeds[i]` (the caller derives them:
+    /// the Python package spawns them from one seed with numpy's `SeedSequence`, so that two
+    /// seeds share no game).
     pub fn new(
-        n: usize,
         scenario: Scenario,
         controllers: Vec<Controller>,
         config: EnvConfig,
-        seed: u64,
+        seeds: &[u64],
     ) -> Result<Self, EnvError> {
-        let first = Env::new(scenario, controllers, config, seed)?;
+        let first = Env::new(
+            scenario,
+            controllers,
+            config,
+            seeds.first().copied().unwrap_or(0),
+        )?;
         let width = (0..first.learners().len())
             .map(|k| first.observation_len(k))
             .max()
             .unwrap_or(0);
-        let mut envs = Vec::with_capacity(n);
-        for i in 0..n as u64 {
+        let mut envs = Vec::with_capacity(seeds.len());
+        for &seed in seeds {
             let mut e = first.clone();
-            e.reset(Some(seed.wrapping_add(i)));
+            e.reset(Some(seed));
             envs.push(e);
         }
-        Ok(Self { envs, width })
+        Ok(Self {
+            envs,
+            width,
+            autoreset: Autoreset::default(),
+        })
+    }
+
+    /// The same games, reset by `mode` when their episodes end.
+    pub fn with_autoreset(mut self, mode: Autoreset) -> Self {
+        self.autoreset = mode;
+        self
+    }
+
+    pub fn autoreset(&self) -> Autoreset {
+        self.autoreset
     }
 
     pub fn len(&self) -> usize {
@@ -483,9 +715,20 @@ impl Batch {
         &self.envs[i]
     }
 
-    /// Resets every game, game `i` at the first draw of `seed + i` (without a seed, at its next
+    /// Puts game `i` in `state` ([`Env::restore`]).
+    pub fn restore(&mut self, i: usize, state: &EnvState) -> Result<(), EnvError> {
+        self.envs[i].restore(state)
+    }
+
+    /// Resets every game, game `i` at the first draw of `seeds[i]` (without seeds, at its next
     /// draw), and writes the observations.
-    pub fn reset(&mut self, seed: Option<u64>, observations: &mut [f64]) {
+    ///
+    /// # Panics
+    /// If there are seeds but not one a game.
+    pub fn reset(&mut self, seeds: Option<&[u64]>, observations: &mut [f64]) {
+        if let Some(seeds) = seeds {
+            assert_eq!(seeds.len(), self.envs.len(), "one seed a game");
+        }
         let row = self.learners() * self.width;
         let width = self.width;
         self.envs
@@ -493,7 +736,7 @@ impl Batch {
             .zip(observations.par_chunks_mut(row.max(1)))
             .enumerate()
             .for_each(|(i, (e, obs))| {
-                e.reset(seed.map(|s| s.wrapping_add(i as u64)));
+                e.reset(seeds.map(|s| s[i]));
                 e.observe_all(width, obs);
             });
     }
@@ -522,7 +765,7 @@ impl Batch {
                 },
             ));
         }
-        let (width, row) = (self.width, l * self.width);
+        let (width, row, mode) = (self.width, l * self.width, self.autoreset);
         // Games are small (a step is some hundreds of nanoseconds): hand rayon chunks of them,
         // not one game a task.
         let chunk = 64;
@@ -536,31 +779,21 @@ impl Batch {
             .zip(out.final_observations.par_chunks_mut(chunk * row.max(1)))
             .zip(out.payoffs.par_chunks_mut(chunk))
             .zip(out.outcomes.par_chunks_mut(chunk))
+            .zip(out.steps.par_chunks_mut(chunk))
             .for_each(
-                |((((((((envs, a), obs), rew), term), trunc), fin), pay), outc)| {
+                |(((((((((envs, a), obs), rew), term), trunc), fin), pay), outc), steps)| {
                     for (j, e) in envs.iter_mut().enumerate() {
-                        let r = e
-                            .step(&a[j * l..(j + 1) * l])
-                            .expect("actions were checked");
-                        for k in 0..l {
-                            rew[j * l + k] = e.reward(k);
-                        }
-                        term[j] = r.terminated;
-                        trunc[j] = r.truncated;
-                        let obs = &mut obs[j * row..(j + 1) * row];
-                        match e.ending() {
-                            Some(end) => {
-                                e.observe_all(width, &mut fin[j * row..(j + 1) * row]);
-                                pay[j] = end.payoff;
-                                outc[j] = Some(end.outcome);
-                                e.reset(None);
-                            }
-                            None => {
-                                pay[j] = f64::NAN;
-                                outc[j] = None;
-                            }
-                        }
-                        e.observe_all(width, obs);
+                        let game = GameOut {
+                            observations: &mut obs[j * row..(j + 1) * row],
+                            rewards: &mut rew[j * l..(j + 1) * l],
+                            terminated: &mut term[j],
+                            truncated: &mut trunc[j],
+                            final_observations: &mut fin[j * row..(j + 1) * row],
+                            payoff: &mut pay[j],
+                            outcome: &mut outc[j],
+                            steps: &mut steps[j],
+                        };
+                        step_game(e, &a[j * l..(j + 1) * l], mode, width, game);
                     }
                 },
             );

@@ -24,6 +24,7 @@ fn everyone_learns(s: &Scenario, observation: Observation, start: Start) -> Env 
         rewards: Rewards::Paper,
         start,
         ends: EpisodeEnd::Game,
+        decisions: Decisions::default(),
     };
     Env::new(s.clone(), vec![Controller::Straight; n], config, 1).unwrap()
 }
@@ -72,6 +73,7 @@ fn opponents_play_in_rust_as_they_would_in_a_match() {
         rewards: Rewards::Paper,
         start: Start::Scenario,
         ends: EpisodeEnd::Game,
+        decisions: Decisions::default(),
     };
     let mut env = Env::new(s.clone(), vec![Controller::Apollonius; 3], config, 0).unwrap();
     while env.ending().is_none() {
@@ -150,6 +152,7 @@ fn bad_learners_are_named() {
         rewards: Rewards::Paper,
         start: Start::Scenario,
         ends: EpisodeEnd::Game,
+        decisions: Decisions::default(),
     };
     let c = vec![Controller::Apollonius; 3];
     let e = Env::new(s.clone(), c.clone(), config(vec![3]), 0).unwrap_err();
@@ -225,6 +228,7 @@ fn the_payoff_rewards_sum_to_each_side_s_payoff() {
         rewards: Rewards::Payoff,
         start: Start::Regions,
         ends: EpisodeEnd::Game,
+        decisions: Decisions::default(),
     };
     let mut env = Env::new(s.clone(), vec![Controller::Straight; n], config, 3).unwrap();
     let mut sums = vec![0.0; n];
@@ -258,15 +262,19 @@ fn run_batch(n: usize, steps: usize, threads: usize) -> (Vec<f64>, Vec<f64>, Vec
         rewards: Rewards::Paper,
         start: Start::Regions,
         ends: EpisodeEnd::Game,
+        decisions: Decisions::default(),
     };
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .unwrap();
-    let mut b = Batch::new(n, s, vec![Controller::Apollonius; 3], config, 11).unwrap();
+    let seeds: Vec<u64> = (11..11 + n as u64).collect();
+    let mut b = Batch::new(s, vec![Controller::Apollonius; 3], config, &seeds)
+        .unwrap()
+        .with_autoreset(Autoreset::SameStep);
     let w = b.width();
     let mut obs = vec![0.0; n * w];
-    b.reset(Some(11), &mut obs);
+    b.reset(Some(&seeds), &mut obs);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let (mut all_obs, mut all_rew, mut all_pay) = (obs.clone(), Vec::new(), Vec::new());
     for _ in 0..steps {
@@ -284,6 +292,7 @@ fn run_batch(n: usize, steps: usize, threads: usize) -> (Vec<f64>, Vec<f64>, Vec
                     final_observations: &mut fin,
                     payoffs: &mut pay,
                     outcomes: &mut out,
+                    steps: &mut vec![0; n],
                 },
             )
             .unwrap()
@@ -318,9 +327,12 @@ fn a_batch_game_is_the_lone_game_of_its_seed_and_resets_itself() {
         rewards: Rewards::Paper,
         start: Start::Arena,
         ends: EpisodeEnd::Game,
+        decisions: Decisions::default(),
     };
     let c = vec![Controller::Apollonius; 3];
-    let mut b = Batch::new(3, s.clone(), c.clone(), config.clone(), 40).unwrap();
+    let mut b = Batch::new(s.clone(), c.clone(), config.clone(), &[40, 41, 42])
+        .unwrap()
+        .with_autoreset(Autoreset::SameStep);
     let mut lone = Env::new(s, c, config, 42).unwrap();
     assert_eq!(b.env(2).start(), lone.start());
     let w = b.width();
@@ -344,6 +356,7 @@ fn a_batch_game_is_the_lone_game_of_its_seed_and_resets_itself() {
                 final_observations: &mut fin,
                 payoffs: &mut pay,
                 outcomes: &mut out,
+                steps: &mut [0; 3],
             },
         )
         .unwrap();
@@ -383,6 +396,7 @@ fn step_batch(b: &mut Batch, actions: &[f64]) -> Vec<Option<Outcome>> {
             final_observations: &mut fin,
             payoffs: &mut pay,
             outcomes: &mut out,
+            steps: &mut vec![0; n],
         },
     )
     .unwrap();
@@ -407,12 +421,16 @@ fn a_learners_episode_ends_when_its_invader_stops_while_another_plays() {
         rewards: Rewards::Payoff,
         start: Start::Scenario,
         ends,
+        decisions: Decisions::default(),
     };
     let c = vec![Controller::Apollonius; 6];
     let mut mine = Env::new(s.clone(), c.clone(), config(EpisodeEnd::Learners), 0).unwrap();
     let mut whole = Env::new(s.clone(), c.clone(), config(EpisodeEnd::Game), 0).unwrap();
-    let mut batches = [EpisodeEnd::Learners, EpisodeEnd::Game]
-        .map(|ends| Batch::new(1, s.clone(), c.clone(), config(ends), 0).unwrap());
+    let mut batches = [EpisodeEnd::Learners, EpisodeEnd::Game].map(|ends| {
+        Batch::new(s.clone(), c.clone(), config(ends), &[0])
+            .unwrap()
+            .with_autoreset(Autoreset::SameStep)
+    });
     let a = [-std::f64::consts::FRAC_PI_4];
     loop {
         let r = mine.step(&a).unwrap();
@@ -442,4 +460,197 @@ fn a_learners_episode_ends_when_its_invader_stops_while_another_plays() {
     assert_eq!((mine.game().steps(), mine.reward(0)), (steps, 0.0));
     whole.step(&a).unwrap();
     assert_eq!(whole.game().steps(), steps + 1);
+}
+
+#[test]
+fn a_restored_environment_plays_on_as_the_original() {
+    // Apollonius guards against the learner invader from arena starts, in games of at most
+    // 10 s (1,000 steps): the restored copy was made with another seed and start, so only its
+    // state can make it play the same, through several resets.
+    let mut spec = builtin("four-guards-two-invaders").unwrap();
+    spec.time_limit = 10.0;
+    let s = Scenario::new(spec).unwrap();
+    let n = s.players().len();
+    let config = |start| EnvConfig {
+        learners: vec![4],
+        observation: Observation::Inputs,
+        rewards: Rewards::Paper,
+        start,
+        ends: EpisodeEnd::Learners,
+        decisions: Decisions::default(),
+    };
+    let c = vec![Controller::Apollonius; n];
+    let mut a = Env::new(s.clone(), c.clone(), config(Start::Arena), 5).unwrap();
+    for t in 0..150 {
+        a.step(&[0.01 * t as f64]).unwrap();
+    }
+    let mut b = Env::new(s.clone(), c.clone(), config(Start::Regions), 6).unwrap();
+    b.restore(&a.state()).unwrap();
+    assert_eq!(b.state(), a.state());
+    let (mut oa, mut ob) = (vec![0.0; 5], vec![0.0; 5]);
+    let mut resets = 0;
+    for t in 0..4000 {
+        let h = [(t % 70) as f64 * 0.1];
+        assert_eq!(a.step(&h).unwrap(), b.step(&h).unwrap());
+        assert_eq!(a.reward(0), b.reward(0));
+        a.observe(0, &mut oa);
+        b.observe(0, &mut ob);
+        assert_eq!(oa, ob);
+        assert_eq!(a.ending(), b.ending());
+        if a.ending().is_some() {
+            a.reset(None);
+            b.reset(None);
+            assert_eq!(a.start(), b.start(), "the draws go on alike");
+            resets += 1;
+        }
+    }
+    assert!(resets >= 2, "{resets} resets");
+    let mut bad = a.state();
+    bad.fates[4] = InvaderFate::Reached { step: 3 };
+    let before = b.state();
+    assert!(matches!(b.restore(&bad), Err(EnvError::State(_))));
+    bad.players.pop();
+    assert!(matches!(b.restore(&bad), Err(EnvError::State(_))));
+    assert_eq!(b.state(), before, "a refused state changes nothing");
+}
+
+#[test]
+fn next_step_autoreset_answers_the_last_observation_then_resets_at_the_next_step() {
+    let s = scenario("paper-two-guards");
+    let config = EnvConfig {
+        learners: vec![2],
+        observation: Observation::Inputs,
+        rewards: Rewards::Paper,
+        start: Start::Arena,
+        ends: EpisodeEnd::Learners,
+        decisions: Decisions::default(),
+    };
+    let c = vec![Controller::Apollonius; 3];
+    let mut b = Batch::new(s.clone(), c.clone(), config.clone(), &[7]).unwrap();
+    assert_eq!(b.autoreset(), Autoreset::NextStep, "Gymnasium's default");
+    let mut lone = Env::new(s, c, config, 7).unwrap();
+    let w = b.width();
+    let (mut obs, mut fin, mut mine) = (vec![0.0; w], vec![0.0; w], vec![0.0; w]);
+    let (mut rew, mut pay, mut steps) = ([0.0], [0.0], [0]);
+    let (mut term, mut trunc, mut outc) = ([false], [false], [None]);
+    let (mut pending, mut ends) = (false, 0);
+    for t in 0..8000 {
+        let a = [0.3 + 0.01 * (t % 50) as f64];
+        let out = BatchOut {
+            observations: &mut obs,
+            rewards: &mut rew,
+            terminated: &mut term,
+            truncated: &mut trunc,
+            final_observations: &mut fin,
+            payoffs: &mut pay,
+            outcomes: &mut outc,
+            steps: &mut steps,
+        };
+        b.step(&a, out).unwrap();
+        if pending {
+            lone.reset(None);
+            assert_eq!(
+                (rew[0], term[0], trunc[0], outc[0]),
+                (0.0, false, false, None)
+            );
+            pending = false;
+        } else {
+            let r = lone.step(&a).unwrap();
+            assert_eq!((term[0], trunc[0]), (r.terminated, r.truncated));
+            assert_eq!(rew[0], lone.reward(0));
+            if let Some(end) = lone.ending() {
+                assert_eq!(
+                    (pay[0], outc[0], steps[0]),
+                    (end.payoff, Some(end.outcome), end.steps)
+                );
+                assert_eq!(fin, obs, "the last observation, answered as it is");
+                (pending, ends) = (true, ends + 1);
+            }
+        }
+        lone.observe(0, &mut mine);
+        assert_eq!(obs, mine, "step {t}");
+    }
+    assert!(ends >= 2, "{ends} episodes ended");
+}
+
+fn invader_env(decisions: Decisions, seed: u64) -> Env {
+    let config = EnvConfig {
+        learners: vec![2],
+        observation: Observation::Inputs,
+        rewards: Rewards::Paper,
+        start: Start::Arena,
+        ends: EpisodeEnd::Learners,
+        decisions,
+    };
+    let s = scenario("paper-two-guards");
+    Env::new(s, vec![Controller::Apollonius; 3], config, seed).unwrap()
+}
+
+#[test]
+fn a_decision_of_k_steps_is_k_steps_of_the_physics_with_their_rewards_summed() {
+    let k = 7;
+    let mut held = invader_env(
+        Decisions {
+            steps: k,
+            action: Action::Heading,
+        },
+        4,
+    );
+    let mut each = invader_env(Decisions::default(), 4);
+    let mut t = 0;
+    while held.ending().is_none() {
+        let a = [0.2 * (t % 31) as f64];
+        let r = held.step(&a).unwrap();
+        let mut sum = 0.0;
+        for _ in 0..k {
+            if each.ending().is_some() {
+                break;
+            }
+            each.step(&a).unwrap();
+            sum += each.reward(0);
+        }
+        assert_eq!(held.state(), each.state(), "decision {t}");
+        assert!((held.reward(0) - sum).abs() <= 1e-12);
+        assert_eq!(r.done(), each.ending().is_some());
+        t += 1;
+    }
+    assert_eq!(held.ending(), each.ending());
+    assert!(held.ending().unwrap().steps > 10 * u64::from(k));
+    let zero = Decisions {
+        steps: 0,
+        action: Action::Heading,
+    };
+    let s = scenario("paper-two-guards");
+    let mut config = held.config().clone();
+    config.decisions = zero;
+    let e = Env::new(s, vec![Controller::Apollonius; 3], config, 0);
+    assert!(matches!(e, Err(EnvError::Decisions)));
+}
+
+#[test]
+fn turns_of_the_optimal_actions_are_optimal_play() {
+    let turn = Decisions {
+        steps: 1,
+        action: Action::Turn,
+    };
+    let (mut a, mut b) = (invader_env(turn, 9), invader_env(Decisions::default(), 9));
+    let (mut ta, mut tb) = ([0.0], [0.0]);
+    while a.ending().is_none() {
+        a.optimal_actions(&mut ta);
+        b.optimal_actions(&mut tb);
+        assert!((-1.0..=1.0).contains(&ta[0]));
+        a.step(&ta).unwrap();
+        b.step(&tb).unwrap();
+        for (x, y) in a.state().players.iter().zip(&b.state().players) {
+            assert!((x.pos - y.pos).norm() < 1e-9 && (x.heading - y.heading).abs() < 1e-9);
+        }
+    }
+    let (ea, eb) = (a.ending().unwrap(), b.ending().unwrap());
+    assert_eq!((ea.outcome, ea.steps), (eb.outcome, eb.steps));
+    // A turn past a half is clamped: the heading asked for is at most a half turn away.
+    let mut c = invader_env(turn, 9);
+    let mut d = invader_env(turn, 9);
+    c.step(&[5.0]).unwrap();
+    d.step(&[1.0]).unwrap();
+    assert_eq!(c.state(), d.state());
 }

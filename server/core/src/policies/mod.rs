@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::apollonius::{Planner, straight_heading};
 use crate::facl::{FaclAgent, Rates, StepEnd};
 use crate::fuzzy::Activation;
-use crate::game::{Game, Outcome, StepResult, wrap_angle};
+use crate::game::{Game, InvaderFate, Outcome, PlayerState, StepResult, wrap_angle};
 
 /// What drives one player slot.
 #[derive(Debug, Clone)]
@@ -262,6 +262,19 @@ impl Match {
     pub fn reset(&mut self, starts: &[Pose]) {
         self.game.reset(starts);
         self.begin_agents();
+    }
+
+    /// Puts the game back in a state it was in ([`Game::restore`], which refuses a state of
+    /// another shape); the FACL slots begin from what they observe there.
+    pub fn put_back(
+        &mut self,
+        players: &[PlayerState],
+        fates: &[InvaderFate],
+        step: u64,
+    ) -> Result<(), String> {
+        self.game.restore(players, fates, step)?;
+        self.begin_agents();
+        Ok(())
     }
 
     /// Restarts from the scenario's test starts.
