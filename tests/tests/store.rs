@@ -444,7 +444,10 @@ async fn checkpoints_are_fenced_released_and_adopted_once() {
         // Asked for by id (a client come to the adopter before its next look), the same row.
         let by_id = store.orphan("s-1", LEASE).await.unwrap();
         // (Read a moment later: older by as much.)
-        let by_id = by_id.map(|b| territory::storage::Orphan { age_ms: o.age_ms, ..b });
+        let by_id = by_id.map(|b| territory::storage::Orphan {
+            age_ms: o.age_ms,
+            ..b
+        });
         assert_eq!(by_id.as_ref(), Some(o), "{engine}");
         assert_eq!(store.orphan("s-9", LEASE).await.unwrap(), None, "{engine}");
         assert_eq!(
