@@ -27,10 +27,10 @@ const CHROMIUM_ARGS = [
  * it, keeps the end of its log in tests/artifacts/NAME-server.log (for CI failures) and removes
  * its data directory.
  */
-export async function startServer(name, extraArgs = []) {
+export async function startServer(name, extraArgs = [], { data: given, bind = '127.0.0.1:0' } = {}) {
   const bin = process.env.TERRITORY_BIN || join(repoRoot, 'target/release/territory');
-  const data = mkdtempSync(join(tmpdir(), 'territory-browser-'));
-  const proc = spawn(bin, ['serve', '--bind', '127.0.0.1:0', '--data', data, ...extraArgs], {
+  const data = given ?? mkdtempSync(join(tmpdir(), 'territory-browser-'));
+  const proc = spawn(bin, ['serve', '--bind', bind, '--data', data, ...extraArgs], {
     cwd: repoRoot,
     stdio: ['ignore', 'pipe', 'pipe'],
     env: { ...process.env, RUST_LOG: process.env.RUST_LOG ?? 'info' },
@@ -58,8 +58,15 @@ export async function startServer(name, extraArgs = []) {
   });
   return {
     base,
+    data,
     stderr: () => stderr,
-    async stop() {
+    /** SIGTERM, and the exit code once it exited (no SIGKILL: a drain may take its time). */
+    async terminate() {
+      const exited = new Promise((r) => proc.once('exit', r));
+      proc.kill('SIGTERM');
+      return exited;
+    },
+    async stop({ keepData = false } = {}) {
       if (proc.exitCode === null) {
         const exited = new Promise((r) => proc.once('exit', r));
         proc.kill('SIGTERM');
@@ -69,7 +76,7 @@ export async function startServer(name, extraArgs = []) {
       }
       mkdirSync(join(repoRoot, 'tests/artifacts'), { recursive: true });
       writeFileSync(join(repoRoot, 'tests/artifacts', `${name}-server.log`), stderr);
-      rmSync(data, { recursive: true, force: true });
+      if (!keepData) rmSync(data, { recursive: true, force: true });
     },
   };
 }

@@ -81,6 +81,9 @@ export function withToken(url, token) {
   return `${url}${url.includes('?') ? '&' : '?'}token=${encodeURIComponent(token)}`;
 }
 
+/** How long a session being handed over may be missing before the connection gives up. */
+const MOVE_PATIENCE_MS = 30000;
+
 /** Seconds to wait before reconnect attempt `n` (0-based): 0.5, 1, 2, 4, then 8 at most. */
 export function backoffDelay(n) {
   return Math.min(8, 0.5 * 2 ** n);
@@ -91,7 +94,9 @@ export function backoffDelay(n) {
  * message; `onConnection(state, detail)` hears `connecting`, `open`, `reconnecting` (detail:
  * seconds until the next try and, when known, why), and `closed` (given up: detail says why).
  * A player's token is used up by the connection it opens; the `reconnect` token of each
- * `welcome` replaces it, so a reconnect reclaims the same slot.
+ * `welcome` replaces it, so a reconnect reclaims the same slot. A session its server hands
+ * over says `moved` (where it goes on) and closes with 1012: the connection follows at once,
+ * says `moving`, and keeps trying while the session is being taken up there.
  */
 export class LiveConnection {
   constructor({ sessionId, wsPath, token, slot, onMessage, onConnection }) {
@@ -110,6 +115,8 @@ export class LiveConnection {
     this.stopped = false;
     // States received as binary frames: what the page reports as `data-binary-states`.
     this.binaryStates = 0;
+    // Until this time (ms) the session is being handed over: "gone" is not final yet.
+    this.movingUntil = 0;
   }
 
   connect() {
@@ -152,8 +159,16 @@ export class LiveConnection {
       this.binaryStates += typeof ev.data === 'string' ? 0 : 1;
       if (msg.type === ServerMessage.Welcome) {
         this.attempt = 0;
+        this.movingUntil = 0;
         if (msg.reconnect) this.token = msg.reconnect;
         this.onConnection('open', {});
+      }
+      if (msg.type === ServerMessage.Moved) {
+        // Where the game goes on (the same id), and the slot's token there.
+        this.url = msg.ws_url || this.url;
+        if (msg.reconnect) this.token = msg.reconnect;
+        this.movingUntil = Date.now() + MOVE_PATIENCE_MS;
+        this.onConnection('moving', {});
       }
       this.onMessage(msg);
     };
@@ -167,9 +182,17 @@ export class LiveConnection {
         this.onConnection('closed', { reason: ev.reason || 'The server speaks another protocol version.' });
         return;
       }
+      // Handed over: go where it went on at once (the first try may come before it is there).
+      if (ev.code === 1012 && this.movingUntil) {
+        clearTimeout(this.timer);
+        this.timer = setTimeout(() => this.connect(), 100);
+        return;
+      }
       this.diagnose(opened).then((verdict) => {
         if (this.stopped) return;
-        if (verdict.fatal) {
+        if (verdict.fatal && Date.now() < this.movingUntil) {
+          this.retry('the game is moving to another server');
+        } else if (verdict.fatal) {
           this.stop();
           this.onConnection('closed', { reason: verdict.reason });
         } else {
@@ -210,7 +233,7 @@ export class LiveConnection {
     // Not known yet where the session lives: ask again before the next attempt.
     if (!this.url) this.asked = false;
     const delay = backoffDelay(this.attempt++);
-    this.onConnection('reconnecting', { delay, reason, attempt: this.attempt });
+    this.onConnection('reconnecting', { delay, reason, attempt: this.attempt, moving: Date.now() < this.movingUntil });
     clearTimeout(this.timer);
     this.timer = setTimeout(() => this.connect(), delay * 1000);
   }

@@ -126,6 +126,8 @@ export const ServerMessage = Object.freeze({
   State: 'state',
   Ended: 'ended',
   Error: 'error',
+  Moved: 'moved',
+  Resumed: 'resumed',
 });
 
 /** The `type` of a message the browser sends on it (`proto/src/ws.rs` `ClientMessage`). */

@@ -178,6 +178,13 @@ function showConnection(page, state, detail) {
   } else if (state === 'connecting') {
     banner.hidden = false;
     replace(banner, 'Connecting…');
+  } else if (state === 'moving') {
+    banner.hidden = false;
+    page.debug.moves = (page.debug.moves ?? 0) + 1;
+    replace(banner, 'Moved to another server: reconnecting…');
+  } else if (state === 'reconnecting' && detail.moving) {
+    banner.hidden = false;
+    replace(banner, 'Moved to another server: reconnecting…');
   } else if (state === 'reconnecting') {
     banner.hidden = false;
     const why = detail.reason ? ` (${detail.reason})` : '';
@@ -199,6 +206,12 @@ function onMessage(page, msg) {
   if (game.reset) resetPicture(page, game.reset, msg);
   if (game.error !== before.error) setText(page.els.message, game.error ? `The server said: ${game.error}` : '');
   if (msg.type === ServerMessage.Welcome) welcomed(page, msg);
+  if (msg.type === ServerMessage.Moved) setText(page.els.message, 'This game moved to another server; it goes on there.');
+  if (msg.type === ServerMessage.Resumed) {
+    page.debug.resumed = msg;
+    const dt = page.game.scenario?.dt ?? 0.01;
+    setText(page.els.message, msg.rewound ? `The server playing this game stopped; it went on from its last checkpoint (${fmt(msg.tick * dt, 1)} s in).` : 'This game moved to another server and goes on where it was.');
+  }
   if (msg.type === ServerMessage.State) {
     if (page.buffer.push(msg)) {
       page.trails.clear();
