@@ -256,6 +256,9 @@ async fn start_server(
             &(args.sessions + 64).to_string(),
             "--max-http-connections",
             &(args.sessions + 1024).to_string(),
+            // A thousand sessions of learners hold more than one address's default share.
+            "--session-memory-per-address-mb",
+            "16384",
             // The generator creates every session from one address in a burst.
             "--rest-rate",
             "0",
