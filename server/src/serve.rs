@@ -178,30 +178,7 @@ impl Server {
             event_streams: Default::default(),
             bootstrap,
         };
-        base.beat(NodeKind::Node, Some(sessions.clone()), cfg.session_lease);
-        // Orphans are looked for ten times a second: a session handed over waits for its new
-        // node no longer than that (one indexed read of the store each time).
-        tracker.spawn(
-            sessions
-                .clone()
-                .adopt_orphans(cfg.session_lease, ADOPT_POLL),
-        );
-        tracker.spawn(retention(
-            storage.clone(),
-            cfg.retention,
-            cfg.policies_max_bytes,
-            cfg.prune_every,
-            token.clone(),
-        ));
-        if cfg.bootstrap {
-            tracker.spawn(crate::jobs::bootstrap::keep_default_guards(
-                storage.clone(),
-                jobs,
-                base.first_start,
-                state.bootstrap.clone(),
-                token.clone(),
-            ));
-        }
+        base.node_tasks(&cfg, &sessions, &state);
         tracing::info!(
             node = node.name,
             url = node.public_url,
@@ -327,6 +304,35 @@ impl Base {
             lease,
             self.token.clone(),
         ));
+    }
+
+    /// A node's tasks beside its listener: its heartbeat and sessions' publication, the
+    /// adoption of orphaned sessions, retention, and (when asked) the default guards' upkeep.
+    fn node_tasks(&self, cfg: &ServerConfig, sessions: &Arc<Sessions>, state: &AppState) {
+        let (storage, token, tracker) = (&self.store, &self.token, &self.tracker);
+        self.beat(NodeKind::Node, Some(sessions.clone()), cfg.session_lease);
+        // Orphans are looked for every ADOPT_POLL (one indexed read of the store each time).
+        tracker.spawn(
+            sessions
+                .clone()
+                .adopt_orphans(cfg.session_lease, ADOPT_POLL),
+        );
+        tracker.spawn(retention(
+            storage.clone(),
+            cfg.retention,
+            cfg.policies_max_bytes,
+            cfg.prune_every,
+            token.clone(),
+        ));
+        if cfg.bootstrap {
+            tracker.spawn(crate::jobs::bootstrap::keep_default_guards(
+                storage.clone(),
+                self.jobs.clone(),
+                self.first_start,
+                state.bootstrap.clone(),
+                token.clone(),
+            ));
+        }
     }
 
     /// Serves `router` on `listener` until `shutdown` fires (or the token is cancelled): every

@@ -148,58 +148,63 @@ export class LiveConnection {
       opened = true;
       ws.send(JSON.stringify({ type: ClientMessage.Hello, protocol: PROTOCOL_VERSION }));
     };
-    ws.onmessage = (ev) => {
-      let msg;
-      try {
-        // Binary frames are states (protocol 2); everything else is JSON text.
-        msg = typeof ev.data === 'string' ? JSON.parse(ev.data) : decodeState(ev.data);
-      } catch {
-        return;
-      }
-      this.binaryStates += typeof ev.data === 'string' ? 0 : 1;
-      if (msg.type === ServerMessage.Welcome) {
-        this.attempt = 0;
-        this.movingUntil = 0;
-        if (msg.reconnect) this.token = msg.reconnect;
-        this.onConnection('open', {});
-      }
-      if (msg.type === ServerMessage.Moved) {
-        // Where the game goes on (the same id), and the slot's token there.
-        this.url = msg.ws_url || this.url;
-        if (msg.reconnect) this.token = msg.reconnect;
-        this.movingUntil = Date.now() + MOVE_PATIENCE_MS;
-        this.onConnection('moving', {});
-      }
-      this.onMessage(msg);
-    };
-    ws.onclose = (ev) => {
-      if (this.ws !== ws) return;
-      this.ws = null;
+    ws.onmessage = (ev) => this.received(ev);
+    ws.onclose = (ev) => this.closed(ws, ev, opened);
+  }
+
+  /** One message of the socket: a state (binary, protocol 2) or JSON text. */
+  received(ev) {
+    let msg;
+    try {
+      msg = typeof ev.data === 'string' ? JSON.parse(ev.data) : decodeState(ev.data);
+    } catch {
+      return;
+    }
+    this.binaryStates += typeof ev.data === 'string' ? 0 : 1;
+    if (msg.type === ServerMessage.Welcome) {
+      this.attempt = 0;
+      this.movingUntil = 0;
+      if (msg.reconnect) this.token = msg.reconnect;
+      this.onConnection('open', {});
+    }
+    if (msg.type === ServerMessage.Moved) {
+      // Where the game goes on (the same id), and the slot's token there.
+      this.url = msg.ws_url || this.url;
+      if (msg.reconnect) this.token = msg.reconnect;
+      this.movingUntil = Date.now() + MOVE_PATIENCE_MS;
+      this.onConnection('moving', {});
+    }
+    this.onMessage(msg);
+  }
+
+  /** The socket `ws` closed: reconnect, follow a hand-off, or stop with the reason. */
+  closed(ws, ev, opened) {
+    if (this.ws !== ws) return;
+    this.ws = null;
+    if (this.stopped) return;
+    // 1002: the server speaks another protocol version; trying again cannot help.
+    if (ev.code === 1002) {
+      this.stop();
+      this.onConnection('closed', { reason: ev.reason || 'The server speaks another protocol version.' });
+      return;
+    }
+    // Handed over: go where it went on at once (the node there adopts it when asked).
+    if (ev.code === 1012 && this.movingUntil) {
+      clearTimeout(this.timer);
+      this.timer = setTimeout(() => this.connect(), 0);
+      return;
+    }
+    this.diagnose(opened).then((verdict) => {
       if (this.stopped) return;
-      // 1002: the server speaks another protocol version; trying again cannot help.
-      if (ev.code === 1002) {
+      if (verdict.fatal && Date.now() < this.movingUntil) {
+        this.retry('the game is moving to another server');
+      } else if (verdict.fatal) {
         this.stop();
-        this.onConnection('closed', { reason: ev.reason || 'The server speaks another protocol version.' });
-        return;
+        this.onConnection('closed', { reason: verdict.reason });
+      } else {
+        this.retry(verdict.reason);
       }
-      // Handed over: go where it went on at once (the first try may come before it is there).
-      if (ev.code === 1012 && this.movingUntil) {
-        clearTimeout(this.timer);
-        this.timer = setTimeout(() => this.connect(), 100);
-        return;
-      }
-      this.diagnose(opened).then((verdict) => {
-        if (this.stopped) return;
-        if (verdict.fatal && Date.now() < this.movingUntil) {
-          this.retry('the game is moving to another server');
-        } else if (verdict.fatal) {
-          this.stop();
-          this.onConnection('closed', { reason: verdict.reason });
-        } else {
-          this.retry(verdict.reason);
-        }
-      });
-    };
+    });
   }
 
   /**
