@@ -1709,14 +1709,30 @@ async fn job_events_send_what_changed_and_streams_per_address_are_bounded() {
         assert_eq!(mean[k].to_bits(), whole.mean[k].to_bits(), "epoch {k}");
         assert_eq!(stderr[k].to_bits(), whole.stderr[k].to_bits(), "epoch {k}");
     }
-    // What went out is a few times the curve (trials finishing epochs update them), not the
-    // curve again at every event: resending it each time is the sum of its lengths.
+    // Each event sends what changed since the one before, not the curve again: its patch
+    // starts at the first epoch whose value it changes (or at the curve's old end). How much
+    // that saves depends on how the trials' epochs interleave with the events (with one job
+    // thread, a second trial changes the mean from epoch 0 on), so the saving is printed and
+    // what is checked is that no patch resends an epoch it does not change.
     let resent: usize = curves.iter().map(|c| c.epochs).sum();
     eprintln!(
         "{} curve events, {jobs} job events: {sent} points sent, {resent} if each had resent the curve",
         curves.len()
     );
-    assert!(sent * 2 < resent, "{sent} points sent against {resent}");
+    let mut seen: Vec<(u64, u64)> = Vec::new();
+    for (i, c) in curves.iter().enumerate() {
+        let first = c.first;
+        if first < seen.len() {
+            let old = seen[first];
+            let new = (c.mean[0].to_bits(), c.stderr[0].to_bits());
+            assert_ne!(old, new, "curve event {i} resends epoch {first} unchanged");
+        }
+        seen.resize(c.epochs.max(seen.len()), (u64::MAX, u64::MAX));
+        for (k, (m, e)) in c.mean.iter().zip(&c.stderr).enumerate() {
+            seen[first + k] = (m.to_bits(), e.to_bits());
+        }
+    }
+    assert!(sent <= resent, "{sent} points sent against {resent}");
     // The cap on streams per address, while a job runs (a finished job's stream ends by
     // itself, giving its place back): a third stream is refused, naming it.
     let long: JobInfo = territory_tests::post_ok(
