@@ -94,8 +94,10 @@ describe('a game through the proxy of a cluster', { timeout: 240000 }, () => {
     await page.click('#play-invader');
     await page.waitForURL(/#\/game\//);
     const welcome = await until(page, () => window.__territory.welcome, null, { what: 'the welcome message' });
-    const owner = welcome.session.split('.').pop();
-    assert.ok(['node1', 'node2'].includes(owner), welcome.session);
+    // The id names no node: the session's node is looked up.
+    const info = await (await fetch(`${proxyUrl}/api/sessions/${welcome.session}`)).json();
+    const owner = info.node;
+    assert.ok(['node1', 'node2'].includes(owner), JSON.stringify(info));
     assert.ok(sockets.length >= 1);
     assert.match(sockets[0], new RegExp(`^ws://${proxyUrl.replace('http://', '')}/n/${owner}/api/sessions/`));
     await until(page, () => window.__territory.status === 'running', null, { timeout: 10000, what: 'the game to run' });

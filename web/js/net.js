@@ -194,11 +194,14 @@ export class LiveConnection {
       this.timer = setTimeout(() => this.connect(), 0);
       return;
     }
+    // Moving: the game is on its way to where `moved` said; nothing to ask until it is there.
+    if (Date.now() < this.movingUntil) {
+      this.retry('the game is moving to another server');
+      return;
+    }
     this.diagnose(opened).then((verdict) => {
       if (this.stopped) return;
-      if (verdict.fatal && Date.now() < this.movingUntil) {
-        this.retry('the game is moving to another server');
-      } else if (verdict.fatal) {
+      if (verdict.fatal) {
         this.stop();
         this.onConnection('closed', { reason: verdict.reason });
       } else {
