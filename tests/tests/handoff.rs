@@ -167,3 +167,75 @@ async fn a_killed_server_s_game_goes_on_from_its_last_checkpoint() {
     second.kill().unwrap();
     second.wait().unwrap();
 }
+
+/// A snapshot this build cannot read (here: one a later build wrote, version 99) loses its own
+/// session and nothing else: the server that finds it starts and serves, says the session is
+/// gone, drops the checkpoint, and plays new games.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_snapshot_this_build_cannot_read_loses_its_session_and_nothing_else() {
+    let data = tempfile::tempdir().unwrap();
+    let (mut first, base) = serve(data.path());
+    let (created, token) = new_game(&base).await;
+    let id = created.session.id.clone();
+    let slot = created.tokens[0].slot;
+    let (mut ws, _) = join(&ws_of(&base, &id), &token, Duration::from_secs(5)).await;
+    play(&mut ws, slot, to_territory, |s| s.ticks.len() >= 50).await;
+    signal(first.id(), "-TERM");
+    let stopping = play(&mut ws, slot, to_territory, |_| false).await;
+    assert_eq!(stopping.close, Some(1012), "{stopping:?}");
+    assert!(first.wait().unwrap().success());
+
+    let db = rusqlite::Connection::open(data.path().join("territory.db")).unwrap();
+    let changed = db
+        .execute(
+            "UPDATE session_checkpoints SET body = replace(body, '\"version\":1,', '\"version\":99,')",
+            [],
+        )
+        .unwrap();
+    assert_eq!(changed, 1);
+    let body: String = db
+        .query_row("SELECT body FROM session_checkpoints", [], |r| r.get(0))
+        .unwrap();
+    assert!(
+        body.contains("\"version\":99,"),
+        "{}",
+        &body[..80.min(body.len())]
+    );
+    drop(db);
+
+    let (mut second, base) = serve(data.path());
+    // Its checkpoint is read, refused and dropped; the session is not there.
+    let db = rusqlite::Connection::open(data.path().join("territory.db")).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let left: i64 = db
+            .query_row("SELECT count(*) FROM session_checkpoints", [], |r| r.get(0))
+            .unwrap();
+        if left == 0 {
+            break;
+        }
+        assert!(Instant::now() < deadline, "the unreadable checkpoint stays");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let gone = reqwest::get(format!("{base}/api/sessions/{id}"))
+        .await
+        .unwrap();
+    assert_eq!(gone.status(), 404, "{}", gone.text().await.unwrap());
+    let health = reqwest::get(format!("{base}/health")).await.unwrap();
+    assert_eq!(health.status(), 200);
+    // A new game plays.
+    let (created, token) = new_game(&base).await;
+    let (mut ws, _) = join(
+        &ws_of(&base, &created.session.id),
+        &token,
+        Duration::from_secs(5),
+    )
+    .await;
+    let seen = play(&mut ws, created.tokens[0].slot, to_territory, |s| {
+        s.ticks.len() >= 20
+    })
+    .await;
+    assert!(consecutive(&seen.ticks));
+    second.kill().unwrap();
+    second.wait().unwrap();
+}

@@ -529,3 +529,74 @@ async fn bootstrap_job_after(s: &TestServer, after: &str, secs: u64) -> String {
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
 }
+
+/// Draining a node stops what every player of it is doing: only the operator may. Asked by
+/// anyone else it is refused and changes nothing; asked by the operator, the node answers 503
+/// `draining` on `/health`, refuses new sessions with 503 and Retry-After, and hands over the
+/// session it had (no game was in progress: at once).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn only_the_operator_drains_a_node() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = start(dir.path()).await;
+    let created = session_with_a_player(&s).await;
+    refused_three_ways(
+        &s,
+        reqwest::Method::POST,
+        "/api/admin/drain",
+        &created.owner_token,
+    )
+    .await;
+    let health = reqwest::get(s.url("/health")).await.unwrap();
+    assert_eq!(health.status(), 200, "a refused drain drains nothing");
+    let live = reqwest::get(s.url(&format!("/api/sessions/{}", created.session.id)))
+        .await
+        .unwrap();
+    assert_eq!(live.status(), 200);
+
+    let drained = client()
+        .post(s.url("/api/admin/drain"))
+        .bearer_auth(OPERATOR)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(drained.status(), 202);
+    let answer: Value = drained.json().await.unwrap();
+    assert_eq!(answer["sessions"], 1, "{answer}");
+    let health = reqwest::get(s.url("/health")).await.unwrap();
+    assert_eq!(health.status(), 503);
+    let h: Value = health.json().await.unwrap();
+    assert_eq!(h["status"], "draining", "{h}");
+    let refused = s
+        .post("/api/sessions", json!({"scenario": "paper-two-guards"}))
+        .await;
+    let retry = refused
+        .headers()
+        .get("retry-after")
+        .map(|v| v.to_str().unwrap().to_owned());
+    let (status, e) = refusal(refused).await;
+    assert_eq!(
+        (status, e.code.as_str()),
+        (503, "draining"),
+        "{}",
+        e.message
+    );
+    assert!(retry.is_some(), "a draining node says when to try again");
+    // The waiting session is handed over at once: this node holds it no more.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let h: Value = reqwest::get(s.url("/health"))
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        if h["sessions"] == 0 {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the session was not handed over: {h}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
