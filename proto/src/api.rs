@@ -82,6 +82,9 @@ pub struct SlotInfo {
     /// For `facl` slots, the policy it started from.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub policy: Option<String>,
+    /// The ladder level of that policy, for a default guard.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub level: Option<String>,
     /// For human slots: whether a client controls it now.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub connected: Option<bool>,
@@ -524,6 +527,9 @@ pub struct PolicyInfo {
     pub claimed: bool,
     pub rules: usize,
     pub created_ms: i64,
+    /// The level of the default guards' ladder it belongs to, for a shipped policy.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub level: Option<String>,
 }
 
 /// `POST /api/policies` answer.
@@ -550,6 +556,30 @@ pub struct DefaultGuards {
     /// How they fare against fixed invaders, measured when they were chosen.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub panel: Option<GuardsPanel>,
+    /// The ladder a person chooses from, the strongest first: the shipped levels (the first is
+    /// the pair above), or the one pair the server trained itself. Older records have none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub levels: Vec<GuardLevel>,
+}
+
+/// One level of the default guards' ladder.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct GuardLevel {
+    /// Its name, unique in the ladder (`strongest`, `hard`, ...): what a game's players name.
+    pub name: String,
+    /// How it was trained, in a few words.
+    pub title: String,
+    /// Whether this is the strongest level (the first).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub strongest: bool,
+    /// Its guard policy ids, in guard slot order.
+    pub policies: Vec<String>,
+    /// Where it came from: `shipped` with the binary, or `job` (trained by this server).
+    pub source: PolicySource,
+    /// Its figures against the fixed invaders.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub panel: Option<GuardsPanel>,
 }
 
 /// A guard pair against the Apollonius (optimal) and the straight invader: each ratio is the
@@ -573,6 +603,12 @@ pub struct GuardsPanel {
     pub arena_vs_optimal: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub arena_vs_straight: Option<f64>,
+    /// Against the Apollonius invader, the mean ratio over the worst tenth of the counted
+    /// starts, from the regions and across the arena (`EvalReport::worst_tenth`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub worst_tenth_vs_optimal: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arena_worst_tenth_vs_optimal: Option<f64>,
 }
 
 /// One player of a finished game.
@@ -585,6 +621,9 @@ pub struct GamePlayer {
     pub controller: ControllerLabel,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub policy: Option<String>,
+    /// The ladder level of that policy, for a default guard.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub level: Option<String>,
 }
 
 /// A finished game, as listed by `GET /api/games`.
@@ -799,4 +838,6 @@ pub enum PolicySource {
     Upload,
     /// Saved from a learning slot of a live session.
     Session,
+    /// Shipped with the binary: a level of the default guards' ladder.
+    Shipped,
 }

@@ -62,6 +62,7 @@ pub mod env;
 pub mod eval;
 pub mod frame;
 pub mod json;
+pub mod ladder;
 pub mod overrides;
 pub mod policy;
 pub mod scenario;

@@ -102,6 +102,9 @@ pub struct SlotSnapshot {
     /// Its keys, for a human slot.
     #[serde(default)]
     pub keys: Option<KeysSnapshot>,
+    /// The ladder level of the policy it plays, for a default guard.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub level: Option<String>,
 }
 
 /// Where the session's lifecycle stands (the idle clock starts again where it is resumed).

@@ -23,6 +23,9 @@ pub enum Start as "snake_case" {
     /// player the share e / (E - 1) of the way from a region start to an arena start (both
     /// drawn), so the first epoch starts in the training regions and the last across the arena.
     Widening,
+    /// Training only: a mixture, each training episode from the regions or across the arena
+    /// by a fair coin (drawn from the trial's generator).
+    Mixed,
 }
 }
 
@@ -30,7 +33,8 @@ impl Start {
     /// What a session (and a Python environment) may start from.
     pub const SESSION: &'static [Start] = &[Start::Scenario, Start::Regions, Start::Arena];
     /// What training episodes may start from.
-    pub const TRAINING: &'static [Start] = &[Start::Regions, Start::Arena, Start::Widening];
+    pub const TRAINING: &'static [Start] =
+        &[Start::Regions, Start::Arena, Start::Widening, Start::Mixed];
     /// What an evaluation's starts may be drawn from.
     pub const EVALUATION: &'static [Start] = &[Start::Regions, Start::Arena];
 

@@ -406,6 +406,7 @@ mod tests {
             claimed: false,
             rules: 490,
             created_ms: 0,
+            level: None,
         };
         // Oldest first: a job's, an upload a session plays, then three uploads and a save.
         let policies = vec![

@@ -10,7 +10,7 @@ use std::net::IpAddr;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use proto::api::{PoliciesCreated, PolicyInfo, PolicySource};
+use proto::api::{DefaultGuards, PoliciesCreated, PolicyInfo, PolicySource};
 use proto::{PlayerPolicy, PolicyFile};
 
 use crate::budget::{PolicyQuota, QuotaOver, policy_bytes};
@@ -172,9 +172,7 @@ impl Library {
             .await?
             .ok_or_else(|| LibraryError::NotFound(id.to_owned()))?;
         let defaults = self.store.default_guards().await?;
-        let is_default = defaults
-            .as_ref()
-            .is_some_and(|d| d.policies.iter().any(|p| p.as_str() == id));
+        let is_default = defaults.as_ref().is_some_and(|d| is_default_guard(d, id));
         if is_default {
             let what = format!("policy {id} (one of the default guards)");
             self.authorize(&what, None, bearer)?;
@@ -182,11 +180,12 @@ impl Library {
             let owner = self.owner_of(&info).await?;
             self.authorize(&format!("policy {id}"), owner.as_deref(), bearer)?;
         }
-        if let Some(mut d) = defaults.filter(|_| is_default) {
-            d.policies.clear();
-            d.panel = None;
+        if let Some(d) = defaults.filter(|_| is_default) {
+            let d = without_guard(d, id);
             self.store.set_default_guards(&d).await?;
-            self.bootstrap.notify_one();
+            if d.policies.is_empty() {
+                self.bootstrap.notify_one();
+            }
         }
         if self.store.delete_policy(id).await? {
             Ok(())
@@ -324,8 +323,37 @@ fn uploaded(file: &PolicyFile, claimed_job: Option<String>) -> Vec<(PolicyInfo, 
                 claimed: origin.is_some(),
                 rules: p.actor.len(),
                 created_ms: now,
+                level: None,
             };
             (info, p.clone())
         })
         .collect()
+}
+
+/// Whether `id` is one of the default guards: of the strongest pair or of any level.
+fn is_default_guard(d: &DefaultGuards, id: &str) -> bool {
+    d.policies
+        .iter()
+        .chain(d.levels.iter().flat_map(|l| &l.policies))
+        .any(|p| p == id)
+}
+
+/// The default guards without the level (or pair) `id` plays in: the next level becomes the
+/// strongest; with none left there are none (and the keeper makes them again).
+fn without_guard(mut d: DefaultGuards, id: &str) -> DefaultGuards {
+    d.levels.retain(|l| !l.policies.iter().any(|p| p == id));
+    match d.levels.first_mut() {
+        Some(first) if d.policies.iter().any(|p| p == id) => {
+            first.strongest = true;
+            d.policies = first.policies.clone();
+            d.panel = first.panel.clone();
+            d.job = None;
+        }
+        Some(_) => {}
+        None => {
+            d.policies.clear();
+            d.panel = None;
+        }
+    }
+    d
 }

@@ -33,8 +33,10 @@ pub struct ServerConfig {
     pub http: HttpConfig,
     pub sessions: SessionConfig,
     pub jobs: JobConfig,
-    /// Train the default guard pair on a first start.
+    /// Keep default guards: the shipped ladder, or (with `train_default_guards`, or for a
+    /// binary without a ladder) a pair trained on a first start.
     pub bootstrap: bool,
+    pub train_default_guards: bool,
     /// How long shutdown waits for sessions and jobs to finish.
     pub grace: Duration,
     /// Which finished games are kept, and how often the others are deleted.
@@ -59,6 +61,7 @@ impl ServerConfig {
             sessions: SessionConfig::default(),
             jobs: JobConfig::default(),
             bootstrap: true,
+            train_default_guards: false,
             grace: Duration::from_secs(8),
             retention: Retention {
                 keep: 10_000,
@@ -178,7 +181,14 @@ impl Server {
             event_streams: Default::default(),
             bootstrap,
         };
-        base.node_tasks(&cfg, &sessions, &state);
+        let shipped = shipped_ladder(&cfg);
+        if let Some(ladder) = shipped {
+            // Before the first request: a fresh server serves its learned guards at once.
+            if let Err(e) = crate::jobs::shipped::install(&*storage, ladder).await {
+                tracing::error!(error = %format!("{e:#}"), "the shipped guards could not be installed yet");
+            }
+        }
+        base.node_tasks(&cfg, &sessions, &state, shipped);
         tracing::info!(
             node = node.name,
             url = node.public_url,
@@ -254,6 +264,17 @@ impl Running {
     }
 }
 
+/// The ladder of default guards this node keeps: the shipped one, unless the operator asked
+/// for trained guards (or this build's ladder cannot be read: then it trains, and says why).
+fn shipped_ladder(cfg: &ServerConfig) -> Option<&'static proto::ladder::GuardLadder> {
+    if !cfg.bootstrap || cfg.train_default_guards {
+        return None;
+    }
+    crate::jobs::shipped::shipped()
+        .map_err(|e| tracing::error!(error = %format!("{e:#}"), "training default guards instead"))
+        .ok()
+}
+
 /// What a node and a worker both start with: their name and address, the store (migrated,
 /// what an earlier run under this name held freed), and the trial runner.
 struct Base {
@@ -308,7 +329,13 @@ impl Base {
 
     /// A node's tasks beside its listener: its heartbeat and sessions' publication, the
     /// adoption of orphaned sessions, retention, and (when asked) the default guards' upkeep.
-    fn node_tasks(&self, cfg: &ServerConfig, sessions: &Arc<Sessions>, state: &AppState) {
+    fn node_tasks(
+        &self,
+        cfg: &ServerConfig,
+        sessions: &Arc<Sessions>,
+        state: &AppState,
+        shipped: Option<&'static proto::ladder::GuardLadder>,
+    ) {
         let (storage, token, tracker) = (&self.store, &self.token, &self.tracker);
         self.beat(NodeKind::Node, Some(sessions.clone()), cfg.session_lease);
         // Orphans are looked for every ADOPT_POLL (one indexed read of the store each time).
@@ -329,6 +356,7 @@ impl Base {
                 storage.clone(),
                 self.jobs.clone(),
                 self.first_start,
+                shipped,
                 state.bootstrap.clone(),
                 token.clone(),
             ));
@@ -531,6 +559,7 @@ async fn prune_policies(store: &dyn Store, max_bytes: u64) -> crate::storage::Re
     }
     if let Some(d) = store.default_guards().await? {
         in_use.extend(d.policies);
+        in_use.extend(d.levels.into_iter().flat_map(|l| l.policies));
     }
     let mut deleted = 0;
     for id in crate::budget::policies_to_prune(&sizes, &in_use, max_bytes) {

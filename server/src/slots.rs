@@ -61,6 +61,23 @@ pub async fn setups(
     controllers: &[Controller],
     allow_human: bool,
 ) -> Result<Vec<SlotSetup>, SlotsError> {
+    Ok(
+        setups_and_levels(storage, scenario, controllers, allow_human)
+            .await?
+            .into_iter()
+            .map(|(s, _)| s)
+            .collect(),
+    )
+}
+
+/// [`setups`], each with the ladder level of the policy it plays (a default guard's), read
+/// with it.
+pub async fn setups_and_levels(
+    storage: &dyn Store,
+    scenario: &Scenario,
+    controllers: &[Controller],
+    allow_human: bool,
+) -> Result<Vec<(SlotSetup, Option<String>)>, SlotsError> {
     let n = scenario.players().len();
     if controllers.len() != n {
         return Err(SlotsError::Count {
@@ -71,7 +88,8 @@ pub async fn setups(
     let mut out = Vec::with_capacity(n);
     // Each policy read once, however many slots play it: thirteen slots of one 100,000-rule
     // policy are one read and one parse of its 3.6 MB, not thirteen.
-    let mut read: std::collections::HashMap<&str, PlayerPolicy> = Default::default();
+    let mut read: std::collections::HashMap<&str, (Option<String>, PlayerPolicy)> =
+        Default::default();
     for (slot, c) in controllers.iter().enumerate() {
         if !allow_human && *c == Controller::Human {
             return Err(SlotsError::Human(slot));
@@ -79,7 +97,7 @@ pub async fn setups(
         let body = match c.policy() {
             Some(id) => {
                 if !read.contains_key(id) {
-                    let (_, body) =
+                    let (info, body) =
                         storage
                             .policy(id)
                             .await?
@@ -87,13 +105,14 @@ pub async fn setups(
                                 slot,
                                 id: id.to_owned(),
                             })?;
-                    read.insert(id, body);
+                    read.insert(id, (info.level, body));
                 }
                 read.get(id)
             }
             None => None,
         };
-        out.push(SlotSetup::from_proto(scenario, slot, c, body)?);
+        let setup = SlotSetup::from_proto(scenario, slot, c, body.map(|(_, b)| b))?;
+        out.push((setup, body.and_then(|(level, _)| level.clone())));
     }
     Ok(out)
 }

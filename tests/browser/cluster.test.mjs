@@ -87,8 +87,8 @@ describe('a game through the proxy of a cluster', { timeout: 240000 }, () => {
     const page = await openPage(browser, `${proxyUrl}/`);
     const sockets = [];
     page.on('websocket', (ws) => sockets.push(ws.url()));
-    // The default guards are trained once for the cluster, by one of the nodes.
-    await until(page, () => !document.querySelector('#play-invader').disabled, null, { timeout: 90000, what: 'the learned guards (about 20 s of training on a first start)' });
+    // Both nodes serve the shipped ladder, the same rows in the shared store.
+    await until(page, () => !document.querySelector('#play-invader').disabled, null, { timeout: 20000, what: 'the learned guards' });
     // The paper's start, from which down and right lead to the territory.
     await page.check('#play-start-scenario');
     await page.click('#play-invader');

@@ -31,7 +31,7 @@ test('firefox: the lobby, a game that moves, keys that steer', { skip: !existsSy
       if (m.type() === 'error') errors.push(m.text());
     });
     await page.goto(`${server.base}/#/lobby`);
-    // The default guards train on the first start; the button is enabled once they exist.
+    // A fresh server serves the shipped guards: the button is enabled at once.
     const play = await page.waitForSelector('#play-invader:not([disabled])', { timeout: 90000 });
     mkdirSync(screenshotDir, { recursive: true });
     writeFileSync(join(screenshotDir, 'firefox-lobby.png'), await page.screenshot());

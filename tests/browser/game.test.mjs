@@ -26,18 +26,20 @@ describe('playing the invader', { timeout: 240000 }, () => {
   test('the lobby loads without console errors and offers the learned guards', async () => {
     player = await openPage(browser, `${server.base}/`);
     await player.waitForSelector('#play-invader');
-    // The server trains the default guards on a first start; the button waits for them.
-    await until(player, () => !document.querySelector('#play-invader').disabled, null, { timeout: 90000, what: 'the learned guards (about 20 s of training on a first start)' });
+    // A fresh server serves the ladder shipped with it: the button is alive at once.
+    await until(player, () => !document.querySelector('#play-invader').disabled, null, { timeout: 10000, what: 'the learned guards' });
     const defaults = await player.evaluate(() => window.__territory.defaultGuards);
     assert.equal(defaults.scenario, 'paper-two-guards');
     assert.equal(defaults.policies.length, 2);
-    // The lobby says how these guards fare against optimal and straight play, from the training
-    // regions and, when the server measured it, from anywhere in the arena.
-    const fare = await player.textContent('#play-status');
-    assert.match(fare, /How they fare \(100 seeded starts\): an optimal invader is caught at \d+% .* straight for the territory at \d+% \(from the training regions\)/);
-    if (defaults.panel.arena_vs_optimal != null && defaults.panel.arena_vs_straight != null) {
-      assert.match(fare, /, and at \d+% and \d+% from anywhere in the arena\./);
+    assert.deepEqual(defaults.levels.map((l) => l.name), ['strongest', 'hard', 'medium', 'easy']);
+    // One radio button per level, the strongest chosen, each saying in a line how it was
+    // trained and how it fares against an optimal invader.
+    const levels = await player.$$eval('#play-level input[type="radio"]', (els) => els.map((e) => [e.value, e.checked, e.labels[0]?.textContent]));
+    assert.deepEqual(levels.map(([v, c]) => [v, c]), [['strongest', true], ['hard', false], ['medium', false], ['easy', false]]);
+    for (const [name, , label] of levels) {
+      assert.match(label, new RegExp(`^${name} \\(.+\\): against an optimal invader \\d+% of optimal from the paper’s start, \\d+% from the training regions, \\d+% from anywhere$`));
     }
+    assert.match(await player.textContent('#play-status'), /at 4 levels from the strongest to the easiest/);
     // Beside the button, where the game starts: three radio buttons, a new start each game first.
     const choices = await player.$$eval('#play-start input[type="radio"]', (els) => els.map((e) => [e.value, e.checked, e.labels[0]?.textContent]));
     assert.deepEqual(choices, [
@@ -248,6 +250,53 @@ describe('playing the invader', { timeout: 240000 }, () => {
     assert.ok(Math.abs(t3 - duration / 2) < 0.02, `seeked to ${t3}`);
     await screenshot(page, 'replay');
     assert.deepEqual(page.errors, []);
+  });
+
+  test('the easiest level, chosen in the lobby, plays; its game names it and the end panel says how this browser fares there', async () => {
+    const page = await openPage(browser, `${server.base}/`);
+    await until(page, () => !document.querySelector('#play-invader').disabled, null, { what: 'the learned guards' });
+    await page.check('#play-level-easy');
+    await page.check('#play-start-scenario');
+    await page.click('#play-invader');
+    await page.waitForURL(/#\/game\//);
+    const welcome = await until(page, () => window.__territory.welcome, null, { what: 'the welcome message' });
+    const easy = (await player.evaluate(() => window.__territory.defaultGuards)).levels.find((l) => l.name === 'easy');
+    assert.deepEqual(welcome.slots.map((x) => [x.policy, x.level]), [[easy.policies[0], 'easy'], [easy.policies[1], 'easy'], [undefined, undefined]]);
+    const ended = [];
+    for (const game of [1, 2]) {
+      if (game === 2) await page.click('#play-again');
+      await until(page, () => window.__territory.status === 'running' && !window.__territory.ended, null, { timeout: 10000, what: `game ${game} to run` });
+      // Straight for the territory (down and right from the paper's start) until the game ends.
+      await page.keyboard.down('ArrowDown');
+      await page.keyboard.down('ArrowRight');
+      await page.waitForSelector('#level-record', { timeout: 45000 });
+      await page.keyboard.up('ArrowDown');
+      await page.keyboard.up('ArrowRight');
+      const e = await page.evaluate(() => window.__territory.ended);
+      ended.push(e);
+      const ratio = Math.round((100 * e.payoff) / e.optimal_payoff);
+      const text = await page.textContent('#level-record');
+      assert.match(text, new RegExp(`^Against the easy guards you got to ${ratio}% of the distance an optimal invader is caught at`));
+      if (game === 1) assert.match(text, /Your first game in this browser at this level\.$/);
+      else {
+        const ratios = ended.map((x) => x.payoff / x.optimal_payoff);
+        const pct = (r) => `${Math.round(100 * r)}%`;
+        const median = (ratios[0] + ratios[1]) / 2;
+        assert.match(text, new RegExp(`Your 2 games in this browser at this level: best ${pct(Math.min(...ratios))}, median ${pct(median)}\\.$`));
+      }
+    }
+    await screenshot(page, 'level-record');
+    // The stored game names the level, and so does its replay.
+    const rec = await (await fetch(`${server.base}/api/games/${ended[0].game}`)).json();
+    assert.deepEqual(rec.info.players.map((p) => p.level), ['easy', 'easy', undefined]);
+    await page.goto(`${server.base}/#/replays`);
+    await page.waitForSelector(`tr[data-game="${ended[0].game}"]`);
+    assert.match(await page.textContent(`tr[data-game="${ended[0].game}"]`), /level easy.*level easy/);
+    // The lobby remembers the choice.
+    await page.goto(`${server.base}/`);
+    await until(page, () => document.querySelector('#play-level-easy')?.checked, null, { what: 'the remembered level' });
+    assert.deepEqual(page.errors, []);
+    await page.context().close();
   });
 
   test('a shared link with a token plays the slot by touch', async () => {

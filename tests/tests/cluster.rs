@@ -569,8 +569,8 @@ async fn workers_train_for_the_nodes_and_the_first_start_guards_are_trained_once
     let data = tempfile::tempdir().unwrap();
     let database =
         territory_tests::pg_database(&format!("workers:{}", data.path().display())).await;
-    // Two nodes that run no trials, both asking for the default guards on a first start, and
-    // one worker that runs them all.
+    // Two nodes that run no trials, both asked to train the default guards on a first start
+    // (instead of serving the shipped ladder), and one worker that runs them all.
     let mut procs = vec![];
     let mut bases = vec![];
     for name in ["api1", "api2"] {
@@ -583,6 +583,7 @@ async fn workers_train_for_the_nodes_and_the_first_start_guards_are_trained_once
             "0",
             "--job-threads",
             "0",
+            "--train-default-guards",
         ])
         .args([
             "--database",

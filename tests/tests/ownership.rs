@@ -379,6 +379,7 @@ async fn the_default_guards_survive_hostile_clients_and_come_back_by_themselves(
     let dir = tempfile::tempdir().unwrap();
     let s = TestServer::start_with(dir.path(), |c| {
         c.bootstrap = true;
+        c.train_default_guards = true;
         c.jobs.threads = 2;
         c.http.admin_token_hash = Some(territory::owner::hash(OPERATOR));
     })

@@ -785,9 +785,13 @@ async fn a_trained_policy_guards_a_session_and_everything_survives_a_restart() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_first_start_trains_the_default_guards() {
+async fn asked_to_train_a_first_start_trains_the_default_guards() {
     let dir = tempfile::tempdir().unwrap();
-    let s = TestServer::start_with(dir.path(), |c| c.bootstrap = true).await;
+    let train = |c: &mut territory::serve::ServerConfig| {
+        c.bootstrap = true;
+        c.train_default_guards = true;
+    };
+    let s = TestServer::start_with(dir.path(), train).await;
     // About 32 s of one core (4 x 2000 epochs in the territory's frame with a teacher, from
     // arena starts), 16 s on the two job threads, and the panels of the four pairs; the other
     // tests share the two cores meanwhile.
@@ -801,6 +805,14 @@ async fn a_first_start_trains_the_default_guards() {
         tokio::time::sleep(Duration::from_millis(100)).await;
     };
     assert_eq!(d.policies.len(), 2);
+    // The ladder, for clients that read it: the one pair this server trained.
+    assert_eq!(d.levels.len(), 1, "{d:?}");
+    let level = &d.levels[0];
+    assert_eq!(
+        (level.name.as_str(), level.strongest, level.source),
+        ("trained", true, proto::api::PolicySource::Job)
+    );
+    assert_eq!((&level.policies, &level.panel), (&d.policies, &d.panel));
     // The pair chosen is the most robust of the job's trials on the panel (Apollonius and
     // straight invaders, 100 seeded starts from the training regions and 100 across the
     // arena): the same numbers GET /api/policies/panel gives.
@@ -882,7 +894,7 @@ async fn a_first_start_trains_the_default_guards() {
     assert_eq!(r.status(), 201);
     s.stop().await;
     // A second start on the same data trains nothing new.
-    let s = TestServer::start_with(dir.path(), |c| c.bootstrap = true).await;
+    let s = TestServer::start_with(dir.path(), train).await;
     tokio::time::sleep(Duration::from_millis(300)).await;
     let jobs: Vec<JobInfo> = get_json(&s, "/api/jobs").await;
     assert_eq!(jobs.len(), 1);

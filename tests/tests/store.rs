@@ -42,6 +42,7 @@ fn policy(job: &str, trial: usize) -> (PolicyInfo, proto::PlayerPolicy) {
             claimed: false,
             rules: 1,
             created_ms: 1,
+            level: None,
         },
         proto::PlayerPolicy {
             slot: 0,

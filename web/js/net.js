@@ -411,6 +411,27 @@ function checkKind(kind) {
   if (!OWNED_KINDS.includes(kind)) throw new TypeError(`unknown owned kind ${kind}`);
 }
 
+/**
+ * A JSON value this browser remembers under `key` (the chosen level, the ratios of past games):
+ * `fallback` when there is none, it cannot be read or storage is refused.
+ */
+export const remembered = {
+  get(key, fallback, store = localStore()) {
+    try {
+      return JSON.parse(store?.getItem(key) ?? 'null') ?? fallback;
+    } catch {
+      return fallback;
+    }
+  },
+  set(key, value, store = localStore()) {
+    try {
+      store?.setItem(key, JSON.stringify(value));
+    } catch {
+      // Storage full or refused: only a convenience is lost.
+    }
+  },
+};
+
 // Reading `localStorage` itself throws where the browser refuses storage to the page.
 function localStore() {
   try {

@@ -580,6 +580,48 @@ export function guardsFare(panel) {
   return `How they fare (${panel.starts} seeded starts): an optimal invader is caught at ${pct(panel.vs_optimal)} of the distance optimal guards would keep it at, one running straight for the territory at ${pct(panel.vs_straight)} (from the training regions)${arena}.`;
 }
 
+/** The levels of `GET /api/policies/default` (`DefaultGuards`), the strongest first; an older
+ * server's one pair as one level. */
+export function guardLevels(defaults) {
+  if (defaults?.levels?.length) return defaults.levels;
+  if (!defaults?.policies?.length) return [];
+  return [{ name: 'default', title: 'the server’s learned guards', strongest: true, policies: defaults.policies, panel: defaults.panel }];
+}
+
+/** A level in a line: its name, how it was trained and how it fares against an optimal invader. */
+export function levelLine(level) {
+  const p = level.panel;
+  const pct = (r) => (r == null ? 'n/a' : `${Math.round(100 * r)}%`);
+  const fare = p ? `: against an optimal invader ${pct(p.test_vs_optimal)} of optimal from the paper’s start, ${pct(p.vs_optimal)} from the training regions, ${pct(p.arena_vs_optimal)} from anywhere` : '';
+  return `${level.name} (${level.title})${fare}`;
+}
+
+/** How many ratios a browser keeps per level. */
+export const KEPT_RATIOS = 200;
+
+/**
+ * `history` (`{ [level]: [{ game, ratio }] }`, this browser's) with the game `game` at `level`
+ * added (once: a game already there is not counted twice), the oldest dropped past
+ * [`KEPT_RATIOS`].
+ */
+export function recordRatio(history, level, game, ratio) {
+  const kept = history?.[level] ?? [];
+  if (!Number.isFinite(ratio) || kept.some((r) => r.game === game)) return history ?? {};
+  return { ...history, [level]: [...kept, { game, ratio }].slice(-KEPT_RATIOS) };
+}
+
+/**
+ * The invader's best (smallest: nearest the territory, relative to optimal play) and median
+ * ratio of payoff to the optimal payoff over `entries`, and how many; null with none.
+ */
+export function ratioStats(entries) {
+  const xs = (entries ?? []).map((e) => e.ratio).filter(Number.isFinite).sort((a, b) => a - b);
+  if (!xs.length) return null;
+  const mid = Math.floor(xs.length / 2);
+  const median = xs.length % 2 ? xs[mid] : (xs[mid - 1] + xs[mid]) / 2;
+  return { best: xs[0], median, n: xs.length };
+}
+
 /**
  * One line of a guard pair's panel (`GET /api/policies/panel`): its ratio to optimal play
  * against each invader over the seeded starts (and from the test start), and its robustness,

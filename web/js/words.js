@@ -70,14 +70,15 @@ export const ROLES = Object.freeze([Role.Guard, Role.Invader]);
 
 /**
  * `Start`: where a game starts, the one word set of sessions (`CreateSession.start`,
- * `SessionInfo.start`), training plans (`plan.starts_from`) and evaluations; `widening` is for
- * training only.
+ * `SessionInfo.start`), training plans (`plan.starts_from`) and evaluations; `widening` and
+ * `mixed` are for training only.
  */
 export const Start = Object.freeze({
   Scenario: 'scenario',
   Regions: 'regions',
   Arena: 'arena',
   Widening: 'widening',
+  Mixed: 'mixed',
 });
 export const STARTS = Object.freeze(Object.values(Start));
 /** The starts a session takes (the server's `Start::SESSION`). */
@@ -173,9 +174,10 @@ export function controllerPhrase(label, role) {
  * (or learns from) and, for a live human slot (`SlotInfo.connected`), whether someone holds it:
  * `guard (learned policy p-1a2b)`, `guard (learning FACL from p-3c4d)`, `invader (human, open)`.
  */
-export function playerPhrase({ role, controller, policy, connected }) {
+export function playerPhrase({ role, controller, policy, level, connected }) {
   let what = controllerPhrase(controller, role);
   if (policy) what += controller === ControllerLabel.FaclLearning ? ` from ${policy}` : ` ${policy}`;
+  if (level) what += `, level ${level}`;
   if (controller === ControllerLabel.Human && typeof connected === 'boolean') what += connected ? ', connected' : ', open';
   return `${role} (${what})`;
 }

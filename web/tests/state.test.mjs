@@ -3,6 +3,11 @@ import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import {
   apply,
+  recordRatio,
+  ratioStats,
+  KEPT_RATIOS,
+  guardLevels,
+  levelLine,
   initialGame,
   wrapAngle,
   lerpAngle,
@@ -486,4 +491,29 @@ test('a pair\'s panel reads as one line, each invader over the starts and from t
     panelLine(report),
     'Against 100 seeded starts: apollonius 40% (test start 0%), straight 84% (test start 74%), p-1 n/a (test start n/a); robustness 0%.',
   );
+});
+
+test('a level ratio is kept once per game, the oldest dropped, and summed up as best and median', () => {
+  let h = recordRatio({}, 'easy', 'g-1', 0.5);
+  h = recordRatio(h, 'easy', 'g-1', 0.5);
+  assert.deepEqual(h, { easy: [{ game: 'g-1', ratio: 0.5 }] }, 'the same game is counted once (a reload of its end panel)');
+  h = recordRatio(h, 'easy', 'g-2', 0.1);
+  h = recordRatio(h, 'hard', 'g-3', 0.9);
+  h = recordRatio(h, 'easy', 'g-4', Number.NaN);
+  assert.deepEqual(ratioStats(h.easy), { best: 0.1, median: 0.3, n: 2 }, 'the best is the smallest: the invader nearest the territory');
+  assert.deepEqual(ratioStats(h.hard), { best: 0.9, median: 0.9, n: 1 });
+  assert.equal(ratioStats(undefined), null);
+  for (let k = 0; k < KEPT_RATIOS + 5; k++) h = recordRatio(h, 'easy', `x-${k}`, k);
+  assert.equal(h.easy.length, KEPT_RATIOS);
+  assert.equal(h.easy[0].game, 'x-5', 'the oldest go first');
+  assert.deepEqual(recordRatio(null, 'easy', 'g', 1), { easy: [{ game: 'g', ratio: 1 }] }, 'nothing remembered yet');
+});
+
+test('the default guards read as levels, an older server’s one pair as one', () => {
+  const panel = { test_vs_optimal: 0.91, vs_optimal: 0.85, arena_vs_optimal: 0.8 };
+  const levels = [{ name: 'strongest', title: 'long', strongest: true, policies: ['a', 'b'], panel }];
+  assert.equal(guardLevels({ policies: ['a', 'b'], levels }), levels);
+  assert.deepEqual(guardLevels({ policies: ['a', 'b'], panel })[0].policies, ['a', 'b']);
+  assert.deepEqual(guardLevels({ policies: [] }), []);
+  assert.equal(levelLine(levels[0]), 'strongest (long): against an optimal invader 91% of optimal from the paper’s start, 85% from the training regions, 80% from anywhere');
 });

@@ -4,6 +4,7 @@
 mod bench;
 mod controllers;
 mod eval;
+pub mod guards;
 mod output;
 mod panel;
 pub mod serve;
@@ -60,6 +61,9 @@ pub enum Command {
     Train(train::TrainArgs),
     /// Measure simulation and learning speed.
     Bench(bench::BenchArgs),
+    /// The ladder of default guards the server ships: build it from its recipes, check a file.
+    #[command(subcommand)]
+    Guards(guards::GuardsCommand),
     /// Print the OpenAPI document the server serves at /api/openapi.json.
     Openapi,
 }
@@ -149,6 +153,7 @@ pub fn run(command: Command) -> Result<()> {
         Command::Panel(args) => panel::run(args),
         Command::Train(args) => train::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Guards(cmd) => guards::run(cmd),
         Command::Openapi => {
             println!("{}", crate::http::openapi().to_pretty_json()?);
             Ok(())

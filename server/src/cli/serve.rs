@@ -95,9 +95,13 @@ pub struct ServeArgs {
         default_value_t = 256
     )]
     pub max_connections_per_address: usize,
-    /// Do not train the default guard pair on a first start.
+    /// Keep no default guards (neither the shipped ladder nor a trained pair).
     #[arg(long)]
     pub no_bootstrap: bool,
+    /// Train the default guard pair on a first start (4 x 2000 epochs, about 32 s of one core)
+    /// instead of serving the ladder shipped with the binary.
+    #[arg(long, env = "TERRITORY_TRAIN_DEFAULT_GUARDS")]
+    pub train_default_guards: bool,
     /// Steps one episode of a session's or a job's scenario may take (time_limit / dt), at most.
     #[arg(long, env = "TERRITORY_MAX_EPISODE_STEPS", default_value_t = 100_000)]
     pub max_episode_steps: u64,
@@ -360,6 +364,7 @@ impl ServeArgs {
         cfg.public_url = self.public_url.clone();
         cfg.session_lease = secs("session-lease-secs", self.session_lease_secs)?;
         cfg.bootstrap = !self.no_bootstrap;
+        cfg.train_default_guards = self.train_default_guards;
         Ok(())
     }
 

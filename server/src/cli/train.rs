@@ -52,7 +52,7 @@ pub struct TrainArgs {
     /// Where training episodes start: regions (the paper's training regions), arena (across
     /// the whole arena, as `eval --starts-from arena`) or widening (a curriculum: epoch e of E
     /// starts each player the share e / (E - 1) of the way from a region start to an arena
-    /// start).
+    /// start) or mixed (each episode from the regions or the arena, by a fair coin).
     #[arg(long, default_value = "regions", value_parser = training_start)]
     pub train_starts_from: proto::Start,
     /// A teacher in the training episodes: the initial weight (0 to 1) of the Apollonius

@@ -702,7 +702,9 @@ pub async fn list_policies(State(s): State<AppState>) -> Result<Json<Vec<PolicyI
     Ok(Json(s.storage.policies().await?))
 }
 
-/// The learned guard pair a new player meets (trained on first start).
+/// The learned guards a new player meets: the ladder of levels (the strongest first, its pair
+/// also as `policies` and `panel` for older clients), shipped with the binary or trained on
+/// first start.
 #[utoipa::path(get, path = "/api/policies/default", tag = "policies", responses((status = 200, body = DefaultGuards)))]
 pub async fn default_policies(State(s): State<AppState>) -> Result<Json<DefaultGuards>, ApiError> {
     let d = s.storage.default_guards().await?;
@@ -711,6 +713,7 @@ pub async fn default_policies(State(s): State<AppState>) -> Result<Json<DefaultG
         policies: vec![],
         job: None,
         panel: None,
+        levels: vec![],
     })))
 }
 

@@ -4,9 +4,9 @@
 
 use std::sync::Arc;
 
-use proto::Opponent;
 use proto::api::{
-    Controller, CreateJob, DefaultGuards, GuardsPanel, JobStatus, PolicyInfo, ScenarioRef,
+    Controller, CreateJob, DefaultGuards, GuardLevel, GuardsPanel, JobStatus, PolicyInfo,
+    PolicySource, ScenarioRef,
 };
 use tokio_util::sync::CancellationToken;
 
@@ -14,10 +14,14 @@ use super::Jobs;
 use crate::game::Scenario;
 use crate::policies::Controller as Core;
 use crate::storage::Store;
-use crate::train::eval::{PanelInvader, PanelStarts, panel};
+use crate::train::ladder::pair_panel;
+pub use crate::train::ladder::{PANEL_SEED, PANEL_STARTS, starts_robustness};
 
 /// The label of the job that trains the default guards.
 pub const BOOTSTRAP_LABEL: &str = "default guards";
+
+/// The name of the one level of a ladder this server trained itself.
+pub const TRAINED_LEVEL: &str = "trained";
 
 /// Whether `job` is a training of the default guards this server may follow: labelled so and
 /// run by the server itself (its own bootstrap, or the operator's). Anyone may label a job so;
@@ -35,35 +39,34 @@ fn is_candidate(p: &PolicyInfo, job_id: &str) -> bool {
         && p.role == proto::Role::Guard
 }
 
-/// The bootstrap job: the paper's two-guard game and a fixed seed, with the training setting
-/// that gave the guards that hold best from anywhere (docs/reproduction.md, "Guards that hold
-/// from any start"): every player observes and steers in the territory's frame, trains from
-/// starts across the arena with the Apollonius heading as a teacher (weight 0.5 decayed to zero
-/// over the run), over 2000 epochs with the learning rates decayed four times more slowly.
-/// About 32 s of one core here.
+/// The bootstrap job: the ladder's `hard` level (`train::ladder`), the setting that held best
+/// from anywhere within a first start's minute (docs/reproduction.md, "Guards that hold from
+/// any start"): every player observes and steers in the territory's frame, trains from starts
+/// across the arena with the Apollonius heading as a teacher (weight 0.5 decayed to zero over
+/// the run), over 4 x 2000 epochs with the learning rates decayed four times more slowly, seed
+/// 2017. About 32 s of one core here.
 pub fn bootstrap_request() -> CreateJob {
+    let r = crate::train::ladder::ladder_specs()
+        .into_iter()
+        .find(|s| s.name == BOOTSTRAP_LEVEL)
+        .expect("the ladder has the level the bootstrap trains")
+        .recipe;
     CreateJob {
-        scenario: ScenarioRef::Name("paper-two-guards".into()),
-        trials: 4,
-        epochs: 2000,
-        seed: 2017,
-        overrides: vec![
-            "facl.alpha_decay=0.99975".into(),
-            "facl.beta_decay=0.9985".into(),
-            "facl.sigma_decay=0.9985".into(),
-            "facl.frame=territory".into(),
-        ],
+        scenario: ScenarioRef::Name(crate::train::ladder::LADDER_SCENARIO.into()),
+        trials: r.trials,
+        epochs: r.epochs,
+        seed: r.seed,
+        overrides: r.overrides,
         guards: None,
         invader: None,
         slots: None,
         label: Some(BOOTSTRAP_LABEL.into()),
-        plan: proto::TrainPlan {
-            opponents: vec![],
-            starts_from: proto::Start::Arena,
-            teacher: 0.5,
-        },
+        plan: r.plan,
     }
 }
+
+/// The level of the ladder the bootstrap trains.
+const BOOTSTRAP_LEVEL: &str = "hard";
 
 /// How often the keeper checks that the default guards are there (and their policies exist).
 pub const KEEP_EVERY: std::time::Duration = std::time::Duration::from_secs(30);
@@ -77,16 +80,24 @@ pub const RETRY_AFTER: std::time::Duration = std::time::Duration::from_secs(2);
 /// else trains one. It checks every [`KEEP_EVERY`], and at once when `wake` fires. In a cluster
 /// every node runs this, but the store lets exactly one of them queue each training
 /// (`Cluster::once`, keyed by the attempt it follows); every node then adopts the same pair.
+///
+/// With a `shipped` ladder it trains nothing: it installs the ladder instead (at once, and
+/// again whenever the default guards are gone).
 pub(crate) async fn keep_default_guards(
     store: Arc<dyn Store>,
     jobs: Arc<Jobs>,
     first_start: bool,
+    shipped: Option<&'static proto::ladder::GuardLadder>,
     wake: Arc<tokio::sync::Notify>,
     shutdown: CancellationToken,
 ) {
     let mut quiet = first_start;
     loop {
-        let next = match ensure(&*store, &jobs, quiet, &shutdown).await {
+        let kept = match shipped {
+            Some(ladder) => super::shipped::install(&*store, ladder).await.map(|_| ()),
+            None => ensure(&*store, &jobs, quiet, &shutdown).await,
+        };
+        let next = match kept {
             Ok(()) => KEEP_EVERY,
             Err(e) => {
                 tracing::error!(error = %e, "no default guards yet; trying again");
@@ -197,11 +208,6 @@ async fn queue(
     Ok(jobs.submit(&bootstrap_request()).await?.id)
 }
 
-/// Starts every candidate pair of the default guards is measured from (seeded: every node, and
-/// every run, picks the same pair).
-pub const PANEL_STARTS: usize = 100;
-pub const PANEL_SEED: u64 = 1;
-
 /// Makes the most robust complete guard pair of the finished job the default guards: each
 /// trial's pair plays the panel of fixed invaders (Apollonius, straight) from the test start and
 /// from [`PANEL_STARTS`] seeded starts of the training regions; the pair whose smaller ratio to
@@ -267,15 +273,37 @@ async fn adopt(s: &dyn Store, job_id: &str) -> anyhow::Result<bool> {
             return Box::pin(adopt(s, job_id)).await;
         }
     }
-    let d = DefaultGuards {
-        scenario: row.info.scenario,
-        policies: pair.into_iter().map(|p| p.id).collect(),
-        job: Some(job_id.to_owned()),
-        panel: Some(measured),
-    };
+    let d = trained_defaults(&row, pair, measured);
     s.set_default_guards(&d).await?;
     tracing::info!(policies = ?d.policies, robustness = ?d.panel.as_ref().and_then(|p| p.robustness), "default guards ready");
     Ok(true)
+}
+
+/// The default guards a job's `pair` makes: that pair, and a ladder of that one level.
+fn trained_defaults(
+    row: &crate::storage::JobRow,
+    pair: Vec<PolicyInfo>,
+    measured: GuardsPanel,
+) -> DefaultGuards {
+    let policies: Vec<String> = pair.into_iter().map(|p| p.id).collect();
+    let level = GuardLevel {
+        name: TRAINED_LEVEL.into(),
+        title: format!(
+            "trained by this server: {} x {} epochs, seed {}",
+            row.request.trials, row.request.epochs, row.request.seed
+        ),
+        strongest: true,
+        policies: policies.clone(),
+        source: PolicySource::Job,
+        panel: Some(measured.clone()),
+    };
+    DefaultGuards {
+        scenario: row.info.scenario.clone(),
+        policies,
+        job: Some(row.info.id.clone()),
+        panel: Some(measured),
+        levels: vec![level],
+    }
 }
 
 /// A guard pair against Apollonius and straight invaders (on the blocking pool: a few hundred
@@ -298,8 +326,12 @@ async fn measure(
         .map(|(slot, x)| x.controller(scenario, slot))
         .collect();
     let scenario = scenario.clone();
-    let (report, arena) = tokio::task::spawn_blocking(move || panels(&scenario, &guards)).await?;
-    Ok(Some(guards_panel(&report, &arena)))
+    Ok(Some(
+        tokio::task::spawn_blocking(move || {
+            pair_panel(&scenario, &guards, PANEL_STARTS, PANEL_SEED)
+        })
+        .await?,
+    ))
 }
 
 /// The pair's policies in the guard slots, in slot order (Apollonius where the pair has too
@@ -319,74 +351,4 @@ fn pair_controllers(scenario: &Scenario, pair: &[PolicyInfo]) -> Vec<Controller>
             _ => Controller::Apollonius,
         })
         .collect()
-}
-
-/// The guards against the Apollonius and the straight invaders, over the seeded starts from
-/// the training regions and over those across the arena.
-fn panels(scenario: &Scenario, guards: &[Core]) -> (proto::PanelReport, proto::PanelReport) {
-    let n = scenario.players().len();
-    let invaders = [
-        PanelInvader {
-            name: Opponent::Apollonius.as_str().into(),
-            controllers: vec![Core::Apollonius; n],
-        },
-        PanelInvader {
-            name: Opponent::Straight.as_str().into(),
-            controllers: vec![Core::Straight; n],
-        },
-    ];
-    let from = |from| PanelStarts {
-        from,
-        n: PANEL_STARTS,
-        seed: PANEL_SEED,
-    };
-    (
-        panel(scenario, guards, &invaders, from(proto::Start::Regions)),
-        panel(scenario, guards, &invaders, from(proto::Start::Arena)),
-    )
-}
-
-/// The figures a default pair is recorded with, from its panels over the regions' starts
-/// (`report`) and the arena's (`arena`).
-fn guards_panel(report: &proto::PanelReport, arena: &proto::PanelReport) -> GuardsPanel {
-    let ratio = |r: &proto::PanelReport, invader: Opponent| {
-        r.rows
-            .iter()
-            .find(|r| r.invader == invader.as_str())
-            .and_then(|r| r.starts.as_ref().and_then(|s| s.ratio))
-    };
-    let test = |invader: Opponent| {
-        report
-            .rows
-            .iter()
-            .find(|r| r.invader == invader.as_str())
-            .and_then(|r| r.test_ratio)
-    };
-    GuardsPanel {
-        starts: PANEL_STARTS,
-        seed: PANEL_SEED,
-        test_vs_optimal: test(Opponent::Apollonius),
-        vs_optimal: ratio(report, Opponent::Apollonius),
-        test_vs_straight: test(Opponent::Straight),
-        vs_straight: ratio(report, Opponent::Straight),
-        robustness: report.robustness,
-        arena_vs_optimal: ratio(arena, Opponent::Apollonius),
-        arena_vs_straight: ratio(arena, Opponent::Straight),
-    }
-}
-
-/// The smallest of a pair's ratios to optimal over the seeded starts, from the training
-/// regions and across the arena, against either invader (the test start left out): what the
-/// default pair is chosen by, since a person may start anywhere.
-pub fn starts_robustness(p: &GuardsPanel) -> f64 {
-    [
-        p.vs_optimal,
-        p.vs_straight,
-        p.arena_vs_optimal,
-        p.arena_vs_straight,
-    ]
-    .into_iter()
-    .flatten()
-    .reduce(f64::min)
-    .unwrap_or(f64::MIN)
 }

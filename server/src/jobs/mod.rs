@@ -8,6 +8,7 @@
 
 pub mod bootstrap;
 mod runner;
+pub mod shipped;
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};

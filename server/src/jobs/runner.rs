@@ -489,6 +489,7 @@ fn job_policies(
                     claimed: false,
                     rules: body.actor.len(),
                     created_ms: now,
+                    level: None,
                 },
                 body,
             ));

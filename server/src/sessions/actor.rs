@@ -318,6 +318,7 @@ impl Actor {
             claimed: false,
             rules: body.actor.len(),
             created_ms: now_ms(),
+            level: None,
         };
         let committed = self
             .deps
@@ -472,6 +473,7 @@ impl Actor {
                     role: s.role,
                     controller: s.label(),
                     policy: s.policy(),
+                    level: s.level.clone(),
                 })
                 .collect(),
             outcome: summary.outcome,
@@ -599,6 +601,7 @@ impl Actor {
                     controller: s.controller.clone(),
                     rules: s.rules,
                     keys,
+                    level: s.level.clone(),
                 })
                 .collect(),
             speed: h.speed,

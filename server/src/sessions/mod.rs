@@ -229,6 +229,8 @@ pub struct SlotMeta {
     /// Rules of its FACL controller's rule base (none for the others): what saving its policy
     /// stores.
     pub rules: Option<usize>,
+    /// The ladder level of the policy it plays, for a default guard.
+    pub level: Option<String>,
 }
 
 impl SlotMeta {
@@ -590,6 +592,7 @@ impl SessionHandle {
                 role: s.role,
                 controller: s.label(),
                 policy: s.policy(),
+                level: s.level.clone(),
                 connected: keys.held(i),
             })
             .collect()

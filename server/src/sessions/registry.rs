@@ -247,13 +247,13 @@ impl Sessions {
             .acquire()
             .await
             .map_err(|_| SessionError::Gone)?;
-        let controllers: Vec<Controller> =
-            crate::slots::setups(&*self.storage, &new.scenario, &new.slots, true)
+        let (controllers, levels): (Vec<Controller>, Vec<Option<String>>) =
+            crate::slots::setups_and_levels(&*self.storage, &new.scenario, &new.slots, true)
                 .await?
                 .into_iter()
                 .enumerate()
-                .map(|(slot, s)| s.into_controller(&new.scenario, slot))
-                .collect();
+                .map(|(slot, (s, level))| (s.into_controller(&new.scenario, slot), level))
+                .unzip();
         let memory = memory::session_bytes(
             &controllers,
             new.scenario.max_steps(),
@@ -288,8 +288,14 @@ impl Sessions {
             }
             self.memory_fits(&map, new.address, memory, door)?;
             let rules: Vec<Option<usize>> = controllers.iter().map(Controller::rules).collect();
-            let (handle, tokens) =
-                self.handle(&new, seed, &first, life.status(), cmd, (memory, &rules));
+            let (handle, tokens) = self.handle(
+                &new,
+                seed,
+                &first,
+                life.status(),
+                cmd,
+                (memory, &rules, &levels),
+            );
             map.insert(handle.id.clone(), handle.clone());
             (handle, tokens)
         };
@@ -395,7 +401,7 @@ impl Sessions {
         first: &[proto::Pose],
         status: SessionStatus,
         cmd: mpsc::Sender<Command>,
-        (memory, rules): (u64, &[Option<usize>]),
+        (memory, rules, levels): (u64, &[Option<usize>], &[Option<String>]),
     ) -> (Arc<SessionHandle>, Tokens) {
         let human: Vec<bool> = new
             .slots
@@ -407,11 +413,12 @@ impl Sessions {
         let slots = players
             .iter()
             .zip(&new.slots)
-            .zip(rules)
-            .map(|((p, c), &rules)| SlotMeta {
+            .zip(rules.iter().zip(levels))
+            .map(|((p, c), (&rules, level))| SlotMeta {
                 role: p.role,
                 controller: c.clone(),
                 rules,
+                level: level.clone(),
             })
             .collect();
         let handle = self.build_handle(

@@ -143,6 +143,7 @@ impl Sessions {
                     role: s.role,
                     controller: s.controller.clone(),
                     rules: s.rules,
+                    level: s.level.clone(),
                 })
                 .collect(),
             inputs,

@@ -1065,6 +1065,7 @@ mod tests {
                 claimed: false,
                 rules: 2,
                 created_ms: 5,
+                level: None,
             };
             let body = PlayerPolicy {
                 slot: 0,

@@ -4,7 +4,7 @@
 //! The page's state is one object, `page`, that each part below is handed.
 
 import { h, replace, setText, fmt, facts, links } from '../dom.js';
-import { LiveConnection, tokens } from '../net.js';
+import { LiveConnection, tokens, remembered } from '../net.js';
 import { href } from '../route.js';
 import { bindInput } from '../input.js';
 import { playerLabel } from '../render.js';
@@ -21,6 +21,8 @@ import {
   canvasToWorld,
   countdownLabel,
   outcomeSentence,
+  recordRatio,
+  ratioStats,
   startPlayers,
 } from '../state.js';
 import { ClientMessage, ControllerLabel, Identity, Role, ServerMessage, SessionStatus } from '../words.js';
@@ -293,7 +295,27 @@ function showEnd(page) {
     queueMicrotask(() => again.focus());
   }
   if (game.ended?.game) buttons.append(h('a', { class: 'button', href: href('replay', game.ended.game), id: 'watch-replay' }, 'Watch the replay'));
-  replace(els.end, h('h2', {}, 'Game over'), endOutcome(game.ended, player ? game.you.role : null), buttons);
+  replace(els.end, h('h2', {}, 'Game over'), endOutcome(game.ended, player ? game.you.role : null), player ? levelRecord(game) : [], buttons);
+}
+
+// Where this browser keeps its games' ratios, per level of the guards.
+const RATIOS_KEY = 'territory.ratios';
+
+/**
+ * For an invader against a level of the default guards: this game's ratio to optimal play,
+ * kept with this browser's past games at that level, and the best and median of them.
+ */
+function levelRecord(game) {
+  const ended = game.ended;
+  const level = game.welcome?.slots?.find((x) => x.level)?.level;
+  if (!ended?.game || !level || game.you.role !== Role.Invader || !(ended.optimal_payoff > 0)) return [];
+  const ratio = ended.payoff / ended.optimal_payoff;
+  const history = recordRatio(remembered.get(RATIOS_KEY, {}), level, ended.game, ratio);
+  remembered.set(RATIOS_KEY, history);
+  const stats = ratioStats(history[level]);
+  const pct = (r) => `${Math.round(100 * r)}%`;
+  const past = stats && stats.n > 1 ? ` Your ${stats.n} games in this browser at this level: best ${pct(stats.best)}, median ${pct(stats.median)}.` : ' Your first game in this browser at this level.';
+  return h('p', { id: 'level-record', 'data-level': level }, `Against the ${level} guards you got to ${pct(ratio)} of the distance an optimal invader is caught at (less is better; 0% is in).${past}`);
 }
 
 /** How the game ended, as a player of `role` reads it (null: a spectator), or only that it did. */

@@ -3,11 +3,11 @@
 //! watch or rejoin. Each of the three is a part with its own state, made and loaded below.
 
 import { h, replace, setText, fmt, errorBox, table, attempt, KeptRows } from '../dom.js';
-import { get, tokens } from '../net.js';
+import { get, tokens, remembered } from '../net.js';
 import { href } from '../route.js';
 import { Timers } from '../later.js';
 import { scenarioSpec, createAndOpen, playAgainstGuards } from '../play.js';
-import { guardsFare, slotsOfRole, START_CHOICES, DEFAULT_START } from '../state.js';
+import { guardsFare, guardLevels, levelLine, slotsOfRole, START_CHOICES, DEFAULT_START } from '../state.js';
 import { ControllerKind, JobStatus, Role, playerPhrase } from '../words.js';
 
 const REFRESH_MS = 2000;
@@ -28,6 +28,7 @@ export function mount(root, _route, app) {
       h('h1', {}, 'Guarding a territory'),
       h('p', {}, 'A fast invader tries to reach the green territory; slower guards try to capture it as far from the territory as they can. Play the invader: get as close as you can before you are caught.'),
       h('div', { class: 'quick-play' }, quick.button, quick.startChoice),
+      quick.levelChoice,
       quick.status,
       quick.error,
     ),
@@ -48,15 +49,48 @@ function quickPlay() {
     startChoice: startChoice(),
     status: h('p', { class: 'hint', id: 'play-status', 'aria-live': 'polite' }, 'Asking the server for its learned guards…'),
     error: h('div'),
+    // The guards' levels, filled in once the server answered.
+    levelChoice: h('fieldset', { class: 'levels', id: 'play-level', hidden: true }),
     // The server's `DefaultGuards`, once it answered.
     defaults: null,
   };
   quick.button.addEventListener('click', () => {
     const { defaults } = quick;
-    if (!defaults?.policies.length) return;
-    attempt(quick.button, quick.error, 'The game could not be started', () => playDefaults(defaults, chosenStart(quick.startChoice)));
+    const level = chosenLevel(quick);
+    if (!level) return;
+    attempt(quick.button, quick.error, 'The game could not be started', () => playLevel(defaults.scenario, level, chosenStart(quick.startChoice)));
   });
+  quick.levelChoice.addEventListener('change', () => remembered.set(LEVEL_KEY, chosenLevel(quick)?.name ?? null));
   return quick;
+}
+
+// Where this browser remembers the level it chose last.
+const LEVEL_KEY = 'territory.level';
+
+/** One radio button per level of the ladder, the remembered choice (else the strongest) checked. */
+function showLevels(quick, levels) {
+  const last = remembered.get(LEVEL_KEY, null);
+  const chosen = levels.some((l) => l.name === last) ? last : levels[0]?.name;
+  quick.levelChoice.hidden = levels.length < 2;
+  replace(
+    quick.levelChoice,
+    h('legend', {}, 'The guards'),
+    levels.map((l) =>
+      h(
+        'div',
+        { class: 'check' },
+        h('input', { type: 'radio', name: 'play-level', id: `play-level-${l.name}`, value: l.name, checked: l.name === chosen }),
+        h('label', { for: `play-level-${l.name}` }, levelLine(l)),
+      ),
+    ),
+  );
+}
+
+/** The level the person chose (the only one when there is one), or null. */
+function chosenLevel(quick) {
+  const levels = guardLevels(quick.defaults);
+  const name = quick.levelChoice.querySelector('input[name="play-level"]:checked')?.value;
+  return levels.find((l) => l.name === name) ?? levels[0] ?? null;
 }
 
 /** Where the quick game starts: a choice beside the button, sent as `CreateSession.start`. */
@@ -81,12 +115,12 @@ function chosenStart(fieldset) {
   return fieldset.querySelector('input[name="play-start"]:checked')?.value ?? DEFAULT_START;
 }
 
-/** Plays the invader against the default guards, one to each guard slot of their scenario. */
-async function playDefaults(defaults, start) {
-  const spec = await scenarioSpec(defaults.scenario);
+/** Plays the invader against a level of the default guards, one to each guard slot. */
+async function playLevel(scenario, level, start) {
+  const spec = await scenarioSpec(scenario);
   const guards = slotsOfRole(spec.players, Role.Guard);
-  const policies = defaults.policies.slice(0, guards.length).map((id, k) => ({ id, slot: guards[k] }));
-  await playAgainstGuards(defaults.scenario, policies, { start });
+  const policies = level.policies.slice(0, guards.length).map((id, k) => ({ id, slot: guards[k] }));
+  await playAgainstGuards(scenario, policies, { start });
 }
 
 /** Asks for the default guards until there are some, saying meanwhile why there are none. */
@@ -103,6 +137,7 @@ async function loadDefaults(quick, app, timers) {
   }
   quick.defaults = app.debug.defaultGuards = defaults;
   quick.button.disabled = !defaults.policies.length;
+  showLevels(quick, guardLevels(defaults));
   const job = defaults.policies.length || !defaults.job ? null : await trainingJob(defaults.job);
   const { text, retryMs } = defaultsStatus(defaults, job);
   setText(quick.status, text);
@@ -125,6 +160,10 @@ async function trainingJob(id) {
  */
 export function defaultsStatus(defaults, job) {
   if (defaults.policies.length) {
+    const levels = guardLevels(defaults);
+    if (levels.length > 1) {
+      return { text: `Guards trained with fuzzy actor-critic learning on ${defaults.scenario}, at ${levels.length} levels from the strongest to the easiest: choose one above. Steer with the mouse, a finger or the arrow keys.`, retryMs: null };
+    }
     const fare = guardsFare(defaults.panel);
     return { text: `Two guards trained with fuzzy actor-critic learning on ${defaults.scenario}. ${fare ? `${fare} ` : ''}Steer with the mouse, a finger or the arrow keys.`, retryMs: null };
   }

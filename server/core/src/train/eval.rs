@@ -190,6 +190,13 @@ pub fn start_from(
         Start::Regions => region_starts(game, rng, out),
         Start::Arena => arena_starts(game, rng, out),
         Start::Widening => widening_starts(game, rng, share, out),
+        Start::Mixed => {
+            if rng.random::<bool>() {
+                region_starts(game, rng, out)
+            } else {
+                arena_starts(game, rng, out)
+            }
+        }
     }
 }
 
@@ -453,6 +460,32 @@ mod tests {
             game.reset(&start);
             assert!(!game.is_over());
         }
+    }
+
+    #[test]
+    fn mixed_starts_are_region_or_arena_starts_by_a_coin_from_the_same_stream() {
+        let s = paper();
+        let mut game = Game::new(s.clone());
+        let (mut out, mut by_hand) = (vec![], vec![]);
+        let mut regions = 0;
+        for k in 0..200u64 {
+            let mut rng = ChaCha8Rng::seed_from_u64(k);
+            start_from(&mut game, &mut rng, Start::Mixed, 0.0, &mut out);
+            let mut again = ChaCha8Rng::seed_from_u64(k);
+            if again.random::<bool>() {
+                region_starts(&mut game, &mut again, &mut by_hand);
+                regions += 1;
+            } else {
+                arena_starts(&mut game, &mut again, &mut by_hand);
+            }
+            assert_eq!(out, by_hand, "seed {k}");
+        }
+        // A fair coin: 100 of 200 expected, standard deviation 7.1; 4.9 of them either way
+        // (65 to 135) happens less than once in a million seeds.
+        assert!(
+            (65..=135).contains(&regions),
+            "{regions} region starts of 200"
+        );
     }
 
     #[test]

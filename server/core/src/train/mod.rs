@@ -12,6 +12,7 @@
 //! episode, so a cancelled run stops promptly however long its episodes are; no I/O, no clock.
 
 pub mod eval;
+pub mod ladder;
 pub mod starts;
 
 use std::sync::atomic::{AtomicBool, Ordering};

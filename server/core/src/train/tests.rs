@@ -158,7 +158,7 @@ fn the_learner_learns_only_in_its_turns() {
 fn a_plan_is_deterministic_and_differs_from_the_paper() {
     let mut cfg = config("paper-two-guards", 3, 12, 42);
     let paper = run_on(2, &cfg);
-    for starts_from in [Start::Arena, Start::Widening] {
+    for starts_from in [Start::Arena, Start::Widening, Start::Mixed] {
         cfg.plan = TrainPlan {
             opponents: vec![Opponent::Learner, Opponent::Apollonius, Opponent::Straight],
             starts_from,
