@@ -92,7 +92,9 @@ mod tests {
         );
         assert_eq!(
             Start::parse_within("everywhere", "training", Start::TRAINING),
-            Err("training starts from regions, arena or widening, not \"everywhere\"".into())
+            Err(
+                "training starts from regions, arena, widening or mixed, not \"everywhere\"".into()
+            )
         );
         for context in [Start::SESSION, Start::TRAINING, Start::EVALUATION] {
             assert!(context.contains(&Start::Regions) && context.contains(&Start::Arena));

@@ -128,7 +128,7 @@ pub struct TrainPlan {
     /// setups every epoch. Test episodes always play the slots' own setups.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub opponents: Vec<Opponent>,
-    /// Where the training episodes start ([`Start::TRAINING`]: regions, arena or widening; the
+    /// Where the training episodes start ([`Start::TRAINING`]: regions, arena, widening or mixed; the
     /// test episodes start from the test starts).
     #[serde(default = "Start::regions")]
     pub starts_from: Start,

@@ -266,7 +266,7 @@ impl Running {
 
 /// The ladder of default guards this node keeps: the shipped one, unless the operator asked
 /// for trained guards (or this build's ladder cannot be read: then it trains, and says why).
-fn shipped_ladder(cfg: &ServerConfig) -> Option<&'static proto::ladder::GuardLadder> {
+fn shipped_ladder(cfg: &ServerConfig) -> Option<&'static crate::jobs::shipped::Shipped> {
     if !cfg.bootstrap || cfg.train_default_guards {
         return None;
     }
@@ -334,7 +334,7 @@ impl Base {
         cfg: &ServerConfig,
         sessions: &Arc<Sessions>,
         state: &AppState,
-        shipped: Option<&'static proto::ladder::GuardLadder>,
+        shipped: Option<&'static crate::jobs::shipped::Shipped>,
     ) {
         let (storage, token, tracker) = (&self.store, &self.token, &self.tracker);
         self.beat(NodeKind::Node, Some(sessions.clone()), cfg.session_lease);

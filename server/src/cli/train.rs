@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use proto::{PolicyOrigin, TrainSummary};
+use proto::TrainSummary;
 
 use super::ScenarioArgs;
 use super::controllers::{ControllerArg, PolicyLoader, SlotArg, resolve};
@@ -172,14 +172,11 @@ fn write_outputs(
     write_json(&args.out.join("summary.json"), summary)?;
     write_json(&args.out.join("scenario.json"), scenario.spec())?;
     for t in &result.trials {
-        let origin = PolicyOrigin {
-            job: None,
-            trial: t.trial,
-            seed: args.seed,
-            epochs: args.epochs,
-            final_payoff: *t.payoffs.last().unwrap_or(&f64::NAN),
-        };
-        let file = policy_file(scenario, &t.policies, Some(origin));
+        let file = policy_file(
+            scenario,
+            &t.policies,
+            Some(t.origin(args.seed, args.epochs)),
+        );
         write_json(
             &args
                 .out

@@ -87,7 +87,7 @@ pub(crate) async fn keep_default_guards(
     store: Arc<dyn Store>,
     jobs: Arc<Jobs>,
     first_start: bool,
-    shipped: Option<&'static proto::ladder::GuardLadder>,
+    shipped: Option<&'static super::shipped::Shipped>,
     wake: Arc<tokio::sync::Notify>,
     shutdown: CancellationToken,
 ) {

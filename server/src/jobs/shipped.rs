@@ -18,11 +18,22 @@ use crate::storage::Store;
 /// The ladder as shipped, JSON.
 pub const SHIPPED_JSON: &str = include_str!("../../../assets/guards/paper-two-guards.json");
 
+/// A ladder and the default guards it makes (their ids worked out once).
+#[derive(Debug)]
+pub struct Shipped {
+    pub ladder: GuardLadder,
+    pub defaults: DefaultGuards,
+}
+
 /// The shipped ladder, parsed and checked once.
-pub fn shipped() -> anyhow::Result<&'static GuardLadder> {
-    static LADDER: OnceLock<Result<GuardLadder, String>> = OnceLock::new();
+pub fn shipped() -> anyhow::Result<&'static Shipped> {
+    static LADDER: OnceLock<Result<Shipped, String>> = OnceLock::new();
     LADDER
-        .get_or_init(|| parse(SHIPPED_JSON).map_err(|e| format!("{e:#}")))
+        .get_or_init(|| {
+            let ladder = parse(SHIPPED_JSON).map_err(|e| format!("{e:#}"))?;
+            let defaults = defaults(&ladder);
+            Ok(Shipped { ladder, defaults })
+        })
         .as_ref()
         .map_err(|e| anyhow::anyhow!("the shipped guard ladder: {e}"))
 }
@@ -57,19 +68,43 @@ fn policy_id(level: &str, file: &PolicyFile, p: &PlayerPolicy) -> String {
     format!("p-{level}-{}-{hex}", p.slot)
 }
 
-/// The default guards the ladder makes, with the policy rows to store.
-pub fn defaults(ladder: &GuardLadder) -> (DefaultGuards, Vec<(PolicyInfo, PlayerPolicy)>) {
+/// The default guards the ladder makes: its levels, the strongest first and its pair as the
+/// older clients' `policies` and `panel`.
+pub fn defaults(ladder: &GuardLadder) -> DefaultGuards {
+    let levels: Vec<GuardLevel> = ladder
+        .levels
+        .iter()
+        .enumerate()
+        .map(|(k, level)| GuardLevel {
+            name: level.name.clone(),
+            title: level.title.clone(),
+            strongest: k == 0,
+            policies: (level.policies.players.iter())
+                .map(|p| policy_id(&level.name, &level.policies, p))
+                .collect(),
+            source: PolicySource::Shipped,
+            panel: Some(level.panel.clone()),
+        })
+        .collect();
+    let first = &levels[0];
+    DefaultGuards {
+        scenario: ladder.scenario.clone(),
+        policies: first.policies.clone(),
+        job: None,
+        panel: first.panel.clone(),
+        levels,
+    }
+}
+
+/// The policy rows of the ladder's levels, as the store keeps them.
+fn rows(ladder: &GuardLadder) -> Vec<(PolicyInfo, PlayerPolicy)> {
     let now = now_ms();
     let mut rows = Vec::new();
-    let mut levels = Vec::new();
-    for (k, level) in ladder.levels.iter().enumerate() {
+    for level in &ladder.levels {
         let file = &level.policies;
-        let mut ids = Vec::new();
         for p in &file.players {
-            let id = policy_id(&level.name, file, p);
-            ids.push(id.clone());
             let info = PolicyInfo {
-                id,
+                id: policy_id(&level.name, file, p),
                 role: p.role,
                 slot: p.slot,
                 scenario: file.scenario.clone(),
@@ -85,24 +120,8 @@ pub fn defaults(ladder: &GuardLadder) -> (DefaultGuards, Vec<(PolicyInfo, Player
             };
             rows.push((info, p.clone()));
         }
-        levels.push(GuardLevel {
-            name: level.name.clone(),
-            title: level.title.clone(),
-            strongest: k == 0,
-            policies: ids,
-            source: PolicySource::Shipped,
-            panel: Some(level.panel.clone()),
-        });
     }
-    let first = &levels[0];
-    let d = DefaultGuards {
-        scenario: ladder.scenario.clone(),
-        policies: first.policies.clone(),
-        job: None,
-        panel: first.panel.clone(),
-        levels,
-    };
-    (d, rows)
+    rows
 }
 
 /// Whether the store's default guards are (what is left of) this ladder: then an operator's
@@ -116,16 +135,16 @@ fn installed(current: &DefaultGuards, shipped: &DefaultGuards) -> bool {
 /// Makes the shipped ladder the default guards, unless they are already: stores the policies
 /// the store lacks (a node that loses the race to another finds them there) and the ladder.
 /// True when it changed something.
-pub async fn install(store: &dyn Store, ladder: &GuardLadder) -> anyhow::Result<bool> {
-    let (d, rows) = defaults(ladder);
+pub async fn install(store: &dyn Store, shipped: &Shipped) -> anyhow::Result<bool> {
+    let d = &shipped.defaults;
     if let Some(current) = store.default_guards().await?
-        && installed(&current, &d)
+        && installed(&current, d)
         && !current.policies.is_empty()
     {
         return Ok(false);
     }
     let mut missing = Vec::new();
-    for (info, body) in rows {
+    for (info, body) in rows(&shipped.ladder) {
         if store.policy(&info.id).await?.is_none() {
             missing.push((info, body));
         }
@@ -140,7 +159,7 @@ pub async fn install(store: &dyn Store, ladder: &GuardLadder) -> anyhow::Result<
             }
         }
     }
-    store.set_default_guards(&d).await?;
+    store.set_default_guards(d).await?;
     tracing::info!(levels = d.levels.len(), policies = ?d.policies, "default guards: the shipped ladder");
     Ok(true)
 }

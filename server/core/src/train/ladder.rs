@@ -154,14 +154,7 @@ pub fn build_level(
     let result = super::run(&cfg, progress, cancel)?;
     let mut best: Option<(f64, usize, PolicyFile)> = None;
     for t in &result.trials {
-        let origin = PolicyOrigin {
-            job: None,
-            trial: t.trial,
-            seed: r.seed,
-            epochs: r.epochs,
-            final_payoff: *t.payoffs.last().unwrap_or(&f64::NAN),
-        };
-        let file = guards_file(&scenario, &t.policies, origin);
+        let file = guards_file(&scenario, &t.policies, t.origin(r.seed, r.epochs));
         let chosen_by = starts_robustness(&measure(&scenario, &file, r.choose_seed));
         if best.as_ref().is_none_or(|(b, _, _)| chosen_by > *b) {
             best = Some((chosen_by, t.trial, file));

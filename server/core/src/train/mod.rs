@@ -182,6 +182,18 @@ pub struct TrialResult {
 }
 
 impl TrialResult {
+    /// Where its policies came from, for a policy file: this trial of a run of `seed` and
+    /// `epochs` (no job), with its last test payoff.
+    pub fn origin(&self, seed: u64, epochs: usize) -> proto::PolicyOrigin {
+        proto::PolicyOrigin {
+            job: None,
+            trial: self.trial,
+            seed,
+            epochs,
+            final_payoff: *self.payoffs.last().unwrap_or(&f64::NAN),
+        }
+    }
+
     /// The trial as a job's store keeps it; `with_trajectory`, its last test episode too.
     pub fn into_record(self, with_trajectory: bool) -> proto::TrialRecord {
         proto::TrialRecord {
