@@ -260,8 +260,9 @@ describe('playing the invader', { timeout: 240000 }, () => {
     await page.click('#play-invader');
     await page.waitForURL(/#\/game\//);
     const welcome = await until(page, () => window.__territory.welcome, null, { what: 'the welcome message' });
-    const easy = (await player.evaluate(() => window.__territory.defaultGuards)).levels.find((l) => l.name === 'easy');
+    const easy = (await (await fetch(`${server.base}/api/policies/default`)).json()).levels.find((l) => l.name === 'easy');
     assert.deepEqual(welcome.slots.map((x) => [x.policy, x.level]), [[easy.policies[0], 'easy'], [easy.policies[1], 'easy'], [undefined, undefined]]);
+    assert.equal(await page.textContent('#game-title'), 'Game: paper-two-guards, the easy guards');
     const ended = [];
     for (const game of [1, 2]) {
       if (game === 2) await page.click('#play-again');

@@ -101,7 +101,7 @@ function gamePanel(id, held) {
   const els = {
     countdown: h('div', { class: 'countdown', 'aria-live': 'assertive', hidden: true }),
     banner: h('div', { class: 'banner', role: 'status', 'aria-live': 'polite', hidden: true }),
-    title: h('h1', {}, held ? 'Game' : 'Watching a game'),
+    title: h('h1', { id: 'game-title' }, held ? 'Game' : 'Watching a game'),
     role: h('p', { class: 'role', id: 'role' }, held ? 'Connecting to your seat…' : 'You are watching: nothing you do steers.'),
     status: h('dd', { id: 'status' }, '–'),
     clock: h('dd', { id: 'clock' }, '–'),
@@ -253,14 +253,20 @@ function welcomed(page, msg) {
     held.slot = you.slot;
     conn.slot = you.slot;
     if (page.route.query.token) history.replaceState(null, '', `${href('game', id)}?slot=${you.slot}`);
-    setText(els.title, `Game: ${scenario.name}`);
+    setText(els.title, `Game: ${scenario.name}${levelWords(msg.slots)}`);
     setText(els.role, roleSentence(msg.scenario.players, you));
   } else {
-    setText(els.title, `Watching: ${scenario.name}`);
+    setText(els.title, `Watching: ${scenario.name}${levelWords(msg.slots)}`);
     setText(els.role, held ? 'Your seat could not be claimed, so you are watching.' : 'You are watching: nothing you do steers.');
   }
   if (page.overlayOn) conn.send({ type: ClientMessage.Overlay, enabled: true });
   page.arena.resize();
+}
+
+/** The ladder level the session's guards play at, for its title ('' for none). */
+function levelWords(slots) {
+  const level = slots?.find((x) => x.level)?.level;
+  return level ? `, the ${level} guards` : '';
 }
 
 /** Who a player is and what it is after, from the scenario's `players` and the welcome's `you`. */
