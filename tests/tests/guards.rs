@@ -238,3 +238,54 @@ async fn a_shipped_level_is_the_operators_to_take_away_and_only_that_level_goes(
     assert_eq!(now.panel, d.levels[1].panel);
     s.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_game_handed_to_another_server_still_names_its_level() {
+    let dir = tempfile::tempdir().unwrap();
+    let tune = |c: &mut territory::serve::ServerConfig| {
+        c.bootstrap = true;
+        c.sessions.drain = Duration::from_millis(200);
+    };
+    let s = TestServer::start_with(dir.path(), tune).await;
+    let d: DefaultGuards = get(&s, "/api/policies/default").await;
+    let easy = &d.levels[3];
+    // A machine game at the speed of a person's, long enough to be running at the hand-off.
+    let created: proto::api::SessionCreated = s
+        .post(
+            "/api/sessions",
+            json!({"scenario": "paper-two-guards", "slots": [
+                {"kind": "facl", "policy": easy.policies[0]},
+                {"kind": "facl", "policy": easy.policies[1]},
+                {"kind": "apollonius"}]}),
+        )
+        .await
+        .json()
+        .await
+        .unwrap();
+    let id = created.session.id;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    s.server.drain_and_stop().await;
+    let s = TestServer::start_with(dir.path(), tune).await;
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let info = loop {
+        let r = reqwest::get(s.url(&format!("/api/sessions/{id}")))
+            .await
+            .unwrap();
+        if r.status().is_success() {
+            break r.json::<SessionInfo>().await.unwrap();
+        }
+        assert!(
+            Instant::now() < deadline,
+            "not adopted after 10 s: {}",
+            r.status()
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    assert!(
+        info.tick > 0,
+        "the game went on from where it was: {info:?}"
+    );
+    let levels: Vec<Option<&str>> = info.slots.iter().map(|x| x.level.as_deref()).collect();
+    assert_eq!(levels, [Some("easy"), Some("easy"), None]);
+    s.stop().await;
+}
