@@ -181,8 +181,8 @@ pub fn problems(ladder: &GuardLadder) -> Vec<String> {
             continue;
         }
         let recomputed = recipe_scenario(&level.recipe)
-            .map(|s| measure(&s, &level.policies, PANEL_SEED))
-            .map_err(|e| e.to_string());
+            .map_err(|e| e.to_string())
+            .and_then(|s| measure(&s, &level.policies, PANEL_SEED).map_err(|e| e.to_string()));
         if recomputed.as_ref() != Ok(&level.panel) {
             out.push(format!(
                 "level {}: the panel recomputed is {recomputed:?}, recorded {:?}",

@@ -5,10 +5,9 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use proto::api::ControllerLabel;
-use proto::{Fate, FinalPlayer, PolicyFile, PolicyOrigin};
+use proto::{Fate, FinalPlayer};
 use serde::Serialize;
 
-use crate::facl::FaclPolicy;
 use crate::game::{Game, InvaderFate, Scenario};
 use crate::policies::Trajectory;
 
@@ -34,21 +33,6 @@ pub fn write_trajectory_csv(path: &Path, scenario: &Scenario, t: &Trajectory) ->
     }
     w.flush()?;
     Ok(())
-}
-
-/// A policy file holding the learned policies of one trial.
-pub fn policy_file(
-    scenario: &Scenario,
-    policies: &[(usize, FaclPolicy)],
-    origin: Option<PolicyOrigin>,
-) -> PolicyFile {
-    PolicyFile {
-        format: proto::policy::POLICY_FORMAT.to_owned(),
-        version: proto::policy::POLICY_VERSION,
-        scenario: scenario.name().to_owned(),
-        origin,
-        players: policies.iter().map(|(slot, p)| p.to_proto(*slot)).collect(),
-    }
 }
 
 /// Writes `value` as pretty JSON.

@@ -12,7 +12,7 @@ use proto::TrainSummary;
 
 use super::ScenarioArgs;
 use super::controllers::{ControllerArg, PolicyLoader, SlotArg, resolve};
-use super::output::{policy_file, write_json, write_trajectory_csv};
+use super::output::{write_json, write_trajectory_csv};
 use crate::game::Scenario;
 use crate::plots::{CurvePlot, TrajectoryPlot, payoff_curve, trajectories};
 use crate::train::{Progress, TrainConfig, TrainResult, summarize};
@@ -172,11 +172,7 @@ fn write_outputs(
     write_json(&args.out.join("summary.json"), summary)?;
     write_json(&args.out.join("scenario.json"), scenario.spec())?;
     for t in &result.trials {
-        let file = policy_file(
-            scenario,
-            &t.policies,
-            Some(t.origin(args.seed, args.epochs)),
-        );
+        let file = t.policy_file(scenario, args.seed, args.epochs, None);
         write_json(
             &args
                 .out

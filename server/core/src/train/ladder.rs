@@ -9,11 +9,10 @@ use std::sync::atomic::AtomicBool;
 
 use proto::api::{Controller as ProtoController, GuardsPanel, ScenarioRef};
 use proto::ladder::{LadderLevel, LevelRecipe};
-use proto::{Opponent, PanelReport, PolicyFile, PolicyOrigin, Role, Start, TrainPlan};
+use proto::{Opponent, PanelReport, PolicyFile, Role, Start, TrainPlan};
 
 use super::eval::{PanelInvader, PanelStarts, panel};
-use super::{Cancelled, Progress, SlotSetup, TrainConfig};
-use crate::facl::FaclPolicy;
+use super::{Cancelled, Progress, SlotMismatch, SlotSetup, TrainConfig};
 use crate::game::{ResolveError, Scenario};
 use crate::policies::Controller;
 
@@ -115,6 +114,8 @@ pub enum LadderError {
     Cancelled(#[from] Cancelled),
     #[error("no trial of level {0} learned a guard pair")]
     NoPair(String),
+    #[error(transparent)]
+    Mismatch(#[from] SlotMismatch),
 }
 
 /// The scenario a recipe trains in (the ladder's, with its edits).
@@ -154,8 +155,8 @@ pub fn build_level(
     let result = super::run(&cfg, progress, cancel)?;
     let mut best: Option<(f64, usize, PolicyFile)> = None;
     for t in &result.trials {
-        let file = guards_file(&scenario, &t.policies, t.origin(r.seed, r.epochs));
-        let chosen_by = starts_robustness(&measure(&scenario, &file, r.choose_seed));
+        let file = t.policy_file(&scenario, r.seed, r.epochs, Some(Role::Guard));
+        let chosen_by = starts_robustness(&measure(&scenario, &file, r.choose_seed)?);
         if best.as_ref().is_none_or(|(b, _, _)| chosen_by > *b) {
             best = Some((chosen_by, t.trial, file));
         }
@@ -166,46 +167,31 @@ pub fn build_level(
         title: spec.title.into(),
         recipe: r.clone(),
         trial,
-        panel: measure(&scenario, &policies, PANEL_SEED),
+        panel: measure(&scenario, &policies, PANEL_SEED)?,
         policies,
     })
 }
 
-/// A policy file of the guards of one trial.
-fn guards_file(
+/// The guards of `file`, frozen, in their slots (Apollonius in a slot it has no policy for),
+/// against the panel of [`PANEL_STARTS`] starts of `seed`; an error when a policy does not fit
+/// its slot.
+pub fn measure(
     scenario: &Scenario,
-    policies: &[(usize, FaclPolicy)],
-    origin: PolicyOrigin,
-) -> PolicyFile {
-    PolicyFile {
-        format: proto::policy::POLICY_FORMAT.to_owned(),
-        version: proto::policy::POLICY_VERSION,
-        scenario: scenario.name().to_owned(),
-        origin: Some(origin),
-        players: policies
-            .iter()
-            .filter(|(slot, _)| scenario.players()[*slot].role == Role::Guard)
-            .map(|(slot, p)| p.to_proto(*slot))
-            .collect(),
-    }
-}
-
-/// The guards of `file`, frozen, in their slots, against the panel of [`PANEL_STARTS`] starts
-/// of `seed`.
-pub fn measure(scenario: &Scenario, file: &PolicyFile, seed: u64) -> GuardsPanel {
+    file: &PolicyFile,
+    seed: u64,
+) -> Result<GuardsPanel, SlotMismatch> {
     let frozen = ProtoController::Facl {
         policy: Some("ladder".into()),
         learn: Some(false),
     };
-    let guards: Vec<Controller> = (0..scenario.players().len())
+    let guards = (0..scenario.players().len())
         .map(|slot| match file.players.iter().find(|p| p.slot == slot) {
             Some(p) => SlotSetup::from_proto(scenario, slot, &frozen, Some(p))
-                .map(|s| s.into_controller(scenario, slot))
-                .unwrap_or(Controller::Apollonius),
-            None => Controller::Apollonius,
+                .map(|s| s.into_controller(scenario, slot)),
+            None => Ok(Controller::Apollonius),
         })
-        .collect();
-    pair_panel(scenario, &guards, PANEL_STARTS, seed)
+        .collect::<Result<Vec<Controller>, _>>()?;
+    Ok(pair_panel(scenario, &guards, PANEL_STARTS, seed))
 }
 
 /// `guards` (one controller per slot; the invaders' ignored) against the Apollonius and the

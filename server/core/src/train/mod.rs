@@ -194,6 +194,27 @@ impl TrialResult {
         }
     }
 
+    /// Its learned policies as a policy file of `scenario` (those of `only` that role, when
+    /// given), from a run of `seed` and `epochs`.
+    pub fn policy_file(
+        &self,
+        scenario: &Scenario,
+        seed: u64,
+        epochs: usize,
+        only: Option<proto::Role>,
+    ) -> proto::PolicyFile {
+        proto::PolicyFile {
+            format: proto::policy::POLICY_FORMAT.to_owned(),
+            version: proto::policy::POLICY_VERSION,
+            scenario: scenario.name().to_owned(),
+            origin: Some(self.origin(seed, epochs)),
+            players: (self.policies.iter())
+                .filter(|(slot, _)| only.is_none_or(|r| scenario.players()[*slot].role == r))
+                .map(|(slot, p)| p.to_proto(*slot))
+                .collect(),
+        }
+    }
+
     /// The trial as a job's store keeps it; `with_trajectory`, its last test episode too.
     pub fn into_record(self, with_trajectory: bool) -> proto::TrialRecord {
         proto::TrialRecord {
